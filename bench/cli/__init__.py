@@ -1,0 +1,1 @@
+"""Command line: one module per subcommand (cantools style), each with ``add_parser`` and ``main``."""

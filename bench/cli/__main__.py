@@ -1,0 +1,57 @@
+"""The ``bench`` entry point. Each subcommand lives in its own module ``bench.cli.<name>``,
+which defines ``add_parser(subparsers)`` (returning the sub-parser) and ``main(args) -> int``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+from bench.config import ConfigError
+
+# name -> module; the order is the order of ``bench --help``
+SUBCOMMANDS = {
+    "run": "bench.cli.run",
+    "experiments": "bench.cli.experiments",
+    "tes": "bench.cli.tes",
+    "can": "bench.cli.can",
+    "serve": "bench.cli.serve",
+    "review": "bench.cli.review",
+    "compare": "bench.cli.compare",
+    "validate": "bench.cli.validate",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="bench", description="Engine dyno and TES bench emulator (SAAB B234 after Strandh 2002)."
+    )
+    from bench import __version__
+
+    parser.add_argument("--version", action="version", version=f"bench {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, modname in SUBCOMMANDS.items():
+        if importlib.util.find_spec(modname) is None:
+            continue  # subcommand not built yet
+        mod = importlib.import_module(modname)
+        p = mod.add_parser(sub)
+        p.set_defaults(_main=mod.main)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_main", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._main(args) or 0)
+    except ConfigError as exc:
+        print(f"bench {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

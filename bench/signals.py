@@ -1,0 +1,102 @@
+"""The bench's signal catalogue: the public names of SPEC section 15 and the extras.
+
+One table serves the DAQ channel list, the CAN DBC (``.`` -> ``_``), the Rerun entity
+paths (``.`` -> ``/``) and value clamping before encoding. Ranges are the physical
+ranges a frame must be able to carry, not operating limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Signal:
+    name: str
+    unit: str
+    minimum: float
+    maximum: float
+    description: str
+
+    @property
+    def component(self) -> str:
+        return self.name.split(".", 1)[0]
+
+    @property
+    def dbc_name(self) -> str:
+        return self.name.replace(".", "_")
+
+    @property
+    def entity_path(self) -> str:
+        return self.name.replace(".", "/")
+
+
+_S = Signal
+SIGNALS: tuple[Signal, ...] = (
+    # engine (SPEC 3)
+    _S("engine.speed_rpm", "rpm", 0.0, 10000.0, "crank speed"),
+    _S("engine.torque_Nm", "Nm", -200.0, 400.0, "true engine (brake-side) torque"),
+    _S("engine.map_kPa", "kPa", 0.0, 200.0, "intake manifold absolute pressure"),
+    _S("engine.air_flow_gps", "g/s", 0.0, 300.0, "air mass flow into the cylinders"),
+    _S("engine.throttle_air_flow_gps", "g/s", -300.0, 300.0, "air mass flow through the throttle"),
+    _S("engine.fuel_injected_gps", "g/s", 0.0, 30.0, "fuel mass flow injected"),
+    _S("engine.fuel_cylinder_gps", "g/s", 0.0, 30.0, "fuel mass flow into the cylinders"),
+    _S("engine.film_mass_mg", "mg", 0.0, 5000.0, "wall-wetting fuel film mass"),
+    _S("engine.lambda", "-", 0.0, 10.0, "in-cylinder air/fuel equivalence ratio (10 = no fuel)"),
+    _S("engine.stalled", "-", 0.0, 1.0, "1 when the engine has stalled"),
+    _S("ecu.lambda_sensor", "-", 0.0, 10.0, "ECU switching sensor's filtered lambda"),
+    _S("ecu.fuel_correction", "-", -1.0, 1.0, "closed-loop fuel correction (fraction)"),
+    _S("ecu.air_estimate_gps", "g/s", 0.0, 300.0, "ECU air-flow estimate used for fuel metering"),
+    _S("ecu.fuel_cut", "-", 0.0, 1.0, "1 while deceleration fuel cut-off is active"),
+    _S("exhaust.co_pct", "%", 0.0, 20.0, "engine-out CO, dry"),
+    _S("exhaust.co2_pct", "%", 0.0, 20.0, "engine-out CO2, dry"),
+    _S("exhaust.hc_ppm", "ppm", 0.0, 100000.0, "engine-out HC (C1), dry"),
+    _S("exhaust.nox_ppm", "ppm", 0.0, 10000.0, "engine-out NOx, dry"),
+    _S("exhaust.o2_pct", "%", 0.0, 21.0, "engine-out O2, dry"),
+    _S("exhaust.h2_pct", "%", 0.0, 20.0, "engine-out H2, dry"),
+    # throttle servo and signal generator (SPEC 5)
+    _S("throttle.setpoint_deg", "deg", 0.0, 90.0, "throttle servo set point"),
+    _S("throttle.angle_deg", "deg", 0.0, 90.0, "throttle plate angle"),
+    # brake (SPEC 4)
+    _S("brake.torque_Nm", "Nm", 0.0, 500.0, "brake torque (load cell, filtered)"),
+    _S("brake.speed_setpoint_rpm", "rpm", 0.0, 10000.0, "brake speed set point"),
+    _S("brake.excitation", "-", 0.0, 1.0, "brake excitation (fraction of full)"),
+    _S("brake.mode", "-", 0.0, 3.0, "0 open excitation, 1 constant speed, 2 constant torque"),
+    _S("dyno.engine_torque_calc_Nm", "Nm", -500.0, 600.0, "M_ICE = M_brake + J dw/dt (eq. 6.1)"),
+    # instruments (SPEC 7)
+    _S("lambda_meter.lambda", "-", 0.0, 10.0, "broadband lambda meter"),
+    _S("analyzer.co_pct", "%", 0.0, 20.0, "analyser CO"),
+    _S("analyzer.co2_pct", "%", 0.0, 20.0, "analyser CO2"),
+    _S("analyzer.hc_ppm", "ppm", 0.0, 100000.0, "analyser HC"),
+    _S("analyzer.nox_ppm", "ppm", 0.0, 10000.0, "analyser NOx"),
+    _S("analyzer.o2_pct", "%", 0.0, 21.0, "analyser O2"),
+    # TES valve and bag (SPEC 6)
+    _S("valve.command", "-", 0.0, 1.0, "valve command (0/1)"),
+    _S("valve.position", "-", 0.0, 1.0, "valve position (0 closed .. 1 open)"),
+    _S("valve.trigger_level_kPa", "kPa", 0.0, 200.0, "trigger level (max+min)/2 of MAP"),
+    _S("valve.trigger_armed", "-", 0.0, 1.0, "1 once max/min are learned over a load cycle"),
+    _S("valve.openings", "-", 0.0, 1000.0, "openings into the current bag"),
+    _S("bag.volume_l", "l", 0.0, 1000.0, "bag volume (at standard conditions)"),
+    _S("bag.fill", "-", 0.0, 2.0, "bag fill fraction of its capacity"),
+    _S("bag.overfill", "-", 0.0, 1.0, "1 when the bag is overfilled"),
+    # real-time loop (SPEC 9)
+    _S("loop.jitter_us", "us", 0.0, 1.0e6, "step-start jitter against the deadline"),
+    _S("loop.overruns", "-", 0.0, 1.0e9, "count of missed deadlines"),
+)
+
+BY_NAME: dict[str, Signal] = {s.name: s for s in SIGNALS}
+
+
+def signal(name: str) -> Signal:
+    try:
+        return BY_NAME[name]
+    except KeyError:
+        import difflib
+
+        near = difflib.get_close_matches(name, BY_NAME, n=5)
+        raise KeyError(f"unknown signal {name!r}; nearest: {', '.join(near) or 'none'}") from None
+
+
+def clamp(name: str, value: float) -> float:
+    s = BY_NAME[name]
+    return min(max(value, s.minimum), s.maximum)
