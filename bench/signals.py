@@ -50,7 +50,7 @@ SIGNALS: tuple[Signal, ...] = (
     _S("ecu.fuel_cut", "-", 0.0, 1.0, "1 while deceleration fuel cut-off is active"),
     _S("exhaust.co_pct", "%", 0.0, 20.0, "engine-out CO, dry"),
     _S("exhaust.co2_pct", "%", 0.0, 20.0, "engine-out CO2, dry"),
-    _S("exhaust.hc_ppm", "ppm", 0.0, 100000.0, "engine-out HC (C1), dry"),
+    _S("exhaust.hc_ppm", "ppm", 0.0, 100000.0, "engine-out HC, dry, ppm C3 (propane equivalent)"),
     _S("exhaust.nox_ppm", "ppm", 0.0, 10000.0, "engine-out NOx, dry"),
     _S("exhaust.o2_pct", "%", 0.0, 21.0, "engine-out O2, dry"),
     _S("exhaust.h2_pct", "%", 0.0, 20.0, "engine-out H2, dry"),
@@ -79,9 +79,26 @@ SIGNALS: tuple[Signal, ...] = (
     _S("bag.volume_l", "l", 0.0, 1000.0, "bag volume (at standard conditions)"),
     _S("bag.fill", "-", 0.0, 2.0, "bag fill fraction of its capacity"),
     _S("bag.overfill", "-", 0.0, 1.0, "1 when the bag is overfilled"),
+    _S("valve.gas_age_s", "s", 0.0, 100.0, "age of the exhaust at the valve (now - made_s), plug flow"),
+    _S("valve.sample_flow_gps", "g/s", 0.0, 300.0, "exhaust mass flow diverted into the bag"),
+    _S("valve.catalyst_flow_gps", "g/s", 0.0, 300.0, "exhaust mass flow on to the catalyst/muffler"),
     # real-time loop (SPEC 9)
     _S("loop.jitter_us", "us", 0.0, 1.0e6, "step-start jitter against the deadline"),
     _S("loop.overruns", "-", 0.0, 1.0e9, "count of missed deadlines"),
+    # CAN bridge health (SPEC 10; bench.can.bridge.CanBridge.health)
+    _S("can.watchdog_state", "-", 0.0, 2.0, "0 off (local control), 1 armed (CAN client in control), 2 tripped"),
+    _S("can.control_owner", "-", 0.0, 1.0, "0 local (experiment), 1 CAN client"),
+    _S("can.rx_accepted", "-", 0.0, 1.0e9, "command frames accepted"),
+    _S("can.rx_rejected_wrong_length", "-", 0.0, 1.0e9, "command frames rejected: wrong length/kind"),
+    _S("can.rx_rejected_unknown_id", "-", 0.0, 1.0e9, "command frames rejected: unknown id"),
+    _S("can.rx_rejected_bad_crc", "-", 0.0, 1.0e9, "command frames rejected: CRC8 mismatch"),
+    _S("can.rx_rejected_stale_counter", "-", 0.0, 1.0e9, "command frames rejected: alive counter not advanced"),
+    _S("can.rx_rejected_out_of_range", "-", 0.0, 1.0e9, "command frames rejected: value out of range"),
+    _S("can.rx_dropped", "-", 0.0, 1.0e9, "received frames lost to a full RX queue"),
+    _S("can.watchdog_trips", "-", 0.0, 1.0e9, "times the command watchdog tripped"),
+    # foreign-log channels (review, SPEC 12; bench.review.column_map targets)
+    _S("throttle.position_pct", "%", -5.0, 105.0, "throttle position sensor, % of travel (foreign logs)"),
+    _S("ecu.pulse_width_ms", "ms", 0.0, 100.0, "injector pulse width (foreign logs)"),
 )
 
 BY_NAME: dict[str, Signal] = {s.name: s for s in SIGNALS}

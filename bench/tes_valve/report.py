@@ -1,0 +1,290 @@
+"""The TES bag report (thesis 6.6, Tables 6.1/6.2, Figs 6.1-6.3; SPEC 6, 15).
+
+``write_bag_json`` writes ``bag.json`` at the end of a TES run. ``report`` reads a run folder
+(``measurement.csv`` + ``bag.json``), returns the table (transient bag vs stationary reference),
+where in the load cycle the bag's gas was made (phase histogram, transport lag from the trigger
+back to the time the gas left the cylinder) and writes the PNG plots.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.config import ConfigError
+from bench.tes_valve.valve import TesSampler
+
+GAS_ROWS = (("co_pct", "CO", "%", 2), ("hc_ppm", "HC", "ppm", 0), ("nox_ppm", "NOx", "ppm", 0),
+            ("o2_pct", "O2", "%", 2), ("co2_pct", "CO2", "%", 2))  # Table 6.1/6.2 order, CO2 added
+EDGE_WORDS = {"rising": "increasing torque", "falling": "decreasing torque", "both": "increasing and decreasing torque"}
+PHASE_BINS = 20
+
+
+def _clean(v: Any) -> Any:
+    """JSON-able: NaN/inf -> None, numpy scalars -> float, recursively."""
+    if isinstance(v, Mapping):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, (bool, str)) or v is None:
+        return v
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    f = float(v)
+    return f if math.isfinite(f) else None
+
+
+def _opening_of(entered_s: float, openings: list[Mapping[str, float]]) -> Mapping[str, float] | None:
+    best = None
+    for o in openings:
+        if o["open_s"] <= entered_s:
+            best = o
+    return best
+
+
+def provenance_summary(parcels: list[Mapping[str, Any]], openings: list[Mapping[str, float]]) -> dict[str, Any]:
+    """Phase histogram of the bag's moles and lag statistics (mole-weighted).
+
+    ``lag_trigger_to_made_s`` = trigger time of the parcel's opening - made_s (how long before the
+    trigger the gas left the cylinder); ``residence_s`` = entered_s - made_s (port -> bag).
+    """
+    n = np.array([p["moles"] for p in parcels], dtype=float)
+    out: dict[str, Any] = {"phase_bins": PHASE_BINS, "phase_histogram": [0.0] * PHASE_BINS}
+    if n.size == 0 or n.sum() <= 0:
+        return out
+    w = n / n.sum()
+    phase = np.array([np.nan if p.get("phase") is None else p["phase"] for p in parcels], dtype=float)
+    ok = np.isfinite(phase)
+    if ok.any():
+        hist, _ = np.histogram(phase[ok], bins=PHASE_BINS, range=(0.0, 1.0), weights=w[ok])
+        out["phase_histogram"] = (hist / hist.sum()).tolist()
+        ang = 2 * np.pi * phase[ok]
+        out["phase_mean"] = float(np.angle(np.sum(w[ok] * np.exp(1j * ang))) / (2 * np.pi)) % 1.0
+    made = np.array([p["made_s"] for p in parcels], dtype=float)
+    entered = np.array([p["entered_s"] for p in parcels], dtype=float)
+    lam = np.array([p["lambda"] for p in parcels], dtype=float)
+    trig = np.array([(o["open_s"] if (o := _opening_of(e, openings)) else np.nan) for e in entered])
+
+    def stats(x: np.ndarray) -> dict[str, float]:
+        good = np.isfinite(x)
+        if not good.any():
+            return {}
+        return {"mean": float(np.sum(w[good] * x[good]) / np.sum(w[good])), "min": float(x[good].min()),
+                "max": float(x[good].max())}
+
+    out["lag_trigger_to_made_s"] = stats(trig - made)
+    out["residence_s"] = stats(entered - made)
+    out["lambda"] = stats(lam)
+    out["rich_mole_fraction"] = float(np.sum(w[lam < 1.0]))
+    return out
+
+
+def bag_report(sampler: TesSampler, *, transient: Mapping[str, float], stationary: Mapping[str, float] | None,
+               extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The bag.json content for a finished TES run."""
+    bag, trig, p = sampler.bag, sampler.trigger, sampler.p
+    parcels = bag.parcels()
+    openings = [dict(o) for o in sampler.valve.openings]
+    data: dict[str, Any] = {
+        "edge": p.edge,
+        "openings": openings,
+        "transient": dict(transient),
+        "stationary": dict(stationary) if stationary is not None else None,
+        "bag_composition": bag.composition(),  # noise-free dry composition (transient is the analyser's reading)
+        "bag": {"volume_l": bag.volume_l, "capacity_l": p.bag_capacity_l, "fill": bag.fill,
+                "overfill": bag.overfilled, "dry_mol": bag.dry_mol, "water_removed_mol": bag.water_mol,
+                "moles": dict(bag.moles), "basis": "dry",
+                "std_temperature_K": p.std_temperature_K, "std_pressure_kPa": p.std_pressure_kPa},
+        "trigger": {"level_kPa": trig.level_kPa, "max_kPa": trig.max_kPa, "min_kPa": trig.min_kPa,
+                    "period_s": trig.period_s, "hysteresis_kPa": p.hysteresis_kPa,
+                    "open_duration_s": p.open_duration_s, "open_delay_s": p.open_delay_s,
+                    "close_delay_s": p.close_delay_s, "openings_per_bag": p.openings_per_bag},
+        "transport": {"volume_to_valve_l": p.volume_to_valve_l, "split_fraction": p.split_fraction},
+        "provenance": {"bin_s": p.provenance_bin_s, "parcels": parcels, **provenance_summary(parcels, openings)},
+        "units": {"hc_ppm": "ppm C3 (propane equivalent), dry", "others": "dry mole fraction"},
+    }
+    if extra:
+        data.update(extra)
+    return _clean(data)
+
+
+def write_bag_json(path: str | Path, sampler: TesSampler, *, transient: Mapping[str, float],
+                   stationary: Mapping[str, float] | None = None, extra: Mapping[str, Any] | None = None) -> dict:
+    data = bag_report(sampler, transient=transient, stationary=stationary, extra=extra)
+    Path(path).write_text(json.dumps(data, indent=1))
+    return data
+
+
+# --- reading a run folder ----------------------------------------------------------------------
+def load_measurement(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with open(path, newline="") as fh:
+            header = next(csv.reader(fh))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found (a run folder holds measurement.csv)") from None
+    except StopIteration:
+        raise ConfigError(f"{path}: empty file") from None
+    if not header or header[0].strip() != "time_s":
+        raise ConfigError(f"{path}: first column must be 'time_s', got {header[:1]}")
+    data = np.genfromtxt(path, delimiter=",", skip_header=1, dtype=float, ndmin=2)
+    if data.size == 0 or data.shape[1] != len(header):
+        raise ConfigError(f"{path}: expected {len(header)} numeric columns under the header")
+    return {name.strip(): data[:, i] for i, name in enumerate(header)}
+
+
+def load_bag(path: Path) -> dict[str, Any]:
+    try:
+        bag = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found (a TES run folder holds bag.json)") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON: {exc}") from None
+    for key in ("edge", "openings", "transient"):
+        if key not in bag:
+            raise ConfigError(f"{path}: missing key {key!r}")
+    return bag
+
+
+def _fmt(v: Any, digits: int) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def format_report(bag: Mapping[str, Any], title: str = "") -> str:
+    edge = bag["edge"]
+    tr, st = bag["transient"], bag.get("stationary") or {}
+    lines = [f"TES measurement: before catalyst, {EDGE_WORDS.get(edge, edge)} (edge: {edge}){title}", ""]
+    lines.append(f"{'Emission':<12}{'Transient operation':>22}{'Stationary operation':>22}")
+    for key, name, unit, digits in GAS_ROWS:
+        lines.append(f"{name + ' [' + unit + ']':<12}{_fmt(tr.get(key), digits):>22}{_fmt(st.get(key), digits):>22}")
+    b = bag.get("bag", {})
+    lines.append("")
+    lines.append(f"openings: {len(bag['openings'])}; bag {_fmt(b.get('volume_l'), 1)} l dry at standard state "
+                 f"({_fmt(100 * b['fill'] if b.get('fill') is not None else None, 0)} % of {_fmt(b.get('capacity_l'), 0)} l)"
+                 + ("  ** OVERFILLED **" if b.get("overfill") else ""))
+    if st and all(tr.get(k) is not None and st.get(k) is not None for k in ("co_pct", "o2_pct")):
+        if tr["co_pct"] > st["co_pct"] and tr["o2_pct"] > st["o2_pct"]:
+            lines.append("note: the bag holds CO and O2 above the stationary values at once: "
+                         "it mixes rich and lean parcels (see lambda below)")
+    prov = bag.get("provenance", {})
+    hist = prov.get("phase_histogram")
+    if hist and sum(hist) > 0:
+        lines += ["", "where in the load cycle the bag's gas was made (phase of made_s, share of moles):"]
+        nb = len(hist)
+        for i, h in enumerate(hist):
+            lines.append(f"  {i / nb:4.2f}-{(i + 1) / nb:4.2f} {100 * h:5.1f} % " + "#" * round(40 * h))
+    for key, label in (("lag_trigger_to_made_s", "transport lag, trigger -> gas made (trigger - made_s; + = made before)"),
+                       ("residence_s", "port -> bag (entered - made)"), ("lambda", "lambda of the bag's gas")):
+        s = prov.get(key)
+        if s:
+            unit = "" if key == "lambda" else " s"
+            lines.append(f"{label}: mean {s['mean']:.3f}{unit} (min {s['min']:.3f}, max {s['max']:.3f})")
+    if "rich_mole_fraction" in prov:
+        lines.append(f"rich (lambda < 1) share of the bag: {100 * prov['rich_mole_fraction']:.0f} %")
+    return "\n".join(lines)
+
+
+def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Path) -> list[Path]:
+    """Figs 6.1-6.3 style PNGs: speed-torque loop, valve against torque and MAP, provenance."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t = cols["time_s"]
+    files: list[Path] = []
+    torque = cols.get("dyno.engine_torque_calc_Nm")
+    speed = cols.get("engine.speed_rpm")
+    pos = cols.get("valve.position")
+    cmd = cols.get("valve.command")
+    parcels = bag.get("provenance", {}).get("parcels", [])
+    made = np.array([p["made_s"] for p in parcels], dtype=float)
+
+    if torque is not None and speed is not None:  # Fig. 6.1
+        fig, ax = plt.subplots(figsize=(6, 5))
+        ax.plot(speed, torque, color="0.6", lw=0.8, label="load cycle")
+        i = int(np.argmax(torque))  # direction of travel
+        j = min(i + max(len(t) // 200, 1), len(t) - 1)
+        ax.annotate("", xy=(speed[j], torque[j]), xytext=(speed[i], torque[i]),
+                    arrowprops={"arrowstyle": "->", "color": "0.3"})
+        if made.size:
+            ax.plot(np.interp(made, t, speed), np.interp(made, t, torque), "o", ms=7, alpha=0.35,
+                    color="tab:blue", label="bag's gas made here")
+        if pos is not None:
+            m = pos > 0.5
+            ax.plot(speed[m], torque[m], ".", ms=3, color="tab:red", label="valve open")
+        ax.set(xlabel="engine speed [rpm]", ylabel="engine torque M_ICE (eq. 6.1) [Nm]",
+               title="Speed and load change with the TES setup")
+        ax.legend(loc="center", fontsize=8)
+        ax.grid(alpha=0.3)
+        files.append(out_dir / "tes_loop.png")
+        fig.savefig(files[-1], dpi=100, bbox_inches="tight")
+        plt.close(fig)
+
+    if pos is not None or cmd is not None:  # Figs 6.2/6.3
+        ops = bag.get("openings", [])
+        t0, t1 = t[0], t[-1]
+        if ops:
+            t0 = max(t0, ops[max(0, len(ops) - 3)]["open_s"] - 3.0)
+            t1 = min(t1, ops[-1]["close_s"] + 3.0)
+        w = (t >= t0) & (t <= t1)
+        rows = [k for k in ("dyno.engine_torque_calc_Nm", "engine.map_kPa") if k in cols]
+        fig, axes = plt.subplots(max(len(rows), 1), 1, figsize=(8, 2.6 * max(len(rows), 1)), sharex=True,
+                                 squeeze=False)
+        for ax, key in zip(axes[:, 0], rows or ["valve.position"]):
+            if key in cols:
+                ax.plot(t[w], cols[key][w], color="tab:blue", label=key)
+            if key == "engine.map_kPa" and "valve.trigger_level_kPa" in cols:
+                ax.plot(t[w], cols["valve.trigger_level_kPa"][w], "--", color="tab:green", label="trigger level")
+            ax.set_ylabel(key.split(".")[-1])
+            ax.grid(alpha=0.3)
+            ax.legend(loc="upper left", fontsize=8)
+            ax2 = ax.twinx()
+            if cmd is not None:
+                ax2.step(t[w], cmd[w], where="post", color="tab:orange", lw=1.0, ls="--", label="valve.command")
+            if pos is not None:
+                ax2.plot(t[w], pos[w], color="tab:red", lw=1.2, label="valve.position")
+            ax2.set_ylim(-0.05, 1.6)
+            ax2.set_ylabel("valve [0..1]")
+            ax2.legend(loc="upper right", fontsize=8)
+        axes[-1, 0].set_xlabel("time [s]")
+        axes[0, 0].set_title(f"Valve opening at {EDGE_WORDS.get(bag['edge'], bag['edge'])}")
+        files.append(out_dir / "tes_valve.png")
+        fig.savefig(files[-1], dpi=100, bbox_inches="tight")
+        plt.close(fig)
+
+    if parcels:  # provenance
+        ph = np.array([np.nan if p.get("phase") is None else p["phase"] for p in parcels], dtype=float)
+        n = np.array([p["moles"] for p in parcels], dtype=float)
+        lam = np.array([p["lambda"] for p in parcels], dtype=float)
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+        ok = np.isfinite(ph)
+        a1.hist(ph[ok], bins=PHASE_BINS, range=(0, 1), weights=n[ok] / max(n.sum(), 1e-30), color="tab:blue")
+        a1.set(ylabel="share of bag moles", title="Where in the load cycle the bag's gas was made")
+        a2.scatter(ph[ok], lam[ok], s=6, c="tab:red")
+        a2.axhline(1.0, color="0.4", lw=0.8)
+        a2.set(xlabel="phase of made_s in the load cycle [-]", ylabel="lambda [-]", xlim=(0, 1))
+        for a in (a1, a2):
+            a.grid(alpha=0.3)
+        files.append(out_dir / "tes_provenance.png")
+        fig.savefig(files[-1], dpi=100, bbox_inches="tight")
+        plt.close(fig)
+    return files
+
+
+def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool = True) -> tuple[str, list[Path]]:
+    """Text report and PNG files for a TES run folder."""
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise ConfigError(f"{run}: not a run folder")
+    bag = load_bag(run / "bag.json")
+    cols = load_measurement(run / "measurement.csv")
+    text = format_report(bag)
+    files = plot_run(cols, bag, Path(out_dir) if out_dir else run) if plots else []
+    return text, files

@@ -1,0 +1,163 @@
+"""``bench tes report`` on a synthetic TES run folder made with the real TES components."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_tes_bag import make_gas
+
+from bench.cli import tes as tes_cli
+from bench.config import ConfigError
+from bench.instruments.analyzer import GASES, Analyzer, dry_composition
+from bench.tes_valve import AnalyzerParams, TesParams, TesSampler, write_bag_json
+from bench.tes_valve.report import report
+
+T_S = 5.0  # load cycle (0.2 Hz sine on the throttle)
+DT = 5e-3
+LOG_EVERY = 10  # 20 Hz
+
+
+def loop_point(t: float) -> dict[str, float]:
+    """A plausible TES loop at 2000 rpm (brake in speed control): MAP 30..80 kPa, torque 25..125 Nm,
+    speed sagging as torque rises (anticlockwise loop, Fig. 6.1), λ rich on rising load (acceleration
+    enrichment, thesis 6.6) and lean on falling load."""
+    w = 2 * math.pi * t / T_S
+    map_kPa = 55.0 + 25.0 * math.sin(w + 0.15)
+    return {
+        "engine.map_kPa": map_kPa,
+        "dyno.engine_torque_calc_Nm": 75.0 + 50.0 * math.sin(w),
+        "engine.speed_rpm": 2000.0 + 25.0 * math.cos(w),
+        "engine.lambda": 1.0 - 0.07 * math.cos(w),
+        "air_gps": 0.377 * map_kPa,  # η_v V_d n/2 ρ_man at 2000 rpm (eq. 5.4-5.5), T_man 300 K
+    }
+
+
+def make_run(run_dir: Path, edge: str = "rising", cycles: float = 6.0) -> dict:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    p = TesParams(edge=edge, openings_per_bag=4)
+    tes = TesSampler(p, cycle_period_s=T_S, phase_of=lambda t: (t / T_S) % 1.0)
+    an = Analyzer(AnalyzerParams(), rng=1)
+
+    def port(t: float) -> tuple[dict, object]:
+        lp = loop_point(t)
+        fuel_gps = lp["air_gps"] / (14.6 * lp["engine.lambda"])
+        return lp, make_gas(lp["engine.lambda"], made_s=t, mass_flow_gps=lp["air_gps"] + fuel_gps)
+
+    lp, gas = port(0.0)
+    tes.reset(gas)
+    an.reset(dry_composition(gas))
+    names = ["engine.speed_rpm", "dyno.engine_torque_calc_Nm", "engine.map_kPa", "engine.lambda",
+             "valve.command", "valve.position", "valve.trigger_level_kPa", "valve.trigger_armed", "bag.volume_l"]
+    names += [f"analyzer.{g}" for g in GASES]
+    rows = []
+    for k in range(round(cycles * T_S / DT)):
+        t1 = (k + 1) * DT
+        lp, gas = port(t1)
+        tes.step(k * DT, DT, lp["engine.map_kPa"], gas)
+        an.step(k * DT, DT, dry_composition(gas))
+        if (k + 1) % LOG_EVERY == 0:
+            v = {**lp, **tes.outputs(), **an.outputs()}
+            rows.append([t1] + [v.get(n, float("nan")) for n in names])
+    with open(run_dir / "measurement.csv", "w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(["time_s"] + names)
+        wr.writerows(rows)
+    # stationary reference: the mean operating point held still, read by the analyser once settled
+    still = make_gas(1.0, mass_flow_gps=0.377 * 55.0 * (1 + 1 / 14.6))
+    ref = Analyzer(AnalyzerParams(), rng=2)
+    ref.reset(dry_composition(still))
+    for k in range(round(5.0 / DT)):
+        ref.step(k * DT, DT, dry_composition(still))
+    stationary = {g: ref.outputs()[f"analyzer.{g}"] for g in GASES}
+    return write_bag_json(run_dir / "bag.json", tes, transient=an.analyze_bag(tes.bag), stationary=stationary)
+
+
+def cli(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="bench")
+    sub = parser.add_subparsers(dest="command")
+    p = tes_cli.add_parser(sub)
+    p.set_defaults(_main=tes_cli.main)
+    return parser.parse_args(argv)
+
+
+@pytest.fixture(scope="module")
+def rising_run(tmp_path_factory) -> tuple[Path, dict]:
+    d = tmp_path_factory.mktemp("run") / "20240101T000000Z-tes_rising"
+    return d, make_run(d)
+
+
+def test_bag_json_has_the_contract_fields(rising_run):
+    d, bag = rising_run
+    data = json.loads((d / "bag.json").read_text())
+    assert data == bag
+    assert data["edge"] == "rising"
+    assert len(data["openings"]) == 4  # openings_per_bag
+    for o in data["openings"]:
+        assert o["close_s"] - o["open_s"] == pytest.approx(0.5)
+        assert ((o["open_s"] / T_S) % 1.0) == pytest.approx(1.0 - 0.15 / (2 * math.pi), abs=0.01)  # MAP rises through 55
+    for col in ("transient", "stationary"):
+        assert set(data[col]) == {"co_pct", "co2_pct", "hc_ppm", "nox_ppm", "o2_pct"}
+    parcels = data["provenance"]["parcels"]
+    assert parcels and set(parcels[0]) == {"made_s", "entered_s", "moles", "lambda", "phase"}
+    assert sum(q["moles"] for q in parcels) == pytest.approx(data["bag"]["dry_mol"], rel=1e-9)
+    # the first gas of each opening was made one transport delay before the valve opened, i.e.
+    # before the trigger; the last gas up to (open time - transport delay) after it
+    prov, p = data["provenance"], TesParams()
+    lag, res = prov["lag_trigger_to_made_s"], prov["residence_s"]
+    assert lag["max"] > 0
+    assert lag["max"] == pytest.approx(res["min"] - p.open_delay_s, abs=p.provenance_bin_s + 2 * DT)
+    assert lag["min"] == pytest.approx(-(p.open_duration_s + p.close_delay_s - res["max"]), abs=p.provenance_bin_s + 2 * DT)
+    # rich at the rising crossing: the bag holds more CO than the stationary λ = 1 point
+    assert data["transient"]["co_pct"] > data["stationary"]["co_pct"]
+
+
+def test_report_prints_the_table_and_writes_the_pngs(rising_run, capsys, tmp_path):
+    d, bag = rising_run
+    args = cli(["tes", "report", str(d), "--out", str(tmp_path / "plots")])
+    assert args._main(args) == 0
+    out = capsys.readouterr().out
+    assert "increasing torque (edge: rising)" in out
+    assert "Transient operation" in out and "Stationary operation" in out
+    for row in ("CO [%]", "HC [ppm]", "NOx [ppm]", "O2 [%]", "CO2 [%]"):
+        assert row in out
+    co_line = next(line for line in out.splitlines() if line.startswith("CO [%]"))
+    assert f"{bag['transient']['co_pct']:.2f}" in co_line and f"{bag['stationary']['co_pct']:.2f}" in co_line
+    assert "where in the load cycle" in out and "transport lag, trigger -> gas made" in out
+    for name in ("tes_loop.png", "tes_valve.png", "tes_provenance.png"):
+        f = tmp_path / "plots" / name
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 10_000
+
+
+def test_phase_histogram_points_at_the_trigger_phase(rising_run):
+    _, bag = rising_run
+    hist = np.array(bag["provenance"]["phase_histogram"])
+    assert hist.sum() == pytest.approx(1.0)
+    # the valve opens at phase ~0.976 (MAP leads torque by 0.15 rad) and stays open 0.5 s = 0.1 cycle;
+    # the gas is a transport delay (~0.04 s) older: all of it was made within phase 0.9 .. 0.1
+    nb = len(hist)
+    near = hist[: nb // 10].sum() + hist[-(nb // 10):].sum()
+    assert near == pytest.approx(1.0, abs=1e-9)
+    assert hist[nb // 4 : 3 * nb // 4].sum() == 0.0  # nothing from the far side of the loop
+
+
+def test_both_edges_mix_rich_and_lean_and_the_report_says_so(tmp_path, capsys):
+    d = tmp_path / "both"
+    bag = make_run(d, edge="both", cycles=4.0)
+    lam = [q["lambda"] for q in bag["provenance"]["parcels"]]
+    assert min(lam) < 1.0 < max(lam)
+    assert bag["transient"]["co_pct"] > bag["stationary"]["co_pct"]
+    assert bag["transient"]["o2_pct"] > bag["stationary"]["o2_pct"]
+    text, files = report(d, plots=False)
+    assert "holds CO and O2 above the stationary values at once" in text and files == []
+
+
+def test_missing_files_give_a_clear_error(tmp_path):
+    (tmp_path / "measurement.csv").write_text("time_s,engine.map_kPa\n0.0,50\n")
+    with pytest.raises(ConfigError, match="bag.json: file not found"):
+        report(tmp_path)
