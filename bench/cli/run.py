@@ -1,0 +1,64 @@
+"""``bench run [EXPERIMENT]``: run an experiment and write a run folder (SPEC 15)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+DEFAULT_EXPERIMENT = "tes_rising"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser("run", help="run an experiment (default: the TES rehearsal tes_rising)",
+                       description="Run an experiment on the emulated bench and write a run folder.")
+    p.add_argument("experiment", nargs="?", default=DEFAULT_EXPERIMENT,
+                   help="a shipped experiment's name (see 'bench experiments') or a path to a TOML file")
+    p.add_argument("--out", help="run folder (default logs/<UTC time stamp>-<experiment>/)")
+    p.add_argument("--speed", default="fast", help="fast (default, deterministic), realtime, or a factor such as 2.5")
+    p.add_argument("--dt", type=float, default=1e-3, help="physics step in seconds (default 0.001)")
+    p.add_argument("--rate", type=float, default=None, help="logging rate in Hz (default 20, up to the physics rate)")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the experiment's)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter or experiment field, e.g. engine.wall_wetting.tau_s=0.5")
+    p.add_argument("--params", action="append", default=[], metavar="FILE.toml",
+                   help="parameter file(s) merged before --set (e.g. the output of bench validate --fit)")
+    p.add_argument("--can", default=None, metavar="INTERFACE[:CHANNEL]",
+                   help="publish CAN frames and accept commands: virtual, udp_multicast:239.74.163.2, socketcan:vcan0")
+    p.add_argument("--rerun", default="off", metavar="save|off|URL",
+                   help="Rerun recording: save (run.rrd in the run folder), a viewer URL, or off (default)")
+    p.add_argument("--logs", default="logs", help=argparse.SUPPRESS)
+    return p
+
+
+def _f(v: float, fmt: str = ".3f") -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+
+def main(args: argparse.Namespace) -> int:
+    from bench.params import load_params
+    from bench.runner import run_experiment
+
+    params = load_params(args.experiment, args.set, args.params)
+    res = run_experiment(params, out=args.out, logs_root=args.logs, speed=args.speed, dt_s=args.dt,
+                         rate_Hz=args.rate, duration_s=args.duration, can=args.can, rerun=args.rerun)
+    s, loop = res.summary, res.loop
+    exp = params.experiment
+    print(f"bench run {exp.name}: {loop.outcome}" + (f" ({loop.reason})" if loop.reason else ""))
+    print(f"  simulated {loop.sim_time_s:.2f} s in {loop.wall_time_s:.2f} s wall ({loop.speed}), "
+          f"{loop.steps} steps of {args.dt * 1e3:g} ms, overruns {loop.overruns}")
+    print(f"  lambda excursion: min {_f(s['lambda_min'])}, max {_f(s['lambda_max'])}")
+    print(f"  torque: final {_f(s['torque_final_Nm'], '.1f')} Nm, max {_f(s['torque_max_Nm'], '.1f')} Nm; "
+          f"speed {_f(s['speed_min_rpm'], '.0f')}-{_f(s['speed_max_rpm'], '.0f')} rpm"
+          + ("; ENGINE STALLED" if s["stalled"] else ""))
+    if res.bag is not None:
+        from bench.tes_valve.report import format_report
+
+        print(format_report(res.bag, title=f"TES bag, {exp.name}"))
+    if res.run_dir is not None:
+        print(f"  run folder: {res.run_dir}")
+    return 0 if loop.outcome == "completed" else (130 if loop.outcome == "interrupted" else 1)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main(add_parser(argparse.ArgumentParser().add_subparsers()).parse_args()))

@@ -1,0 +1,157 @@
+"""Engine-out exhaust composition from lambda by element balance (SPEC 3, Emissions).
+
+Fuel CH_y O_z burns with air (O2 + 3.773 N2). Per mole of fuel carbon the
+stoichiometric O2 demand is ``a_s = 1 + y/4 - z/2`` (Heywood, eq. 3.5).
+
+* lean parcel (lambda >= 1): CO2 = 1, H2O = y/2, O2 = (lambda - 1) a_s
+* rich parcel: the O2 deficit leaves CO + H2 = 2 a_s (1 - lambda), split by the
+  water-gas shift equilibrium K = [CO2][H2] / ([CO][H2O]) = 3.5 (frozen near
+  1700 K; Heywood section 4.9.2), a quadratic in CO.
+
+A real engine at lambda = 1 shows CO and O2 at once, because cylinders and cycles
+do not all burn at the mean lambda. That spread is modelled as a normal
+distribution of parcel lambda (std ``sigma``) integrated with 7-point
+Gauss-Hermite quadrature, plus a fraction ``slip`` of the air that passes the
+cylinder unburnt (valve-overlap scavenging and leaks: the thesis's own
+explanation of O2 in Table 6.1; zero in the shipped model). The spread and the
+unburnt share are fitted per map point so that CO and HC at lambda = 1 equal the
+stationary table; O2 follows from the balance (see stationary_map.py). HC is
+carried on a C1 basis and reported as ppm C3 (propane equivalent), the way an
+FID analyser is calibrated.
+Misfire (lean limit, Fig. 5.3) passes both the air and the fuel of the misfired
+share: the fuel as HC, the air as O2. Every parcel is balanced, so every mixture is.
+
+All functions are scalar and numba-compatible.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bench._jit import njit
+
+K_WGS = 3.5  # water-gas shift equilibrium constant (Heywood 4.9.2)
+N2_PER_O2 = 3.773  # molar N2/O2 of air
+M_O2 = 31.998e-3
+M_N2 = 28.014e-3
+M_AIR = 28.96e-3  # kg/mol
+M_C, M_H, M_O = 12.011e-3, 1.008e-3, 15.999e-3
+
+# 7-point Gauss-Hermite (probabilists' normalisation: weights sum to 1, nodes in std units)
+_GH_NODES = np.array([-3.7504397, -2.3667594, -1.1544054, 0.0, 1.1544054, 2.3667594, 3.7504397])
+_GH_WEIGHTS = np.array([0.000548269810, 0.0307571239, 0.240123179, 0.457142857, 0.240123179, 0.0307571239, 0.000548269810])
+
+# species order of the product vectors
+CO, CO2, H2, H2O, O2, N2, HC = 0, 1, 2, 3, 4, 5, 6
+N_SPECIES = 7
+
+
+@njit(cache=True)
+def stoich_o2(y: float, z: float) -> float:
+    return 1.0 + y / 4.0 - z / 2.0
+
+
+@njit(cache=True)
+def afr_stoich(y: float, z: float) -> float:
+    """Stoichiometric air/fuel mass ratio of CH_yO_z (about 14.6 for y = 1.87, z = 0)."""
+    a = stoich_o2(y, z)
+    return a * (M_O2 + N2_PER_O2 * M_N2) / (M_C + y * M_H + z * M_O)
+
+
+@njit(cache=True)
+def _parcel(lam: float, y: float, a_s: float, out: np.ndarray, w: float) -> None:
+    """Add w x the burned products (per mole fuel C) of one parcel at ``lam``."""
+    lam = max(lam, 0.55)  # below this CO + H2 exceeds what the fuel can carry
+    if lam >= 1.0:
+        out[CO2] += w
+        out[H2O] += w * y / 2.0
+        out[O2] += w * (lam - 1.0) * a_s
+    else:
+        d = 2.0 * a_s * (1.0 - lam)  # CO + H2
+        # c (y/2 - d + c) = K (1 - c)(d - c):
+        # (1-K) c^2 + (y/2 - d + K + K d) c - K d = 0, root in [0, min(1, d)]
+        qa = 1.0 - K_WGS
+        qb = y / 2.0 - d + K_WGS + K_WGS * d
+        qc = -K_WGS * d
+        disc = qb * qb - 4.0 * qa * qc
+        c = (-qb - math.sqrt(max(disc, 0.0))) / (2.0 * qa)
+        if c < 0.0 or c > min(1.0, d):
+            c = (-qb + math.sqrt(max(disc, 0.0))) / (2.0 * qa)
+        c = min(max(c, 0.0), min(1.0, d))
+        h = d - c
+        out[CO] += w * c
+        out[CO2] += w * (1.0 - c)
+        out[H2] += w * h
+        out[H2O] += w * (y / 2.0 - h)
+
+
+@njit(cache=True)
+def misfire_fraction(lam: float, lam_50: float, width: float) -> float:
+    """Share of misfiring cycles: a logistic rise around ``lam_50`` (Fig. 5.3: lambda ~ 1.5)."""
+    return 1.0 / (1.0 + math.exp(-(lam - lam_50) / width))
+
+
+@njit(cache=True)
+def products(lam: float, sigma: float, slip: float, hc_frac: float, misfire: float, y: float, z: float,
+             out: np.ndarray) -> None:
+    """Moles of CO, CO2, H2, H2O, O2, N2, HC(C1) per mole of fuel carbon, wet.
+
+    ``hc_frac`` is the share of fuel carbon leaving unburnt as HC in firing cycles,
+    ``misfire`` the share of cycles that do not burn at all.
+    """
+    for i in range(N_SPECIES):
+        out[i] = 0.0
+    a_s = stoich_o2(y, z)
+    air_o2 = lam * a_s  # O2 supplied per mole fuel C
+    out[N2] = air_o2 * N2_PER_O2
+    # misfired share: its fuel as HC, its air as O2
+    out[HC] += misfire
+    out[O2] += misfire * air_o2
+    fire = 1.0 - misfire
+    # air slipping past combustion stays O2
+    out[O2] += fire * slip * air_o2
+    # fuel escaping as HC in firing cycles does not consume its oxygen
+    burn_c = fire * (1.0 - hc_frac)
+    out[HC] += fire * hc_frac
+    if burn_c <= 0.0:
+        out[O2] += fire * (1.0 - slip) * air_o2
+        out[H2O] += 0.0
+        return
+    lam_b = lam * (1.0 - slip) / (1.0 - hc_frac)
+    tmp = np.zeros(N_SPECIES)
+    for k in range(7):
+        _parcel(lam_b * (1.0 + sigma * _GH_NODES[k]), y, a_s, tmp, _GH_WEIGHTS[k])
+    for i in range(N2):  # N2 already counted
+        out[i] += burn_c * tmp[i]
+    # z: oxygen in the fuel is part of a_s; hydrogen of the HC share is carried with HC
+
+
+@njit(cache=True)
+def dry_fractions(p: np.ndarray, out: np.ndarray) -> float:
+    """Dry mole fractions (water removed) of ``p``; returns the dry moles per mole C."""
+    dry = 0.0
+    for i in range(N_SPECIES):
+        if i != H2O:
+            dry += p[i]
+    for i in range(N_SPECIES):
+        out[i] = 0.0 if i == H2O else p[i] / dry
+    return dry
+
+
+def composition(lam: float, sigma: float = 0.0, slip: float = 0.0, hc_frac: float = 0.0, misfire: float = 0.0,
+                y: float = 1.87, z: float = 0.0) -> dict[str, float]:
+    """Python helper: dry composition in %/ppm (for tests, calibration and reports)."""
+    p = np.zeros(N_SPECIES)
+    products(lam, sigma, slip, hc_frac, misfire, y, z, p)
+    d = np.zeros(N_SPECIES)
+    dry_fractions(p, d)
+    return {
+        "co_pct": 100 * d[CO],
+        "co2_pct": 100 * d[CO2],
+        "h2_pct": 100 * d[H2],
+        "o2_pct": 100 * d[O2],
+        "n2_pct": 100 * d[N2],
+        "hc_ppm": 1e6 * d[HC] / 3.0,  # ppm C3 (propane equivalent, as an FID analyser reports)
+    }

@@ -1,0 +1,206 @@
+"""Running an experiment: the Bench in the real-time loop, sinks on their threads, the run folder.
+
+``run_experiment`` is what ``bench run`` does, as a function: build the bench (bad
+configuration fails here, before anything is written), make the run folder, write
+``run.json`` (outcome ``running``), run the loop with the DAQ logger, the Rerun sink and
+the CAN bridge as asked, then (TES) analyse the bag and the stationary reference, and
+rewrite ``run.json`` with the outcome. Ctrl-C / SIGTERM / an exception still close every
+sink, so the files are readable and ``run.json`` says how the run ended.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from bench import config
+from bench.config import ConfigError
+from bench.daq import DaqLogger, make_run_dir, write_run_json
+from bench.dyno import Bench
+from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, install_signal_handlers
+from bench.params import BenchParams
+from bench.signals import BY_NAME
+from bench.sinks import RunInfo, Sink
+
+
+@dataclass
+class RunResult:
+    run_dir: Path | None
+    loop: LoopResult
+    bench: Bench
+    summary: dict[str, Any] = field(default_factory=dict)
+    bag: dict[str, Any] | None = None
+    sink_stats: dict[str, Any] = field(default_factory=dict)
+
+
+class _Stats:
+    """Running summary of a few signals (lambda excursion, torque reached), fed on the loop thread."""
+
+    def __init__(self) -> None:
+        self.lam_min = math.inf
+        self.lam_max = -math.inf
+        self.torque_max = -math.inf
+        self.torque_last = math.nan
+        self.speed_min = math.inf
+        self.speed_max = -math.inf
+        self.stalled = False
+
+    def __call__(self, t_s: float, s: dict[str, float]) -> None:
+        lam = s["engine.lambda"]
+        self.lam_min = min(self.lam_min, lam)
+        self.lam_max = max(self.lam_max, lam)
+        tq = s["engine.torque_Nm"]
+        self.torque_max = max(self.torque_max, tq)
+        self.torque_last = tq
+        n = s["engine.speed_rpm"]
+        self.speed_min = min(self.speed_min, n)
+        self.speed_max = max(self.speed_max, n)
+        self.stalled = self.stalled or s["engine.stalled"] > 0.5
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"lambda_min": self.lam_min, "lambda_max": self.lam_max, "torque_max_Nm": self.torque_max,
+                "torque_final_Nm": self.torque_last, "speed_min_rpm": self.speed_min,
+                "speed_max_rpm": self.speed_max, "stalled": self.stalled}
+
+
+def stationary_reference(params: BenchParams, dt_s: float) -> dict[str, float]:
+    """The TES stationary column: the mean operating point (signal generator offset) held still,
+    read by the continuous analyser once settled (thesis Tables 6.1/6.2)."""
+    exp = dataclasses.replace(params.experiment, kind="stationary", throttle_deg=params.signal_generator.offset,
+                              duration_s=params.experiment.stationary_reference_s)
+    b = Bench(dataclasses.replace(params, experiment=exp))
+    n = int(round(exp.duration_s / dt_s))
+    for k in range(n):
+        b.step(k * dt_s, dt_s)
+    readings = [r for _, r in b.analyzer.readings()]
+    tail = readings[-5:] if readings else [b.analyzer.outputs()]
+    keys = ("co_pct", "co2_pct", "hc_ppm", "nox_ppm", "o2_pct")
+    return {k: float(np.mean([r[f"analyzer.{k}"] for r in tail])) for k in keys}
+
+
+def run_experiment(
+    params: BenchParams,
+    *,
+    out: Path | str | None = None,
+    logs_root: Path | str = "logs",
+    speed: str | float = "fast",
+    dt_s: float = 1e-3,
+    rate_Hz: float | None = None,
+    duration_s: float | None = None,
+    can: str | None = None,
+    rerun: str = "off",
+    write_files: bool = True,
+    extra_sinks: tuple[Sink, ...] = (),
+    stop_event: threading.Event | None = None,
+    on_step: Callable[[float, dict[str, float]], None] | None = None,
+) -> RunResult:
+    exp = params.experiment
+    if not (dt_s > 0 and math.isfinite(dt_s)) or dt_s > 0.05:
+        raise ConfigError(f"--dt {dt_s!r}: must be > 0 and at most 0.05 s (1 ms default, 10 ms as in the thesis)")
+    rate = float(rate_Hz if rate_Hz is not None else params.daq.rate_Hz)
+    if not rate > 0 or rate > 1.0 / dt_s * (1 + 1e-9):
+        raise ConfigError(f"--rate {rate:g} Hz: must be > 0 and at most the physics rate {1 / dt_s:g} Hz")
+    duration = float(duration_s if duration_s is not None else exp.duration_s)
+    if not duration > 0:
+        raise ConfigError(f"--duration {duration!r}: must be > 0 s")
+    params = dataclasses.replace(params, daq=dataclasses.replace(params.daq, rate_Hz=rate))
+    bench = Bench(params)  # bad configuration fails here, before any file is written
+    bridge = None
+    if can:
+        from bench.can.bridge import CanBridge  # noqa: WPS433 (optional subsystem)
+
+        bridge = CanBridge(can)
+    start = datetime.now(timezone.utc)
+    run_dir = make_run_dir(out, exp.name, Path(logs_root), start) if write_files else None
+    cfg = config.to_dict(params)
+    cfg["run"] = {"speed": str(speed), "dt_s": dt_s, "rate_Hz": rate, "duration_s": duration, "can": can,
+                  "rerun": rerun}
+    if run_dir is not None:
+        write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
+                       outcome="running")
+
+    channels = tuple(k for k in bench.last if k in BY_NAME) + ("loop.jitter_us", "loop.overruns")
+    info = RunInfo(run_dir=run_dir, experiment=exp.name, seed=params.seed, dt_s=dt_s, rate_Hz=rate,
+                   channels=channels, config=cfg, meta={"start_time_utc": start.isoformat()})
+    sinks: list[Sink] = []
+    if run_dir is not None:
+        sinks.append(DaqLogger(params.daq))
+        if rerun != "off":
+            from bench.rerun_sink import RerunSink
+
+            sinks.append(RerunSink(rerun, run_dir / "run.rrd" if rerun == "save" else None))
+    sinks.extend(extra_sinks)
+    runners = [SinkRunner(s, maxsize=100_000) for s in sinks]
+    for r in runners:
+        r.open(info)
+
+    stats = _Stats()
+
+    def log_task(t_s: float, s: dict[str, float]) -> None:
+        for r in runners:
+            r.put(t_s, s)
+
+    def step(t_s: float, dt: float) -> dict[str, float]:
+        if bridge is not None:
+            for cmd in bridge.poll(t_s):
+                bench.apply_command(cmd, t_s)
+        s = bench.step(t_s, dt)
+        stats(t_s, s)
+        if on_step is not None:
+            on_step(t_s, s)
+        return s
+
+    tasks = [Task("log", 1.0 / rate, log_task)]
+    if bridge is not None:
+        bridge.open(run_dir / "can.blf" if run_dir is not None else None)
+        tasks.append(Task("can", dt_s, lambda t, s: bridge.publish(t, s)))
+    # the initial sample (t = 0, the steady state of the first operating point)
+    first = dict(bench.last)
+    first["loop.jitter_us"] = 0.0
+    first["loop.overruns"] = 0.0
+    log_task(0.0, first)
+    stop = stop_event or threading.Event()
+    loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop)
+    with install_signal_handlers(stop):
+        result = loop.run()
+
+    bag = None
+    outcome, reason = result.outcome, result.reason
+    try:
+        if bench.tes is not None and outcome == "completed":
+            from bench.tes_valve import write_bag_json
+
+            transient = bench.analyzer.analyze_bag(bench.tes.bag)
+            reference = stationary_reference(params, dt_s)
+            extra = {"experiment": exp.name, "stationary_throttle_deg": params.signal_generator.offset,
+                     "speed_rpm": exp.speed_rpm}
+            if run_dir is not None:
+                bag = write_bag_json(run_dir / "bag.json", bench.tes, transient=transient, stationary=reference,
+                                     extra=extra)
+            else:
+                from bench.tes_valve.report import bag_report
+
+                bag = bag_report(bench.tes, transient=transient, stationary=reference, extra=extra)
+    except Exception as exc:  # the bag analysis failing must still leave the run described
+        outcome, reason = "failed", f"bag analysis: {type(exc).__name__}: {exc}"
+    finally:
+        sink_stats = {}
+        for r in runners:
+            r.close(outcome)
+            sink_stats[r.sink.name] = r.stats()
+        if bridge is not None:
+            bridge.close()
+            sink_stats["can"] = bridge.health_dict() if hasattr(bridge, "health_dict") else {}
+        if run_dir is not None:
+            write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
+                           outcome=outcome, reason=reason,
+                           extra={"loop": result.as_dict(), "summary": stats.as_dict(), "sinks": sink_stats})
+    return RunResult(run_dir=run_dir, loop=result, bench=bench, summary=stats.as_dict(), bag=bag,
+                     sink_stats=sink_stats)
