@@ -1,0 +1,243 @@
+"""Physics checks of the SI engine model (issue 2): closed forms, balances, rated points, thesis behaviour."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from bench.engine import chemistry as chem
+from bench.engine import core
+from bench.engine.model import SIEngine
+from bench.engine.params import EngineParams, LambdaControlParams, WallWettingParams
+
+KAPPA = 1.4
+
+
+@pytest.fixture(scope="module")
+def engine() -> SIEngine:
+    return SIEngine()
+
+
+def closed_loop_off(p: EngineParams) -> EngineParams:
+    return dataclasses.replace(p, ecu=dataclasses.replace(p.ecu, lambda_control=LambdaControlParams(enabled=False)))
+
+
+# ---------------------------------------------------------------- throttle
+def test_choked_flow_equals_closed_form(engine):
+    c = engine.c
+    area = 1e-4
+    # eq. 5.2: m = C_D A p_a / sqrt(R T) kappa^1/2 (2/(kappa+1))^((kappa+1)/(2(kappa-1)))
+    expect = c.cd * area * c.p_amb / math.sqrt(c.r_air * c.t_amb) * math.sqrt(KAPPA) * (2 / 2.4) ** (2.4 / 0.8)
+    for ratio in (0.1, 0.3, 0.5):
+        assert core.throttle_flow_kgps(area, c.p_amb, ratio * c.p_amb, c) == pytest.approx(expect, rel=1e-12)
+
+
+def test_critical_ratio_and_continuity(engine):
+    crit = (2 / (KAPPA + 1)) ** (KAPPA / (KAPPA - 1))
+    assert crit == pytest.approx(0.5283, abs=1e-4)
+    below = core.flow_function(crit - 1e-9, KAPPA, 0.995)
+    above = core.flow_function(crit + 1e-9, KAPPA, 0.995)
+    assert above == pytest.approx(below, rel=1e-6)
+    # subcritical branch equals eq. 5.3 between the critical ratio and the linearised tail
+    r = 0.8
+    eq53 = r ** (1 / KAPPA) * math.sqrt(2 * KAPPA / (KAPPA - 1) * (1 - r ** ((KAPPA - 1) / KAPPA)))
+    assert core.flow_function(r, KAPPA, 0.995) == pytest.approx(eq53, rel=1e-12)
+    # continuous at the linearisation point and zero (not NaN) at ratio 1
+    lin = 0.995
+    assert core.flow_function(lin - 1e-10, KAPPA, lin) == pytest.approx(core.flow_function(lin + 1e-10, KAPPA, lin),
+                                                                       rel=1e-6)
+    assert core.flow_function(1.0, KAPPA, lin) == 0.0
+    ratios = np.linspace(0.0, 1.0, 2001)
+    psi = np.array([core.flow_function(x, KAPPA, lin) for x in ratios])
+    assert np.all(np.isfinite(psi)) and np.all(psi >= 0)
+    assert np.all(np.diff(psi[ratios >= crit]) <= 1e-15)  # falls monotonically to zero
+
+
+def test_reverse_flow_is_handled(engine):
+    c = engine.c
+    m = core.throttle_flow_kgps(1e-4, c.p_amb, 1.2 * c.p_amb, c)
+    assert m < 0 and math.isfinite(m)
+
+
+def test_plate_area_law(engine):
+    c = engine.c
+    full = c.throttle_area_full
+    assert core.throttle_area_m2(0.0, c) == pytest.approx(c.leak_area)  # closed: leak only
+    assert core.throttle_area_m2(90.0, c) == pytest.approx(full + c.leak_area)
+    phi = 40.0
+    expect = full * (1 - math.cos(math.radians(phi)) / c.cos_phi0) + c.leak_area
+    assert core.throttle_area_m2(phi, c) == pytest.approx(expect)
+
+
+# ---------------------------------------------------------------- steady state and rated points
+def test_steady_state_satisfies_manifold_mass_balance(engine):
+    for th, n in ((12.0, 2000.0), (25.0, 3000.0), (60.0, 5000.0)):
+        p = engine.steady_map_Pa(th, n)
+        c, tb = engine.c, engine.tb
+        m_th = core.throttle_flow_kgps(core.throttle_area_m2(th, c), c.p_amb, p, c)
+        m_e = core.pumping_flow_kgps(n * math.pi / 30, p, c, tb)
+        assert m_th == pytest.approx(m_e, rel=1e-9)
+        engine.reset(n, throttle_deg=th)
+        p0 = engine.x[core.X_P_PA]
+        for k in range(200):  # 0.2 s: the manifold stays where it is
+            engine.step(k * 1e-3, 1e-3, th, speed_rpm=n)
+        assert engine.x[core.X_P_PA] == pytest.approx(p0, rel=1e-3)
+
+
+def test_rated_torque_and_power_points(engine):
+    assert engine.max_torque_Nm(3800.0) == pytest.approx(212.0, rel=0.03)
+    power_kW = engine.max_torque_Nm(5500.0) * 5500 * math.pi / 30 / 1e3
+    assert power_kW == pytest.approx(110.0, rel=0.03)
+    # the rated torque is the peak of the WOT curve within a few percent (it is 'at 3800 rpm')
+    curve = [engine.max_torque_Nm(n) for n in range(1500, 6001, 250)]
+    assert max(curve) == pytest.approx(212.0, rel=0.05)
+
+
+def test_idles_at_850_rpm_unloaded():
+    """Free crank, plate closed, no brake: the speed settles at the idle speed."""
+    e = SIEngine()
+    e.reset(1000.0, throttle_deg=0.0)
+    dt = 1e-3
+    for k in range(int(20 / dt)):
+        e.step(k * dt, dt, 0.0, load_torque_Nm=0.0)
+    assert e.speed_rpm == pytest.approx(850.0, abs=25.0)
+    assert not e.stalled
+
+
+def test_inverse_map_gives_the_demanded_torque(engine):
+    for tq in (20.0, 75.0, 180.0):
+        th = engine.throttle_for_torque(tq, 2000.0)
+        assert engine.steady_point(th, 2000.0).torque_Nm == pytest.approx(tq, abs=0.05)
+
+
+# ---------------------------------------------------------------- fuel path
+def test_fuel_is_conserved_injected_equals_cylinder_plus_film_change():
+    e = SIEngine()
+    th1, th2 = e.throttle_for_torque(20, 2000), e.throttle_for_torque(180, 2000)
+    e.reset(2000.0, throttle_deg=th1)
+    dt = 1e-3
+    film0 = e.outputs()["engine.film_mass_mg"] * 1e-6
+    inj = cyl = 0.0
+    for k in range(4000):
+        e.step(k * dt, dt, th1 if k < 500 else th2, speed_rpm=2000.0)
+        o = e.outputs()
+        inj += o["engine.fuel_injected_gps"] * 1e-3 * dt
+        cyl += o["engine.fuel_cylinder_gps"] * 1e-3 * dt
+    film1 = e.outputs()["engine.film_mass_mg"] * 1e-6
+    assert inj == pytest.approx(cyl + (film1 - film0), rel=1e-9, abs=1e-12)
+    assert film1 > 2 * film0  # more fuel on the wall at high load (X m_inj tau)
+
+
+def test_lambda_step_reaches_sensor_after_cycle_plus_transport():
+    """Open loop, constant flow: a fuel step shows at the sensor position exactly
+    4 pi / omega + V rho / m_dot later (eq. 5.16 + 5.18)."""
+    p = closed_loop_off(EngineParams())
+    p = dataclasses.replace(p, wall_wetting=WallWettingParams(x=0.0))
+    e = SIEngine(p)
+    th = e.throttle_for_torque(75, 2000)
+    e.reset(2000.0, throttle_deg=th)
+    dt = 1e-4
+    for k in range(2000):  # settle
+        e.step(k * dt, dt, th, speed_rpm=2000.0)
+    t_cycle = e.cycle_delay_s
+    t_transport = e.transport_delay_s
+    assert t_cycle == pytest.approx(120 / 2000)
+    # step the fuel: change the ECU's fuel scale by swapping constants (injector error +10 %)
+    e.c = e.c._replace(fuel_scale=1.1)
+    t_step = 2000 * dt
+    arrival = None
+    for k in range(2000, 12000):
+        e.step(k * dt, dt, th, speed_rpm=2000.0)
+        if arrival is None and e.lambda_at_sensor < 0.95:
+            arrival = (k + 1) * dt - t_step
+            break
+    assert arrival is not None
+    # within 5 steps (0.5 ms, < 1 % of the delay): the richer gas is slightly denser, and the
+    # step is interpolated across one stored parcel
+    assert arrival == pytest.approx(t_cycle + t_transport, abs=5 * dt)
+
+
+# ---------------------------------------------------------------- emissions
+def test_element_balance_and_water_gas_shift():
+    p = np.zeros(chem.N_SPECIES)
+    y = 1.87
+    for lam in (0.7, 0.85, 0.95, 1.0, 1.1, 1.4):
+        chem.products(lam, 0.04, 0.0, 0.01, 0.0, y, 0.0, p)
+        a_s = chem.stoich_o2(y, 0.0)
+        carbon = p[chem.CO] + p[chem.CO2] + p[chem.HC]
+        hydrogen = 2 * p[chem.H2] + 2 * p[chem.H2O] + y * p[chem.HC]
+        oxygen = p[chem.CO] + 2 * p[chem.CO2] + p[chem.H2O] + 2 * p[chem.O2]
+        assert carbon == pytest.approx(1.0, rel=1e-12)
+        assert hydrogen == pytest.approx(y, rel=1e-12)
+        assert oxygen == pytest.approx(2 * lam * a_s, rel=1e-12)
+    chem.products(0.85, 0.0, 0.0, 0.0, 0.0, y, 0.0, p)  # a single rich parcel: WGS equilibrium holds
+    k = p[chem.CO] * p[chem.H2O] / (p[chem.CO2] * p[chem.H2])
+    assert k == pytest.approx(chem.K_WGS, rel=1e-9)
+    assert p[chem.O2] == 0.0
+
+
+def test_stationary_emissions_at_2000rpm_part_load_in_thesis_ranges():
+    """Engine-out at lambda = 1, 2000 rpm part load, averaged over the closed-loop ripple,
+    inside the stationary columns of thesis Tables 6.1/6.2."""
+    e = SIEngine()
+    th = e.throttle_for_torque(75.0, 2000.0)
+    e.reset(2000.0, throttle_deg=th)
+    dt = 1e-3
+    acc = []
+    for k in range(10000):
+        e.step(k * dt, dt, th, speed_rpm=2000.0)
+        if k > 3000:
+            acc.append([e.outputs()[s] for s in ("exhaust.co_pct", "exhaust.hc_ppm", "exhaust.nox_ppm",
+                                                  "exhaust.o2_pct", "engine.lambda")])
+    co, hc, nox, o2, lam = np.mean(acc, axis=0)
+    assert lam == pytest.approx(1.0, abs=0.01)
+    assert 0.4 <= co <= 0.8
+    assert 700 <= hc <= 1900
+    assert 2500 <= nox <= 3500
+    assert 0.7 <= o2 <= 0.9
+
+
+def test_emissions_follow_lambda_the_way_heywood_shows():
+    e = SIEngine()
+    c, tb = e.c, e.tb
+    row, tmp, dry = np.zeros(core.B1_WIDTH), np.zeros(chem.N_SPECIES), np.zeros(chem.N_SPECIES)
+
+    def at(lam):
+        core.exhaust_state(lam, 0.02, 2000 * math.pi / 30, 1.0, c, tb, row, tmp, dry)
+        d = 1 - row[1 + chem.H2O]
+        return {"co": row[1 + chem.CO] / d, "o2": row[1 + chem.O2] / d, "hc": row[1 + chem.HC] / d, "nox": row[8] / d}
+
+    rich, one, lean, misfire = at(0.85), at(1.0), at(1.08), at(1.6)
+    assert rich["co"] > 5 * one["co"] and rich["o2"] < one["o2"]
+    assert lean["o2"] > one["o2"] and lean["co"] < one["co"]
+    assert lean["nox"] > one["nox"] > rich["nox"]  # NOx peaks slightly lean
+    assert misfire["hc"] > 10 * one["hc"] and misfire["o2"] > lean["o2"]  # misfire passes fuel and air
+
+
+def test_torque_lambda_correction_shape(engine):
+    c = engine.c
+    f = lambda lam: core.lambda_torque_factor(lam, c)  # noqa: E731
+    assert f(1.0) == pytest.approx(1.0, abs=1e-3)
+    assert f(0.9) > 1.0  # slight gain just rich of 1
+    assert f(1.2) < 1.0 and f(1.3) < f(1.2)  # falling lean
+    assert f(1.6) < 0.3 * f(1.3)  # misfire
+
+
+# ---------------------------------------------------------------- crank and stall
+def test_fuel_cut_lets_speed_sag_and_stall_is_reported():
+    p = EngineParams()
+    e = SIEngine(p)
+    e.reset(1500.0, throttle_deg=e.throttle_for_torque(30.0, 1500.0))
+    dt = 1e-3
+    e.c = e.c._replace(fuel_scale=0.0)  # no fuel at all
+    speeds = []
+    for k in range(8000):
+        e.step(k * dt, dt, 10.0, load_torque_Nm=5.0, inertia_kgm2=0.3)
+        speeds.append(e.speed_rpm)
+    assert speeds[500] < 1500.0
+    assert e.stalled and e.speed_rpm >= 0.0
+    assert min(speeds) >= 0.0  # never backwards
+    assert e.outputs()["engine.fuel_injected_gps"] == 0.0
