@@ -1,0 +1,420 @@
+"""The real-time loop (SPEC 9): fixed physics step, multi-rate tasks, pacing, sinks on threads.
+
+The loop knows nothing about engines. It calls ``step(t_s, dt_s) -> signals`` once per
+physics step and, after the step that brings simulated time to a multiple of a task's
+period, calls that task with ``(t_end_s, signals)``; ``signals`` is a fresh dict: the
+step's outputs plus ``loop.jitter_us`` (this step's start jitter) and ``loop.overruns``
+(the running overrun count).
+
+Pacing, one code path for every speed (``_Pacer.wait`` is the only difference):
+
+* deadline of step k: ``start_ns + floor(k * dt_s / speed * 1e9)`` computed exactly with
+  integer/Fraction arithmetic from the start, never by accumulating a float, so there
+  is no drift however long the run (this is ``due += period`` without rounding error);
+* the loop sleeps until ~0.3 ms before the deadline, then spins on
+  ``time.perf_counter_ns`` (monotonic) up to it;
+* jitter = actual step start - deadline (>= 0, since the loop never starts early);
+* **overrun**: a step whose start is more than one full period (``dt_s / speed``) after
+  its deadline, i.e. jitter > period. A late loop does not skip steps (simulated time is
+  never lost); it runs them back to back until it has caught up with its deadlines.
+* ``speed="fast"``: no clock is read, jitter and overruns are 0, so fast runs are
+  deterministic (no clock value ever enters the signals);
+* while pacing, the GIL switch interval is cut to 0.1 ms (a sink thread holding the GIL
+  would otherwise delay a step by up to 5 ms) and ``gc.freeze()`` keeps collections short;
+  both are undone when ``run()`` returns.
+
+Ending: after ``duration_s`` (``None`` = until stopped), when ``stop_event`` is set
+(outcome ``interrupted``), on ``KeyboardInterrupt`` (``interrupted``) or when the step or a
+task raises (outcome ``failed``). Exceptions are **not re-raised**: ``run()`` always
+returns a :class:`LoopResult` so the caller can close its sinks and write ``run.json``;
+the exception is kept in ``LoopResult.exception`` and :meth:`LoopResult.raise_if_failed`
+re-raises it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import math
+import queue
+import signal as _signal
+import sys
+import threading
+import time
+import traceback
+from array import array
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any, Callable, Iterator, Literal, Mapping
+
+from bench.config import ConfigError
+from bench.sinks import RunInfo, Sink
+
+__all__ = [
+    "Task",
+    "RealTimeLoop",
+    "LoopResult",
+    "SinkRunner",
+    "install_signal_handlers",
+    "Sink",
+    "RunInfo",
+]
+
+SPIN_NS = 300_000  # spin (busy-wait) for the last 0.3 ms before a deadline
+MAX_SEGMENT = 100  # steps between stop_event checks when no task falls due sooner
+SWITCH_INTERVAL_S = 1e-4  # GIL switch interval while pacing (see RealTimeLoop.run)
+
+
+def _exact(x: float) -> Fraction:
+    """The decimal value a user wrote (0.001 -> 1/1000), not its binary approximation."""
+    return Fraction(repr(float(x)))
+
+
+def _steps_per(period_s: float, dt_s: float, what: str) -> int:
+    ratio = period_s / dt_s
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        raise ConfigError(
+            f"{what}: period {period_s!r} s is not a whole multiple of the physics step "
+            f"dt_s={dt_s!r} s (allowed: k * dt_s, k = 1, 2, ...)"
+        )
+    return n
+
+
+@dataclass(frozen=True)
+class Task:
+    """A periodic task: ``fn(t_s, signals)`` every ``period_s`` of simulated time."""
+
+    name: str
+    period_s: float
+    fn: Callable[[float, Mapping[str, float]], None]
+
+
+@dataclass
+class LoopResult:
+    steps: int
+    sim_time_s: float
+    outcome: Literal["completed", "interrupted", "failed"]
+    reason: str | None
+    overruns: int
+    jitter_p50_us: float
+    jitter_p99_us: float
+    jitter_max_us: float
+    wall_time_s: float
+    speed: str
+    task_calls: dict[str, int] = field(default_factory=dict)
+    exception: BaseException | None = field(default=None, repr=False)
+    traceback: str | None = field(default=None, repr=False)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-able statistics (for ``run.json``'s ``loop`` entry)."""
+        return {
+            "steps": self.steps,
+            "sim_time_s": self.sim_time_s,
+            "outcome": self.outcome,
+            "reason": self.reason,
+            "overruns": self.overruns,
+            "jitter_p50_us": self.jitter_p50_us,
+            "jitter_p99_us": self.jitter_p99_us,
+            "jitter_max_us": self.jitter_max_us,
+            "wall_time_s": self.wall_time_s,
+            "speed": self.speed,
+            "task_calls": dict(self.task_calls),
+        }
+
+    def raise_if_failed(self) -> None:
+        if self.exception is not None:
+            raise self.exception
+
+
+class _Pacer:
+    """Deadlines against the monotonic clock; ``factor=None`` is fast mode (no clock).
+
+    In paced mode ``wait`` records every step's jitter (ns) in ``jitters`` and counts
+    ``overruns``; in fast mode it returns 0 and records nothing.
+    """
+
+    def __init__(self, dt_s: float, factor: float | None, clock_ns: Callable[[], int] = time.perf_counter_ns):
+        self.factor = factor
+        self.clock_ns = clock_ns
+        self.start_ns = 0
+        self.overruns = 0
+        self.jitters = array("q")
+        self.period_ns = math.inf
+        if factor is not None:
+            period = _exact(dt_s) * 10**9 / _exact(factor)  # wall ns per step, exact
+            self._num, self._den = period.numerator, period.denominator
+            self.period_ns = period.numerator / period.denominator
+        else:
+            self.wait = self._fast_wait  # type: ignore[method-assign]
+
+    def start(self) -> None:
+        if self.factor is not None:
+            self.start_ns = self.clock_ns()
+
+    def deadline_ns(self, k: int) -> int:
+        """Deadline of step k: start + floor(k * dt / speed), exact integer arithmetic."""
+        return self.start_ns + (k * self._num) // self._den
+
+    @staticmethod
+    def _fast_wait(k: int) -> int:
+        return 0
+
+    def wait(self, k: int) -> int:
+        """Wait for step k's deadline; return its jitter in ns (0 in fast mode)."""
+        due = self.start_ns + (k * self._num) // self._den
+        clock = self.clock_ns
+        now = clock()
+        if due - now > SPIN_NS:
+            time.sleep((due - now - SPIN_NS) * 1e-9)
+            now = clock()
+        while now < due:
+            now = clock()
+        jit = now - due
+        self.jitters.append(jit)
+        if jit > self.period_ns:
+            self.overruns += 1
+        return jit
+
+
+class RealTimeLoop:
+    def __init__(
+        self,
+        step: Callable[[float, float], Mapping[str, float]],
+        dt_s: float,
+        speed: str | float = "fast",
+        tasks: list[Task] | tuple[Task, ...] = (),
+        duration_s: float | None = None,
+        stop_event: threading.Event | None = None,
+        *,
+        clock_ns: Callable[[], int] = time.perf_counter_ns,
+    ):
+        if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
+            raise ConfigError(f"dt_s: {dt_s!r} must be a finite number > 0")
+        self.step = step
+        self.dt_s = float(dt_s)
+        self.speed_label, factor = self._parse_speed(speed)
+        self.pacer = _Pacer(self.dt_s, factor, clock_ns)
+        if duration_s is None or duration_s == math.inf:
+            self.n_steps: int | None = None
+        else:
+            if not (isinstance(duration_s, (int, float)) and duration_s >= 0 and math.isfinite(duration_s)):
+                raise ConfigError(f"duration_s: {duration_s!r} must be a number >= 0 (or None: until stopped)")
+            self.n_steps = math.floor(duration_s / self.dt_s + 1e-9)
+        self.tasks = list(tasks)
+        self._every = [_steps_per(t.period_s, self.dt_s, f"task {t.name!r}") for t in self.tasks]
+        self.stop_event = threading.Event() if stop_event is None else stop_event
+
+    @staticmethod
+    def _parse_speed(speed: str | float) -> tuple[str, float | None]:
+        if speed == "fast":
+            return "fast", None
+        if speed == "realtime":
+            return "realtime", 1.0
+        try:
+            factor = float(speed.rstrip("xX")) if isinstance(speed, str) else float(speed)  # "20", "20x", 20
+        except (TypeError, ValueError):
+            factor = math.nan
+        if not (math.isfinite(factor) and factor > 0):
+            raise ConfigError(f"speed: {speed!r} is not allowed; use 'fast', 'realtime' or a factor > 0 (e.g. 2.5)")
+        return f"{factor:g}x", factor
+
+    def run(self) -> LoopResult:
+        dt = self.dt_s
+        step = self.step
+        pacer = self.pacer
+        wait = pacer.wait
+        stop = self.stop_event
+        tasks, every = self.tasks, self._every
+        calls = [0] * len(tasks)
+        next_due = list(every)  # step count at which each task is next due
+        nearest = min(next_due) if next_due else -1
+        n_steps = self.n_steps
+        fast = pacer.factor is None
+        # t_k = k / (1/dt): with 1/dt a whole number this is the double nearest the exact
+        # decimal time (0.35, not 0.35000000000000003)
+        inv = round(1.0 / dt)
+        if not (inv >= 1 and abs(1.0 / dt - inv) < 1e-9 * inv):
+            inv = 1.0 / dt
+        outcome, reason, exc, tb = "completed", None, None, None
+        done = k = 0  # steps completed; index of the step in progress
+        in_tasks = False
+        if not fast:
+            # a sink thread holding the GIL would delay the loop thread by up to the switch
+            # interval (5 ms by default): shorten it while pacing; freeze the objects that
+            # exist now so the collector's passes stay short. Both restored afterwards.
+            old_switch = sys.getswitchinterval()
+            sys.setswitchinterval(min(old_switch, SWITCH_INTERVAL_S))
+            gc.freeze()
+        pacer.overruns, pacer.jitters = 0, array("q")
+        wall0 = time.perf_counter()
+        pacer.start()
+        try:
+            while n_steps is None or done < n_steps:
+                if stop.is_set():
+                    outcome, reason = "interrupted", "stop requested"
+                    break
+                # a segment: the steps up to the next due task (at most MAX_SEGMENT steps)
+                end = done + MAX_SEGMENT
+                if 0 < nearest < end:
+                    end = nearest
+                if n_steps is not None and n_steps < end:
+                    end = n_steps
+                jit = 0
+                for k in range(done, end):
+                    jit = wait(k)
+                    out = step(k / inv, dt)
+                done = end
+                if done == nearest:
+                    in_tasks = True
+                    values = dict(out)
+                    values["loop.jitter_us"] = jit * 1e-3
+                    values["loop.overruns"] = float(pacer.overruns)
+                    t_end = done / inv
+                    for i, task in enumerate(tasks):
+                        if next_due[i] == done:
+                            task.fn(t_end, values)
+                            calls[i] += 1
+                            next_due[i] += every[i]
+                    nearest = min(next_due)
+                    in_tasks = False
+        except KeyboardInterrupt:
+            outcome, reason = "interrupted", "KeyboardInterrupt"
+            done = done if in_tasks else k
+        except Exception as e:  # noqa: BLE001 - reported in the result, see module docstring
+            outcome, reason, exc = "failed", f"{type(e).__name__}: {e}", e
+            tb = traceback.format_exc()
+            done = done if in_tasks else k
+        finally:
+            if not fast:
+                sys.setswitchinterval(old_switch)
+                gc.unfreeze()
+        wall = time.perf_counter() - wall0
+        if pacer.jitters:
+            import numpy as np
+
+            j = np.frombuffer(pacer.jitters, dtype=np.int64) * 1e-3
+            p50, p99, jmax = (float(x) for x in (np.percentile(j, 50), np.percentile(j, 99), j.max()))
+        else:
+            p50 = p99 = jmax = 0.0
+        return LoopResult(
+            steps=done,
+            sim_time_s=done / inv,
+            outcome=outcome,  # type: ignore[arg-type]
+            reason=reason,
+            overruns=pacer.overruns,
+            jitter_p50_us=p50,
+            jitter_p99_us=p99,
+            jitter_max_us=jmax,
+            wall_time_s=wall,
+            speed=self.speed_label,
+            task_calls={t.name: c for t, c in zip(tasks, calls)},
+            exception=exc,
+            traceback=tb,
+        )
+
+
+class SignalState:
+    """What :func:`install_signal_handlers` saw: the name of the first signal, if any."""
+
+    def __init__(self) -> None:
+        self.signal: str | None = None
+
+
+@contextlib.contextmanager
+def install_signal_handlers(stop_event: threading.Event) -> Iterator[SignalState]:
+    """SIGINT/SIGTERM -> ``stop_event.set()`` (the loop ends ``interrupted``); old handlers restored.
+
+    A second signal while the stop is pending raises ``KeyboardInterrupt`` (the loop still
+    reports ``interrupted``). Outside the main thread this installs nothing.
+    """
+    state = SignalState()
+    if threading.current_thread() is not threading.main_thread():
+        yield state
+        return
+
+    def handler(signum: int, _frame: Any) -> None:
+        if stop_event.is_set():
+            raise KeyboardInterrupt
+        state.signal = _signal.Signals(signum).name
+        stop_event.set()
+
+    old = {s: _signal.signal(s, handler) for s in (_signal.SIGINT, _signal.SIGTERM)}
+    try:
+        yield state
+    finally:
+        for s, h in old.items():
+            _signal.signal(s, h)
+
+
+_STOP = object()
+
+
+class SinkRunner:
+    """A sink on its own daemon thread behind a bounded queue; ``put`` never blocks.
+
+    A full queue drops the sample (``dropped`` += 1). An exception from ``sink.write``
+    is recorded in ``error`` (first one, as text) and the sink is not called again;
+    later samples count as dropped. The physics never waits for a sink.
+    """
+
+    def __init__(self, sink: Sink, maxsize: int = 10_000):
+        if maxsize < 1:
+            raise ConfigError(f"SinkRunner maxsize: {maxsize!r} must be >= 1")
+        self.sink = sink
+        self.name = getattr(sink, "name", type(sink).__name__)
+        self._q: queue.Queue[Any] = queue.Queue(maxsize)
+        self._thread: threading.Thread | None = None
+        self.dropped = 0
+        self.written = 0
+        self.error: str | None = None
+
+    def open(self, run: RunInfo) -> None:
+        """Open the sink on the caller's thread (errors surface before the run), start the thread."""
+        self.sink.open(run)
+        self._thread = threading.Thread(target=self._work, name=f"sink-{self.name}", daemon=True)
+        self._thread.start()
+
+    def put(self, t_s: float, values: Mapping[str, float]) -> None:
+        """Queue one sample (the loop hands a fresh dict each time; it is not copied)."""
+        try:
+            self._q.put_nowait((t_s, values))
+        except queue.Full:
+            self.dropped += 1
+
+    def _work(self) -> None:
+        q, write = self._q, self.sink.write
+        while True:
+            item = q.get()
+            if item is _STOP:
+                return
+            if self.error is not None:
+                self.dropped += 1
+                continue
+            try:
+                write(*item)
+                self.written += 1
+            except Exception as e:  # noqa: BLE001 - a broken sink must never stop the physics
+                self.error = f"{type(e).__name__}: {e}"
+                self.dropped += 1
+
+    def close(self, outcome: str, timeout_s: float | None = None) -> None:
+        """Drain the queue, join the thread, then ``sink.close(outcome)`` (errors recorded)."""
+        if self._thread is not None:
+            self._q.put(_STOP, timeout=timeout_s)
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                self.error = self.error or f"sink thread did not finish within {timeout_s} s"
+                return
+            self._thread = None
+        try:
+            self.sink.close(outcome)
+        except Exception as e:  # noqa: BLE001
+            self.error = self.error or f"{type(e).__name__}: {e}"
+
+    def stats(self) -> dict[str, Any]:
+        """For run.json: counts, the runner's error, and the sink's own ``errors`` if it keeps any."""
+        out: dict[str, Any] = {"written": self.written, "dropped": self.dropped, "error": self.error}
+        if isinstance(getattr(self.sink, "errors", None), list):
+            out["errors"] = list(self.sink.errors)
+        return out
