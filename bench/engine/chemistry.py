@@ -42,6 +42,7 @@ M_C, M_H, M_O = 12.011e-3, 1.008e-3, 15.999e-3
 # 7-point Gauss-Hermite (probabilists' normalisation: weights sum to 1, nodes in std units)
 _GH_NODES = np.array([-3.7504397, -2.3667594, -1.1544054, 0.0, 1.1544054, 2.3667594, 3.7504397])
 _GH_WEIGHTS = np.array([0.000548269810, 0.0307571239, 0.240123179, 0.457142857, 0.240123179, 0.0307571239, 0.000548269810])
+_GH_WEIGHTS = _GH_WEIGHTS / _GH_WEIGHTS.sum()  # exactly 1, so the quadrature keeps the element balance
 
 # species order of the product vectors
 CO, CO2, H2, H2O, O2, N2, HC = 0, 1, 2, 3, 4, 5, 6
