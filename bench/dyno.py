@@ -100,6 +100,42 @@ class Bench:
             sp += exp.torque_pi_kp_deg_per_Nm * err + c.pi_integral_deg
         return sp
 
+    # ------------------------------------------------------------------ commands (CAN)
+    def apply_command(self, cmd, t_s: float) -> None:
+        """Apply a validated CAN command (bench.can.commands) at simulated time ``t_s``."""
+        from bench.can import commands as cc
+
+        c = self.control
+        c.commands += 1
+        if isinstance(cmd, cc.ThrottleSetpoint):
+            c.throttle_source = "can"
+            c.throttle_can_deg = cmd.angle_deg
+        elif isinstance(cmd, cc.SignalGeneratorCommand):
+            self.siggen.update(shape=cmd.shape, frequency_Hz=cmd.frequency_Hz, amplitude=cmd.amplitude,
+                               offset=cmd.offset, phase_deg=cmd.phase_deg)
+            c.throttle_source = "signal_generator"
+        elif isinstance(cmd, cc.BrakeCommand):
+            if cmd.mode == "speed":
+                self.brake.set_speed_setpoint(cmd.speed_setpoint_rpm)
+            elif cmd.mode == "torque":
+                self.brake.set_torque_setpoint(cmd.torque_setpoint_Nm)
+            else:
+                self.brake.set_excitation(cmd.excitation)
+            self.brake.set_mode(cmd.mode)
+        elif isinstance(cmd, cc.ValveCommand):
+            if self.tes is not None:
+                if cmd.open_now:
+                    self.tes.manual_open()
+        elif isinstance(cmd, cc.RunControl):
+            if cmd.action == "release":
+                c.throttle_source = "signal_generator" if self.is_tes else "experiment"
+            elif cmd.action == "reset" and self.tes is not None:
+                self.tes.reset_bag()
+        elif isinstance(cmd, cc.SafeState):
+            c.throttle_source = "safe"
+            self.brake.set_speed_setpoint(max(self.engine.speed_rpm, 0.0))
+            self.brake.set_mode("speed")
+
     # ------------------------------------------------------------------ state
     def reset(self, t_s: float = 0.0) -> None:
         """Steady state of the first operating point: engine, brake, servo, instruments, TES."""

@@ -112,11 +112,10 @@ def run_experiment(
         raise ConfigError(f"--duration {duration!r}: must be > 0 s")
     params = dataclasses.replace(params, daq=dataclasses.replace(params.daq, rate_Hz=rate))
     bench = Bench(params)  # bad configuration fails here, before any file is written
-    bridge = None
     if can:
-        from bench.can.bridge import CanBridge  # noqa: WPS433 (optional subsystem)
+        from bench.can.interfaces import parse_interface
 
-        bridge = CanBridge(can)
+        parse_interface(can)  # a bad --can fails here, before any file is written
     start = datetime.now(timezone.utc)
     run_dir = make_run_dir(out, exp.name, Path(logs_root), start) if write_files else None
     cfg = config.to_dict(params)
@@ -125,6 +124,11 @@ def run_experiment(
     if run_dir is not None:
         write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
                        outcome="running")
+    bridge = None
+    if can:
+        from bench.can.bridge import CanBridge
+
+        bridge = CanBridge(can, blf_path=run_dir / "can.blf" if run_dir is not None else None)
 
     channels = tuple(k for k in bench.last if k in BY_NAME) + ("loop.jitter_us", "loop.overruns")
     info = RunInfo(run_dir=run_dir, experiment=exp.name, seed=params.seed, dt_s=dt_s, rate_Hz=rate,
@@ -159,7 +163,7 @@ def run_experiment(
 
     tasks = [Task("log", 1.0 / rate, log_task)]
     if bridge is not None:
-        bridge.open(run_dir / "can.blf" if run_dir is not None else None)
+        bridge.open()
         tasks.append(Task("can", dt_s, lambda t, s: bridge.publish(t, s)))
     # the initial sample (t = 0, the steady state of the first operating point)
     first = dict(bench.last)
@@ -197,7 +201,7 @@ def run_experiment(
             sink_stats[r.sink.name] = r.stats()
         if bridge is not None:
             bridge.close()
-            sink_stats["can"] = bridge.health_dict() if hasattr(bridge, "health_dict") else {}
+            sink_stats["can"] = dict(bridge.health)
         if run_dir is not None:
             write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
                            outcome=outcome, reason=reason,

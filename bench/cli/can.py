@@ -1,0 +1,117 @@
+"""``bench can``: the CAN map and a live monitor.
+
+* ``bench can dbc`` prints the path of the shipped DBC.
+* ``bench can monitor [--can IFACE] [--duration S] [--once] [--refresh-Hz F]`` listens on the
+  bus, decodes every frame through the DBC and prints a plain-text table (latest value of each
+  signal, frame rates, unknown ids); headless-safe (no curses), Ctrl-C ends it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+from typing import Any
+
+from bench.can.dbc import DBC_PATH, load_dbc
+from bench.can.interfaces import DEFAULT_MULTICAST_GROUP, enlarge_receive_buffer, parse_interface
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("can", help="CAN map (DBC) and live monitor", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="can_command", metavar="SUBCOMMAND")
+    sub.add_parser("dbc", help="print the path of the shipped DBC")
+    m = sub.add_parser("monitor", help="decode and show the frames on a bus")
+    m.add_argument("--can", default=f"udp_multicast:{DEFAULT_MULTICAST_GROUP}",
+                   help="bus: virtual[:CH], udp_multicast[:GROUP[:PORT]], socketcan:CH (default %(default)s)")
+    m.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: until Ctrl-C)")
+    m.add_argument("--once", action="store_true", help="listen for --duration (default 1 s), print one table, exit")
+    m.add_argument("--refresh-Hz", dest="refresh_Hz", type=float, default=2.0, help="table refresh rate")
+    p.set_defaults(_can_parser=p)
+    return p
+
+
+class Monitor:
+    """Latest decoded values per frame, frame counts and rates."""
+
+    def __init__(self, dbc: Any = None):
+        self.dbc = dbc or load_dbc()
+        self.latest: dict[int, dict[str, Any]] = {}
+        self.counts: Counter[int] = Counter()
+        self.unknown: Counter[int] = Counter()
+        self.errors = 0
+        self.total = 0
+
+    def add(self, msg: Any) -> None:
+        self.total += 1
+        try:
+            mdef = self.dbc.get_message_by_frame_id(msg.arbitration_id)
+        except KeyError:
+            self.unknown[msg.arbitration_id] += 1
+            return
+        try:
+            self.latest[mdef.frame_id] = mdef.decode(bytes(msg.data), decode_choices=True)
+            self.counts[mdef.frame_id] += 1
+        except Exception:  # noqa: BLE001 - a bad frame is shown as a count, never a crash
+            self.errors += 1
+
+    def table(self, elapsed_s: float, title: str) -> str:
+        lines = [f"bench can monitor  {title}  t={elapsed_s:.1f} s  frames={self.total}  "
+                 f"undecodable={self.errors}"]
+        for fid in sorted(self.latest):
+            mdef = self.dbc.get_message_by_frame_id(fid)
+            rate = self.counts[fid] / elapsed_s if elapsed_s > 0 else 0.0
+            lines.append(f"0x{fid:03X} {mdef.name:<22} n={self.counts[fid]:<7} {rate:8.1f} Hz")
+            for s in mdef.signals:
+                v = self.latest[fid].get(s.name)
+                vs = f"{v:.6g}" if isinstance(v, (int, float)) else str(v)
+                lines.append(f"      {s.name:<34} {vs:>12} {s.unit or ''}")
+        for fid, n in sorted(self.unknown.items()):
+            lines.append(f"0x{fid:03X} (not in the DBC)           n={n}")
+        if not self.total:
+            lines.append("(no frames received)")
+        return "\n".join(lines)
+
+
+def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: float, out: Any = sys.stdout) -> int:
+    import can
+
+    kwargs = parse_interface(can_spec)
+    if once and duration_s is None:
+        duration_s = 1.0
+    mon = Monitor()
+    period = 1.0 / max(refresh_Hz, 0.1)
+    clear = "\x1b[H\x1b[2J" if out.isatty() and not once else ""
+    t0 = time.monotonic()
+    next_print = t0 + period
+    with can.Bus(**kwargs) as bus:
+        enlarge_receive_buffer(bus)
+        print(f"bench can monitor: listening on {can_spec}", file=sys.stderr, flush=True)
+        try:
+            while True:
+                now = time.monotonic()
+                if duration_s is not None and now - t0 >= duration_s:
+                    break
+                msg = bus.recv(timeout=min(0.05, max(next_print - now, 0.0)))
+                if msg is not None:
+                    mon.add(msg)
+                if not once and time.monotonic() >= next_print:
+                    print(clear + mon.table(time.monotonic() - t0, can_spec) + ("" if clear else "\n"), file=out,
+                          flush=True)
+                    next_print += period
+        except KeyboardInterrupt:
+            pass
+    print(mon.table(time.monotonic() - t0, can_spec), file=out, flush=True)
+    return 0
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.can_command == "dbc":
+        print(DBC_PATH)
+        return 0
+    if args.can_command == "monitor":
+        return monitor(args.can, args.duration, args.once, args.refresh_Hz)
+    args._can_parser.print_help()
+    return 2

@@ -1,0 +1,116 @@
+"""A TES test-cell client in its own process: takes control of a running bench over CAN.
+
+Start the bench, then the client::
+
+    bench run stationary --can udp_multicast:239.74.163.2 --speed realtime
+    python examples/tes_client.py --duration 20
+
+It waits for the bench's status frames, configures the TES valve trigger (edge, duration),
+drives the throttle set point with a sine (``--mode setpoint``: ``cmd_throttle_setpoint_deg``
+every ``--period-s``; ``--mode siggen``: one ``cmd_signal_generator`` command, then the
+unchanged valve configuration as keep-alive), prints what it sees (engine speed, MAP, throttle,
+valve, watchdog) twice a second, and finally releases control (``cmd_run_action = release``).
+Every frame carries its alive counter and CRC8 (``bench.can.CommandSender``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import can  # noqa: E402
+
+from bench.can import (  # noqa: E402
+    CommandSender,
+    RunControl,
+    SignalGeneratorCommand,
+    ThrottleSetpoint,
+    ValveCommand,
+    load_dbc,
+    parse_interface,
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--can", default="udp_multicast:239.74.163.2")
+    ap.add_argument("--duration", type=float, default=20.0, help="seconds in control")
+    ap.add_argument("--mode", choices=("setpoint", "siggen"), default="setpoint")
+    ap.add_argument("--frequency-Hz", dest="frequency_Hz", type=float, default=0.5)
+    ap.add_argument("--amplitude-deg", dest="amplitude_deg", type=float, default=5.0)
+    ap.add_argument("--offset-deg", dest="offset_deg", type=float, default=15.0)
+    ap.add_argument("--edge", choices=("rising", "falling", "both"), default="rising")
+    ap.add_argument("--valve-duration-s", dest="valve_duration_s", type=float, default=0.5)
+    ap.add_argument("--period-s", dest="period_s", type=float, default=0.02, help="command period")
+    ap.add_argument("--wait-s", dest="wait_s", type=float, default=10.0, help="how long to wait for the bench")
+    a = ap.parse_args(argv)
+
+    dbc = load_dbc()
+    sender = CommandSender(dbc)
+    seen: dict[str, object] = {}
+    frames = 0
+
+    def drain(bus: can.BusABC, timeout: float) -> None:
+        nonlocal frames
+        msg = bus.recv(timeout)
+        while msg is not None:
+            try:
+                seen.update(dbc.decode_message(msg.arbitration_id, bytes(msg.data)))
+                frames += 1
+            except (KeyError, ValueError):
+                pass  # not a frame of the DBC (e.g. another client's command echo)
+            msg = bus.recv(0)
+
+    with can.Bus(**parse_interface(a.can)) as bus:
+        t_wait = time.monotonic()
+        while "engine_speed_rpm" not in seen and time.monotonic() - t_wait < a.wait_s:
+            drain(bus, 0.1)
+        if "engine_speed_rpm" not in seen:
+            print(f"no bench status frames on {a.can} within {a.wait_s} s", file=sys.stderr)
+            return 1
+        print(f"bench found on {a.can}: engine speed {seen['engine_speed_rpm']} rpm; taking control")
+        valve = ValveCommand(open_now=False, edge=a.edge, duration_s=a.valve_duration_s, trigger_enabled=True)
+        bus.send(sender.message(valve))
+        if a.mode == "siggen":
+            bus.send(sender.message(SignalGeneratorCommand("sine", a.frequency_Hz, a.amplitude_deg, a.offset_deg)))
+        t0 = time.monotonic()
+        due = t0
+        next_print = t0
+        try:
+            while (now := time.monotonic()) - t0 < a.duration:
+                if now >= due:
+                    t = now - t0
+                    if a.mode == "setpoint":
+                        sp = a.offset_deg + a.amplitude_deg * math.sin(2 * math.pi * a.frequency_Hz * t)
+                        bus.send(sender.message(ThrottleSetpoint(min(max(sp, 0.0), 90.0))))
+                    else:
+                        bus.send(sender.message(valve))  # keep-alive: unchanged configuration
+                    due += a.period_s
+                if now >= next_print:
+                    print(f"t={now - t0:6.2f} s  speed={seen.get('engine_speed_rpm', '?')} rpm  "
+                          f"MAP={seen.get('engine_map_kPa', '?')} kPa  "
+                          f"throttle={seen.get('throttle_angle_deg', '?')}/{seen.get('throttle_setpoint_deg', '?')} deg  "
+                          f"valve={seen.get('valve_command', '?')} pos={seen.get('valve_position', '?')} "
+                          f"openings={seen.get('valve_openings', '?')}  "
+                          f"watchdog={seen.get('can_watchdog_state', '?')} owner={seen.get('can_control_owner', '?')}",
+                          flush=True)
+                    next_print += 0.5
+                drain(bus, max(0.0, min(due, next_print) - time.monotonic()))
+        except KeyboardInterrupt:
+            pass
+        finally:
+            bus.send(sender.message(RunControl("release")))
+            print("released control")
+        rejected = {k[len("can_rx_rejected_"):]: v for k, v in seen.items() if k.startswith("can_rx_rejected_")}
+        print(f"summary: {frames} status frames decoded; bench accepted {seen.get('can_rx_accepted', '?')} "
+              f"commands; rejected {rejected}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
