@@ -1,0 +1,63 @@
+"""Offline review (SPEC 12): load run folders, MDF4 files and foreign CSV logs into one
+:class:`~bench.review.logs.Log`, summarise them, plot them, write Rerun recordings.
+
+``PANELS`` is the one panel layout shared by the Rerun blueprint (``bench.rerun_sink``)
+and the PNG plots (``bench.review.plots``): each panel is ``(title, views)``, each view
+``(name, signal names)``; a view whose signals are all absent from a log is left out.
+"""
+
+from __future__ import annotations
+
+# fmt: off
+PANELS: tuple[tuple[str, tuple[tuple[str, tuple[str, ...]], ...]], ...] = (
+    ("throttle, pressure, torque", (
+        ("throttle", ("throttle.setpoint_deg", "throttle.angle_deg", "throttle.position_pct")),
+        ("manifold pressure", ("engine.map_kPa", "valve.trigger_level_kPa")),
+        ("torque", ("engine.torque_Nm", "brake.torque_Nm", "dyno.engine_torque_calc_Nm")),
+    )),
+    ("speed", (
+        ("speed", ("engine.speed_rpm", "brake.speed_setpoint_rpm")),
+    )),
+    ("lambda", (
+        ("lambda", ("ecu.lambda_sensor", "lambda_meter.lambda", "engine.lambda")),
+    )),
+    ("fuel", (
+        ("fuel", ("engine.fuel_injected_gps", "engine.fuel_cylinder_gps", "ecu.pulse_width_ms")),
+        ("film and correction", ("engine.film_mass_mg", "ecu.fuel_correction")),
+    )),
+    ("valve and bag", (
+        ("valve", ("valve.command", "valve.position")),
+        ("bag", ("bag.volume_l",)),
+    )),
+    ("analyser gases", (
+        ("gases %", ("analyzer.co_pct", "analyzer.co2_pct", "analyzer.o2_pct")),
+        ("gases ppm", ("analyzer.hc_ppm", "analyzer.nox_ppm")),
+    )),
+)
+# fmt: on
+
+#: x and y of the speed-torque loop of Fig. 6.1; the first torque signal present is used.
+LOOP_SPEED = "engine.speed_rpm"
+LOOP_TORQUES = ("dyno.engine_torque_calc_Nm", "engine.torque_Nm", "brake.torque_Nm")
+#: signals drawn with a lambda = 1 reference line
+LAMBDA_SIGNALS = ("ecu.lambda_sensor", "lambda_meter.lambda", "engine.lambda")
+
+
+def present_panels(channels) -> list[tuple[str, list[tuple[str, list[str]]]]]:
+    """``PANELS`` restricted to the signals in ``channels`` (empty views/panels dropped)."""
+    have = set(channels)
+    out = []
+    for title, views in PANELS:
+        vs = [(name, [s for s in sigs if s in have]) for name, sigs in views]
+        vs = [(name, sigs) for name, sigs in vs if sigs]
+        if vs:
+            out.append((title, vs))
+    return out
+
+
+def loop_torque(channels) -> str | None:
+    """The torque signal of the speed-torque loop, or None when the loop cannot be drawn."""
+    have = set(channels)
+    if LOOP_SPEED not in have:
+        return None
+    return next((t for t in LOOP_TORQUES if t in have), None)

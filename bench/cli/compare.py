@@ -1,0 +1,51 @@
+"""``bench compare A B [--map-a MAP] [--map-b MAP] [--out DIR]``: two runs or logs on one timeline.
+
+Each of A and B is a run folder, an .mf4 file, or a CSV (a foreign CSV with --map-a/--map-b).
+Writes into ``--out`` (default ``logs/compare-<A>-vs-<B>/``): ``compare.rrd`` (A under ``a/``,
+B under ``b/``, overlaid in the same views), ``compare.png`` and ``compare.json``: for each
+common signal, after resampling B linearly onto A's time stamps in the common time span,
+RMSE, bias = mean(B - A) and max |B - A|.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from bench.review.logs import load_log, safe_name
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("compare", help="overlay two runs/logs and summarise their differences",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("a", metavar="A", help="run folder, .mf4 or .csv (the reference)")
+    p.add_argument("b", metavar="B", help="run folder, .mf4 or .csv (compared against A)")
+    p.add_argument("--map-a", metavar="MAP", help="column map for A (shipped name or TOML path)")
+    p.add_argument("--map-b", metavar="MAP", help="column map for B (shipped name or TOML path)")
+    p.add_argument("--out", type=Path, help="output folder (default logs/compare-<A>-vs-<B>/)")
+    return p
+
+
+def run_compare(a_path: Path, b_path: Path, map_a=None, map_b=None, out: Path | None = None) -> tuple[Path, dict]:
+    from bench.rerun_sink import write_rrd
+    from bench.review.plots import plot_compare
+    from bench.review.summary import compare_logs
+
+    a, b = load_log(a_path, map_a), load_log(b_path, map_b)
+    out = Path(out) if out else Path("logs") / f"compare-{safe_name(a.name)[:38]}-vs-{safe_name(b.name)[:38]}"
+    out.mkdir(parents=True, exist_ok=True)
+    c = compare_logs(a, b)
+    write_rrd(out / "compare.rrd", {"a": a, "b": b})
+    c["files"] = {"rrd": "compare.rrd", "plot": plot_compare(a, b, out).name}
+    (out / "compare.json").write_text(json.dumps(c, indent=2) + "\n", encoding="utf-8")
+    return out, c
+
+
+def main(args: argparse.Namespace) -> int:
+    from bench.review.summary import format_compare
+
+    out, c = run_compare(Path(args.a), Path(args.b), args.map_a, args.map_b, args.out)
+    print(format_compare(c))
+    print(f"wrote {out}/: compare.rrd, {c['files']['plot']}, compare.json")
+    return 0

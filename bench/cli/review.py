@@ -1,0 +1,50 @@
+"""``bench review RUN_DIR|LOG [--map MAP.toml|NAME] [--out DIR]``: a log -> review.rrd, PNGs, summary.
+
+Writes into ``--out`` (default ``logs/review-<name>/``): ``review.rrd`` (with the bench
+blueprint and the transients as text events), ``overview.png`` (+ ``speed_torque_loop.png``
+when the log has speed and torque), ``summary.json``; prints the summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from bench.review.logs import load_log, safe_name
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "review", help="turn a run folder or a foreign log into a Rerun recording, plots and a summary",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("log", metavar="RUN_DIR|LOG", help="run folder, .mf4 file, or .csv (foreign CSV needs --map)")
+    p.add_argument("--map", dest="map", metavar="MAP.toml|NAME",
+                   help="column map for a foreign log: shipped name (e.g. megasquirt) or a TOML path")
+    p.add_argument("--out", type=Path, help="output folder (default logs/review-<name>/)")
+    return p
+
+
+def run_review(log_path: Path, map_arg: str | None, out: Path | None) -> tuple[Path, dict]:
+    from bench.rerun_sink import write_rrd
+    from bench.review.plots import plot_review
+    from bench.review.summary import summarize
+
+    log = load_log(log_path, map_arg)
+    out = Path(out) if out else Path("logs") / f"review-{safe_name(log.name)}"
+    out.mkdir(parents=True, exist_ok=True)
+    s = summarize(log)
+    events = [(d["t_start_s"], f"{d['kind']} {d['signal']} {d['from']} -> {d['to']} {d['unit']}") for d in s["transients"]]
+    write_rrd(out / "review.rrd", log, events={"": events})
+    s["files"] = {"rrd": "review.rrd", "plots": [p.name for p in plot_review(log, out, s["transients"])]}
+    (out / "summary.json").write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
+    return out, s
+
+
+def main(args: argparse.Namespace) -> int:
+    from bench.review.summary import format_summary
+
+    out, s = run_review(Path(args.log), args.map, args.out)
+    print(format_summary(s))
+    print(f"wrote {out}/: {s['files']['rrd']}, {', '.join(s['files']['plots'])}, summary.json")
+    return 0

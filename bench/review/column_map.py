@@ -1,0 +1,157 @@
+"""Column maps: how a foreign log's columns become bench signals (format: docs/column_map.md).
+
+A map is a TOML file::
+
+    name = "megasquirt"
+    description = "..."
+    [file]        delimiter, header_row, comment, skip_rows_after_header
+    [time]        column + unit/scale/offset/zero, or rate_Hz when the log has no time column
+    [channels."engine.speed_rpm"]   column, unit, scale, offset, afr_stoich
+
+Each value is ``raw * scale + offset`` in ``unit``, then converted to the bench signal's
+unit (a small table of linear conversions, or AFR -> lambda by ``afr_stoich``).
+Shipped maps live in ``bench/review/maps/<name>.toml`` and are chosen by name.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from bench.config import ConfigError, build, load_toml, rng
+from bench.signals import BY_NAME
+
+MAPS_DIR = Path(__file__).parent / "maps"
+
+# (file unit, bench unit) -> factor: value_bench = value_file * factor
+UNIT_FACTORS: dict[tuple[str, str], float] = {
+    ("s", "s"): 1.0, ("ms", "s"): 1e-3, ("us", "s"): 1e-6, ("min", "s"): 60.0,
+    ("kPa", "kPa"): 1.0, ("Pa", "kPa"): 1e-3, ("hPa", "kPa"): 0.1, ("mbar", "kPa"): 0.1,
+    ("bar", "kPa"): 100.0, ("psi", "kPa"): 6.894757293168361,
+    ("rpm", "rpm"): 1.0, ("rad/s", "rpm"): 60.0 / (2.0 * 3.141592653589793),
+    ("Nm", "Nm"): 1.0, ("deg", "deg"): 1.0, ("%", "%"): 1.0, ("-", "-"): 1.0,
+    ("g/s", "g/s"): 1.0, ("kg/h", "g/s"): 1.0 / 3.6, ("mg", "mg"): 1.0, ("g", "mg"): 1e3,
+    ("ms", "ms"): 1.0, ("us", "ms"): 1e-3, ("ppm", "ppm"): 1.0, ("l", "l"): 1.0,
+    ("us", "us"): 1.0,
+}
+AFR = "AFR"  # file unit of an air/fuel ratio; needs afr_stoich and a lambda signal (unit "-")
+
+
+@dataclass(frozen=True)
+class FileOptions:
+    delimiter: str = ","  # one character, or "whitespace" (runs of blanks/tabs)
+    header_row: int = field(default=0, metadata=rng(0, 1000))  # 0-based line of the column names
+    comment: str = "#"  # lines starting with this are skipped ("" = none)
+    skip_rows_after_header: int = field(default=0, metadata=rng(0, 1000))  # e.g. a units row
+
+
+@dataclass(frozen=True)
+class TimeMap:
+    column: str = ""  # time column; "" = none (then rate_Hz)
+    unit: Literal["s", "ms", "us", "min"] = "s"
+    scale: float = 1.0  # raw * scale + offset, in unit
+    offset: float = 0.0
+    rate_Hz: float = field(default=0.0, metadata=rng(0.0, 1e6))  # fixed rate when column = ""
+    zero: bool = False  # subtract the first time stamp
+
+
+@dataclass(frozen=True)
+class ChannelMap:
+    column: str
+    unit: str = ""  # unit in the file; "" = the bench signal's unit
+    scale: float = 1.0
+    offset: float = 0.0
+    afr_stoich: float = field(default=0.0, metadata=rng(0.0, 30.0))  # AFR -> lambda: lambda = AFR / afr_stoich
+
+
+@dataclass(frozen=True)
+class ColumnMap:
+    source: str  # the map file (for messages)
+    name: str
+    description: str
+    file: FileOptions
+    time: TimeMap
+    channels: dict[str, ChannelMap]
+
+    def factor(self, signal: str) -> float:
+        """Linear factor from the channel's file unit to the bench signal's unit."""
+        ch = self.channels[signal]
+        return UNIT_FACTORS[(ch.unit, BY_NAME[signal].unit)] if ch.unit != AFR else 1.0 / ch.afr_stoich
+
+
+@dataclass(frozen=True)
+class _Top:
+    name: str = ""
+    description: str = ""
+    file: FileOptions = field(default_factory=FileOptions)
+    time: TimeMap = field(default_factory=TimeMap)
+    channels: dict = field(default_factory=dict)  # checked by hand below
+
+
+def shipped_maps() -> list[str]:
+    return sorted(p.stem for p in MAPS_DIR.glob("*.toml"))
+
+
+def resolve(map_arg: str | Path) -> Path:
+    """A shipped map's name (``megasquirt``) or a path to a TOML file."""
+    p = Path(map_arg)
+    if p.suffix == ".toml" or p.exists() or "/" in str(map_arg):
+        if not p.is_file():
+            raise ConfigError(f"--map {map_arg}: file not found")
+        return p
+    shipped = MAPS_DIR / f"{map_arg}.toml"
+    if shipped.is_file():
+        return shipped
+    near = difflib.get_close_matches(str(map_arg), shipped_maps(), n=3, cutoff=0.3)
+    raise ConfigError(
+        f"--map {map_arg}: no shipped map of that name; shipped: {', '.join(shipped_maps())}"
+        + (f" (did you mean {near[0]!r}?)" if near else "")
+        + "; or give a path to a .toml file"
+    )
+
+
+def load(map_arg: str | Path) -> ColumnMap:
+    path = resolve(map_arg)
+    return parse(load_toml(path), str(path))
+
+
+def parse(data: dict, source: str) -> ColumnMap:
+    """Validate a map's TOML data; every problem is a ConfigError naming ``source`` and the key."""
+    top = build(_Top, data, source)
+    if top.file.delimiter != "whitespace" and len(top.file.delimiter) != 1:
+        raise ConfigError(f"{source}: file.delimiter: {top.file.delimiter!r}; use one character or 'whitespace'")
+    t = top.time
+    if bool(t.column) == (t.rate_Hz > 0):
+        raise ConfigError(f"{source}: [time]: give either column (a time column) or rate_Hz (> 0), not both or none")
+    if t.scale == 0:
+        raise ConfigError(f"{source}: time.scale must not be 0")
+    if not isinstance(top.channels, dict) or not top.channels:
+        raise ConfigError(f'{source}: [channels] is missing or empty; add e.g. [channels."engine.speed_rpm"] column = "rpm"')
+    channels: dict[str, ChannelMap] = {}
+    for sig, table in top.channels.items():
+        where = f"channels.{sig}"
+        if sig not in BY_NAME:
+            near = difflib.get_close_matches(sig, list(BY_NAME), n=5, cutoff=0.5)
+            raise ConfigError(f"{source}: {where}: unknown bench signal {sig!r}; nearest valid: {', '.join(near) or '(none)'}"
+                              " (see bench.signals; quote dotted names: [channels.\"engine.speed_rpm\"])")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{source}: {where} must be a table with at least 'column', got {table!r}")
+        if "column" not in table:
+            raise ConfigError(f"{source}: {where}: missing required key 'column' (the log's column name)")
+        ch = build(ChannelMap, table, source, prefix=f"{where}.")
+        if not ch.column:
+            raise ConfigError(f"{source}: {where}.column must not be empty")
+        target = BY_NAME[sig].unit
+        unit = ch.unit or target
+        if unit == AFR:
+            if target != "-" or ch.afr_stoich <= 0:
+                raise ConfigError(f"{source}: {where}: unit 'AFR' needs a lambda signal and afr_stoich > 0 (e.g. 14.7)")
+        elif (unit, target) not in UNIT_FACTORS:
+            ok = sorted({u for (u, b) in UNIT_FACTORS if b == target}) + (["AFR"] if target == "-" else [])
+            raise ConfigError(f"{source}: {where}.unit: {unit!r} cannot become {target!r}; allowed: {', '.join(ok)}")
+        elif ch.afr_stoich:
+            raise ConfigError(f"{source}: {where}: afr_stoich is only for unit = 'AFR'")
+        channels[sig] = ChannelMap(ch.column, unit, ch.scale, ch.offset, ch.afr_stoich)
+    return ColumnMap(source, top.name or Path(source).stem, top.description, top.file, top.time, channels)

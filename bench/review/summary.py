@@ -1,0 +1,285 @@
+"""Summary statistics of a log and the differences between two logs (SPEC 12).
+
+* ranges per channel (min, max, mean, with units);
+* transients: tip-ins and tip-outs, found on the throttle (else manifold pressure) as
+  runs where the lightly smoothed rate exceeds ``rate_frac`` x the signal's robust
+  range per second and the step is at least ``step_frac`` x that range; for each, the
+  lambda response in a window after it (lean and rich peaks);
+* lambda excursions: runs outside 1 +- band (lean above, rich below), with their peaks;
+* compare: common signals of A and B, B resampled (linear) onto A's time stamps in the
+  common time span; RMSE, bias = mean(B - A), max |B - A|.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.review.logs import Log
+
+TRANSIENT_SOURCES = ("throttle.angle_deg", "throttle.position_pct", "throttle.setpoint_deg", "engine.map_kPa")
+LAMBDA_PREFERENCE = ("lambda_meter.lambda", "ecu.lambda_sensor", "engine.lambda")
+
+
+@dataclass(frozen=True)
+class SummaryOptions:
+    rate_frac: float = 0.5  # rate threshold, fraction of the robust range per second
+    step_frac: float = 0.15  # minimum step, fraction of the robust range
+    smooth_s: float = 0.1  # moving-average window before differentiating
+    merge_s: float = 0.1  # same-sign runs closer than this are one transient
+    response_s: float = 2.0  # lambda window after a transient's end
+    lambda_band: float = 0.05  # excursion: lambda outside 1 +- band ...
+    min_excursion_s: float = 0.1  # ... for at least this long
+    max_listed: int = 20  # longest lists in the JSON are cut to this many (largest first)
+
+
+def _f(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), 6)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) index pairs of True runs."""
+    m = np.concatenate([[False], mask, [False]]).astype(np.int8)
+    d = np.diff(m)
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def _smooth(x: np.ndarray, n: int) -> np.ndarray:
+    if n <= 1:
+        return x
+    k = np.ones(n) / n
+    pad = np.pad(x, (n // 2, n - 1 - n // 2), mode="edge")
+    return np.convolve(pad, k, mode="valid")
+
+
+def channel_ranges(log: Log) -> dict[str, dict]:
+    out = {}
+    for k, v in log.channels.items():
+        fin = v[np.isfinite(v)]
+        out[k] = {
+            "unit": log.units.get(k, ""),
+            "min": _f(fin.min()) if fin.size else None,
+            "max": _f(fin.max()) if fin.size else None,
+            "mean": _f(fin.mean()) if fin.size else None,
+            "missing": int(v.size - fin.size),
+        }
+    return out
+
+
+def find_gaps(log: Log, factor: float = 5.0) -> list[dict]:
+    """Holes in the time base: steps longer than ``factor`` x the median step."""
+    if len(log) < 3:
+        return []
+    dt = np.diff(log.time_s)
+    idx = np.flatnonzero(dt > factor * np.median(dt))
+    return [{"t_s": _f(log.time_s[i]), "gap_s": _f(dt[i])} for i in idx]
+
+
+def lambda_channel(log: Log) -> str | None:
+    return next((s for s in LAMBDA_PREFERENCE if s in log.channels), None)
+
+
+def find_transients(log: Log, opt: SummaryOptions = SummaryOptions()) -> tuple[str | None, list[dict]]:
+    src = next((s for s in TRANSIENT_SOURCES if s in log.channels), None)
+    if src is None or len(log) < 3:
+        return src, []
+    t, x = log.time_s, log.channels[src].copy()
+    ok = np.isfinite(x)
+    if ok.sum() < 3:
+        return src, []
+    x = np.interp(t, t[ok], x[ok])
+    span = float(np.percentile(x, 99) - np.percentile(x, 1))
+    if span <= 0:
+        return src, []
+    fs = log.sample_rate_Hz
+    xs = _smooth(x, max(1, int(round(opt.smooth_s * fs))))
+    rate = np.gradient(xs, t)
+    thr = opt.rate_frac * span
+    lam = lambda_channel(log)
+    found = []
+    for sign, kind in ((1, "tip-in"), (-1, "tip-out")):
+        runs = _runs(sign * rate > thr)
+        merged: list[list[int]] = []
+        for a, b in runs:
+            if merged and t[a] - t[merged[-1][1] - 1] <= opt.merge_s:
+                merged[-1][1] = b
+            else:
+                merged.append([a, b])
+        spans: list[list[int]] = []
+        for a, b in merged:
+            b = min(b, len(t) - 1)
+            # extend to where the signal has (nearly) stopped moving in this direction
+            while a > 0 and sign * rate[a - 1] > 0.1 * thr:
+                a -= 1
+            while b < len(t) - 1 and sign * rate[b + 1] > 0.1 * thr:
+                b += 1
+            if spans and a <= spans[-1][1]:
+                spans[-1][1] = max(b, spans[-1][1])
+            else:
+                spans.append([a, b])
+        for a, b in spans:
+            step = x[b] - x[a]
+            if sign * step < opt.step_frac * span:
+                continue
+            tr = {
+                "kind": kind, "signal": src, "unit": log.units.get(src, ""),
+                "t_start_s": _f(t[a]), "t_end_s": _f(t[b]), "from": _f(x[a]), "to": _f(x[b]),
+                "peak_rate_per_s": _f(rate[a:b + 1][np.argmax(sign * rate[a:b + 1])]),
+            }
+            gap = float(np.max(np.diff(t[a:b + 1]), initial=0.0))
+            if gap > 5.0 / fs:  # the "transient" spans a hole in the log: its rate is not measured
+                tr["spans_gap_s"] = _f(gap)
+            if "engine.map_kPa" in log.channels and src != "engine.map_kPa":
+                mp = log.channels["engine.map_kPa"]
+                tr["map_from_kPa"], tr["map_to_kPa"] = _f(mp[a]), _f(mp[b])
+            if lam:
+                lv = log.channels[lam]
+                before = lv[(t >= t[a] - 0.5) & (t < t[a])]
+                win = (t >= t[a]) & (t <= t[b] + opt.response_s) & np.isfinite(lv)
+                if win.any():
+                    iw = np.flatnonzero(win)
+                    imax, imin = iw[np.argmax(lv[iw])], iw[np.argmin(lv[iw])]
+                    tr["lambda"] = {
+                        "signal": lam,
+                        "before": _f(np.nanmean(before)) if np.isfinite(before).any() else None,
+                        "lean_peak": _f(lv[imax]), "lean_peak_t_s": _f(t[imax]),
+                        "rich_peak": _f(lv[imin]), "rich_peak_t_s": _f(t[imin]),
+                    }
+            found.append(tr)
+    found.sort(key=lambda d: d["t_start_s"])
+    return src, found
+
+
+def lambda_excursions(log: Log, opt: SummaryOptions = SummaryOptions()) -> dict | None:
+    lam = lambda_channel(log)
+    if lam is None:
+        return None
+    t, lv = log.time_s, log.channels[lam]
+    fin = np.isfinite(lv)
+    if not fin.any():
+        return None
+    out: dict = {"signal": lam, "band": opt.lambda_band}
+    i_lean, i_rich = int(np.nanargmax(lv)), int(np.nanargmin(lv))
+    out["lean_peak"] = {"lambda": _f(lv[i_lean]), "t_s": _f(t[i_lean])}
+    out["rich_peak"] = {"lambda": _f(lv[i_rich]), "t_s": _f(t[i_rich])}
+    dt = np.diff(t, append=t[-1])
+    # time spent exactly at the extreme values: a long stay there is a clipped sensor
+    # (e.g. a wideband reading its floor during overrun fuel cut-off), not a real peak
+    out["at_min_s"] = _f(float(dt[lv == lv[i_rich]].sum()))
+    out["at_max_s"] = _f(float(dt[lv == lv[i_lean]].sum()))
+    for side, mask, pick in (("lean", fin & (lv > 1 + opt.lambda_band), np.argmax),
+                             ("rich", fin & (lv < 1 - opt.lambda_band), np.argmin)):
+        items = []
+        for a, b in _runs(mask):
+            if t[b - 1] - t[a] + (dt[b - 1] if b - 1 < len(dt) else 0) < opt.min_excursion_s:
+                continue
+            k = a + int(pick(lv[a:b]))
+            items.append({"t_start_s": _f(t[a]), "t_end_s": _f(t[b - 1]), "peak": _f(lv[k]), "peak_t_s": _f(t[k])})
+        out[f"{side}_time_s"] = _f(float(dt[mask].sum()))
+        out[f"{side}_count"] = len(items)
+        items.sort(key=lambda d: -abs(d["peak"] - 1.0))
+        out[f"{side}_excursions"] = items[: opt.max_listed]
+    return out
+
+
+def summarize(log: Log, opt: SummaryOptions = SummaryOptions()) -> dict:
+    src, transients = find_transients(log, opt)
+    return {
+        "name": log.name,
+        "source": log.source,
+        "rows": len(log),
+        "t_start_s": _f(log.time_s[0]) if len(log) else None,
+        "t_end_s": _f(log.time_s[-1]) if len(log) else None,
+        "duration_s": _f(log.duration_s),
+        "sample_rate_Hz": _f(log.sample_rate_Hz),
+        "gaps": find_gaps(log),
+        "channels": channel_ranges(log),
+        "transient_signal": src,
+        "transients": transients,
+        "lambda_excursions": lambda_excursions(log, opt),
+    }
+
+
+def format_summary(s: dict) -> str:
+    lines = [f"{s['name']}: {s['rows']} rows, {s['duration_s']} s "
+             f"({s['t_start_s']} .. {s['t_end_s']} s), {s['sample_rate_Hz']:.4g} Hz  [{s['source']}]"]
+    if s["gaps"]:
+        g = max(s["gaps"], key=lambda d: d["gap_s"])
+        lines.append(f"  {len(s['gaps'])} gaps in the time base (> 5 x the median step); longest {g['gap_s']} s at {g['t_s']} s")
+    w = max((len(k) for k in s["channels"]), default=0)
+    for k, c in s["channels"].items():
+        lines.append(f"  {k:<{w}}  {c['min']!s:>12} .. {c['max']!s:<12} {c['unit']:<4} mean {c['mean']}"
+                     + (f"  ({c['missing']} missing)" if c["missing"] else ""))
+    tr = s["transients"]
+    lines.append(f"transients on {s['transient_signal']}: {len(tr)}"
+                 f" ({sum(d['kind'] == 'tip-in' for d in tr)} tip-ins, {sum(d['kind'] == 'tip-out' for d in tr)} tip-outs)")
+    for d in tr:
+        lam = d.get("lambda")
+        lam_txt = (f"; lambda {lam['before']} -> lean {lam['lean_peak']} @ {lam['lean_peak_t_s']} s, "
+                   f"rich {lam['rich_peak']} @ {lam['rich_peak_t_s']} s") if lam else ""
+        lines.append(f"  {d['kind']:<8} {d['t_start_s']:>9.3f}-{d['t_end_s']:<9.3f} s  "
+                     f"{d['from']:.4g} -> {d['to']:.4g} {d['unit']}{lam_txt}"
+                     + (f"  [spans a {d['spans_gap_s']} s gap in the log]" if d.get("spans_gap_s") else ""))
+    ex = s["lambda_excursions"]
+    if ex:
+        lines.append(f"lambda ({ex['signal']}): lean peak {ex['lean_peak']['lambda']} @ {ex['lean_peak']['t_s']} s, "
+                     f"rich peak {ex['rich_peak']['lambda']} @ {ex['rich_peak']['t_s']} s; "
+                     f"outside 1 +- {ex['band']}: lean {ex['lean_count']} runs / {ex['lean_time_s']} s, "
+                     f"rich {ex['rich_count']} runs / {ex['rich_time_s']} s")
+        for side, key in (("minimum", "at_min_s"), ("maximum", "at_max_s")):
+            if ex[key] and ex[key] >= 1.0:
+                lines.append(f"  note: lambda sits at its {side} for {ex[key]} s: probably a clipped sensor reading")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------- compare
+
+
+def compare_logs(a: Log, b: Log) -> dict:
+    """Differences B - A of the common signals over the common time span (B resampled onto A)."""
+    common = [k for k in a.channels if k in b.channels]
+    t0, t1 = max(a.time_s[0], b.time_s[0]), min(a.time_s[-1], b.time_s[-1])
+    sel = (a.time_s >= t0) & (a.time_s <= t1)
+    out: dict = {
+        "a": a.name, "b": b.name, "a_source": a.source, "b_source": b.source,
+        "common_t_start_s": _f(t0), "common_t_end_s": _f(t1),
+        "only_in_a": [k for k in a.channels if k not in b.channels],
+        "only_in_b": [k for k in b.channels if k not in a.channels],
+        "signals": {},
+    }
+    if t1 <= t0 and not (t1 == t0 and sel.any()):
+        out["note"] = "no common time span"
+        return out
+    ta = a.time_s[sel]
+    for k in common:
+        va = a.channels[k][sel]
+        fb = np.isfinite(b.channels[k])
+        if fb.sum() < 1:
+            continue
+        vb = np.interp(ta, b.time_s[fb], b.channels[k][fb])
+        d = vb - va
+        d = d[np.isfinite(d)]
+        if d.size == 0:
+            continue
+        out["signals"][k] = {
+            "unit": a.units.get(k, ""), "samples": int(d.size),
+            "rmse": _f(math.sqrt(float(np.mean(d * d)))), "bias": _f(float(np.mean(d))),
+            "max_abs": _f(float(np.max(np.abs(d)))),
+        }
+    return out
+
+
+def format_compare(c: dict) -> str:
+    lines = [f"compare B = {c['b']} against A = {c['a']} over {c['common_t_start_s']} .. {c['common_t_end_s']} s"]
+    if c.get("note"):
+        lines.append("  " + c["note"])
+    w = max((len(k) for k in c["signals"]), default=6)
+    lines.append(f"  {'signal':<{w}}  {'rmse':>12} {'bias (B-A)':>12} {'max |B-A|':>12}  unit")
+    for k, s in c["signals"].items():
+        lines.append(f"  {k:<{w}}  {s['rmse']:>12.6g} {s['bias']:>12.6g} {s['max_abs']:>12.6g}  {s['unit']}")
+    for side in ("only_in_a", "only_in_b"):
+        if c[side]:
+            lines.append(f"  {side.replace('_', ' ')}: {', '.join(c[side])}")
+    return "\n".join(lines)
