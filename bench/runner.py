@@ -130,7 +130,9 @@ def run_experiment(
 
         bridge = CanBridge(can, blf_path=run_dir / "can.blf" if run_dir is not None else None)
 
-    channels = tuple(k for k in bench.last if k in BY_NAME) + ("loop.jitter_us", "loop.overruns")
+    analyzer = tuple(k for k in BY_NAME if k.startswith("analyzer."))  # 1 Hz, appear after the first reading
+    channels = tuple(k for k in bench.last if k in BY_NAME and k not in analyzer) + analyzer + (
+        "loop.jitter_us", "loop.overruns")
     info = RunInfo(run_dir=run_dir, experiment=exp.name, seed=params.seed, dt_s=dt_s, rate_Hz=rate,
                    channels=channels, config=cfg, meta={"start_time_utc": start.isoformat()})
     sinks: list[Sink] = []
@@ -205,6 +207,7 @@ def run_experiment(
         if run_dir is not None:
             write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
                            outcome=outcome, reason=reason,
-                           extra={"loop": result.as_dict(), "summary": stats.as_dict(), "sinks": sink_stats})
+                           extra={"loop": result.as_dict(), "summary": stats.as_dict(), "sinks": sink_stats,
+                                  "sink_status": {k: v for k, v in info.meta.items() if k != "start_time_utc"}})
     return RunResult(run_dir=run_dir, loop=result, bench=bench, summary=stats.as_dict(), bag=bag,
                      sink_stats=sink_stats)

@@ -63,7 +63,7 @@ def plot_review(log: Log, out_dir: Path, transients: list[dict] | None = None) -
             ax.legend(loc="upper right", fontsize=7, ncol=3)
             ax.grid(alpha=0.3)
         axes[-1].set_xlabel("time [s]" + ("  (green: tip-ins, red: tip-outs)" if transients else ""))
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0, 1, 1 - 0.4 / fig.get_figheight()))  # room for the suptitle
         p = out_dir / "overview.png"
         fig.savefig(p, dpi=110)
         plt.close(fig)
@@ -80,7 +80,7 @@ def plot_review(log: Log, out_dir: Path, transients: list[dict] | None = None) -
         ax.set_ylabel(_label(log, tq))
         ax.set_title(f"speed-torque loop (Fig. 6.1): {log.name}", fontsize=9)
         ax.grid(alpha=0.3)
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0, 1, 1 - 0.4 / fig.get_figheight()))  # room for the suptitle
         p = out_dir / "speed_torque_loop.png"
         fig.savefig(p, dpi=110)
         plt.close(fig)
@@ -95,7 +95,7 @@ def plot_transients(log: Log, transients: list[dict], out_dir: Path, n: int = 6,
     top = sorted(transients, key=lambda d: (bool(d.get("spans_gap_s")), -abs(d["to"] - d["from"])))[:n]
     top.sort(key=lambda d: d["t_start_s"])
     sigs = [top[0]["signal"]] + [s for s in ("engine.map_kPa",) if s in log.channels and s != top[0]["signal"]]
-    lam = next((s for s in LAMBDA_SIGNALS if s in log.channels), None)
+    lam = (top[0].get("lambda") or {}).get("signal")  # the lambda the summary judged the transients by
     rows = sigs + ([lam] if lam else [])
     fig, axes = plt.subplots(len(rows), len(top), figsize=(3.0 * len(top) + 1, 2.0 * len(rows) + 0.8),
                              squeeze=False, sharey="row")
@@ -115,7 +115,7 @@ def plot_transients(log: Log, transients: list[dict], out_dir: Path, n: int = 6,
             ax.tick_params(labelsize=7)
         axes[0, j].set_title(f"{d['kind']} at {d['t_start_s']:.2f} s", fontsize=8)
         axes[-1, j].set_xlabel("time [s]", fontsize=7)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.4 / fig.get_figheight()))
     p = out_dir / "transients.png"
     fig.savefig(p, dpi=100)
     plt.close(fig)
@@ -140,13 +140,9 @@ def plot_compare(a: Log, b: Log, out_dir: Path) -> Path:
             ax.legend(loc="upper right", fontsize=7, ncol=2)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.4 / fig.get_figheight()))
     p = out_dir / "compare.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
     return p
 
-
-def finite_range(v: np.ndarray) -> tuple[float, float]:
-    f = v[np.isfinite(v)]
-    return (float(f.min()), float(f.max())) if f.size else (np.nan, np.nan)
