@@ -187,7 +187,7 @@ class Bench:
         self.torque_calc.step(t_s, dt_s, n1, self.brake.outputs()["brake.torque_Nm"])
         gas = self.port_gas()
         if self.tes is not None:
-            self.tes.step(t_s, dt_s, self.engine.outputs()["engine.map_kPa"], gas)
+            self.tes.step(t_s, dt_s, self.engine.map_kPa, gas)
         # the analyser samples pre-catalyst at the Y-coupling (the port gas, SPEC 7)
         self.analyzer.step(t_s, dt_s, dry_composition(gas))
         self.last = self._collect(t_s + dt_s)

@@ -248,6 +248,10 @@ class SIEngine:
         return float(self.y[core.Y_TORQUE_NM])
 
     @property
+    def map_kPa(self) -> float:
+        return float(self.y[core.Y_MAP_KPA])
+
+    @property
     def stalled(self) -> bool:
         return self.x[core.X_STALLED] > 0.5
 
