@@ -46,6 +46,16 @@ def test_zero_torque_at_standstill_in_every_mode():
             assert b.torque_Nm == 0.0
 
 
+def test_subnormal_speed_is_standstill_not_a_division_by_zero():
+    # found by hypothesis in CI: n = 5e-324 rpm made omega underflow to exactly 0
+    for n in (5e-324, 1e-310, math.ulp(0.0)):
+        assert envelope_Nm(P, n) == 0.0
+        b = EddyCurrentBrake(BrakeParams(mode="speed"))
+        b.reset(n, 0.0)
+        b.step(0.0, DT, n)
+        assert b.torque_Nm >= 0.0
+
+
 def test_capacity_envelope():
     n_corner = P.rated_power_W / P.torque_limit_Nm * RPM
     # low speed: eddy-current torque at full excitation is quadratic in speed

@@ -69,9 +69,10 @@ class BrakeParams:
 def envelope_Nm(p: BrakeParams, speed_rpm: float) -> float:
     """Full-excitation capacity min(M_lim (n/n_knee)^2, M_lim, P/omega); 0 at and below standstill."""
     n = max(speed_rpm, 0.0)
-    if n == 0.0:
+    omega = n * RPM_TO_RAD_S
+    if omega <= 0.0:  # standstill, or a speed so small (subnormal) that omega underflows to 0
         return 0.0
-    return min(p.torque_limit_Nm * (n / p.knee_speed_rpm) ** 2, p.torque_limit_Nm, p.rated_power_W / (n * RPM_TO_RAD_S))
+    return min(p.torque_limit_Nm * (n / p.knee_speed_rpm) ** 2, p.torque_limit_Nm, p.rated_power_W / omega)
 
 
 def drag_Nm(p: BrakeParams, speed_rpm: float) -> float:
