@@ -65,10 +65,14 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
 
 
 def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
-                extra_files: Iterable[Path] = ()) -> BenchParams:
-    """Parameters for an experiment (shipped name or TOML path) with ``--set`` overrides."""
-    data: dict[str, Any] = {}
-    source = "<defaults>"
+                extra_files: Iterable[Path] = (), base: dict[str, Any] | None = None,
+                base_source: str = "") -> BenchParams:
+    """Parameters for an experiment (shipped name or TOML path) with ``--set`` overrides.
+
+    Layers, later wins: defaults, ``base`` (e.g. a column map's [validate.parameters]),
+    the experiment, parameter files, ``--set``."""
+    data: dict[str, Any] = config.deep_merge({}, base) if base else {}
+    source = f"<defaults> + {base_source}" if base else "<defaults>"
     if experiment is not None:
         name, path = resolve(experiment)
         exp_data = config.load_toml(path)

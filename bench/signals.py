@@ -99,6 +99,8 @@ SIGNALS: tuple[Signal, ...] = (
     # foreign-log channels (review, SPEC 12; bench.review.column_map targets)
     _S("throttle.position_pct", "%", -5.0, 105.0, "throttle position sensor, % of travel (foreign logs)"),
     _S("ecu.pulse_width_ms", "ms", 0.0, 100.0, "injector pulse width (foreign logs)"),
+    _S("ecu.ve_pct", "%", 0.0, 250.0, "ECU fuel-table volumetric efficiency in use (foreign logs)"),
+    _S("engine.manifold_temperature_K", "K", 200.0, 500.0, "intake manifold air temperature (foreign logs)"),
 )
 
 BY_NAME: dict[str, Signal] = {s.name: s for s in SIGNALS}

@@ -41,7 +41,10 @@ def test_megasquirt_log_converts_with_rows_and_units_intact():
     assert np.array_equal(log.channels["throttle.position_pct"], tps)
     assert np.array_equal(log.channels["ecu.pulse_width_ms"], pw)
     assert log.units == {"engine.speed_rpm": "rpm", "engine.map_kPa": "kPa", "throttle.position_pct": "%",
-                         "lambda_meter.lambda": "-", "ecu.pulse_width_ms": "ms"}
+                         "lambda_meter.lambda": "-", "ecu.pulse_width_ms": "ms", "ecu.ve_pct": "%",
+                         "engine.manifold_temperature_K": "K"}
+    mat = log.channels["engine.manifold_temperature_K"]  # the log's deg C + 273.15
+    assert 37.0 + 273.15 < mat.min() and mat.max() < 52.0 + 273.15
     assert log.sample_rate_Hz == pytest.approx(50, rel=0.02)
 
 
@@ -150,7 +153,7 @@ def test_shipped_megasquirt_map_is_valid():
     m = cm.load("megasquirt")
     assert m.time.column == "localtime" and m.channels["lambda_meter.lambda"].afr_stoich == 14.7
     assert set(m.channels) == {"engine.speed_rpm", "engine.map_kPa", "throttle.position_pct",
-                               "lambda_meter.lambda", "ecu.pulse_width_ms"}
+                               "lambda_meter.lambda", "ecu.pulse_width_ms", "ecu.ve_pct", "engine.manifold_temperature_K"}
 
 
 # ---------------------------------------------------------------- MDF4
@@ -250,7 +253,7 @@ def test_compare_of_an_excerpt_with_its_source_log_is_zero():
     a = load_log(MSQ / "accel-4g-45-65mph-20110624-165149.csv", "megasquirt")
     b = load_log(MSQ_LOG, "megasquirt")
     c = compare_logs(a, b)
-    assert c["common_t_start_s"] == pytest.approx(a.time_s[0]) and len(c["signals"]) == 5
+    assert c["common_t_start_s"] == pytest.approx(a.time_s[0]) and len(c["signals"]) == 7
     assert all(s["max_abs"] == 0 and s["samples"] > 300 for s in c["signals"].values())
 
 

@@ -34,7 +34,7 @@ UNIT_FACTORS: dict[tuple[str, str], float] = {
     ("Nm", "Nm"): 1.0, ("deg", "deg"): 1.0, ("%", "%"): 1.0, ("-", "-"): 1.0,
     ("g/s", "g/s"): 1.0, ("kg/h", "g/s"): 1.0 / 3.6, ("mg", "mg"): 1.0, ("g", "mg"): 1e3,
     ("ms", "ms"): 1.0, ("us", "ms"): 1e-3, ("ppm", "ppm"): 1.0, ("l", "l"): 1.0,
-    ("us", "us"): 1.0,
+    ("us", "us"): 1.0, ("K", "K"): 1.0,
 }
 AFR = "AFR"  # file unit of an air/fuel ratio; needs afr_stoich and a lambda signal (unit "-")
 
@@ -74,6 +74,7 @@ class ColumnMap:
     file: FileOptions
     time: TimeMap
     channels: dict[str, ChannelMap]
+    validate: dict = field(default_factory=dict)  # [validate]: how bench validate uses the log (bench.validate.inputs)
 
     def factor(self, signal: str) -> float:
         """Linear factor from the channel's file unit to the bench signal's unit."""
@@ -88,6 +89,7 @@ class _Top:
     file: FileOptions = field(default_factory=FileOptions)
     time: TimeMap = field(default_factory=TimeMap)
     channels: dict = field(default_factory=dict)  # checked by hand below
+    validate: dict = field(default_factory=dict)  # checked by bench.validate.inputs.parse_options
 
 
 def shipped_maps() -> list[str]:
@@ -154,4 +156,6 @@ def parse(data: dict, source: str) -> ColumnMap:
         elif ch.afr_stoich:
             raise ConfigError(f"{source}: {where}: afr_stoich is only for unit = 'AFR'")
         channels[sig] = ChannelMap(ch.column, unit, ch.scale, ch.offset, ch.afr_stoich)
-    return ColumnMap(source, top.name or Path(source).stem, top.description, top.file, top.time, channels)
+    if not isinstance(top.validate, dict):
+        raise ConfigError(f"{source}: [validate] must be a table")
+    return ColumnMap(source, top.name or Path(source).stem, top.description, top.file, top.time, channels, top.validate)

@@ -1,0 +1,321 @@
+"""From a log to the lambda path's inputs: air, fuel, speed, MAP on a simulation grid (SPEC 12).
+
+* **Air into the cylinders**, by the first source that applies (``air = "auto"``):
+  speed density from manifold pressure and speed (eq. 5.4-5.5, 5.7, the engine's own
+  eta_v; corrected by the logged manifold temperature when the log has it), else the
+  throttle model (eq. 5.1-5.8: throttle flow, manifold filling, pumping) from the throttle
+  angle, else a logged port air flow. ``"logged"`` takes ``engine.air_flow_gps``.
+* **Injected fuel** (``fuel = "auto"``): a logged fuel mass flow (``engine.fuel_injected_gps``),
+  else the pulse width (``ecu.pulse_width_ms``) times the injector constant
+  (m_f = n_cyl x injections per cycle x flow x (PW - dead time) x n / 120), else the model's
+  own ECU metering.
+* **Which samples count**: logged lambda finite and inside the valid range (the sensor's rails
+  are cut off), engine running, no fuel cut-off within the hold-off before, not within the
+  hold-off after a hole in the log, not in the warm-up at the start.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from bench._jit import njit
+from bench.config import ConfigError, build, rng
+from bench.engine import core
+from bench.engine.model import SIEngine
+from bench.params import BenchParams
+from bench.review.logs import Log
+
+LAMBDA_CHANNELS = ("lambda_meter.lambda", "ecu.lambda_sensor", "engine.lambda")
+AIR_SOURCES = ("auto", "speed_density", "throttle", "logged")
+FUEL_SOURCES = ("auto", "logged", "pulse_width", "ecu")
+
+
+@dataclass(frozen=True)
+class InjectorParams:
+    """Injector constant for logs with a pulse width (all estimates unless the log's README says)."""
+
+    flow_gps: float = field(default=0.0, metadata=rng(0.0, 100.0))  # static flow per injector; 0 = not known
+    dead_time_ms: float = field(default=1.0, metadata=rng(0.0, 10.0))  # opening time included in the pulse width
+    injections_per_cycle: float = field(default=1.0, metadata=rng(0.25, 8.0))  # per injector per engine cycle
+    cylinders: int = field(default=0, metadata=rng(0, 16))  # 0 = engine.geometry.cylinders
+
+
+@dataclass(frozen=True)
+class ValidateOptions:
+    """How a log is used. A column map's ``[validate]`` table sets these; the CLI overrides."""
+
+    air: Literal["auto", "speed_density", "throttle", "logged"] = "auto"
+    fuel: Literal["auto", "logged", "pulse_width", "ecu"] = "auto"
+    # speed density's eta_v: the engine model's table, or the ECU's own VE in use (ecu.ve_pct; a
+    # tuned fuel-table number that carries the ECU's calibration, so the map-only prediction is
+    # what the ECU intended and the rest is mistuning plus dynamics)
+    eta_v: Literal["model", "logged"] = "model"
+    lambda_min: float = field(default=0.6, metadata=rng(0.0, 1.0))  # below: sensor floor / too rich to trust
+    lambda_max: float = field(default=1.6, metadata=rng(1.0, 10.0))  # above: misfire / overrun air
+    rail_fraction: float = field(default=0.005, metadata=rng(0.0, 1.0))  # a min/max held this often is a rail
+    warmup_s: float = field(default=2.0, metadata=rng(0.0, 600.0))  # model settles from its first state
+    gap_factor: float = field(default=5.0, metadata=rng(1.5, 1e3))  # a step > factor x median step is a hole
+    holdoff_s: float = field(default=2.0, metadata=rng(0.0, 60.0))  # after holes and fuel cut-off
+    min_speed_rpm: float = field(default=300.0, metadata=rng(0.0, 5000.0))
+    sim_dt_s: float = field(default=0.01, metadata=rng(1e-4, 0.1))  # simulation grid step (at most)
+    injector: InjectorParams = field(default_factory=InjectorParams)
+    parameters: dict = field(default_factory=dict)  # bench parameter tree of the engine that made the log
+
+
+def parse_options(data: dict | None, source: str) -> ValidateOptions:
+    return build(ValidateOptions, data or {}, source, prefix="validate.")
+
+
+@dataclass
+class Inputs:
+    """Everything the lambda path and the metrics need, on the log's and the simulation's times."""
+
+    log_name: str
+    t_s: np.ndarray  # log time stamps
+    lambda_log: np.ndarray
+    lambda_signal: str
+    valid: np.ndarray  # bool per log sample
+    excluded: dict[str, int]
+    air_log_kgps: np.ndarray  # on log times (baseline)
+    fuel_log_kgps: np.ndarray | None
+    grid_t_s: np.ndarray
+    omega_radps: np.ndarray
+    map_kPa: np.ndarray
+    air_kgps: np.ndarray
+    fuel_kgps: np.ndarray | None  # None: the ECU meters
+    m_ref_kgps: float  # reference exhaust flow of the transport delay (median while running)
+    afs: float
+    sources: dict[str, str]
+    gaps: list[tuple[float, float]]  # (t, length) of holes in the log
+    # pulse-width fuel: m_f = coeff x max(PW - dead time, 0), so the dead time can be fitted
+    pw_log_ms: np.ndarray | None = None
+    pw_coeff_log: np.ndarray | None = None  # kg/s per ms of effective pulse width
+    pw_grid_ms: np.ndarray | None = None
+    pw_coeff_grid: np.ndarray | None = None
+    dead_time_ms: float = 0.0
+
+    def fuel_at(self, dead_time_ms: float) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(fuel on the grid, fuel at the log's times) for an injector dead time."""
+        if self.pw_log_ms is None or dead_time_ms == self.dead_time_ms:
+            return self.fuel_kgps, self.fuel_log_kgps
+        return (self.pw_coeff_grid * np.maximum(self.pw_grid_ms - dead_time_ms, 0.0),
+                self.pw_coeff_log * np.maximum(self.pw_log_ms - dead_time_ms, 0.0))
+
+
+@njit(cache=True)
+def _speed_density(omega, p_Pa, c, tb, out):
+    for k in range(omega.shape[0]):
+        out[k] = core.pumping_flow_kgps(omega[k], p_Pa[k], c, tb)
+
+
+@njit(cache=True)
+def _throttle_model(t, omega, phi_deg, c, tb, p_out, air_out):
+    # settle the manifold on the first sample (large backward-Euler steps), then follow it
+    area0 = core.throttle_area_m2(phi_deg[0], c)
+    p = c.p_amb * 0.5
+    for _ in range(50):
+        p = core.solve_manifold(p, area0, omega[0], 10.0, c, tb)
+    for k in range(t.shape[0]):
+        if k > 0:
+            p = core.solve_manifold(p, core.throttle_area_m2(phi_deg[k], c), omega[k], t[k] - t[k - 1], c, tb)
+        p_out[k] = p
+        air_out[k] = core.pumping_flow_kgps(omega[k], p, c, tb)
+
+
+def _fill(t: np.ndarray, v: np.ndarray, name: str, log: Log) -> np.ndarray:
+    ok = np.isfinite(v)
+    if ok.sum() < 2:
+        raise ConfigError(f"{log.source or log.name}: channel {name} holds fewer than two numbers")
+    return np.interp(t, t[ok], v[ok])
+
+
+def lambda_signal(log: Log) -> str:
+    name = next((s for s in LAMBDA_CHANNELS if s in log.channels), None)
+    if name is None:
+        raise ConfigError(
+            f"{log.source or log.name}: the log has no lambda channel; validation compares against one of "
+            f"{', '.join(LAMBDA_CHANNELS)} (a foreign log maps its column to it, e.g. "
+            f"[channels.\"lambda_meter.lambda\"] column = \"afr1\", unit = \"AFR\", afr_stoich = 14.7); "
+            f"channels in the log: {', '.join(sorted(log.channels)) or '(none)'}")
+    return name
+
+
+def _rails(lam: np.ndarray, frac: float, res: float = 2e-3) -> tuple[float, float]:
+    """(floor, ceiling) the sensor sits on at least ``frac`` of the time, else (-inf, inf)."""
+    fin = lam[np.isfinite(lam)]
+    if fin.size == 0 or frac <= 0:
+        return -math.inf, math.inf
+    lo, hi = float(fin.min()), float(fin.max())
+    floor = lo + res if np.mean(fin <= lo + res) >= frac else -math.inf
+    ceil = hi - res if np.mean(fin >= hi - res) >= frac else math.inf
+    return floor, ceil
+
+
+def _holdoff_after(t: np.ndarray, events: np.ndarray, holdoff: float) -> np.ndarray:
+    """True for samples within ``holdoff`` after (and at) any event sample."""
+    out = np.zeros(t.shape, bool)
+    if holdoff <= 0 or not events.any():
+        return events.copy()
+    te = t[events]
+    # last event time at or before each sample
+    idx = np.searchsorted(te, t, side="right") - 1
+    has = idx >= 0
+    out[has] = t[has] - te[idx[has]] <= holdoff
+    return out
+
+
+def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
+    """The inputs of the lambda path for ``log`` under the engine ``params``."""
+    src = log.source or log.name
+    if len(log) < 3:
+        raise ConfigError(f"{src}: {len(log)} samples; too short to validate against (need a few seconds of data)")
+    t = log.time_s
+    lam_name = lambda_signal(log)
+    lam = log.channels[lam_name].copy()
+    ch = log.channels
+    if "engine.speed_rpm" not in ch:
+        raise ConfigError(f"{src}: no engine.speed_rpm channel; validation drives the model with the logged speed; "
+                          f"channels: {', '.join(sorted(ch))}")
+    eng = SIEngine(params.engine)
+    c, tb, afs = eng.c, eng.tb, eng.afs
+    rpm = _fill(t, ch["engine.speed_rpm"], "engine.speed_rpm", log)
+    omega_log = np.maximum(rpm, 0.0) * math.pi / 30.0
+
+    # ---- air
+    air = opt.air
+    if air == "auto":
+        air = ("speed_density" if "engine.map_kPa" in ch else "throttle" if "throttle.angle_deg" in ch
+               else "logged" if "engine.air_flow_gps" in ch else "")
+        if not air:
+            raise ConfigError(f"{src}: no input for the air path: need engine.map_kPa (speed density), "
+                              f"throttle.angle_deg (throttle model) or engine.air_flow_gps; channels: {', '.join(sorted(ch))}")
+    need = {"speed_density": "engine.map_kPa", "throttle": "throttle.angle_deg", "logged": "engine.air_flow_gps"}[air]
+    if need not in ch:
+        raise ConfigError(f"{src}: air = {air!r} needs channel {need}, which the log does not have; "
+                          f"allowed air sources: {', '.join(AIR_SOURCES)}")
+    if air == "speed_density":
+        map_log = _fill(t, ch["engine.map_kPa"], "engine.map_kPa", log)
+        air_log = np.empty(len(t))
+        _speed_density(omega_log, map_log * 1e3, c, tb, air_log)
+        eta_desc = ""
+        if opt.eta_v == "logged":
+            if "ecu.ve_pct" not in ch:
+                raise ConfigError(f"{src}: eta_v = 'logged' needs channel ecu.ve_pct (the ECU's VE in use); "
+                                  "map the log's VE column to it, or use eta_v = 'model'")
+            ve = _fill(t, ch["ecu.ve_pct"], "ecu.ve_pct", log) * 1e-2
+            eta_model = np.empty(len(t))
+            for k in range(len(t)):
+                eta_model[k] = core.eta_v(omega_log[k], map_log[k] * 1e3, c, tb)
+            air_log *= ve / np.maximum(eta_model, 1e-6)  # eq. 5.4-5.5 with eta_v = VE
+            eta_desc = ", eta_v = ecu.ve_pct"
+        if "engine.manifold_temperature_K" in ch:  # rho = p / (R T) with the logged charge temperature
+            tman = _fill(t, ch["engine.manifold_temperature_K"], "engine.manifold_temperature_K", log)
+            air_log *= c.t_man / np.clip(tman, 200.0, 500.0)
+        air_desc = "speed density (engine.map_kPa, engine.speed_rpm" + (
+            ", engine.manifold_temperature_K" if "engine.manifold_temperature_K" in ch else "") + eta_desc + ")"
+    elif air == "throttle":
+        phi = _fill(t, ch["throttle.angle_deg"], "throttle.angle_deg", log)
+        map_log, air_log = np.empty(len(t)), np.empty(len(t))
+        _throttle_model(t, omega_log, phi, c, tb, map_log, air_log)
+        map_log = map_log * 1e-3
+        air_desc = "throttle model (throttle.angle_deg, engine.speed_rpm)"
+    else:
+        air_log = _fill(t, ch["engine.air_flow_gps"], "engine.air_flow_gps", log) * 1e-3
+        map_log = (_fill(t, ch["engine.map_kPa"], "engine.map_kPa", log) if "engine.map_kPa" in ch
+                   else np.full(len(t), params.engine.wall_wetting.p_ref_kPa))
+        air_desc = "logged (engine.air_flow_gps)"
+
+    # ---- fuel
+    fuel = opt.fuel
+    inj = opt.injector
+    if fuel == "auto":
+        fuel = ("logged" if "engine.fuel_injected_gps" in ch else
+                "pulse_width" if "ecu.pulse_width_ms" in ch and inj.flow_gps > 0 else "ecu")
+    fuel_log: np.ndarray | None
+    if fuel == "logged":
+        if "engine.fuel_injected_gps" not in ch:
+            raise ConfigError(f"{src}: fuel = 'logged' needs channel engine.fuel_injected_gps; allowed: {', '.join(FUEL_SOURCES)}")
+        fuel_log = _fill(t, ch["engine.fuel_injected_gps"], "engine.fuel_injected_gps", log) * 1e-3
+        fuel_desc = "logged (engine.fuel_injected_gps)"
+    elif fuel == "pulse_width":
+        if "ecu.pulse_width_ms" not in ch:
+            raise ConfigError(f"{src}: fuel = 'pulse_width' needs channel ecu.pulse_width_ms; allowed: {', '.join(FUEL_SOURCES)}")
+        if inj.flow_gps <= 0:
+            raise ConfigError(f"{src}: fuel = 'pulse_width' needs validate.injector.flow_gps > 0 (static flow per injector, g/s) "
+                              "in the column map's [validate.injector] table")
+        pw = _fill(t, ch["ecu.pulse_width_ms"], "ecu.pulse_width_ms", log)
+        ncyl = inj.cylinders or params.engine.geometry.cylinders
+        cycles_per_s = rpm / 120.0
+        pw_coeff = ncyl * inj.injections_per_cycle * inj.flow_gps * 1e-3 * 1e-3 * cycles_per_s
+        fuel_log = pw_coeff * np.maximum(pw - inj.dead_time_ms, 0.0)
+        fuel_desc = (f"pulse width (ecu.pulse_width_ms) x {ncyl} cyl x {inj.injections_per_cycle:g}/cycle x "
+                     f"{inj.flow_gps:g} g/s, dead time {inj.dead_time_ms:g} ms")
+    else:
+        fuel_log = None
+        ecu = params.engine.ecu
+        fuel_desc = (f"model ECU (speed density x eta_v_error {ecu.eta_v_error:g}, fuel_scale, closed loop "
+                     f"{'on' if ecu.lambda_control.enabled else 'off'})")
+
+    # ---- which samples count
+    excluded: dict[str, int] = {}
+    valid = np.ones(len(t), bool)
+
+    def drop(reason: str, mask: np.ndarray) -> None:
+        nonlocal valid
+        new = mask & valid
+        excluded[reason] = int(new.sum())
+        valid &= ~mask
+
+    floor, ceil = _rails(lam, opt.rail_fraction)
+    drop("lambda missing", ~np.isfinite(lam))
+    lam_f = np.where(np.isfinite(lam), lam, np.nan)
+    with np.errstate(invalid="ignore"):
+        drop(f"lambda outside [{opt.lambda_min:g}, {opt.lambda_max:g}]", (lam_f < opt.lambda_min) | (lam_f > opt.lambda_max))
+        drop("lambda on a sensor rail", (lam_f <= floor) | (lam_f >= ceil))
+    drop("engine not running", rpm < opt.min_speed_rpm)
+    drop(f"warm-up (first {opt.warmup_s:g} s)", t < t[0] + opt.warmup_s)
+    dt = np.diff(t)
+    med = float(np.median(dt)) if dt.size else 0.0
+    hole = np.zeros(len(t), bool)
+    gaps: list[tuple[float, float]] = []
+    if med > 0:
+        ig = np.flatnonzero(dt > opt.gap_factor * med)
+        hole[ig + 1] = True
+        gaps = [(float(t[i]), float(dt[i])) for i in ig]
+    drop(f"within {opt.holdoff_s:g} s after a hole in the log", _holdoff_after(t, hole, opt.holdoff_s))
+    if fuel_log is not None:
+        cut = fuel_log * afs * 5.0 <= air_log  # lambda above 5: fuel cut-off (or next to it)
+        if fuel == "pulse_width":  # the ECU's minimum pulse (overrun): fuel there hangs on the dead time
+            running = rpm >= opt.min_speed_rpm
+            pw_min = float(np.min(pw[running])) if running.any() else float(np.min(pw))
+            cut |= pw <= pw_min + 0.1
+        drop(f"within {opt.holdoff_s:g} s after fuel cut-off", _holdoff_after(t, cut, opt.holdoff_s))
+
+    # ---- simulation grid
+    step = min(opt.sim_dt_s, 0.5 * med) if med > 0 else opt.sim_dt_s  # at least two steps per log sample
+    m = int(math.floor((t[-1] - t[0]) / step)) + 1
+    grid = t[0] + np.arange(m) * step
+    if grid[-1] < t[-1]:
+        grid = np.append(grid, t[-1])
+    g_omega = np.interp(grid, t, omega_log)
+    g_map = np.interp(grid, t, map_log)
+    g_air = np.interp(grid, t, air_log)
+    g_fuel = None if fuel_log is None else np.interp(grid, t, fuel_log)
+    pw_extra = {}
+    if fuel == "pulse_width":
+        pw_extra = dict(pw_log_ms=pw, pw_coeff_log=pw_coeff, pw_grid_ms=np.interp(grid, t, pw),
+                        pw_coeff_grid=np.interp(grid, t, pw_coeff), dead_time_ms=inj.dead_time_ms)
+    run = rpm >= opt.min_speed_rpm
+    exh = air_log + (fuel_log if fuel_log is not None else air_log / afs)
+    m_ref = float(np.median(exh[run])) if run.any() else float(np.median(exh))
+    if not m_ref > 0:
+        raise ConfigError(f"{src}: the air path gives no flow while the engine runs; check the air and speed channels")
+    return Inputs(
+        log_name=log.name, t_s=t, lambda_log=lam, lambda_signal=lam_name, valid=valid, excluded=excluded,
+        air_log_kgps=air_log, fuel_log_kgps=fuel_log, grid_t_s=grid, omega_radps=g_omega, map_kPa=g_map,
+        air_kgps=g_air, fuel_kgps=g_fuel, m_ref_kgps=m_ref, afs=afs,
+        sources={"lambda": lam_name, "air": air_desc, "fuel": fuel_desc}, gaps=gaps, **pw_extra)

@@ -1,0 +1,253 @@
+"""The validation report (SPEC 12, appendix F Fig. 10): ``metrics.md``, ``metrics.json``,
+``lambda_overlay.png``, ``validate.rrd`` and, after a fit, ``fitted.toml`` (a parameter file
+for ``bench run --params``)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from bench.review.logs import Log  # noqa: E402
+from bench.validate.fit import FITTABLE  # noqa: E402
+from bench.validate.validation import Validation, exhaust_volume_l  # noqa: E402
+
+LAMBDA = "lambda_meter.lambda"
+
+
+def _f(x, nd=6):
+    return None if x is None or not math.isfinite(float(x)) else round(float(x), nd)
+
+
+def to_json(v: Validation, extra: dict | None = None) -> dict:
+    inp = v.inputs
+    d = {
+        "log": inp.log_name, "source": v.log.source, "samples": len(inp.t_s),
+        "duration_s": _f(inp.t_s[-1] - inp.t_s[0], 3), "sources": inp.sources,
+        "split_s": _f(v.split_s, 3), "usable_samples": {"train": int(v.train.sum()), "test": int(v.test.sum())},
+        "excluded_samples": inp.excluded, "holes": [{"t_s": _f(a, 3), "length_s": _f(b, 3)} for a, b in inp.gaps],
+        "reference_exhaust_flow_gps": _f(inp.m_ref_kgps * 1e3, 4),
+        "parameters": {"initial": v.initial.as_dict(), "used": v.used.as_dict()},
+        "baseline": {"description": "quasi-stationary: lambda = m_air / (AFs m_fuel), no film, no delays, no sensor",
+                     "fuel_scale": _f(v.baseline_fuel_scale)},
+        "metrics": v.metrics, "transients": v.transients, "transient_summary": v.transient_summary,
+    }
+    if v.fit:
+        f = v.fit
+        d["fit"] = {
+            "parameters": {n: {"value": _f(getattr(f.params, n)), "sigma": _f(f.sigma[n]), "unit": FITTABLE[n][3],
+                               "at_bound": f.at_bound[n], "bounds": list(FITTABLE[n][:2])} for n in f.names},
+            "correlation": {"names": list(f.names), "matrix": f.correlation},
+            "rmse_train": _f(f.rmse_train), "samples": f.samples, "function_evaluations": f.nfev,
+            "jacobian_evaluations": f.njev, "starts": f.starts, "status": f.status, "seconds": _f(f.seconds, 3),
+            "residual_autocorrelation_lag1": _f(f.autocorr_lag1, 4), "sigma_inflation": _f(f.inflation, 3),
+            "exhaust_volume_l": _f(exhaust_volume_l(v.params, inp, f.params.transport_delay_s), 4),
+        }
+    if extra:
+        d.update(extra)
+    return d
+
+
+def _fmt(x, nd=4) -> str:
+    return "–" if x is None else f"{x:.{nd}f}"
+
+
+def to_markdown(v: Validation) -> str:
+    inp = v.inputs
+    L = [f"# Validation of the lambda path against `{inp.log_name}`", ""]
+    L.append(f"- log: `{v.log.source}` ({len(inp.t_s)} samples, {inp.t_s[-1] - inp.t_s[0]:.1f} s); "
+             f"compared signal `{inp.sources['lambda']}`")
+    L.append(f"- air: {inp.sources['air']}")
+    L.append(f"- fuel: {inp.sources['fuel']}")
+    L.append(f"- training part: t < {v.split_s:.2f} s ({int(v.train.sum())} usable samples); held-out: "
+             f"{int(v.test.sum())} usable samples")
+    ex = ", ".join(f"{k}: {n}" for k, n in inp.excluded.items() if n)
+    L.append(f"- samples left out: {ex or 'none'}")
+    L.append(f"- baseline: quasi-stationary map-only prediction (no film, no delays, no sensor), "
+             f"fuel scale {v.baseline_fuel_scale:.4f}" + (" (fitted on the training part)" if v.fit else ""))
+    L += ["", "## Lambda agreement", "",
+          "| curve | part | samples | RMSE | bias | correlation | best lag [s] | max abs error |",
+          "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for name in ("model", "baseline"):
+        for part in ("train", "test", "all"):
+            m = v.metrics[name][part]
+            L.append(f"| {name} | {part} | {m['samples']} | {_fmt(m['rmse'])} | {_fmt(m['bias'])} | "
+                     f"{_fmt(m['correlation'], 3)} | {_fmt(m['best_lag_s'], 3)} | {_fmt(m['max_abs_error'])} |")
+    L += ["", "bias = mean(simulated - logged); best lag > 0: the simulation runs ahead of the log.", ""]
+    if v.fit:
+        f = v.fit
+        L += ["## Fitted parameters", "",
+              f"`scipy.optimize.least_squares` (trf), {f.starts} starts, {f.nfev} function evaluations, "
+              f"{f.seconds:.1f} s; status: {f.status}. 1-sigma from the Jacobian, inflated x{f.inflation:.1f} "
+              f"for the residuals' lag-1 autocorrelation {f.autocorr_lag1:.2f}.", "",
+              "| parameter | initial | fitted | 1 sigma | unit | note |", "|---|---:|---:|---:|---|---|"]
+        for n in f.names:
+            note = "at a bound" if f.at_bound[n] else ""
+            L.append(f"| {n} | {getattr(v.initial, n):.4g} | {getattr(f.params, n):.4g} | {f.sigma[n]:.2g} | "
+                     f"{FITTABLE[n][3]} | {note} |")
+        L += ["", f"Transport delay is the plug-flow delay at the reference exhaust flow "
+              f"{inp.m_ref_kgps * 1e3:.2f} g/s (the log's median); it scales as 1/flow. As an exhaust volume: "
+              f"{exhaust_volume_l(v.params, inp, f.params.transport_delay_s):.3f} l.", ""]
+    else:
+        L += ["## Parameters used", "", "| parameter | value |", "|---|---:|"]
+        for n in FITTABLE:
+            L.append(f"| {n} | {getattr(v.used, n):.4g} |")
+        L.append("")
+    L += ["## Transients", ""]
+    ts = v.transient_summary
+    L.append(f"Mean absolute peak error (lean peak for tip-ins, rich peak for tip-outs): model "
+             f"{_fmt(ts['model']['mean_abs_peak_error'])}, baseline {_fmt(ts['baseline']['mean_abs_peak_error'])} "
+             f"over {ts['model']['transients']} transients.")
+    if v.transients:
+        L += ["", "| t [s] | kind | logged lean / rich | model lean / rich (dt s) | baseline lean / rich |",
+              "|---:|---|---|---|---|"]
+        for r in v.transients:
+            lg, m, b = r["log"], r["model"], r["baseline"]
+            L.append(f"| {r['t_start_s']:.2f} | {r['kind']} | {_fmt(lg['lean_peak'], 3)} / {_fmt(lg['rich_peak'], 3)} | "
+                     f"{_fmt(m['lean_peak'], 3)} ({_fmt(m['lean_peak_dt_s'], 2)}) / {_fmt(m['rich_peak'], 3)} "
+                     f"({_fmt(m['rich_peak_dt_s'], 2)}) | {_fmt(b['lean_peak'], 3)} / {_fmt(b['rich_peak'], 3)} |")
+    L.append("")
+    return "\n".join(L)
+
+
+def fitted_toml(v: Validation) -> str:
+    """The fitted values as a bench parameter file (``bench run --params FILE``)."""
+    f = v.fit
+    assert f is not None
+    p = f.params
+    inp = v.inputs
+    L = [f"# Written by bench validate --fit on {v.log.source}, trained on t < {v.split_s:.2f} s.",
+         "# Load with: bench run EXPERIMENT --params THIS_FILE", ""]
+    ww = [f"x = {p.x:.6g}  # +- {f.sigma.get('x', 0):.2g}" if "x" in f.names else None,
+          f"tau_s = {p.tau_s:.6g}  # +- {f.sigma.get('tau_s', 0):.2g}" if "tau_s" in f.names else None,
+          f"x_per_kPa = {p.x_per_kPa:.6g}" if "x_per_kPa" in f.names else None,
+          f"tau_map_exponent = {p.tau_map_exponent:.6g}" if "tau_map_exponent" in f.names else None]
+    ww = [s for s in ww if s]
+    if ww:
+        L += ["[engine.wall_wetting]", *ww, f"p_ref_kPa = {p.p_ref_kPa:.6g}", ""]
+    if "transport_delay_s" in f.names:
+        vol = exhaust_volume_l(v.params, inp, p.transport_delay_s)
+        L += ["[engine.lambda_path]",
+              f"# transport delay {p.transport_delay_s:.4g} s at {inp.m_ref_kgps * 1e3:.3g} g/s exhaust flow",
+              f"exhaust_volume_l = {max(vol, 1e-6):.6g}", ""]
+    lm = []
+    if "sensor_tau_s" in f.names:
+        lm.append(f"tau_s = {p.sensor_tau_s:.6g}  # +- {f.sigma['sensor_tau_s']:.2g}")
+    if "dead_time_s" in f.names:
+        lm.append(f"dead_time_s = {p.dead_time_s:.6g}")
+    if lm:
+        L += ["[lambda_meter]", *lm, ""]
+    if "fuel_scale" in f.names:
+        if 0.5 <= p.fuel_scale <= 1.5:
+            L += ["[engine.ecu]", "# true fuel / the log's fuel: the bench ECU meters with this error",
+                  f"fuel_scale = {p.fuel_scale:.6g}", ""]
+        else:
+            L += ["# fuel_scale = {:.6g} is outside the bench's allowed 0.5 .. 1.5 (engine.ecu.fuel_scale);".format(p.fuel_scale),
+                  "# it mostly says the injector constant of the log is off, so it is not applied here.", ""]
+    return "\n".join(L)
+
+
+def plot_overlay(v: Validation, path: Path, n_zoom: int = 4) -> Path:
+    """Logged, simulated and baseline lambda over the whole log (train/held-out marked,
+    transients shaded, unusable samples greyed) and zooms on the largest transients."""
+    inp = v.inputs
+    t = inp.t_s
+    rows = 3 if v.transients else 2
+    fig = plt.figure(figsize=(14, 4.0 * rows))
+    gs = fig.add_gridspec(rows, max(1, min(n_zoom, len(v.transients))) if v.transients else 1)
+    ax = fig.add_subplot(gs[0, :])
+
+    def gapped(x, y):
+        if len(x) < 3:
+            return x, y
+        dt = np.diff(x)
+        idx = np.flatnonzero(dt > 5.0 * np.median(dt)) + 1
+        return np.insert(x, idx, np.nan), np.insert(y, idx, np.nan)
+
+    lam_shown = np.where(inp.valid, inp.lambda_log, np.nan)
+    ax.plot(*gapped(t, inp.lambda_log), color="0.75", lw=0.8, label="logged (not used)")
+    ax.plot(*gapped(t, lam_shown), color="k", lw=1.0, label=f"logged {inp.lambda_signal}")
+    ax.plot(*gapped(t, v.lambda_model), color="tab:red", lw=1.0, label="model" + (" (fitted)" if v.fit else ""))
+    ax.plot(*gapped(t, v.lambda_baseline), color="tab:blue", lw=0.8, alpha=0.7, label="quasi-stationary baseline")
+    ax.axvline(v.split_s, color="tab:green", ls="--", lw=1.2)
+    ax.text(v.split_s, 1.0, "  train | held-out", transform=ax.get_xaxis_transform(), va="top", color="tab:green")
+    for r in v.transients:
+        ax.axvspan(r["t_start_s"], r["t_end_s"] + 0.3, color="tab:orange" if r["kind"] == "tip-in" else "tab:purple",
+                   alpha=0.15, lw=0)
+    lo = np.nanpercentile(lam_shown, 0.5) if np.isfinite(lam_shown).any() else 0.6
+    hi = np.nanpercentile(lam_shown, 99.5) if np.isfinite(lam_shown).any() else 1.4
+    ax.set_ylim(max(lo - 0.1, 0.0), hi + 0.1)
+    ax.axhline(1.0, color="0.5", lw=0.6)
+    mt, bt = v.metrics["model"]["test"], v.metrics["baseline"]["test"]
+    ax.set_title(f"{inp.log_name}: lambda, held-out RMSE model {_fmt(mt['rmse'])} vs baseline {_fmt(bt['rmse'])}"
+                 " (orange: tip-in, purple: tip-out)")
+    ax.set_ylabel("lambda [-]")
+    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    ax2 = fig.add_subplot(gs[1, :], sharex=ax)
+    ax2.plot(*gapped(t, np.interp(t, inp.grid_t_s, inp.map_kPa)), color="tab:brown", lw=0.8)
+    ax2.set_ylabel("MAP [kPa]", color="tab:brown")
+    ax3 = ax2.twinx()
+    ax3.plot(*gapped(t, np.interp(t, inp.grid_t_s, inp.omega_radps) * 30.0 / math.pi), color="tab:gray", lw=0.8)
+    ax3.set_ylabel("speed [rpm]", color="tab:gray")
+    ax2.set_xlabel("time [s]")
+    if v.transients:
+        def size(r):
+            lg = r["log"]
+            b = lg["before"] or 1.0
+            pk = lg["lean_peak"] if r["kind"] == "tip-in" else lg["rich_peak"]
+            return abs((pk or b) - b)
+        chosen = sorted(sorted(v.transients, key=size, reverse=True)[:n_zoom], key=lambda r: r["t_start_s"])
+        for i, r in enumerate(chosen):
+            az = fig.add_subplot(gs[2, i])
+            w = (t >= r["t_start_s"] - 1.0) & (t <= r["t_end_s"] + 3.0)
+            az.plot(t[w], lam_shown[w], "k", lw=1.0)
+            az.plot(t[w], v.lambda_model[w], color="tab:red", lw=1.0)
+            az.plot(t[w], v.lambda_baseline[w], color="tab:blue", lw=0.8, alpha=0.7)
+            az.axvspan(r["t_start_s"], r["t_end_s"], color="tab:orange" if r["kind"] == "tip-in" else "tab:purple",
+                       alpha=0.15, lw=0)
+            az.set_title(f"{r['kind']} at {r['t_start_s']:.1f} s", fontsize=9)
+            az.set_xlabel("time [s]")
+            if i == 0:
+                az.set_ylabel("lambda [-]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_rrd_overlay(v: Validation, path: Path) -> Path:
+    """log/…, model/lambda_meter/lambda and baseline/lambda_meter/lambda on one time line."""
+    from bench.rerun_sink import write_rrd
+
+    inp = v.inputs
+    logged = Log(v.log.name, inp.t_s, {k: a for k, a in v.log.channels.items()})
+    model = Log("model", inp.t_s, {LAMBDA: v.lambda_model})
+    base = Log("baseline", inp.t_s, {LAMBDA: v.lambda_baseline})
+    if inp.lambda_signal != LAMBDA:  # overlay on the same entity name
+        logged.channels[LAMBDA] = logged.channels.pop(inp.lambda_signal)
+    events = [(r["t_start_s"], f"{r['kind']} {r['signal']} {r['from']} -> {r['to']} {r['unit']}") for r in v.transients]
+    events.append((v.split_s, "train | held-out split"))
+    events.sort()
+    return write_rrd(path, {"log": logged, "model": model, "baseline": base}, application_id="bench-validate",
+                     events={"log": events})
+
+
+def write_report(v: Validation, out: Path, extra: dict | None = None) -> dict[str, str]:
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"markdown": "metrics.md", "json": "metrics.json", "png": "lambda_overlay.png", "rrd": "validate.rrd"}
+    if v.fit:
+        files["parameters"] = "fitted.toml"
+        (out / files["parameters"]).write_text(fitted_toml(v) + "\n", encoding="utf-8")
+    plot_overlay(v, out / files["png"])
+    write_rrd_overlay(v, out / files["rrd"])
+    (out / files["markdown"]).write_text(to_markdown(v), encoding="utf-8")
+    d = to_json(v, extra)
+    d["files"] = files
+    (out / files["json"]).write_text(json.dumps(d, indent=2) + "\n", encoding="utf-8")
+    return files
