@@ -175,7 +175,7 @@ def fit(inp: Inputs, pp0: PathParams, names: tuple[str, ...], train: np.ndarray,
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
-    at_bound = {n: bool(abs(vi - l) < 1e-6 * s or abs(vi - h) < 1e-6 * s)
+    at_bound = {n: bool(abs(vi - l) < 1e-3 * s or abs(vi - h) < 1e-3 * s)
                 for n, vi, l, h, s in zip(names, v, lo, hi, sc)}
     return FitResult(
         names=names, params=pp0.with_vector(names, v), sigma={n: float(x) for n, x in zip(names, sd)},

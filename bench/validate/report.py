@@ -144,12 +144,16 @@ def fitted_toml(v: Validation) -> str:
     if lm:
         L += ["[lambda_meter]", *lm, ""]
     if "fuel_scale" in f.names:
-        if 0.5 <= p.fuel_scale <= 1.5:
-            L += ["[engine.ecu]", "# true fuel / the log's fuel: the bench ECU meters with this error",
-                  f"fuel_scale = {p.fuel_scale:.6g}", ""]
+        if inp.fuel_kgps is None and 0.5 <= p.fuel_scale <= 1.5:  # the model's ECU metered: its error
+            L += ["[engine.ecu]", "# the bench ECU's injector flow error that matches the log",
+                  f"fuel_scale = {p.fuel_scale:.6g}  # +- {f.sigma['fuel_scale']:.2g}", ""]
         else:
-            L += ["# fuel_scale = {:.6g} is outside the bench's allowed 0.5 .. 1.5 (engine.ecu.fuel_scale);".format(p.fuel_scale),
-                  "# it mostly says the injector constant of the log is off, so it is not applied here.", ""]
+            L += [f"# fuel_scale = {p.fuel_scale:.6g} (+- {f.sigma['fuel_scale']:.2g}) corrects the log's own fuel "
+                  f"({inp.sources['fuel']});",
+                  "# it is a calibration of that log, not an error of the bench ECU, so it is not applied here.", ""]
+    if "injector_dead_time_ms" in f.names:
+        L += [f"# injector dead time {p.injector_dead_time_ms:.4g} ms (+- {f.sigma['injector_dead_time_ms']:.2g}): "
+              "for the column map's [validate.injector] dead_time_ms", ""]
     return "\n".join(L)
 
 
