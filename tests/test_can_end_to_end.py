@@ -36,7 +36,14 @@ def test_second_process_drives_throttle_and_engine_responds(tmp_path):
         t0 = time.monotonic()
         sent_at = None
         last_tx = 0.0
-        while time.monotonic() - t0 < 20:
+        # a fresh clone compiles the numba cores first (tens of seconds on a busy 2-core machine):
+        # wait up to 180 s for the first frame, then 20 s for the rest
+        deadline = t0 + 180.0
+        while time.monotonic() < deadline:
+            if bench_proc.poll() is not None and not maps:
+                break  # the bench ended without sending: its output says why
+            if maps:
+                deadline = min(deadline, maps[0][0] + 20.0)
             msg = bus.recv(timeout=0.05)
             if msg is not None and msg.arbitration_id in {m.frame_id for m in dbc.messages}:
                 try:
