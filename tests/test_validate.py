@@ -137,6 +137,20 @@ def test_without_fit_the_true_parameters_reproduce_the_bench_log(bench_log):
     assert v.metrics["model"]["all"]["correlation"] > 0.99
 
 
+@pytest.mark.parametrize("air,fuel", [("speed_density", "ecu"), ("throttle", "ecu"), ("logged", "logged")])
+def test_every_air_and_fuel_source_reproduces_the_bench_log(bench_log, air, fuel):
+    """The model's ECU (closed-loop switching controller included) and the throttle model
+    rebuild the bench's own lambda from speed and MAP or throttle alone."""
+    from dataclasses import replace
+
+    run_dir, params = bench_log
+    v = run_validation(load_log(run_dir), params, replace(ValidateOptions(), air=air, fuel=fuel))
+    assert v.inputs.sources["air"].startswith({"speed_density": "speed density", "throttle": "throttle model",
+                                                "logged": "logged"}[air])
+    assert v.metrics["model"]["all"]["rmse"] < 0.003
+    assert v.metrics["model"]["all"]["rmse"] < 0.1 * v.metrics["baseline"]["all"]["rmse"]
+
+
 # ------------------------------------------------------------------ bad input
 def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> Path:
     names = list(cols)
