@@ -28,7 +28,7 @@ from bench.validate.model import EcuModel, PathParams, quasi_stationary, simulat
 FITTABLE: dict[str, tuple[float, float, float, str]] = {
     "x": (0.0, 0.95, 0.1, "-"),
     "tau_s": (0.02, 10.0, 0.3, "s"),
-    "sensor_tau_s": (0.005, 0.5, 0.05, "s"),  # broadband probes: t63 ~ 0.1 s (LSU 4.9), a slow meter 0.3 s
+    "sensor_tau_s": (0.005, 0.3, 0.05, "s"),  # E: broadband probe t63 ~ 0.1 s (LSU 4.9); 0.3 s allows a filtering controller
     "transport_delay_s": (0.0, 2.0, 0.05, "s"),
     "fuel_scale": (0.3, 3.0, 0.05, "-"),
     "dead_time_s": (0.0, 1.0, 0.02, "s"),
