@@ -15,7 +15,7 @@ from bench.params import load_params
 from bench.review import column_map as cm
 from bench.review.logs import Log, load_log
 from bench.runner import run_experiment
-from bench.validate import DEFAULT_FIT, PathParams, ValidateOptions, parse_options, quasi_stationary, run_validation, simulate
+from bench.validate import DEFAULT_FIT, MAP_FIT, PathParams, ValidateOptions, parse_options, quasi_stationary, run_validation, simulate
 from bench.validate.validation import exhaust_density_kgpm3
 
 MS_LOG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "msqdev_vw16v" / "rtdata-20110624.csv"
@@ -107,6 +107,21 @@ def test_fit_recovers_known_film_sensor_and_delay_from_a_noisy_bench_log(bench_l
     assert v.metrics["model"]["test"]["rmse"] < 0.008
     assert v.metrics["model"]["test"]["rmse"] < 0.2 * v.metrics["baseline"]["test"]["rmse"]
     assert v.metrics["model"]["test"]["best_lag_s"] == pytest.approx(0.0, abs=0.02)
+
+
+def test_fit_recovers_film_parameters_that_depend_on_manifold_pressure(tmp_path):
+    """--wall-wetting map: X = X0 + dX/dp (p - p_ref), tau = tau0 (p / p_ref)^a (bench.engine.core.film_params)."""
+    over = ["engine.wall_wetting.x=0.25", "engine.wall_wetting.tau_s=0.6", "engine.wall_wetting.x_per_kPa=0.004",
+            "engine.wall_wetting.tau_map_exponent=1.0", "lambda_meter.tau_s=0.15", "engine.lambda_path.exhaust_volume_l=4.0"]
+    run_experiment(load_params("tes_rising", over), out=tmp_path / "run", duration_s=30.0, rate_Hz=100.0)
+    log = load_log(tmp_path / "run")
+    log.channels["lambda_meter.lambda"] += np.random.default_rng(3).normal(0.0, 0.004, len(log))
+    f = run_validation(log, load_params("tes_rising"), ValidateOptions(), do_fit=True, fit_names=MAP_FIT).fit
+    assert f.params.x == pytest.approx(0.25, abs=0.03)
+    assert f.params.tau_s == pytest.approx(0.6, rel=0.10)
+    assert f.params.x_per_kPa == pytest.approx(0.004, rel=0.15)
+    assert f.params.tau_map_exponent == pytest.approx(1.0, abs=0.15)
+    assert f.params.sensor_tau_s == pytest.approx(0.15, rel=0.15)
 
 
 def test_cli_writes_the_report_and_a_parameter_file_bench_run_accepts(bench_log, tmp_path, capsys):
