@@ -62,36 +62,69 @@ def afr_stoich(y: float, z: float) -> float:
 
 
 @njit(cache=True)
-def _parcel(lam: float, y: float, a_s: float, out: np.ndarray, w: float) -> None:
-    """Add w x the burned products (per mole fuel C) of one parcel at ``lam``."""
-    lam = max(lam, 0.55)  # below this CO + H2 exceeds what the fuel can carry
-    if lam >= 1.0:
-        out[CO2] += w
-        out[H2O] += w * y / 2.0
-        out[O2] += w * (lam - 1.0) * a_s
-    else:
-        d = 2.0 * a_s * (1.0 - lam)  # CO + H2
-        # c (y/2 - d + c) = K (1 - c)(d - c):
-        # (1-K) c^2 + (y/2 - d + K + K d) c - K d = 0, root in [0, min(1, d)]
-        qa = 1.0 - K_WGS
-        qb = y / 2.0 - d + K_WGS + K_WGS * d
-        qc = -K_WGS * d
-        disc = qb * qb - 4.0 * qa * qc
-        c = (-qb - math.sqrt(max(disc, 0.0))) / (2.0 * qa)
-        if c < 0.0 or c > min(1.0, d):
-            c = (-qb + math.sqrt(max(disc, 0.0))) / (2.0 * qa)
-        c = min(max(c, 0.0), min(1.0, d))
-        h = d - c
-        out[CO] += w * c
-        out[CO2] += w * (1.0 - c)
-        out[H2] += w * h
-        out[H2O] += w * (y / 2.0 - h)
+def _wgs_co(d: float, y: float) -> float:
+    """CO of a rich parcel (per mole fuel C) whose O2 deficit leaves ``d`` = CO + H2.
+
+    Water-gas shift equilibrium c (y/2 - d + c) = K (1 - c)(d - c):
+    (1-K) c^2 + (y/2 - d + K + K d) c - K d = 0, root in [0, min(1, d)].
+    """
+    qa = 1.0 - K_WGS
+    qb = y / 2.0 - d + K_WGS + K_WGS * d
+    qc = -K_WGS * d
+    disc = qb * qb - 4.0 * qa * qc
+    c = (-qb - math.sqrt(max(disc, 0.0))) / (2.0 * qa)
+    if c < 0.0 or c > min(1.0, d):
+        c = (-qb + math.sqrt(max(disc, 0.0))) / (2.0 * qa)
+    return min(max(c, 0.0), min(1.0, d))
 
 
 @njit(cache=True)
 def misfire_fraction(lam: float, lam_50: float, width: float) -> float:
     """Share of misfiring cycles: a logistic rise around ``lam_50`` (Fig. 5.3: lambda ~ 1.5)."""
     return 1.0 / (1.0 + math.exp(-(lam - lam_50) / width))
+
+
+@njit(cache=True)
+def burned_gas(lam: float, sigma: float, slip: float, hc_frac: float, misfire: float, y: float,
+               z: float) -> tuple[float, float, float, float, float, float, float]:
+    """``products`` as a tuple (CO, CO2, H2, H2O, O2, N2, HC) instead of into an array (the
+    engine step uses it: nothing allocated, no array passed)."""
+    a_s = stoich_o2(y, z)
+    air_o2 = lam * a_s  # O2 supplied per mole fuel C
+    n2 = air_o2 * N2_PER_O2
+    # misfired share: its fuel as HC, its air as O2
+    hc = misfire
+    o2 = misfire * air_o2
+    fire = 1.0 - misfire
+    # air slipping past combustion stays O2
+    o2 += fire * slip * air_o2
+    # fuel escaping as HC in firing cycles does not consume its oxygen
+    burn_c = fire * (1.0 - hc_frac)
+    hc += fire * hc_frac
+    if burn_c <= 0.0:
+        o2 += fire * (1.0 - slip) * air_o2
+        return 0.0, 0.0, 0.0, 0.0, o2, n2, hc
+    lam_b = lam * (1.0 - slip) / (1.0 - hc_frac)
+    # burned products of the parcels, summed with the Gauss-Hermite weights
+    b_co = b_co2 = b_h2 = b_h2o = b_o2 = 0.0
+    for k in range(7):
+        lam_k = max(lam_b * (1.0 + sigma * _GH_NODES[k]), 0.55)  # below this CO + H2 exceeds what the fuel can carry
+        w = _GH_WEIGHTS[k]
+        if lam_k >= 1.0:  # lean parcel: CO2, H2O and the O2 left over
+            b_co2 += w
+            b_h2o += w * y / 2.0
+            b_o2 += w * (lam_k - 1.0) * a_s
+        else:  # rich parcel: the O2 deficit leaves CO + H2, split by the water-gas shift
+            d = 2.0 * a_s * (1.0 - lam_k)
+            c = _wgs_co(d, y)
+            h = d - c
+            b_co += w * c
+            b_co2 += w * (1.0 - c)
+            b_h2 += w * h
+            b_h2o += w * (y / 2.0 - h)
+    # N2 already counted
+    # z: oxygen in the fuel is part of a_s; hydrogen of the HC share is carried with HC
+    return burn_c * b_co, burn_c * b_co2, burn_c * b_h2, burn_c * b_h2o, o2 + burn_c * b_o2, n2, hc
 
 
 @njit(cache=True)
@@ -102,31 +135,9 @@ def products(lam: float, sigma: float, slip: float, hc_frac: float, misfire: flo
     ``hc_frac`` is the share of fuel carbon leaving unburnt as HC in firing cycles,
     ``misfire`` the share of cycles that do not burn at all.
     """
+    p = burned_gas(lam, sigma, slip, hc_frac, misfire, y, z)
     for i in range(N_SPECIES):
-        out[i] = 0.0
-    a_s = stoich_o2(y, z)
-    air_o2 = lam * a_s  # O2 supplied per mole fuel C
-    out[N2] = air_o2 * N2_PER_O2
-    # misfired share: its fuel as HC, its air as O2
-    out[HC] += misfire
-    out[O2] += misfire * air_o2
-    fire = 1.0 - misfire
-    # air slipping past combustion stays O2
-    out[O2] += fire * slip * air_o2
-    # fuel escaping as HC in firing cycles does not consume its oxygen
-    burn_c = fire * (1.0 - hc_frac)
-    out[HC] += fire * hc_frac
-    if burn_c <= 0.0:
-        out[O2] += fire * (1.0 - slip) * air_o2
-        out[H2O] += 0.0
-        return
-    lam_b = lam * (1.0 - slip) / (1.0 - hc_frac)
-    tmp = np.zeros(N_SPECIES)
-    for k in range(7):
-        _parcel(lam_b * (1.0 + sigma * _GH_NODES[k]), y, a_s, tmp, _GH_WEIGHTS[k])
-    for i in range(N2):  # N2 already counted
-        out[i] += burn_c * tmp[i]
-    # z: oxygen in the fuel is part of a_s; hydrogen of the HC share is carried with HC
+        out[i] = p[i]
 
 
 @njit(cache=True)

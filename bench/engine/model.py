@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
+from bench._jit import JIT
 from bench.config import ConfigError
 from bench.engine import chemistry as chem
 from bench.engine import core
@@ -47,6 +48,16 @@ SIGNAL_SLOTS = {
 }
 
 _cache: dict[tuple, AirMap] = {}
+
+
+def _compiled_entry(dispatcher, args: tuple):
+    """The compiled function of ``dispatcher`` for the types of ``args`` (compiled or loaded from
+    numba's cache on first use), to be called without numba's per-call dispatch on the argument
+    types, which for Consts and Tables costs several times the step itself. Without numba: the
+    function."""
+    if not JIT:
+        return dispatcher
+    return dispatcher.compile(tuple(dispatcher.typeof_pyval(a) for a in args))
 
 
 def make_consts(p: EngineParams, afs: float) -> core.Consts:
@@ -116,20 +127,45 @@ class SIEngine:
         self.air_map = air_map_for(self.params)
         self.c = make_consts(self.params, self.afs)
         self.tb = make_tables(self.params, self.air_map)
-        self.x = np.zeros(core.N_STATE)
-        self.u = np.zeros(core.N_INPUT)
+        # x, u, y and the step's scratch rows are views of one array, the two delay-line headers
+        # rows of another: a step called from Python passes two arrays for them (core.step_packed)
+        w = self._work = np.zeros(core.N_WORK)
+        self._x = w[core.W_X:core.W_X + core.N_STATE]
+        self._u = w[core.W_U:core.W_U + core.N_INPUT]
+        self._y = w[core.W_Y:core.W_Y + core.N_OUTPUT]
+        self._row = w[core.W_ROW:core.W_ROW + core.B1_WIDTH]
+        self._tmp = w[core.W_TMP:core.W_TMP + chem.N_SPECIES]
+        self._dry = w[core.W_DRY:core.W_DRY + chem.N_SPECIES]
+        self._b2 = w[core.W_B2:core.W_B2 + core.B2_WIDTH]
+        self._metas = np.zeros((2, 2), dtype=np.int64)
         self.u[core.U_HELD_RPM] = np.nan
         self.u[core.U_INERTIA] = self.params.geometry.inertia_kgm2
-        self.y = np.zeros(core.N_OUTPUT)
         self.buf1 = np.zeros((8192, core.B1_WIDTH + 1))
-        self.meta1 = np.zeros(2, dtype=np.int64)
         self.buf2 = np.zeros((8192, core.B2_WIDTH + 1))
-        self.meta2 = np.zeros(2, dtype=np.int64)
-        self._row = np.zeros(core.B1_WIDTH)
-        self._tmp = np.zeros(chem.N_SPECIES)
-        self._dry = np.zeros(chem.N_SPECIES)
-        self._b2 = np.zeros(core.B2_WIDTH)
+        self._step_fn = None  # core.step_packed for the types of c and tb (see step)
+        self._step_for = (None, None)
         self.reset(2000.0, throttle_deg=20.0)
+
+    # state, inputs, outputs and delay-line headers: arrays to change in place, not to rebind
+    @property
+    def x(self) -> np.ndarray:
+        return self._x
+
+    @property
+    def u(self) -> np.ndarray:
+        return self._u
+
+    @property
+    def y(self) -> np.ndarray:
+        return self._y
+
+    @property
+    def meta1(self) -> np.ndarray:
+        return self._metas[0]
+
+    @property
+    def meta2(self) -> np.ndarray:
+        return self._metas[1]
 
     # ------------------------------------------------------------ steady state and inverses
     def _omega(self, speed_rpm: float) -> float:
@@ -228,15 +264,17 @@ class SIEngine:
              speed_rpm: float | None = None, inertia_kgm2: float | None = None) -> None:
         """Advance one step. ``speed_rpm`` given: the speed is held there (ideal dyno);
         otherwise J dw/dt = M_engine - load_torque_Nm with J = ``inertia_kgm2``."""
-        u = self.u
-        self.x[core.X_T] = t_s
-        u[core.U_THROTTLE_DEG] = throttle_deg
-        u[core.U_LOAD_NM] = load_torque_Nm
-        u[core.U_HELD_RPM] = np.nan if speed_rpm is None else speed_rpm
-        u[core.U_INERTIA] = inertia_kgm2 if inertia_kgm2 is not None else self.params.geometry.inertia_kgm2
+        held = math.nan if speed_rpm is None else speed_rpm
+        inertia = inertia_kgm2 if inertia_kgm2 is not None else self.params.geometry.inertia_kgm2
         self.throttle_deg = throttle_deg
-        core.engine_step(self.x, u, self.c, self.tb, self.buf1, self.meta1, self.buf2, self.meta2, dt_s, self.y,
-                         self._row, self._tmp, self._dry, self._b2)
+        # the scalars as floats: the compiled function is chosen once, for these types
+        args = (self._work, self._metas, self.buf1, self.buf2, self.c, self.tb, float(t_s), float(dt_s),
+                float(throttle_deg), float(load_torque_Nm), float(held), float(inertia))
+        if self._step_for[0] is not self.c or self._step_for[1] is not self.tb:  # first step, new c or tb
+            self._step_fn = _compiled_entry(core.step_packed, args)
+            self._step_for = (self.c, self.tb)
+        # x[X_T] = t_s, u[U_*] = the inputs, then core.engine_step(x, u, c, tb, ..., dt_s, y, ...)
+        self._step_fn(*args)
 
     # ------------------------------------------------------------ outputs
     @property
