@@ -6,6 +6,14 @@ period, calls that task with ``(t_end_s, signals)``; ``signals`` is a fresh dict
 step's outputs plus ``loop.jitter_us`` (this step's start jitter) and ``loop.overruns``
 (the running overrun count).
 
+In fast mode a model that can run many steps in one call may be given as ``advance``:
+``advance(k_start, k_end, steps_per_s, dt_s) -> signals`` runs steps k_start .. k_end-1
+(step k at t_k = k / steps_per_s, the times ``step`` would get) and returns the signals
+after the last one. The loop then calls it once per segment (the steps up to the next due
+task) instead of ``step`` once per step; the tasks see the same values. If it raises, an
+attribute ``step_index`` on the exception names the step that failed (else the segment's
+first step is taken).
+
 Pacing, one code path for every speed (``_Pacer.wait`` is the only difference):
 
 * deadline of step k: ``start_ns + floor(k * dt_s / speed * 1e9)`` computed exactly with
@@ -188,10 +196,12 @@ class RealTimeLoop:
         stop_event: threading.Event | None = None,
         *,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
+        advance: Callable[[int, int, float, float], Mapping[str, float]] | None = None,
     ):
         if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
             raise ConfigError(f"dt_s: {dt_s!r} must be a finite number > 0")
         self.step = step
+        self.advance = advance
         self.dt_s = float(dt_s)
         self.speed_label, factor = self._parse_speed(speed)
         self.pacer = _Pacer(self.dt_s, factor, clock_ns)
@@ -231,6 +241,7 @@ class RealTimeLoop:
         nearest = min(next_due) if next_due else -1
         n_steps = self.n_steps
         fast = pacer.factor is None
+        advance = self.advance if fast else None
         # t_k = k / (1/dt): with 1/dt a whole number this is the double nearest the exact
         # decimal time (0.35, not 0.35000000000000003)
         inv = round(1.0 / dt)
@@ -261,9 +272,13 @@ class RealTimeLoop:
                 if n_steps is not None and n_steps < end:
                     end = n_steps
                 jit = 0
-                for k in range(done, end):
-                    jit = wait(k)
-                    out = step(k / inv, dt)
+                if advance is not None:
+                    k = done
+                    out = advance(done, end, inv, dt)
+                else:
+                    for k in range(done, end):
+                        jit = wait(k)
+                        out = step(k / inv, dt)
                 done = end
                 if done == nearest:
                     in_tasks = True
@@ -284,7 +299,9 @@ class RealTimeLoop:
         except Exception as e:  # noqa: BLE001 - reported in the result, see module docstring
             outcome, reason, exc = "failed", f"{type(e).__name__}: {e}", e
             tb = traceback.format_exc()
-            done = done if in_tasks else k
+            if not in_tasks:
+                failed = getattr(e, "step_index", None) if advance is not None else None
+                done = failed if isinstance(failed, int) else k
         finally:
             if not fast:
                 sys.setswitchinterval(old_switch)

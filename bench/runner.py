@@ -23,7 +23,8 @@ import numpy as np
 from bench import config
 from bench.config import ConfigError
 from bench.daq import DaqLogger, make_run_dir, write_run_json
-from bench.dyno import Bench
+from bench.dyno import (SM_LAMBDA_MAX, SM_LAMBDA_MIN, SM_SPEED_MAX, SM_SPEED_MIN, SM_STALLED, SM_TORQUE_LAST,
+                        SM_TORQUE_MAX, Bench)
 from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, install_signal_handlers
 from bench.params import BenchParams
 from bench.signals import BY_NAME
@@ -41,33 +42,19 @@ class RunResult:
 
 
 class _Stats:
-    """Running summary of a few signals (lambda excursion, torque reached), fed on the loop thread."""
+    """Running summary of a few signals (lambda excursion, torque reached) over the run's steps.
 
-    def __init__(self) -> None:
-        self.lam_min = math.inf
-        self.lam_max = -math.inf
-        self.torque_max = -math.inf
-        self.torque_last = math.nan
-        self.speed_min = math.inf
-        self.speed_max = -math.inf
-        self.stalled = False
+    The bench's step keeps the extremes (``Bench.summary``, since the bench's reset), so they
+    cover every physics step whether the loop runs step by step or in runs of steps."""
 
-    def __call__(self, t_s: float, s: dict[str, float]) -> None:
-        lam = s["engine.lambda"]
-        self.lam_min = min(self.lam_min, lam)
-        self.lam_max = max(self.lam_max, lam)
-        tq = s["engine.torque_Nm"]
-        self.torque_max = max(self.torque_max, tq)
-        self.torque_last = tq
-        n = s["engine.speed_rpm"]
-        self.speed_min = min(self.speed_min, n)
-        self.speed_max = max(self.speed_max, n)
-        self.stalled = self.stalled or s["engine.stalled"] > 0.5
+    def __init__(self, bench: Bench) -> None:
+        self.bench = bench
 
     def as_dict(self) -> dict[str, Any]:
-        return {"lambda_min": self.lam_min, "lambda_max": self.lam_max, "torque_max_Nm": self.torque_max,
-                "torque_final_Nm": self.torque_last, "speed_min_rpm": self.speed_min,
-                "speed_max_rpm": self.speed_max, "stalled": self.stalled}
+        s = [float(v) for v in self.bench.summary]
+        return {"lambda_min": s[SM_LAMBDA_MIN], "lambda_max": s[SM_LAMBDA_MAX], "torque_max_Nm": s[SM_TORQUE_MAX],
+                "torque_final_Nm": s[SM_TORQUE_LAST], "speed_min_rpm": s[SM_SPEED_MIN],
+                "speed_max_rpm": s[SM_SPEED_MAX], "stalled": bool(s[SM_STALLED])}
 
 
 def stationary_reference(params: BenchParams, dt_s: float) -> dict[str, float]:
@@ -77,8 +64,7 @@ def stationary_reference(params: BenchParams, dt_s: float) -> dict[str, float]:
                               duration_s=params.experiment.stationary_reference_s)
     b = Bench(dataclasses.replace(params, experiment=exp))
     n = int(round(exp.duration_s / dt_s))
-    for k in range(n):
-        b.step(k * dt_s, dt_s)
+    b.advance(0, n, dt_s)  # step k from t = k * dt_s
     readings = [r for _, r in b.analyzer.readings()]
     tail = readings[-5:] if readings else [b.analyzer.outputs()]
     keys = ("co_pct", "co2_pct", "hc_ppm", "nox_ppm", "o2_pct")
@@ -147,7 +133,7 @@ def run_experiment(
     for r in runners:
         r.open(info)
 
-    stats = _Stats()
+    stats = _Stats(bench)
 
     def log_task(t_s: float, s: dict[str, float]) -> None:
         for r in runners:
@@ -158,10 +144,12 @@ def run_experiment(
             for cmd in bridge.poll(t_s):
                 bench.apply_command(cmd, t_s)
         s = bench.step(t_s, dt)
-        stats(t_s, s)
         if on_step is not None:
             on_step(t_s, s)
         return s
+
+    def advance(k_start: int, k_end: int, steps_per_s: float, dt: float) -> dict[str, float]:
+        return bench.advance(k_start, k_end, dt, steps_per_s=steps_per_s)
 
     tasks = [Task("log", 1.0 / rate, log_task)]
     if bridge is not None:
@@ -173,7 +161,11 @@ def run_experiment(
     first["loop.overruns"] = 0.0
     log_task(0.0, first)
     stop = stop_event or threading.Event()
-    loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop)
+    # fast mode without per-step hooks (CAN polling, on_step): the bench runs the steps between
+    # two loop tasks in one call (same values, see Bench.advance)
+    per_step = bridge is not None or on_step is not None
+    loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop,
+                        advance=None if per_step else advance)
     with install_signal_handlers(stop):
         result = loop.run()
 

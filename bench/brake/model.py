@@ -22,6 +22,12 @@ rating of a Schenck W130-type eddy-current dyno):
 
 The crank equation J dω/dt = M_engine − M_brake uses :attr:`EddyCurrentBrake.torque_Nm` (the
 true absorbed torque); ``inertia_kgm2`` is the brake's share of J (the engine adds its own).
+
+Numerics: the brake's state is a float array (slots ``S_*``) advanced by :func:`brake_step`, a
+plain function of floats and arrays that numba compiles (``bench._jit``); the bench's compiled
+step loop (``bench.dyno``) calls it too, so both paths run the same code. The per-step
+constants that depend only on the parameters and ``dt_s`` (the lag factors ``1 - exp(-dt/tau)``,
+the noise scale) are computed once per ``dt_s`` with the same expressions.
 """
 
 from __future__ import annotations
@@ -32,6 +38,8 @@ from typing import Literal
 
 import numpy as np
 
+from bench._jit import njit
+from bench.brake.libm import libm_pow
 from bench.config import ConfigError, rng
 
 Mode = Literal["speed", "torque", "excitation"]
@@ -66,33 +74,124 @@ class BrakeParams:
         return self.rated_power_W / self.torque_limit_Nm / RPM_TO_RAD_S
 
 
-def envelope_Nm(p: BrakeParams, speed_rpm: float) -> float:
-    """Full-excitation capacity min(M_lim (n/n_knee)^2, M_lim, P/omega); 0 at and below standstill."""
+# ---- brake state slots (EddyCurrentBrake._s) ----
+S_MODE = 0  # MODE_CODE of the active control mode
+S_X = 1  # excitation (fraction of full)
+S_INTEG = 2  # speed-PI integrator (excitation)
+S_NSET = 3  # speed set point, rpm
+S_TORQUE = 4  # true absorbed torque, Nm
+S_MSET = 5  # torque set point, Nm
+S_XSET = 6  # excitation set point
+S_CELL = 7  # load-cell reading (filtered), Nm
+N_STATE = 8
+
+# ---- parameter slots (EddyCurrentBrake._k) ----
+K_LIM = 0  # torque_limit_Nm
+K_KNEE = 1  # knee_speed_rpm
+K_POWER = 2  # rated_power_W
+K_DRAG = 3  # drag_fraction
+K_RATED = 4  # rated_speed_rpm
+K_KP = 5
+K_KI = 6
+K_NOISY = 7  # 1: the load cell adds noise (an rng and noise_Nm > 0)
+N_PARAM = 8
+
+# ---- per-dt constants (EddyCurrentBrake.coeffs(dt_s)) ----
+C_LAG = 0  # 1 - exp(-dt / excitation_tau_s)
+C_CELL = 1  # 1 - exp(-dt / load_cell_tau_s)
+C_NOISE = 2  # noise_Nm * sqrt((2 - a) / a): white-noise std before the load-cell filter
+N_COEFF = 3
+
+
+def _py(f):
+    """The plain-Python function behind a (possibly) compiled one."""
+    return getattr(f, "py_func", f)
+
+
+@njit(cache=True, inline="always")
+def _envelope(lim: float, knee: float, power: float, speed_rpm: float) -> float:
     n = max(speed_rpm, 0.0)
     omega = n * RPM_TO_RAD_S
     if omega <= 0.0:  # standstill, or a speed so small (subnormal) that omega underflows to 0
         return 0.0
-    return min(p.torque_limit_Nm * (n / p.knee_speed_rpm) ** 2, p.torque_limit_Nm, p.rated_power_W / omega)
+    return min(lim * libm_pow(n / knee, 2.0), lim, power / omega)
+
+
+@njit(cache=True, inline="always")
+def _drag(drag_fraction: float, lim: float, rated_rpm: float, speed_rpm: float) -> float:
+    return drag_fraction * lim * max(speed_rpm, 0.0) / rated_rpm
+
+
+@njit(cache=True, inline="always")
+def _torque_law(k: np.ndarray, speed_rpm: float, excitation: float) -> float:
+    x = min(max(excitation, 0.0), 1.0)
+    env = _envelope(k[K_LIM], k[K_KNEE], k[K_POWER], speed_rpm)
+    drag = _drag(k[K_DRAG], k[K_LIM], k[K_RATED], speed_rpm)
+    return min(drag + x * env, max(env, drag))
+
+
+@njit(cache=True, inline="always")
+def _excitation_for(k: np.ndarray, speed_rpm: float, torque_Nm: float) -> float:
+    env = _envelope(k[K_LIM], k[K_KNEE], k[K_POWER], speed_rpm)
+    if env <= 0.0:
+        return 0.0
+    return min(max((torque_Nm - _drag(k[K_DRAG], k[K_LIM], k[K_RATED], speed_rpm)) / env, 0.0), 1.0)
+
+
+def _packed(p: BrakeParams, noisy: bool) -> np.ndarray:
+    k = np.zeros(N_PARAM)
+    k[K_LIM], k[K_KNEE], k[K_POWER] = p.torque_limit_Nm, p.knee_speed_rpm, p.rated_power_W
+    k[K_DRAG], k[K_RATED] = p.drag_fraction, p.rated_speed_rpm
+    k[K_KP], k[K_KI] = p.kp_per_rpm, p.ki_per_rpm_s
+    k[K_NOISY] = 1.0 if noisy else 0.0
+    return k
+
+
+def envelope_Nm(p: BrakeParams, speed_rpm: float) -> float:
+    """Full-excitation capacity min(M_lim (n/n_knee)^2, M_lim, P/omega); 0 at and below standstill."""
+    return _py(_envelope)(p.torque_limit_Nm, p.knee_speed_rpm, p.rated_power_W, speed_rpm)
 
 
 def drag_Nm(p: BrakeParams, speed_rpm: float) -> float:
     """Viscous drag loss, linear in speed, drag_fraction of M_lim at the rated speed; >= 0."""
-    return p.drag_fraction * p.torque_limit_Nm * max(speed_rpm, 0.0) / p.rated_speed_rpm
+    return _py(_drag)(p.drag_fraction, p.torque_limit_Nm, p.rated_speed_rpm, speed_rpm)
 
 
 def torque_law_Nm(p: BrakeParams, speed_rpm: float, excitation: float) -> float:
-    """M_b = min(drag + x M_env, max(M_env, drag)), x clipped to [0, 1]; never negative."""
-    x = min(max(excitation, 0.0), 1.0)
-    env, drag = envelope_Nm(p, speed_rpm), drag_Nm(p, speed_rpm)
-    return min(drag + x * env, max(env, drag))
+    """M_b = min(drag + x M_env, max(env, drag)), x clipped to [0, 1]; never negative."""
+    return _py(_torque_law)(_packed(p, False), speed_rpm, excitation)
 
 
 def excitation_for_Nm(p: BrakeParams, speed_rpm: float, torque_Nm: float) -> float:
     """Inverse of :func:`torque_law_Nm`: the excitation in [0, 1] that absorbs ``torque_Nm``."""
-    env = envelope_Nm(p, speed_rpm)
-    if env <= 0.0:
-        return 0.0
-    return min(max((torque_Nm - drag_Nm(p, speed_rpm)) / env, 0.0), 1.0)
+    return _py(_excitation_for)(_packed(p, False), speed_rpm, torque_Nm)
+
+
+@njit(cache=True, _nrt=False)
+def brake_step(s: np.ndarray, k: np.ndarray, c: np.ndarray, dt_s: float, speed_rpm: float, z: float) -> None:
+    """Advance the brake state ``s`` one step; ``speed_rpm`` at the start of the step, ``z`` the
+    load cell's standard-normal draw (used only when ``k[K_NOISY]``), ``c`` = coeffs(dt_s)."""
+    n = max(speed_rpm, 0.0)
+    mode = s[S_MODE]
+    if mode == 1.0:  # speed
+        err = n - s[S_NSET]  # too fast -> more excitation
+        u = s[S_INTEG] + k[K_KP] * err
+        # anti-windup (conditional integration): integrate unless saturated and pushing further
+        if not ((u >= 1.0 and err > 0.0) or (u <= 0.0 and err < 0.0)):
+            s[S_INTEG] = min(max(s[S_INTEG] + k[K_KI] * err * dt_s, 0.0), 1.0)
+        u = s[S_INTEG] + k[K_KP] * err
+    elif mode == 2.0:  # torque
+        u = _excitation_for(k, n, s[S_MSET])
+    else:
+        u = s[S_XSET]
+    u = min(max(u, 0.0), 1.0)
+    s[S_X] += (u - s[S_X]) * c[C_LAG]  # first-order lag
+    s[S_TORQUE] = _torque_law(k, n, s[S_X])
+    # load cell: white noise scaled so the filtered std is noise_Nm, first-order filter
+    raw = s[S_TORQUE]
+    if k[K_NOISY] != 0.0:
+        raw += c[C_NOISE] * z
+    s[S_CELL] += (raw - s[S_CELL]) * c[C_CELL]
 
 
 class EddyCurrentBrake:
@@ -103,7 +202,12 @@ class EddyCurrentBrake:
         p = self.params
         if p.mode not in MODE_CODE:
             raise ConfigError(f"brake.mode: {p.mode!r} is not allowed; use one of 'speed', 'torque', 'excitation'")
-        self._mode: str = p.mode
+        self.noisy = rng is not None and p.noise_Nm > 0.0
+        self._k = _packed(p, self.noisy)
+        self._s = np.zeros(N_STATE)
+        self._s[S_MODE] = MODE_CODE[p.mode]
+        self._c_dt = math.nan
+        self._c = np.zeros(N_COEFF)
         self.reset(p.speed_setpoint_rpm, 0.0)  # idle brake at the set speed
         self.set_torque_setpoint(p.torque_setpoint_Nm)
         self.set_excitation(p.excitation_setpoint)
@@ -112,18 +216,19 @@ class EddyCurrentBrake:
     def set_mode(self, mode: str) -> None:
         if mode not in MODE_CODE:
             raise ConfigError(f"brake.mode: {mode!r} is not allowed; use one of 'speed', 'torque', 'excitation'")
-        if mode == "speed" and self._mode != "speed":
-            self._integ = self._x  # bumpless transfer: PI starts from the present excitation
-        self._mode = mode
+        s = self._s
+        if mode == "speed" and self.mode != "speed":
+            s[S_INTEG] = s[S_X]  # bumpless transfer: PI starts from the present excitation
+        s[S_MODE] = MODE_CODE[mode]
 
     def set_speed_setpoint(self, rpm: float) -> None:
-        self._n_set = self._checked("brake.speed_setpoint_rpm", rpm, 0.0, self.params.max_speed_rpm)
+        self._s[S_NSET] = self._checked("brake.speed_setpoint_rpm", rpm, 0.0, self.params.max_speed_rpm)
 
     def set_torque_setpoint(self, torque_Nm: float) -> None:
-        self._m_set = self._checked("brake.torque_setpoint_Nm", torque_Nm, 0.0, self.params.torque_limit_Nm)
+        self._s[S_MSET] = self._checked("brake.torque_setpoint_Nm", torque_Nm, 0.0, self.params.torque_limit_Nm)
 
     def set_excitation(self, x: float) -> None:
-        self._x_set = self._checked("brake.excitation_setpoint", x, 0.0, 1.0)
+        self._s[S_XSET] = self._checked("brake.excitation_setpoint", x, 0.0, 1.0)
 
     @staticmethod
     def _checked(key: str, v: float, lo: float, hi: float) -> float:
@@ -137,59 +242,59 @@ class EddyCurrentBrake:
         """Steady state absorbing ``absorbed_torque_Nm`` at ``speed_rpm`` (clipped to what the
         machine can absorb there). The set points of all modes adopt this operating point, so
         whichever mode is active starts steady (PI integrator = excitation, zero error)."""
-        p = self.params
+        p, s = self.params, self._s
         n = max(float(speed_rpm), 0.0)
-        self._x = excitation_for_Nm(p, n, absorbed_torque_Nm)
-        self._integ = self._x
-        self._n_set = min(n, p.max_speed_rpm)
-        self._torque = torque_law_Nm(p, n, self._x)
-        self._m_set = min(self._torque, p.torque_limit_Nm)
-        self._x_set = self._x
-        self._cell = self._torque
+        x = excitation_for_Nm(p, n, absorbed_torque_Nm)
+        torque = torque_law_Nm(p, n, x)
+        s[S_X] = x
+        s[S_INTEG] = x
+        s[S_NSET] = min(n, p.max_speed_rpm)
+        s[S_TORQUE] = torque
+        s[S_MSET] = min(torque, p.torque_limit_Nm)
+        s[S_XSET] = x
+        s[S_CELL] = torque
+
+    def coeffs(self, dt_s: float) -> np.ndarray:
+        """The per-step constants for a step of ``dt_s`` (see ``C_*``)."""
+        if dt_s != self._c_dt:
+            p, c = self.params, self._c
+            c[C_LAG] = 1.0 - math.exp(-dt_s / p.excitation_tau_s)
+            a = 1.0 - math.exp(-dt_s / p.load_cell_tau_s)
+            c[C_CELL] = a
+            c[C_NOISE] = p.noise_Nm * math.sqrt((2.0 - a) / a) if self.noisy else 0.0
+            self._c_dt = dt_s
+        return self._c
+
+    def draw_noise(self, n: int) -> np.ndarray | None:
+        """The load cell's next ``n`` standard-normal draws (None without noise)."""
+        return self._rng.standard_normal(n) if self.noisy else None
 
     def step(self, t_s: float, dt_s: float, speed_rpm: float) -> None:
         """Advance one step; ``speed_rpm`` is the speed at the start of the step."""
-        p = self.params
-        n = max(speed_rpm, 0.0)
-        if self._mode == "speed":
-            err = n - self._n_set  # too fast -> more excitation
-            u = self._integ + p.kp_per_rpm * err
-            # anti-windup (conditional integration): integrate unless saturated and pushing further
-            if not ((u >= 1.0 and err > 0.0) or (u <= 0.0 and err < 0.0)):
-                self._integ = min(max(self._integ + p.ki_per_rpm_s * err * dt_s, 0.0), 1.0)
-            u = self._integ + p.kp_per_rpm * err
-        elif self._mode == "torque":
-            u = excitation_for_Nm(p, n, self._m_set)
-        else:
-            u = self._x_set
-        u = min(max(u, 0.0), 1.0)
-        self._x += (u - self._x) * (1.0 - math.exp(-dt_s / p.excitation_tau_s))  # first-order lag
-        self._torque = torque_law_Nm(p, n, self._x)
-        # load cell: white noise scaled so the filtered std is noise_Nm, first-order filter
-        a = 1.0 - math.exp(-dt_s / p.load_cell_tau_s)
-        raw = self._torque
-        if self._rng is not None and p.noise_Nm > 0.0:
-            raw += p.noise_Nm * math.sqrt((2.0 - a) / a) * float(self._rng.standard_normal())
-        self._cell += (raw - self._cell) * a
+        z = float(self._rng.standard_normal()) if self.noisy else 0.0
+        brake_step(self._s, self._k, self.coeffs(dt_s), float(dt_s), float(speed_rpm), z)
 
     @property
     def torque_Nm(self) -> float:
         """True absorbed torque (>= 0): the M_brake of the crank equation."""
-        return self._torque
+        return float(self._s[S_TORQUE])
 
     @property
     def excitation(self) -> float:
-        return self._x
+        return float(self._s[S_X])
 
     @property
     def mode(self) -> str:
-        return self._mode
+        return _MODE_NAME[int(self._s[S_MODE])]
 
     def outputs(self) -> dict[str, float]:
+        s = self._s.tolist()
         return {
-            "brake.torque_Nm": self._cell,
-            "brake.speed_setpoint_rpm": self._n_set,
-            "brake.excitation": self._x,
-            "brake.mode": float(MODE_CODE[self._mode]),
+            "brake.torque_Nm": s[S_CELL],
+            "brake.speed_setpoint_rpm": s[S_NSET],
+            "brake.excitation": s[S_X],
+            "brake.mode": s[S_MODE],
         }
 
+
+_MODE_NAME = {v: k for k, v in MODE_CODE.items()}

@@ -138,7 +138,12 @@ class DaqLogger:
                 row = [float(values.get(c, math.nan)) for c in self.analyzer_channels]
                 self.analyzer_rows += 1
                 self._each("write_analyzer", t_s, row)
-        row = np.array([values.get(c, math.nan) for c in self.logger_channels], dtype=float)
+        get, nan = values.get, math.nan
+        if self._noise_std is None and self._q_idx is None:  # no AD effects: the values as floats
+            self.rows += 1
+            self._each("write_logger", t_s, [float(get(c, nan)) for c in self.logger_channels])
+            return
+        row = np.array([get(c, nan) for c in self.logger_channels], dtype=float)
         if self._noise_std is not None:
             row += self._rng.standard_normal(row.size) * self._noise_std
         if self._q_idx is not None:

@@ -98,7 +98,9 @@ class CsvWriter:
 
     def write_logger(self, t_s: float, row: Sequence[float]) -> None:
         assert self._fh is not None
-        self._fh.write(",".join([repr(float(t_s)), *map(_cell, row), *self._last]) + "\n")
+        f = float
+        cells = [repr(f(v)) if v == v else "" for v in row]  # == map(_cell, row): NaN -> empty cell
+        self._fh.write(",".join([repr(f(t_s)), *cells, *self._last]) + "\n")
         now = time.monotonic()
         if now - self._flushed >= self.FLUSH_EVERY_S:
             self._fh.flush()

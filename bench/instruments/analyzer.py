@@ -10,6 +10,10 @@ inside the physics step, plus noise (seeded Generator) and display resolution.
 
 Units: CO, CO2, O2 in % dry; HC in ppm C3 (propane equivalent; the FID counts carbon atoms: x3 for ppm C1,
 x2 for ppm C6 hexane equivalents); NOx in ppm dry.
+
+Numerics: the sample line and the stages are arrays advanced by :func:`analyzer_step` (numba via
+``bench._jit``; the bench's compiled step loop calls it too); the 1 Hz samples (noise from the
+seeded Generator, resolution) are taken in Python by :meth:`Analyzer.emit`.
 """
 
 from __future__ import annotations
@@ -21,13 +25,20 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.special import gammaincinv
 
+from bench._jit import njit
 from bench.plugflow import PlugFlowDelay
+from bench.plugflow import delay_push as _delay_push
+from bench.plugflow import delay_read as _delay_read
 from bench.tes_valve.bag import dry_pct_ppm
 from bench.tes_valve.params import AnalyzerParams
 
 if TYPE_CHECKING:
     from bench.tes_valve.bag import Bag
     from bench.tes_valve.transport import PortGas
+
+# the plug-flow line's functions, inlined into this module's step function
+delay_push = njit(inline="always")(getattr(_delay_push, "py_func", _delay_push))
+delay_read = njit(inline="always")(getattr(_delay_read, "py_func", _delay_read))
 
 GASES: tuple[str, ...] = ("co_pct", "co2_pct", "hc_ppm", "nox_ppm", "o2_pct")
 _T90 = {"co_pct": "t90_co_s", "co2_pct": "t90_co2_s", "hc_ppm": "t90_hc_s", "nox_ppm": "t90_nox_s", "o2_pct": "t90_o2_s"}
@@ -48,6 +59,51 @@ def stage_tau_s(t90_s: float, order: int) -> float:
     return t90_s / float(gammaincinv(order, 0.9))  # order 1: T90 / ln 10
 
 
+# ---- state slots (Analyzer._s) ----
+S_T = 0  # time at the end of the last step
+S_K = 1  # index of the next output sample (its time stamp clock_offset_s + k / output_rate_Hz)
+N_STATE = 2
+
+
+@njit(cache=True, inline="always")
+def dry_pct_ppm_into(x_co: float, x_co2: float, x_hc: float, x_nox: float, x_o2: float, x_h2o: float,
+                     out: np.ndarray) -> None:
+    """:func:`dry_composition` of wet fractions into ``out`` (GASES order)."""
+    dry = 1.0 - x_h2o
+    out[0] = 100.0 * (x_co / dry)
+    out[1] = 100.0 * (x_co2 / dry)
+    out[2] = 1e6 * (x_hc / dry) / 3.0
+    out[3] = 1e6 * (x_nox / dry)
+    out[4] = 100.0 * (x_o2 / dry)
+
+
+# not cached: it inlines bench.plugflow's functions, and numba's cache would not see a change there
+@njit(_nrt=False)
+def analyzer_step(s: np.ndarray, stages: np.ndarray, a: np.ndarray, line_buf: np.ndarray, line_meta: np.ndarray,
+                  line_min_step: float, x_in: np.ndarray, before: np.ndarray, t_s: float, dt_s: float,
+                  u: np.ndarray, sample_delay_s: float, clock_offset_s: float, rate_Hz: float) -> bool:
+    """Advance one step with the dry composition ``u`` at the sample point (at the end of the step);
+    ``a`` = -expm1(-dt/tau) per gas. ``before`` gets the response at the start of the step. True
+    when an output sample falls due within the step (:meth:`Analyzer.emit` takes it)."""
+    t1 = t_s + dt_s
+    delay_push(line_buf, line_meta, t1, u, line_min_step)
+    if sample_delay_s > 0:
+        delay_read(line_buf, line_meta, t1 - sample_delay_s, x_in)
+    else:
+        for g in range(u.shape[0]):
+            x_in[g] = u[g]
+    order, ng = stages.shape
+    for g in range(ng):
+        before[g] = stages[order - 1, g]
+    for g in range(ng):  # exact first-order update for an input held over the step
+        stages[0, g] += a[g] * (x_in[g] - stages[0, g])
+    for i in range(1, order):
+        for g in range(ng):
+            stages[i, g] += a[g] * (stages[i - 1, g] - stages[i, g])
+    s[S_T] = t1
+    return clock_offset_s + s[S_K] / rate_Hz <= t1 + 1e-12
+
+
 class Analyzer:
     def __init__(self, params: AnalyzerParams, rng: np.random.Generator | int | None = 0) -> None:
         self.p = params
@@ -57,8 +113,12 @@ class Analyzer:
         self._res = np.array([getattr(params, "resolution_" + g) for g in GASES])
         self._line = PlugFlowDelay(len(GASES), max(params.sample_delay_s, 1e-3), resolution=3000)
         self._stages = np.zeros((params.order, len(GASES)))
-        self._t_s = 0.0
-        self._k = 0
+        self._s = np.zeros(N_STATE)
+        self._u = np.zeros(len(GASES))
+        self._x_in = np.zeros(len(GASES))
+        self._before = np.zeros(len(GASES))
+        self._a_dt = math.nan
+        self._a = np.zeros(len(GASES))
         self._new: list[tuple[float, dict[str, float]]] = []
         self._last: dict[str, float] = {}
 
@@ -67,32 +127,48 @@ class Analyzer:
         u = np.array([dry[g] for g in GASES], dtype=float)
         self._line.fill(t_s, u)
         self._stages[:] = u
-        self._t_s = t_s
+        self._s[S_T] = t_s
         period = 1.0 / self.p.output_rate_Hz
-        self._k = max(0, math.ceil((t_s - self.p.clock_offset_s) / period - 1e-9))
+        self._s[S_K] = max(0, math.ceil((t_s - self.p.clock_offset_s) / period - 1e-9))
         self._new = []
         self._last = {}
 
     def _sample_time(self, k: int) -> float:
         return self.p.clock_offset_s + k / self.p.output_rate_Hz
 
+    def coeffs(self, dt_s: float) -> np.ndarray:
+        """-expm1(-dt/tau) per gas: the stages' exact first-order update for a step of ``dt_s``."""
+        if dt_s != self._a_dt:
+            self._a[:] = -np.expm1(-dt_s / self._tau)
+            self._a_dt = dt_s
+        return self._a
+
     def step(self, t_s: float, dt_s: float, dry: Mapping[str, float]) -> None:
         """Advance one step with ``dry`` composition at the sample point (at the end of the step)."""
+        u = self._u
+        for i, g in enumerate(GASES):
+            u[i] = dry[g]
+        self.step_array(t_s, dt_s, u)
+
+    def step_array(self, t_s: float, dt_s: float, u: np.ndarray) -> None:
+        """:meth:`step` with the dry composition as an array in GASES order."""
+        p, line = self.p, self._line
+        if analyzer_step(self._s, self._stages, self.coeffs(dt_s), line.buf, line.meta, line.min_step, self._x_in,
+                         self._before, float(t_s), float(dt_s), u, float(p.sample_delay_s),
+                         float(p.clock_offset_s), float(p.output_rate_Hz)):
+            self.emit(t_s, dt_s)
+
+    def emit(self, t_s: float, dt_s: float) -> None:
+        """Take the output samples due within the step [t_s, t_s + dt_s] just made (interpolated
+        between the response before it, kept by :func:`analyzer_step`, and after it)."""
         t1 = t_s + dt_s
-        u = np.array([dry[g] for g in GASES], dtype=float)
-        self._line.push(t1, u)
-        x_in = self._line.read(t1 - self.p.sample_delay_s) if self.p.sample_delay_s > 0 else u
-        before = self._stages[-1].copy()
-        a = -np.expm1(-dt_s / self._tau)  # exact first-order update for an input held over the step
-        for i in range(self.p.order):
-            self._stages[i] += a * (x_in - self._stages[i])
-            x_in = self._stages[i]
-        after = self._stages[-1]
-        while (tk := self._sample_time(self._k)) <= t1 + 1e-12:
+        before, after = self._before, self._stages[-1]
+        k = int(self._s[S_K])
+        while (tk := self._sample_time(k)) <= t1 + 1e-12:
             w = 1.0 if dt_s <= 0 else min(max((tk - t_s) / dt_s, 0.0), 1.0)
             self._emit(tk, before + w * (after - before))
-            self._k += 1
-        self._t_s = t1
+            k += 1
+        self._s[S_K] = k
 
     def _measure(self, v: np.ndarray) -> np.ndarray:
         v = v + self._noise * self.rng.standard_normal(len(GASES))

@@ -14,6 +14,11 @@ cycle in [0, 1); the value is offset + amplitude * w(p) with the unit shape w:
             frequency_Hz = 0 plays it at that period, frequency_Hz > 0 time-scales it to 1/f.
 
 ``amplitude`` and ``offset`` carry the unit of the driven quantity (deg for the throttle).
+
+Numerics: :func:`siggen_value` / :func:`phase_of` are plain functions of floats and arrays
+(numba via ``bench._jit``) on the packed settings of :meth:`SignalGenerator.packed`; the
+methods ``value``/``phase`` and the bench's compiled step loop call the same functions.
+:func:`np_interp` is ``numpy.interp`` for one point, step for step (same bits).
 """
 
 from __future__ import annotations
@@ -26,9 +31,84 @@ from typing import Any, Literal
 
 import numpy as np
 
+from bench._jit import njit
 from bench.config import ConfigError, build, rng, to_dict
 
 Shape = Literal["sine", "triangle", "square", "saw", "constant", "arbitrary"]
+SHAPE_CODE: dict[str, int] = {"sine": 0, "triangle": 1, "square": 2, "saw": 3, "constant": 4, "arbitrary": 5}
+
+# packed settings (SignalGenerator.packed()[0])
+G_SHAPE = 0  # SHAPE_CODE
+G_PERIOD = 1  # period_s (inf: no cycle)
+G_PHASE_DEG = 2
+G_OFFSET = 3
+G_AMPLITUDE = 4
+N_PACKED = 5
+
+
+@njit(cache=True, inline="always")
+def np_interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
+    """``float(numpy.interp(x, xp, fp))`` for one point (xp increasing), as NumPy computes it."""
+    n = xp.shape[0]
+    if n == 1:
+        return fp[0]
+    if math.isnan(x):
+        return x
+    if x > xp[n - 1]:
+        return fp[n - 1]
+    if x < xp[0]:
+        return fp[0]
+    if x == xp[n - 1]:
+        return fp[n - 1]
+    lo = 0
+    hi = n - 1  # xp[lo] <= x < xp[hi]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    j = lo
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    r = slope * (x - xp[j]) + fp[j]
+    if math.isnan(r):
+        r = slope * (x - xp[j + 1]) + fp[j + 1]
+        if math.isnan(r) and fp[j] == fp[j + 1]:
+            r = fp[j]
+    return r
+
+
+@njit(cache=True, inline="always")
+def phase_of(t_s: float, period_s: float, phase_deg: float) -> float:
+    """Fraction of the load cycle in [0, 1); 0 without a finite period."""
+    if not math.isfinite(period_s):
+        return 0.0
+    p = t_s / period_s + phase_deg / 360.0
+    p -= math.floor(p)
+    return p if p < 1.0 else 0.0
+
+
+@njit(cache=True, _nrt=False)
+def siggen_value(g: np.ndarray, wave_t: np.ndarray, wave_v: np.ndarray, t_s: float) -> float:
+    """offset + amplitude * w(phase) for the packed settings ``g`` (see ``G_*``)."""
+    ph = phase_of(t_s, g[G_PERIOD], g[G_PHASE_DEG])
+    shape = g[G_SHAPE]
+    if shape == 0.0:
+        w = math.sin(2.0 * math.pi * ph)
+    elif shape == 1.0:
+        w = 4.0 * ph if ph < 0.25 else (2.0 - 4.0 * ph if ph < 0.75 else 4.0 * ph - 4.0)
+    elif shape == 2.0:
+        w = 1.0 if ph < 0.5 else -1.0
+    elif shape == 3.0:
+        w = 2.0 * ph - 1.0
+    elif shape == 4.0:
+        w = 0.0
+    else:
+        n = wave_t.shape[0]
+        w = np_interp(wave_t[0] + ph * (wave_t[n - 1] - wave_t[0]), wave_t, wave_v)
+    return g[G_OFFSET] + g[G_AMPLITUDE] * w
 
 
 @dataclass(frozen=True)
@@ -88,6 +168,8 @@ class SignalGenerator:
         self.params = build(SignalGeneratorParams, to_dict(p), source="signal_generator", prefix="signal_generator.")
         self._base_dir = base_dir
         self._wave = _waveform
+        self._packed_key: tuple | None = None
+        self._packed_val: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         if self.params.shape == "arbitrary":
             if not self.params.csv_path:
                 raise ConfigError("signal_generator.csv_path: shape 'arbitrary' needs a CSV file with columns time_s,value")
@@ -119,32 +201,35 @@ class SignalGenerator:
             return float(self._wave[0][-1] - self._wave[0][0])
         return math.inf
 
+    def packed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(settings ``G_*``, waveform time, waveform value) for :func:`siggen_value`; rebuilt after
+        ``update``. Without a waveform the two arrays are a dummy 2-point line."""
+        if self._packed_key is None or self._packed_key[0] is not self.params or self._packed_key[1] is not self._wave:
+            p = self.params
+            g = np.zeros(N_PACKED)
+            g[G_SHAPE] = SHAPE_CODE[p.shape]
+            g[G_PERIOD] = self.period_s
+            g[G_PHASE_DEG] = p.phase_deg
+            g[G_OFFSET] = p.offset
+            g[G_AMPLITUDE] = p.amplitude
+            if self._wave is not None:
+                wt, wv = (np.ascontiguousarray(a, dtype=float) for a in self._wave)
+            else:
+                wt, wv = np.array([0.0, 1.0]), np.array([0.0, 0.0])
+            self._packed_val = (g, wt, wv)
+            self._packed_key = (self.params, self._wave)
+        return self._packed_val
+
     def phase(self, t_s: float) -> float:
         """Fraction of the load cycle in [0, 1); 0 at the start of the period."""
-        period = self.period_s
-        if not math.isfinite(period):
-            return 0.0
-        p = t_s / period + self.params.phase_deg / 360.0
-        p -= math.floor(p)
-        return p if p < 1.0 else 0.0
+        g = self.packed()[0]
+        return _py_phase(float(t_s), float(g[G_PERIOD]), float(g[G_PHASE_DEG]))
 
     def value(self, t_s: float) -> float:
-        p = self.params
-        ph = self.phase(t_s)
-        if p.shape == "sine":
-            w = math.sin(2.0 * math.pi * ph)
-        elif p.shape == "triangle":
-            w = 4.0 * ph if ph < 0.25 else (2.0 - 4.0 * ph if ph < 0.75 else 4.0 * ph - 4.0)
-        elif p.shape == "square":
-            w = 1.0 if ph < 0.5 else -1.0
-        elif p.shape == "saw":
-            w = 2.0 * ph - 1.0
-        elif p.shape == "constant":
-            w = 0.0
-        else:
-            t, v = self._wave
-            w = float(np.interp(t[0] + ph * (t[-1] - t[0]), t, v))
-        return p.offset + p.amplitude * w
+        g, wt, wv = self.packed()
+        return float(siggen_value(g, wt, wv, float(t_s)))
 
+
+_py_phase = getattr(phase_of, "py_func", phase_of)
 
 __all__ = ["SignalGenerator", "SignalGeneratorParams", "load_waveform_csv"]

@@ -12,12 +12,20 @@ Provenance: each step's inflow is a parcel {made_s, entered_s, moles, lambda, ph
 whose made_s lie within ``provenance_bin_s`` of each other in one opening are merged
 (mole-weighted), and phase = ``phase_of(made_s)``, the phase of the load cycle when the gas left
 the cylinder (from the signal generator).
+
+Numerics: the moles, the water and the parcels are arrays advanced by :func:`bag_step` (numba via
+``bench._jit``; the bench's compiled step loop calls it too); the parcel table grows when full
+(:meth:`Bag.make_room`).
 """
 
 from __future__ import annotations
 
 import math
 from typing import Callable
+
+import numpy as np
+
+from bench._jit import njit
 
 from bench.tes_valve.params import TesParams
 from bench.tes_valve.transport import SPECIES, PortGas
@@ -39,49 +47,114 @@ def dry_pct_ppm(dry_fractions: dict[str, float]) -> dict[str, float]:
     }
 
 
+# ---- state slots (Bag._s) ----
+S_WATER = 0  # condensed water, mol
+S_OPEN = 1  # 1 while the newest parcel takes this opening's gas
+S_SAMPLE = 2  # sample flow, kg/s
+S_CATALYST = 3  # flow on to the catalyst, kg/s
+S_NPARCELS = 4
+N_STATE = 5
+# parcel rows: made_first, made_sum*n, entered*n, n, lambda*n
+# wet fractions in the gas array given to bag_step: SPECIES order
+_DRY_AT = np.array([SPECIES.index(s) for s in DRY_SPECIES], dtype=np.int64)
+_H2O_AT = SPECIES.index("h2o")
+
+
+@njit(cache=True, _nrt=False)
+def bag_step(b: np.ndarray, moles: np.ndarray, parcels: np.ndarray, split_fraction: float, bin_s: float,
+             t_s: float, dt_s: float, valve_position: float, made_s: float, lambda_: float, mass_flow_kgps: float,
+             molar_mass_kgpmol: float, x: np.ndarray) -> None:
+    """Collect over one step (``valve_position`` = the valve's mean position over it) from the gas
+    at the valve (``x``: wet fractions in SPECIES order). The parcel table must have room for one
+    row (``b[S_NPARCELS] < len(parcels)``)."""
+    share = min(max(valve_position, 0.0), 1.0) * split_fraction
+    b[S_SAMPLE] = share * mass_flow_kgps
+    b[S_CATALYST] = mass_flow_kgps - b[S_SAMPLE]  # to catalyst/muffler
+    molar_flow = mass_flow_kgps / molar_mass_kgpmol if molar_mass_kgpmol > 0 else 0.0
+    n_mol = share * molar_flow * dt_s
+    if n_mol <= 0.0:
+        b[S_OPEN] = 0.0
+        return
+    for i in range(_DRY_AT.shape[0]):
+        moles[i] += n_mol * x[_DRY_AT[i]]
+    x_h2o = x[_H2O_AT]
+    b[S_WATER] += n_mol * x_h2o
+    n_dry = n_mol * (1.0 - x_h2o)
+    entered = t_s + dt_s
+    n = int(b[S_NPARCELS])
+    if n > 0 and b[S_OPEN] != 0.0 and abs(made_s - parcels[n - 1, 0]) <= bin_s:
+        last = n - 1
+        parcels[last, 1] += made_s * n_dry
+        parcels[last, 2] += entered * n_dry
+        parcels[last, 3] += n_dry
+        parcels[last, 4] += lambda_ * n_dry
+    else:
+        parcels[n, 0] = made_s
+        parcels[n, 1] = made_s * n_dry
+        parcels[n, 2] = entered * n_dry
+        parcels[n, 3] = n_dry
+        parcels[n, 4] = lambda_ * n_dry
+        b[S_NPARCELS] = n + 1
+    b[S_OPEN] = 1.0
+
+
 class Bag:
     def __init__(self, params: TesParams, phase_of: Callable[[float], float] | None = None) -> None:
         self.p = params
         self.phase_of = phase_of
+        self._s = np.zeros(N_STATE)
+        self._moles = np.zeros(len(DRY_SPECIES))
+        self._parcels = np.zeros((256, 5))
+        self._x = np.zeros(len(SPECIES))
         self.reset()
 
     def reset(self) -> None:
-        self.moles = dict.fromkeys(DRY_SPECIES, 0.0)
-        self.water_mol = 0.0
-        self._parcels: list[list[float]] = []  # [made_first, made_sum*n, entered*n, n, lambda*n]
-        self._open_parcel = False
-        self.sample_flow_kgps = 0.0
-        self.catalyst_flow_kgps = 0.0
+        self._s[:] = 0.0
+        self._moles[:] = 0.0
+
+    @property
+    def moles(self) -> dict[str, float]:
+        """Dry moles of each gas in the bag."""
+        return dict(zip(DRY_SPECIES, self._moles.tolist()))
+
+    @property
+    def water_mol(self) -> float:
+        return float(self._s[S_WATER])
+
+    @property
+    def sample_flow_kgps(self) -> float:
+        return float(self._s[S_SAMPLE])
+
+    @property
+    def catalyst_flow_kgps(self) -> float:
+        return float(self._s[S_CATALYST])
+
+    def make_room(self) -> None:
+        """Ensure the parcel table has room for one more row (doubles it when full)."""
+        n = int(self._s[S_NPARCELS])
+        if n >= len(self._parcels):
+            new = np.zeros((2 * len(self._parcels), 5))
+            new[:n] = self._parcels[:n]
+            self._parcels = new
+
+    def has_room(self) -> bool:
+        return int(self._s[S_NPARCELS]) < len(self._parcels)
 
     # --- integration ---------------------------------------------------------------------
     def step(self, t_s: float, dt_s: float, valve_position: float, gas: PortGas) -> None:
         """Collect over one step: ``valve_position`` is the valve's mean position over the step."""
-        share = min(max(valve_position, 0.0), 1.0) * self.p.split_fraction
-        self.sample_flow_kgps = share * gas.mass_flow_kgps
-        self.catalyst_flow_kgps = gas.mass_flow_kgps - self.sample_flow_kgps  # to catalyst/muffler
-        n_mol = share * gas.molar_flow_molps * dt_s
-        if n_mol <= 0.0:
-            self._open_parcel = False
-            return
-        for s in DRY_SPECIES:
-            self.moles[s] += n_mol * getattr(gas, f"x_{s}")
-        self.water_mol += n_mol * gas.x_h2o
-        n_dry = n_mol * (1.0 - gas.x_h2o)
-        entered = t_s + dt_s
-        last = self._parcels[-1] if self._parcels and self._open_parcel else None
-        if last is not None and abs(gas.made_s - last[0]) <= self.p.provenance_bin_s:
-            last[1] += gas.made_s * n_dry
-            last[2] += entered * n_dry
-            last[3] += n_dry
-            last[4] += gas.lambda_ * n_dry
-        else:
-            self._parcels.append([gas.made_s, gas.made_s * n_dry, entered * n_dry, n_dry, gas.lambda_ * n_dry])
-        self._open_parcel = True
+        self.make_room()
+        x = self._x
+        for i, sp in enumerate(SPECIES):
+            x[i] = getattr(gas, f"x_{sp}")
+        bag_step(self._s, self._moles, self._parcels, float(self.p.split_fraction), float(self.p.provenance_bin_s),
+                 float(t_s), float(dt_s), float(valve_position), float(gas.made_s), float(gas.lambda_),
+                 float(gas.mass_flow_kgps), float(gas.molar_mass_kgpmol), x)
 
     # --- state ---------------------------------------------------------------------------
     @property
     def dry_mol(self) -> float:
-        return sum(self.moles.values())
+        return sum(self._moles.tolist())  # DRY_SPECIES order, as sum(self.moles.values())
 
     @property
     def volume_l(self) -> float:
@@ -108,17 +181,20 @@ class Bag:
 
     def parcels(self) -> list[dict[str, float]]:
         out = []
-        for _, made_n, entered_n, n, lam_n in self._parcels:
+        for _, made_n, entered_n, n, lam_n in self._parcels[: int(self._s[S_NPARCELS])].tolist():
             made = made_n / n
             phase = float(self.phase_of(made)) % 1.0 if self.phase_of else math.nan
             out.append({"made_s": made, "entered_s": entered_n / n, "moles": n, "lambda": lam_n / n, "phase": phase})
         return out
 
     def outputs(self) -> dict[str, float]:
+        p, s = self.p, self._s.tolist()
+        volume = 1e3 * self.dry_mol * R_JpmolK * p.std_temperature_K / (1e3 * p.std_pressure_kPa)  # == volume_l
+        fill = volume / p.bag_capacity_l  # == fill
         return {
-            "bag.volume_l": self.volume_l,
-            "bag.fill": self.fill,
-            "bag.overfill": 1.0 if self.overfilled else 0.0,
-            "valve.sample_flow_gps": 1e3 * self.sample_flow_kgps,
-            "valve.catalyst_flow_gps": 1e3 * self.catalyst_flow_kgps,
+            "bag.volume_l": volume,
+            "bag.fill": fill,
+            "bag.overfill": 1.0 if fill > p.overfill_fraction else 0.0,
+            "valve.sample_flow_gps": 1e3 * s[S_SAMPLE],
+            "valve.catalyst_flow_gps": 1e3 * s[S_CATALYST],
         }

@@ -4,11 +4,21 @@ The command is held for ``open_duration_s`` (0.5 s in Figs 6.2/6.3). The valve f
 command after a dead time (``open_delay_s`` opening, ``close_delay_s`` closing, SPEC 16) and
 then travels in ``stroke_s`` (linear; 0 = instant). Its position is a piecewise-linear function
 of time, so the step mean of the position (what the bag integrates) is computed exactly.
+
+Numerics: only the last two openings shape the position; they and the outputs live in the
+actuator's state array, advanced by :func:`valve_step` / :func:`valve_command_open` (numba via
+``bench._jit``; the bench's compiled step loop calls them too). ``ValveActuator.openings``
+(every command, for the report) is kept in Python.
 """
 
 from __future__ import annotations
 
 from typing import Callable
+
+import numpy as np
+
+from bench._jit import njit
+from bench.brake.libm import libm_pow
 
 from bench.tes_valve.bag import Bag
 from bench.tes_valve.params import TesParams, validate_tes
@@ -16,6 +26,26 @@ from bench.tes_valve.transport import ExhaustTransport, PortGas
 from bench.tes_valve.trigger import ValveTrigger
 
 
+# ---- state slots (ValveActuator._s) ----
+S_COMMAND = 0
+S_POSITION = 1
+S_MEAN = 2  # mean position over the last step
+S_N = 3  # commands so far
+S_PREV_OPEN = 4  # the command before the last one: open_s, close_s
+S_PREV_CLOSE = 5
+S_LAST_OPEN = 6  # the last command
+S_LAST_CLOSE = 7
+N_STATE = 8
+
+# ---- parameter slots (ValveActuator._k) ----
+K_DURATION = 0
+K_OPEN_DELAY = 1
+K_CLOSE_DELAY = 2
+K_STROKE = 3
+N_PARAM = 4
+
+
+@njit(cache=True, inline="always")
 def _ramp_integral(t: float, a: float, s: float) -> float:
     """∫_{-inf}^{t} clip((u - a)/s, 0, 1) du (s = 0: a unit step at a)."""
     if t <= a:
@@ -23,14 +53,55 @@ def _ramp_integral(t: float, a: float, s: float) -> float:
     if s <= 0.0:
         return t - a
     if t <= a + s:
-        return (t - a) ** 2 / (2.0 * s)
+        return libm_pow(t - a, 2.0) / (2.0 * s)
     return 0.5 * s + (t - a - s)
 
 
+@njit(cache=True, inline="always")
 def _ramp(t: float, a: float, s: float) -> float:
     if s <= 0.0:
         return 1.0 if t >= a else 0.0
     return min(max((t - a) / s, 0.0), 1.0)
+
+
+@njit(cache=True, inline="always")
+def _position(v: np.ndarray, k: np.ndarray, t: float) -> float:
+    s = k[K_STROKE]
+    pos = 0.0
+    for j in (S_PREV_OPEN, S_LAST_OPEN):  # the last two commands, oldest first
+        if (j == S_PREV_OPEN and v[S_N] >= 2.0) or (j == S_LAST_OPEN and v[S_N] >= 1.0):
+            a, b = v[j] + k[K_OPEN_DELAY], v[j + 1] + k[K_CLOSE_DELAY]
+            pos += _ramp(t, a, s) - _ramp(t, b, s)
+    return min(max(pos, 0.0), 1.0)
+
+
+@njit(cache=True, _nrt=False)
+def valve_command_open(v: np.ndarray, k: np.ndarray, t_s: float) -> bool:
+    """Start a command at ``t_s``; ignored (False) while the command is already on."""
+    if v[S_N] >= 1.0 and t_s < v[S_LAST_CLOSE]:
+        return False
+    v[S_PREV_OPEN] = v[S_LAST_OPEN]
+    v[S_PREV_CLOSE] = v[S_LAST_CLOSE]
+    v[S_LAST_OPEN] = t_s
+    v[S_LAST_CLOSE] = t_s + k[K_DURATION]
+    v[S_N] += 1.0
+    return True
+
+
+@njit(cache=True, _nrt=False)
+def valve_step(v: np.ndarray, k: np.ndarray, t_s: float, dt_s: float) -> None:
+    """Advance to t_s + dt_s; the mean position is the exact mean over the step."""
+    t1 = t_s + dt_s
+    s = k[K_STROKE]
+    area = 0.0
+    for j in (S_PREV_OPEN, S_LAST_OPEN):
+        if (j == S_PREV_OPEN and v[S_N] >= 2.0) or (j == S_LAST_OPEN and v[S_N] >= 1.0):
+            a, b = v[j] + k[K_OPEN_DELAY], v[j + 1] + k[K_CLOSE_DELAY]
+            area += _ramp_integral(t1, a, s) - _ramp_integral(t_s, a, s)
+            area -= _ramp_integral(t1, b, s) - _ramp_integral(t_s, b, s)
+    v[S_MEAN] = min(max(area / dt_s, 0.0), 1.0) if dt_s > 0 else _position(v, k, t1)
+    v[S_POSITION] = _position(v, k, t1)
+    v[S_COMMAND] = 1.0 if v[S_N] >= 1.0 and v[S_LAST_OPEN] <= t1 < v[S_LAST_CLOSE] else 0.0
 
 
 class ValveActuator:
@@ -38,48 +109,46 @@ class ValveActuator:
 
     def __init__(self, params: TesParams) -> None:
         self.p = params
+        self._k = np.array([params.open_duration_s, params.open_delay_s, params.close_delay_s, params.stroke_s],
+                           dtype=float)
+        self._s = np.zeros(N_STATE)
         self.reset()
 
     def reset(self) -> None:
         self.openings: list[dict[str, float]] = []  # command times {open_s, close_s}
-        self.command = 0.0
-        self.position = 0.0
-        self.mean_position = 0.0  # over the last step
+        self._s[:] = 0.0
+
+    @property
+    def command(self) -> float:
+        return float(self._s[S_COMMAND])
+
+    @property
+    def position(self) -> float:
+        return float(self._s[S_POSITION])
+
+    @property
+    def mean_position(self) -> float:
+        """Mean position over the last step."""
+        return float(self._s[S_MEAN])
+
+    def opened(self) -> None:
+        """Record the command :func:`valve_command_open` just started."""
+        self.openings.append({"open_s": float(self._s[S_LAST_OPEN]), "close_s": float(self._s[S_LAST_CLOSE])})
 
     def command_open(self, t_s: float) -> bool:
         """Start a command at ``t_s``; ignored (False) while the command is already on."""
-        if self.openings and t_s < self.openings[-1]["close_s"]:
-            return False
-        self.openings.append({"open_s": t_s, "close_s": t_s + self.p.open_duration_s})
-        return True
-
-    def _edges(self, o: dict[str, float]) -> tuple[float, float]:
-        return o["open_s"] + self.p.open_delay_s, o["close_s"] + self.p.close_delay_s
-
-    def _position(self, t: float) -> float:
-        s = self.p.stroke_s
-        pos = 0.0
-        for o in self.openings[-2:]:
-            a, b = self._edges(o)
-            pos += _ramp(t, a, s) - _ramp(t, b, s)
-        return min(max(pos, 0.0), 1.0)
+        if valve_command_open(self._s, self._k, float(t_s)):
+            self.opened()
+            return True
+        return False
 
     def step(self, t_s: float, dt_s: float) -> None:
         """Advance to t_s + dt_s; ``mean_position`` is the exact mean over the step."""
-        t1 = t_s + dt_s
-        s = self.p.stroke_s
-        area = 0.0
-        for o in self.openings[-2:]:
-            a, b = self._edges(o)
-            area += _ramp_integral(t1, a, s) - _ramp_integral(t_s, a, s)
-            area -= _ramp_integral(t1, b, s) - _ramp_integral(t_s, b, s)
-        self.mean_position = min(max(area / dt_s, 0.0), 1.0) if dt_s > 0 else self._position(t1)
-        self.position = self._position(t1)
-        last = self.openings[-1] if self.openings else None
-        self.command = 1.0 if last and last["open_s"] <= t1 < last["close_s"] else 0.0
+        valve_step(self._s, self._k, float(t_s), float(dt_s))
 
     def outputs(self) -> dict[str, float]:
-        return {"valve.command": self.command, "valve.position": self.position}
+        s = self._s.tolist()
+        return {"valve.command": s[S_COMMAND], "valve.position": s[S_POSITION]}
 
 
 class TesSampler:
