@@ -57,7 +57,13 @@ def bench_step(config: str | None) -> tuple[Step, tuple[str, ...]]:
         params = build(BenchParams, load_toml(Path(config)), source=config) if config else BenchParams()
         b = Bench(params)
         b.reset(0.0)
-    channels = tuple(getattr(b, "channels", ()))  # empty: the logger takes the first sample's keys
+    # the channel list up front, as bench run (bench/runner.py) gives it: the logger then opens its
+    # files (and imports asammdf) before the loop starts, not in its thread during the first steps
+    from bench.signals import BY_NAME
+
+    analyzer = tuple(k for k in BY_NAME if k.startswith("analyzer."))
+    last = getattr(b, "last", None) or {}
+    channels = tuple(k for k in last if k in BY_NAME and k not in analyzer) + (analyzer if last else ())
     return b.step, channels + (("loop.jitter_us", "loop.overruns") if channels else ())
 
 
