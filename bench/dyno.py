@@ -552,7 +552,8 @@ class Bench:
                 self.brake.set_excitation(cmd.excitation)
             self.brake.set_mode(cmd.mode)
         elif isinstance(cmd, cc.ValveCommand):
-            if self.tes is not None:
+            if self.tes is not None:  # the trigger set-up applies from this step on, then a manual open
+                self.tes.configure(edge=cmd.edge, open_duration_s=cmd.duration_s, trigger_enabled=cmd.trigger_enabled)
                 if cmd.open_now:
                     self.tes.manual_open()
         elif isinstance(cmd, cc.RunControl):

@@ -137,3 +137,31 @@ def test_misspelled_edge_names_the_key_and_the_allowed_words():
         TesParams(edge="up")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="open_duration_s"):
         build(TesParams, {"open_duration_s": -1.0})
+
+
+def test_edge_and_enable_change_while_running():
+    """What a CAN ValveCommand sets at run time: the edge and whether crossings open the valve."""
+    trig = ValveTrigger(TesParams(edge="rising", hysteresis_kPa=2.0, openings_per_bag=1000, holdoff_s=0.5),
+                        cycle_period_s=T_S)
+    fires, _, _ = run_trigger(trig, cycles=3.1)
+    assert len(fires) == 2 and all(abs(f / T_S - round(f / T_S)) < 0.01 for f in fires)  # rising: t = k T
+    trig.set_edge("falling")
+    assert trig.edge == "falling"
+    fires, _, _ = run_trigger(trig, cycles=2.0, t0=3.1 * T_S)
+    assert len(fires) == 2 and all(abs((f / T_S - 0.5) - round(f / T_S - 0.5)) < 0.01 for f in fires)  # falling
+    trig.set_enabled(False)
+    fires, _, levels = run_trigger(trig, cycles=2.0, t0=5.1 * T_S)
+    assert len(fires) == 0 and trig.armed  # the level is still learned
+    trig.manual_open()
+    assert trig.step(7.1 * T_S, DT, MEAN)  # a manual open still works
+    with pytest.raises(ConfigError, match="'rising', 'falling', 'both'"):
+        trig.set_edge("up")
+
+
+def test_valve_open_duration_change_applies_to_the_next_command():
+    v = ValveActuator(TesParams(open_duration_s=0.5))
+    v.set_open_duration(0.2)
+    assert v.command_open(1.0)
+    assert v.openings[-1]["close_s"] - v.openings[-1]["open_s"] == pytest.approx(0.2)
+    with pytest.raises(ConfigError, match="0 < duration <= 60"):
+        v.set_open_duration(0.0)

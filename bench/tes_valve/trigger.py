@@ -51,7 +51,8 @@ K_HYST = 2
 K_EDGE = 3  # index in EDGES: rising, falling, both
 K_PER_BAG = 4
 K_HOLDOFF = 5
-N_PARAM = 6
+K_ENABLED = 6  # 1: crossings open the valve; 0: only manual opens (the level is still learned)
+N_PARAM = 7
 
 # the monotonic queues: rows (t, value) in q[(m[0] + i) % len(q)], i < m[1]
 M_FIRST = 0
@@ -126,7 +127,7 @@ def trigger_step(s: np.ndarray, k: np.ndarray, qmax: np.ndarray, mmax: np.ndarra
             s[S_ARM_RISE] = 1.0
         if map_kPa > level + h:
             s[S_ARM_FALL] = 1.0
-        fire = (crossed_up and edge != 1.0) or (crossed_down and edge != 0.0)
+        fire = ((crossed_up and edge != 1.0) or (crossed_down and edge != 0.0)) and k[K_ENABLED] != 0.0
     s[S_LEVEL] = level
     if s[S_MANUAL] != 0.0:
         s[S_MANUAL] = 0.0
@@ -164,6 +165,7 @@ class ValveTrigger:
         k[K_EDGE] = EDGES.index(params.edge)
         k[K_PER_BAG] = params.openings_per_bag
         k[K_HOLDOFF] = params.holdoff_s
+        k[K_ENABLED] = 1.0
         self._s = np.zeros(N_STATE)
         self._qmax, self._mmax = np.zeros((256, 2)), np.zeros(2, dtype=np.int64)
         self._qmin, self._mmin = np.zeros((256, 2)), np.zeros(2, dtype=np.int64)
@@ -217,6 +219,23 @@ class ValveTrigger:
     def reset_bag(self) -> None:
         """A new bag: the opening count starts again (the learned level is kept)."""
         self._s[S_OPENINGS] = 0.0
+
+    @property
+    def edge(self) -> str:
+        return EDGES[int(self._k[K_EDGE])]
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self._k[K_ENABLED])
+
+    def set_edge(self, edge: str) -> None:
+        """Which crossing opens the valve from now on (e.g. a CAN ValveCommand)."""
+        check_edge(edge, "valve command edge")
+        self._k[K_EDGE] = EDGES.index(edge)
+
+    def set_enabled(self, enabled: bool) -> None:
+        """Off: crossings no longer open the valve; the level keeps being learned, manual opens still work."""
+        self._k[K_ENABLED] = 1.0 if enabled else 0.0
 
     def manual_open(self) -> None:
         """Open at the next step (CAN command); honoured also when not armed, within the N per bag."""

@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from bench._jit import njit
+from bench.config import ConfigError
 from bench.brake.libm import libm_pow
 
 from bench.tes_valve.bag import Bag
@@ -131,6 +132,17 @@ class ValveActuator:
         """Mean position over the last step."""
         return float(self._s[S_MEAN])
 
+    @property
+    def open_duration_s(self) -> float:
+        return float(self._k[K_DURATION])
+
+    def set_open_duration(self, duration_s: float) -> None:
+        """How long each later command holds the valve open (a command already on keeps its end)."""
+        d = float(duration_s)
+        if not 0.0 < d <= 60.0:
+            raise ConfigError(f"valve open duration {duration_s!r} s is not allowed; use 0 < duration <= 60 s")
+        self._k[K_DURATION] = d
+
     def opened(self) -> None:
         """Record the command :func:`valve_command_open` just started."""
         self.openings.append({"open_s": float(self._s[S_LAST_OPEN]), "close_s": float(self._s[S_LAST_CLOSE])})
@@ -179,6 +191,17 @@ class TesSampler:
 
     def manual_open(self) -> None:
         self.trigger.manual_open()
+
+    def configure(self, edge: str | None = None, open_duration_s: float | None = None,
+                  trigger_enabled: bool | None = None) -> None:
+        """Change the trigger edge, the open duration and whether crossings open the valve
+        while running (CAN ValveCommand); None leaves a setting as it is."""
+        if edge is not None:
+            self.trigger.set_edge(edge)
+        if open_duration_s is not None:
+            self.valve.set_open_duration(open_duration_s)
+        if trigger_enabled is not None:
+            self.trigger.set_enabled(trigger_enabled)
 
     def step(self, t_s: float, dt_s: float, map_kPa: float, port_gas: PortGas) -> PortGas:
         gas = self.transport.step(t_s, dt_s, port_gas)
