@@ -207,10 +207,8 @@ def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
                 raise ConfigError(f"{src}: eta_v = 'logged' needs channel ecu.ve_pct (the ECU's VE in use); "
                                   "map the log's VE column to it, or use eta_v = 'model'")
             ve = _fill(t, ch["ecu.ve_pct"], "ecu.ve_pct", log) * 1e-2
-            eta_model = np.empty(len(t))
-            for k in range(len(t)):
-                eta_model[k] = core.eta_v(omega_log[k], map_log[k] * 1e3, c, tb)
-            air_log *= ve / np.maximum(eta_model, 1e-6)  # eq. 5.4-5.5 with eta_v = VE
+            # eq. 5.4-5.5 with eta_v = VE: m = rho VE V_d omega / (4 pi), rho = p / (R T)
+            air_log = map_log * 1e3 / (c.r_air * c.t_man) * ve * c.v_d * omega_log / (4.0 * math.pi)
             eta_desc = ", eta_v = ecu.ve_pct"
         if "engine.manifold_temperature_K" in ch:  # rho = p / (R T) with the logged charge temperature
             tman = _fill(t, ch["engine.manifold_temperature_K"], "engine.manifold_temperature_K", log)

@@ -158,9 +158,7 @@ def _simulate(t, omega, p_kPa, m_air, m_inj, use_ecu, x0, dx_dkPa, tau0, tau_a, 
         lam_at_sensor[k] = ls
         # ECU switching sensor and controller (app. E pseudo code)
         if use_ecu:
-            sw += (ls - sw) * (1.0 - math.exp(-dt / sw_tau)) if k > 0 else 0.0
-            if k == 0:
-                sw = ls
+            sw = ls if k == 0 else sw + (ls - sw) * (1.0 - math.exp(-dt / sw_tau))
             lean = sw > sw_lambda
             if cl_on:
                 if k > 0 and lean != lean_prev:

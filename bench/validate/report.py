@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.review.logs import Log  # noqa: E402
+from bench.review.plots import _gapped  # noqa: E402
 from bench.validate.fit import FITTABLE  # noqa: E402
 from bench.validate.validation import Validation, exhaust_volume_l  # noqa: E402
 
@@ -167,18 +168,11 @@ def plot_overlay(v: Validation, path: Path, n_zoom: int = 4) -> Path:
     gs = fig.add_gridspec(rows, max(1, min(n_zoom, len(v.transients))) if v.transients else 1)
     ax = fig.add_subplot(gs[0, :])
 
-    def gapped(x, y):
-        if len(x) < 3:
-            return x, y
-        dt = np.diff(x)
-        idx = np.flatnonzero(dt > 5.0 * np.median(dt)) + 1
-        return np.insert(x, idx, np.nan), np.insert(y, idx, np.nan)
-
     lam_shown = np.where(inp.valid, inp.lambda_log, np.nan)
-    ax.plot(*gapped(t, inp.lambda_log), color="0.75", lw=0.8, label="logged (not used)")
-    ax.plot(*gapped(t, lam_shown), color="k", lw=1.0, label=f"logged {inp.lambda_signal}")
-    ax.plot(*gapped(t, v.lambda_model), color="tab:red", lw=1.0, label="model" + (" (fitted)" if v.fit else ""))
-    ax.plot(*gapped(t, v.lambda_baseline), color="tab:blue", lw=0.8, alpha=0.7, label="quasi-stationary baseline")
+    ax.plot(*_gapped(t, inp.lambda_log), color="0.75", lw=0.8, label="logged (not used)")
+    ax.plot(*_gapped(t, lam_shown), color="k", lw=1.0, label=f"logged {inp.lambda_signal}")
+    ax.plot(*_gapped(t, v.lambda_model), color="tab:red", lw=1.0, label="model" + (" (fitted)" if v.fit else ""))
+    ax.plot(*_gapped(t, v.lambda_baseline), color="tab:blue", lw=0.8, alpha=0.7, label="quasi-stationary baseline")
     ax.axvline(v.split_s, color="tab:green", ls="--", lw=1.2)
     ax.text(v.split_s, 1.0, "  train | held-out", transform=ax.get_xaxis_transform(), va="top", color="tab:green")
     for r in v.transients:
@@ -194,10 +188,10 @@ def plot_overlay(v: Validation, path: Path, n_zoom: int = 4) -> Path:
     ax.set_ylabel("lambda [-]")
     ax.legend(loc="upper right", fontsize=8, ncol=4)
     ax2 = fig.add_subplot(gs[1, :], sharex=ax)
-    ax2.plot(*gapped(t, np.interp(t, inp.grid_t_s, inp.map_kPa)), color="tab:brown", lw=0.8)
+    ax2.plot(*_gapped(t, np.interp(t, inp.grid_t_s, inp.map_kPa)), color="tab:brown", lw=0.8)
     ax2.set_ylabel("MAP [kPa]", color="tab:brown")
     ax3 = ax2.twinx()
-    ax3.plot(*gapped(t, np.interp(t, inp.grid_t_s, inp.omega_radps) * 30.0 / math.pi), color="tab:gray", lw=0.8)
+    ax3.plot(*_gapped(t, np.interp(t, inp.grid_t_s, inp.omega_radps) * 30.0 / math.pi), color="tab:gray", lw=0.8)
     ax3.set_ylabel("speed [rpm]", color="tab:gray")
     ax2.set_xlabel("time [s]")
     if v.transients:

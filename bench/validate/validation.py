@@ -3,7 +3,6 @@ metrics on the training and held-out parts, optionally after fitting (SPEC 12)."
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,6 +120,3 @@ def exhaust_volume_l(params: BenchParams, inp: Inputs, transport_delay_s: float)
     """Inverse of the transport parameterisation: V = t m_ref / rho (eq. 5.18)."""
     return transport_delay_s * inp.m_ref_kgps / exhaust_density_kgpm3(params) * 1e3
 
-
-def finite(x: float) -> bool:
-    return x is not None and math.isfinite(x)
