@@ -1,28 +1,156 @@
-"""Optional compilation of the numeric cores with numba.
+"""Compilation of the numeric cores with numba, and where the compiled code is cached.
 
-The cores are written as plain loops over floats and arrays so that numba can
-compile them; with ``BENCH_NO_JIT=1`` (or without numba) they run as ordinary
-Python, with the same results.
+``njit(...)`` is ``numba.njit``; with ``BENCH_NO_JIT=1`` (or without numba) it returns the
+function itself, so every core runs as ordinary Python with the same results.
+
+The cache. numba checks a cached function against its own source file only, not against the
+files of the functions it calls or of the constants it froze in. So the bench keys its whole
+cache on the sources instead: ``njit(cache=True)`` caches into
+``<cache root>/<sources key>/numba/``, where the key is a hash of every source file that
+holds compiled code or its constants (:data:`COMPILED_SOURCES`, plus numba's and Python's
+versions). Any change in any of them gives a fresh folder, so a stale entry can never be
+loaded; folders of other keys are removed, the newest few kept (another checkout may share
+the root). The compiled step loop built from a bench's wiring (``bench.codegen``) is written
+as source into ``<cache root>/<key>/loops/`` and cached the same way.
+
+The cache root is ``$BENCH_CACHE_DIR``, else ``$XDG_CACHE_HOME/bench``, else ``~/.cache/bench``.
+A root that cannot be written is a warning: the cores are compiled in every process instead.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+import shutil
+import sys
+import warnings
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parent
+
+# folders and files of the package that hold no compiled code and none of its constants
+# (tests/test_component_protocol.py checks that none of them imports this module)
+NOT_COMPILED = ("cli", "daq", "can", "review", "loop.py", "runner.py", "sinks.py", "rerun_sink.py", "codegen.py")
+KEEP_KEYS = 3  # cache folders of other source versions kept beside the current one
+
+
+def _compiled_sources() -> list[Path]:
+    out = []
+    for p in sorted(PACKAGE.rglob("*.py")):
+        rel = p.relative_to(PACKAGE)
+        if rel.parts[0] in NOT_COMPILED or "__pycache__" in rel.parts:
+            continue
+        out.append(p)
+    return out
+
+
+COMPILED_SOURCES: tuple[Path, ...] = tuple(_compiled_sources())
+
+
+def sources_key() -> str:
+    """A hash of the compiled sources, numba's and Python's versions (the cache folder's name)."""
+    h = hashlib.sha256()
+    try:
+        import numba
+
+        h.update(numba.__version__.encode())
+    except ImportError:  # pragma: no cover
+        pass
+    h.update(sys.version.encode())
+    for p in COMPILED_SOURCES:
+        h.update(str(p.relative_to(PACKAGE)).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_root() -> Path:
+    env = os.environ.get("BENCH_CACHE_DIR")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "bench"
+
+
+KEY = sources_key()
+
+
+def _prepare_cache() -> Path | None:
+    """The current key's folder (created; older keys pruned), or None when it cannot be written."""
+    root = cache_root()
+    here = root / KEY
+    try:
+        fresh = not here.exists()
+        (here / "numba").mkdir(parents=True, exist_ok=True)
+        (here / "loops").mkdir(parents=True, exist_ok=True)
+        probe = here / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+        os.utime(here)  # last use: pruning keeps the most recently used keys
+        if fresh:
+            others = sorted((d for d in root.iterdir() if d.is_dir() and d.name != KEY),
+                            key=lambda d: d.stat().st_mtime, reverse=True)
+            for d in others[KEEP_KEYS:]:
+                shutil.rmtree(d, ignore_errors=True)
+        return here
+    except OSError as e:
+        warnings.warn(f"bench: the compile cache {here} cannot be written ({e}); compiled code is not "
+                      "cached and is compiled again in every process (set BENCH_CACHE_DIR to a writable "
+                      "folder)", RuntimeWarning, stacklevel=3)
+        return None
+
 
 try:  # pragma: no cover - exercised by whichever environment runs
     if os.environ.get("BENCH_NO_JIT") == "1":
         raise ImportError
+    import numba
     from numba import njit as _numba_njit
-
-    def njit(*args, **kwargs):
-        return _numba_njit(*args, **kwargs)
 
     JIT = True
 except ImportError:  # pragma: no cover
+    JIT = False
+
+CACHE_DIR: Path | None = _prepare_cache() if JIT else None
+LOOPS_DIR: Path | None = CACHE_DIR / "loops" if CACHE_DIR is not None else None
+
+
+if JIT:
+
+    def njit(*args, **kwargs):
+        """numba.njit; ``cache=True`` caches in this source version's folder (see module doc)."""
+        cache = kwargs.pop("cache", False) and CACHE_DIR is not None
+        if not cache:
+            return _numba_njit(*args, **kwargs)
+        func = args[0] if len(args) == 1 and callable(args[0]) else None
+        sig = () if func is not None else args
+
+        def decorate(f):
+            # numba picks the cache folder when the function is decorated, from config.CACHE_DIR
+            old = numba.config.CACHE_DIR
+            numba.config.CACHE_DIR = str(CACHE_DIR / "numba")
+            try:
+                return _numba_njit(*sig, cache=True, **kwargs)(f)
+            finally:
+                numba.config.CACHE_DIR = old
+
+        return decorate(func) if func is not None else decorate
+
+else:
 
     def njit(*args, **kwargs):
         if len(args) == 1 and callable(args[0]) and not kwargs:
             return args[0]
         return lambda f: f
 
-    JIT = False
+
+def py(f):
+    """The plain-Python function behind a (possibly) compiled one."""
+    return getattr(f, "py_func", f)
+
+
+def entry_point(dispatcher, args: tuple):
+    """The compiled function of ``dispatcher`` for the types of ``args``, to be called without
+    numba's per-call type dispatch (several microseconds for many arguments). Compiles, or loads
+    from the cache, on first use; without numba: the function itself."""
+    if not JIT:
+        return dispatcher
+    return dispatcher.compile(tuple(dispatcher.typeof_pyval(a) for a in args))

@@ -23,11 +23,10 @@ import numpy as np
 from bench import config
 from bench.config import ConfigError
 from bench.daq import DaqLogger, make_run_dir, write_run_json
-from bench.dyno import (SM_LAMBDA_MAX, SM_LAMBDA_MIN, SM_SPEED_MAX, SM_SPEED_MIN, SM_STALLED, SM_TORQUE_LAST,
-                        SM_TORQUE_MAX, Bench)
+from bench.dyno import Bench
 from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, install_signal_handlers
 from bench.params import BenchParams
-from bench.signals import BY_NAME
+from bench.signals import SIGNALS
 from bench.sinks import RunInfo, Sink
 
 
@@ -51,10 +50,7 @@ class _Stats:
         self.bench = bench
 
     def as_dict(self) -> dict[str, Any]:
-        s = [float(v) for v in self.bench.summary]
-        return {"lambda_min": s[SM_LAMBDA_MIN], "lambda_max": s[SM_LAMBDA_MAX], "torque_max_Nm": s[SM_TORQUE_MAX],
-                "torque_final_Nm": s[SM_TORQUE_LAST], "speed_min_rpm": s[SM_SPEED_MIN],
-                "speed_max_rpm": s[SM_SPEED_MAX], "stalled": bool(s[SM_STALLED])}
+        return self.bench.summary
 
 
 def stationary_reference(params: BenchParams, dt_s: float) -> dict[str, float]:
@@ -116,9 +112,10 @@ def run_experiment(
 
         bridge = CanBridge(can, blf_path=run_dir / "can.blf" if run_dir is not None else None)
 
-    analyzer = tuple(k for k in BY_NAME if k.startswith("analyzer."))  # 1 Hz, appear after the first reading
-    channels = tuple(k for k in bench.last if k in BY_NAME and k not in analyzer) + analyzer + (
-        "loop.jitter_us", "loop.overruns")
+    # the logged signals in catalogue order; the 1 Hz analyser ones appear after its first reading
+    analyzer = tuple(s.name for s in SIGNALS if s.name.startswith("analyzer."))
+    channels = tuple(s.name for s in SIGNALS if s.logged and s.name in bench.last and s.name not in analyzer
+                     and not s.name.startswith("loop.")) + analyzer + ("loop.jitter_us", "loop.overruns")
     info = RunInfo(run_dir=run_dir, experiment=exp.name, seed=params.seed, dt_s=dt_s, rate_Hz=rate,
                    channels=channels, config=cfg, meta={"start_time_utc": start.isoformat()})
     sinks: list[Sink] = []

@@ -1,8 +1,13 @@
 """The bench's signal catalogue: the public names of SPEC section 15 and the extras.
 
-One table serves the DAQ channel list, the CAN DBC (``.`` -> ``_``), the Rerun entity
-paths (``.`` -> ``/``) and value clamping before encoding. Ranges are the physical
-ranges a frame must be able to carry, not operating limits.
+One table serves the bench's wiring (every part's inputs and outputs are named here), the DAQ
+channel list (in this order), the CAN DBC (``.`` -> ``_``), the Rerun entity paths (``.`` ->
+``/``) and value clamping before encoding. Ranges are the physical ranges a frame must be able
+to carry, not operating limits.
+
+Signals with ``logged=False`` connect parts inside the bench and are not written to the
+measurement files (a bench still returns them from ``Bench.step``); a ``bundle`` is a record
+(``bench.gas.GAS``, the exhaust gas) that a part reads whole.
 """
 
 from __future__ import annotations
@@ -17,6 +22,8 @@ class Signal:
     minimum: float
     maximum: float
     description: str
+    logged: bool = True
+    bundle: bool = False
 
     @property
     def component(self) -> str:
@@ -32,6 +39,16 @@ class Signal:
 
 
 _S = Signal
+
+
+def _internal(name: str, unit: str, lo: float, hi: float, description: str) -> Signal:
+    return Signal(name, unit, lo, hi, description, logged=False)
+
+
+def _bundle(name: str, description: str) -> Signal:
+    return Signal(name, "record", 0.0, 0.0, description, logged=False, bundle=True)
+
+
 SIGNALS: tuple[Signal, ...] = (
     # engine (SPEC 3)
     _S("engine.speed_rpm", "rpm", 0.0, 10000.0, "crank speed"),
@@ -65,23 +82,23 @@ SIGNALS: tuple[Signal, ...] = (
     _S("dyno.engine_torque_calc_Nm", "Nm", -500.0, 600.0, "M_ICE = M_brake + J dw/dt (eq. 6.1)"),
     # instruments (SPEC 7)
     _S("lambda_meter.lambda", "-", 0.0, 10.0, "broadband lambda meter"),
+    # TES sampling path (SPEC 6), along the exhaust: transport, trigger, valve, bag
+    _S("valve.gas_age_s", "s", 0.0, 100.0, "age of the exhaust at the valve (now - made_s), plug flow"),
+    _S("valve.trigger_level_kPa", "kPa", 0.0, 200.0, "trigger level (max+min)/2 of MAP"),
+    _S("valve.trigger_armed", "-", 0.0, 1.0, "1 once max/min are learned over a load cycle"),
+    _S("valve.openings", "-", 0.0, 1000.0, "openings into the current bag"),
+    _S("valve.command", "-", 0.0, 1.0, "valve command (0/1)"),
+    _S("valve.position", "-", 0.0, 1.0, "valve position (0 closed .. 1 open)"),
+    _S("bag.volume_l", "l", 0.0, 1000.0, "bag volume (at standard conditions)"),
+    _S("bag.fill", "-", 0.0, 2.0, "bag fill fraction of its capacity"),
+    _S("bag.overfill", "-", 0.0, 1.0, "1 when the bag is overfilled"),
+    _S("valve.sample_flow_gps", "g/s", 0.0, 300.0, "exhaust mass flow diverted into the bag"),
+    _S("valve.catalyst_flow_gps", "g/s", 0.0, 300.0, "exhaust mass flow on to the catalyst/muffler"),
     _S("analyzer.co_pct", "%", 0.0, 20.0, "analyser CO"),
     _S("analyzer.co2_pct", "%", 0.0, 20.0, "analyser CO2"),
     _S("analyzer.hc_ppm", "ppm", 0.0, 100000.0, "analyser HC"),
     _S("analyzer.nox_ppm", "ppm", 0.0, 10000.0, "analyser NOx"),
     _S("analyzer.o2_pct", "%", 0.0, 21.0, "analyser O2"),
-    # TES valve and bag (SPEC 6)
-    _S("valve.command", "-", 0.0, 1.0, "valve command (0/1)"),
-    _S("valve.position", "-", 0.0, 1.0, "valve position (0 closed .. 1 open)"),
-    _S("valve.trigger_level_kPa", "kPa", 0.0, 200.0, "trigger level (max+min)/2 of MAP"),
-    _S("valve.trigger_armed", "-", 0.0, 1.0, "1 once max/min are learned over a load cycle"),
-    _S("valve.openings", "-", 0.0, 1000.0, "openings into the current bag"),
-    _S("bag.volume_l", "l", 0.0, 1000.0, "bag volume (at standard conditions)"),
-    _S("bag.fill", "-", 0.0, 2.0, "bag fill fraction of its capacity"),
-    _S("bag.overfill", "-", 0.0, 1.0, "1 when the bag is overfilled"),
-    _S("valve.gas_age_s", "s", 0.0, 100.0, "age of the exhaust at the valve (now - made_s), plug flow"),
-    _S("valve.sample_flow_gps", "g/s", 0.0, 300.0, "exhaust mass flow diverted into the bag"),
-    _S("valve.catalyst_flow_gps", "g/s", 0.0, 300.0, "exhaust mass flow on to the catalyst/muffler"),
     # real-time loop (SPEC 9)
     _S("loop.jitter_us", "us", 0.0, 1.0e6, "step-start jitter against the deadline"),
     _S("loop.overruns", "-", 0.0, 1.0e9, "count of missed deadlines"),
@@ -101,6 +118,19 @@ SIGNALS: tuple[Signal, ...] = (
     _S("ecu.pulse_width_ms", "ms", 0.0, 100.0, "injector pulse width (foreign logs)"),
     _S("ecu.ve_pct", "%", 0.0, 250.0, "ECU fuel-table volumetric efficiency in use (foreign logs)"),
     _S("engine.manifold_temperature_K", "K", 200.0, 500.0, "intake manifold air temperature (foreign logs)"),
+    # inside the bench: the wiring between parts (not logged)
+    _internal("signal_generator.value_deg", "deg", -90.0, 180.0, "signal generator output (throttle set point source)"),
+    _internal("throttle.command_deg", "deg", 0.0, 90.0, "throttle set point of the source in control, to the servo"),
+    _internal("brake.absorbed_torque_Nm", "Nm", 0.0, 1000.0, "true absorbed brake torque (the crank's M_brake)"),
+    _internal("brake.held_speed_rpm", "rpm", 0.0, 10000.0, "speed an ideal dyno holds (NaN: the speed is free)"),
+    _internal("engine.lambda_at_sensor", "-", 0.0, 10.0, "lambda arriving at the sensor position (before the sensor)"),
+    _internal("engine.transport_delay_s", "s", 0.0, 100.0, "plug-flow delay port -> lambda sensor now (eq. 5.18)"),
+    _internal("engine.cycle_delay_s", "s", 0.0, 100.0, "engine-cycle delay 4 pi / omega (eq. 5.16)"),
+    _internal("engine.torque_lambda1_Nm", "Nm", -200.0, 400.0, "map torque at lambda = 1 (eq. 5.11)"),
+    _internal("valve.trigger_fire", "-", 0.0, 1.0, "1 in the step the trigger opens the valve"),
+    _internal("valve.mean_position", "-", 0.0, 1.0, "valve position averaged over the step (what the bag takes)"),
+    _bundle("engine.port_gas", "exhaust gas leaving the port (bench.gas.GAS)"),
+    _bundle("valve.gas", "exhaust gas at the sampling valve (bench.gas.GAS)"),
 )
 
 BY_NAME: dict[str, Signal] = {s.name: s for s in SIGNALS}

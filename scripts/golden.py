@@ -86,6 +86,22 @@ def _exists(path: Path) -> bool:
     return path.exists() or path.with_name(path.name + ".gz").exists()
 
 
+def csv_differences(gold: Path, new: Path) -> dict[str, float]:
+    """Columns whose cells are not all identical text, with their largest relative difference."""
+    ra = list(csv.reader(io.StringIO(_read_bytes(gold).decode())))
+    rb = list(csv.reader(io.StringIO(_read_bytes(new).decode())))
+    out: dict[str, float] = {}
+    if ra[0] != rb[0] or len(ra) != len(rb):
+        return out
+    for x, y in zip(ra[1:], rb[1:]):
+        for name, u, v in zip(ra[0], x, y):
+            if u != v and u and v:
+                a, b = float(u), float(v)
+                r = abs(a - b) / max(abs(a), abs(b)) if max(abs(a), abs(b)) > 0 else 0.0
+                out[name] = max(out.get(name, 0.0), r)
+    return out
+
+
 def compare_csv(gold: Path, new: Path, rtol: float) -> list[str]:
     ra = list(csv.reader(io.StringIO(_read_bytes(gold).decode())))
     rb = list(csv.reader(io.StringIO(_read_bytes(new).decode())))
@@ -147,6 +163,11 @@ def check_case(case: str, gold: Path, new: Path, rtol: float) -> tuple[str, list
             d = compare_json(json.loads(_read_bytes(g)), json.loads(_read_bytes(n)), rtol)
         diffs += [f"{name}: {x}" for x in d[:5]]
     verdict = "different" if diffs else ("byte-identical" if identical else f"equal to {rtol:g} relative")
+    if verdict.startswith("equal") and _exists(gold / "measurement.csv"):
+        cols = csv_differences(gold / "measurement.csv", new / "measurement.csv")
+        if cols:
+            worst = max(cols.values())
+            verdict += f" (not byte-identical: {', '.join(sorted(cols))}; largest relative difference {worst:.1e})"
     return verdict, diffs
 
 

@@ -8,9 +8,11 @@ import math
 import numpy as np
 import pytest
 
+from bench.engine import air_path
 from bench.engine import chemistry as chem
-from bench.engine import core
 from bench.engine.model import SIEngine
+from bench.engine.torque import lambda_torque_factor
+from bench.gas import CO, H2O, HC, NOX, O2
 from bench.engine.params import EngineParams, LambdaControlParams, WallWettingParams
 
 KAPPA = 1.4
@@ -27,64 +29,65 @@ def closed_loop_off(p: EngineParams) -> EngineParams:
 
 # ---------------------------------------------------------------- throttle
 def test_choked_flow_equals_closed_form(engine):
-    c = engine.c
+    a = engine.constants.air
     area = 1e-4
     # eq. 5.2: m = C_D A p_a / sqrt(R T) kappa^1/2 (2/(kappa+1))^((kappa+1)/(2(kappa-1)))
-    expect = c.cd * area * c.p_amb / math.sqrt(c.r_air * c.t_amb) * math.sqrt(KAPPA) * (2 / 2.4) ** (2.4 / 0.8)
+    expect = a.cd * area * a.p_amb_Pa / math.sqrt(a.r_air_J_per_kgK * a.t_amb_K) * math.sqrt(KAPPA) * (2 / 2.4) ** (2.4 / 0.8)
     for ratio in (0.1, 0.3, 0.5):
-        assert core.throttle_flow_kgps(area, c.p_amb, ratio * c.p_amb, c) == pytest.approx(expect, rel=1e-12)
+        assert air_path.throttle_flow_kgps(area, a.p_amb_Pa, ratio * a.p_amb_Pa, a) == pytest.approx(expect, rel=1e-12)
 
 
 def test_critical_ratio_and_continuity(engine):
     crit = (2 / (KAPPA + 1)) ** (KAPPA / (KAPPA - 1))
     assert crit == pytest.approx(0.5283, abs=1e-4)
-    below = core.flow_function(crit - 1e-9, KAPPA, 0.995)
-    above = core.flow_function(crit + 1e-9, KAPPA, 0.995)
+    below = air_path.flow_function(crit - 1e-9, KAPPA, 0.995)
+    above = air_path.flow_function(crit + 1e-9, KAPPA, 0.995)
     assert above == pytest.approx(below, rel=1e-6)
     # subcritical branch equals eq. 5.3 between the critical ratio and the linearised tail
     r = 0.8
     eq53 = r ** (1 / KAPPA) * math.sqrt(2 * KAPPA / (KAPPA - 1) * (1 - r ** ((KAPPA - 1) / KAPPA)))
-    assert core.flow_function(r, KAPPA, 0.995) == pytest.approx(eq53, rel=1e-12)
+    assert air_path.flow_function(r, KAPPA, 0.995) == pytest.approx(eq53, rel=1e-12)
     # continuous at the linearisation point and zero (not NaN) at ratio 1
     lin = 0.995
-    assert core.flow_function(lin - 1e-10, KAPPA, lin) == pytest.approx(core.flow_function(lin + 1e-10, KAPPA, lin),
+    assert air_path.flow_function(lin - 1e-10, KAPPA, lin) == pytest.approx(air_path.flow_function(lin + 1e-10, KAPPA, lin),
                                                                        rel=1e-6)
-    assert core.flow_function(1.0, KAPPA, lin) == 0.0
+    assert air_path.flow_function(1.0, KAPPA, lin) == 0.0
     ratios = np.linspace(0.0, 1.0, 2001)
-    psi = np.array([core.flow_function(x, KAPPA, lin) for x in ratios])
+    psi = np.array([air_path.flow_function(x, KAPPA, lin) for x in ratios])
     assert np.all(np.isfinite(psi)) and np.all(psi >= 0)
     assert np.all(np.diff(psi[ratios >= crit]) <= 1e-15)  # falls monotonically to zero
 
 
 def test_reverse_flow_is_handled(engine):
-    c = engine.c
-    m = core.throttle_flow_kgps(1e-4, c.p_amb, 1.2 * c.p_amb, c)
+    a = engine.constants.air
+    m = air_path.throttle_flow_kgps(1e-4, a.p_amb_Pa, 1.2 * a.p_amb_Pa, a)
     assert m < 0 and math.isfinite(m)
 
 
 def test_plate_area_law(engine):
-    c = engine.c
-    full = c.throttle_area_full
-    assert core.throttle_area_m2(0.0, c) == pytest.approx(c.leak_area)  # closed: leak only
-    assert core.throttle_area_m2(90.0, c) == pytest.approx(full + c.leak_area)
+    a = engine.constants.air
+    full = a.area_full_m2
+    assert air_path.throttle_area_m2(0.0, a) == pytest.approx(a.leak_area_m2)  # closed: leak only
+    assert air_path.throttle_area_m2(90.0, a) == pytest.approx(full + a.leak_area_m2)
     phi = 40.0
-    expect = full * (1 - math.cos(math.radians(phi)) / c.cos_phi0) + c.leak_area
-    assert core.throttle_area_m2(phi, c) == pytest.approx(expect)
+    expect = full * (1 - math.cos(math.radians(phi)) / a.cos_phi0) + a.leak_area_m2
+    assert air_path.throttle_area_m2(phi, a) == pytest.approx(expect)
 
 
 # ---------------------------------------------------------------- steady state and rated points
 def test_steady_state_satisfies_manifold_mass_balance(engine):
     for th, n in ((12.0, 2000.0), (25.0, 3000.0), (60.0, 5000.0)):
         p = engine.steady_map_Pa(th, n)
-        c, tb = engine.c, engine.tb
-        m_th = core.throttle_flow_kgps(core.throttle_area_m2(th, c), c.p_amb, p, c)
-        m_e = core.pumping_flow_kgps(n * math.pi / 30, p, c, tb)
+        a, tb = engine.constants.air, engine.tables
+        w = n * math.pi / 30
+        m_th = air_path.throttle_flow_kgps(air_path.throttle_area_m2(th, a), a.p_amb_Pa, p, a)
+        m_e = air_path.pumping_flow_kgps(w, p, float(np.interp(w, tb.eta_omega, tb.eta_wot)), a)
         assert m_th == pytest.approx(m_e, rel=1e-9)
         engine.reset(n, throttle_deg=th)
-        p0 = engine.x[core.X_P_PA]
+        p0 = engine.state.manifold_pressure_Pa
         for k in range(200):  # 0.2 s: the manifold stays where it is
             engine.step(k * 1e-3, 1e-3, th, speed_rpm=n)
-        assert engine.x[core.X_P_PA] == pytest.approx(p0, rel=1e-3)
+        assert engine.state.manifold_pressure_Pa == pytest.approx(p0, rel=1e-3)
 
 
 def test_rated_torque_and_power_points(engine):
@@ -146,7 +149,7 @@ def test_lambda_step_reaches_sensor_after_cycle_plus_transport():
     t_transport = e.transport_delay_s
     assert t_cycle == pytest.approx(120 / 2000)
     # step the fuel: change the ECU's fuel scale by swapping constants (injector error +10 %)
-    e.c = e.c._replace(fuel_scale=1.1)
+    e.constants.ecu.fuel_scale = 1.1
     t_step = 2000 * dt
     arrival = None
     for k in range(2000, 12000):
@@ -202,13 +205,11 @@ def test_stationary_emissions_at_2000rpm_part_load_in_thesis_ranges():
 
 def test_emissions_follow_lambda_the_way_heywood_shows():
     e = SIEngine()
-    c, tb = e.c, e.tb
-    row, tmp, dry = np.zeros(core.B1_WIDTH), np.zeros(chem.N_SPECIES), np.zeros(chem.N_SPECIES)
 
     def at(lam):
-        core.exhaust_state(lam, 0.02, 2000 * math.pi / 30, 1.0, c, tb, row, tmp, dry)
-        d = 1 - row[1 + chem.H2O]
-        return {"co": row[1 + chem.CO] / d, "o2": row[1 + chem.O2] / d, "hc": row[1 + chem.HC] / d, "nox": row[8] / d}
+        x = e.exhaust_state(lam, 0.02, 2000 * math.pi / 30, 1.0).x
+        d = 1 - x[H2O]
+        return {"co": x[CO] / d, "o2": x[O2] / d, "hc": x[HC] / d, "nox": x[NOX] / d}
 
     rich, one, lean, misfire = at(0.85), at(1.0), at(1.08), at(1.6)
     assert rich["co"] > 5 * one["co"] and rich["o2"] < one["o2"]
@@ -218,8 +219,8 @@ def test_emissions_follow_lambda_the_way_heywood_shows():
 
 
 def test_torque_lambda_correction_shape(engine):
-    c = engine.c
-    f = lambda lam: core.lambda_torque_factor(lam, c)  # noqa: E731
+    q = engine.constants.torque
+    f = lambda lam: lambda_torque_factor(lam, q)  # noqa: E731
     assert f(1.0) == pytest.approx(1.0, abs=1e-3)
     assert f(0.9) > 1.0  # slight gain just rich of 1
     assert f(1.2) < 1.0 and f(1.3) < f(1.2)  # falling lean
@@ -232,7 +233,7 @@ def test_fuel_cut_lets_speed_sag_and_stall_is_reported():
     e = SIEngine(p)
     e.reset(1500.0, throttle_deg=e.throttle_for_torque(30.0, 1500.0))
     dt = 1e-3
-    e.c = e.c._replace(fuel_scale=0.0)  # no fuel at all
+    e.constants.ecu.fuel_scale = 0.0  # no fuel at all
     speeds = []
     for k in range(8000):
         e.step(k * dt, dt, 10.0, load_torque_Nm=5.0, inertia_kgm2=0.3)

@@ -23,27 +23,39 @@ rating of a Schenck W130-type eddy-current dyno):
 The crank equation J dω/dt = M_engine − M_brake uses :attr:`EddyCurrentBrake.torque_Nm` (the
 true absorbed torque); ``inertia_kgm2`` is the brake's share of J (the engine adds its own).
 
-Numerics: the brake's state is a float array (slots ``S_*``) advanced by :func:`brake_step`, a
-plain function of floats and arrays that numba compiles (``bench._jit``); the bench's compiled
-step loop (``bench.dyno``) calls it too, so both paths run the same code. The per-step
-constants that depend only on the parameters and ``dt_s`` (the lag factors ``1 - exp(-dt/tau)``,
-the noise scale) are computed once per ``dt_s`` with the same expressions.
+Numerics: the named state (``State``), parameters (``Params``), per-step coefficients
+(``Coeffs``: the lag factors ``1 - exp(-dt/tau)`` and the noise scale, computed once per ``dt_s``)
+and outputs are records; :func:`brake_step` is the one step function (the bench's compiled loop
+and :meth:`EddyCurrentBrake.step` both call it). An ideal dyno (``experiment.speed_control =
+"ideal"``) holds the speed exactly: the brake then publishes the held speed
+(``brake.held_speed_rpm``, NaN otherwise), which the engine's crank follows.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import IntEnum
 from typing import Literal
 
 import numpy as np
 
-from bench._jit import njit
-from bench.brake.libm import libm_pow
+from bench._jit import njit, py
+from bench.component import Component, Input, OperatingPoint, record
 from bench.config import ConfigError, rng
+from bench.numerics.libm import libm_pow
 
 Mode = Literal["speed", "torque", "excitation"]
-MODE_CODE: dict[str, int] = {"excitation": 0, "speed": 1, "torque": 2}
+
+
+class BrakeMode(IntEnum):
+    EXCITATION = 0  # open loop
+    SPEED = 1  # PI on the speed (the TES mode)
+    TORQUE = 2  # feed-forward inversion of the torque law
+
+
+MODE_CODE: dict[str, int] = {m.name.lower(): int(m) for m in BrakeMode}
+SPEED, TORQUE = int(BrakeMode.SPEED), int(BrakeMode.TORQUE)
 RPM_TO_RAD_S = math.pi / 30.0
 
 
@@ -74,38 +86,31 @@ class BrakeParams:
         return self.rated_power_W / self.torque_limit_Nm / RPM_TO_RAD_S
 
 
-# ---- brake state slots (EddyCurrentBrake._s) ----
-S_MODE = 0  # MODE_CODE of the active control mode
-S_X = 1  # excitation (fraction of full)
-S_INTEG = 2  # speed-PI integrator (excitation)
-S_NSET = 3  # speed set point, rpm
-S_TORQUE = 4  # true absorbed torque, Nm
-S_MSET = 5  # torque set point, Nm
-S_XSET = 6  # excitation set point
-S_CELL = 7  # load-cell reading (filtered), Nm
-N_STATE = 8
-
-# ---- parameter slots (EddyCurrentBrake._k) ----
-K_LIM = 0  # torque_limit_Nm
-K_KNEE = 1  # knee_speed_rpm
-K_POWER = 2  # rated_power_W
-K_DRAG = 3  # drag_fraction
-K_RATED = 4  # rated_speed_rpm
-K_KP = 5
-K_KI = 6
-K_NOISY = 7  # 1: the load cell adds noise (an rng and noise_Nm > 0)
-N_PARAM = 8
-
-# ---- per-dt constants (EddyCurrentBrake.coeffs(dt_s)) ----
-C_LAG = 0  # 1 - exp(-dt / excitation_tau_s)
-C_CELL = 1  # 1 - exp(-dt / load_cell_tau_s)
-C_NOISE = 2  # noise_Nm * sqrt((2 - a) / a): white-noise std before the load-cell filter
-N_COEFF = 3
-
-
-def _py(f):
-    """The plain-Python function behind a (possibly) compiled one."""
-    return getattr(f, "py_func", f)
+State = np.dtype([
+    ("mode", np.int64),  # BrakeMode
+    ("excitation", "f8"),  # fraction of full
+    ("integrator", "f8"),  # speed-PI integrator (excitation)
+    ("speed_setpoint_rpm", "f8"),
+    ("absorbed_torque_Nm", "f8"),  # true absorbed torque: the crank equation's M_brake
+    ("torque_setpoint_Nm", "f8"),
+    ("excitation_setpoint", "f8"),
+    ("load_cell_Nm", "f8"),  # load-cell reading (filtered)
+])
+Params = np.dtype([
+    ("torque_limit_Nm", "f8"), ("knee_speed_rpm", "f8"), ("rated_power_W", "f8"), ("drag_fraction", "f8"),
+    ("rated_speed_rpm", "f8"), ("kp_per_rpm", "f8"), ("ki_per_rpm_s", "f8"),
+    ("noisy", np.int64),  # 1: the load cell adds noise (a noise stream and noise_Nm > 0)
+    ("held_speed_rpm", "f8"),  # NaN: the brake absorbs, the speed is free; else an ideal dyno holds it
+])
+Coeffs = np.dtype([
+    ("lag", "f8"),  # 1 - exp(-dt / excitation_tau_s)
+    ("cell", "f8"),  # 1 - exp(-dt / load_cell_tau_s)
+    ("noise", "f8"),  # noise_Nm * sqrt((2 - a) / a): white-noise std before the load-cell filter
+])
+Outputs = np.dtype([
+    ("load_cell_Nm", "f8"), ("speed_setpoint_rpm", "f8"), ("excitation", "f8"), ("mode", "f8"),
+    ("absorbed_torque_Nm", "f8"), ("held_speed_rpm", "f8"),
+])
 
 
 @njit(cache=True, inline="always")
@@ -123,112 +128,144 @@ def _drag(drag_fraction: float, lim: float, rated_rpm: float, speed_rpm: float) 
 
 
 @njit(cache=True, inline="always")
-def _torque_law(k: np.ndarray, speed_rpm: float, excitation: float) -> float:
+def _torque_law(k, speed_rpm: float, excitation: float) -> float:
     x = min(max(excitation, 0.0), 1.0)
-    env = _envelope(k[K_LIM], k[K_KNEE], k[K_POWER], speed_rpm)
-    drag = _drag(k[K_DRAG], k[K_LIM], k[K_RATED], speed_rpm)
+    env = _envelope(k.torque_limit_Nm, k.knee_speed_rpm, k.rated_power_W, speed_rpm)
+    drag = _drag(k.drag_fraction, k.torque_limit_Nm, k.rated_speed_rpm, speed_rpm)
     return min(drag + x * env, max(env, drag))
 
 
 @njit(cache=True, inline="always")
-def _excitation_for(k: np.ndarray, speed_rpm: float, torque_Nm: float) -> float:
-    env = _envelope(k[K_LIM], k[K_KNEE], k[K_POWER], speed_rpm)
+def _excitation_for(k, speed_rpm: float, torque_Nm: float) -> float:
+    env = _envelope(k.torque_limit_Nm, k.knee_speed_rpm, k.rated_power_W, speed_rpm)
     if env <= 0.0:
         return 0.0
-    return min(max((torque_Nm - _drag(k[K_DRAG], k[K_LIM], k[K_RATED], speed_rpm)) / env, 0.0), 1.0)
+    return min(max((torque_Nm - _drag(k.drag_fraction, k.torque_limit_Nm, k.rated_speed_rpm, speed_rpm)) / env,
+                   0.0), 1.0)
 
 
-def _packed(p: BrakeParams, noisy: bool) -> np.ndarray:
-    k = np.zeros(N_PARAM)
-    k[K_LIM], k[K_KNEE], k[K_POWER] = p.torque_limit_Nm, p.knee_speed_rpm, p.rated_power_W
-    k[K_DRAG], k[K_RATED] = p.drag_fraction, p.rated_speed_rpm
-    k[K_KP], k[K_KI] = p.kp_per_rpm, p.ki_per_rpm_s
-    k[K_NOISY] = 1.0 if noisy else 0.0
-    return k
+def _params(p: BrakeParams, noisy: bool, held_speed_rpm: float = math.nan):
+    return record(Params, torque_limit_Nm=p.torque_limit_Nm, knee_speed_rpm=p.knee_speed_rpm,
+                  rated_power_W=p.rated_power_W, drag_fraction=p.drag_fraction, rated_speed_rpm=p.rated_speed_rpm,
+                  kp_per_rpm=p.kp_per_rpm, ki_per_rpm_s=p.ki_per_rpm_s, noisy=1 if noisy else 0,
+                  held_speed_rpm=held_speed_rpm)
 
 
 def envelope_Nm(p: BrakeParams, speed_rpm: float) -> float:
     """Full-excitation capacity min(M_lim (n/n_knee)^2, M_lim, P/omega); 0 at and below standstill."""
-    return _py(_envelope)(p.torque_limit_Nm, p.knee_speed_rpm, p.rated_power_W, speed_rpm)
+    return py(_envelope)(p.torque_limit_Nm, p.knee_speed_rpm, p.rated_power_W, speed_rpm)
 
 
 def drag_Nm(p: BrakeParams, speed_rpm: float) -> float:
     """Viscous drag loss, linear in speed, drag_fraction of M_lim at the rated speed; >= 0."""
-    return _py(_drag)(p.drag_fraction, p.torque_limit_Nm, p.rated_speed_rpm, speed_rpm)
+    return py(_drag)(p.drag_fraction, p.torque_limit_Nm, p.rated_speed_rpm, speed_rpm)
 
 
 def torque_law_Nm(p: BrakeParams, speed_rpm: float, excitation: float) -> float:
     """M_b = min(drag + x M_env, max(env, drag)), x clipped to [0, 1]; never negative."""
-    return _py(_torque_law)(_packed(p, False), speed_rpm, excitation)
+    return py(_torque_law)(_params(p, False), speed_rpm, excitation)
 
 
 def excitation_for_Nm(p: BrakeParams, speed_rpm: float, torque_Nm: float) -> float:
     """Inverse of :func:`torque_law_Nm`: the excitation in [0, 1] that absorbs ``torque_Nm``."""
-    return _py(_excitation_for)(_packed(p, False), speed_rpm, torque_Nm)
+    return py(_excitation_for)(_params(p, False), speed_rpm, torque_Nm)
 
 
 @njit(cache=True, _nrt=False)
-def brake_step(s: np.ndarray, k: np.ndarray, c: np.ndarray, dt_s: float, speed_rpm: float, z: float) -> None:
-    """Advance the brake state ``s`` one step; ``speed_rpm`` at the start of the step, ``z`` the
-    load cell's standard-normal draw (used only when ``k[K_NOISY]``), ``c`` = coeffs(dt_s)."""
+def brake_step(t_s: float, dt_s: float, s, k, c, y, speed_rpm: float, z: float) -> int:
+    """Advance the brake one step; ``speed_rpm`` at the start of the step, ``z`` the load cell's
+    standard-normal draw (used only when ``k.noisy``). No events."""
     n = max(speed_rpm, 0.0)
-    mode = s[S_MODE]
-    if mode == 1.0:  # speed
-        err = n - s[S_NSET]  # too fast -> more excitation
-        u = s[S_INTEG] + k[K_KP] * err
+    if s.mode == SPEED:
+        err = n - s.speed_setpoint_rpm  # too fast -> more excitation
+        u = s.integrator + k.kp_per_rpm * err
         # anti-windup (conditional integration): integrate unless saturated and pushing further
         if not ((u >= 1.0 and err > 0.0) or (u <= 0.0 and err < 0.0)):
-            s[S_INTEG] = min(max(s[S_INTEG] + k[K_KI] * err * dt_s, 0.0), 1.0)
-        u = s[S_INTEG] + k[K_KP] * err
-    elif mode == 2.0:  # torque
-        u = _excitation_for(k, n, s[S_MSET])
+            s.integrator = min(max(s.integrator + k.ki_per_rpm_s * err * dt_s, 0.0), 1.0)
+        u = s.integrator + k.kp_per_rpm * err
+    elif s.mode == TORQUE:
+        u = _excitation_for(k, n, s.torque_setpoint_Nm)
     else:
-        u = s[S_XSET]
+        u = s.excitation_setpoint
     u = min(max(u, 0.0), 1.0)
-    s[S_X] += (u - s[S_X]) * c[C_LAG]  # first-order lag
-    s[S_TORQUE] = _torque_law(k, n, s[S_X])
+    s.excitation += (u - s.excitation) * c.lag  # first-order lag
+    s.absorbed_torque_Nm = _torque_law(k, n, s.excitation)
     # load cell: white noise scaled so the filtered std is noise_Nm, first-order filter
-    raw = s[S_TORQUE]
-    if k[K_NOISY] != 0.0:
-        raw += c[C_NOISE] * z
-    s[S_CELL] += (raw - s[S_CELL]) * c[C_CELL]
+    raw = s.absorbed_torque_Nm
+    if k.noisy != 0:
+        raw += c.noise * z
+    s.load_cell_Nm += (raw - s.load_cell_Nm) * c.cell
+    _outputs(s, k, y)
+    return 0
 
 
-class EddyCurrentBrake:
-    def __init__(self, params: BrakeParams | None = None, rng: np.random.Generator | None = None) -> None:
-        """``rng`` drives the load-cell noise; ``None`` gives a noise-free load cell."""
-        self.params = params or BrakeParams()
-        self._rng = rng
-        p = self.params
+@njit(cache=True, inline="always")
+def _outputs(s, k, y) -> None:
+    y.load_cell_Nm = s.load_cell_Nm
+    y.speed_setpoint_rpm = s.speed_setpoint_rpm
+    y.excitation = s.excitation
+    y.mode = s.mode
+    y.absorbed_torque_Nm = s.absorbed_torque_Nm
+    y.held_speed_rpm = k.held_speed_rpm
+
+
+class EddyCurrentBrake(Component):
+    """The dynamometer: absorbs the engine's torque on the crank, in speed, torque or open
+    excitation control (an ideal dyno holds the speed instead)."""
+
+    State, Outputs = State, Outputs
+    signals = {"load_cell_Nm": "brake.torque_Nm", "speed_setpoint_rpm": "brake.speed_setpoint_rpm",
+               "excitation": "brake.excitation", "mode": "brake.mode",
+               "absorbed_torque_Nm": "brake.absorbed_torque_Nm", "held_speed_rpm": "brake.held_speed_rpm"}
+    inputs = (Input("speed_rpm", "engine.speed_rpm", feedthrough=False),)  # the speed at the start of the step
+    data = ("state", "constants", "coeffs", "y")
+    noise_stream = 0
+    step_function = staticmethod(brake_step)
+
+    def __init__(self, params: BrakeParams | None = None, rng: np.random.Generator | None = None,
+                 held_speed_rpm: float = math.nan) -> None:
+        """``rng`` drives the load-cell noise (``None``: a noise-free load cell); ``held_speed_rpm``
+        makes it an ideal dyno that holds that speed (NaN: the brake absorbs, the speed is free)."""
+        self.params = p = params or BrakeParams()
+        self.rng = rng
         if p.mode not in MODE_CODE:
             raise ConfigError(f"brake.mode: {p.mode!r} is not allowed; use one of 'speed', 'torque', 'excitation'")
         self.noisy = rng is not None and p.noise_Nm > 0.0
-        self._k = _packed(p, self.noisy)
-        self._s = np.zeros(N_STATE)
-        self._s[S_MODE] = MODE_CODE[p.mode]
+        self.constants = _params(p, self.noisy, held_speed_rpm)  # the step's parameters (a record)
+        self.state = record(State, mode=MODE_CODE[p.mode])
+        self.coeffs = record(Coeffs)
+        self.y = record(Outputs)
         self._c_dt = math.nan
-        self._c = np.zeros(N_COEFF)
         self.reset(p.speed_setpoint_rpm, 0.0)  # idle brake at the set speed
         self.set_torque_setpoint(p.torque_setpoint_Nm)
         self.set_excitation(p.excitation_setpoint)
+
+    @classmethod
+    def build(cls, params, ctx) -> "EddyCurrentBrake":
+        exp = params.experiment
+        return cls(params.brake, rng=ctx.rng(cls.noise_stream),
+                   held_speed_rpm=exp.speed_rpm if exp.speed_control == "ideal" else math.nan)
 
     # ---- commands (experiments, CAN) ----
     def set_mode(self, mode: str) -> None:
         if mode not in MODE_CODE:
             raise ConfigError(f"brake.mode: {mode!r} is not allowed; use one of 'speed', 'torque', 'excitation'")
-        s = self._s
+        s = self.state
         if mode == "speed" and self.mode != "speed":
-            s[S_INTEG] = s[S_X]  # bumpless transfer: PI starts from the present excitation
-        s[S_MODE] = MODE_CODE[mode]
+            s.integrator = s.excitation  # bumpless transfer: PI starts from the present excitation
+        s.mode = MODE_CODE[mode]
+        _py_outputs(s, self.constants, self.y)
 
     def set_speed_setpoint(self, rpm: float) -> None:
-        self._s[S_NSET] = self._checked("brake.speed_setpoint_rpm", rpm, 0.0, self.params.max_speed_rpm)
+        self.state.speed_setpoint_rpm = self._checked("brake.speed_setpoint_rpm", rpm, 0.0, self.params.max_speed_rpm)
+        _py_outputs(self.state, self.constants, self.y)
 
     def set_torque_setpoint(self, torque_Nm: float) -> None:
-        self._s[S_MSET] = self._checked("brake.torque_setpoint_Nm", torque_Nm, 0.0, self.params.torque_limit_Nm)
+        self.state.torque_setpoint_Nm = self._checked("brake.torque_setpoint_Nm", torque_Nm, 0.0,
+                                                      self.params.torque_limit_Nm)
 
     def set_excitation(self, x: float) -> None:
-        self._s[S_XSET] = self._checked("brake.excitation_setpoint", x, 0.0, 1.0)
+        self.state.excitation_setpoint = self._checked("brake.excitation_setpoint", x, 0.0, 1.0)
 
     @staticmethod
     def _checked(key: str, v: float, lo: float, hi: float) -> float:
@@ -242,59 +279,53 @@ class EddyCurrentBrake:
         """Steady state absorbing ``absorbed_torque_Nm`` at ``speed_rpm`` (clipped to what the
         machine can absorb there). The set points of all modes adopt this operating point, so
         whichever mode is active starts steady (PI integrator = excitation, zero error)."""
-        p, s = self.params, self._s
+        p, s = self.params, self.state
         n = max(float(speed_rpm), 0.0)
         x = excitation_for_Nm(p, n, absorbed_torque_Nm)
         torque = torque_law_Nm(p, n, x)
-        s[S_X] = x
-        s[S_INTEG] = x
-        s[S_NSET] = min(n, p.max_speed_rpm)
-        s[S_TORQUE] = torque
-        s[S_MSET] = min(torque, p.torque_limit_Nm)
-        s[S_XSET] = x
-        s[S_CELL] = torque
+        s.excitation = x
+        s.integrator = x
+        s.speed_setpoint_rpm = min(n, p.max_speed_rpm)
+        s.absorbed_torque_Nm = torque
+        s.torque_setpoint_Nm = min(torque, p.torque_limit_Nm)
+        s.excitation_setpoint = x
+        s.load_cell_Nm = torque
+        _py_outputs(s, self.constants, self.y)
 
-    def coeffs(self, dt_s: float) -> np.ndarray:
-        """The per-step constants for a step of ``dt_s`` (see ``C_*``)."""
+    def settle(self, point: OperatingPoint, inputs: dict) -> None:
+        self.reset(point.speed_rpm, max(point.torque_Nm, 0.0))
+
+    def prepare(self, dt_s: float) -> None:
+        """The per-step constants for a step of ``dt_s`` (``coeffs``)."""
         if dt_s != self._c_dt:
-            p, c = self.params, self._c
-            c[C_LAG] = 1.0 - math.exp(-dt_s / p.excitation_tau_s)
+            p, c = self.params, self.coeffs
+            c.lag = 1.0 - math.exp(-dt_s / p.excitation_tau_s)
             a = 1.0 - math.exp(-dt_s / p.load_cell_tau_s)
-            c[C_CELL] = a
-            c[C_NOISE] = p.noise_Nm * math.sqrt((2.0 - a) / a) if self.noisy else 0.0
+            c.cell = a
+            c.noise = p.noise_Nm * math.sqrt((2.0 - a) / a) if self.noisy else 0.0
             self._c_dt = dt_s
-        return self._c
-
-    def draw_noise(self, n: int) -> np.ndarray | None:
-        """The load cell's next ``n`` standard-normal draws (None without noise)."""
-        return self._rng.standard_normal(n) if self.noisy else None
 
     def step(self, t_s: float, dt_s: float, speed_rpm: float) -> None:
         """Advance one step; ``speed_rpm`` is the speed at the start of the step."""
-        z = float(self._rng.standard_normal()) if self.noisy else 0.0
-        brake_step(self._s, self._k, self.coeffs(dt_s), float(dt_s), float(speed_rpm), z)
+        self.call_step(t_s, dt_s, speed_rpm)
 
     @property
     def torque_Nm(self) -> float:
         """True absorbed torque (>= 0): the M_brake of the crank equation."""
-        return float(self._s[S_TORQUE])
+        return float(self.state.absorbed_torque_Nm)
 
     @property
     def excitation(self) -> float:
-        return float(self._s[S_X])
+        return float(self.state.excitation)
 
     @property
     def mode(self) -> str:
-        return _MODE_NAME[int(self._s[S_MODE])]
+        return BrakeMode(int(self.state.mode)).name.lower()
 
     def outputs(self) -> dict[str, float]:
-        s = self._s.tolist()
-        return {
-            "brake.torque_Nm": s[S_CELL],
-            "brake.speed_setpoint_rpm": s[S_NSET],
-            "brake.excitation": s[S_X],
-            "brake.mode": s[S_MODE],
-        }
+        """The logged signals (load cell, set point, excitation, mode)."""
+        v = self.values()
+        return {k: v[k] for k in ("brake.torque_Nm", "brake.speed_setpoint_rpm", "brake.excitation", "brake.mode")}
 
 
-_MODE_NAME = {v: k for k, v in MODE_CODE.items()}
+_py_outputs = py(_outputs)

@@ -1,28 +1,45 @@
 """Virtual CAN (SPEC 10): the shipped DBC, status frames, validated commands, watchdog, BLF log."""
 
-from bench.can.bridge import CanBridge
-from bench.can.commands import (
-    REASONS,
-    BrakeCommand,
-    CanParams,
-    Command,
-    CommandSender,
-    CommandState,
-    Rejection,
-    RunControl,
-    SafeState,
-    SignalGeneratorCommand,
-    ThrottleSetpoint,
-    ValveCommand,
-    Watchdog,
-    command_crc,
-    crc8,
-    decode_command,
-    encode_command,
-)
-from bench.can.dbc import COMMAND_IDS, DBC_PATH, STATUS_IDS, build_database, dbc_text, load_dbc
-from bench.can.frames import encode_status
-from bench.can.interfaces import ensure_multicast_route, parse_interface
+import importlib
+
+# the names below, imported on first use (python-can and cantools cost ~0.6 s to import; a
+# process that never touches CAN should not pay it)
+_EXPORTS = {
+    "CanBridge": "bench.can.bridge",
+    "REASONS": "bench.can.commands",
+    "BrakeCommand": "bench.can.commands",
+    "CanParams": "bench.can.commands",
+    "Command": "bench.can.commands",
+    "CommandSender": "bench.can.commands",
+    "CommandState": "bench.can.commands",
+    "Rejection": "bench.can.commands",
+    "RunControl": "bench.can.commands",
+    "SafeState": "bench.can.commands",
+    "SignalGeneratorCommand": "bench.can.commands",
+    "ThrottleSetpoint": "bench.can.commands",
+    "ValveCommand": "bench.can.commands",
+    "Watchdog": "bench.can.commands",
+    "command_crc": "bench.can.commands",
+    "crc8": "bench.can.commands",
+    "decode_command": "bench.can.commands",
+    "encode_command": "bench.can.commands",
+    "COMMAND_IDS": "bench.can.dbc",
+    "DBC_PATH": "bench.can.dbc",
+    "STATUS_IDS": "bench.can.dbc",
+    "build_database": "bench.can.dbc",
+    "dbc_text": "bench.can.dbc",
+    "load_dbc": "bench.can.dbc",
+    "encode_status": "bench.can.frames",
+    "ensure_multicast_route": "bench.can.interfaces",
+    "parse_interface": "bench.can.interfaces",
+}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'bench.can' has no attribute {name!r}")
+
 
 __all__ = [
     "REASONS", "BrakeCommand", "CanBridge", "CanParams", "Command", "CommandSender", "CommandState",

@@ -4,8 +4,10 @@ which defines ``add_parser(subparsers)`` (returning the sub-parser) and ``main(a
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
 import importlib.util
+import os
 import sys
 
 from bench.config import ConfigError
@@ -53,5 +55,19 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def entry() -> None:
+    """The ``bench`` command: ``main``, then a quick exit.
+
+    When a command has finished, its files are closed and its output is flushed; tearing the
+    interpreter down (finalizing numba's, pandas's and asammdf's modules) would still take about
+    0.3 s of a 1.3 s ``bench run`` (benchmarks/startup.py). So the exit handlers run and the
+    process ends without that teardown. An exception still takes the normal way out."""
+    rc = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    atexit._run_exitfuncs()  # what a normal exit runs (logging, Rerun's flush, ...)
+    os._exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -14,7 +14,6 @@ import time
 from collections import Counter
 from typing import Any
 
-from bench.can.dbc import DBC_PATH, load_dbc
 from bench.can.interfaces import DEFAULT_MULTICAST_GROUP, enlarge_receive_buffer, parse_interface
 
 
@@ -37,7 +36,11 @@ class Monitor:
     """Latest decoded values per frame, frame counts and rates."""
 
     def __init__(self, dbc: Any = None):
-        self.dbc = dbc or load_dbc()
+        if dbc is None:
+            from bench.can.dbc import load_dbc  # cantools: imported where used
+
+            dbc = load_dbc()
+        self.dbc = dbc
         self.latest: dict[int, dict[str, Any]] = {}
         self.counts: Counter[int] = Counter()
         self.unknown: Counter[int] = Counter()
@@ -109,6 +112,8 @@ def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: flo
 
 def main(args: argparse.Namespace) -> int:
     if args.can_command == "dbc":
+        from bench.can.dbc import DBC_PATH
+
         print(DBC_PATH)
         return 0
     if args.can_command == "monitor":

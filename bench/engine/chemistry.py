@@ -44,9 +44,10 @@ _GH_NODES = np.array([-3.7504397, -2.3667594, -1.1544054, 0.0, 1.1544054, 2.3667
 _GH_WEIGHTS = np.array([0.000548269810, 0.0307571239, 0.240123179, 0.457142857, 0.240123179, 0.0307571239, 0.000548269810])
 _GH_WEIGHTS = _GH_WEIGHTS / _GH_WEIGHTS.sum()  # exactly 1, so the quadrature keeps the element balance
 
-# species order of the product vectors
-CO, CO2, H2, H2O, O2, N2, HC = 0, 1, 2, 3, 4, 5, 6
-N_SPECIES = 7
+# the product vectors are in the bench's one species order (bench.gas.Species), NOx left out
+# (a trace from the map, not part of the element balance)
+from bench.gas import CO, CO2, H2, H2O, HC, N2, O2  # noqa: E402
+from bench.gas import N_BURNED as N_SPECIES  # noqa: E402
 
 
 @njit(cache=True)

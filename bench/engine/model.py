@@ -1,104 +1,120 @@
-"""SIEngine: the Python face of the engine core (bench/engine/core.py).
+"""SIEngine: the SAAB B234 mean-value engine as a bench part (SPEC 3).
 
-Builds the constants and air-map tables from :class:`EngineParams` and a stationary
-map, puts the engine in the steady state of an operating point, steps it and names
-its outputs by signal name. No I/O after construction (the map is read once), no clock.
+Builds the constants (a record per sub-model: ``constants.air``, ``.film``, ``.ecu``, ...) and the
+air-map tables from :class:`EngineParams` and a stationary map, puts the engine in the steady
+state of an operating point, steps it through ``bench.engine.core.engine_step`` and names its
+outputs by signal name. No I/O after construction (the map is read once), no clock.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
-from scipy.optimize import brentq
 
-from bench._jit import JIT
+from bench import _jit
+from bench.component import Component, Input, NumericalFault, OperatingPoint, copy_into, record, zero
 from bench.config import ConfigError
-from bench.engine import chemistry as chem
-from bench.engine import core
+from bench.engine import air_path, chemistry as chem, core, exhaust
+from bench.engine.fuel_film import film_steady_kg
 from bench.engine.params import KAPPA_AIR, R_AIR, EngineParams
 from bench.engine.stationary_map import SHIPPED_MAP, AirMap, build_air_map, load_map
-from bench.plugflow import delay_fill
+from bench.engine.torque import lambda_torque_factor  # noqa: F401  (re-exported for callers)
+from bench.memo import Memo
+from bench.gas import GAS, PortGas, from_record, new_gas
+from bench.numerics.delay import delay_fill, new_header
+from bench.numerics.interp import grid_point, grid_value, interp_w
 
 LAMBDA_MAX = 10.0  # reported lambda when there is (almost) no fuel
-
-# signal name -> output slot
-SIGNAL_SLOTS = {
-    "engine.speed_rpm": core.Y_SPEED_RPM,
-    "engine.torque_Nm": core.Y_TORQUE_NM,
-    "engine.map_kPa": core.Y_MAP_KPA,
-    "engine.air_flow_gps": core.Y_AIR_GPS,
-    "engine.throttle_air_flow_gps": core.Y_THROTTLE_AIR_GPS,
-    "engine.fuel_injected_gps": core.Y_FUEL_INJ_GPS,
-    "engine.fuel_cylinder_gps": core.Y_FUEL_CYL_GPS,
-    "engine.film_mass_mg": core.Y_FILM_MG,
-    "engine.lambda": core.Y_LAMBDA,
-    "engine.stalled": core.Y_STALLED,
-    "ecu.lambda_sensor": core.Y_SENSOR,
-    "ecu.fuel_correction": core.Y_CORR,
-    "ecu.air_estimate_gps": core.Y_AIR_EST_GPS,
-    "ecu.fuel_cut": core.Y_FUELCUT,
-    "exhaust.co_pct": core.Y_CO_PCT,
-    "exhaust.co2_pct": core.Y_CO2_PCT,
-    "exhaust.hc_ppm": core.Y_HC_PPM,
-    "exhaust.nox_ppm": core.Y_NOX_PPM,
-    "exhaust.o2_pct": core.Y_O2_PCT,
-    "exhaust.h2_pct": core.Y_H2_PCT,
-}
+CYCLE_ROWS = 8192  # ring rows of the engine-cycle line (4 pi / 4000 apart: 6.5 cycles)
+EXHAUST_ROWS = 8192  # ring rows of the plug-flow line (V / 2000 apart: 4 volumes)
 
 _cache: dict[tuple, AirMap] = {}
 
 
-def _compiled_entry(dispatcher, args: tuple):
-    """The compiled function of ``dispatcher`` for the types of ``args`` (compiled or loaded from
-    numba's cache on first use), to be called without numba's per-call dispatch on the argument
-    types, which for Consts and Tables costs several times the step itself. Without numba: the
-    function."""
-    if not JIT:
-        return dispatcher
-    return dispatcher.compile(tuple(dispatcher.typeof_pyval(a) for a in args))
-
-
-def make_consts(p: EngineParams, afs: float) -> core.Consts:
-    th, ww, lp, ecu = p.throttle, p.wall_wetting, p.lambda_path, p.ecu
-    cl, ae, dfco, tq, em = ecu.lambda_control, ecu.accel_enrichment, ecu.decel_fuel_cut, p.torque, p.emissions
-    y, z = p.fuel.h_to_c, p.fuel.o_to_c
-    return core.Consts(
-        p_amb=p.ambient.pressure_kPa * 1e3, t_amb=p.ambient.temperature_K, r_air=R_AIR, kappa=KAPPA_AIR,
-        v_man=p.manifold.volume_l * 1e-3, t_man=p.manifold.temperature_K, v_d=p.geometry.displacement_l * 1e-3,
-        throttle_area_full=math.pi * (th.bore_mm * 1e-3) ** 2 / 4.0, cos_phi0=math.cos(math.radians(th.closed_angle_deg)),
-        phi0_rad=math.radians(th.closed_angle_deg), leak_area=th.leak_area_mm2 * 1e-6, cd=th.discharge_coefficient,
-        lin_ratio=th.linear_ratio, pe_residual=p.pumping.exhaust_pressure_kPa * 1e3, r_c=p.geometry.compression_ratio,
-        afs=afs, lhv=p.fuel.lhv_MJ_per_kg * 1e6, fuel_y=y, fuel_z=z,
-        m_fuel_per_c=chem.M_C + y * chem.M_H + z * chem.M_O,
-        ww_x=ww.x, ww_tau=ww.tau_s, ww_pref=ww.p_ref_kPa * 1e3, ww_nref=ww.speed_ref_rpm, ww_tau_a=ww.tau_map_exponent,
-        ww_tau_b=ww.tau_speed_exponent, ww_x_slope=ww.x_per_kPa * 1e-3,
-        v_exh=lp.exhaust_volume_l * 1e-3, t_exh=lp.exhaust_temperature_K,
-        p_exh=(p.ambient.pressure_kPa + lp.exhaust_backpressure_kPa) * 1e3,
-        sensor_tau=lp.sensor_tau_s, sensor_switch=lp.sensor_switch_lambda,
-        cl_enabled=float(cl.enabled), cl_ramp=cl.ramp_per_s, cl_jump=cl.jump, cl_limit=cl.limit,
-        hot_wire=1.0 if ecu.air_estimate == "hot_wire" else 0.0, hw_tau=ecu.hot_wire_tau_s,
-        eta_v_error=ecu.eta_v_error, fuel_scale=ecu.fuel_scale,
-        ae_enabled=float(ae.enabled), ae_gain=ae.gain_per_kPa_per_s * 1e-3, ae_tau=ae.tau_s, ae_max=ae.max_fraction,
-        dfco_enabled=float(dfco.enabled), dfco_throttle=dfco.throttle_max_deg,
-        dfco_min_omega=dfco.min_speed_rpm * math.pi / 30.0, dfco_resume_omega=dfco.resume_speed_rpm * math.pi / 30.0,
-        tq_rich_peak=tq.rich_peak_lambda, tq_rich_gain=tq.rich_peak_gain, tq_lean_gain=tq.lean_efficiency_gain,
-        misfire_lambda=tq.misfire_lambda, misfire_width=tq.misfire_width,
-        nox_peak=em.nox_peak_lambda, nox_wr=em.nox_rich_width, nox_wl=em.nox_lean_width,
-        hc_rich_slope=em.hc_rich_slope, hc_lean_dip=em.hc_lean_dip,
-        stall_omega=p.crank.stall_speed_rpm * math.pi / 30.0, lambda_max=LAMBDA_MAX,
-    )
-
-
 def air_map_for(p: EngineParams) -> AirMap:
+    """The air map of the engine's stationary table (``engine.map_csv``, else the shipped one).
+
+    Building it fits the chemistry's spread to every map point (a few hundred small fits, ~0.5 s),
+    so it is kept in memory and in the compile cache's folder (``bench._jit``), keyed by the
+    table's bytes, the fuel and the displacement; the folder's own key covers the code that
+    builds it. The table is read (and checked) every time."""
     path = p.map_csv or str(SHIPPED_MAP)
-    key = (path, p.fuel.h_to_c, p.fuel.o_to_c, p.geometry.displacement_l)
-    if key not in _cache:
-        afs = chem.afr_stoich(p.fuel.h_to_c, p.fuel.o_to_c)
-        m = load_map(path, afs, p.geometry.displacement_l * 1e-3)
-        _cache[key] = build_air_map(m, p.geometry.displacement_l * 1e-3, p.fuel.h_to_c, p.fuel.o_to_c)
-    return _cache[key]
+    afs = chem.afr_stoich(p.fuel.h_to_c, p.fuel.o_to_c)
+    m = load_map(path, afs, p.geometry.displacement_l * 1e-3)
+    digest = _air_map_digest(p)
+    if digest in _cache:
+        return _cache[digest]
+    stored = _jit.CACHE_DIR / "air_maps" / f"{digest}.npz" if _jit.CACHE_DIR is not None else None
+    am = None
+    if stored is not None and stored.exists():
+        try:
+            with np.load(stored) as z:
+                am = AirMap(**{f: z[f] for f in AirMap._fields})
+        except (OSError, ValueError, KeyError):
+            am = None
+    if am is None:
+        am = build_air_map(m, p.geometry.displacement_l * 1e-3, p.fuel.h_to_c, p.fuel.o_to_c)
+        if stored is not None:
+            try:
+                stored.parent.mkdir(exist_ok=True)
+                tmp = stored.with_suffix(f".tmp{os.getpid()}.npz")
+                np.savez(tmp, **am._asdict())
+                os.replace(tmp, stored)
+            except OSError:
+                pass  # not cached: built again next time
+    _cache[digest] = am
+    return am
+
+
+def _air_map_digest(p: EngineParams) -> str:
+    path = p.map_csv or str(SHIPPED_MAP)
+    return hashlib.sha256(Path(path).read_bytes() + repr((p.fuel.h_to_c, p.fuel.o_to_c,
+                                                         p.geometry.displacement_l)).encode()).hexdigest()[:24]
+
+
+def make_constants(p: EngineParams, afs: float, inertia_kgm2: float):
+    """The step's constants (a CONSTANTS record) from the parameters."""
+    th, ww, lp, ecu, man = p.throttle, p.wall_wetting, p.lambda_path, p.ecu, p.manifold
+    cl, ae, dfco, tq, em = ecu.lambda_control, ecu.accel_enrichment, ecu.decel_fuel_cut, p.torque, p.emissions
+    k = record(core.CONSTANTS)
+    a = k.air
+    a.p_amb_Pa, a.t_amb_K, a.r_air_J_per_kgK, a.kappa = p.ambient.pressure_kPa * 1e3, p.ambient.temperature_K, R_AIR, KAPPA_AIR
+    a.v_man_m3, a.t_man_K, a.v_d_m3 = man.volume_l * 1e-3, man.temperature_K, p.geometry.displacement_l * 1e-3
+    a.area_full_m2 = math.pi * (th.bore_mm * 1e-3) ** 2 / 4.0
+    a.cos_phi0, a.phi0_rad = math.cos(math.radians(th.closed_angle_deg)), math.radians(th.closed_angle_deg)
+    a.leak_area_m2, a.cd, a.lin_ratio = th.leak_area_mm2 * 1e-6, th.discharge_coefficient, th.linear_ratio
+    a.pe_residual_Pa, a.r_c = p.pumping.exhaust_pressure_kPa * 1e3, p.geometry.compression_ratio
+    air_path.derive(a)
+    f = k.film
+    f.x, f.x_per_Pa, f.p_ref_Pa, f.tau_s = ww.x, ww.x_per_kPa * 1e-3, ww.p_ref_kPa * 1e3, ww.tau_s
+    f.speed_ref_rpm, f.tau_map_exponent, f.tau_speed_exponent = ww.speed_ref_rpm, ww.tau_map_exponent, ww.tau_speed_exponent
+    e = k.ecu
+    e.afs, e.hot_wire, e.hot_wire_tau_s = afs, 1 if ecu.air_estimate == "hot_wire" else 0, ecu.hot_wire_tau_s
+    e.eta_v_error, e.fuel_scale = ecu.eta_v_error, ecu.fuel_scale
+    e.closed_loop, e.ramp_per_s, e.jump, e.limit = int(cl.enabled), cl.ramp_per_s, cl.jump, cl.limit
+    e.sensor_tau_s, e.switch_lambda = lp.sensor_tau_s, lp.sensor_switch_lambda
+    e.enrichment, e.enrichment_gain_per_Pa_s = int(ae.enabled), ae.gain_per_kPa_per_s * 1e-3
+    e.enrichment_tau_s, e.enrichment_max = ae.tau_s, ae.max_fraction
+    e.fuel_cut, e.fuel_cut_throttle_deg = int(dfco.enabled), dfco.throttle_max_deg
+    e.fuel_cut_min_omega, e.fuel_cut_resume_omega = dfco.min_speed_rpm * math.pi / 30.0, dfco.resume_speed_rpm * math.pi / 30.0
+    q = k.torque
+    q.rich_peak_lambda, q.rich_peak_gain, q.lean_gain = tq.rich_peak_lambda, tq.rich_peak_gain, tq.lean_efficiency_gain
+    q.misfire_lambda, q.misfire_width = tq.misfire_lambda, tq.misfire_width
+    x = k.exhaust
+    x.fuel_y, x.fuel_z, x.lambda_max = p.fuel.h_to_c, p.fuel.o_to_c, LAMBDA_MAX
+    x.nox_peak_lambda, x.nox_rich_width, x.nox_lean_width = em.nox_peak_lambda, em.nox_rich_width, em.nox_lean_width
+    x.hc_rich_slope, x.hc_lean_dip = em.hc_rich_slope, em.hc_lean_dip
+    x.pressure_Pa = (p.ambient.pressure_kPa + lp.exhaust_backpressure_kPa) * 1e3
+    x.temperature_K, x.volume_to_sensor_m3 = lp.exhaust_temperature_K, lp.exhaust_volume_l * 1e-3
+    exhaust.derive(x)
+    k.crank.stall_omega = p.crank.stall_speed_rpm * math.pi / 30.0
+    k.crank.inertia_kgm2 = inertia_kgm2
+    return k
 
 
 def make_tables(p: EngineParams, am: AirMap) -> core.Tables:
@@ -118,98 +134,152 @@ class SteadyPoint:
     torque_Nm: float  # at lambda = 1
 
 
-class SIEngine:
-    """The SAAB B234 mean-value engine (SPEC 3)."""
+class SIEngine(Component):
+    """The SAAB B234 mean-value engine (SPEC 3); implements ``bench.engine.protocol.Engine``."""
 
-    def __init__(self, params: EngineParams | None = None) -> None:
+    State, Outputs = core.STATE, core.OUTPUTS
+    signals = {
+        "speed_rpm": "engine.speed_rpm", "torque_Nm": "engine.torque_Nm", "map_kPa": "engine.map_kPa",
+        "air_flow_gps": "engine.air_flow_gps", "throttle_air_flow_gps": "engine.throttle_air_flow_gps",
+        "fuel_injected_gps": "engine.fuel_injected_gps", "fuel_cylinder_gps": "engine.fuel_cylinder_gps",
+        "film_mass_mg": "engine.film_mass_mg", "lambda_": "engine.lambda", "stalled": "engine.stalled",
+        "sensor_lambda": "ecu.lambda_sensor", "fuel_correction": "ecu.fuel_correction",
+        "air_estimate_gps": "ecu.air_estimate_gps", "fuel_cut": "ecu.fuel_cut",
+        "co_pct": "exhaust.co_pct", "co2_pct": "exhaust.co2_pct", "hc_ppm": "exhaust.hc_ppm",
+        "nox_ppm": "exhaust.nox_ppm", "o2_pct": "exhaust.o2_pct", "h2_pct": "exhaust.h2_pct",
+        "lambda_at_sensor": "engine.lambda_at_sensor", "transport_delay_s": "engine.transport_delay_s",
+        "cycle_delay_s": "engine.cycle_delay_s", "torque_lambda1_Nm": "engine.torque_lambda1_Nm",
+    }
+    bundles = {"port": "engine.port_gas"}
+    inputs = (Input("throttle_deg", "throttle.angle_deg"), Input("load_torque_Nm", "brake.absorbed_torque_Nm"),
+              Input("held_speed_rpm", "brake.held_speed_rpm"))
+    data = ("state", "constants", "coeffs", "tables", "cycle_coords", "cycle_rows", "cycle_hdr", "exhaust_coords",
+            "exhaust_lambda", "exhaust_hdr", "charge", "port", "y")
+    events = ("fault",)
+    step_function = staticmethod(core.engine_step)
+
+    def __init__(self, params: EngineParams | None = None, inertia_kgm2: float | None = None) -> None:
+        """``inertia_kgm2``: the whole rotating inertia on the crank (default the engine's own)."""
         self.params = params or EngineParams()
         self.afs = chem.afr_stoich(self.params.fuel.h_to_c, self.params.fuel.o_to_c)
         self.air_map = air_map_for(self.params)
-        self.c = make_consts(self.params, self.afs)
-        self.tb = make_tables(self.params, self.air_map)
-        # x, u, y and the step's scratch rows are views of one array, the two delay-line headers
-        # rows of another: a step called from Python passes two arrays for them (core.step_packed)
-        w = self._work = np.zeros(core.N_WORK)
-        self._x = w[core.W_X:core.W_X + core.N_STATE]
-        self._u = w[core.W_U:core.W_U + core.N_INPUT]
-        self._y = w[core.W_Y:core.W_Y + core.N_OUTPUT]
-        self._row = w[core.W_ROW:core.W_ROW + core.B1_WIDTH]
-        self._tmp = w[core.W_TMP:core.W_TMP + chem.N_SPECIES]
-        self._dry = w[core.W_DRY:core.W_DRY + chem.N_SPECIES]
-        self._b2 = w[core.W_B2:core.W_B2 + core.B2_WIDTH]
-        self._metas = np.zeros((2, 2), dtype=np.int64)
-        self.u[core.U_HELD_RPM] = np.nan
-        self.u[core.U_INERTIA] = self.params.geometry.inertia_kgm2
-        self.buf1 = np.zeros((8192, core.B1_WIDTH + 1))
-        self.buf2 = np.zeros((8192, core.B2_WIDTH + 1))
-        self._step_fn = None  # core.step_packed for the types of c and tb (see step)
-        self._step_for = (None, None)
+        # steady states are solved once per parameter set and code version (bench.memo)
+        self._points: dict[tuple[float, float], SteadyPoint] = {}
+        self._memo = Memo("engine-steady", hashlib.sha256(
+            (repr(self.params) + _air_map_digest(self.params)).encode()).hexdigest()[:24])
+        j = self.params.geometry.inertia_kgm2 if inertia_kgm2 is None else inertia_kgm2
+        self.constants = make_constants(self.params, self.afs, j)
+        self.tables = make_tables(self.params, self.air_map)
+        self.coeffs = record(core.COEFFS)
+        self._c_dt = math.nan
+        self.state = record(core.STATE)
+        self.y = record(core.OUTPUTS)
+        self.charge, self.port = new_gas(), new_gas()
+        self.cycle_coords = np.zeros(CYCLE_ROWS)
+        self.cycle_rows = np.zeros(CYCLE_ROWS, GAS).view(np.recarray)
+        self.cycle_hdr = new_header()
+        self.exhaust_coords = np.zeros(EXHAUST_ROWS)
+        self.exhaust_lambda = np.zeros(EXHAUST_ROWS)
+        self.exhaust_hdr = new_header()
         self.reset(2000.0, throttle_deg=20.0)
 
-    # state, inputs, outputs and delay-line headers: arrays to change in place, not to rebind
-    @property
-    def x(self) -> np.ndarray:
-        return self._x
-
-    @property
-    def u(self) -> np.ndarray:
-        return self._u
-
-    @property
-    def y(self) -> np.ndarray:
-        return self._y
-
-    @property
-    def meta1(self) -> np.ndarray:
-        return self._metas[0]
-
-    @property
-    def meta2(self) -> np.ndarray:
-        return self._metas[1]
+    @classmethod
+    def build(cls, params, ctx) -> "SIEngine":
+        return cls(params.engine, inertia_kgm2=params.inertia_kgm2)
 
     # ------------------------------------------------------------ steady state and inverses
     def _omega(self, speed_rpm: float) -> float:
         return speed_rpm * math.pi / 30.0
 
+    def _wot(self, omega: float) -> float:
+        return float(interp_w(self.tables.eta_omega, self.tables.eta_wot, omega))
+
     def steady_map_Pa(self, throttle_deg: float, speed_rpm: float) -> float:
         """Manifold pressure where throttle flow equals pumping flow (eq. 5.6 = 0)."""
-        c, tb = self.c, self.tb
+        key = f"map_Pa {float(throttle_deg)!r} {float(speed_rpm)!r}"
+        v = self._memo.get(key)
+        if v is None:
+            v = self._solve_map_Pa(float(throttle_deg), float(speed_rpm))
+            self._memo.put(key, v)
+            self._memo.flush()
+        return v
+
+    def _solve_map_Pa(self, throttle_deg: float, speed_rpm: float) -> float:
+        from scipy.optimize import brentq  # (~0.3 s to import: only when a value is not in the memo)
+
+        a = self.constants.air
         w = self._omega(speed_rpm)
-        area = core.throttle_area_m2(throttle_deg, c)
+        area = air_path.throttle_area_m2(throttle_deg, a)
+        wot = self._wot(w)
 
         def g(p):
-            return core.throttle_flow_kgps(area, c.p_amb, p, c) - core.pumping_flow_kgps(w, p, c, tb)
+            return air_path.throttle_flow_kgps(area, a.p_amb_Pa, p, a) - air_path.pumping_flow_kgps(w, p, wot, a)
 
         if w <= 0.0:
-            return c.p_amb
-        return brentq(g, 1.0, c.p_amb, xtol=1e-6, rtol=1e-12)
+            return float(a.p_amb_Pa)
+        return brentq(g, 1.0, a.p_amb_Pa, xtol=1e-6, rtol=1e-12)
 
     def steady_point(self, throttle_deg: float, speed_rpm: float) -> SteadyPoint:
+        w = self._omega(speed_rpm)
         p = self.steady_map_Pa(throttle_deg, speed_rpm)
-        air = core.pumping_flow_kgps(self._omega(speed_rpm), p, self.c, self.tb)
-        return SteadyPoint(speed_rpm, throttle_deg, p / 1e3, air * 1e3,
-                           core.map_torque_Nm(air, self._omega(speed_rpm), self.tb))
+        air = air_path.pumping_flow_kgps(w, p, self._wot(w), self.constants.air)
+        return SteadyPoint(speed_rpm, throttle_deg, p / 1e3, air * 1e3, self.map_torque_Nm(air, w))
+
+    def map_torque_Nm(self, air_kgps: float, omega: float) -> float:
+        """M at lambda = 1 from the air map (eq. 5.11)."""
+        tb = self.tables
+        ia, wa, iw, ww = grid_point(tb.air, tb.omega, air_kgps, omega)
+        return float(grid_value(tb.torque, ia, wa, iw, ww))
 
     def max_torque_Nm(self, speed_rpm: float) -> float:
         return self.steady_point(90.0, speed_rpm).torque_Nm
 
-    def throttle_for_torque(self, torque_Nm: float, speed_rpm: float) -> float:
+    def throttle_for_torque(self, torque_Nm: float, speed_rpm: float, flush: bool = True) -> float:
         """Inverse stationary map: plate angle giving ``torque_Nm`` at lambda = 1 (SPEC 3
         torque-demand mode). Clipped to closed / wide open outside the reachable range."""
-        c, tb = self.c, self.tb
+        key = f"throttle_deg {float(torque_Nm)!r} {float(speed_rpm)!r}"
+        v = self._memo.get(key)
+        if v is None:
+            v = self._solve_throttle(float(torque_Nm), float(speed_rpm))
+            self._memo.put(key, v)
+            if flush:
+                self._memo.flush()
+        return v
+
+    def flush_memo(self) -> None:
+        self._memo.flush()
+
+    def _steady_point_cached(self, throttle_deg: float, speed_rpm: float) -> SteadyPoint:
+        key = (throttle_deg, speed_rpm)
+        if key not in self._points:
+            self._points[key] = self.steady_point(throttle_deg, speed_rpm)
+        return self._points[key]
+
+    def _solve_throttle(self, torque_Nm: float, speed_rpm: float) -> float:
+        from scipy.optimize import brentq
+
+        a, tb = self.constants.air, self.tables
         w = self._omega(speed_rpm)
-        lo = self.steady_point(c.phi0_rad * 180 / math.pi, speed_rpm)
+        wot = self._wot(w)
+        lo = self._steady_point_cached(a.phi0_rad * 180 / math.pi, speed_rpm)
         if torque_Nm <= lo.torque_Nm:
-            return math.degrees(c.phi0_rad)
-        if torque_Nm >= self.max_torque_Nm(speed_rpm):
+            return math.degrees(a.phi0_rad)
+        if torque_Nm >= self._steady_point_cached(90.0, speed_rpm).torque_Nm:
             return 90.0
-        air = brentq(lambda a: core.map_torque_Nm(a, w, tb) - torque_Nm, lo.air_flow_gps / 1e3, tb.air[-1])
-        p = brentq(lambda q: core.pumping_flow_kgps(w, q, c, tb) - air, 1.0, c.p_amb)
+        air = brentq(lambda m: self.map_torque_Nm(m, w) - torque_Nm, lo.air_flow_gps / 1e3, tb.air[-1])
+        p = brentq(lambda q: air_path.pumping_flow_kgps(w, q, wot, a) - air, 1.0, a.p_amb_Pa)
         # area from the throttle equation, angle from the area law
-        per_area = core.throttle_flow_kgps(1.0, c.p_amb, p, c)
+        per_area = air_path.throttle_flow_kgps(1.0, a.p_amb_Pa, p, a)
         area = air / per_area
-        cosphi = c.cos_phi0 * (1.0 - (area - c.leak_area) / c.throttle_area_full)
-        return math.degrees(math.acos(min(max(cosphi, 0.0), c.cos_phi0)))
+        cosphi = a.cos_phi0 * (1.0 - (area - a.leak_area_m2) / a.area_full_m2)
+        return math.degrees(math.acos(min(max(cosphi, 0.0), a.cos_phi0)))
+
+    def exhaust_state(self, lam: float, air_kgps: float, omega: float, misfire_on: float, out=None):
+        """The gas a charge at ``lam`` makes at the map point (air flow, speed) into a GAS record
+        (the misfire share scaled by ``misfire_on``)."""
+        out = new_gas() if out is None else out
+        _exhaust_state(lam, air_kgps, omega, misfire_on, self.constants, self.tables, out)
+        return out
 
     # ------------------------------------------------------------ state
     def reset(self, speed_rpm: float, throttle_deg: float | None = None, torque_Nm: float | None = None) -> None:
@@ -222,102 +292,122 @@ class SIEngine:
         if not speed_rpm > self.params.crank.stall_speed_rpm:
             raise ConfigError(f"engine speed {speed_rpm} rpm is at or below the stall speed "
                               f"{self.params.crank.stall_speed_rpm} rpm (engine.crank.stall_speed_rpm)")
-        c, tb = self.c, self.tb
+        k = self.constants
         w = self._omega(speed_rpm)
         p = self.steady_map_Pa(throttle_deg, speed_rpm)
-        air = core.pumping_flow_kgps(w, p, c, tb)
-        m_inj = air / c.afs * c.fuel_scale
-        xf, tau = core.film_params(p, w, c)
-        x = self.x
-        x[:] = 0.0
-        x[core.X_P_PA] = p
-        x[core.X_FILM_KG] = xf * m_inj * tau
-        x[core.X_SENSOR] = 1.0 / c.fuel_scale
-        x[core.X_CORR] = 0.0
-        x[core.X_LEAN] = 0.0
-        x[core.X_OMEGA] = w
-        x[core.X_HOTWIRE] = air
-        self.throttle_deg = throttle_deg
-        lam = air / (c.afs * m_inj)
-        row = self._row
-        core.exhaust_state(lam, air, w, 1.0, c, tb, row, self._tmp, self._dry)
-        row[10] = air + m_inj
-        delay_fill(self.buf1, self.meta1, 0.0, 8.0 * math.pi, row)
-        self._b2[0] = lam
-        delay_fill(self.buf2, self.meta2, 0.0, 2.0 * c.v_exh, self._b2)
-        self.u[core.U_THROTTLE_DEG] = throttle_deg
-        self.u[core.U_LOAD_NM] = 0.0
-        # one zero-length evaluation fills the outputs consistently
-        x_save = x.copy()
-        b1, m1, b2, m2 = self.buf1.copy(), self.meta1.copy(), self.buf2.copy(), self.meta2.copy()
-        self.u[core.U_HELD_RPM] = speed_rpm
-        core.engine_step(x, self.u, c, tb, self.buf1, self.meta1, self.buf2, self.meta2, 1e-6, self.y, row,
-                         self._tmp, self._dry, self._b2)
-        x[:] = x_save
-        self.buf1[:], self.meta1[:], self.buf2[:], self.meta2[:] = b1, m1, b2, m2
-        self.u[core.U_HELD_RPM] = np.nan
+        air = air_path.pumping_flow_kgps(w, p, self._wot(w), k.air)
+        m_inj = air / k.ecu.afs * k.ecu.fuel_scale
+        s = self.state
+        zero(s)
+        s.manifold_pressure_Pa = p
+        s.film_mass_kg = film_steady_kg(m_inj, p, w, k.film)
+        s.ecu.sensor_lambda = 1.0 / k.ecu.fuel_scale
+        s.omega_rad_s = w
+        s.ecu.hot_wire_kgps = air
+        s.throttle_deg = throttle_deg
+        lam = air / (k.ecu.afs * m_inj)
+        ch = self.charge
+        _exhaust_state(lam, air, w, 1.0, k, self.tables, ch)
+        ch.mass_flow_kgps = air + m_inj
+        delay_fill(self.cycle_coords, self.cycle_hdr, 0.0, 8.0 * math.pi)
+        self.cycle_rows[0] = self.cycle_rows[1] = ch
+        delay_fill(self.exhaust_coords, self.exhaust_hdr, 0.0, 2.0 * k.exhaust.volume_to_sensor_m3)
+        self.exhaust_lambda[0] = self.exhaust_lambda[1] = lam
+        # one zero-length evaluation (speed held) fills the outputs consistently; the state stays
+        saved = (s.copy(), self.cycle_coords.copy(), self.cycle_rows.copy(), self.cycle_hdr.copy(),
+                 self.exhaust_coords.copy(), self.exhaust_lambda.copy(), self.exhaust_hdr.copy())
+        self.prepare(1e-6)
+        core.engine_step(0.0, 1e-6, s, k, self.coeffs, self.tables, self.cycle_coords, self.cycle_rows,
+                         self.cycle_hdr, self.exhaust_coords, self.exhaust_lambda, self.exhaust_hdr, ch, self.port,
+                         self.y, throttle_deg, 0.0, speed_rpm)
+        copy_into(s, saved[0])
+        self.cycle_coords[:], self.cycle_rows[:] = saved[1], saved[2]
+        copy_into(self.cycle_hdr, saved[3])
+        self.exhaust_coords[:], self.exhaust_lambda[:] = saved[4], saved[5]
+        copy_into(self.exhaust_hdr, saved[6])
+
+    def settle(self, point: OperatingPoint, inputs: dict) -> None:
+        self.reset(point.speed_rpm, throttle_deg=float(inputs["throttle_deg"]))
+        self.set_time(point.t_s)
 
     def set_time(self, t_s: float) -> None:
-        self.x[core.X_T] = t_s
+        self.state.t_s = t_s
+
+    def prepare(self, dt_s: float) -> None:
+        if dt_s != self._c_dt:
+            core.engine_coeffs(self.constants, self.coeffs, dt_s)
+            self._c_dt = dt_s
+
+    def on_event(self, mask: int, t_s: float, dt_s: float) -> None:
+        if mask & core.FAULT:
+            for k in ("engine.map_kPa", "engine.air_flow_gps", "engine.film_mass_mg", "engine.speed_rpm"):
+                v = float(self.y[_FIELD[k]])
+                if not math.isfinite(v) or v < 0.0:
+                    raise NumericalFault(f"numerical fault at t = {t_s + dt_s:.4f} s: {k} = {v!r} "
+                                         "(must be finite and >= 0)")
 
     def step(self, t_s: float, dt_s: float, throttle_deg: float, load_torque_Nm: float = 0.0,
              speed_rpm: float | None = None, inertia_kgm2: float | None = None) -> None:
         """Advance one step. ``speed_rpm`` given: the speed is held there (ideal dyno);
-        otherwise J dw/dt = M_engine - load_torque_Nm with J = ``inertia_kgm2``."""
-        held = math.nan if speed_rpm is None else speed_rpm
-        inertia = inertia_kgm2 if inertia_kgm2 is not None else self.params.geometry.inertia_kgm2
-        self.throttle_deg = throttle_deg
-        # the scalars as floats: the compiled function is chosen once, for these types
-        args = (self._work, self._metas, self.buf1, self.buf2, self.c, self.tb, float(t_s), float(dt_s),
-                float(throttle_deg), float(load_torque_Nm), float(held), float(inertia))
-        if self._step_for[0] is not self.c or self._step_for[1] is not self.tb:  # first step, new c or tb
-            self._step_fn = _compiled_entry(core.step_packed, args)
-            self._step_for = (self.c, self.tb)
-        # x[X_T] = t_s, u[U_*] = the inputs, then core.engine_step(x, u, c, tb, ..., dt_s, y, ...)
-        self._step_fn(*args)
+        otherwise J dw/dt = M_engine - load_torque_Nm with J = ``inertia_kgm2`` (the one set
+        before when None)."""
+        if inertia_kgm2 is not None:
+            self.constants.crank.inertia_kgm2 = inertia_kgm2
+        self.call_step(t_s, dt_s, throttle_deg, load_torque_Nm, math.nan if speed_rpm is None else speed_rpm)
 
     # ------------------------------------------------------------ outputs
     @property
     def speed_rpm(self) -> float:
-        return self.x[core.X_OMEGA] * 30.0 / math.pi
+        return float(self.state.omega_rad_s * 30.0 / math.pi)
+
+    @property
+    def throttle_deg(self) -> float:
+        """The plate angle of the last step (or of the reset)."""
+        return float(self.state.throttle_deg)
 
     @property
     def torque_Nm(self) -> float:
-        return float(self.y[core.Y_TORQUE_NM])
+        return float(self.y.torque_Nm)
 
     @property
     def map_kPa(self) -> float:
-        return float(self.y[core.Y_MAP_KPA])
+        return float(self.y.map_kPa)
 
     @property
     def stalled(self) -> bool:
-        return self.x[core.X_STALLED] > 0.5
+        return bool(self.state.stalled)
 
     def outputs(self) -> dict[str, float]:
-        y = self.y
-        out = {name: float(y[i]) for name, i in SIGNAL_SLOTS.items()}
-        out["engine.speed_rpm"] = self.speed_rpm  # speed at the end of the step
-        return out
+        return self.values()
 
-    def port(self) -> dict[str, float]:
-        """The gas leaving the exhaust port now (input of the TES exhaust transport)."""
-        y = self.y
-        names = ("co", "co2", "h2", "h2o", "o2", "n2", "hc", "nox")
-        d = {f"x_{n}": float(y[core.Y_PORT_X0 + i]) for i, n in enumerate(names)}
-        d.update(made_s=float(y[core.Y_PORT_MADE_S]), lambda_=float(y[core.Y_PORT_LAMBDA]),
-                 mass_flow_kgps=float(y[core.Y_PORT_MASS_FLOW]), density_kgpm3=float(y[core.Y_PORT_DENSITY]),
-                 molar_mass_kgpmol=float(y[core.Y_PORT_MOLAR_MASS]))
-        return d
+    def port_gas(self) -> PortGas:
+        """The gas leaving the exhaust port now (input of the TES exhaust transport and the analyser)."""
+        return from_record(self.port)
 
     @property
     def lambda_at_sensor(self) -> float:
         """Lambda arriving at the sensor position (where the broadband meter is mounted too)."""
-        return float(self.y[core.Y_LAMBDA_AT_SENSOR])
+        return float(self.y.lambda_at_sensor)
 
     @property
     def transport_delay_s(self) -> float:
-        return float(self.y[core.Y_TRANSPORT_S])
+        return float(self.y.transport_delay_s)
 
     @property
     def cycle_delay_s(self) -> float:
-        return float(self.y[core.Y_CYCLE_S])
+        return float(self.y.cycle_delay_s)
+
+
+_FIELD = {sig: f for f, sig in SIEngine.signals.items()}
+
+
+def _exhaust_state_impl(lam, air, omega, misfire_on, k, tb, out):
+    ia, wa, iw, ww = grid_point(tb.air, tb.omega, air, omega)
+    mis = chem.misfire_fraction(lam, k.torque.misfire_lambda, k.torque.misfire_width)
+    exhaust.charge_gas(lam, mis * misfire_on, grid_value(tb.sigma, ia, wa, iw, ww),
+                       grid_value(tb.hc_frac, ia, wa, iw, ww), grid_value(tb.nox, ia, wa, iw, ww), k.exhaust, out)
+
+
+from bench._jit import njit  # noqa: E402
+
+_exhaust_state = njit(cache=True)(_exhaust_state_impl)

@@ -39,7 +39,6 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from bench.config import ConfigError
 from bench.engine import chemistry as chem
@@ -174,6 +173,8 @@ def _fit_mixing(co_pct: float, hc_ppm_c3: float, y: float, z: float) -> tuple[fl
         chem.dry_fractions(p, d)
         got = np.array([100 * d[chem.CO], 100 * d[chem.HC]])
         return (got - target) / np.maximum(target, 1e-3)
+
+    from scipy.optimize import least_squares  # (scipy.optimize costs ~0.3 s to import: where used)
 
     x0 = np.clip(np.array([0.05, 3 * hc_ppm_c3 / 1e6 * 7.0]), lo, hi)
     sol = least_squares(f, x0, bounds=(lo, hi), x_scale=np.array([0.05, 0.01]), xtol=1e-12, ftol=1e-12, gtol=1e-12)

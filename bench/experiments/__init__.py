@@ -19,7 +19,6 @@ on the lab's eq. 6.1 torque), at the brake's speed set point ``speed_rpm``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -50,15 +49,11 @@ class ExperimentParams:
     stationary_reference_s: float = field(default=20.0, metadata=rng(gt=0.0, hi=3600.0))  # TES reference hold
 
     def torque_demand_Nm(self, t_s: float) -> float:
-        if self.kind == "torque_step":
-            if t_s < self.step_time_s:
-                return self.torque_Nm
-            if self.ramp_s > 0.0 and t_s < self.step_time_s + self.ramp_s:
-                return self.torque_Nm + (self.torque_to_Nm - self.torque_Nm) * (t_s - self.step_time_s) / self.ramp_s
-            return self.torque_to_Nm
-        if self.kind == "sine_load":
-            return self.torque_Nm + self.amplitude_Nm * math.sin(2.0 * math.pi * self.frequency_Hz * t_s)
-        return self.torque_Nm
+        """The torque demand at ``t_s`` (bench.experiments.demand: the function the bench's
+        compiled loop calls too)."""
+        from bench.experiments.demand import demand_record, torque_demand_Nm
+
+        return float(torque_demand_Nm(demand_record(self), float(t_s)))
 
     def torque_range_Nm(self) -> tuple[float, float]:
         if self.kind == "torque_step":

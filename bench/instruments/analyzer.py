@@ -11,9 +11,11 @@ inside the physics step, plus noise (seeded Generator) and display resolution.
 Units: CO, CO2, O2 in % dry; HC in ppm C3 (propane equivalent; the FID counts carbon atoms: x3 for ppm C1,
 x2 for ppm C6 hexane equivalents); NOx in ppm dry.
 
-Numerics: the sample line and the stages are arrays advanced by :func:`analyzer_step` (numba via
-``bench._jit``; the bench's compiled step loop calls it too); the 1 Hz samples (noise from the
-seeded Generator, resolution) are taken in Python by :meth:`Analyzer.emit`.
+Numerics: the sample line (``bench.numerics.delay`` on time) and the stages are advanced by
+:func:`analyzer_step` (the bench's compiled loop: from the exhaust gas at the port) and
+:func:`analyzer_step_dry` (Python callers with a dry composition), both through the one
+:func:`_advance`. When an output sample falls due the step says so (event ``sample``) and
+:meth:`Analyzer.emit` takes it in Python (noise from the seeded Generator, resolution).
 """
 
 from __future__ import annotations
@@ -23,72 +25,58 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.special import gammaincinv
 
 from bench._jit import njit
-from bench.plugflow import PlugFlowDelay
-from bench.plugflow import delay_push as _delay_push
-from bench.plugflow import delay_read as _delay_read
-from bench.tes_valve.bag import dry_pct_ppm
+from bench.component import Component, Input, OperatingPoint, record
+from bench.gas import Species, dry_pct_ppm, from_record, to_record
+from bench.numerics.delay import DelayLine, delay_lerp, delay_locate, delay_push
 from bench.tes_valve.params import AnalyzerParams
 
 if TYPE_CHECKING:
+    from bench.gas import PortGas
     from bench.tes_valve.bag import Bag
-    from bench.tes_valve.transport import PortGas
 
-# the plug-flow line's functions, inlined into this module's step function
-delay_push = njit(inline="always")(getattr(_delay_push, "py_func", _delay_push))
-delay_read = njit(inline="always")(getattr(_delay_read, "py_func", _delay_read))
-
-GASES: tuple[str, ...] = ("co_pct", "co2_pct", "hc_ppm", "nox_ppm", "o2_pct")
+GASES: tuple[str, ...] = ("co_pct", "co2_pct", "hc_ppm", "nox_ppm", "o2_pct")  # the measured gases, display order
+MEASURED: tuple[Species, ...] = (Species.CO, Species.CO2, Species.HC, Species.NOX, Species.O2)  # the same
 _T90 = {"co_pct": "t90_co_s", "co2_pct": "t90_co2_s", "hc_ppm": "t90_hc_s", "nox_ppm": "t90_nox_s", "o2_pct": "t90_o2_s"}
 
 
 def dry_composition(gas: PortGas) -> dict[str, float]:
-    """Wet mole fractions of a PortGas -> dry co_pct, co2_pct, hc_ppm (C3), nox_ppm, o2_pct.
-
-    x_dry = x_wet / (1 - x_H2O): the analyser's sample conditioning removes the water.
-    """
-    dry = 1.0 - gas.x_h2o
-    x = {s: getattr(gas, f"x_{s}") / dry for s in ("co", "co2", "hc", "nox", "o2")}
-    return dry_pct_ppm(x)
+    """Wet mole fractions of a PortGas -> dry co_pct, co2_pct, hc_ppm (C3), nox_ppm, o2_pct
+    (``bench.gas.dry_pct_ppm``: x_dry = x_wet / (1 - x_H2O))."""
+    out = np.zeros(len(GASES))
+    dry_pct_ppm(to_record(gas).x, out)
+    return dict(zip(GASES, out.tolist()))
 
 
 def stage_tau_s(t90_s: float, order: int) -> float:
     """Time constant of each of ``order`` equal first-order stages with overall T90 = ``t90_s``."""
+    from scipy.special import gammaincinv  # (scipy.special: imported where used)
+
     return t90_s / float(gammaincinv(order, 0.9))  # order 1: T90 / ln 10
 
 
-# ---- state slots (Analyzer._s) ----
-S_T = 0  # time at the end of the last step
-S_K = 1  # index of the next output sample (its time stamp clock_offset_s + k / output_rate_Hz)
-N_STATE = 2
+State = np.dtype([
+    ("t_s", "f8"),  # time at the end of the last step
+    ("k", np.int64),  # index of the next output sample (time stamp clock_offset_s + k / output_rate_Hz)
+])
+Constants = np.dtype([("sample_delay_s", "f8"), ("clock_offset_s", "f8"), ("output_rate_Hz", "f8"),
+                      ("line_min_step_s", "f8")])
+Outputs = np.dtype([(g, "f8") for g in GASES])  # the latest serial sample
+SAMPLE = 1  # event: an output sample falls due within the step
 
 
 @njit(cache=True, inline="always")
-def dry_pct_ppm_into(x_co: float, x_co2: float, x_hc: float, x_nox: float, x_o2: float, x_h2o: float,
-                     out: np.ndarray) -> None:
-    """:func:`dry_composition` of wet fractions into ``out`` (GASES order)."""
-    dry = 1.0 - x_h2o
-    out[0] = 100.0 * (x_co / dry)
-    out[1] = 100.0 * (x_co2 / dry)
-    out[2] = 1e6 * (x_hc / dry) / 3.0
-    out[3] = 1e6 * (x_nox / dry)
-    out[4] = 100.0 * (x_o2 / dry)
-
-
-# not cached: it inlines bench.plugflow's functions, and numba's cache would not see a change there
-@njit(_nrt=False)
-def analyzer_step(s: np.ndarray, stages: np.ndarray, a: np.ndarray, line_buf: np.ndarray, line_meta: np.ndarray,
-                  line_min_step: float, x_in: np.ndarray, before: np.ndarray, t_s: float, dt_s: float,
-                  u: np.ndarray, sample_delay_s: float, clock_offset_s: float, rate_Hz: float) -> bool:
-    """Advance one step with the dry composition ``u`` at the sample point (at the end of the step);
-    ``a`` = -expm1(-dt/tau) per gas. ``before`` gets the response at the start of the step. True
-    when an output sample falls due within the step (:meth:`Analyzer.emit` takes it)."""
+def _advance(s, k, a: np.ndarray, stages: np.ndarray, line_t: np.ndarray, line_v: np.ndarray, line_hdr,
+             x_in: np.ndarray, before: np.ndarray, t_s: float, dt_s: float, u: np.ndarray) -> int:
+    """One step with the dry composition ``u`` (GASES order) at the sample point at the end of the
+    step; ``a`` = -expm1(-dt/tau) per gas; ``before`` gets the response at the start of the step."""
     t1 = t_s + dt_s
-    delay_push(line_buf, line_meta, t1, u, line_min_step)
-    if sample_delay_s > 0:
-        delay_read(line_buf, line_meta, t1 - sample_delay_s, x_in)
+    i = delay_push(line_t, line_hdr, t1, k.line_min_step_s)
+    for g in range(u.shape[0]):
+        line_v[i, g] = u[g]
+    if k.sample_delay_s > 0:
+        delay_lerp(line_v, delay_locate(line_t, line_hdr, t1 - k.sample_delay_s), x_in)
     else:
         for g in range(u.shape[0]):
             x_in[g] = u[g]
@@ -100,75 +88,113 @@ def analyzer_step(s: np.ndarray, stages: np.ndarray, a: np.ndarray, line_buf: np
     for i in range(1, order):
         for g in range(ng):
             stages[i, g] += a[g] * (stages[i - 1, g] - stages[i, g])
-    s[S_T] = t1
-    return clock_offset_s + s[S_K] / rate_Hz <= t1 + 1e-12
+    s.t_s = t1
+    return SAMPLE if k.clock_offset_s + s.k / k.output_rate_Hz <= t1 + 1e-12 else 0
 
 
-class Analyzer:
+@njit(cache=True, _nrt=False)
+def analyzer_step(t_s: float, dt_s: float, s, k, coeffs: np.ndarray, stages: np.ndarray, line_t: np.ndarray,
+                  line_v: np.ndarray, line_hdr, x_in: np.ndarray, before: np.ndarray, u: np.ndarray, y, gas) -> int:
+    """The analyser samples pre-catalyst at the Y-coupling: the exhaust gas at the port (SPEC 7)."""
+    dry_pct_ppm(gas.x, u)
+    return _advance(s, k, coeffs, stages, line_t, line_v, line_hdr, x_in, before, t_s, dt_s, u)
+
+
+@njit(cache=True, _nrt=False)
+def analyzer_step_dry(t_s: float, dt_s: float, s, k, coeffs: np.ndarray, stages: np.ndarray, line_t: np.ndarray,
+                      line_v: np.ndarray, line_hdr, x_in: np.ndarray, before: np.ndarray, u: np.ndarray) -> int:
+    """:func:`analyzer_step` with the dry composition ``u`` given."""
+    return _advance(s, k, coeffs, stages, line_t, line_v, line_hdr, x_in, before, t_s, dt_s, u)
+
+
+class Analyzer(Component):
+    """Pierburg AMA 2000 style analyser on the engine-out exhaust: 1 Hz ``analyzer.*`` samples."""
+
+    State, Outputs = State, Outputs
+    signals = {g: f"analyzer.{g}" for g in GASES}
+    inputs = (Input("gas", "engine.port_gas"),)
+    data = ("state", "constants", "coeffs", "stages", "line_t", "line_v", "line_hdr", "x_in", "before", "u", "y")
+    events = ("sample",)
+    step_function = staticmethod(analyzer_step)
+
     def __init__(self, params: AnalyzerParams, rng: np.random.Generator | int | None = 0) -> None:
         self.p = params
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         self._tau = np.array([stage_tau_s(getattr(params, _T90[g]), params.order) for g in GASES])
         self._noise = np.array([getattr(params, "noise_" + g) for g in GASES])
         self._res = np.array([getattr(params, "resolution_" + g) for g in GASES])
-        self._line = PlugFlowDelay(len(GASES), max(params.sample_delay_s, 1e-3), resolution=3000)
-        self._stages = np.zeros((params.order, len(GASES)))
-        self._s = np.zeros(N_STATE)
-        self._u = np.zeros(len(GASES))
-        self._x_in = np.zeros(len(GASES))
-        self._before = np.zeros(len(GASES))
+        line = DelayLine(len(GASES), max(params.sample_delay_s, 1e-3), resolution=3000)
+        self._line = line
+        self.line_t, self.line_v, self.line_hdr = line.coords, line.values, line.header
+        self.constants = record(Constants, sample_delay_s=params.sample_delay_s, clock_offset_s=params.clock_offset_s,
+                                output_rate_Hz=params.output_rate_Hz, line_min_step_s=line.min_step)
+        self.stages = np.zeros((params.order, len(GASES)))
+        self.state = record(State)
+        self.u = np.zeros(len(GASES))
+        self.x_in = np.zeros(len(GASES))
+        self.before = np.zeros(len(GASES))
+        self.coeffs = np.zeros(len(GASES))
+        self.y = record(Outputs)
         self._a_dt = math.nan
-        self._a = np.zeros(len(GASES))
         self._new: list[tuple[float, dict[str, float]]] = []
         self._last: dict[str, float] = {}
+
+    @classmethod
+    def build(cls, params, ctx) -> "Analyzer":
+        return cls(params.analyzer, rng=ctx.rng(2))
 
     def reset(self, dry: Mapping[str, float], t_s: float = 0.0) -> None:
         """Steady state on ``dry`` composition; the first output sample is the first t_k after t_s."""
         u = np.array([dry[g] for g in GASES], dtype=float)
         self._line.fill(t_s, u)
-        self._stages[:] = u
-        self._s[S_T] = t_s
+        self.stages[:] = u
+        self.state.t_s = t_s
         period = 1.0 / self.p.output_rate_Hz
-        self._s[S_K] = max(0, math.ceil((t_s - self.p.clock_offset_s) / period - 1e-9))
+        self.state.k = max(0, math.ceil((t_s - self.p.clock_offset_s) / period - 1e-9))
         self._new = []
         self._last = {}
+
+    def settle(self, point: OperatingPoint, inputs: dict) -> None:
+        self.reset(dry_composition(from_record(inputs["gas"])), point.t_s)
 
     def _sample_time(self, k: int) -> float:
         return self.p.clock_offset_s + k / self.p.output_rate_Hz
 
-    def coeffs(self, dt_s: float) -> np.ndarray:
+    def prepare(self, dt_s: float) -> None:
         """-expm1(-dt/tau) per gas: the stages' exact first-order update for a step of ``dt_s``."""
         if dt_s != self._a_dt:
-            self._a[:] = -np.expm1(-dt_s / self._tau)
+            self.coeffs[:] = -np.expm1(-dt_s / self._tau)
             self._a_dt = dt_s
-        return self._a
 
     def step(self, t_s: float, dt_s: float, dry: Mapping[str, float]) -> None:
         """Advance one step with ``dry`` composition at the sample point (at the end of the step)."""
-        u = self._u
+        u = self.u
         for i, g in enumerate(GASES):
             u[i] = dry[g]
         self.step_array(t_s, dt_s, u)
 
     def step_array(self, t_s: float, dt_s: float, u: np.ndarray) -> None:
         """:meth:`step` with the dry composition as an array in GASES order."""
-        p, line = self.p, self._line
-        if analyzer_step(self._s, self._stages, self.coeffs(dt_s), line.buf, line.meta, line.min_step, self._x_in,
-                         self._before, float(t_s), float(dt_s), u, float(p.sample_delay_s),
-                         float(p.clock_offset_s), float(p.output_rate_Hz)):
+        self.prepare(float(dt_s))
+        if analyzer_step_dry(float(t_s), float(dt_s), self.state, self.constants, self.coeffs, self.stages,
+                             self.line_t, self.line_v, self.line_hdr, self.x_in, self.before, u):
+            self.emit(t_s, dt_s)
+
+    def on_event(self, mask: int, t_s: float, dt_s: float) -> None:
+        if mask & SAMPLE:
             self.emit(t_s, dt_s)
 
     def emit(self, t_s: float, dt_s: float) -> None:
         """Take the output samples due within the step [t_s, t_s + dt_s] just made (interpolated
-        between the response before it, kept by :func:`analyzer_step`, and after it)."""
+        between the response before it, kept by the step, and after it)."""
         t1 = t_s + dt_s
-        before, after = self._before, self._stages[-1]
-        k = int(self._s[S_K])
+        before, after = self.before, self.stages[-1]
+        k = int(self.state.k)
         while (tk := self._sample_time(k)) <= t1 + 1e-12:
             w = 1.0 if dt_s <= 0 else min(max((tk - t_s) / dt_s, 0.0), 1.0)
             self._emit(tk, before + w * (after - before))
             k += 1
-        self._s[S_K] = k
+        self.state.k = k
 
     def _measure(self, v: np.ndarray) -> np.ndarray:
         v = v + self._noise * self.rng.standard_normal(len(GASES))
@@ -178,6 +204,8 @@ class Analyzer:
     def _emit(self, tk: float, v: np.ndarray) -> None:
         m = self._measure(v)
         self._last = {f"analyzer.{g}": float(x) for g, x in zip(GASES, m)}
+        for g, x in zip(GASES, m):
+            self.y[g] = x
         self._new.append((tk, self._last))
 
     def readings(self) -> list[tuple[float, dict[str, float]]]:
@@ -185,13 +213,18 @@ class Analyzer:
         out, self._new = self._new, []
         return out
 
-    def outputs(self) -> dict[str, float]:
+    def publishes(self) -> bool:
+        return bool(self._last)
+
+    def values(self) -> dict[str, float]:
         """The latest serial sample (held between samples); empty before the first one."""
         return dict(self._last)
 
+    outputs = values
+
     def continuous(self) -> dict[str, float]:
         """The noise-free response now (at the physics step), keyed by gas."""
-        return {g: float(x) for g, x in zip(GASES, self._stages[-1])}
+        return {g: float(x) for g, x in zip(GASES, self.stages[-1])}
 
     def analyze_bag(self, bag: Bag) -> dict[str, float]:
         """The settled reading of the bag: its dry composition with this analyser's noise and resolution."""

@@ -6,9 +6,10 @@ the probe, clipped to the measuring range [lambda_min, lambda_max] (Bosch LSU 4.
 dead time (gas transport to the sensing cell and the meter's processing), then a first-order
 lag (exact discretisation), and the display resolution.
 
-Numerics: the state [y, held] and the dead-time line (a ring buffer of (start time, clipped
-lambda) rows) are arrays advanced by :func:`lambda_step` (numba via ``bench._jit``; the bench's
-compiled step loop calls it too). The line grows when full (:meth:`BroadbandLambdaMeter.make_room`).
+Numerics: the named state (filtered reading, held input) and the dead-time queue
+(``bench.numerics.ring``: (start time, clipped lambda) rows) are advanced by :func:`lambda_step`,
+the one step function (the bench's compiled loop and :meth:`BroadbandLambdaMeter.step` call it).
+When the queue is full after a step it says so (event ``full``) and grows before the next.
 """
 
 from __future__ import annotations
@@ -18,8 +19,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench._jit import njit
+from bench._jit import njit, py
+from bench.component import Component, Input, OperatingPoint, record
 from bench.config import ConfigError, rng
+from bench.numerics.ring import dead_time_push_read, new_ring, ring_full, ring_grown
 
 
 @dataclass(frozen=True)
@@ -35,102 +38,95 @@ class LambdaMeterParams:
             raise ConfigError(f"lambda_meter.lambda_max ({self.lambda_max}) must exceed lambda_min ({self.lambda_min})")
 
 
-# ---- state slots (BroadbandLambdaMeter._s) ----
-S_Y = 0  # filtered reading (before the display resolution)
-S_HELD = 1  # delayed input older than the history
-N_STATE = 2
-
-# ---- parameter slots (BroadbandLambdaMeter._k) ----
-K_MIN = 0
-K_MAX = 1
-K_DEAD = 2  # dead_time_s
-N_PARAM = 3
-
-# the dead-time line: rows (start time, clipped lambda) in hist[(m[0] + i) % len(hist)], i < m[1]
-M_FIRST = 0
-M_COUNT = 1
+State = np.dtype([
+    ("reading", "f8"),  # filtered reading (before the display resolution)
+    ("held", "f8"),  # delayed input older than the queue
+])
+Constants = np.dtype([("lambda_min", "f8"), ("lambda_max", "f8"), ("dead_time_s", "f8"), ("resolution", "f8")])
+Coeffs = np.dtype([("lag", "f8")])  # 1 - exp(-dt / tau)
+Outputs = np.dtype([("lambda_", "f8")])
+FULL = 1  # event: the dead-time queue is full
 
 
 @njit(cache=True, inline="always")
-def clip_lambda(k: np.ndarray, lam: float) -> float:
+def clip_lambda(k, lam: float) -> float:
     if math.isnan(lam):  # no gas information: hold the air reading rather than propagate NaN
-        return k[K_MAX]
-    return min(max(lam, k[K_MIN]), k[K_MAX])
+        return k.lambda_max
+    return min(max(lam, k.lambda_min), k.lambda_max)
+
+
+@njit(cache=True, inline="always")
+def displayed(k, reading: float) -> float:
+    """The reading at the display resolution (round half to even, as Python's round)."""
+    r = k.resolution
+    return np.rint(reading / r) * r if r > 0.0 else reading
 
 
 @njit(cache=True, _nrt=False)
-def lambda_step(s: np.ndarray, k: np.ndarray, hist: np.ndarray, m: np.ndarray, lag: float, t_s: float,
-                dt_s: float, lambda_at_probe: float) -> None:
-    """Advance over [t, t+dt] with ``lambda_at_probe`` held over it; ``lag`` = 1 - exp(-dt/tau).
-    The line must have room for one row (``m[M_COUNT] < len(hist)``)."""
-    n = hist.shape[0]
-    i = (m[M_FIRST] + m[M_COUNT]) % n
-    hist[i, 0] = t_s
-    hist[i, 1] = clip_lambda(k, lambda_at_probe)
-    m[M_COUNT] += 1
-    # delayed (zero-order-held) input at the step midpoint, t + dt/2 - dead time
-    t_read = t_s + 0.5 * dt_s - k[K_DEAD]
-    while m[M_COUNT] > 0 and hist[m[M_FIRST], 0] <= t_read:
-        s[S_HELD] = hist[m[M_FIRST], 1]
-        m[M_FIRST] = (m[M_FIRST] + 1) % n
-        m[M_COUNT] -= 1
-    s[S_Y] += (s[S_HELD] - s[S_Y]) * lag  # first order, exact
+def lambda_step(t_s: float, dt_s: float, s, k, c, queue: np.ndarray, queue_hdr, y, lambda_at_probe: float) -> int:
+    """Advance over [t, t+dt] with ``lambda_at_probe`` held over it. The queue must have room for
+    one row; returns FULL when it has none left."""
+    # the delayed (zero-order-held) input at the step midpoint, t + dt/2 - dead time
+    s.held = dead_time_push_read(queue, queue_hdr, s.held, t_s, clip_lambda(k, lambda_at_probe),
+                                 t_s + 0.5 * dt_s - k.dead_time_s)
+    s.reading += (s.held - s.reading) * c.lag  # first order, exact
+    y.lambda_ = displayed(k, s.reading)
+    return FULL if ring_full(queue, queue_hdr) else 0
 
 
-class BroadbandLambdaMeter:
+class BroadbandLambdaMeter(Component):
+    """The ETAS-type broadband meter at the sensor position (``lambda_meter.lambda``)."""
+
+    State, Outputs = State, Outputs
+    signals = {"lambda_": "lambda_meter.lambda"}
+    inputs = (Input("lambda_at_probe", "engine.lambda_at_sensor"),)
+    data = ("state", "constants", "coeffs", "queue", "queue_hdr", "y")
+    events = ("full",)
+    step_function = staticmethod(lambda_step)
+
     def __init__(self, params: LambdaMeterParams | None = None) -> None:
         self.params = p = params or LambdaMeterParams()
-        self._k = np.array([p.lambda_min, p.lambda_max, p.dead_time_s], dtype=float)
-        self._s = np.zeros(N_STATE)
-        self._hist = np.zeros((64, 2))
-        self._m = np.zeros(2, dtype=np.int64)
+        self.constants = record(Constants, lambda_min=p.lambda_min, lambda_max=p.lambda_max,
+                                dead_time_s=p.dead_time_s, resolution=p.resolution)
+        self.state = record(State)
+        self.coeffs = record(Coeffs)
+        self.queue, self.queue_hdr = new_ring(64)
+        self.y = record(Outputs)
         self._lag_dt = math.nan
-        self._lag = 0.0
         self.reset(1.0)
 
-    def _clip(self, lam: float) -> float:
-        return float(_py_clip(self._k, lam))
+    @classmethod
+    def build(cls, params, ctx) -> "BroadbandLambdaMeter":
+        return cls(params.lambda_meter)
 
     def reset(self, lambda_: float) -> None:
-        """Settled at ``lambda_`` (clipped to the range); the dead-time line is filled with it."""
-        y = self._clip(float(lambda_))
-        self._s[S_Y] = y
-        self._s[S_HELD] = y  # delayed input older than the history
-        self._m[:] = 0  # empty history
+        """Settled at ``lambda_`` (clipped to the range); the dead-time queue is empty."""
+        y = float(py(clip_lambda)(self.constants, float(lambda_)))
+        self.state.reading = y
+        self.state.held = y  # delayed input older than the queue
+        self.queue_hdr.first = self.queue_hdr.count = 0
+        self.y.lambda_ = py(displayed)(self.constants, y)
 
-    def lag(self, dt_s: float) -> float:
+    def settle(self, point: OperatingPoint, inputs: dict) -> None:
+        self.reset(inputs["lambda_at_probe"])
+
+    def prepare(self, dt_s: float) -> None:
         """1 - exp(-dt/tau) for a step of ``dt_s``."""
         if dt_s != self._lag_dt:
-            self._lag = 1.0 - math.exp(-dt_s / self.params.tau_s)
+            self.coeffs.lag = 1.0 - math.exp(-dt_s / self.params.tau_s)
             self._lag_dt = dt_s
-        return self._lag
 
-    def make_room(self) -> None:
-        """Ensure the dead-time line has room for one more row (doubles it when full)."""
-        h, m = self._hist, self._m
-        n = h.shape[0]
-        if m[M_COUNT] < n:
-            return
-        idx = (m[M_FIRST] + np.arange(m[M_COUNT])) % n
-        new = np.zeros((2 * n, 2))
-        new[: m[M_COUNT]] = h[idx]
-        self._hist = new
-        m[M_FIRST] = 0
+    def on_event(self, mask: int, t_s: float, dt_s: float) -> None:
+        if mask & FULL:
+            self.queue = ring_grown(self.queue, self.queue_hdr)
 
     def step(self, t_s: float, dt_s: float, lambda_at_probe: float) -> None:
         """Advance over [t, t+dt] with ``lambda_at_probe`` held over the step."""
-        self.make_room()
-        lambda_step(self._s, self._k, self._hist, self._m, self.lag(dt_s), float(t_s), float(dt_s),
-                    float(lambda_at_probe))
+        self.call_step(t_s, dt_s, lambda_at_probe)
 
     @property
     def lambda_(self) -> float:
-        r = self.params.resolution
-        y = self._s[S_Y].item()
-        return round(y / r) * r if r > 0.0 else y
+        return float(self.y.lambda_)
 
     def outputs(self) -> dict[str, float]:
-        return {"lambda_meter.lambda": self.lambda_}
-
-
-_py_clip = getattr(clip_lambda, "py_func", clip_lambda)
+        return self.values()

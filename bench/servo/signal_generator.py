@@ -15,10 +15,10 @@ cycle in [0, 1); the value is offset + amplitude * w(p) with the unit shape w:
 
 ``amplitude`` and ``offset`` carry the unit of the driven quantity (deg for the throttle).
 
-Numerics: :func:`siggen_value` / :func:`phase_of` are plain functions of floats and arrays
-(numba via ``bench._jit``) on the packed settings of :meth:`SignalGenerator.packed`; the
-methods ``value``/``phase`` and the bench's compiled step loop call the same functions.
-:func:`np_interp` is ``numpy.interp`` for one point, step for step (same bits).
+Numerics: the settings are a record (``Constants``: shape, period, phase, offset, amplitude) beside
+the waveform arrays; :func:`siggen_value` / :func:`phase_of` compute the value and the phase, and
+:func:`siggen_step` (the bench's compiled loop) publishes the value at the start of each step as
+``signal_generator.value_deg``; the methods ``value`` and ``phase`` call the same functions.
 """
 
 from __future__ import annotations
@@ -26,58 +26,40 @@ from __future__ import annotations
 import csv
 import math
 from dataclasses import dataclass, field
+from enum import IntEnum
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
-from bench._jit import njit
+from bench._jit import njit, py
+from bench.component import Component, OperatingPoint, record
 from bench.config import ConfigError, build, rng, to_dict
+from bench.numerics.interp import interp_np
 
 Shape = Literal["sine", "triangle", "square", "saw", "constant", "arbitrary"]
-SHAPE_CODE: dict[str, int] = {"sine": 0, "triangle": 1, "square": 2, "saw": 3, "constant": 4, "arbitrary": 5}
-
-# packed settings (SignalGenerator.packed()[0])
-G_SHAPE = 0  # SHAPE_CODE
-G_PERIOD = 1  # period_s (inf: no cycle)
-G_PHASE_DEG = 2
-G_OFFSET = 3
-G_AMPLITUDE = 4
-N_PACKED = 5
 
 
-@njit(cache=True, inline="always")
-def np_interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
-    """``float(numpy.interp(x, xp, fp))`` for one point (xp increasing), as NumPy computes it."""
-    n = xp.shape[0]
-    if n == 1:
-        return fp[0]
-    if math.isnan(x):
-        return x
-    if x > xp[n - 1]:
-        return fp[n - 1]
-    if x < xp[0]:
-        return fp[0]
-    if x == xp[n - 1]:
-        return fp[n - 1]
-    lo = 0
-    hi = n - 1  # xp[lo] <= x < xp[hi]
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if xp[mid] <= x:
-            lo = mid
-        else:
-            hi = mid
-    j = lo
-    if xp[j] == x:
-        return fp[j]
-    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
-    r = slope * (x - xp[j]) + fp[j]
-    if math.isnan(r):
-        r = slope * (x - xp[j + 1]) + fp[j + 1]
-        if math.isnan(r) and fp[j] == fp[j + 1]:
-            r = fp[j]
-    return r
+class WaveShape(IntEnum):
+    SINE = 0
+    TRIANGLE = 1
+    SQUARE = 2
+    SAW = 3
+    CONSTANT = 4
+    ARBITRARY = 5
+
+
+SHAPE_CODE: dict[str, int] = {w.name.lower(): int(w) for w in WaveShape}
+SINE, TRIANGLE, SQUARE, SAW, CONSTANT, ARBITRARY = (int(w) for w in WaveShape)
+
+Constants = np.dtype([
+    ("shape", np.int64),  # WaveShape
+    ("period_s", "f8"),  # inf: no cycle
+    ("phase_deg", "f8"),
+    ("offset", "f8"),  # unit of the driven quantity (deg for the throttle)
+    ("amplitude", "f8"),
+])
+Outputs = np.dtype([("value_deg", "f8")])
 
 
 @njit(cache=True, inline="always")
@@ -90,25 +72,32 @@ def phase_of(t_s: float, period_s: float, phase_deg: float) -> float:
     return p if p < 1.0 else 0.0
 
 
-@njit(cache=True, _nrt=False)
-def siggen_value(g: np.ndarray, wave_t: np.ndarray, wave_v: np.ndarray, t_s: float) -> float:
-    """offset + amplitude * w(phase) for the packed settings ``g`` (see ``G_*``)."""
-    ph = phase_of(t_s, g[G_PERIOD], g[G_PHASE_DEG])
-    shape = g[G_SHAPE]
-    if shape == 0.0:
+@njit(cache=True, inline="always")
+def siggen_value(g, wave_t: np.ndarray, wave_v: np.ndarray, t_s: float) -> float:
+    """offset + amplitude * w(phase) for the settings ``g`` (a Constants record)."""
+    ph = phase_of(t_s, g.period_s, g.phase_deg)
+    shape = g.shape
+    if shape == SINE:
         w = math.sin(2.0 * math.pi * ph)
-    elif shape == 1.0:
+    elif shape == TRIANGLE:
         w = 4.0 * ph if ph < 0.25 else (2.0 - 4.0 * ph if ph < 0.75 else 4.0 * ph - 4.0)
-    elif shape == 2.0:
+    elif shape == SQUARE:
         w = 1.0 if ph < 0.5 else -1.0
-    elif shape == 3.0:
+    elif shape == SAW:
         w = 2.0 * ph - 1.0
-    elif shape == 4.0:
+    elif shape == CONSTANT:
         w = 0.0
     else:
         n = wave_t.shape[0]
-        w = np_interp(wave_t[0] + ph * (wave_t[n - 1] - wave_t[0]), wave_t, wave_v)
-    return g[G_OFFSET] + g[G_AMPLITUDE] * w
+        w = interp_np(wave_t[0] + ph * (wave_t[n - 1] - wave_t[0]), wave_t, wave_v)
+    return g.offset + g.amplitude * w
+
+
+@njit(cache=True, _nrt=False)
+def siggen_step(t_s: float, dt_s: float, g, wave_t: np.ndarray, wave_v: np.ndarray, y) -> int:
+    """The value at the start of the step. No state, no events."""
+    y.value_deg = siggen_value(g, wave_t, wave_v, t_s)
+    return 0
 
 
 @dataclass(frozen=True)
@@ -160,7 +149,14 @@ def load_waveform_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(t), np.asarray(v)
 
 
-class SignalGenerator:
+class SignalGenerator(Component):
+    """Throttle set point source of the TES loop (a pure function of time)."""
+
+    Outputs = Outputs
+    signals = {"value_deg": "signal_generator.value_deg"}
+    data = ("constants", "wave_t", "wave_v", "y")
+    step_function = staticmethod(siggen_step)
+
     def __init__(self, params: SignalGeneratorParams | None = None, base_dir: Path | None = None,
                  _waveform: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """``base_dir`` resolves a relative ``csv_path`` (e.g. the experiment file's folder)."""
@@ -168,8 +164,6 @@ class SignalGenerator:
         self.params = build(SignalGeneratorParams, to_dict(p), source="signal_generator", prefix="signal_generator.")
         self._base_dir = base_dir
         self._wave = _waveform
-        self._packed_key: tuple | None = None
-        self._packed_val: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         if self.params.shape == "arbitrary":
             if not self.params.csv_path:
                 raise ConfigError("signal_generator.csv_path: shape 'arbitrary' needs a CSV file with columns time_s,value")
@@ -178,6 +172,25 @@ class SignalGenerator:
                 if base_dir is not None and not path.is_absolute():
                     path = base_dir / path
                 self._wave = load_waveform_csv(path)
+        self.constants = record(Constants)
+        self.y = record(Outputs)
+        self._pack()
+
+    @classmethod
+    def build(cls, params, ctx) -> "SignalGenerator":
+        return cls(params.signal_generator)
+
+    def _pack(self) -> None:
+        p, g = self.params, self.constants
+        g.shape = SHAPE_CODE[p.shape]
+        g.period_s = self.period_s
+        g.phase_deg = p.phase_deg
+        g.offset = p.offset
+        g.amplitude = p.amplitude
+        if self._wave is not None:
+            self.wave_t, self.wave_v = (np.ascontiguousarray(a, dtype=float) for a in self._wave)
+        else:  # no waveform: a dummy 2-point line
+            self.wave_t, self.wave_v = np.array([0.0, 1.0]), np.array([0.0, 0.0])
 
     def with_settings(self, **changes: Any) -> "SignalGenerator":
         """A generator with some settings changed (validated; unknown keys name the nearest)."""
@@ -190,6 +203,7 @@ class SignalGenerator:
         """Change settings in place (run-time commands, e.g. CAN); same validation as with_settings."""
         new = self.with_settings(**changes)
         self.params, self._wave = new.params, new._wave
+        self._pack()
 
     @property
     def period_s(self) -> float:
@@ -201,35 +215,18 @@ class SignalGenerator:
             return float(self._wave[0][-1] - self._wave[0][0])
         return math.inf
 
-    def packed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(settings ``G_*``, waveform time, waveform value) for :func:`siggen_value`; rebuilt after
-        ``update``. Without a waveform the two arrays are a dummy 2-point line."""
-        if self._packed_key is None or self._packed_key[0] is not self.params or self._packed_key[1] is not self._wave:
-            p = self.params
-            g = np.zeros(N_PACKED)
-            g[G_SHAPE] = SHAPE_CODE[p.shape]
-            g[G_PERIOD] = self.period_s
-            g[G_PHASE_DEG] = p.phase_deg
-            g[G_OFFSET] = p.offset
-            g[G_AMPLITUDE] = p.amplitude
-            if self._wave is not None:
-                wt, wv = (np.ascontiguousarray(a, dtype=float) for a in self._wave)
-            else:
-                wt, wv = np.array([0.0, 1.0]), np.array([0.0, 0.0])
-            self._packed_val = (g, wt, wv)
-            self._packed_key = (self.params, self._wave)
-        return self._packed_val
+    def settle(self, point: OperatingPoint, inputs: dict) -> None:
+        self.y.value_deg = self.value(point.t_s)
 
     def phase(self, t_s: float) -> float:
         """Fraction of the load cycle in [0, 1); 0 at the start of the period."""
-        g = self.packed()[0]
-        return _py_phase(float(t_s), float(g[G_PERIOD]), float(g[G_PHASE_DEG]))
+        g = self.constants
+        return _py_phase(float(t_s), float(g.period_s), float(g.phase_deg))
 
     def value(self, t_s: float) -> float:
-        g, wt, wv = self.packed()
-        return float(siggen_value(g, wt, wv, float(t_s)))
+        return float(siggen_value(self.constants, self.wave_t, self.wave_v, float(t_s)))
 
 
-_py_phase = getattr(phase_of, "py_func", phase_of)
+_py_phase = py(phase_of)
 
-__all__ = ["SignalGenerator", "SignalGeneratorParams", "load_waveform_csv"]
+__all__ = ["SignalGenerator", "SignalGeneratorParams", "WaveShape", "load_waveform_csv", "siggen_value"]

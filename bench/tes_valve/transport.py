@@ -6,87 +6,48 @@ is the delay t = V rho / m_dot (eq. 5.18), applied here to the sampling pipe (SP
 gas is treated as incompressible along the pipe (quasi-steady, no storage): the volume flow that
 enters leaves at the valve, carrying the density, composition, λ and made_s of its parcel.
 
-Numerics: :func:`transport_step` (numba via ``bench._jit``; the bench's compiled step loop calls
-it too) advances the coordinate and writes the gas at the valve into the state array
-(slots ``S_*``, the PortGas fields in their order from ``S_GAS``).
+Numerics: the delay line (``bench.numerics.delay``) carries whole gas records (``bench.gas.GAS``);
+:func:`transport_step`, the one step function, advances the coordinate and writes the gas at
+the valve (``at_valve``, the bundle ``valve.gas`` the bag reads).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 
 from bench._jit import njit
-from bench.plugflow import PlugFlowDelay
-from bench.plugflow import delay_push as _delay_push
-from bench.plugflow import delay_read as _delay_read
+from bench.component import Component, Input, OperatingPoint, record
+from bench.gas import GAS, PortGas, from_record, gas_copy, gas_lerp, new_gas, to_record
+from bench.numerics.delay import delay_fill, delay_locate, delay_push, new_header
+
+__all__ = ["ExhaustTransport", "PortGas", "transport_step", "volume_flow_m3ps"]
+
+State = np.dtype([
+    ("volume_m3", "f8"),  # cumulative exhaust volume (the plug-flow coordinate)
+    ("t_s", "f8"),  # time at the end of the last step
+    ("has_gas", np.int64),  # 1 once there is a gas at the valve
+])
+Constants = np.dtype([("pipe_volume_m3", "f8"), ("min_step_m3", "f8")])
+Outputs = np.dtype([("gas_age_s", "f8")])
 
 
-# the plug-flow line's functions, inlined into this module's step function
-delay_push = njit(inline="always")(getattr(_delay_push, "py_func", _delay_push))
-delay_read = njit(inline="always")(getattr(_delay_read, "py_func", _delay_read))
-
-class PortGas(NamedTuple):
-    """Exhaust gas at a point of the exhaust system (the engine builds it at the port)."""
-
-    made_s: float  # time the gas left the cylinder
-    lambda_: float  # in-cylinder λ of the parcel
-    mass_flow_kgps: float  # exhaust mass flow (air + fuel)
-    density_kgpm3: float  # exhaust density at the pipe, p / (R T)
-    molar_mass_kgpmol: float  # wet molar mass
-    x_co: float  # WET mole fractions, summing to 1
-    x_co2: float
-    x_hc: float  # C1 basis
-    x_nox: float
-    x_o2: float
-    x_h2: float
-    x_h2o: float
-    x_n2: float
-
-    @property
-    def molar_flow_molps(self) -> float:
-        return self.mass_flow_kgps / self.molar_mass_kgpmol if self.molar_mass_kgpmol > 0 else 0.0
-
-    @property
-    def volume_flow_m3ps(self) -> float:
-        return self.mass_flow_kgps / self.density_kgpm3 if self.density_kgpm3 > 0 else 0.0
-
-
-SPECIES: tuple[str, ...] = ("co", "co2", "hc", "nox", "o2", "h2", "h2o", "n2")
-_CARRIED = ("made_s", "lambda_", "density_kgpm3", "molar_mass_kgpmol") + tuple(f"x_{s}" for s in SPECIES)
-
-
-# ---- state slots (ExhaustTransport._s) ----
-S_COORD = 0  # cumulative exhaust volume, m3
-S_T = 1  # time at the end of the last step
-S_HAS_GAS = 2  # 1 once there is a gas at the valve
-S_GAS = 3  # PortGas fields (in PortGas order) of the gas at the valve: 13 slots
-N_STATE = S_GAS + len(PortGas._fields)
-_FIELD = {f: i for i, f in enumerate(PortGas._fields)}
-# index in PortGas order of each carried value
-_CARRIED_AT = np.array([_FIELD[k] for k in _CARRIED], dtype=np.int64)
-
-
-def _pack(gas: PortGas) -> np.ndarray:
-    return np.array([getattr(gas, k) for k in _CARRIED], dtype=float)
-
-
-# not cached: it inlines bench.plugflow's functions, and numba's cache would not see a change there
-@njit(_nrt=False)
-def transport_step(s: np.ndarray, buf: np.ndarray, meta: np.ndarray, min_step: float, volume_m3: float,
-                   t_s: float, dt_s: float, carried: np.ndarray, volume_flow_m3ps: float, out: np.ndarray) -> None:
-    """Advance one step (t_s at its start) with the port gas ``carried`` (_CARRIED order) at
-    ``volume_flow_m3ps``; the gas at the valve goes to ``s[S_GAS:]`` (``out``: scratch, _CARRIED)."""
-    s[S_COORD] += volume_flow_m3ps * dt_s  # cumulative volume, eq. 5.17
-    s[S_T] = t_s + dt_s
-    delay_push(buf, meta, s[S_COORD], carried, min_step)
-    delay_read(buf, meta, s[S_COORD] - volume_m3, out)
-    for i in range(out.shape[0]):
-        s[S_GAS + _CARRIED_AT[i]] = out[i]
+@njit(cache=True, _nrt=False)
+def transport_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: np.ndarray, line_hdr, at_valve, y,
+                   gas) -> int:
+    """Advance one step (t_s at its start) with the port gas ``gas``; the gas at the valve goes to
+    ``at_valve``. No events."""
+    rho = gas.density_kgpm3
+    q = gas.mass_flow_kgps / rho if rho > 0 else 0.0  # volume flow
+    s.volume_m3 += q * dt_s  # cumulative volume, eq. 5.17
+    s.t_s = t_s + dt_s
+    i = delay_push(line_v, line_hdr, s.volume_m3, k.min_step_m3)
+    gas_copy(line_gas[i], gas)
+    gas_lerp(at_valve, line_gas, delay_locate(line_v, line_hdr, s.volume_m3 - k.pipe_volume_m3))
     # the same volume flow leaves at the valve, at the density of the parcel there
-    s[S_GAS + 2] = volume_flow_m3ps * out[2]  # mass_flow_kgps = q * density_kgpm3
-    s[S_HAS_GAS] = 1.0
+    at_valve.mass_flow_kgps = q * at_valve.density_kgpm3
+    s.has_gas = 1
+    y.gas_age_s = s.t_s - at_valve.made_s
+    return 0
 
 
 def volume_flow_m3ps(mass_flow_kgps: float, density_kgpm3: float) -> float:
@@ -94,52 +55,71 @@ def volume_flow_m3ps(mass_flow_kgps: float, density_kgpm3: float) -> float:
     return mass_flow_kgps / density_kgpm3 if density_kgpm3 > 0 else 0.0
 
 
-class ExhaustTransport:
+class ExhaustTransport(Component):
     """Plug-flow delay port -> Y-coupling -> valve on the cumulative exhaust volume."""
+
+    State, Outputs = State, Outputs
+    signals = {"gas_age_s": "valve.gas_age_s"}
+    bundles = {"at_valve": "valve.gas"}
+    inputs = (Input("gas", "engine.port_gas"),)
+    data = ("state", "constants", "line_v", "line_gas", "line_hdr", "at_valve", "y")
+    step_function = staticmethod(transport_step)
 
     def __init__(self, volume_to_valve_l: float = 2.5, resolution: int = 2000) -> None:
         if not volume_to_valve_l > 0:
             raise ValueError(f"volume_to_valve_l must be > 0, got {volume_to_valve_l}")
         self.volume_m3 = volume_to_valve_l * 1e-3
-        self._delay = PlugFlowDelay(len(_CARRIED), self.volume_m3, resolution)
-        self._s = np.zeros(N_STATE)
-        self._in = np.zeros(len(_CARRIED))
-        self._out = np.zeros(len(_CARRIED))
+        self.span_m3 = self.volume_m3
+        self.constants = record(Constants, pipe_volume_m3=self.volume_m3, min_step_m3=self.volume_m3 / resolution)
+        n = 2 * resolution + 16
+        self.line_v = np.zeros(n)
+        self.line_gas = np.zeros(n, GAS).view(np.recarray)
+        self.line_hdr = new_header()
+        self.state = record(State)
+        self.at_valve = new_gas()
+        self.y = record(Outputs)
+        self._in = new_gas()
+
+    @classmethod
+    def build(cls, params, ctx) -> "ExhaustTransport":
+        return cls(params.tes.volume_to_valve_l)
 
     @property
-    def at_valve(self) -> PortGas | None:
+    def gas_at_valve(self) -> PortGas | None:
         """The gas at the valve after the last step (None before the first reset)."""
-        s = self._s
-        if not s[S_HAS_GAS]:
-            return None
-        return PortGas(*(float(v) for v in s[S_GAS:]))
+        return from_record(self.at_valve) if self.state.has_gas else None
 
     def reset(self, port_gas: PortGas, t_s: float = 0.0) -> PortGas:
         """Fill the pipe with a steady history of ``port_gas`` (made_s shifted by the steady delay)."""
-        s = self._s
-        s[S_COORD] = 0.0
-        s[S_T] = t_s
-        self._delay.fill(0.0, _pack(port_gas))
+        s = self.state
+        s.volume_m3 = 0.0
+        s.t_s = t_s
+        delay_fill(self.line_v, self.line_hdr, 0.0, self.span_m3 * 1.5)
+        to_record(port_gas, self.line_gas[0])
+        to_record(port_gas, self.line_gas[1])
         q = port_gas.volume_flow_m3ps
         age = self.volume_m3 / q if q > 0 else 0.0  # eq. 5.18
         if q > 0:  # steady history: made_s falls linearly along the pipe (row 0 is the oldest)
-            span = self._delay.buf[1, 0] - self._delay.buf[0, 0]
-            self._delay.buf[0, 1 + _CARRIED.index("made_s")] = port_gas.made_s - span / q
+            span = self.line_v[1] - self.line_v[0]
+            self.line_gas[0].made_s = port_gas.made_s - span / q
         at_valve = port_gas._replace(made_s=port_gas.made_s - age)
-        s[S_GAS:] = at_valve
-        s[S_HAS_GAS] = 1.0
+        to_record(at_valve, self.at_valve)
+        s.has_gas = 1
+        self.y.gas_age_s = s.t_s - self.at_valve.made_s
         return at_valve
+
+    def settle(self, point: OperatingPoint, inputs: dict) -> None:
+        self.reset(from_record(inputs["gas"]), point.t_s)
 
     def step(self, t_s: float, dt_s: float, port_gas: PortGas) -> PortGas:
         """Advance one step (t_s at its start) with ``port_gas`` leaving the port; returns the gas at the valve."""
-        d = self._delay
-        self._in[:] = _pack(port_gas)
-        transport_step(self._s, d.buf, d.meta, d.min_step, self.volume_m3, float(t_s), float(dt_s), self._in,
-                       float(port_gas.volume_flow_m3ps), self._out)
-        return self.at_valve
+        self.call_step(t_s, dt_s, to_record(port_gas, self._in))
+        return self.gas_at_valve
 
-    def outputs(self) -> dict[str, float]:
-        s = self._s
-        if not s[S_HAS_GAS]:
-            return {}
-        return {"valve.gas_age_s": s[S_T].item() - s[S_GAS].item()}
+    def publishes(self) -> bool:
+        return bool(self.state.has_gas)
+
+    def values(self) -> dict[str, float]:
+        return {"valve.gas_age_s": float(self.y.gas_age_s)} if self.state.has_gas else {}
+
+    outputs = values

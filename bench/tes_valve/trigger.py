@@ -11,146 +11,140 @@ been re-armed by a swing beyond the hysteresis band on the other side (level - h
 crossing, level + h before a falling one), and not within ``holdoff_s`` of the last opening: one
 crossing gives exactly one opening, however noisy the pressure.
 
-Numerics: the trigger's state is a float array (slots ``S_*``) and the two sliding-window
-extremes are monotonic queues in ring buffers; :func:`trigger_step` (numba via ``bench._jit``;
-the bench's compiled step loop calls it too) advances them. The queues grow when full
-(:meth:`ValveTrigger.make_room`). ``fire_times_s`` is kept in Python (openings are rare).
+Numerics: the named state (period detector, level, arming, openings) and the two sliding-window
+extremes (``bench.numerics.ring.window_push``) are advanced by :func:`trigger_step`, the one step
+function; its output ``valve.trigger_fire`` (1 in the step that opens) is what the valve reads.
+A firing is an event (``fired``: ``fire_times_s`` is kept in Python, openings are rare), so is a
+full window queue (``full``: it grows before the next step).
 """
 
 from __future__ import annotations
 
 import math
+from enum import IntEnum
 
 import numpy as np
 
 from bench._jit import njit
+from bench.component import Component, Input, OperatingPoint, record
+from bench.numerics.ring import new_ring, ring_full, ring_grown, window_push
 from bench.tes_valve.params import EDGES, TesParams, check_edge
 
-# ---- state slots (ValveTrigger._s) ----
-S_PERIOD = 0  # period_s; NaN: not known yet
-S_LEARN_FROM = 1  # learning starts here; NaN: not yet
-S_NCROSS = 2  # rising crossings seen by the period detector
-S_CROSS_LAST = 3
-S_CROSS_PREV = 4
-S_DETECT = 5  # period detector state: -1 unset, 0 low, 1 high
-S_LEVEL = 6
-S_MAX = 7
-S_MIN = 8
-S_ARMED = 9
-S_ARM_RISE = 10
-S_ARM_FALL = 11
-S_LAST_FIRE = 12
-S_MANUAL = 13
-S_OPENINGS = 14
-N_STATE = 15
 
-# ---- parameter slots (ValveTrigger._k) ----
-K_GIVEN = 0  # the given period; NaN: detect it
-K_LEARN_CYCLES = 1
-K_HYST = 2
-K_EDGE = 3  # index in EDGES: rising, falling, both
-K_PER_BAG = 4
-K_HOLDOFF = 5
-K_ENABLED = 6  # 1: crossings open the valve; 0: only manual opens (the level is still learned)
-N_PARAM = 7
-
-# the monotonic queues: rows (t, value) in q[(m[0] + i) % len(q)], i < m[1]
-M_FIRST = 0
-M_COUNT = 1
+class Edge(IntEnum):
+    RISING = 0
+    FALLING = 1
+    BOTH = 2
 
 
-@njit(cache=True, inline="always")
-def window_push(q: np.ndarray, m: np.ndarray, sign: float, t_s: float, v: float, window_s: float) -> float:
-    """Sliding-window maximum (sign=+1) or minimum (sign=-1) with a monotonic queue; the queue
-    must have room for one row (``m[M_COUNT] < len(q)``)."""
-    n = q.shape[0]
-    while m[M_COUNT] > 0 and sign * q[(m[M_FIRST] + m[M_COUNT] - 1) % n, 1] <= sign * v:
-        m[M_COUNT] -= 1
-    i = (m[M_FIRST] + m[M_COUNT]) % n
-    q[i, 0] = t_s
-    q[i, 1] = v
-    m[M_COUNT] += 1
-    while q[m[M_FIRST], 0] < t_s - window_s:
-        m[M_FIRST] = (m[M_FIRST] + 1) % n
-        m[M_COUNT] -= 1
-    return q[m[M_FIRST], 1]
+RISING, FALLING = int(Edge.RISING), int(Edge.FALLING)
+assert tuple(e.name.lower() for e in Edge) == EDGES
+
+State = np.dtype([
+    ("period_s", "f8"),  # NaN: not known yet
+    ("learn_from_s", "f8"),  # learning starts here; NaN: not yet
+    ("n_cross", np.int64),  # rising crossings seen by the period detector
+    ("cross_last_s", "f8"), ("cross_prev_s", "f8"),
+    ("detect", np.int64),  # period detector: -1 unset, 0 low, 1 high
+    ("level_kPa", "f8"), ("max_kPa", "f8"), ("min_kPa", "f8"),
+    ("armed", np.int64), ("arm_rise", np.int64), ("arm_fall", np.int64),
+    ("last_fire_s", "f8"),
+    ("manual", np.int64),  # 1: open at the next step (CAN)
+    ("openings", np.int64),  # into the current bag
+])
+Constants = np.dtype([
+    ("given_period_s", "f8"),  # NaN: detect it
+    ("learn_cycles", "f8"), ("hysteresis_kPa", "f8"),
+    ("edge", np.int64),  # Edge
+    ("openings_per_bag", np.int64), ("holdoff_s", "f8"),
+    ("enabled", np.int64),  # 1: crossings open the valve; 0: only manual opens (the level is still learned)
+])
+Outputs = np.dtype([("level_kPa", "f8"), ("armed", "f8"), ("openings", "f8"), ("fire", "f8")])
+FIRED, FULL = 1, 2  # events
 
 
 @njit(cache=True, inline="always")
-def _detect_period(s: np.ndarray, k: np.ndarray, t_s: float, p_kPa: float) -> None:
+def _detect_period(s, k, t_s: float, p_kPa: float) -> None:
     # Schmitt detector on the all-time mid level: successive rising passes are one cycle apart
-    h = max(k[K_HYST], 1e-9)
-    if s[S_MAX] - s[S_MIN] <= 2 * h:
+    h = max(k.hysteresis_kPa, 1e-9)
+    if s.max_kPa - s.min_kPa <= 2 * h:
         return
-    mid = 0.5 * (s[S_MAX] + s[S_MIN])
-    if s[S_DETECT] < 0.0:
-        s[S_DETECT] = 1.0 if p_kPa > mid else 0.0
-    elif s[S_DETECT] == 0.0 and p_kPa > mid + h:
-        s[S_DETECT] = 1.0
-        s[S_CROSS_PREV] = s[S_CROSS_LAST]
-        s[S_CROSS_LAST] = t_s
-        s[S_NCROSS] += 1.0
-        if s[S_NCROSS] >= 2.0:
-            s[S_PERIOD] = s[S_CROSS_LAST] - s[S_CROSS_PREV]
-            if math.isnan(s[S_LEARN_FROM]):
-                s[S_LEARN_FROM] = s[S_CROSS_PREV]
-    elif s[S_DETECT] == 1.0 and p_kPa < mid - h:
-        s[S_DETECT] = 0.0
+    mid = 0.5 * (s.max_kPa + s.min_kPa)
+    if s.detect < 0:
+        s.detect = 1 if p_kPa > mid else 0
+    elif s.detect == 0 and p_kPa > mid + h:
+        s.detect = 1
+        s.cross_prev_s = s.cross_last_s
+        s.cross_last_s = t_s
+        s.n_cross += 1
+        if s.n_cross >= 2:
+            s.period_s = s.cross_last_s - s.cross_prev_s
+            if math.isnan(s.learn_from_s):
+                s.learn_from_s = s.cross_prev_s
+    elif s.detect == 1 and p_kPa < mid - h:
+        s.detect = 0
 
 
 @njit(cache=True, _nrt=False)
-def trigger_step(s: np.ndarray, k: np.ndarray, qmax: np.ndarray, mmax: np.ndarray, qmin: np.ndarray,
-                 mmin: np.ndarray, t_s: float, dt_s: float, map_kPa: float) -> bool:
-    """Advance one step (t_s at its start, ``map_kPa`` at its end); True when the valve is to open now."""
+def trigger_step(t_s: float, dt_s: float, s, k, qmax: np.ndarray, qmax_hdr, qmin: np.ndarray, qmin_hdr, y,
+                 map_kPa: float) -> int:
+    """Advance one step (t_s at its start, ``map_kPa`` at its end); ``y.fire`` = 1 when the valve
+    is to open now. The queues must have room for one row."""
     t = t_s + dt_s
-    period = s[S_PERIOD]
-    window_s = k[K_LEARN_CYCLES] * period if (not math.isnan(period) and period != 0.0) else math.inf
-    s[S_MAX] = window_push(qmax, mmax, 1.0, t, map_kPa, window_s)
-    s[S_MIN] = window_push(qmin, mmin, -1.0, t, map_kPa, window_s)
-    if math.isnan(k[K_GIVEN]):
+    period = s.period_s
+    window_s = k.learn_cycles * period if (not math.isnan(period) and period != 0.0) else math.inf
+    s.max_kPa = window_push(qmax, qmax_hdr, 1.0, t, map_kPa, window_s)
+    s.min_kPa = window_push(qmin, qmin_hdr, -1.0, t, map_kPa, window_s)
+    if math.isnan(k.given_period_s):
         _detect_period(s, k, t, map_kPa)
-    level = 0.5 * (s[S_MAX] + s[S_MIN])
-    h = k[K_HYST]
-    learned = not math.isnan(s[S_LEARN_FROM]) and t - s[S_LEARN_FROM] >= window_s - 0.5 * dt_s
-    armed = learned and s[S_MAX] - s[S_MIN] > 2 * h
-    s[S_ARMED] = 1.0 if armed else 0.0
+    level = 0.5 * (s.max_kPa + s.min_kPa)
+    h = k.hysteresis_kPa
+    learned = not math.isnan(s.learn_from_s) and t - s.learn_from_s >= window_s - 0.5 * dt_s
+    armed = learned and s.max_kPa - s.min_kPa > 2 * h
+    s.armed = 1 if armed else 0
     fire = False
     if armed:
-        edge = k[K_EDGE]
-        crossed_up = s[S_ARM_RISE] != 0.0 and map_kPa >= level
-        crossed_down = s[S_ARM_FALL] != 0.0 and map_kPa <= level
+        edge = k.edge
+        crossed_up = s.arm_rise != 0 and map_kPa >= level
+        crossed_down = s.arm_fall != 0 and map_kPa <= level
         if crossed_up:
-            s[S_ARM_RISE] = 0.0
+            s.arm_rise = 0
         if crossed_down:
-            s[S_ARM_FALL] = 0.0
+            s.arm_fall = 0
         if map_kPa < level - h:
-            s[S_ARM_RISE] = 1.0
+            s.arm_rise = 1
         if map_kPa > level + h:
-            s[S_ARM_FALL] = 1.0
-        fire = ((crossed_up and edge != 1.0) or (crossed_down and edge != 0.0)) and k[K_ENABLED] != 0.0
-    s[S_LEVEL] = level
-    if s[S_MANUAL] != 0.0:
-        s[S_MANUAL] = 0.0
+            s.arm_fall = 1
+        fire = ((crossed_up and edge != FALLING) or (crossed_down and edge != RISING)) and k.enabled != 0
+    s.level_kPa = level
+    if s.manual != 0:
+        s.manual = 0
         fire = True
-    if fire and (s[S_OPENINGS] >= k[K_PER_BAG] or t - s[S_LAST_FIRE] < k[K_HOLDOFF]):
+    if fire and (s.openings >= k.openings_per_bag or t - s.last_fire_s < k.holdoff_s):
         fire = False
     if fire:
-        s[S_LAST_FIRE] = t
-        s[S_OPENINGS] += 1.0
-    return fire
+        s.last_fire_s = t
+        s.openings += 1
+    y.level_kPa = level
+    y.armed = s.armed
+    y.openings = s.openings
+    y.fire = 1.0 if fire else 0.0
+    ev = FIRED if fire else 0
+    if ring_full(qmax, qmax_hdr) or ring_full(qmin, qmin_hdr):
+        ev |= FULL
+    return ev
 
 
-def _grown(q: np.ndarray, m: np.ndarray) -> np.ndarray:
-    n = q.shape[0]
-    idx = (m[M_FIRST] + np.arange(m[M_COUNT])) % n
-    new = np.zeros((2 * n, 2))
-    new[: m[M_COUNT]] = q[idx]
-    m[M_FIRST] = 0
-    return new
-
-
-class ValveTrigger:
+class ValveTrigger(Component):
     """Decides when to open the valve from the manifold pressure."""
+
+    State, Outputs = State, Outputs
+    signals = {"level_kPa": "valve.trigger_level_kPa", "armed": "valve.trigger_armed", "openings": "valve.openings",
+               "fire": "valve.trigger_fire"}
+    inputs = (Input("map_kPa", "engine.map_kPa"),)
+    data = ("state", "constants", "qmax", "qmax_hdr", "qmin", "qmin_hdr", "y")
+    events = ("fired", "full")
+    step_function = staticmethod(trigger_step)
 
     def __init__(self, params: TesParams, cycle_period_s: float | None = None) -> None:
         check_edge(params.edge)
@@ -158,116 +152,112 @@ class ValveTrigger:
             raise ValueError(f"cycle_period_s must be > 0 or None, got {cycle_period_s}")
         self.p = params
         self.given_period_s = cycle_period_s
-        k = self._k = np.zeros(N_PARAM)
-        k[K_GIVEN] = math.nan if cycle_period_s is None else cycle_period_s
-        k[K_LEARN_CYCLES] = params.learn_cycles
-        k[K_HYST] = params.hysteresis_kPa
-        k[K_EDGE] = EDGES.index(params.edge)
-        k[K_PER_BAG] = params.openings_per_bag
-        k[K_HOLDOFF] = params.holdoff_s
-        k[K_ENABLED] = 1.0
-        self._s = np.zeros(N_STATE)
-        self._qmax, self._mmax = np.zeros((256, 2)), np.zeros(2, dtype=np.int64)
-        self._qmin, self._mmin = np.zeros((256, 2)), np.zeros(2, dtype=np.int64)
+        self.constants = record(
+            Constants, given_period_s=math.nan if cycle_period_s is None else cycle_period_s,
+            learn_cycles=params.learn_cycles, hysteresis_kPa=params.hysteresis_kPa, edge=EDGES.index(params.edge),
+            openings_per_bag=params.openings_per_bag, holdoff_s=params.holdoff_s, enabled=1)
+        self.state = record(State)
+        self.qmax, self.qmax_hdr = new_ring(256)
+        self.qmin, self.qmin_hdr = new_ring(256)
+        self.y = record(Outputs)
         self.reset()
 
-    def reset(self, t_s: float = 0.0) -> None:
-        s = self._s
-        self._t0_s = t_s
-        self._mmax[:] = 0
-        self._mmin[:] = 0
-        s[S_PERIOD] = math.nan if self.given_period_s is None else self.given_period_s
-        s[S_LEARN_FROM] = t_s if self.given_period_s else math.nan
-        s[S_NCROSS] = 0.0
-        s[S_CROSS_LAST] = s[S_CROSS_PREV] = math.nan
-        s[S_DETECT] = -1.0
-        s[S_LEVEL] = 0.0
-        s[S_MAX] = s[S_MIN] = math.nan
-        s[S_ARMED] = 0.0
-        s[S_ARM_RISE] = s[S_ARM_FALL] = 0.0
-        s[S_LAST_FIRE] = -math.inf
-        s[S_MANUAL] = 0.0
-        s[S_OPENINGS] = 0.0
-        self.fire_times_s: list[float] = []
+    @classmethod
+    def build(cls, params, ctx) -> "ValveTrigger":
+        from bench.tes_valve.valve import tes_cycle_period_s
 
-    # the state as attributes (read-only views of the arrays)
+        return cls(params.tes, cycle_period_s=tes_cycle_period_s(params, ctx))
+
+    def reset(self, t_s: float = 0.0) -> None:
+        s = self.state
+        self._t0_s = t_s
+        self.qmax_hdr.first = self.qmax_hdr.count = 0
+        self.qmin_hdr.first = self.qmin_hdr.count = 0
+        s.period_s = math.nan if self.given_period_s is None else self.given_period_s
+        s.learn_from_s = t_s if self.given_period_s else math.nan
+        s.n_cross = 0
+        s.cross_last_s = s.cross_prev_s = math.nan
+        s.detect = -1
+        s.level_kPa = 0.0
+        s.max_kPa = s.min_kPa = math.nan
+        s.armed = 0
+        s.arm_rise = s.arm_fall = 0
+        s.last_fire_s = -math.inf
+        s.manual = 0
+        s.openings = 0
+        self.fire_times_s: list[float] = []
+        y = self.y
+        y.level_kPa, y.armed, y.openings, y.fire = 0.0, 0.0, 0.0, 0.0
+
+    def settle(self, point: OperatingPoint, inputs: dict) -> None:
+        self.reset(point.t_s)
+
+    # the state as attributes (read-only)
     @property
     def period_s(self) -> float | None:
-        v = float(self._s[S_PERIOD])
+        v = float(self.state.period_s)
         return None if math.isnan(v) else v
 
     @property
     def level_kPa(self) -> float:
-        return float(self._s[S_LEVEL])
+        return float(self.state.level_kPa)
 
     @property
     def max_kPa(self) -> float:
-        return float(self._s[S_MAX])
+        return float(self.state.max_kPa)
 
     @property
     def min_kPa(self) -> float:
-        return float(self._s[S_MIN])
+        return float(self.state.min_kPa)
 
     @property
     def armed(self) -> bool:
-        return bool(self._s[S_ARMED])
+        return bool(self.state.armed)
 
     @property
     def openings(self) -> int:
-        return int(self._s[S_OPENINGS])
+        return int(self.state.openings)
 
     def reset_bag(self) -> None:
         """A new bag: the opening count starts again (the learned level is kept)."""
-        self._s[S_OPENINGS] = 0.0
+        self.state.openings = 0
+        self.y.openings = 0.0
 
     @property
     def edge(self) -> str:
-        return EDGES[int(self._k[K_EDGE])]
+        return EDGES[int(self.constants.edge)]
 
     @property
     def enabled(self) -> bool:
-        return bool(self._k[K_ENABLED])
+        return bool(self.constants.enabled)
 
     def set_edge(self, edge: str) -> None:
         """Which crossing opens the valve from now on (e.g. a CAN ValveCommand)."""
         check_edge(edge, "valve command edge")
-        self._k[K_EDGE] = EDGES.index(edge)
+        self.constants.edge = EDGES.index(edge)
 
     def set_enabled(self, enabled: bool) -> None:
         """Off: crossings no longer open the valve; the level keeps being learned, manual opens still work."""
-        self._k[K_ENABLED] = 1.0 if enabled else 0.0
+        self.constants.enabled = 1 if enabled else 0
 
     def manual_open(self) -> None:
         """Open at the next step (CAN command); honoured also when not armed, within the N per bag."""
-        self._s[S_MANUAL] = 1.0
+        self.state.manual = 1
 
-    def make_room(self) -> None:
-        """Ensure both window queues have room for one more row (doubles a full one)."""
-        if self._mmax[M_COUNT] >= self._qmax.shape[0]:
-            self._qmax = _grown(self._qmax, self._mmax)
-        if self._mmin[M_COUNT] >= self._qmin.shape[0]:
-            self._qmin = _grown(self._qmin, self._mmin)
-
-    def has_room(self) -> bool:
-        return self._mmax[M_COUNT] < self._qmax.shape[0] and self._mmin[M_COUNT] < self._qmin.shape[0]
-
-    def fired(self) -> None:
-        """Record an opening that :func:`trigger_step` decided (its time is the last fire time)."""
-        self.fire_times_s.append(float(self._s[S_LAST_FIRE]))
+    def on_event(self, mask: int, t_s: float, dt_s: float) -> None:
+        if mask & FIRED:
+            self.fire_times_s.append(float(self.state.last_fire_s))
+        if mask & FULL:
+            if ring_full(self.qmax, self.qmax_hdr):
+                self.qmax = ring_grown(self.qmax, self.qmax_hdr)
+            if ring_full(self.qmin, self.qmin_hdr):
+                self.qmin = ring_grown(self.qmin, self.qmin_hdr)
 
     def step(self, t_s: float, dt_s: float, map_kPa: float) -> bool:
         """Advance one step (t_s at its start, ``map_kPa`` at its end); True when the valve is to open now."""
-        self.make_room()
-        fire = trigger_step(self._s, self._k, self._qmax, self._mmax, self._qmin, self._mmin, float(t_s),
-                            float(dt_s), float(map_kPa))
-        if fire:
-            self.fired()
-        return bool(fire)
+        return bool(self.call_step(t_s, dt_s, map_kPa) & FIRED)
 
     def outputs(self) -> dict[str, float]:
-        s = self._s.tolist()
-        return {
-            "valve.trigger_level_kPa": s[S_LEVEL],
-            "valve.trigger_armed": s[S_ARMED],
-            "valve.openings": s[S_OPENINGS],
-        }
+        """The logged signals (level, armed, openings)."""
+        v = self.values()
+        return {k: v[k] for k in ("valve.trigger_level_kPa", "valve.trigger_armed", "valve.openings")}

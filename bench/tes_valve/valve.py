@@ -5,45 +5,40 @@ command after a dead time (``open_delay_s`` opening, ``close_delay_s`` closing, 
 then travels in ``stroke_s`` (linear; 0 = instant). Its position is a piecewise-linear function
 of time, so the step mean of the position (what the bag integrates) is computed exactly.
 
-Numerics: only the last two openings shape the position; they and the outputs live in the
-actuator's state array, advanced by :func:`valve_step` / :func:`valve_command_open` (numba via
-``bench._jit``; the bench's compiled step loop calls them too). ``ValveActuator.openings``
-(every command, for the report) is kept in Python.
+Numerics: only the last two openings shape the position; they live in the actuator's named
+state, advanced by :func:`valve_step`, the one step function: it takes the trigger's
+``valve.trigger_fire`` and starts a command (event ``opened``: ``ValveActuator.openings``, every
+command for the report, is kept in Python), then moves the valve. :class:`TesSampler` groups the
+four TES parts (transport, trigger, valve, bag) for Python callers and the report.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import numpy as np
 
 from bench._jit import njit
+from bench.component import Component, Input, OperatingPoint, record, zero
 from bench.config import ConfigError
-from bench.brake.libm import libm_pow
-
+from bench.gas import PortGas
+from bench.numerics.libm import libm_pow
 from bench.tes_valve.bag import Bag
 from bench.tes_valve.params import TesParams, validate_tes
-from bench.tes_valve.transport import ExhaustTransport, PortGas
+from bench.tes_valve.transport import ExhaustTransport
 from bench.tes_valve.trigger import ValveTrigger
 
-
-# ---- state slots (ValveActuator._s) ----
-S_COMMAND = 0
-S_POSITION = 1
-S_MEAN = 2  # mean position over the last step
-S_N = 3  # commands so far
-S_PREV_OPEN = 4  # the command before the last one: open_s, close_s
-S_PREV_CLOSE = 5
-S_LAST_OPEN = 6  # the last command
-S_LAST_CLOSE = 7
-N_STATE = 8
-
-# ---- parameter slots (ValveActuator._k) ----
-K_DURATION = 0
-K_OPEN_DELAY = 1
-K_CLOSE_DELAY = 2
-K_STROKE = 3
-N_PARAM = 4
+State = np.dtype([
+    ("command", "f8"), ("position", "f8"),
+    ("mean_position", "f8"),  # mean position over the last step (what the bag integrates)
+    ("n", np.int64),  # commands so far
+    ("prev_open_s", "f8"), ("prev_close_s", "f8"),  # the command before the last one
+    ("last_open_s", "f8"), ("last_close_s", "f8"),  # the last command
+])
+Constants = np.dtype([("open_duration_s", "f8"), ("open_delay_s", "f8"), ("close_delay_s", "f8"), ("stroke_s", "f8")])
+Outputs = np.dtype([("command", "f8"), ("position", "f8"), ("mean_position", "f8")])
+OPENED = 1  # event: a command started in this step
 
 
 @njit(cache=True, inline="always")
@@ -66,118 +61,169 @@ def _ramp(t: float, a: float, s: float) -> float:
 
 
 @njit(cache=True, inline="always")
-def _position(v: np.ndarray, k: np.ndarray, t: float) -> float:
-    s = k[K_STROKE]
+def _position(v, k, t: float) -> float:
+    s = k.stroke_s
     pos = 0.0
-    for j in (S_PREV_OPEN, S_LAST_OPEN):  # the last two commands, oldest first
-        if (j == S_PREV_OPEN and v[S_N] >= 2.0) or (j == S_LAST_OPEN and v[S_N] >= 1.0):
-            a, b = v[j] + k[K_OPEN_DELAY], v[j + 1] + k[K_CLOSE_DELAY]
-            pos += _ramp(t, a, s) - _ramp(t, b, s)
+    if v.n >= 2:  # the last two commands, oldest first
+        pos += _ramp(t, v.prev_open_s + k.open_delay_s, s) - _ramp(t, v.prev_close_s + k.close_delay_s, s)
+    if v.n >= 1:
+        pos += _ramp(t, v.last_open_s + k.open_delay_s, s) - _ramp(t, v.last_close_s + k.close_delay_s, s)
     return min(max(pos, 0.0), 1.0)
 
 
-@njit(cache=True, _nrt=False)
-def valve_command_open(v: np.ndarray, k: np.ndarray, t_s: float) -> bool:
+@njit(cache=True, inline="always")
+def valve_command_open(v, k, t_s: float) -> bool:
     """Start a command at ``t_s``; ignored (False) while the command is already on."""
-    if v[S_N] >= 1.0 and t_s < v[S_LAST_CLOSE]:
+    if v.n >= 1 and t_s < v.last_close_s:
         return False
-    v[S_PREV_OPEN] = v[S_LAST_OPEN]
-    v[S_PREV_CLOSE] = v[S_LAST_CLOSE]
-    v[S_LAST_OPEN] = t_s
-    v[S_LAST_CLOSE] = t_s + k[K_DURATION]
-    v[S_N] += 1.0
+    v.prev_open_s = v.last_open_s
+    v.prev_close_s = v.last_close_s
+    v.last_open_s = t_s
+    v.last_close_s = t_s + k.open_duration_s
+    v.n += 1
     return True
 
 
-@njit(cache=True, _nrt=False)
-def valve_step(v: np.ndarray, k: np.ndarray, t_s: float, dt_s: float) -> None:
+@njit(cache=True, inline="always")
+def _move(v, k, t_s: float, dt_s: float) -> None:
     """Advance to t_s + dt_s; the mean position is the exact mean over the step."""
     t1 = t_s + dt_s
-    s = k[K_STROKE]
+    s = k.stroke_s
     area = 0.0
-    for j in (S_PREV_OPEN, S_LAST_OPEN):
-        if (j == S_PREV_OPEN and v[S_N] >= 2.0) or (j == S_LAST_OPEN and v[S_N] >= 1.0):
-            a, b = v[j] + k[K_OPEN_DELAY], v[j + 1] + k[K_CLOSE_DELAY]
-            area += _ramp_integral(t1, a, s) - _ramp_integral(t_s, a, s)
-            area -= _ramp_integral(t1, b, s) - _ramp_integral(t_s, b, s)
-    v[S_MEAN] = min(max(area / dt_s, 0.0), 1.0) if dt_s > 0 else _position(v, k, t1)
-    v[S_POSITION] = _position(v, k, t1)
-    v[S_COMMAND] = 1.0 if v[S_N] >= 1.0 and v[S_LAST_OPEN] <= t1 < v[S_LAST_CLOSE] else 0.0
+    if v.n >= 2:
+        a, b = v.prev_open_s + k.open_delay_s, v.prev_close_s + k.close_delay_s
+        area += _ramp_integral(t1, a, s) - _ramp_integral(t_s, a, s)
+        area -= _ramp_integral(t1, b, s) - _ramp_integral(t_s, b, s)
+    if v.n >= 1:
+        a, b = v.last_open_s + k.open_delay_s, v.last_close_s + k.close_delay_s
+        area += _ramp_integral(t1, a, s) - _ramp_integral(t_s, a, s)
+        area -= _ramp_integral(t1, b, s) - _ramp_integral(t_s, b, s)
+    v.mean_position = min(max(area / dt_s, 0.0), 1.0) if dt_s > 0 else _position(v, k, t1)
+    v.position = _position(v, k, t1)
+    v.command = 1.0 if v.n >= 1 and v.last_open_s <= t1 < v.last_close_s else 0.0
 
 
-class ValveActuator:
+@njit(cache=True, _nrt=False)
+def valve_step(t_s: float, dt_s: float, v, k, y, fire: float) -> int:
+    """A command starts at the end of the step when the trigger fired in it; then the valve moves."""
+    ev = 0
+    if fire != 0.0 and valve_command_open(v, k, t_s + dt_s):
+        ev = OPENED
+    _move(v, k, t_s, dt_s)
+    y.command = v.command
+    y.position = v.position
+    y.mean_position = v.mean_position
+    return ev
+
+
+class ValveActuator(Component):
     """Command held for the open duration; position after the actuator delays and stroke."""
+
+    State, Outputs = State, Outputs
+    signals = {"command": "valve.command", "position": "valve.position", "mean_position": "valve.mean_position"}
+    inputs = (Input("fire", "valve.trigger_fire"),)
+    data = ("state", "constants", "y")
+    events = ("opened",)
+    step_function = staticmethod(valve_step)
 
     def __init__(self, params: TesParams) -> None:
         self.p = params
-        self._k = np.array([params.open_duration_s, params.open_delay_s, params.close_delay_s, params.stroke_s],
-                           dtype=float)
-        self._s = np.zeros(N_STATE)
+        self.constants = record(Constants, open_duration_s=params.open_duration_s, open_delay_s=params.open_delay_s,
+                                close_delay_s=params.close_delay_s, stroke_s=params.stroke_s)
+        self.state = record(State)
+        self.y = record(Outputs)
         self.reset()
+
+    @classmethod
+    def build(cls, params, ctx) -> "ValveActuator":
+        return cls(params.tes)
 
     def reset(self) -> None:
         self.openings: list[dict[str, float]] = []  # command times {open_s, close_s}
-        self._s[:] = 0.0
+        zero(self.state)
+        zero(self.y)
+
+    def settle(self, point: OperatingPoint, inputs: dict) -> None:
+        self.reset()
 
     @property
     def command(self) -> float:
-        return float(self._s[S_COMMAND])
+        return float(self.state.command)
 
     @property
     def position(self) -> float:
-        return float(self._s[S_POSITION])
+        return float(self.state.position)
 
     @property
     def mean_position(self) -> float:
         """Mean position over the last step."""
-        return float(self._s[S_MEAN])
+        return float(self.state.mean_position)
 
     @property
     def open_duration_s(self) -> float:
-        return float(self._k[K_DURATION])
+        return float(self.constants.open_duration_s)
 
     def set_open_duration(self, duration_s: float) -> None:
         """How long each later command holds the valve open (a command already on keeps its end)."""
         d = float(duration_s)
         if not 0.0 < d <= 60.0:
             raise ConfigError(f"valve open duration {duration_s!r} s is not allowed; use 0 < duration <= 60 s")
-        self._k[K_DURATION] = d
+        self.constants.open_duration_s = d
 
-    def opened(self) -> None:
-        """Record the command :func:`valve_command_open` just started."""
-        self.openings.append({"open_s": float(self._s[S_LAST_OPEN]), "close_s": float(self._s[S_LAST_CLOSE])})
+    def on_event(self, mask: int, t_s: float, dt_s: float) -> None:
+        if mask & OPENED:
+            self.openings.append({"open_s": float(self.state.last_open_s), "close_s": float(self.state.last_close_s)})
 
     def command_open(self, t_s: float) -> bool:
         """Start a command at ``t_s``; ignored (False) while the command is already on."""
-        if valve_command_open(self._s, self._k, float(t_s)):
-            self.opened()
+        if _py_open(self.state, self.constants, float(t_s)):
+            self.on_event(OPENED, t_s, 0.0)
             return True
         return False
 
     def step(self, t_s: float, dt_s: float) -> None:
         """Advance to t_s + dt_s; ``mean_position`` is the exact mean over the step."""
-        valve_step(self._s, self._k, float(t_s), float(dt_s))
+        self.call_step(t_s, dt_s, 0.0)
 
     def outputs(self) -> dict[str, float]:
-        s = self._s.tolist()
-        return {"valve.command": s[S_COMMAND], "valve.position": s[S_POSITION]}
+        """The logged signals (command, position)."""
+        return {"valve.command": float(self.y.command), "valve.position": float(self.y.position)}
+
+
+def _py_open(v, k, t_s: float) -> bool:
+    return bool(valve_command_open(v, k, t_s))
+
+
+def tes_cycle_period_s(params, ctx) -> float | None:
+    """The TES load cycle: the signal generator's period (None without a frequency), checked
+    against the TES settings (``validate_tes``)."""
+    sg = ctx.part("signal_generator")
+    period = sg.period_s if params.signal_generator.frequency_Hz > 0 else None
+    validate_tes(params.tes, period)
+    return period
 
 
 class TesSampler:
-    """Port -> transport to the valve -> trigger on MAP -> valve -> bag, in one ``step``."""
+    """Port -> transport to the valve -> trigger on MAP -> valve -> bag: the four TES parts of a
+    bench grouped (or made here for Python callers), with one ``step`` that runs them in order."""
 
     def __init__(
         self,
         params: TesParams,
         cycle_period_s: float | None = None,
         phase_of: Callable[[float], float] | None = None,
+        *,
+        parts: tuple[ExhaustTransport, ValveTrigger, ValveActuator, Bag] | None = None,
     ) -> None:
         validate_tes(params, cycle_period_s)
         self.p = params
-        self.transport = ExhaustTransport(params.volume_to_valve_l)
-        self.trigger = ValveTrigger(params, cycle_period_s)
-        self.valve = ValveActuator(params)
-        self.bag = Bag(params, phase_of)
+        if parts is not None:
+            self.transport, self.trigger, self.valve, self.bag = parts
+        else:
+            self.transport = ExhaustTransport(params.volume_to_valve_l)
+            self.trigger = ValveTrigger(params, cycle_period_s)
+            self.valve = ValveActuator(params)
+            self.bag = Bag(params, phase_of)
 
     def reset(self, port_gas: PortGas, t_s: float = 0.0) -> None:
         self.transport.reset(port_gas, t_s)
@@ -205,10 +251,9 @@ class TesSampler:
 
     def step(self, t_s: float, dt_s: float, map_kPa: float, port_gas: PortGas) -> PortGas:
         gas = self.transport.step(t_s, dt_s, port_gas)
-        if self.trigger.step(t_s, dt_s, map_kPa):
-            self.valve.command_open(t_s + dt_s)
-        self.valve.step(t_s, dt_s)
-        self.bag.step(t_s, dt_s, self.valve.mean_position, gas)
+        self.trigger.step(t_s, dt_s, map_kPa)
+        self.valve.call_step(t_s, dt_s, float(self.trigger.y.fire))
+        self.bag.call_step(t_s, dt_s, self.valve.mean_position, self.transport.at_valve)
         return gas
 
     def outputs(self) -> dict[str, float]:

@@ -24,8 +24,9 @@ import numpy as np
 
 from bench._jit import njit
 from bench.config import ConfigError, build, rng
-from bench.engine import core
+from bench.engine import air_path
 from bench.engine.model import SIEngine
+from bench.numerics.interp import interp_w
 from bench.params import BenchParams
 from bench.review.logs import Log
 
@@ -107,23 +108,28 @@ class Inputs:
 
 
 @njit(cache=True)
-def _speed_density(omega, p_Pa, c, tb, out):
+def _speed_density(omega, p_Pa, a, tb, out):
+    """The engine's pumping flow (eq. 5.4-5.5, 5.7) at the logged speed and MAP."""
     for k in range(omega.shape[0]):
-        out[k] = core.pumping_flow_kgps(omega[k], p_Pa[k], c, tb)
+        out[k] = air_path.pumping_flow_kgps(omega[k], p_Pa[k], interp_w(tb.eta_omega, tb.eta_wot, omega[k]), a)
 
 
 @njit(cache=True)
-def _throttle_model(t, omega, phi_deg, c, tb, p_out, air_out):
+def _throttle_model(t, omega, phi_deg, a, tb, p_out, air_out):
+    """The engine's throttle and manifold (eq. 5.1-5.8) driven by the logged plate angle and speed."""
     # settle the manifold on the first sample (large backward-Euler steps), then follow it
-    area0 = core.throttle_area_m2(phi_deg[0], c)
-    p = c.p_amb * 0.5
+    area0 = air_path.throttle_area_m2(phi_deg[0], a)
+    wot0 = interp_w(tb.eta_omega, tb.eta_wot, omega[0])
+    p = a.p_amb_Pa * 0.5
     for _ in range(50):
-        p = core.solve_manifold(p, area0, omega[0], 10.0, c, tb)
+        p = air_path.solve_manifold(p, area0, omega[0], 10.0, a, wot0)[0]
     for k in range(t.shape[0]):
+        wot = interp_w(tb.eta_omega, tb.eta_wot, omega[k])
         if k > 0:
-            p = core.solve_manifold(p, core.throttle_area_m2(phi_deg[k], c), omega[k], t[k] - t[k - 1], c, tb)
+            p = air_path.solve_manifold(p, air_path.throttle_area_m2(phi_deg[k], a), omega[k], t[k] - t[k - 1], a,
+                                        wot)[0]
         p_out[k] = p
-        air_out[k] = core.pumping_flow_kgps(omega[k], p, c, tb)
+        air_out[k] = air_path.pumping_flow_kgps(omega[k], p, wot, a)
 
 
 def _fill(t: np.ndarray, v: np.ndarray, name: str, log: Log) -> np.ndarray:
@@ -181,7 +187,7 @@ def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
         raise ConfigError(f"{src}: no engine.speed_rpm channel; validation drives the model with the logged speed; "
                           f"channels: {', '.join(sorted(ch))}")
     eng = SIEngine(params.engine)
-    c, tb, afs = eng.c, eng.tb, eng.afs
+    a, tb, afs = eng.constants.air, eng.tables, eng.afs
     rpm = _fill(t, ch["engine.speed_rpm"], "engine.speed_rpm", log)
     omega_log = np.maximum(rpm, 0.0) * math.pi / 30.0
 
@@ -200,7 +206,7 @@ def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
     if air == "speed_density":
         map_log = _fill(t, ch["engine.map_kPa"], "engine.map_kPa", log)
         air_log = np.empty(len(t))
-        _speed_density(omega_log, map_log * 1e3, c, tb, air_log)
+        _speed_density(omega_log, map_log * 1e3, a, tb, air_log)
         eta_desc = ""
         if opt.eta_v == "logged":
             if "ecu.ve_pct" not in ch:
@@ -208,17 +214,17 @@ def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
                                   "map the log's VE column to it, or use eta_v = 'model'")
             ve = _fill(t, ch["ecu.ve_pct"], "ecu.ve_pct", log) * 1e-2
             # eq. 5.4-5.5 with eta_v = VE: m = rho VE V_d omega / (4 pi), rho = p / (R T)
-            air_log = map_log * 1e3 / (c.r_air * c.t_man) * ve * c.v_d * omega_log / (4.0 * math.pi)
+            air_log = map_log * 1e3 / a.rt_man * ve * a.v_d_m3 * omega_log / (4.0 * math.pi)
             eta_desc = ", eta_v = ecu.ve_pct"
         if "engine.manifold_temperature_K" in ch:  # rho = p / (R T) with the logged charge temperature
             tman = _fill(t, ch["engine.manifold_temperature_K"], "engine.manifold_temperature_K", log)
-            air_log *= c.t_man / np.clip(tman, 200.0, 500.0)
+            air_log *= a.t_man_K / np.clip(tman, 200.0, 500.0)
         air_desc = "speed density (engine.map_kPa, engine.speed_rpm" + (
             ", engine.manifold_temperature_K" if "engine.manifold_temperature_K" in ch else "") + eta_desc + ")"
     elif air == "throttle":
         phi = _fill(t, ch["throttle.angle_deg"], "throttle.angle_deg", log)
         map_log, air_log = np.empty(len(t)), np.empty(len(t))
-        _throttle_model(t, omega_log, phi, c, tb, map_log, air_log)
+        _throttle_model(t, omega_log, phi, a, tb, map_log, air_log)
         map_log = map_log * 1e-3
         air_desc = "throttle model (throttle.angle_deg, engine.speed_rpm)"
     else:

@@ -1,29 +1,30 @@
-"""The lambda path driven by a log's inputs (SPEC 12): fuel film, delays, sensor.
+"""The lambda path driven by a log's inputs (SPEC 12): the engine's own fuel film, ECU, delays and
+the bench's broadband meter.
 
 Given port air flow, injected fuel (or the ECU's own metering), crank speed and manifold
-pressure on a uniform time grid, :func:`simulate` returns the lambda a broadband meter at the
-log's sensor would read. It is the engine model's own chain (``bench.engine.core``), with the
-air path replaced by the log's measured inputs:
+pressure on a time grid, :func:`simulate` returns the lambda a broadband meter at the log's
+sensor would read. It runs the very step functions the bench runs, with the air path replaced
+by the log's measured inputs:
 
-* wall wetting, Aquino type (thesis eq. 5.12-5.13): dm_f/dt = X m_fi - m_f / tau,
-  m_fc = m_fi - dm_f/dt, integrated exactly for inputs held over a step; X and tau may
-  depend on manifold pressure and speed like ``bench.engine.core.film_params``:
-  X = X0 + dX/dp (p - p_ref), tau = tau0 (p / p_ref)^a (n_ref / n)^b;
+* wall wetting, ``bench.engine.fuel_film.film_step`` (eq. 5.12-5.13, exact for inputs held over a
+  step), X and tau depending on MAP and speed as the engine's;
 * in-cylinder lambda = m_air / (AFs m_fc) (eq. 5.15);
-* engine-cycle delay 4 pi / omega on the crank-angle coordinate (eq. 5.16);
-* variable plug-flow transport delay (eq. 5.17-5.18): a parcel leaves the port and reaches
-  the sensor when the exhaust mass that has flowed since equals V rho. With the exhaust
-  density held constant (an approximation: it moves with the molar mass, a few % rich) the
-  delay is parameterised by its value ``transport_delay_s`` at a reference exhaust flow
-  ``m_ref``: the parcel arrives when int m_exh dt / m_ref = transport_delay_s;
-* a constant dead time (meter electronics, logging), the meter's measuring range (its input is
-  clipped to [meter_min, meter_max], as ``bench.instruments.lambda_meter``) and a first-order
-  sensor (eq. 5.19), discretised exactly.
+* the engine-cycle delay on the crank angle and the plug flow to the sensor,
+  ``bench.engine.lambda_path.cycle_delay`` / ``plug_flow`` (eq. 5.16-5.18). The exhaust density is
+  held constant (an approximation: it moves with the molar mass, a few % rich), so the plug flow
+  is parameterised by its delay ``transport_delay_s`` at a reference exhaust flow ``m_ref``: the
+  line's coordinate is the exhaust mass that has flowed and the pipe holds ``transport_delay_s x
+  m_ref`` of it;
+* the meter: ``bench.instruments.lambda_meter.lambda_step`` (its input clipped to the measuring
+  range [meter_min, meter_max], a dead time, a first-order lag, eq. 5.19), at full resolution.
 
-When the log has no injected fuel, fuel is the ECU's: air estimate (speed density,
-``eta_v_error`` x the port air) / AFs x fuel_scale x (1 + closed-loop correction), with the
-switching controller of appendix E fed by its own first-order sensor on the lambda at the
-sensor position. Pure functions: no I/O, no clock.
+When the log has no injected fuel, fuel is the ECU's (``bench.engine.ecu``): the air estimate
+(speed density: ``eta_v_error`` x the port air) / AFs x fuel scale x (1 + closed-loop correction),
+with the switching sensor and controller of appendix E on the lambda at the sensor position.
+
+Step k of the grid runs from t[k-1] to t[k] with the inputs of sample k held over it (a logged row
+is the state after the step that ends at its time, with that step's inputs, as the bench logs);
+sample 0 is the settled state of its inputs. Pure functions: no I/O, no clock.
 """
 
 from __future__ import annotations
@@ -34,8 +35,20 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from bench._jit import njit
+from bench.component import record
+from bench.engine import ecu as ecu_m
+from bench.engine import fuel_film, lambda_path
+from bench.gas import GAS, gas_copy, new_gas
+from bench.instruments.lambda_meter import Constants as MeterConstants
+from bench.instruments.lambda_meter import Coeffs as MeterCoeffs
+from bench.instruments.lambda_meter import State as MeterState
+from bench.instruments.lambda_meter import Outputs as MeterOutputs
+from bench.instruments.lambda_meter import lambda_step
+from bench.numerics.delay import delay_fill, new_header
+from bench.numerics.ring import new_ring
 
 LAMBDA_MAX = 10.0  # lambda reported for a charge without fuel (as bench.engine)
+RING_ROWS = 8192  # engine-cycle and plug-flow lines (as bench.engine.model)
 
 
 @dataclass(frozen=True)
@@ -79,101 +92,68 @@ class EcuModel:
     switch_lambda: float = 1.0
 
 
-@njit(cache=True)
-def _interp_on(coord: np.ndarray, values: np.ndarray, target: float, j: int, k: int, v0: float):
-    """values at ``target`` on a non-decreasing ``coord`` known up to index ``k`` (the present),
-    moving the pointer ``j`` forward. Before the first entry: ``v0`` (the settled initial state)."""
-    if target <= coord[0]:
-        return v0, j
-    if target >= coord[k]:  # a delay shorter than one step
-        return values[k], j
-    while j < k - 1 and coord[j + 1] <= target:
-        j += 1
-    c0, c1 = coord[j], coord[j + 1]
-    if c1 <= c0:
-        return values[j + 1], j
-    w = (target - c0) / (c1 - c0)
-    return values[j] + w * (values[j + 1] - values[j]), j
-
-
-@njit(cache=True)
-def _simulate(t, omega, p_kPa, m_air, m_inj, use_ecu, x0, dx_dkPa, tau0, tau_a, tau_b, p_ref_kPa, n_ref_rpm,
-              sensor_tau, transport_s, m_ref, dead_s, fuel_scale, fs_slope, afs, eta_v_error, cl_on, cl_ramp, cl_jump,
-              cl_limit, sw_tau, sw_lambda, meter_min, meter_max, lam_cyl, lam_port, lam_at_sensor, lam_meter, m_fc, theta, cexh,
-              m_exh_cyl, m_exh_port):
+@njit(cache=True, _nrt=False)
+def _simulate(t, omega, p_kPa, m_air, m_inj, use_ecu, fuel_scale, fs_slope, p_ref_kPa, afs, film, film_c, e, e_c,
+              est, pipe_kg, sensor_tau_s, cyc_c, cyc_rows, cyc_hdr, exh_c, exh_v, exh_hdr, charge, port, ms, mk, mc, mq,
+              mq_hdr, my, lam_cyl, lam_port, lam_at_sensor, lam_meter, m_fc):
     n = t.shape[0]
-    # cumulative crank angle for the cycle delay (eq. 5.16)
-    theta[0] = 0.0
-    for k in range(1, n):
-        theta[k] = theta[k - 1] + 0.5 * (omega[k] + omega[k - 1]) * (t[k] - t[k - 1])
-    corr = 0.0
-    sw = 1.0
-    lean_prev = False
-    film = 0.0
-    y = 1.0
-    j1 = 0
-    j1m = 0
-    j2 = 0
-    j3 = 0
-    lam_port0 = 1.0
-    mexh0 = 0.0
-    cexh[0] = 0.0
+    theta = 0.0
+    vex = 0.0  # the plug-flow coordinate: exhaust mass that has left the port, kg
+    dt = 0.0
+    dt_c = -1.0
+    film_kg = 0.0
     for k in range(n):
-        dt = t[k] - t[k - 1] if k > 0 else t[1] - t[0]
-        p = p_kPa[k]
-        n_rpm = max(omega[k], 1.0) * 30.0 / math.pi
-        xf = min(max(x0 + dx_dkPa * (p - p_ref_kPa), 0.0), 0.95)
-        tau = max(tau0 * (max(p, 0.1) / p_ref_kPa) ** tau_a * (n_ref_rpm / n_rpm) ** tau_b, 1e-3)
-        fs = fuel_scale * max(1.0 + fs_slope * (p - p_ref_kPa), 0.05)
-        if use_ecu:
-            fi = m_air[k] * eta_v_error / afs * fs * (1.0 + corr)
+        p_Pa = p_kPa[k] * 1e3
+        fs = fuel_scale * max(1.0 + fs_slope * (p_kPa[k] - p_ref_kPa), 0.05)
+        if k == 0:  # the settled state of the first sample
+            fi = m_air[0] * e.eta_v_error / afs * fs if use_ecu else m_inj[0] * fs
+            fi = max(fi, 0.0)
+            film_kg = fuel_film.film_steady_kg(fi, p_Pa, omega[0], film)
+            fc = fi
         else:
-            fi = m_inj[k] * fs
-        fi = max(fi, 0.0)
-        if k == 0:
-            film = xf * tau * fi  # settled film (dm_f/dt = 0)
-        a = math.exp(-dt / tau)
-        film_new = film * a + xf * fi * tau * (1.0 - a)  # eq. 5.12, exact for inputs held over the step
-        fc = fi - (film_new - film) / dt if k > 0 else fi  # eq. 5.13 by mass balance
-        fc = max(fc, 0.0)
-        film = film_new
+            dt = t[k] - t[k - 1]
+            if dt != dt_c:  # the per-step coefficients of the film, the ECU and the meter
+                fuel_film.film_coeffs(film, film_c, dt)
+                ecu_m.ecu_coeffs(e, e_c, dt)
+                mc.lag = 1.0 - math.exp(-dt / sensor_tau_s)
+                dt_c = dt
+            if use_ecu:
+                e.fuel_scale = fs
+                fi = ecu_m.injection_kgps(est, e, ecu_m.air_estimate_kgps(est, e, e_c, m_air[k], m_air[k]), False, False)
+            else:
+                fi = max(m_inj[k] * fs, 0.0)
+            film_kg, fc = fuel_film.film_step(film_kg, fi, p_Pa, omega[k], dt, film, film_c)
         m_fc[k] = fc
-        if fc * afs * LAMBDA_MAX > m_air[k]:
-            lam_cyl[k] = m_air[k] / (afs * fc)
-        else:
-            lam_cyl[k] = LAMBDA_MAX
-        m_exh_cyl[k] = m_air[k] + fc
+        lam = m_air[k] / (afs * fc) if fc * afs * LAMBDA_MAX > m_air[k] else LAMBDA_MAX
+        lam_cyl[k] = lam
+        charge.lambda_ = lam
+        charge.mass_flow_kgps = m_air[k] + fc
         if k == 0:
-            lam_port0 = lam_cyl[0]
-            mexh0 = m_exh_cyl[0]
-        # engine-cycle delay: the charge leaves the port 4 pi of crank angle after intake
-        lp, j1 = _interp_on(theta, lam_cyl, theta[k] - 4.0 * math.pi, j1, k, lam_port0)
-        me, j1m = _interp_on(theta, m_exh_cyl, theta[k] - 4.0 * math.pi, j1m, k, mexh0)
-        lam_port[k] = lp
-        m_exh_port[k] = me
-        if k > 0:
-            cexh[k] = cexh[k - 1] + 0.5 * (m_exh_port[k] + m_exh_port[k - 1]) / m_ref * dt
-        # plug flow (eq. 5.17-5.18) on the normalised exhaust-flow coordinate
-        ls, j2 = _interp_on(cexh, lam_port, cexh[k] - transport_s, j2, k, lam_port0)
+            delay_fill(cyc_c, cyc_hdr, 0.0, 8.0 * math.pi)
+            gas_copy(cyc_rows[0], charge)
+            gas_copy(cyc_rows[1], charge)
+            delay_fill(exh_c, exh_hdr, 0.0, 2.0 * pipe_kg)
+            exh_v[0] = lam
+            exh_v[1] = lam
+            gas_copy(port, charge)
+            ls = lam
+            est.sensor_lambda = lam
+            est.lean = 1 if lam > e.switch_lambda else 0
+            ms.reading = min(max(lam, mk.lambda_min), mk.lambda_max)
+            ms.held = ms.reading
+            lam_port[0] = lam
+            lam_at_sensor[0] = lam
+            lam_meter[0] = ms.reading
+            continue
+        # engine cycle on the crank angle, then plug flow on the exhaust mass (rho held constant)
+        theta = lambda_path.cycle_delay(cyc_c, cyc_rows, cyc_hdr, theta, omega[k], dt, charge, port)
+        vex, ls = lambda_path.plug_flow(exh_c, exh_v, exh_hdr, vex, port.mass_flow_kgps, dt, port.lambda_, pipe_kg)
+        lam_port[k] = port.lambda_
         lam_at_sensor[k] = ls
-        # ECU switching sensor and controller (app. E pseudo code)
-        if use_ecu:
-            sw = ls if k == 0 else sw + (ls - sw) * (1.0 - math.exp(-dt / sw_tau))
-            lean = sw > sw_lambda
-            if cl_on:
-                if k > 0 and lean != lean_prev:
-                    corr += cl_jump if lean else -cl_jump
-                corr += (cl_ramp if lean else -cl_ramp) * dt
-                corr = min(max(corr, -cl_limit), cl_limit)
-            lean_prev = lean
-        # dead time, then the first-order meter (eq. 5.19)
-        lprobe, j3 = _interp_on(t, lam_at_sensor, t[k] - dead_s, j3, k, lam_port0)
-        lprobe = min(max(lprobe, meter_min), meter_max)  # the meter reads within its range only
-        if k == 0:
-            y = lprobe
-        else:
-            y += (lprobe - y) * (1.0 - math.exp(-dt / sensor_tau))
-        lam_meter[k] = y
+        if use_ecu:  # the ECU's switching sensor and controller (app. E)
+            ecu_m.lambda_control(est, e, e_c, ls, dt, True)
+        lambda_step(t[k - 1], dt, ms, mk, mc, mq, mq_hdr, my, ls)
+        lam_meter[k] = ms.reading
 
 
 @dataclass
@@ -191,22 +171,38 @@ class Trace:
 def simulate(t_s: np.ndarray, omega_radps: np.ndarray, map_kPa: np.ndarray, air_kgps: np.ndarray,
              fuel_kgps: np.ndarray | None, pp: PathParams, m_ref_kgps: float, afs: float,
              ecu: EcuModel | None = None) -> Trace:
-    """Run the lambda path on a (uniform or not) increasing grid; ``fuel_kgps=None`` uses ``ecu``."""
-    n = t_s.shape[0]
+    """Run the lambda path on an increasing grid; ``fuel_kgps=None`` uses ``ecu``."""
+    t = np.ascontiguousarray(t_s, float)
+    n = t.shape[0]
     if n < 2:
         raise ValueError("simulate needs at least two time stamps")
     use_ecu = fuel_kgps is None
     if use_ecu and ecu is None:
         raise ValueError("no injected fuel given and no ECU model to meter it")
-    e = ecu or EcuModel(afs=afs)
-    fuel = np.zeros(n) if use_ecu else np.asarray(fuel_kgps, dtype=float)
-    out = [np.empty(n) for _ in range(9)]
-    _simulate(np.asarray(t_s, float), np.asarray(omega_radps, float), np.asarray(map_kPa, float),
-              np.asarray(air_kgps, float), fuel, use_ecu, pp.x, pp.x_per_kPa, pp.tau_s, pp.tau_map_exponent,
-              pp.tau_speed_exponent, pp.p_ref_kPa, pp.speed_ref_rpm, pp.sensor_tau_s, pp.transport_delay_s,
-              float(m_ref_kgps), pp.dead_time_s, pp.fuel_scale, pp.fuel_scale_per_kPa, afs, e.eta_v_error, e.closed_loop, e.ramp_per_s,
-              e.jump, e.limit, e.switch_tau_s, e.switch_lambda, pp.meter_min, pp.meter_max, *out)
-    return Trace(t_s, out[0], out[1], out[2], out[3], out[4])
+    ec = ecu or EcuModel(afs=afs)
+    fuel = np.zeros(n) if use_ecu else np.ascontiguousarray(fuel_kgps, float)
+    film = record(fuel_film.FILM, x=pp.x, x_per_Pa=pp.x_per_kPa * 1e-3, p_ref_Pa=pp.p_ref_kPa * 1e3, tau_s=pp.tau_s,
+                  speed_ref_rpm=pp.speed_ref_rpm, tau_map_exponent=pp.tau_map_exponent,
+                  tau_speed_exponent=pp.tau_speed_exponent)
+    e = record(ecu_m.ECU, afs=afs, hot_wire=0, hot_wire_tau_s=1.0, eta_v_error=ec.eta_v_error, fuel_scale=1.0,
+               closed_loop=1 if ec.closed_loop else 0, ramp_per_s=ec.ramp_per_s, jump=ec.jump, limit=ec.limit,
+               sensor_tau_s=ec.switch_tau_s, switch_lambda=ec.switch_lambda, enrichment=0, enrichment_tau_s=1.0,
+               fuel_cut=0)
+    dts = np.diff(t)
+    rows = int(math.ceil(max(pp.dead_time_s, 0.0) / max(float(dts.min()), 1e-9))) + 16
+    mq, mq_hdr = new_ring(rows)
+    mk = record(MeterConstants, lambda_min=pp.meter_min, lambda_max=pp.meter_max, dead_time_s=pp.dead_time_s,
+                resolution=0.0)
+    mc = record(MeterCoeffs)
+    out = [np.empty(n) for _ in range(5)]
+    _simulate(t, np.ascontiguousarray(omega_radps, float), np.ascontiguousarray(map_kPa, float),
+              np.ascontiguousarray(air_kgps, float), fuel, use_ecu, pp.fuel_scale, pp.fuel_scale_per_kPa,
+              pp.p_ref_kPa, afs, film, record(fuel_film.FILM_COEFFS), e, record(ecu_m.ECU_COEFFS),
+              record(ecu_m.ECU_STATE), pp.transport_delay_s * m_ref_kgps, pp.sensor_tau_s,
+              np.zeros(RING_ROWS), np.zeros(RING_ROWS, GAS).view(np.recarray), new_header(), np.zeros(RING_ROWS),
+              np.zeros(RING_ROWS), new_header(), new_gas(), new_gas(), record(MeterState), mk, mc, mq, mq_hdr,
+              record(MeterOutputs), *out)
+    return Trace(t, out[0], out[1], out[2], out[3], out[4])
 
 
 def quasi_stationary(air_kgps: np.ndarray, fuel_kgps: np.ndarray | None, fuel_scale, afs: float,

@@ -6,10 +6,8 @@ named ``pow`` with exponent 2.0) into ``x * x``, which differs from glibc's ``po
 bit for about 1 in 1,200 arguments. So compiled callers call ``pow`` through a symbol LLVM
 does not know (``bench_libm_pow``); plain Python (``BENCH_NO_JIT=1``) uses ``**``.
 
-numba caches the functions that call this one keyed on their own files only (the brake's and the
-valve's step functions): after changing this file, delete the numba cache files (``*.nbi``,
-``*.nbc``) in ``bench/brake/__pycache__`` and ``bench/tes_valve/__pycache__``. (The bench's step
-loop keys its cache on this file too, see ``bench.dyno._dependency_key``.)
+Compiled callers are cached under a key that covers this file too (``bench._jit``), so a change
+here is seen by every cached function that calls it.
 """
 
 from __future__ import annotations
@@ -47,7 +45,7 @@ if JIT:  # pragma: no branch - whichever environment runs
 
         return sig, codegen
 
-    @_overload(libm_pow, jit_options={"cache": True})
+    @_overload(libm_pow)
     def _libm_pow_ol(x, y):
         def impl(x, y):
             return _pow_call(float(x), float(y))

@@ -1,0 +1,222 @@
+"""The component protocol: what every part of the bench declares.
+
+A part (engine, brake, servo, an instrument, a TES piece, ...) is a subclass of
+:class:`Component` that declares, as class attributes:
+
+* ``State`` -- its named state, a record dtype (``self.state.excitation``, compiled code too);
+* ``Outputs`` -- the record its step writes its outputs to (``self.y``), one field per output;
+  ``signals`` maps each field to its catalogue name (``bench.signals``);
+* ``bundles`` -- records other parts read whole (the exhaust gas at the port, ``GAS``), by
+  attribute -> bundle signal name;
+* ``inputs`` -- :class:`Input` s: the step function's argument, the catalogue signal feeding it,
+  and whether the part needs the producer's value of *this* step (``feedthrough``, the producer
+  steps first) or of the step before (the part steps first);
+* ``data`` -- the attributes handed to the step function after ``(t_s, dt_s)``, in its order
+  (records and arrays: state, parameters, per-step coefficients, outputs, buffers);
+* ``events`` -- what can make the step leave the compiled loop (an analyser sample, a valve
+  opening, a full buffer, a numerical fault): the step returns a bit mask of them (bit i =
+  ``events[i]``), and :meth:`on_event` handles it in Python after the step;
+* ``noise_stream`` -- the seed stream of a part that draws one standard-normal number per step
+  (its last argument), ``None`` for none;
+* ``step_function`` -- the one compiled function that advances it:
+  ``step(t_s, dt_s, *data, *inputs[, z]) -> events``.
+
+and implements :meth:`settle` (the steady state of the operating point), :meth:`prepare`
+(per-step coefficients for a step size) and, where needed, :meth:`on_event` and :meth:`values`.
+
+The step function is the only implementation of the part's physics: :meth:`step` here, the
+bench's generated loop (``bench.codegen``), the tests and ``bench validate`` all call it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, ClassVar
+
+import numpy as np
+
+
+class NumericalFault(RuntimeError):
+    """A NaN or a negative mass in the physics: the run stops with this message (SPEC 14).
+
+    ``step_index`` (when set by ``Bench.advance``): the index k of the step that failed."""
+
+    step_index: int | None = None
+
+
+@dataclass(frozen=True)
+class Input:
+    """A part's input: ``name`` (the step function's argument), the catalogue ``signal`` that
+    feeds it, and ``feedthrough`` (True: this step's value, the producer steps first; False: the
+    value at the start of the step, from the step before, the part steps before its producer)."""
+
+    name: str
+    signal: str
+    feedthrough: bool = True
+
+
+@dataclass
+class OperatingPoint:
+    """The operating point a bench settles at (``Bench.reset``): time, speed, the throttle of
+    the first set point and the engine's steady torque there (evaluated when first asked)."""
+
+    t_s: float
+    speed_rpm: float
+    throttle_deg: float = math.nan
+    steady_torque: Callable[[float, float], float] | None = field(default=None, repr=False)
+    _torque_Nm: float | None = field(default=None, repr=False)
+
+    @property
+    def torque_Nm(self) -> float:
+        """The engine's steady (lambda = 1) torque at ``throttle_deg`` and ``speed_rpm``."""
+        if self._torque_Nm is None:
+            if self.steady_torque is None or math.isnan(self.throttle_deg):
+                raise RuntimeError("the operating point's torque is asked for before its throttle is known")
+            self._torque_Nm = float(self.steady_torque(self.throttle_deg, self.speed_rpm))
+        return self._torque_Nm
+
+
+class BuildContext:
+    """What a part's ``build(params, ctx)`` may use: the bench's parameters, the other parts
+    (``part(name)``, built on demand) and the bench's random streams (``rng(stream)``: the same
+    draws for a stream whatever other parts the bench has)."""
+
+    def __init__(self, params, builders: dict[str, Callable[["BuildContext"], "Component"]] | None = None) -> None:
+        self.params = params
+        self.parts: dict[str, Component] = {}
+        self._builders = builders or {}
+        self._building: list[str] = []
+
+    def part(self, name: str) -> "Component":
+        """The part ``name`` of this bench (built now if it is not yet)."""
+        if name not in self.parts:
+            if name not in self._builders:
+                raise KeyError(f"this bench has no part {name!r} (parts: {', '.join(self._builders)})")
+            if name in self._building:
+                raise RuntimeError(f"parts {' -> '.join(self._building + [name])} need each other to be built")
+            self._building.append(name)
+            try:
+                p = self._builders[name](self)
+            finally:
+                self._building.pop()
+            p.name = name
+            self.parts[name] = p
+        return self.parts[name]
+
+    def rng(self, stream: int) -> np.random.Generator:
+        # == the stream-th child of SeedSequence(seed).spawn(...)
+        return np.random.default_rng(np.random.SeedSequence(self.params.seed, spawn_key=(stream,)))
+
+
+def record(dtype: np.dtype, **values: Any):
+    """A zeroed record of ``dtype`` (attribute access in Python and in compiled code), with
+    ``values`` set."""
+    rec = np.zeros(1, dtype).view(np.recarray)[0]
+    for k, v in values.items():
+        rec[k] = v
+    return rec
+
+
+def copy_into(dst, src) -> None:
+    """Copy every field of record ``src`` into record ``dst`` (same dtype), nested records too."""
+    for name in dst.dtype.names:
+        if dst.dtype[name].names is not None:
+            copy_into(dst[name], src[name])
+        elif dst.dtype[name].shape:
+            dst[name][...] = src[name]
+        else:
+            dst[name] = src[name]
+
+
+def zero(rec) -> None:
+    """Set every field of ``rec`` to zero."""
+    copy_into(rec, np.zeros(1, rec.dtype).view(np.recarray)[0])
+
+
+def as_dict(rec) -> dict[str, Any]:
+    """A record's fields as Python values (for reports and tests)."""
+    out = {}
+    for name in rec.dtype.names:
+        v = rec[name]
+        out[name] = v.tolist() if isinstance(v, np.ndarray) else v.item()
+    return out
+
+
+class Component:
+    """Base class of the bench's parts; see the module docstring for what a part declares."""
+
+    State: ClassVar[np.dtype | None] = None
+    Outputs: ClassVar[np.dtype | None] = None
+    signals: ClassVar[dict[str, str]] = {}
+    bundles: ClassVar[dict[str, str]] = {}
+    inputs: ClassVar[tuple[Input, ...]] = ()
+    data: ClassVar[tuple[str, ...]] = ()
+    events: ClassVar[tuple[str, ...]] = ()
+    noise_stream: ClassVar[int | None] = None
+    step_function: ClassVar[Callable[..., int]]
+
+    name: str = ""  # the part's name in a bench (set by the bench; the registry's name)
+    noisy: bool = False  # draws its noise (noise_stream) in this configuration
+
+    # ------------------------------------------------------------------ the protocol
+    def settle(self, point: OperatingPoint, inputs: dict[str, Any]) -> None:
+        """Put the part in the steady state of ``point``; ``inputs``: the values of its input
+        signals (by input name) from the parts that settled before it."""
+
+    def prepare(self, dt_s: float) -> None:
+        """Fill the per-step coefficients for steps of ``dt_s`` (in place)."""
+
+    def on_event(self, mask: int, t_s: float, dt_s: float) -> None:
+        """Handle the events (bit mask) the step starting at ``t_s`` returned."""
+
+    def publishes(self) -> bool:
+        """Whether the part has output values yet (a part that has none, e.g. an analyser before
+        its first sample, is left out of the signals: absent, not zero)."""
+        return True
+
+    def values(self) -> dict[str, float]:
+        """This part's output signals by catalogue name (the output record, as floats)."""
+        y = self.y
+        return {sig: float(y[f]) for f, sig in self.signals.items()}
+
+    def draw_noise(self, n: int) -> np.ndarray | None:
+        """The next ``n`` standard-normal draws of the part's noise (None without noise)."""
+        return self.rng.standard_normal(n) if self.noisy else None
+
+    # ------------------------------------------------------------------ helpers
+    def data_values(self) -> tuple:
+        return tuple(getattr(self, d) for d in self.data)
+
+    def call_step(self, t_s: float, dt_s: float, *inputs: Any) -> int:
+        """One step through the compiled step function (inputs in the order of ``inputs``), with the
+        part's noise drawn for it and its events handled. Returns the event mask."""
+        self.prepare(float(dt_s))
+        args = [float(t_s), float(dt_s), *self.data_values(),
+                *(float(v) if isinstance(v, (int, float, np.integer, np.floating)) else v for v in inputs)]
+        if self.noise_stream is not None:
+            z = self.draw_noise(1)
+            args.append(float(z[0]) if z is not None else 0.0)
+        ev = int(self.step_callable()(*args))
+        if ev:
+            self.on_event(ev, float(t_s), float(dt_s))
+        return ev
+
+    @classmethod
+    def step_callable(cls) -> Callable[..., int]:
+        """The compiled step function (numba dispatcher; the function itself with BENCH_NO_JIT=1)."""
+        f = cls.step_function
+        return f.__func__ if isinstance(f, staticmethod) else f
+
+    @classmethod
+    def event_bit(cls, event: str) -> int:
+        return 1 << cls.events.index(event)
+
+    def describe(self) -> dict[str, Any]:
+        """What the part declares, for ``bench wiring`` and tests."""
+        return {
+            "part": self.name, "class": type(self).__name__,
+            "inputs": [(i.name, i.signal, i.feedthrough) for i in self.inputs],
+            "outputs": dict(self.signals), "bundles": dict(self.bundles), "events": list(self.events),
+            "state": list(self.State.names) if self.State is not None else [],
+        }

@@ -1,0 +1,122 @@
+"""The exhaust gas a charge makes, and its dry reading (SPEC 3 Emissions; thesis Table 6.1/6.2 units).
+
+CO, CO2, H2, H2O, O2, N2 and HC follow from the element balance of the fuel at the charge's
+lambda (``bench.engine.chemistry``), with the lambda spread ``sigma`` and the unburnt share
+``hc_frac`` of the map point (fitted so that CO and HC at lambda = 1 are the stationary table's).
+HC in firing cycles relative to lambda = 1 rises rich and dips shallowly lean; NOx relative to
+lambda = 1 peaks slightly lean and falls both ways (a Gaussian in lambda with different widths on
+the two sides). These are the shapes of Heywood, Internal Combustion Engine Fundamentals (1988),
+chapter 11 (NO and HC over the equivalence ratio); the widths, slope and dip are estimates.
+Misfire passes the misfired share's air and fuel unburnt. NOx is a wet trace added from the map.
+
+:func:`charge_gas` writes a ``bench.gas.GAS`` record (lambda, wet fractions, molar mass);
+:func:`dry_readings` the dry values the engine publishes (``exhaust.*``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bench._jit import njit
+from bench.engine import chemistry as chem
+from bench.gas import CO, CO2, H2, H2O, HC, NOX, O2
+
+EXHAUST = np.dtype([
+    ("fuel_y", "f8"), ("fuel_z", "f8"),  # CH_y O_z
+    ("lambda_max", "f8"),  # lambda reported for a charge with (almost) no fuel
+    ("nox_peak_lambda", "f8"), ("nox_rich_width", "f8"), ("nox_lean_width", "f8"),
+    ("nox_norm", "f8"),  # derived: the NOx shape at lambda = 1 (derive())
+    ("hc_rich_slope", "f8"), ("hc_lean_dip", "f8"),
+    ("pressure_Pa", "f8"), ("temperature_K", "f8"),  # exhaust at the pipes (plug-flow density)
+    ("volume_to_sensor_m3", "f8"),  # port -> lambda sensor (eq. 5.17)
+])
+
+_MOLAR_KG = (28.010e-3, 44.009e-3, 2.016e-3, 18.015e-3, 31.998e-3, 28.014e-3, 13.9e-3)  # chem.products order
+R_J_PER_MOLK = 8.314462618
+
+
+@njit(cache=True)
+def derive(x) -> None:
+    """Fill the derived constants of the EXHAUST record ``x``."""
+    w0 = x.nox_rich_width if 1.0 < x.nox_peak_lambda else x.nox_lean_width
+    x.nox_norm = math.exp(-((1.0 - x.nox_peak_lambda) / w0) ** 2)
+
+
+@njit(cache=True)
+def nox_factor(lam: float, mis: float, x) -> float:
+    """NOx relative to lambda = 1, with the misfire share ``mis`` at ``lam``."""
+    w = x.nox_rich_width if lam < x.nox_peak_lambda else x.nox_lean_width
+    f = math.exp(-((lam - x.nox_peak_lambda) / w) ** 2) / x.nox_norm
+    return f * (1.0 - mis)
+
+
+@njit(cache=True)
+def hc_factor(lam: float, x) -> float:
+    """HC in firing cycles relative to lambda = 1: rises rich, shallow dip lean."""
+    if lam < 1.0:
+        return 1.0 + x.hc_rich_slope * (1.0 - lam)
+    d = lam - 1.0
+    if d >= 0.3:
+        return 1.0
+    return 1.0 - x.hc_lean_dip * (1.0 - ((d - 0.15) / 0.15) ** 2)
+
+
+@njit(cache=True)
+def burned(lam: float, mis: float, sigma: float, hc_map: float, x):
+    """Moles per mole fuel C (chem.products order) made at ``lam`` with the misfire share ``mis`` and
+    the map's spread ``sigma`` and unburnt share ``hc_map`` at this point."""
+    hcf = hc_map * hc_factor(lam, x)
+    return chem.burned_gas(min(lam, x.lambda_max), sigma, 0.0, min(hcf, 0.9), mis, x.fuel_y, x.fuel_z)
+
+
+@njit(cache=True)
+def fractions(gas):
+    """Wet mole fractions of ``gas`` (moles per mole C), its dry share and its molar mass."""
+    tot = 0.0
+    for i in range(chem.N_SPECIES):
+        tot += gas[i]
+    wet = (gas[0] / tot, gas[1] / tot, gas[2] / tot, gas[3] / tot, gas[4] / tot, gas[5] / tot, gas[6] / tot)
+    mm = 0.0
+    for i in range(chem.N_SPECIES):
+        mm += wet[i] * _MOLAR_KG[i]
+    return wet, 1.0 - gas[chem.H2O] / tot, mm
+
+
+@njit(cache=True, inline="always")
+def charge_gas(lam: float, mis: float, sigma: float, hc_map: float, nox_map_ppm: float, x, out) -> None:
+    """The gas of a charge at ``lam`` into the GAS record ``out``: lambda, wet fractions (NOx the
+    map's dry ppm corrected for lambda, as a wet fraction) and molar mass."""
+    gas = burned(lam, mis, sigma, hc_map, x)
+    wet, dry_frac, mm = fractions(gas)
+    nox = nox_map_ppm * nox_factor(lam, mis, x)
+    out.lambda_ = lam
+    for i in range(chem.N_SPECIES):
+        out.x[i] = wet[i]
+    out.x[NOX] = nox * 1e-6 * dry_frac  # wet NOx fraction (trace)
+    out.molar_mass_kgpmol = mm
+
+
+@njit(cache=True, inline="always")
+def dry_fraction(x: np.ndarray, i: int) -> float:
+    """Dry mole fraction of species ``i`` from wet fractions ``x``: x_i / (1 - x_H2O)."""
+    return x[i] / (1.0 - x[H2O])
+
+
+@njit(cache=True, inline="always")
+def dry_readings(x: np.ndarray, y) -> None:
+    """The dry exhaust values of wet fractions ``x`` into ``y``: CO, CO2, O2, H2 in %, HC in ppm C3
+    (propane equivalent: the C1 count / 3, as an FID reads), NOx in ppm."""
+    y.co_pct = 100.0 * dry_fraction(x, CO)
+    y.co2_pct = 100.0 * dry_fraction(x, CO2)
+    y.hc_ppm = 1e6 * dry_fraction(x, HC) / 3.0
+    y.nox_ppm = 1e6 * dry_fraction(x, NOX)
+    y.o2_pct = 100.0 * dry_fraction(x, O2)
+    y.h2_pct = 100.0 * dry_fraction(x, H2)
+
+
+@njit(cache=True)
+def density_kgpm3(molar_mass_kgpmol: float, x) -> float:
+    """Exhaust density at the pipe, p M / (R T)."""
+    return x.pressure_Pa * molar_mass_kgpmol / (R_J_PER_MOLK * x.temperature_K)

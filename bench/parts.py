@@ -1,0 +1,45 @@
+"""The registry of the bench's parts: one line each.
+
+A bench is the parts of this list that its configuration wants (``when``), wired by signal name
+(``bench.wiring``). The list's order is the step order wherever the wiring leaves the order free,
+and the order the parts are built in (a part may ask for another one while it is built:
+``ctx.part(name)``). A new part is a folder with its Component and one line here.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Callable
+
+
+def _tes(params) -> bool:
+    return params.experiment.kind == "tes"
+
+
+@dataclass(frozen=True)
+class Part:
+    name: str
+    component: str  # "module:Class"
+    when: Callable[[object], bool] | None = None  # the parameters want this part (default: always)
+
+    def cls(self):
+        mod, _, name = self.component.partition(":")
+        return getattr(importlib.import_module(mod), name)
+
+
+PARTS: tuple[Part, ...] = (
+    Part("signal_generator", "bench.servo.signal_generator:SignalGenerator"),
+    Part("throttle_command", "bench.control.throttle_command:ThrottleCommand"),
+    Part("servo", "bench.servo.servo:ThrottleServo"),
+    Part("brake", "bench.brake.model:EddyCurrentBrake"),
+    Part("engine", "bench.engine.model:SIEngine"),
+    Part("lambda_meter", "bench.instruments.lambda_meter:BroadbandLambdaMeter"),
+    Part("torque_calc", "bench.instruments.torque_calc:EngineTorqueCalc"),
+    Part("transport", "bench.tes_valve.transport:ExhaustTransport", when=_tes),
+    Part("trigger", "bench.tes_valve.trigger:ValveTrigger", when=_tes),
+    Part("valve", "bench.tes_valve.valve:ValveActuator", when=_tes),
+    Part("bag", "bench.tes_valve.bag:Bag", when=_tes),
+    Part("analyzer", "bench.instruments.analyzer:Analyzer"),
+    Part("summary", "bench.control.summary:RunSummary"),
+)
