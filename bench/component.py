@@ -109,6 +109,18 @@ class BuildContext:
         return np.random.default_rng(np.random.SeedSequence(self.params.seed, spawn_key=(stream,)))
 
 
+def as_argument(v):
+    """What compiled code gets for a data item or input: a record as its one-element array (the
+    record must be the only element of its array, as ``bench.component.record`` makes them)."""
+    if isinstance(v, np.void):
+        base = v.base
+        if not isinstance(base, np.ndarray) or base.size != 1:
+            raise TypeError("a record handed to compiled code must be the only element of its array "
+                            "(make it with bench.component.record)")
+        return base.view(np.ndarray)
+    return v
+
+
 def record(dtype: np.dtype, **values: Any):
     """A zeroed record of ``dtype`` (attribute access in Python and in compiled code), with
     ``values`` set."""
@@ -190,17 +202,38 @@ class Component:
 
     def call_step(self, t_s: float, dt_s: float, *inputs: Any) -> int:
         """One step through the compiled step function (inputs in the order of ``inputs``), with the
-        part's noise drawn for it and its events handled. Returns the event mask."""
+        part's noise drawn for it and its events handled. Returns the event mask.
+
+        The part's data go to compiled code as they are when the first step is called; a part that
+        replaces one of them (a grown buffer, new settings) calls :meth:`data_changed`."""
         self.prepare(float(dt_s))
-        args = [float(t_s), float(dt_s), *self.data_values(),
-                *(float(v) if isinstance(v, (int, float, np.integer, np.floating)) else v for v in inputs)]
+        c = self.__dict__.get("_call")
+        if c is None or len(c[2]) != len(inputs) or any(isinstance(v, np.void) != r for v, r in zip(inputs, c[2])):
+            c = self._call = self._entry_for(float(t_s), float(dt_s), inputs)
+        fn, data, records = c
+        ins = [as_argument(v) if r else float(v) for v, r in zip(inputs, records)]
         if self.noise_stream is not None:
             z = self.draw_noise(1)
-            args.append(float(z[0]) if z is not None else 0.0)
-        ev = int(self.step_callable()(*args))
+            ins.append(float(z[0]) if z is not None else 0.0)
+        ev = fn(float(t_s), float(dt_s), *data, *ins)
         if ev:
             self.on_event(ev, float(t_s), float(dt_s))
         return ev
+
+    def _entry_for(self, t_s: float, dt_s: float, inputs: tuple) -> tuple:
+        from bench._jit import entry_point
+        from bench.codegen import part_entry
+
+        records = tuple(isinstance(v, np.void) for v in inputs)
+        data = tuple(as_argument(v) for v in self.data_values())
+        probe = (t_s, dt_s, *data, *(as_argument(v) if r else float(v) for v, r in zip(inputs, records)))
+        if self.noise_stream is not None:
+            probe += (0.0,)
+        return entry_point(part_entry(self, records), probe), data, records
+
+    def data_changed(self) -> None:
+        """Say that a data item was replaced (the next Python step gathers them again)."""
+        self.__dict__.pop("_call", None)
 
     @classmethod
     def step_callable(cls) -> Callable[..., int]:

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from bench import codegen
+from bench.codegen import as_argument
 from bench._jit import entry_point
 from bench.component import BuildContext, Component, NumericalFault, OperatingPoint, copy_into, record
 from bench.config import ConfigError
@@ -53,9 +54,12 @@ class Bench:
         self._noisy = [p for p in self.order if p.noise_stream is not None]
         self._loop = codegen.compiled_loop(self.wiring)
         self._events = record(codegen.events_dtype(self.wiring))
+        self._events_arg = codegen.as_argument(self._events)
         self._bus_names, self._bus = self._make_bus()
         self._zeros = np.zeros(0)
         self._entry = None
+        self._args_ids: list[int] | None = None
+        self._args_val: list = []
         self.is_tes = params.experiment.kind == "tes"
         self.inertia_kgm2 = params.inertia_kgm2
         self.last: dict[str, float] = {}
@@ -110,6 +114,7 @@ class Bench:
             view = bus[off:off + n].view(p.Outputs).view(np.recarray)[0]
             copy_into(view, p.y)
             p.y = view
+            p.data_changed()
             off += n
         return names, bus
 
@@ -219,19 +224,24 @@ class Bench:
 
     def _args(self, dt_s: float) -> list:
         """Every part's data for the compiled loop, in the loop's argument order (per-step
-        coefficients prepared for ``dt_s``)."""
-        out = []
-        for p in self.order:
+        coefficients prepared for ``dt_s``; records as their one-element arrays). The converted
+        list is kept while every data item is the same object (a part that grows a buffer or
+        takes new settings rebinds it)."""
+        for p in self.order:  # (each part keeps its coefficients for the last dt it was prepared for)
             p.prepare(dt_s)
-            out.extend(getattr(p, d) for d in p.data)
-        return out
+        items = [getattr(p, d) for p in self.order for d in p.data]
+        ids = list(map(id, items))
+        if ids != self._args_ids:
+            self._args_val = [as_argument(v) for v in items]
+            self._args_ids = ids
+        return self._args_val
 
     def _prepare(self, dt_s: float) -> None:
         """Compile (or load from the cache) the step loop now, not at the first step: a run's files
         are written after the bench is built, and a paced run should start stepping at once."""
         if self._entry is None:
             z = self._zero(1)
-            self._entry = entry_point(self._loop, (0.0, 0, 1.0, 1.0, float(dt_s), self._events, *self._args(dt_s),
+            self._entry = entry_point(self._loop, (0.0, 0, 1.0, 1.0, float(dt_s), self._events_arg, *self._args(dt_s),
                                                    *[z for _ in self._noisy]))
 
     def _zero(self, n: int) -> np.ndarray:
@@ -246,14 +256,15 @@ class Bench:
             z = p.draw_noise(n)
             noise.append(self._zero(n) if z is None else z)
         ev = self._events
+        flags = self._events_arg.view(np.int64)  # every events field is an int64
         done = 0
         while done < n:
             args = self._args(dt_s)
-            for f in ev.dtype.names:
-                ev[f] = 0
-            m = self._entry(k0 + done, n - done, t_mul, t_div, dt_s, ev, *args, *[z[done:] for z in noise])
+            flags[:] = 0
+            m = self._entry(k0 + done, n - done, t_mul, t_div, dt_s, self._events_arg, *args,
+                            *[z[done:] for z in noise])
             done += m
-            if any(ev[f] for f in ev.dtype.names):
+            if flags.any():
                 t_s = (k0 + (done - 1)) * t_mul / t_div
                 errors = []
                 for p in self._event_parts:

@@ -1,9 +1,9 @@
 """Engine-core steps per second (issue 2 performance figure).
 
-Runs the compiled engine core (bench/engine/core.py) for N steps at 1 ms in one
-compiled loop (``run_steps``), after a warm-up that includes the JIT compile, and
-prints steps per second on one core. Also prints the rate through the Python
-wrapper (``SIEngine.step`` per call) for comparison.
+Runs the compiled engine step (``bench.engine.core.engine_step``, the one the bench's generated
+loop calls) for N steps at 1 ms in one compiled loop (``core.run_steps``), after a warm-up that
+includes the JIT compile (or the cache load), and prints steps per second on one core. Also
+prints the rate through the Python wrapper (``SIEngine.step``, one call per step) for comparison.
 
     python benchmarks/engine_step.py [--steps 2000000]
 """
@@ -31,18 +31,20 @@ def main() -> int:
     e = SIEngine()
     th = e.throttle_for_torque(75.0, 2000.0)
     e.reset(2000.0, throttle_deg=th)
-    e.u[core.U_THROTTLE_DEG] = th
-    e.u[core.U_HELD_RPM] = 2000.0
+    e.prepare(1e-3)
 
     def run(n):
-        core.run_steps(n, e.x, e.u, e.c, e.tb, e.buf1, e.meta1, e.buf2, e.meta2, 1e-3, e.y, e._row, e._tmp,
-                       e._dry, e._b2)
+        done = core.run_steps(n, 0.0, 1e-3, e.state, e.constants, e.coeffs, e.tables, e.cycle_coords, e.cycle_rows,
+                              e.cycle_hdr, e.exhaust_coords, e.exhaust_lambda, e.exhaust_hdr, e.charge, e.port, e.y,
+                              th, 0.0, 2000.0)
+        assert done == n, "numerical fault"
 
     run(1000)  # compile / warm up
     t0 = time.perf_counter()
     run(args.steps)
     core_rate = args.steps / (time.perf_counter() - t0)
     n_py = 50_000
+    e.step(0.0, 1e-3, th, speed_rpm=2000.0)  # warm-up: the Python entry is generated and loaded
     t0 = time.perf_counter()
     for k in range(n_py):
         e.step(k * 1e-3, 1e-3, th, speed_rpm=2000.0)

@@ -185,6 +185,11 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     return 0
 
 
+# engine_step inlined (numba IR inlining), so that a loop over it can keep the constants in
+# registers: what benchmarks/engine_step.py times. The bench's generated loop calls engine_step.
+_engine_step_inlined = njit(inline="always", _nrt=False)(getattr(engine_step, "py_func", engine_step))
+
+
 @njit(cache=True, _nrt=False)
 def run_steps(n: int, t_s: float, dt_s: float, s, k, c, tb, cycle_coords, cycle_rows, cycle_hdr, exhaust_coords,
               exhaust_lambda, exhaust_hdr, charge, port, y, throttle_deg: float, load_torque_Nm: float,
@@ -192,7 +197,7 @@ def run_steps(n: int, t_s: float, dt_s: float, s, k, c, tb, cycle_coords, cycle_
     """n steps at constant input from ``t_s`` (benchmarks, settling); returns the steps done (it
     stops after a fault)."""
     for j in range(n):
-        if engine_step(t_s + j * dt_s, dt_s, s, k, c, tb, cycle_coords, cycle_rows, cycle_hdr, exhaust_coords,
+        if _engine_step_inlined(t_s + j * dt_s, dt_s, s, k, c, tb, cycle_coords, cycle_rows, cycle_hdr, exhaust_coords,
                        exhaust_lambda, exhaust_hdr, charge, port, y, throttle_deg, load_torque_Nm,
                        held_speed_rpm) != 0:
             return j + 1

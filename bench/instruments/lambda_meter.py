@@ -119,6 +119,7 @@ class BroadbandLambdaMeter(Component):
     def on_event(self, mask: int, t_s: float, dt_s: float) -> None:
         if mask & FULL:
             self.queue = ring_grown(self.queue, self.queue_hdr)
+            self.data_changed()
 
     def step(self, t_s: float, dt_s: float, lambda_at_probe: float) -> None:
         """Advance over [t, t+dt] with ``lambda_at_probe`` held over the step."""

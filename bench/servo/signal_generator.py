@@ -191,6 +191,7 @@ class SignalGenerator(Component):
             self.wave_t, self.wave_v = (np.ascontiguousarray(a, dtype=float) for a in self._wave)
         else:  # no waveform: a dummy 2-point line
             self.wave_t, self.wave_v = np.array([0.0, 1.0]), np.array([0.0, 0.0])
+        self.data_changed()
 
     def with_settings(self, **changes: Any) -> "SignalGenerator":
         """A generator with some settings changed (validated; unknown keys name the nearest)."""

@@ -192,6 +192,7 @@ class Bag(Component):
             new = np.zeros(2 * len(self.parcel_table), PARCEL).view(np.recarray)
             new[:n] = self.parcel_table[:n]
             self.parcel_table = new
+            self.data_changed()
 
     # --- integration ---------------------------------------------------------------------
     def step(self, t_s: float, dt_s: float, valve_position: float, gas: PortGas) -> None:

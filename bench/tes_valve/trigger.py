@@ -252,6 +252,7 @@ class ValveTrigger(Component):
                 self.qmax = ring_grown(self.qmax, self.qmax_hdr)
             if ring_full(self.qmin, self.qmin_hdr):
                 self.qmin = ring_grown(self.qmin, self.qmin_hdr)
+            self.data_changed()
 
     def step(self, t_s: float, dt_s: float, map_kPa: float) -> bool:
         """Advance one step (t_s at its start, ``map_kPa`` at its end); True when the valve is to open now."""
