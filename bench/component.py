@@ -189,6 +189,8 @@ class Component:
 
     def values(self) -> dict[str, float]:
         """This part's output signals by catalogue name (the output record, as floats)."""
+        if not self.signals:
+            return {}
         y = self.y
         return {sig: float(y[f]) for f, sig in self.signals.items()}
 

@@ -26,7 +26,7 @@ from bench.daq import DaqLogger, make_run_dir, write_run_json
 from bench.dyno import Bench
 from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, install_signal_handlers
 from bench.params import BenchParams
-from bench.signals import SIGNALS
+from bench import signals as catalogue
 from bench.sinks import RunInfo, Sink
 
 
@@ -82,7 +82,10 @@ def run_experiment(
     extra_sinks: tuple[Sink, ...] = (),
     stop_event: threading.Event | None = None,
     on_step: Callable[[float, dict[str, float]], None] | None = None,
+    parts: tuple | None = None,
 ) -> RunResult:
+    """What ``bench run`` does (module docstring); ``parts``: a registry other than
+    ``bench.parts.PARTS`` (a bench with parts of your own)."""
     exp = params.experiment
     if not (dt_s > 0 and math.isfinite(dt_s)) or dt_s > 0.05:
         raise ConfigError(f"--dt {dt_s!r}: must be > 0 and at most 0.05 s (1 ms default, 10 ms as in the thesis)")
@@ -93,7 +96,7 @@ def run_experiment(
     if not duration > 0:
         raise ConfigError(f"--duration {duration!r}: must be > 0 s")
     params = dataclasses.replace(params, daq=dataclasses.replace(params.daq, rate_Hz=rate))
-    bench = Bench(params)  # bad configuration fails here, before any file is written
+    bench = Bench(params) if parts is None else Bench(params, parts)  # bad configuration fails here
     if can:
         from bench.can.interfaces import parse_interface
 
@@ -113,8 +116,8 @@ def run_experiment(
         bridge = CanBridge(can, blf_path=run_dir / "can.blf" if run_dir is not None else None)
 
     # the logged signals in catalogue order; the 1 Hz analyser ones appear after its first reading
-    analyzer = tuple(s.name for s in SIGNALS if s.name.startswith("analyzer."))
-    channels = tuple(s.name for s in SIGNALS if s.logged and s.name in bench.last and s.name not in analyzer
+    analyzer = tuple(s.name for s in catalogue.SIGNALS if s.name.startswith("analyzer."))
+    channels = tuple(s.name for s in catalogue.SIGNALS if s.logged and s.name in bench.last and s.name not in analyzer
                      and not s.name.startswith("loop.")) + analyzer + ("loop.jitter_us", "loop.overruns")
     info = RunInfo(run_dir=run_dir, experiment=exp.name, seed=params.seed, dt_s=dt_s, rate_Hz=rate,
                    channels=channels, config=cfg, meta={"start_time_utc": start.isoformat()})

@@ -136,6 +136,21 @@ SIGNALS: tuple[Signal, ...] = (
 BY_NAME: dict[str, Signal] = {s.name: s for s in SIGNALS}
 
 
+def register(*signals: Signal) -> None:
+    """Add signals to the catalogue at run time (a part kept outside this package declares its
+    own); a name already there must keep its definition."""
+    global SIGNALS
+    new = []
+    for s in signals:
+        old = BY_NAME.get(s.name)
+        if old is not None and old != s:
+            raise ValueError(f"signal {s.name!r} is already in the catalogue as {old}")
+        if old is None:
+            new.append(s)
+            BY_NAME[s.name] = s
+    SIGNALS = SIGNALS + tuple(new)
+
+
 def signal(name: str) -> Signal:
     try:
         return BY_NAME[name]

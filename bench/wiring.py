@@ -61,7 +61,7 @@ class Wiring:
 
     def table(self) -> str:
         """The connection table in step order: part, inputs <- source, outputs."""
-        lines = []
+        lines: list[str] = []
         for k, p in enumerate(self.order, start=1):
             lines.append(f"{k:2d}. {p.name} ({type(p).__name__})")
             for c in self.inputs_of(p.name):
@@ -75,10 +75,29 @@ class Wiring:
                 lines.append(f"      out  {sig:<34s} (record {attr})" + (f" -> {', '.join(readers)}" if readers else ""))
             if p.events:
                 lines.append(f"      events: {', '.join(p.events)}")
-        return "\n".join(lines)
+        return "\n".join(line.rstrip() for line in lines)
+
+
+def _check_catalogue(parts: list[Component]) -> None:
+    from bench.signals import BY_NAME
+
+    for p in parts:
+        declared = [("output", sig) for sig in p.signals.values()] + [("bundle", sig) for sig in p.bundles.values()]
+        declared += [(f"input {i.name!r}", i.signal) for i in p.inputs]
+        for what, sig in declared:
+            if sig not in BY_NAME:
+                near = difflib.get_close_matches(sig, list(BY_NAME), n=3)
+                raise WiringError(f"bench wiring: part {p.name!r} ({type(p).__name__}) names {what} signal {sig!r}, "
+                                  "which is not in the signal catalogue (bench/signals.py)"
+                                  + (f"; nearest: {', '.join(near)}" if near else ""))
+            if BY_NAME[sig].bundle != (what == "bundle") and not what.startswith("input"):
+                kind = "a bundle (a record)" if BY_NAME[sig].bundle else "a scalar"
+                raise WiringError(f"bench wiring: part {p.name!r} publishes {sig!r} as {what}, but the catalogue "
+                                  f"has it as {kind}")
 
 
 def compile_wiring(parts: list[Component]) -> Wiring:
+    _check_catalogue(parts)
     names = [p.name for p in parts]
     dup = {n for n in names if names.count(n) > 1}
     if dup:

@@ -63,7 +63,8 @@ def bench_step(config: str | None) -> tuple[Step, tuple[str, ...]]:
 
     analyzer = tuple(k for k in BY_NAME if k.startswith("analyzer."))
     last = getattr(b, "last", None) or {}
-    channels = tuple(k for k in last if k in BY_NAME and k not in analyzer) + (analyzer if last else ())
+    channels = tuple(k for k in last if k in BY_NAME and BY_NAME[k].logged and k not in analyzer) + (
+        analyzer if last else ())
     return b.step, channels + (("loop.jitter_us", "loop.overruns") if channels else ())
 
 

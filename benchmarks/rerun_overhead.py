@@ -3,8 +3,8 @@
 Two modes:
 
 * default: a fast-mode TES run (``tes_rising``) with and without the Rerun sink, in one
-  process; prints the wall-time ratio and the .rrd size per simulated minute. Drives the
-  lead's ``bench.runner.run_experiment`` (see HOOK below).
+  process (each arm warmed up first, then the median of three alternating runs); prints the
+  wall-time ratio and the .rrd size per simulated minute, through ``bench.runner.run_experiment``.
 * ``--synthetic``: pushes N signals at a fixed rate (default 40 signals at 1 kHz) through
   ``RerunSink`` directly (no physics) and reports the sink's cost per sample and per value,
   its load at 1x real time (sink-thread seconds per simulated second), and the .rrd size.
@@ -22,6 +22,7 @@ import argparse
 import math
 import os
 import platform
+import statistics
 import sys
 import tempfile
 import time
@@ -69,30 +70,31 @@ def synthetic(n_signals: int, rate_Hz: float, duration_s: float) -> None:
     print(f"  .rrd size: {size / 1e6:.2f} MB, {size / 1e6 / (duration_s / 60):.2f} MB per simulated minute")
 
 
-def tes_run(duration_s: float) -> None:
-    # ------------------------------------------------------------------ HOOK (lead's runner)
-    # bench.runner.run_experiment(params, speed=, duration_s=, write_files=, extra_sinks=) runs
-    # the experiment in fast mode with extra sinks on their own threads (SinkRunner). With
-    # write_files=False no DAQ files are written, so "without" is the bare bench + loop and
-    # "with" adds only the Rerun sink (20 Hz logging rate, every signal the run has).
-    # Adapt this call if the runner's signature changes.
-    try:
-        from bench.params import load_params
-        from bench.runner import run_experiment
-    except ImportError:
-        sys.exit("bench.runner.run_experiment is not available; use --synthetic")
+def tes_run(duration_s: float, repeat: int = 3) -> None:
+    # bench.runner.run_experiment(params, speed=, duration_s=, write_files=, extra_sinks=) runs the
+    # experiment in fast mode with extra sinks on their own threads (SinkRunner). With
+    # write_files=False no DAQ files are written, so "without" is the bare bench + loop and "with"
+    # adds only the Rerun sink (20 Hz logging rate, every signal the run has). A warm-up run of each
+    # arm comes first (the compiled loop loads, Rerun starts its threads); then each arm runs
+    # ``repeat`` times, alternating, and the median counts.
+    from bench.params import load_params
+    from bench.runner import run_experiment
+
     params = load_params("tes_rising")
-    times, sizes, stats = {}, {}, {}
+    times: dict[str, list[float]] = {"off": [], "save": []}
+    sizes, stats = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
-        for mode in ("off", "save"):
-            rrd = Path(tmp) / f"{mode}.rrd"
-            extra = (RerunSink(mode, rrd),) if mode == "save" else ()
-            t0 = time.perf_counter()
-            res = run_experiment(params, speed="fast", duration_s=duration_s, write_files=False, extra_sinks=extra)
-            times[mode] = time.perf_counter() - t0
-            sizes[mode] = rrd.stat().st_size if rrd.exists() else 0
-            stats[mode] = res.sink_stats
-    # ------------------------------------------------------------------ end HOOK
+        for k in range(repeat + 1):
+            for mode in ("off", "save"):
+                rrd = Path(tmp) / f"{mode}-{k}.rrd"
+                extra = (RerunSink(mode, rrd),) if mode == "save" else ()
+                t0 = time.perf_counter()
+                res = run_experiment(params, speed="fast", duration_s=duration_s, write_files=False, extra_sinks=extra)
+                if k > 0:  # k = 0: warm-up
+                    times[mode].append(time.perf_counter() - t0)
+                sizes[mode] = rrd.stat().st_size if rrd.exists() else 0
+                stats[mode] = res.sink_stats
+    times = {m: statistics.median(v) for m, v in times.items()}
     print(f"machine: {machine()}")
     print(f"tes_rising fast mode, {duration_s:g} s simulated, 1 ms step, 20 Hz to the sinks")
     print(f"  without Rerun: {times['off']:.3f} s wall ({duration_s / times['off']:.0f}x real time)")

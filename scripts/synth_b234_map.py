@@ -39,10 +39,11 @@ from scipy.optimize import brentq
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.engine import core  # noqa: E402
+from bench.engine import air_path  # noqa: E402
 from bench.engine import chemistry as chem  # noqa: E402
-from bench.engine.model import SIEngine, make_consts, make_tables  # noqa: E402
+from bench.engine.model import SIEngine, make_constants  # noqa: E402
 from bench.engine.params import EngineParams, PumpingParams, ThrottleParams  # noqa: E402
+from bench.numerics.interp import interp_w  # noqa: E402
 from bench.engine.stationary_map import SHIPPED_MAP, _fit_mixing, barnes_moss_friction_Nm  # noqa: E402
 
 SPEEDS_RPM = [700, 850, 1000, 1250, 1500, 2000, 2500, 3000, 3500, 3800, 4200, 4600, 5000, 5500, 6000, 6500]
@@ -51,20 +52,21 @@ MAPS_KPA = [18, 22, 27, 33, 40, 47, 55, 63, 71, 79, 87, 93, 97, 100, 101.3]
 
 def physics_point(p: EngineParams, speed_rpm: float, map_kPa: float) -> dict[str, float]:
     afs = chem.afr_stoich(p.fuel.h_to_c, p.fuel.o_to_c)
-    c = make_consts(p, afs)
-    tb = make_tables(p, _dummy_air_map())
+    a = make_constants(p, afs, p.geometry.inertia_kgm2).air
     w = speed_rpm * math.pi / 30
     pa = map_kPa * 1e3
-    air = core.pumping_flow_kgps(w, pa, c, tb)
+    wot = interp_w(np.asarray(p.pumping.eta_v_speed_rpm) * math.pi / 30, np.asarray(p.pumping.eta_v_wot), w)
+    air = air_path.pumping_flow_kgps(w, pa, wot, a)
     fuel = air / afs
-    p_amb = c.p_amb
+    p_amb = a.p_amb_Pa
+    lhv = p.fuel.lhv_MJ_per_kg * 1e6
     g = 1 - 0.10 * ((speed_rpm - 3000) / 3000) ** 2
     h = 1 - 0.25 * (1 - pa / p_amb) ** 2
     eta_ig = 0.40 * g * h
-    m_ig = fuel * c.lhv * eta_ig / w
+    m_ig = fuel * lhv * eta_ig / w
     p_exh = p_amb + 2e3 + 8e3 * (air / 0.13) ** 2
-    m_p = (p_exh - pa) * c.v_d / (4 * math.pi)
-    m_f = float(barnes_moss_friction_Nm(speed_rpm, c.v_d))
+    m_p = (p_exh - pa) * a.v_d_m3 / (4 * math.pi)
+    m_f = float(barnes_moss_friction_Nm(speed_rpm, a.v_d_m3))
     load = pa / p_amb
     co = 0.45 + 0.20 * (1 - load)
     hc = 700 * (1 / max(load, 0.15)) ** 0.5 * (2000 / speed_rpm) ** 0.2
@@ -82,14 +84,6 @@ def physics_point(p: EngineParams, speed_rpm: float, map_kPa: float) -> dict[str
         "o2_pct": o2,
         "friction_Nm": m_p + m_f,
     }
-
-
-def _dummy_air_map():
-    """Tables only need eta_v here; a tiny placeholder air map serves the other fields."""
-    from bench.engine.stationary_map import AirMap
-
-    z = np.zeros((2, 2))
-    return AirMap(np.array([0.0, 1.0]), np.array([0.0, 1000.0]), z, z, z, z, z, z)
 
 
 def write_map(p: EngineParams, path: Path) -> None:

@@ -22,6 +22,7 @@ SUBCOMMANDS = {
     "review": "bench.cli.review",
     "compare": "bench.cli.compare",
     "validate": "bench.cli.validate",
+    "wiring": "bench.cli.wiring",
 }
 
 

@@ -119,10 +119,7 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     s.film_mass_kg = film_new
 
     # in-cylinder lambda (eq. 5.15) and the gas it makes; the map point serves emissions and torque
-    if m_cyl * e.afs * ex.lambda_max > m_e:
-        lam = m_e / (e.afs * m_cyl)
-    else:
-        lam = ex.lambda_max
+    lam = exhaust.charge_lambda(m_e, m_cyl, e.afs, ex.lambda_max)
     ia, wa, iw, ww = grid_point(tb.air, tb.omega, m_e, omega)
     mis = misfire_fraction(lam, k.torque.misfire_lambda, k.torque.misfire_width)  # Fig. 5.3
     exhaust.charge_gas(lam, mis, grid_value(tb.sigma, ia, wa, iw, ww), grid_value(tb.hc_frac, ia, wa, iw, ww),

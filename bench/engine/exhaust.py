@@ -44,6 +44,15 @@ def derive(x) -> None:
     x.nox_norm = math.exp(-((1.0 - x.nox_peak_lambda) / w0) ** 2)
 
 
+@njit(cache=True, inline="always")
+def charge_lambda(m_air: float, m_fuel: float, afs: float, lambda_max: float) -> float:
+    """In-cylinder lambda of a charge, m_air / (AFs m_fuel) (eq. 5.15); ``lambda_max`` for a charge
+    with (almost) no fuel."""
+    if m_fuel * afs * lambda_max > m_air:
+        return m_air / (afs * m_fuel)
+    return lambda_max
+
+
 @njit(cache=True)
 def nox_factor(lam: float, mis: float, x) -> float:
     """NOx relative to lambda = 1, with the misfire share ``mis`` at ``lam``."""

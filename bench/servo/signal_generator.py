@@ -53,7 +53,7 @@ SHAPE_CODE: dict[str, int] = {w.name.lower(): int(w) for w in WaveShape}
 SINE, TRIANGLE, SQUARE, SAW, CONSTANT, ARBITRARY = (int(w) for w in WaveShape)
 
 Constants = np.dtype([
-    ("shape", np.int64),  # WaveShape
+    ("wave_shape", np.int64),  # WaveShape
     ("period_s", "f8"),  # inf: no cycle
     ("phase_deg", "f8"),
     ("offset", "f8"),  # unit of the driven quantity (deg for the throttle)
@@ -76,7 +76,7 @@ def phase_of(t_s: float, period_s: float, phase_deg: float) -> float:
 def siggen_value(g, wave_t: np.ndarray, wave_v: np.ndarray, t_s: float) -> float:
     """offset + amplitude * w(phase) for the settings ``g`` (a Constants record)."""
     ph = phase_of(t_s, g.period_s, g.phase_deg)
-    shape = g.shape
+    shape = g.wave_shape
     if shape == SINE:
         w = math.sin(2.0 * math.pi * ph)
     elif shape == TRIANGLE:
@@ -182,7 +182,7 @@ class SignalGenerator(Component):
 
     def _pack(self) -> None:
         p, g = self.params, self.constants
-        g.shape = SHAPE_CODE[p.shape]
+        g.wave_shape = SHAPE_CODE[p.shape]
         g.period_s = self.period_s
         g.phase_deg = p.phase_deg
         g.offset = p.offset

@@ -38,6 +38,8 @@ from bench._jit import njit
 from bench.component import record
 from bench.engine import ecu as ecu_m
 from bench.engine import fuel_film, lambda_path
+from bench.engine.exhaust import charge_lambda
+from bench.engine.model import CYCLE_ROWS, EXHAUST_ROWS, LAMBDA_MAX
 from bench.gas import GAS, gas_copy, new_gas
 from bench.instruments.lambda_meter import Constants as MeterConstants
 from bench.instruments.lambda_meter import Coeffs as MeterCoeffs
@@ -47,8 +49,6 @@ from bench.instruments.lambda_meter import lambda_step
 from bench.numerics.delay import delay_fill, new_header
 from bench.numerics.ring import new_ring
 
-LAMBDA_MAX = 10.0  # lambda reported for a charge without fuel (as bench.engine)
-RING_ROWS = 8192  # engine-cycle and plug-flow lines (as bench.engine.model)
 
 
 @dataclass(frozen=True)
@@ -124,7 +124,7 @@ def _simulate(t, omega, p_kPa, m_air, m_inj, use_ecu, fuel_scale, fs_slope, p_re
                 fi = max(m_inj[k] * fs, 0.0)
             film_kg, fc = fuel_film.film_step(film_kg, fi, p_Pa, omega[k], dt, film, film_c)
         m_fc[k] = fc
-        lam = m_air[k] / (afs * fc) if fc * afs * LAMBDA_MAX > m_air[k] else LAMBDA_MAX
+        lam = charge_lambda(m_air[k], fc, afs, LAMBDA_MAX)
         lam_cyl[k] = lam
         charge.lambda_ = lam
         charge.mass_flow_kgps = m_air[k] + fc
@@ -199,8 +199,8 @@ def simulate(t_s: np.ndarray, omega_radps: np.ndarray, map_kPa: np.ndarray, air_
               np.ascontiguousarray(air_kgps, float), fuel, use_ecu, pp.fuel_scale, pp.fuel_scale_per_kPa,
               pp.p_ref_kPa, afs, film, record(fuel_film.FILM_COEFFS), e, record(ecu_m.ECU_COEFFS),
               record(ecu_m.ECU_STATE), pp.transport_delay_s * m_ref_kgps, pp.sensor_tau_s,
-              np.zeros(RING_ROWS), np.zeros(RING_ROWS, GAS).view(np.recarray), new_header(), np.zeros(RING_ROWS),
-              np.zeros(RING_ROWS), new_header(), new_gas(), new_gas(), record(MeterState), mk, mc, mq, mq_hdr,
+              np.zeros(CYCLE_ROWS), np.zeros(CYCLE_ROWS, GAS).view(np.recarray), new_header(), np.zeros(EXHAUST_ROWS),
+              np.zeros(EXHAUST_ROWS), new_header(), new_gas(), new_gas(), record(MeterState), mk, mc, mq, mq_hdr,
               record(MeterOutputs), *out)
     return Trace(t, out[0], out[1], out[2], out[3], out[4])
 
