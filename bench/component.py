@@ -37,6 +37,9 @@ from typing import Any, Callable, ClassVar
 import numpy as np
 
 
+DATA_VERSION = 0  # counts Component.data_changed calls (a bench's gathered arguments are that old)
+
+
 class NumericalFault(RuntimeError):
     """A NaN or a negative mass in the physics: the run stops with this message (SPEC 14).
 
@@ -234,8 +237,11 @@ class Component:
         return entry_point(part_entry(self, records), probe), data, records
 
     def data_changed(self) -> None:
-        """Say that a data item was replaced (the next Python step gathers them again)."""
+        """Say that a data item was replaced: the next Python step, and every bench, gathers the
+        parts' data again."""
+        global DATA_VERSION
         self.__dict__.pop("_call", None)
+        DATA_VERSION += 1
 
     @classmethod
     def step_callable(cls) -> Callable[..., int]:

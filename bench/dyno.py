@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from bench import codegen
+from bench import codegen, component
 from bench.codegen import as_argument
 from bench._jit import entry_point
 from bench.component import BuildContext, Component, NumericalFault, OperatingPoint, copy_into, record
@@ -52,6 +52,8 @@ class Bench:
         self.order = self.wiring.order
         self._event_parts = [p for p in self.order if p.events]
         self._noisy = [p for p in self.order if p.noise_stream is not None]
+        # parts whose outputs may be absent (an analyser before its first sample)
+        self._publishers = [p for p in self.order if type(p).publishes is not Component.publishes]
         self._loop = codegen.compiled_loop(self.wiring)
         self._events = record(codegen.events_dtype(self.wiring))
         self._events_arg = codegen.as_argument(self._events)
@@ -59,6 +61,7 @@ class Bench:
         self._zeros = np.zeros(0)
         self._entry = None
         self._args_ids: list[int] | None = None
+        self._args_version = -1
         self._args_val: list = []
         self.is_tes = params.experiment.kind == "tes"
         self.inertia_kgm2 = params.inertia_kgm2
@@ -120,8 +123,8 @@ class Bench:
 
     def _collect(self) -> dict[str, float]:
         out = dict(zip(self._bus_names, self._bus.tolist()))
-        for p in self.order:
-            if p.publishes is not Component.publishes and not p.publishes():
+        for p in self._publishers:
+            if not p.publishes():
                 for sig in p.signals.values():
                     out.pop(sig, None)
         return out
@@ -229,11 +232,14 @@ class Bench:
         takes new settings rebinds it)."""
         for p in self.order:  # (each part keeps its coefficients for the last dt it was prepared for)
             p.prepare(dt_s)
+        if self._args_version == component.DATA_VERSION:
+            return self._args_val
         items = [getattr(p, d) for p in self.order for d in p.data]
         ids = list(map(id, items))
         if ids != self._args_ids:
             self._args_val = [as_argument(v) for v in items]
             self._args_ids = ids
+        self._args_version = component.DATA_VERSION
         return self._args_val
 
     def _prepare(self, dt_s: float) -> None:
@@ -253,7 +259,7 @@ class Bench:
         """Run n steps from index k0 (t = k t_mul / t_div); returns the end time of the last one."""
         noise = []
         for p in self._noisy:
-            z = p.draw_noise(n)
+            z = p.draw_noise(n) if p.noisy else None
             noise.append(self._zero(n) if z is None else z)
         ev = self._events
         flags = self._events_arg.view(np.int64)  # every events field is an int64

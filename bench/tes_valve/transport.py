@@ -79,6 +79,7 @@ class ExhaustTransport(Component):
         self.at_valve = new_gas()
         self.y = record(Outputs)
         self._in = new_gas()
+        self._has_gas = False  # (state.has_gas, read without a record lookup)
 
     @classmethod
     def build(cls, params, ctx) -> "ExhaustTransport":
@@ -105,6 +106,7 @@ class ExhaustTransport(Component):
         at_valve = port_gas._replace(made_s=port_gas.made_s - age)
         to_record(at_valve, self.at_valve)
         s.has_gas = 1
+        self._has_gas = True
         self.y.gas_age_s = s.t_s - self.at_valve.made_s
         return at_valve
 
@@ -117,7 +119,7 @@ class ExhaustTransport(Component):
         return self.gas_at_valve
 
     def publishes(self) -> bool:
-        return bool(self.state.has_gas)
+        return self._has_gas or bool(self.state.has_gas)
 
     def values(self) -> dict[str, float]:
         return {"valve.gas_age_s": float(self.y.gas_age_s)} if self.state.has_gas else {}
