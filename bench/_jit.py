@@ -30,7 +30,8 @@ PACKAGE = Path(__file__).resolve().parent
 
 # folders and files of the package that hold no compiled code and none of its constants
 # (tests/test_component_protocol.py checks that none of them imports this module)
-NOT_COMPILED = ("cli", "daq", "can", "review", "loop.py", "runner.py", "sinks.py", "rerun_sink.py")
+NOT_COMPILED = ("cli", "daq", "can", "review", "loop.py", "runner.py", "sinks.py", "rerun_sink.py", "rt.py",
+                "status.py", "api.py")
 KEEP_KEYS = 3  # cache folders of other source versions kept beside the current one
 
 
@@ -128,11 +129,35 @@ if JIT:
             old = numba.config.CACHE_DIR
             numba.config.CACHE_DIR = str(CACHE_DIR / "numba")
             try:
-                return _numba_njit(*sig, cache=True, **kwargs)(f)
+                disp = _numba_njit(*sig, cache=True, **kwargs)(f)
             finally:
                 numba.config.CACHE_DIR = old
+            _tolerate_cache_write_errors(disp)
+            return disp
 
         return decorate(func) if func is not None else decorate
+
+    _warned_save: list[str] = []
+
+    def _tolerate_cache_write_errors(disp) -> None:
+        """A cache entry that cannot be written (full disk, a file-size limit, a read-only folder)
+        is a warning: the function stays compiled in this process."""
+        cache = getattr(disp, "_cache", None)
+        save = getattr(cache, "save_overload", None)
+        if save is None:
+            return
+
+        def save_overload(sig, data):
+            try:
+                save(sig, data)
+            except OSError as e:
+                if not _warned_save:
+                    warnings.warn(f"bench: could not write the compile cache in {CACHE_DIR} ({e.strerror or e}); "
+                                  "compiled code is not cached (the next process compiles again)", RuntimeWarning,
+                                  stacklevel=2)
+                _warned_save.append(str(e))
+
+        cache.save_overload = save_overload
 
 else:
 

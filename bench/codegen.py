@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import os
 import sys
 import textwrap
 from pathlib import Path
@@ -150,10 +151,16 @@ def compiled(src: str, name: str, function: str):
 
         folder = Path(tempfile.mkdtemp(prefix="bench_loops_"))
     path = folder / f"{mod_name}.py"
-    if not path.exists() or path.read_text() != src:
-        tmp = path.with_suffix(f".tmp{id(src)}")
-        tmp.write_text(src)
-        tmp.replace(path)
+    try:
+        if not path.exists() or path.read_text() != src:
+            tmp = path.with_suffix(f".tmp{os.getpid()}")
+            tmp.write_text(src)
+            tmp.replace(path)
+    except OSError:  # the cache folder cannot take it (full disk, a size limit): a private folder
+        import tempfile
+
+        path = Path(tempfile.mkdtemp(prefix="bench_loops_")) / f"{mod_name}.py"
+        path.write_text(src)
     spec = importlib.util.spec_from_file_location(mod_name, path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[mod_name] = mod

@@ -111,10 +111,19 @@ def _check_range(value: Any, meta: typing.Mapping[str, Any], where: str) -> None
         return
     lo, hi = meta.get("min"), meta.get("max")
     gt = meta.get("gt")
-    if gt is not None and not value > gt:
-        raise ConfigError(f"{where}: {value!r} must be > {gt}")
-    if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ConfigError(f"{where}: {value!r} is outside the allowed range [{lo}, {hi}]")
+    if (gt is not None and not value > gt) or (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ConfigError(f"{where}: {value!r} is outside the allowed range {describe_range(meta)}")
+
+
+def describe_range(meta: typing.Mapping[str, Any]) -> str:
+    """A field's range in interval notation: [0, 1], (0, 86400], >= 0, > 0."""
+    lo, hi, gt = meta.get("min"), meta.get("max"), meta.get("gt")
+    left = f"({gt:g}" if gt is not None else (f"[{lo:g}" if lo is not None else None)
+    if hi is None:
+        return f"> {gt:g}" if gt is not None else (f">= {lo:g}" if lo is not None else "any number")
+    if left is None:
+        return f"<= {hi:g}"
+    return f"{left}, {hi:g}]"
 
 
 def build(cls: type, data: typing.Mapping[str, Any], source: str = "<config>", prefix: str = "") -> Any:
@@ -199,11 +208,25 @@ def deep_merge(base: dict[str, Any], over: typing.Mapping[str, Any]) -> dict[str
 
 
 def load_toml(path: Path) -> dict[str, Any]:
+    """A TOML file as a dict; a missing, unreadable, binary or malformed file is a ConfigError."""
+    path = Path(path)
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory; expected a TOML file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte {exc.start}: {raw[exc.start:exc.start + 1]!r}); "
+                          "expected a TOML file") from None
+    if "\x00" in text:
+        raise ConfigError(f"{path}: a binary file (it holds NUL bytes); expected a TOML file")
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
 

@@ -18,6 +18,7 @@ sequence as one draw per step).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -42,6 +43,9 @@ def build_parts(params: BenchParams, registry: tuple[Part, ...] = PARTS) -> list
 
 def wiring_for(params: BenchParams, registry: tuple[Part, ...] = PARTS) -> Wiring:
     return compile_wiring(build_parts(params, registry))
+
+
+MOTORING_TOLERANCE_NM = 0.5  # a first operating point needing less motoring settles a few rpm lower
 
 
 class Bench:
@@ -138,12 +142,32 @@ class Bench:
                                steady_torque=lambda th, n: engine.steady_point(th, n).torque_Nm)
         for part in self.order:
             part.settle(point, self.inputs_of(part.name))
-        if point.torque_Nm < 0.0 and exp.speed_control == "brake":
+        if point.torque_Nm < -MOTORING_TOLERANCE_NM and exp.speed_control == "brake":
             raise ConfigError(
-                f"experiment: the first operating point needs {point.torque_Nm:.1f} Nm at {point.speed_rpm:g} rpm: an "
-                "eddy-current brake cannot motor the engine; choose a higher torque_Nm/throttle_deg or "
+                f"experiment: at its first operating point ({point.throttle_deg:.2f} deg, {point.speed_rpm:g} rpm) the "
+                f"engine makes {point.torque_Nm:.2f} Nm: it would have to be motored, and an eddy-current brake cannot "
+                "motor the engine; choose a higher torque_Nm or throttle_deg, a lower speed_rpm, or "
                 "speed_control = 'ideal'")
         self.last = self._collect()
+
+    def check_step(self, dt_s: float) -> None:
+        """A ConfigError when ``dt_s`` is too large for the bench's fastest explicit dynamics: the
+        crank (explicit Euler) closed by the brake's speed loop. With the excitation lag tau, the
+        loop's poles are those of tau J s^2 + J s + k = 0 (k: the brake's torque per rad/s of speed
+        error, kp x 30/pi x the torque limit); explicit Euler is stable for dt < 2 zeta / omega_n,
+        which is J / k; half of that is asked for."""
+        exp, bp = self.p.experiment, self.p.brake
+        if exp.speed_control != "brake" or bp.mode != "speed" or bp.kp_per_rpm <= 0.0:
+            return
+        j = self.inertia_kgm2
+        k = bp.kp_per_rpm * 30.0 / math.pi * bp.torque_limit_Nm
+        limit = 0.5 * j / k
+        if dt_s > limit:
+            raise ConfigError(
+                f"--dt {dt_s:g} s is too large for the crank: with an inertia of {j:g} kg m2 (engine + brake) and "
+                f"the brake's speed loop (brake.kp_per_rpm {bp.kp_per_rpm:g}, torque limit {bp.torque_limit_Nm:g} Nm) "
+                f"the step must be at most {limit:.3g} s; use a smaller --dt, a larger inertia or a smaller "
+                "brake.kp_per_rpm")
 
     def reset_summary(self) -> None:
         """Start the running extremes (``summary``) again."""

@@ -76,9 +76,17 @@ def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
     if experiment is not None:
         name, path = resolve(experiment)
         exp_data = config.load_toml(path)
-        exp_data.setdefault("experiment", {})
+        if "experiment" not in exp_data:
+            what = (f"it holds only the tables {', '.join(sorted(exp_data))}: a parameter file (such as the "
+                    "fitted.toml of bench validate) goes to --params" if exp_data else "the file is empty")
+            raise ConfigError(f"{path}: not an experiment: no [experiment] table ({what}); an experiment file "
+                              "has an [experiment] table with at least kind = 'torque_step' | 'sine_load' | "
+                              "'stationary' | 'tes' (see bench/experiments/*.toml)")
         if not isinstance(exp_data["experiment"], dict):
             raise ConfigError(f"{path}: [experiment] must be a table")
+        if "kind" not in exp_data["experiment"]:
+            raise ConfigError(f"{path}: [experiment] has no kind; use kind = 'torque_step' | 'sine_load' | "
+                              "'stationary' | 'tes'")
         exp_data["experiment"].setdefault("name", name)
         data = config.deep_merge(data, exp_data)
         source = str(path)

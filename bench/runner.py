@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import threading
+import warnings
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -67,6 +69,68 @@ def stationary_reference(params: BenchParams, dt_s: float) -> dict[str, float]:
     return {k: float(np.mean([r[f"analyzer.{k}"] for r in tail])) for k in keys}
 
 
+def _duration_limit_s() -> float:
+    from bench.experiments import ExperimentParams
+
+    return float(next(f for f in dataclasses.fields(ExperimentParams) if f.name == "duration_s").metadata["max"])
+
+
+def check_run_options(params: BenchParams, *, speed, dt_s: float, rate_Hz: float | None, duration_s: float | None,
+                      can: str | None, rerun: str, can_bitrate: int | None = None) -> tuple[float, float]:
+    """The run's options checked (ConfigError naming the option and what is allowed); returns the
+    logging rate and the duration."""
+    if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and 0 < dt_s <= 0.05):
+        raise ConfigError(f"--dt {dt_s!r}: must be > 0 and at most 0.05 s (1 ms default, 10 ms as in the thesis)")
+    rate = float(rate_Hz if rate_Hz is not None else params.daq.rate_Hz)
+    if not (math.isfinite(rate) and rate > 0) or rate > 1.0 / dt_s * (1 + 1e-9):
+        raise ConfigError(f"--rate {rate:g} Hz: must be > 0 and at most the physics rate {1 / dt_s:g} Hz")
+    duration = float(duration_s if duration_s is not None else params.experiment.duration_s)
+    limit = _duration_limit_s()
+    if not (math.isfinite(duration) and 0 < duration <= limit):
+        raise ConfigError(f"--duration {duration!r}: must be > 0 s and at most {limit:g} s (experiment.duration_s "
+                          "has the same limit)")
+    RealTimeLoop._parse_speed(speed)
+    from bench.rerun_sink import parse_mode
+
+    parse_mode(rerun)
+    if can is not None:
+        from bench.can.interfaces import parse_interface
+
+        if not str(can).strip():
+            raise ConfigError("--can '': give an interface, e.g. virtual, udp_multicast:239.74.163.2, socketcan:vcan0")
+        if can_bitrate is not None and not 1000 <= can_bitrate <= 8_000_000:
+            raise ConfigError(f"--can-bitrate {can_bitrate}: a CAN bitrate is 1000..8000000 bit/s (e.g. 500000)")
+        parse_interface(can, can_bitrate)
+    return rate, duration
+
+
+def check_out(out: Path | str | None, overwrite: bool) -> None:
+    """``--out``: a new or empty folder; an earlier run folder only with ``overwrite`` (cleared then)."""
+    if out is None:
+        return
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"--out {path}: exists and is not a folder")
+    if path.is_dir() and any(path.iterdir()):
+        if not overwrite:
+            raise ConfigError(f"--out {path}: the folder exists and is not empty; choose another folder, or "
+                              "--overwrite to replace the run folder that is there")
+        if not (path / "run.json").is_file():
+            raise ConfigError(f"--out {path}: --overwrite only replaces a bench run folder (one with run.json); "
+                              "this folder holds other files")
+        import shutil
+
+        for child in path.iterdir():
+            shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ConfigError(f"--out {path}: cannot create or write the run folder ({e.strerror or e})") from None
+
+
 def run_experiment(
     params: BenchParams,
     *,
@@ -77,30 +141,39 @@ def run_experiment(
     rate_Hz: float | None = None,
     duration_s: float | None = None,
     can: str | None = None,
+    can_bitrate: int | None = None,
     rerun: str = "off",
     write_files: bool = True,
     extra_sinks: tuple[Sink, ...] = (),
     stop_event: threading.Event | None = None,
     on_step: Callable[[float, dict[str, float]], None] | None = None,
     parts: tuple | None = None,
+    overwrite: bool = False,
+    status: bool = False,
+    rt_priority: int | None = None,
+    cpu: int | None = None,
+    lock_memory: bool = False,
 ) -> RunResult:
     """What ``bench run`` does (module docstring); ``parts``: a registry other than
-    ``bench.parts.PARTS`` (a bench with parts of your own)."""
+    ``bench.parts.PARTS`` (a bench with parts of your own); ``overwrite``: an ``out`` folder that
+    holds an earlier run is cleared first (else it is an error); ``status``: a status line on
+    stderr (bench.status); ``rt_priority``, ``cpu``, ``lock_memory``: SCHED_FIFO priority, CPU
+    affinity and mlockall for the loop's thread where permitted (bench.rt; recorded in run.json)."""
     exp = params.experiment
-    if not (dt_s > 0 and math.isfinite(dt_s)) or dt_s > 0.05:
-        raise ConfigError(f"--dt {dt_s!r}: must be > 0 and at most 0.05 s (1 ms default, 10 ms as in the thesis)")
-    rate = float(rate_Hz if rate_Hz is not None else params.daq.rate_Hz)
-    if not rate > 0 or rate > 1.0 / dt_s * (1 + 1e-9):
-        raise ConfigError(f"--rate {rate:g} Hz: must be > 0 and at most the physics rate {1 / dt_s:g} Hz")
-    duration = float(duration_s if duration_s is not None else exp.duration_s)
-    if not duration > 0:
-        raise ConfigError(f"--duration {duration!r}: must be > 0 s")
+    from bench import rt as rt_opts
+
+    rt_opts.check(rt_priority, cpu)
+    # every option is checked before anything is written (SPEC 14)
+    rate, duration = check_run_options(params, speed=speed, dt_s=dt_s, rate_Hz=rate_Hz, duration_s=duration_s,
+                                       can=can, rerun=rerun, can_bitrate=can_bitrate)
     params = dataclasses.replace(params, daq=dataclasses.replace(params.daq, rate_Hz=rate))
     bench = Bench(params) if parts is None else Bench(params, parts)  # bad configuration fails here
-    if can:
-        from bench.can.interfaces import parse_interface
-
-        parse_interface(can)  # a bad --can fails here, before any file is written
+    bench.check_step(dt_s)  # a step too large for the fastest time constant fails here
+    if write_files:
+        check_out(out, overwrite)
+        if not params.daq.files:
+            warnings.warn("daq.files is empty: this run writes no measurement file (only run.json)",
+                          UserWarning, stacklevel=2)
     start = datetime.now(timezone.utc)
     run_dir = make_run_dir(out, exp.name, Path(logs_root), start) if write_files else None
     cfg = config.to_dict(params)
@@ -155,6 +228,13 @@ def run_experiment(
     if bridge is not None:
         bridge.open()
         tasks.append(Task("can", dt_s, lambda t, s: bridge.publish(t, s)))
+    status_line = None
+    if status:
+        from bench.status import StatusLine
+
+        extra = (lambda: {**bridge.health, "can.tx_frames": bridge.tx_frames}) if bridge is not None else None
+        status_line = StatusLine(duration, extra=extra)
+        tasks.append(Task("status", 1.0 / rate, status_line.update))
     # the initial sample (t = 0, the steady state of the first operating point)
     first = dict(bench.last)
     first["loop.jitter_us"] = 0.0
@@ -166,8 +246,14 @@ def run_experiment(
     per_step = bridge is not None or on_step is not None
     loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop,
                         advance=None if per_step else advance)
-    with install_signal_handlers(stop):
-        result = loop.run()
+    realtime = rt_opts.apply(rt_priority, cpu, lock_memory)
+    try:
+        with install_signal_handlers(stop):
+            result = loop.run()
+    finally:
+        rt_opts.restore(realtime)
+        if status_line is not None:
+            status_line.close()
 
     bag = None
     outcome, reason = result.outcome, result.reason
@@ -199,7 +285,8 @@ def run_experiment(
         if run_dir is not None:
             write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
                            outcome=outcome, reason=reason,
-                           extra={"loop": result.as_dict(), "summary": stats.as_dict(), "sinks": sink_stats,
+                           extra={"loop": {**result.as_dict(), "realtime": realtime.as_dict()},
+                                  "summary": stats.as_dict(), "sinks": sink_stats,
                                   "sink_status": {k: v for k, v in info.meta.items() if k != "start_time_utc"}})
     return RunResult(run_dir=run_dir, loop=result, bench=bench, summary=stats.as_dict(), bag=bag,
                      sink_stats=sink_stats)

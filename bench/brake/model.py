@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Literal
+from typing import Literal, Optional
 
 import numpy as np
 
@@ -62,23 +62,25 @@ RPM_TO_RAD_S = math.pi / 30.0
 @dataclass(frozen=True)
 class BrakeParams:
     rated_power_W: float = field(default=130e3, metadata=rng(gt=0.0))  # E: estimate (130 kW class)
-    torque_limit_Nm: float = field(default=400.0, metadata=rng(gt=0.0))  # E: estimate
+    torque_limit_Nm: float = field(default=400.0, metadata=rng(1.0, 100000.0))  # E: estimate
     max_speed_rpm: float = field(default=10000.0, metadata=rng(gt=0.0))  # E: estimate
     # speed where the quadratic low-speed branch reaches the torque limit
     knee_speed_rpm: float = field(default=1200.0, metadata=rng(gt=0.0))  # E: estimate
     excitation_tau_s: float = field(default=0.15, metadata=rng(gt=0.0, hi=5.0))  # E: estimate (SPEC 0.1-0.3 s)
     # drag torque as a fraction of the torque limit at the rated (corner) speed P/M_lim
     drag_fraction: float = field(default=0.01, metadata=rng(0.0, 0.2))  # E: estimate
-    inertia_kgm2: float = field(default=0.15, metadata=rng(gt=0.0))  # E: estimate (brake share of 0.30)
+    inertia_kgm2: float = field(default=0.15, metadata=rng(0.0, 100.0))  # E: estimate (brake share of 0.30)
     noise_Nm: float = field(default=0.5, metadata=rng(0.0, 50.0))  # E: estimate, std of filtered reading
     load_cell_tau_s: float = field(default=0.02, metadata=rng(gt=0.0, hi=5.0))  # E: estimate
     # speed PI: excitation per rpm of error (n - n_set), integral gain per rpm*s
     kp_per_rpm: float = field(default=5.0e-4, metadata=rng(0.0, 1.0))  # E: estimate (crossover ~6 rad/s at 2000 rpm)
     ki_per_rpm_s: float = field(default=5.0e-4, metadata=rng(0.0, 1.0))  # E: estimate (Ti = 1 s)
     mode: Mode = "speed"
-    speed_setpoint_rpm: float = field(default=2000.0, metadata=rng(0.0, 10000.0))
-    torque_setpoint_Nm: float = field(default=100.0, metadata=rng(0.0, 1000.0))
-    excitation_setpoint: float = field(default=0.0, metadata=rng(0.0, 1.0))
+    # set points; None: the first operating point's (its speed, the torque it absorbs there, the
+    # excitation that takes). A set point given is kept (the speed one must then equal the experiment's)
+    speed_setpoint_rpm: Optional[float] = field(default=None, metadata=rng(0.0, 10000.0))
+    torque_setpoint_Nm: Optional[float] = field(default=None, metadata=rng(0.0, 100000.0))
+    excitation_setpoint: Optional[float] = field(default=None, metadata=rng(0.0, 1.0))
 
     @property
     def rated_speed_rpm(self) -> float:
@@ -236,13 +238,18 @@ class EddyCurrentBrake(Component):
         self.coeffs = record(Coeffs)
         self.y = record(Outputs)
         self._c_dt = math.nan
-        self.reset(p.speed_setpoint_rpm, 0.0)  # idle brake at the set speed
-        self.set_torque_setpoint(p.torque_setpoint_Nm)
-        self.set_excitation(p.excitation_setpoint)
+        if p.torque_setpoint_Nm is not None and p.torque_setpoint_Nm > p.torque_limit_Nm:
+            raise ConfigError(f"brake.torque_setpoint_Nm ({p.torque_setpoint_Nm:g} Nm) exceeds brake.torque_limit_Nm "
+                              f"({p.torque_limit_Nm:g} Nm)")
+        self.reset(p.speed_setpoint_rpm if p.speed_setpoint_rpm is not None else 2000.0, 0.0)  # idle at the set speed
 
     @classmethod
     def build(cls, params, ctx) -> "EddyCurrentBrake":
         exp = params.experiment
+        sp = params.brake.speed_setpoint_rpm
+        if sp is not None and sp != exp.speed_rpm:
+            raise ConfigError(f"brake.speed_setpoint_rpm = {sp:g} rpm and experiment.speed_rpm = {exp.speed_rpm:g} rpm "
+                              "disagree: the experiment runs the brake at its speed; set one of them")
         return cls(params.brake, rng=ctx.rng(cls.noise_stream),
                    held_speed_rpm=exp.speed_rpm if exp.speed_control == "ideal" else math.nan)
 
@@ -277,18 +284,18 @@ class EddyCurrentBrake(Component):
     # ---- state ----
     def reset(self, speed_rpm: float, absorbed_torque_Nm: float) -> None:
         """Steady state absorbing ``absorbed_torque_Nm`` at ``speed_rpm`` (clipped to what the
-        machine can absorb there). The set points of all modes adopt this operating point, so
-        whichever mode is active starts steady (PI integrator = excitation, zero error)."""
+        machine can absorb there). The set points not given in the parameters adopt this operating
+        point, so whichever mode is active starts steady (PI integrator = excitation, zero error)."""
         p, s = self.params, self.state
         n = max(float(speed_rpm), 0.0)
         x = excitation_for_Nm(p, n, absorbed_torque_Nm)
         torque = torque_law_Nm(p, n, x)
         s.excitation = x
         s.integrator = x
-        s.speed_setpoint_rpm = min(n, p.max_speed_rpm)
+        s.speed_setpoint_rpm = min(n, p.max_speed_rpm) if p.speed_setpoint_rpm is None else p.speed_setpoint_rpm
         s.absorbed_torque_Nm = torque
-        s.torque_setpoint_Nm = min(torque, p.torque_limit_Nm)
-        s.excitation_setpoint = x
+        s.torque_setpoint_Nm = min(torque, p.torque_limit_Nm) if p.torque_setpoint_Nm is None else p.torque_setpoint_Nm
+        s.excitation_setpoint = x if p.excitation_setpoint is None else p.excitation_setpoint
         s.load_cell_Nm = torque
         _py_outputs(s, self.constants, self.y)
 

@@ -27,8 +27,34 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="publish CAN frames and accept commands: virtual, udp_multicast:239.74.163.2, socketcan:vcan0")
     p.add_argument("--rerun", default="off", metavar="save|off|URL",
                    help="Rerun recording: save (run.rrd in the run folder), a viewer URL, or off (default)")
+    p.add_argument("--can-bitrate", type=int, default=None, metavar="BIT/S",
+                   help="bus bitrate for hardware interfaces (e.g. 500000)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="--out names an earlier run folder: clear it first (else that is an error)")
+    p.add_argument("--quiet", action="store_true", help="no status line and no summary, only errors")
+    p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"),
+                   help="level of the bench.* loggers on stderr (default warning)")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="run the loop at SCHED_FIFO priority N (Linux; needs CAP_SYS_NICE, else a warning)")
+    p.add_argument("--cpu", type=int, default=None, metavar="K", help="pin the loop to CPU K")
+    p.add_argument("--lock-memory", action="store_true",
+                   help="lock the process's memory (mlockall; needs CAP_IPC_LOCK or a memlock limit, else a warning)")
     p.add_argument("--logs", default="logs", help=argparse.SUPPRESS)
     return p
+
+
+def configure_logging(level: str) -> None:
+    """The bench.* loggers on stderr at ``level`` (warnings of Python's warnings module go there too)."""
+    import logging
+
+    log = logging.getLogger("bench")
+    if not any(getattr(h, "_bench", False) for h in log.handlers):
+        h = logging.StreamHandler()
+        h.setFormatter(logging.Formatter("bench %(levelname)s %(name)s: %(message)s"))
+        h._bench = True  # type: ignore[attr-defined]
+        log.addHandler(h)
+    log.setLevel(level.upper())
+    logging.captureWarnings(False)
 
 
 def _f(v: float, fmt: str = ".3f") -> str:
@@ -39,9 +65,14 @@ def main(args: argparse.Namespace) -> int:
     from bench.params import load_params
     from bench.runner import run_experiment
 
+    configure_logging(args.log_level)
     params = load_params(args.experiment, args.set, args.params)
     res = run_experiment(params, out=args.out, logs_root=args.logs, speed=args.speed, dt_s=args.dt,
-                         rate_Hz=args.rate, duration_s=args.duration, can=args.can, rerun=args.rerun)
+                         rate_Hz=args.rate, duration_s=args.duration, can=args.can, rerun=args.rerun,
+                         can_bitrate=args.can_bitrate, overwrite=args.overwrite, status=not args.quiet,
+                         rt_priority=args.rt_priority, cpu=args.cpu, lock_memory=args.lock_memory)
+    if args.quiet:
+        return 0 if res.loop.outcome == "completed" else (130 if res.loop.outcome == "interrupted" else 1)
     s, loop = res.summary, res.loop
     exp = params.experiment
     print(f"bench run {exp.name}: {loop.outcome}" + (f" ({loop.reason})" if loop.reason else ""))

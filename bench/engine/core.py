@@ -20,8 +20,9 @@ One step (thesis chapter 5 / appendix E; each line is a sub-model of this packag
   torque          torque.py      air map eq. 5.9-5.11, lambda correction eq. 10 (app. E)
   crank           crank.py       J dw/dt = M_engine - M_brake, stall
 
-A numerical fault (a NaN or a negative manifold pressure, air flow, film or speed) is the event
-``fault``: the step returns it and the bench stops with a message (SPEC 14).
+A numerical fault (a NaN or a negative manifold pressure, air flow, film or speed, or a speed beyond
+``engine.crank.max_speed_rpm``) is the event ``fault``: the step returns it and the bench stops with
+a message naming the signal, the time and the likely cause (SPEC 14).
 """
 
 from __future__ import annotations
@@ -179,6 +180,8 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     for v in (y.map_kPa, y.air_flow_gps, y.film_mass_mg, y.speed_rpm):
         if not math.isfinite(v) or v < 0.0:
             return FAULT
+    if omega_new > k.crank.max_omega:
+        return FAULT
     return 0
 
 

@@ -17,6 +17,7 @@ from bench._jit import njit
 CRANK = np.dtype([
     ("stall_omega", "f8"),  # rad/s
     ("inertia_kgm2", "f8"),  # engine + brake
+    ("max_omega", "f8"),  # rad/s: beyond it the step reports a numerical fault
 ])
 
 

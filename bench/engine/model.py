@@ -114,6 +114,7 @@ def make_constants(p: EngineParams, afs: float, inertia_kgm2: float):
     exhaust.derive(x)
     k.crank.stall_omega = p.crank.stall_speed_rpm * math.pi / 30.0
     k.crank.inertia_kgm2 = inertia_kgm2
+    k.crank.max_omega = p.crank.max_speed_rpm * math.pi / 30.0
     return k
 
 
@@ -217,6 +218,13 @@ class SIEngine(Component):
 
         if w <= 0.0:
             return float(a.p_amb_Pa)
+        g_lo, g_hi = g(1.0), g(a.p_amb_Pa)
+        if not (math.isfinite(g_lo) and math.isfinite(g_hi)) or g_lo * g_hi > 0.0:
+            raise ConfigError(
+                f"engine: no steady state at throttle {throttle_deg:g} deg and {speed_rpm:g} rpm: throttle flow and "
+                f"pumping flow do not balance between 1 Pa and ambient (flow difference {g_lo:.3g} kg/s at 1 Pa, "
+                f"{g_hi:.3g} kg/s at ambient); check engine.geometry.displacement_l, engine.pumping.eta_v_wot, "
+                "engine.throttle.* and engine.manifold.*")
         return brentq(g, 1.0, a.p_amb_Pa, xtol=1e-6, rtol=1e-12)
 
     def steady_point(self, throttle_deg: float, speed_rpm: float) -> SteadyPoint:
@@ -340,11 +348,19 @@ class SIEngine(Component):
 
     def on_event(self, mask: int, t_s: float, dt_s: float) -> None:
         if mask & core.FAULT:
+            t = t_s + dt_s
             for k in ("engine.map_kPa", "engine.air_flow_gps", "engine.film_mass_mg", "engine.speed_rpm"):
                 v = float(self.y[_FIELD[k]])
                 if not math.isfinite(v) or v < 0.0:
-                    raise NumericalFault(f"numerical fault at t = {t_s + dt_s:.4f} s: {k} = {v!r} "
-                                         "(must be finite and >= 0)")
+                    raise NumericalFault(f"numerical fault at t = {t:.4f} s: {k} = {v!r} (must be finite and >= 0); "
+                                         f"the step was {dt_s:g} s: a step too large for the model's fastest time "
+                                         "constant, or parameters outside what the model was made for")
+            n = float(self.y.speed_rpm)
+            limit = self.params.crank.max_speed_rpm
+            raise NumericalFault(
+                f"numerical fault at t = {t:.4f} s: engine.speed_rpm = {n:.0f} rpm exceeds engine.crank.max_speed_rpm "
+                f"= {limit:g} rpm: a runaway (the brake absorbs too little: brake mode, set point, torque limit) or "
+                f"a step of {dt_s:g} s too large for the inertia of {self.constants.crank.inertia_kgm2:g} kg m2")
 
     def step(self, t_s: float, dt_s: float, throttle_deg: float, load_torque_Nm: float = 0.0,
              speed_rpm: float | None = None, inertia_kgm2: float | None = None) -> None:

@@ -22,10 +22,11 @@ class AmbientParams:
 
 @dataclass(frozen=True)
 class GeometryParams:
-    displacement_l: float = field(default=2.290, metadata=rng(gt=0.0))  # B234: 90 x 90 mm, 4 cyl
+    displacement_l: float = field(default=2.290, metadata=rng(gt=0.0, hi=30.0))  # B234: 90 x 90 mm, 4 cyl
     cylinders: int = field(default=4, metadata=rng(1, 16))
-    compression_ratio: float = field(default=10.5, metadata=rng(gt=1.0))  # E
-    inertia_kgm2: float = field(default=0.15, metadata=rng(gt=0.0))  # E: engine part (crank, flywheel)
+    compression_ratio: float = field(default=10.5, metadata=rng(gt=1.0, hi=30.0))  # E
+    # E: engine part (crank, flywheel); the range: a small motorcycle engine's crank is ~0.01 kg m2
+    inertia_kgm2: float = field(default=0.15, metadata=rng(0.01, 100.0))
 
 
 @dataclass(frozen=True)
@@ -44,18 +45,21 @@ class ThrottleParams:
 
 @dataclass(frozen=True)
 class ManifoldParams:
-    volume_l: float = field(default=3.0, metadata=rng(gt=0.0))  # E: manifold + runners (~0.1 s at 2000 rpm)
+    volume_l: float = field(default=3.0, metadata=rng(gt=0.0, hi=100.0))  # E: manifold + runners (~0.1 s at 2000 rpm)
     temperature_K: float = field(default=298.15, metadata=rng(230.0, 400.0))  # E: isothermal, = ambient
 
 
 @dataclass(frozen=True)
 class PumpingParams:
     # E: wide-open-throttle volumetric efficiency over speed (calibrated by the map script)
-    eta_v_speed_rpm: tuple[float, ...] = (600.0, 1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 3800.0, 4500.0, 5500.0, 6500.0)
-    eta_v_wot: tuple[float, ...] = (0.76, 0.8, 0.84, 0.87, 0.895, 0.915, 0.9456, 0.94, 0.9785, 0.86)
+    eta_v_speed_rpm: tuple[float, ...] = field(default=(600.0, 1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 3800.0, 4500.0,
+                                                        5500.0, 6500.0), metadata=rng(gt=0.0, hi=30000.0))
+    # (an NA engine's eta_v is below ~1.2 even with tuned runners: Heywood 1988, section 7.6)
+    eta_v_wot: tuple[float, ...] = field(default=(0.76, 0.8, 0.84, 0.87, 0.895, 0.915, 0.9456, 0.94, 0.9785, 0.86),
+                                         metadata=rng(gt=0.0, hi=1.5))
     # E: exhaust pressure seen by the residual gas; eta_v falls at low manifold pressure as
     # the residual expands (ideal-cycle eta_v ~ (r_c - (p_e/p_i)^(1/kappa)) / (r_c - 1),
-    # Heywood eq. 6.?/Taylor), normalised to 1 at p_i = p_e
+    # Heywood 1988, section 6.2), normalised to 1 at p_i = p_e
     exhaust_pressure_kPa: float = field(default=104.0, metadata=rng(gt=0.0))
 
 
@@ -158,6 +162,9 @@ class EmissionParams:
 @dataclass(frozen=True)
 class CrankParams:
     stall_speed_rpm: float = field(default=350.0, metadata=rng(0.0, 2000.0))  # E
+    # E: a speed the engine cannot reach (the B234 revs to ~6500 rpm; the map ends there): beyond it
+    # the run stops as a numerical fault (a runaway or a step too large for the inertia)
+    max_speed_rpm: float = field(default=9000.0, metadata=rng(gt=0.0, hi=30000.0))
 
 
 @dataclass(frozen=True)

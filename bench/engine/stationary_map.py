@@ -49,6 +49,16 @@ REQUIRED = ("speed_rpm", "torque_Nm", "co_pct", "hc_ppm", "nox_ppm", "o2_pct")
 OPTIONAL = ("air_flow_gps", "fuel_flow_gps", "co2_pct", "map_kPa", "friction_Nm")
 
 
+# the range each column of a stationary table must lie in (engine-out, lambda = 1, dry): a value
+# outside it is a unit or column mix-up, not a measurement (air has 20.95 % O2; the dry exhaust of
+# CH1.87 at lambda = 1 holds ~14.7 % CO2 by the element balance of bench.engine.chemistry)
+PHYSICAL_RANGE: dict[str, tuple[float, float]] = {
+    "speed_rpm": (1.0, 30000.0), "torque_Nm": (-2000.0, 20000.0), "air_flow_gps": (0.0, 10000.0),
+    "fuel_flow_gps": (0.0, 1000.0), "co_pct": (0.0, 15.0), "hc_ppm": (0.0, 50000.0), "nox_ppm": (0.0, 10000.0),
+    "o2_pct": (0.0, 20.95), "co2_pct": (0.0, 20.0), "map_kPa": (0.0, 500.0), "friction_Nm": (0.0, 2000.0),
+}
+
+
 class MapError(ConfigError):
     """A stationary table that cannot be used; the message names file, column and row."""
 
@@ -92,11 +102,18 @@ def barnes_moss_friction_Nm(speed_rpm, displacement_m3: float):
 def load_map(path: str | Path, afr_stoich: float, displacement_m3: float) -> StationaryMap:
     path = Path(path)
     try:
-        fh = open(path, newline="")
+        text = path.read_bytes().decode("utf-8")
     except FileNotFoundError:
-        raise MapError(f"{path}: stationary map file not found") from None
-    with fh:
-        rows = list(csv.reader(line for line in fh if line.strip() and not line.startswith("#")))
+        raise MapError(f"{path}: stationary map file not found (engine.map_csv)") from None
+    except IsADirectoryError:
+        raise MapError(f"{path}: is a directory; engine.map_csv is a CSV file") from None
+    except OSError as exc:
+        raise MapError(f"{path}: cannot read the stationary map: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise MapError(f"{path}: not a UTF-8 text file (byte {exc.start}); engine.map_csv is a CSV file") from None
+    if "\x00" in text:
+        raise MapError(f"{path}: a binary file (it holds NUL bytes); engine.map_csv is a CSV file")
+    rows = list(csv.reader(line for line in text.splitlines() if line.strip() and not line.startswith("#")))
     if not rows:
         raise MapError(f"{path}: empty file; expected a header row with columns {', '.join(REQUIRED)}")
     header = [h.strip() for h in rows[0]]
@@ -124,10 +141,13 @@ def load_map(path: str | Path, afr_stoich: float, displacement_m3: float) -> Sta
     n_rows = len(rows) - 1
     if "air_flow_gps" not in cols:
         cols["air_flow_gps"] = cols["fuel_flow_gps"] * afr_stoich  # eq. 5.9
-    for h in ("air_flow_gps", "co_pct", "hc_ppm", "nox_ppm", "o2_pct"):
-        bad = np.nonzero(cols[h] < 0)[0]
+    for h, (lo, hi) in PHYSICAL_RANGE.items():
+        if h not in cols:
+            continue
+        bad = np.nonzero((cols[h] < lo) | (cols[h] > hi))[0]
         if bad.size:
-            raise MapError(f"{path}: row {bad[0] + 2}, column {h}: negative value {cols[h][bad[0]]}")
+            raise MapError(f"{path}: row {bad[0] + 2}, column {h}: {cols[h][bad[0]]:g} is outside [{lo:g}, {hi:g}], "
+                           f"what an engine-out stationary point at lambda = 1 can show")
     speeds = np.unique(cols["speed_rpm"])
     if speeds.size < 2:
         raise MapError(f"{path}: too few points: {speeds.size} speed(s) in column speed_rpm, need at least 2")

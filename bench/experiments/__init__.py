@@ -74,6 +74,9 @@ def resolve(name_or_path: str) -> tuple[str, Path]:
         return name_or_path, ships[name_or_path]
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
+        if p.is_dir():
+            raise ConfigError(f"{p}: is a directory; an experiment is a shipped name ({', '.join(ships)}) or a "
+                              ".toml file")
         if not p.is_file():
             raise ConfigError(f"{p}: experiment file not found")
         return p.stem, p

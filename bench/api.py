@@ -1,0 +1,106 @@
+"""``bench`` as a library (SPEC 17): run an experiment, load a run folder.
+
+    import bench
+
+    run = bench.run("step_up", overrides={"engine.wall_wetting.tau_s": 0.5}, out="logs/tau05")
+    run.outcome, run.summary["lambda_max"]
+    df = run.to_dataframe()            # measurement.csv as a pandas DataFrame, index time_s
+    again = bench.load_run(run.run_dir)
+
+``run`` takes what ``bench run`` takes (an experiment name or TOML path, ``--set`` style
+``overrides`` as a mapping, parameter files, and the run options by their ``run_experiment``
+names) and returns a :class:`Run`. Bad input raises ``bench.config.ConfigError`` before anything
+is written.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from bench.config import ConfigError
+
+
+@dataclass
+class Run:
+    """A run folder and what its run.json says."""
+
+    run_dir: Path
+    experiment: str
+    outcome: str  # completed | interrupted | failed | running | killed
+    reason: str | None
+    summary: dict[str, Any] = field(default_factory=dict)
+    loop: dict[str, Any] = field(default_factory=dict)
+    bag: dict[str, Any] | None = None
+    info: dict[str, Any] = field(default_factory=dict, repr=False)  # the whole run.json
+
+    @property
+    def files(self) -> list[str]:
+        return sorted(p.name for p in self.run_dir.iterdir())
+
+    def to_dataframe(self):
+        """measurement.csv as a pandas DataFrame indexed by ``time_s`` (empty cells are NaN)."""
+        import pandas as pd
+
+        path = self.run_dir / "measurement.csv"
+        if not path.is_file():
+            raise ConfigError(f"{self.run_dir}: no measurement.csv (daq.files of this run: "
+                              f"{self.info.get('configuration', {}).get('daq', {}).get('files')})")
+        return pd.read_csv(path, index_col="time_s")
+
+
+def _format_override(key: str, value: Any) -> str:
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, str):
+        text = json.dumps(value)  # a TOML basic string
+    elif isinstance(value, (list, tuple)):
+        text = "[" + ", ".join(json.dumps(v) if isinstance(v, str) else repr(v) for v in value) + "]"
+    else:
+        text = repr(value)
+    return f"{key}={text}"
+
+
+def run(experiment: str = "tes_rising", overrides: Mapping[str, Any] | None = None, *,
+        params_files: Iterable[str | Path] = (), out: str | Path | None = None, **options: Any) -> Run:
+    """Run an experiment and return its :class:`Run`; ``options`` are ``run_experiment``'s
+    (``speed``, ``dt_s``, ``rate_Hz``, ``duration_s``, ``can``, ``rerun``, ``logs_root``, ...)."""
+    from bench.params import load_params
+    from bench.runner import run_experiment
+
+    sets = [_format_override(k, v) for k, v in (overrides or {}).items()]
+    params = load_params(experiment, sets, [str(f) for f in params_files])
+    res = run_experiment(params, out=out, **options)
+    if res.run_dir is None:
+        raise ConfigError("bench.run: write_files=False runs have no run folder; use bench.runner.run_experiment")
+    return load_run(res.run_dir)
+
+
+def load_run(path: str | Path) -> Run:
+    """The run in folder ``path`` (a run folder with run.json). A run left ``running`` by a process
+    that is gone is reported ``killed``."""
+    path = Path(path)
+    meta = path / "run.json"
+    if not meta.is_file():
+        raise ConfigError(f"{path}: not a run folder (no run.json)")
+    try:
+        info = json.loads(meta.read_text())
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{meta}: cannot read run.json ({e})") from None
+    outcome, reason = info.get("outcome", "unknown"), info.get("reason")
+    try:
+        from bench.daq.run_folder import run_status  # (a run left running by a dead process: killed)
+
+        outcome, reason = run_status(path)
+    except (ImportError, AttributeError):
+        pass
+    bag = None
+    if (path / "bag.json").is_file():
+        try:
+            bag = json.loads((path / "bag.json").read_text())
+        except (OSError, ValueError):
+            bag = None
+    return Run(run_dir=path, experiment=str(info.get("experiment", "")), outcome=outcome, reason=reason,
+               summary=dict(info.get("summary") or {}), loop=dict(info.get("loop") or {}), bag=bag, info=info)

@@ -1,0 +1,57 @@
+"""The status line of a running experiment (SPEC 17): elapsed and simulated time, real-time factor,
+overruns, CAN frames received/sent, bag fill.
+
+On a terminal it is one line rewritten in place about twice a second; otherwise (a log file, a
+pipe, CI) a plain line every ``plain_every_s`` of wall time, so logs stay readable. ``--quiet``
+turns it off. It writes to stderr: stdout keeps the run's summary.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Callable, Mapping, TextIO
+
+
+class StatusLine:
+    def __init__(self, duration_s: float, stream: TextIO | None = None, tty: bool | None = None,
+                 every_s: float = 0.5, plain_every_s: float = 10.0,
+                 extra: Callable[[], Mapping[str, float]] | None = None) -> None:
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty() if tty is None else tty
+        self.every_s = every_s if self.tty else plain_every_s
+        self.duration_s = duration_s
+        self.extra = extra
+        self._t0 = time.monotonic()
+        self._last = -1e9
+        self.lines = 0
+
+    def text(self, t_s: float, values: Mapping[str, float]) -> str:
+        wall = time.monotonic() - self._t0
+        rtf = t_s / wall if wall > 0 else 0.0
+        parts = [f"sim {t_s:8.1f}/{self.duration_s:g} s", f"wall {wall:7.1f} s", f"{rtf:7.1f}x",
+                 f"overruns {int(values.get('loop.overruns', 0))}"]
+        x = dict(self.extra()) if self.extra else {}
+        if "can.rx_accepted" in x:
+            parts.append(f"CAN rx {int(x['can.rx_accepted'])} tx {int(x.get('can.tx_frames', 0))}")
+        if "bag.fill" in values:
+            parts.append(f"bag {100 * values['bag.fill']:.0f} %")
+        return "  ".join(parts)
+
+    def update(self, t_s: float, values: Mapping[str, float]) -> None:
+        now = time.monotonic()
+        if now - self._last < self.every_s:
+            return
+        self._last = now
+        line = self.text(t_s, values)
+        if self.tty:
+            self.stream.write("\r" + line + "\x1b[K")
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+        self.lines += 1
+
+    def close(self) -> None:
+        if self.tty and self.lines:
+            self.stream.write("\n")
+            self.stream.flush()
