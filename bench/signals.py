@@ -61,6 +61,7 @@ SIGNALS: tuple[Signal, ...] = (
     _S("engine.film_mass_mg", "mg", 0.0, 5000.0, "wall-wetting fuel film mass"),
     _S("engine.lambda", "-", 0.0, 10.0, "in-cylinder air/fuel equivalence ratio (10 = no fuel)"),
     _S("engine.stalled", "-", 0.0, 1.0, "1 when the engine has stalled"),
+    _S("engine.efficiency", "-", 0.0, 1.0, "brake efficiency: torque x speed / (fuel into the cylinders x LHV)"),
     _S("ecu.lambda_sensor", "-", 0.0, 10.0, "ECU switching sensor's filtered lambda"),
     _S("ecu.fuel_correction", "-", -1.0, 1.0, "closed-loop fuel correction (fraction)"),
     _S("ecu.air_estimate_gps", "g/s", 0.0, 300.0, "ECU air-flow estimate used for fuel metering"),

@@ -23,7 +23,7 @@ class StatusLine:
         self.duration_s = duration_s
         self.extra = extra
         self._t0 = time.monotonic()
-        self._last = -1e9
+        self._last = self._t0  # the first line after a period: a short run prints none
         self.lines = 0
 
     def text(self, t_s: float, values: Mapping[str, float]) -> str:

@@ -8,8 +8,8 @@ A case is a shipped experiment in fast mode with the default seed, optionally wi
 ``bench run`` (the variants exercise code paths the shipped experiments leave alone: the
 torque PI, the ideal dyno, the thesis's 10 ms step, the hot-wire ECU, enrichment and fuel cut,
 a noisy load cell and speed counter, a second-order analyser). ``check`` compares
-``measurement.csv`` (same header, every cell equal to ``--rtol`` relative, default 1e-12; empty
-cells equal) and ``bag.json`` (same keys, numbers to the same tolerance) and prints, per case,
+``measurement.csv`` (every column of the golden file present, every cell equal to ``--rtol``
+relative, default 1e-12, empty cells equal; columns the new file adds, new signals, are listed) and ``bag.json`` (same keys, numbers to the same tolerance) and prints, per case,
 whether the files are byte-identical, equal within the tolerance, or different (first
 differences named). Exit status 0 when every case is equal.
 """
@@ -87,14 +87,17 @@ def _exists(path: Path) -> bool:
 
 
 def csv_differences(gold: Path, new: Path) -> dict[str, float]:
-    """Columns whose cells are not all identical text, with their largest relative difference."""
+    """The golden file's columns whose cells are not all identical text, with their largest
+    relative difference."""
     ra = list(csv.reader(io.StringIO(_read_bytes(gold).decode())))
     rb = list(csv.reader(io.StringIO(_read_bytes(new).decode())))
     out: dict[str, float] = {}
-    if ra[0] != rb[0] or len(ra) != len(rb):
+    if len(ra) != len(rb) or any(c not in rb[0] for c in ra[0]):
         return out
+    at = [rb[0].index(c) for c in ra[0]]
     for x, y in zip(ra[1:], rb[1:]):
-        for name, u, v in zip(ra[0], x, y):
+        for j, (name, u) in enumerate(zip(ra[0], x)):
+            v = y[at[j]]
             if u != v and u and v:
                 a, b = float(u), float(v)
                 r = abs(a - b) / max(abs(a), abs(b)) if max(abs(a), abs(b)) > 0 else 0.0
@@ -103,18 +106,21 @@ def csv_differences(gold: Path, new: Path) -> dict[str, float]:
 
 
 def compare_csv(gold: Path, new: Path, rtol: float) -> list[str]:
+    """Differences of the golden file's columns (a column the new file adds, a new signal, is not a
+    difference; a column it lacks is)."""
     ra = list(csv.reader(io.StringIO(_read_bytes(gold).decode())))
     rb = list(csv.reader(io.StringIO(_read_bytes(new).decode())))
-    if ra[0] != rb[0]:
-        missing = [c for c in ra[0] if c not in rb[0]]
-        extra = [c for c in rb[0] if c not in ra[0]]
-        return [f"header differs (missing {missing}, extra {extra}, order {'same' if not missing and not extra else '-'})"]
+    missing = [c for c in ra[0] if c not in rb[0]]
+    if missing:
+        return [f"columns missing in the new file: {missing}"]
     if len(ra) != len(rb):
         return [f"{len(ra) - 1} rows in the golden file, {len(rb) - 1} now"]
+    at = [rb[0].index(c) for c in ra[0]]
     out: list[str] = []
     head = ra[0]
     for i, (x, y) in enumerate(zip(ra[1:], rb[1:]), start=1):
-        for j, (u, v) in enumerate(zip(x, y)):
+        for j, u in enumerate(x):
+            v = y[at[j]]
             if u == v:
                 continue
             if u == "" or v == "" or not _close(float(u), float(v), rtol):
@@ -122,6 +128,12 @@ def compare_csv(gold: Path, new: Path, rtol: float) -> list[str]:
                 if len(out) >= 5:
                     return out
     return out
+
+
+def added_columns(gold: Path, new: Path) -> list[str]:
+    ha = next(csv.reader(io.StringIO(_read_bytes(gold).decode())))
+    hb = next(csv.reader(io.StringIO(_read_bytes(new).decode())))
+    return [c for c in hb if c not in ha]
 
 
 def compare_json(a, b, rtol: float, where: str = "") -> list[str]:
@@ -168,6 +180,9 @@ def check_case(case: str, gold: Path, new: Path, rtol: float) -> tuple[str, list
         if cols:
             worst = max(cols.values())
             verdict += f" (not byte-identical: {', '.join(sorted(cols))}; largest relative difference {worst:.1e})"
+        new_cols = added_columns(gold / "measurement.csv", new / "measurement.csv")
+        if new_cols:
+            verdict += f" (new columns, not compared: {', '.join(new_cols)})"
     return verdict, diffs
 
 

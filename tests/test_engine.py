@@ -242,3 +242,24 @@ def test_fuel_cut_lets_speed_sag_and_stall_is_reported():
     assert e.stalled and e.speed_rpm >= 0.0
     assert min(speeds) >= 0.0  # never backwards
     assert e.outputs()["engine.fuel_injected_gps"] == 0.0
+
+
+def test_brake_efficiency_is_power_over_fuel_heat_and_plausible():
+    """engine.efficiency = M omega / (m_fuel LHV) (engine.fuel.lhv_MJ_per_kg); an SI engine's brake
+    efficiency at 2000 rpm rises with load to about a third (Heywood 1988, ch. 15)."""
+    e = SIEngine()
+    out = {}
+    for tq in (20.0, 180.0):
+        e.reset(2000.0, throttle_deg=e.throttle_for_torque(tq, 2000.0))
+        for k in range(200):
+            e.step(k * 1e-3, 1e-3, e.throttle_deg, speed_rpm=2000.0)
+        o = e.outputs()
+        fuel_W = o["engine.fuel_cylinder_gps"] * 1e-3 * e.params.fuel.lhv_MJ_per_kg * 1e6
+        assert o["engine.efficiency"] == pytest.approx(o["engine.torque_Nm"] * 2000 * math.pi / 30 / fuel_W, rel=1e-3)
+        out[tq] = o["engine.efficiency"]
+    assert 0.05 < out[20.0] < out[180.0] < 0.42
+    p = dataclasses.replace(EngineParams(), fuel=dataclasses.replace(EngineParams().fuel, lhv_MJ_per_kg=86.0))
+    e2 = SIEngine(p)
+    e2.reset(2000.0, throttle_deg=e2.throttle_for_torque(180.0, 2000.0))
+    e2.step(0.0, 1e-3, e2.throttle_deg, speed_rpm=2000.0)
+    assert e2.outputs()["engine.efficiency"] == pytest.approx(out[180.0] / 2, rel=0.01)

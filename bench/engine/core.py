@@ -36,7 +36,7 @@ from bench._jit import njit
 from bench.engine import air_path, ecu, exhaust, fuel_film, lambda_path
 from bench.engine.chemistry import misfire_fraction
 from bench.engine.crank import CRANK, crank_step
-from bench.engine.torque import TORQUE, engine_torque_Nm
+from bench.engine.torque import TORQUE, brake_efficiency, engine_torque_Nm
 from bench.numerics.interp import grid_point, grid_value, interp_w
 
 STATE = np.dtype([
@@ -60,6 +60,7 @@ OUTPUTS = np.dtype([
     ("torque_Nm", "f8"), ("map_kPa", "f8"), ("air_flow_gps", "f8"), ("throttle_air_flow_gps", "f8"),
     ("fuel_injected_gps", "f8"), ("fuel_cylinder_gps", "f8"), ("film_mass_mg", "f8"), ("lambda_", "f8"),
     ("stalled", "f8"),
+    ("efficiency", "f8"),  # brake efficiency: torque x speed / (fuel into the cylinders x LHV)
     ("sensor_lambda", "f8"), ("fuel_correction", "f8"), ("air_estimate_gps", "f8"), ("fuel_cut", "f8"),
     ("co_pct", "f8"), ("co2_pct", "f8"), ("hc_ppm", "f8"), ("nox_ppm", "f8"), ("o2_pct", "f8"), ("h2_pct", "f8"),
     ("lambda_at_sensor", "f8"),  # arriving at the sensor position (before the sensor's filter)
@@ -168,6 +169,7 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     y.film_mass_mg = film_new * 1e6
     y.lambda_ = lam
     y.stalled = 1.0 if stalled else 0.0
+    y.efficiency = brake_efficiency(torque, omega, m_cyl, k.torque)
     y.sensor_lambda = st.sensor_lambda
     y.fuel_correction = st.fuel_correction
     y.air_estimate_gps = air_est * 1000.0

@@ -105,6 +105,7 @@ def make_constants(p: EngineParams, afs: float, inertia_kgm2: float):
     q = k.torque
     q.rich_peak_lambda, q.rich_peak_gain, q.lean_gain = tq.rich_peak_lambda, tq.rich_peak_gain, tq.lean_efficiency_gain
     q.misfire_lambda, q.misfire_width = tq.misfire_lambda, tq.misfire_width
+    q.lhv_J_per_kg = p.fuel.lhv_MJ_per_kg * 1e6
     x = k.exhaust
     x.fuel_y, x.fuel_z, x.lambda_max = p.fuel.h_to_c, p.fuel.o_to_c, LAMBDA_MAX
     x.nox_peak_lambda, x.nox_rich_width, x.nox_lean_width = em.nox_peak_lambda, em.nox_rich_width, em.nox_lean_width
@@ -144,6 +145,7 @@ class SIEngine(Component):
         "air_flow_gps": "engine.air_flow_gps", "throttle_air_flow_gps": "engine.throttle_air_flow_gps",
         "fuel_injected_gps": "engine.fuel_injected_gps", "fuel_cylinder_gps": "engine.fuel_cylinder_gps",
         "film_mass_mg": "engine.film_mass_mg", "lambda_": "engine.lambda", "stalled": "engine.stalled",
+        "efficiency": "engine.efficiency",
         "sensor_lambda": "ecu.lambda_sensor", "fuel_correction": "ecu.fuel_correction",
         "air_estimate_gps": "ecu.air_estimate_gps", "fuel_cut": "ecu.fuel_cut",
         "co_pct": "exhaust.co_pct", "co2_pct": "exhaust.co2_pct", "hc_ppm": "exhaust.hc_ppm",

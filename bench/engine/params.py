@@ -134,7 +134,9 @@ class EcuParams:
 class FuelParams:
     h_to_c: float = field(default=1.87, metadata=rng(1.0, 4.0))  # CH1.87
     o_to_c: float = field(default=0.0, metadata=rng(0.0, 1.0))  # 0 for gasoline; ethanol blends > 0
-    lhv_MJ_per_kg: float = field(default=43.0, metadata=rng(gt=0.0))
+    # lower heating value: the engine's brake efficiency (engine.efficiency) and the map script's
+    # indicated work (scripts/synth_b234_map.py)
+    lhv_MJ_per_kg: float = field(default=43.0, metadata=rng(gt=0.0, hi=150.0))
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ TORQUE = np.dtype([
     ("rich_peak_lambda", "f8"), ("rich_peak_gain", "f8"),  # E: Fig. 5.3 shape
     ("lean_gain", "f8"),  # lean-side efficiency gain
     ("misfire_lambda", "f8"), ("misfire_width", "f8"),  # misfire: 50 % at this lambda, logistic width
+    ("lhv_J_per_kg", "f8"),  # the fuel's lower heating value (brake efficiency)
 ])
 
 
@@ -52,3 +53,11 @@ def engine_torque_Nm(m_map: float, loss: float, lam: float, mis: float, omega: f
     if stalled or omega <= 0.0:
         return -loss if omega > 0.0 else 0.0
     return (m_map + loss) * lambda_factor(lam, mis, q) - loss
+
+
+@njit(cache=True, inline="always")
+def brake_efficiency(torque_Nm: float, omega: float, m_fuel_kgps: float, q) -> float:
+    """Brake power over the fuel's heat flow, M omega / (m_fuel LHV); 0 without fuel or power."""
+    fuel_W = m_fuel_kgps * q.lhv_J_per_kg
+    power_W = torque_Nm * omega
+    return power_W / fuel_W if fuel_W > 0.0 and power_W > 0.0 else 0.0
