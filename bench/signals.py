@@ -122,6 +122,8 @@ SIGNALS: tuple[Signal, ...] = (
     # inside the bench: the wiring between parts (not logged)
     _internal("signal_generator.value_deg", "deg", -90.0, 180.0, "signal generator output (throttle set point source)"),
     _internal("throttle.command_deg", "deg", 0.0, 90.0, "throttle set point of the source in control, to the servo"),
+    _internal("throttle.torque_demand_Nm", "Nm", -100.0, 1000.0,
+              "the experiment's torque demand while it sets the throttle (NaN otherwise)"),
     _internal("brake.absorbed_torque_Nm", "Nm", 0.0, 1000.0, "true absorbed brake torque (the crank's M_brake)"),
     _internal("brake.held_speed_rpm", "rpm", 0.0, 10000.0, "speed an ideal dyno holds (NaN: the speed is free)"),
     _internal("engine.lambda_at_sensor", "-", 0.0, 10.0, "lambda arriving at the sensor position (before the sensor)"),

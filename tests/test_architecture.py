@@ -81,9 +81,11 @@ def test_the_shipped_bench_steps_in_the_order_its_wiring_implies():
     order = [p.name for p in w.order]
     assert order == ["signal_generator", "throttle_command", "servo", "brake", "engine", "lambda_meter",
                      "torque_calc", "transport", "trigger", "valve", "bag", "analyzer", "summary"]
-    # the brake reads the speed at the start of the step, the throttle command the eq. 6.1 torque before
+    # the brake reads the speed and the eq. 6.1 torque (its feed-forward) at the start of the step,
+    # the throttle command the eq. 6.1 torque before
     before = {(c.part, c.input.signal) for c in w.connections if not c.input.feedthrough}
-    assert before == {("brake", "engine.speed_rpm"), ("throttle_command", "dyno.engine_torque_calc_Nm")}
+    assert before == {("brake", "engine.speed_rpm"), ("brake", "dyno.engine_torque_calc_Nm"),
+                      ("throttle_command", "dyno.engine_torque_calc_Nm")}
     assert [p.name for p in build_and_wire("step_up").order] == [
         "signal_generator", "throttle_command", "servo", "brake", "engine", "lambda_meter", "torque_calc",
         "analyzer", "summary"]

@@ -18,12 +18,15 @@ DT = 1e-3
 RPM = 30.0 / math.pi  # rad/s -> rpm
 
 
-def crank(brake: EddyCurrentBrake, n_rpm: float, load, t_end_s: float, t0_s: float = 0.0):
-    """Integrate J dω/dt = M_load(t) - M_brake; the brake sees the speed at the start of the step."""
+def crank(brake: EddyCurrentBrake, n_rpm: float, load, t_end_s: float, t0_s: float = 0.0, feedforward=True):
+    """Integrate J dω/dt = M_load(t) - M_brake; the brake sees the speed at the start of the step
+    and, with ``feedforward``, the load torque of the step before (as the bench's eq. 6.1 gives it)."""
     rows = []
+    m_prev = load(t0_s)
     for k in range(int(round((t_end_s - t0_s) / DT))):
         t = t0_s + k * DT
-        brake.step(t, DT, n_rpm)
+        brake.step(t, DT, n_rpm, m_prev if feedforward else math.nan)
+        m_prev = load(t)
         n_rpm = max(n_rpm + (load(t) - brake.torque_Nm) / J * DT * RPM, 0.0)
         rows.append((t + DT, n_rpm, brake.torque_Nm, brake.excitation, brake.outputs()["brake.torque_Nm"]))
     return np.array(rows)
@@ -133,8 +136,15 @@ def test_speed_pi_holds_set_point_against_constant_and_stepped_load():
         assert mb[w].mean() == pytest.approx(m, abs=0.05)  # the brake absorbs the load
         assert cell[w].mean() == pytest.approx(m, abs=0.2)  # load cell reads it (noise averaged)
         assert cell[w].std() == pytest.approx(P.noise_Nm, rel=0.3)
-    # the transient is real: a soft-coupled speed loop lets the speed rise at the step
-    assert n[(t > 8.0) & (t < 10.0)].max() > 2050.0
+    # at the 50 Nm step the speed rises, by less than 3 %, and is back within 10 rpm in 2 s
+    rise = n[(t > 8.0) & (t < 10.0)].max() - 2000.0
+    assert 5.0 < rise < 60.0
+    assert np.all(np.abs(n[(t > 10.0) & (t <= 16.0)] - 2000.0) < 10.0)
+    # the torque feed-forward is what keeps it small: the PID alone lets the speed rise further
+    b2 = EddyCurrentBrake(BrakeParams(feedforward="off"))
+    b2.reset(2000.0, 120.0)
+    r2 = crank(b2, 2000.0, load, 16.0, t0_s=0.0)
+    assert r2[(t > 8.0) & (t < 10.0), 1].max() - 2000.0 > 1.3 * rise
 
 
 def test_load_below_drag_makes_speed_sag_brake_cannot_motor():
@@ -144,7 +154,7 @@ def test_load_below_drag_makes_speed_sag_brake_cannot_motor():
     t, n, mb, x = r[:, 0], r[:, 1], r[:, 2], r[:, 3]
     after = t > 1.0
     assert np.all(mb >= 0.0)
-    assert n[-1] < 1200.0  # speed sags far below the 2000 rpm set point
+    assert n[-1] < 1600.0  # speed sags far below the 2000 rpm set point (20 %, beyond any control band)
     assert np.all(np.diff(n[t > 1.5]) <= 1e-9)  # and keeps falling: nothing pushes it back up
     assert x[t > 3.0].max() < 1e-3  # the PI can only take excitation to zero
     # during the sag the brake absorbs its drag only, and J dω/dt = M_load - M_drag
@@ -162,7 +172,7 @@ def test_anti_windup_excitation_returns_promptly_after_a_sag():
     load = lambda t: 0.5 if t < 10.0 else 100.0  # noqa: E731  long sag, then load returns
     r = crank(b, 2000.0, load, 16.0)
     t, n, x = r[:, 0], r[:, 1], r[:, 3]
-    assert n[t < 10.0].min() < 1200.0
+    assert n[t < 10.0].min() < 1500.0
     i_cross = np.argmax((t > 10.0) & (n >= 2000.0))  # speed comes back through the set point
     assert i_cross > 0
     # a wound-up integrator (-ki * 1000 rpm * 9 s ~ -4.5) would hold the excitation at 0 for seconds

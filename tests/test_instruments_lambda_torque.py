@@ -106,7 +106,9 @@ def test_eq61_equals_true_torque_in_steady_state():
 
 def test_eq61_tracks_true_torque_in_a_speed_transient():
     m_engine = lambda t: 120.0 + 40.0 * math.sin(2 * math.pi * 0.5 * t)  # noqa: E731  known engine torque
-    t, n, me, cell, mc, jw = coupled_run(EngineTorqueCalc(), EddyCurrentBrake(BrakeParams()), m_engine, 10.0)
+    # a soft speed loop (PI only, low gains) lets the speed swing, so there is an inertia torque to restore
+    soft = dict(kp_per_rpm=5e-4, ki_per_rpm_s=5e-4, kd_s_per_rpm=0.0, feedforward="off")
+    t, n, me, cell, mc, jw = coupled_run(EngineTorqueCalc(), EddyCurrentBrake(BrakeParams(**soft)), m_engine, 10.0)
     keep = t > 4.0
     rms = lambda x: float(np.sqrt(np.mean(x[keep] ** 2)))  # noqa: E731
     assert n[keep].max() - n[keep].min() > 200.0  # a real speed transient (the TES loop of Fig. 6.1)
@@ -117,7 +119,7 @@ def test_eq61_tracks_true_torque_in_a_speed_transient():
     assert rms(mc - me) < 0.35 * rms(me - cell)
     # with a fast load cell and a wider derivative filter it tracks closely
     fast = EngineTorqueCalc(TorqueCalcParams(derivative_cutoff_Hz=25.0))
-    t, n, me, cell, mc, jw = coupled_run(fast, EddyCurrentBrake(BrakeParams(load_cell_tau_s=1e-3)), m_engine, 10.0)
+    t, n, me, cell, mc, jw = coupled_run(fast, EddyCurrentBrake(BrakeParams(load_cell_tau_s=1e-3, **soft)), m_engine, 10.0)
     assert rms(mc - me) < 0.05 * rms(jw)
     assert rms(cell - me) > 0.9 * rms(jw)
 

@@ -14,9 +14,19 @@ rating of a Schenck W130-type eddy-current dyno):
   standstill), n_rated = P / M_lim (the corner speed). M_b >= 0 always: the brake cannot motor.
 * Excitation follows its command with a first-order lag tau (exact discretisation
   x += (u - x)(1 - exp(-dt/tau))); the command is clipped to [0, 1].
-* Control modes: "speed" (PI on n - n_set with anti-windup by conditional integration, the TES
-  mode, thesis 6.5), "torque" (feed-forward inversion of the torque law, the controller knows
-  its calibration), "excitation" (open loop).
+* Control modes: "speed" (the TES mode, thesis 6.5), "torque" (feed-forward inversion of the
+  torque law, the controller knows its calibration), "excitation" (open loop).
+* Speed control as a dyno controller does it (e.g. the N/alpha mode of test-bed automation, where
+  the dyno holds the speed while the throttle sets the load): the excitation command is
+  (a) a feed-forward of the engine torque -- the bench's own estimate M_brake + J domega/dt
+  (``dyno.engine_torque_calc_Nm``, the lab's eq. 6.1) or, where the test program knows it, the
+  torque it demands (``throttle.torque_demand_Nm``) -- inverted through the torque law, and passed
+  through a lead-lag (1 + tau_x s) / (1 + tau_f s) that cancels the field lag tau_x ("forcing": the
+  excitation voltage is driven beyond the steady value while the field builds up, limited by
+  the [0, 1] command range), plus (b) a PI on the speed error with anti-windup by conditional
+  integration at both limits (0: the brake cannot motor; 1: full excitation current). The
+  absorb-only limit stays: when the engine makes less torque than the brake's drag, the speed
+  sags.
 * Load cell: true torque + white noise through a first-order filter; ``noise_Nm`` is the std of
   the *filtered* reading, so it does not depend on the step size.
 
@@ -56,6 +66,8 @@ class BrakeMode(IntEnum):
 
 MODE_CODE: dict[str, int] = {m.name.lower(): int(m) for m in BrakeMode}
 SPEED, TORQUE = int(BrakeMode.SPEED), int(BrakeMode.TORQUE)
+FEEDFORWARD = ("off", "measured", "demand")
+FF_OFF, FF_MEASURED, FF_DEMAND = range(3)
 RPM_TO_RAD_S = math.pi / 30.0
 
 
@@ -72,9 +84,26 @@ class BrakeParams:
     inertia_kgm2: float = field(default=0.15, metadata=rng(0.0, 100.0))  # E: estimate (brake share of 0.30)
     noise_Nm: float = field(default=0.5, metadata=rng(0.0, 50.0))  # E: estimate, std of filtered reading
     load_cell_tau_s: float = field(default=0.02, metadata=rng(gt=0.0, hi=5.0))  # E: estimate
-    # speed PI: excitation per rpm of error (n - n_set), integral gain per rpm*s
-    kp_per_rpm: float = field(default=5.0e-4, metadata=rng(0.0, 1.0))  # E: estimate (crossover ~6 rad/s at 2000 rpm)
-    ki_per_rpm_s: float = field(default=5.0e-4, metadata=rng(0.0, 1.0))  # E: estimate (Ti = 1 s)
+    # speed PID around the feed-forward: excitation per rpm of error (n - n_set), integral gain per
+    # rpm*s, derivative gain per rpm/s on the measured speed (not the error: a set-point change
+    # gives no kick) through a first-order filter. E: estimates, chosen for the default inertia
+    # (0.30 kg m2), field lag (0.15 s) and torque limit: the loop crosses over at ~27 rad/s
+    # (4.3 Hz) with ~69 deg phase margin (PI alone: ~15 rad/s, ~16 deg); tests/test_brake.py and
+    # tests/test_experiments.py hold the speed bands this gives
+    kp_per_rpm: float = field(default=3.0e-3, metadata=rng(0.0, 1.0))
+    ki_per_rpm_s: float = field(default=6.0e-3, metadata=rng(0.0, 1.0))
+    kd_s_per_rpm: float = field(default=3.0e-4, metadata=rng(0.0, 1.0))
+    derivative_tau_s: float = field(default=0.01, metadata=rng(gt=0.0, hi=1.0))  # E: estimate
+    # feed-forward of the engine torque: "measured" (eq. 6.1 estimate), "demand" (the experiment's
+    # torque demand when the throttle follows one, else the estimate), "off" (PI only)
+    feedforward: Literal["measured", "demand", "off"] = "demand"
+    # E: the lag the forcing leaves (the lead-lag's denominator time constant), about the engine's
+    # own torque rise (manifold filling) so that the brake's torque follows the engine's
+    forcing_tau_s: float = field(default=0.09, metadata=rng(gt=0.0, hi=5.0))
+    # E: reverse field voltage of the excitation drive, as a fraction of the forward one (a fully
+    # controlled thyristor bridge inverts to let the field decay faster; the field, and so the
+    # torque, never reverses: the brake still only absorbs)
+    reverse_forcing: float = field(default=1.0, metadata=rng(0.0, 1.0))
     mode: Mode = "speed"
     # set points; None: the first operating point's (its speed, the torque it absorbs there, the
     # excitation that takes). A set point given is kept (the speed one must then equal the experiment's)
@@ -97,15 +126,23 @@ State = np.dtype([
     ("torque_setpoint_Nm", "f8"),
     ("excitation_setpoint", "f8"),
     ("load_cell_Nm", "f8"),  # load-cell reading (filtered)
+    ("ff_lowpass", "f8"),  # the lead-lag's state: the feed-forward excitation low-passed with forcing_tau_s
+    ("speed_prev_rpm", "f8"),  # the speed the step before (the derivative's backward difference)
+    ("speed_rate_rpm_s", "f8"),  # the filtered speed derivative (low-passed with derivative_tau_s)
 ])
 Params = np.dtype([
     ("torque_limit_Nm", "f8"), ("knee_speed_rpm", "f8"), ("rated_power_W", "f8"), ("drag_fraction", "f8"),
-    ("rated_speed_rpm", "f8"), ("kp_per_rpm", "f8"), ("ki_per_rpm_s", "f8"),
+    ("rated_speed_rpm", "f8"), ("kp_per_rpm", "f8"), ("ki_per_rpm_s", "f8"), ("kd_s_per_rpm", "f8"),
     ("noisy", np.int64),  # 1: the load cell adds noise (a noise stream and noise_Nm > 0)
     ("held_speed_rpm", "f8"),  # NaN: the brake absorbs, the speed is free; else an ideal dyno holds it
+    ("feedforward", np.int64),  # FF_OFF, FF_MEASURED, FF_DEMAND
+    ("lead_gain", "f8"),  # tau_x / tau_f - 1: the lead-lag's gain on the high-passed feed-forward
+    ("reverse_forcing", "f8"),  # the lowest field-voltage command (as - fraction of full)
 ])
 Coeffs = np.dtype([
     ("lag", "f8"),  # 1 - exp(-dt / excitation_tau_s)
+    ("forcing", "f8"),  # 1 - exp(-dt / forcing_tau_s)
+    ("derivative", "f8"),  # 1 - exp(-dt / derivative_tau_s)
     ("cell", "f8"),  # 1 - exp(-dt / load_cell_tau_s)
     ("noise", "f8"),  # noise_Nm * sqrt((2 - a) / a): white-noise std before the load-cell filter
 ])
@@ -149,8 +186,10 @@ def _excitation_for(k, speed_rpm: float, torque_Nm: float) -> float:
 def _params(p: BrakeParams, noisy: bool, held_speed_rpm: float = math.nan):
     return record(Params, torque_limit_Nm=p.torque_limit_Nm, knee_speed_rpm=p.knee_speed_rpm,
                   rated_power_W=p.rated_power_W, drag_fraction=p.drag_fraction, rated_speed_rpm=p.rated_speed_rpm,
-                  kp_per_rpm=p.kp_per_rpm, ki_per_rpm_s=p.ki_per_rpm_s, noisy=1 if noisy else 0,
-                  held_speed_rpm=held_speed_rpm)
+                  kp_per_rpm=p.kp_per_rpm, ki_per_rpm_s=p.ki_per_rpm_s, kd_s_per_rpm=p.kd_s_per_rpm,
+                  noisy=1 if noisy else 0,
+                  held_speed_rpm=held_speed_rpm, feedforward=FEEDFORWARD.index(p.feedforward),
+                  lead_gain=p.excitation_tau_s / p.forcing_tau_s - 1.0, reverse_forcing=p.reverse_forcing)
 
 
 def envelope_Nm(p: BrakeParams, speed_rpm: float) -> float:
@@ -174,24 +213,35 @@ def excitation_for_Nm(p: BrakeParams, speed_rpm: float, torque_Nm: float) -> flo
 
 
 @njit(cache=True, _nrt=False)
-def brake_step(t_s: float, dt_s: float, s, k, c, y, speed_rpm: float, z: float) -> int:
-    """Advance the brake one step; ``speed_rpm`` at the start of the step, ``z`` the load cell's
-    standard-normal draw (used only when ``k.noisy``). No events."""
+def brake_step(t_s: float, dt_s: float, s, k, c, y, speed_rpm: float, engine_torque_Nm: float,
+               demand_torque_Nm: float, z: float) -> int:
+    """Advance the brake one step; ``speed_rpm`` and ``engine_torque_Nm`` (the eq. 6.1 estimate) are
+    those at the start of the step, ``demand_torque_Nm`` the torque the test program demands now
+    (NaN: none), ``z`` the load cell's standard-normal draw (used only when ``k.noisy``). No events."""
     n = max(speed_rpm, 0.0)
+    # the speed derivative, s / (1 + T s): the backward difference low-passed (exact for a ramp at
+    # any step); it follows the speed in every mode, so a switch to speed control finds it settled
+    s.speed_rate_rpm_s += ((n - s.speed_prev_rpm) / dt_s - s.speed_rate_rpm_s) * c.derivative
+    s.speed_prev_rpm = n
     if s.mode == SPEED:
         err = n - s.speed_setpoint_rpm  # too fast -> more excitation
-        u = s.integrator + k.kp_per_rpm * err
+        ff = _feedforward(s, k, c, n, engine_torque_Nm, demand_torque_Nm)
+        pd = k.kp_per_rpm * err + k.kd_s_per_rpm * s.speed_rate_rpm_s
+        u = ff + s.integrator + pd
         # anti-windup (conditional integration): integrate unless saturated and pushing further
-        if not ((u >= 1.0 and err > 0.0) or (u <= 0.0 and err < 0.0)):
-            s.integrator = min(max(s.integrator + k.ki_per_rpm_s * err * dt_s, 0.0), 1.0)
-        u = s.integrator + k.kp_per_rpm * err
+        # (at full excitation current, or at no field: the brake cannot motor)
+        if not ((u >= 1.0 and err > 0.0) or ((u <= 0.0 and s.excitation <= 0.0) and err < 0.0)):
+            s.integrator = min(max(s.integrator + k.ki_per_rpm_s * err * dt_s, -1.0), 1.0)
+        u = ff + s.integrator + pd
+        u = min(max(u, -k.reverse_forcing), 1.0)  # the drive may reverse the field voltage
+        s.excitation = max(s.excitation + (u - s.excitation) * c.lag, 0.0)  # the field decays to 0, no further
     elif s.mode == TORQUE:
         u = _excitation_for(k, n, s.torque_setpoint_Nm)
+        s.excitation += (min(max(u, 0.0), 1.0) - s.excitation) * c.lag  # first-order lag
     else:
-        u = s.excitation_setpoint
-    u = min(max(u, 0.0), 1.0)
-    s.excitation += (u - s.excitation) * c.lag  # first-order lag
+        s.excitation += (min(max(s.excitation_setpoint, 0.0), 1.0) - s.excitation) * c.lag
     s.absorbed_torque_Nm = _torque_law(k, n, s.excitation)
+
     # load cell: white noise scaled so the filtered std is noise_Nm, first-order filter
     raw = s.absorbed_torque_Nm
     if k.noisy != 0:
@@ -199,6 +249,21 @@ def brake_step(t_s: float, dt_s: float, s, k, c, y, speed_rpm: float, z: float) 
     s.load_cell_Nm += (raw - s.load_cell_Nm) * c.cell
     _outputs(s, k, y)
     return 0
+
+
+@njit(cache=True, inline="always")
+def _feedforward(s, k, c, n: float, engine_torque_Nm: float, demand_torque_Nm: float) -> float:
+    """The feed-forward excitation: the engine torque inverted through the torque law, through the
+    lead-lag (1 + tau_x s) / (1 + tau_f s) (exact for a held input: the low-pass state advances
+    first-order with tau_f, the output is x + (tau_x / tau_f - 1) (x - low-pass))."""
+    if k.feedforward == FF_OFF:
+        return 0.0
+    m = demand_torque_Nm if (k.feedforward == FF_DEMAND and demand_torque_Nm == demand_torque_Nm) else engine_torque_Nm
+    if not math.isfinite(m):
+        return s.ff_lowpass  # no torque known (yet): the feed-forward holds where it is, the PI acts alone
+    x = _excitation_for(k, n, max(m, 0.0))
+    s.ff_lowpass += (x - s.ff_lowpass) * c.forcing
+    return x + k.lead_gain * (x - s.ff_lowpass)
 
 
 @njit(cache=True, inline="always")
@@ -219,7 +284,10 @@ class EddyCurrentBrake(Component):
     signals = {"load_cell_Nm": "brake.torque_Nm", "speed_setpoint_rpm": "brake.speed_setpoint_rpm",
                "excitation": "brake.excitation", "mode": "brake.mode",
                "absorbed_torque_Nm": "brake.absorbed_torque_Nm", "held_speed_rpm": "brake.held_speed_rpm"}
-    inputs = (Input("speed_rpm", "engine.speed_rpm", feedthrough=False),)  # the speed at the start of the step
+    # the speed and the eq. 6.1 torque at the start of the step; the test program's torque demand now
+    inputs = (Input("speed_rpm", "engine.speed_rpm", feedthrough=False),
+              Input("engine_torque_Nm", "dyno.engine_torque_calc_Nm", feedthrough=False),
+              Input("demand_torque_Nm", "throttle.torque_demand_Nm"))
     data = ("state", "constants", "coeffs", "y")
     noise_stream = 0
     step_function = staticmethod(brake_step)
@@ -259,7 +327,10 @@ class EddyCurrentBrake(Component):
             raise ConfigError(f"brake.mode: {mode!r} is not allowed; use one of 'speed', 'torque', 'excitation'")
         s = self.state
         if mode == "speed" and self.mode != "speed":
-            s.integrator = s.excitation  # bumpless transfer: PI starts from the present excitation
+            # bumpless transfer: the feed-forward's low-pass and the integrator start where the
+            # excitation is (the next step's feed-forward takes over from there)
+            s.ff_lowpass = s.excitation if self.params.feedforward != "off" else 0.0
+            s.integrator = s.excitation - s.ff_lowpass
         s.mode = MODE_CODE[mode]
         _py_outputs(s, self.constants, self.y)
 
@@ -291,12 +362,17 @@ class EddyCurrentBrake(Component):
         x = excitation_for_Nm(p, n, absorbed_torque_Nm)
         torque = torque_law_Nm(p, n, x)
         s.excitation = x
-        s.integrator = x
         s.speed_setpoint_rpm = min(n, p.max_speed_rpm) if p.speed_setpoint_rpm is None else p.speed_setpoint_rpm
         s.absorbed_torque_Nm = torque
         s.torque_setpoint_Nm = min(torque, p.torque_limit_Nm) if p.torque_setpoint_Nm is None else p.torque_setpoint_Nm
         s.excitation_setpoint = x if p.excitation_setpoint is None else p.excitation_setpoint
         s.load_cell_Nm = torque
+        # the feed-forward sees this operating point's torque: the PI integrator holds the rest
+        ff = 0.0 if p.feedforward == "off" else x
+        s.ff_lowpass = ff
+        s.integrator = x - ff
+        s.speed_prev_rpm = n
+        s.speed_rate_rpm_s = 0.0
         _py_outputs(s, self.constants, self.y)
 
     def settle(self, point: OperatingPoint, inputs: dict) -> None:
@@ -307,14 +383,18 @@ class EddyCurrentBrake(Component):
         if dt_s != self._c_dt:
             p, c = self.params, self.coeffs
             c.lag = 1.0 - math.exp(-dt_s / p.excitation_tau_s)
+            c.forcing = 1.0 - math.exp(-dt_s / p.forcing_tau_s)
+            c.derivative = 1.0 - math.exp(-dt_s / p.derivative_tau_s)
             a = 1.0 - math.exp(-dt_s / p.load_cell_tau_s)
             c.cell = a
             c.noise = p.noise_Nm * math.sqrt((2.0 - a) / a) if self.noisy else 0.0
             self._c_dt = dt_s
 
-    def step(self, t_s: float, dt_s: float, speed_rpm: float) -> None:
-        """Advance one step; ``speed_rpm`` is the speed at the start of the step."""
-        self.call_step(t_s, dt_s, speed_rpm)
+    def step(self, t_s: float, dt_s: float, speed_rpm: float, engine_torque_Nm: float = math.nan,
+             demand_torque_Nm: float = math.nan) -> None:
+        """Advance one step; ``speed_rpm`` and ``engine_torque_Nm`` (the torque feed-forward; NaN:
+        none) are those at the start of the step, ``demand_torque_Nm`` a demanded torque (NaN: none)."""
+        self.call_step(t_s, dt_s, speed_rpm, engine_torque_Nm, demand_torque_Nm)
 
     @property
     def torque_Nm(self) -> float:

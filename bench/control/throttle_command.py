@@ -14,6 +14,7 @@ engine's own inverse (``Engine.throttle_for_torque``).
 
 from __future__ import annotations
 
+import math
 from enum import IntEnum
 
 import numpy as np
@@ -32,7 +33,8 @@ class Source(IntEnum):
 
 
 SOURCES: tuple[str, ...] = tuple(s.name.lower() for s in Source)
-SIGNAL_GENERATOR, CAN, SAFE = int(Source.SIGNAL_GENERATOR), int(Source.CAN), int(Source.SAFE)
+EXPERIMENT, SIGNAL_GENERATOR, CAN, SAFE = (int(Source.EXPERIMENT), int(Source.SIGNAL_GENERATOR), int(Source.CAN),
+                                           int(Source.SAFE))
 PI_LIMIT_DEG = 15.0  # anti-windup limit of the PI trim's integrator (E)
 
 State = np.dtype([
@@ -47,7 +49,10 @@ Constants = np.dtype([
     ("kp_deg_per_Nm", "f8"), ("ki_deg_per_Nm_s", "f8"),
     ("travel_min_deg", "f8"), ("travel_max_deg", "f8"),
 ])
-Outputs = np.dtype([("command_deg", "f8")])
+Outputs = np.dtype([
+    ("command_deg", "f8"),
+    ("torque_demand_Nm", "f8"),  # the experiment's torque demand while it sets the throttle, else NaN
+])
 
 
 @njit(cache=True, inline="always")
@@ -79,6 +84,7 @@ def throttle_command_step(t_s: float, dt_s: float, s, k, demand, table_torque_Nm
                           table_throttle_deg: np.ndarray, y, siggen_deg: float, torque_calc_Nm: float) -> int:
     sp = setpoint_deg(s, k, demand, t_s, dt_s, table_torque_Nm, table_throttle_deg, siggen_deg, torque_calc_Nm, True)
     y.command_deg = min(max(sp, k.travel_min_deg), k.travel_max_deg)
+    y.torque_demand_Nm = torque_demand_Nm(demand, t_s) if (s.source == EXPERIMENT and k.fixed == 0) else math.nan
     return 0
 
 
@@ -87,7 +93,7 @@ _NO_TABLE = (np.array([0.0, 1.0]), np.array([0.0, 0.0]))
 
 class ThrottleCommand(Component):
     Outputs, State = Outputs, State
-    signals = {"command_deg": "throttle.command_deg"}
+    signals = {"command_deg": "throttle.command_deg", "torque_demand_Nm": "throttle.torque_demand_Nm"}
     inputs = (Input("siggen_deg", "signal_generator.value_deg"),
               Input("torque_calc_Nm", "dyno.engine_torque_calc_Nm", feedthrough=False))
     data = ("state", "constants", "demand", "table_torque_Nm", "table_throttle_deg", "y")
@@ -169,6 +175,8 @@ class ThrottleCommand(Component):
         sp = self.setpoint(point.t_s, 0.0, inputs["siggen_deg"], None)
         k = self.constants
         self.y.command_deg = min(max(sp, k.travel_min_deg), k.travel_max_deg)
+        self.y.torque_demand_Nm = (float(torque_demand_Nm(self.demand, float(point.t_s))) if self.needs_table()
+                                   else math.nan)
         point.throttle_deg = float(self.y.command_deg)
 
     def step(self, t_s: float, dt_s: float, siggen_deg: float, torque_calc_Nm: float) -> None:
