@@ -169,6 +169,16 @@ class Bench:
                 f"the step must be at most {limit:.3g} s; use a smaller --dt, a larger inertia or a smaller "
                 "brake.kp_per_rpm")
 
+    def restart_engine(self) -> bool:
+        """Start the engine again after a stall (the CAN run-control "restart"); False when it was
+        running. The brake's speed loop and the throttle command go on as they are."""
+        engine = self.parts["engine"]
+        if not engine.stalled:
+            return False
+        engine.restart()  # (state and outputs changed in place: the loop's arguments stay)
+        self.last = self._collect()
+        return True
+
     def reset_summary(self) -> None:
         """Start the running extremes (``summary``) again."""
         self.parts["summary"].restart()

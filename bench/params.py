@@ -3,7 +3,9 @@
 ``load_params(experiment, overrides)`` merges, in this order: the defaults of the frozen
 dataclasses, the experiment file's tables, then ``--set KEY=VALUE`` overrides, and parses
 the result once into a frozen :class:`BenchParams`. Unknown keys are errors that list the
-nearest valid keys.
+nearest valid keys. A key set explicitly (``--set`` or a parameter file) that the configuration
+never reads -- the experiment's kind or its speed control makes it moot -- is an error naming
+both the key and what makes it moot (:func:`unused_settings`): nothing set is silently dropped.
 """
 
 from __future__ import annotations
@@ -43,6 +45,64 @@ class BenchParams:
     def inertia_kgm2(self) -> float:
         """Total rotating inertia on the crank: engine + brake (SPEC 16: 0.30 kg m2)."""
         return self.engine.geometry.inertia_kgm2 + self.brake.inertia_kgm2
+
+
+# the experiment fields each kind reads (the rest of the kind-specific fields are moot)
+_KIND_FIELDS = {
+    "torque_step": {"torque_Nm", "torque_to_Nm", "step_time_s", "ramp_s", "torque_pi", "torque_pi_kp_deg_per_Nm",
+                    "torque_pi_ki_deg_per_Nm_s"},
+    "sine_load": {"torque_Nm", "amplitude_Nm", "frequency_Hz", "torque_pi", "torque_pi_kp_deg_per_Nm",
+                  "torque_pi_ki_deg_per_Nm_s"},
+    "stationary": {"torque_Nm", "throttle_deg", "torque_pi", "torque_pi_kp_deg_per_Nm", "torque_pi_ki_deg_per_Nm_s"},
+    "tes": {"stationary_reference_s"},
+}
+_KIND_SPECIFIC = set().union(*_KIND_FIELDS.values())
+# what the brake's speed controller reads (moot when an ideal dyno holds the speed)
+_BRAKE_CONTROL = ("mode", "speed_setpoint_rpm", "torque_setpoint_Nm", "excitation_setpoint", "kp_per_rpm",
+                  "ki_per_rpm_s", "kd_s_per_rpm", "derivative_tau_s", "feedforward", "forcing_tau_s",
+                  "reverse_forcing")
+
+
+def unused_settings(p: BenchParams) -> dict[str, str]:
+    """Dotted keys (a table's name covers its keys) this configuration never reads, each with the
+    reason: the experiment's kind or its speed control makes them moot."""
+    exp = p.experiment
+    out: dict[str, str] = {}
+    for f in sorted(_KIND_SPECIFIC - _KIND_FIELDS[exp.kind]):
+        users = [k for k, v in _KIND_FIELDS.items() if f in v]
+        out[f"experiment.{f}"] = (f"experiment.kind = {exp.kind!r} does not use it (it is read by "
+                                  f"kind {' | '.join(repr(u) for u in users)})"
+                                  + ("; the signal generator drives the throttle (signal_generator.*)"
+                                     if exp.kind == "tes" else ""))
+    if exp.kind == "stationary" and exp.throttle_deg >= 0.0:
+        for f in ("torque_Nm", "torque_pi", "torque_pi_kp_deg_per_Nm", "torque_pi_ki_deg_per_Nm_s"):
+            out[f"experiment.{f}"] = (f"experiment.throttle_deg = {exp.throttle_deg:g} fixes the throttle "
+                                      "(throttle_deg = -1 sets it from torque_Nm)")
+    if exp.kind != "tes":
+        out["tes"] = f"experiment.kind = {exp.kind!r} has no sampling valve or bag (tes.* is read by kind 'tes')"
+    if exp.speed_control == "ideal":
+        for f in _BRAKE_CONTROL:
+            out[f"brake.{f}"] = ("experiment.speed_control = 'ideal' holds the speed at experiment.speed_rpm: the "
+                                 "brake's controller is not used (speed_control = 'brake' uses it)")
+    return out
+
+
+def _dotted(data: dict[str, Any], prefix: str = "") -> list[str]:
+    keys = []
+    for k, v in data.items():
+        key = f"{prefix}{k}"
+        keys.extend(_dotted(v, key + ".") if isinstance(v, dict) else [key])
+    return keys
+
+
+def check_explicit(p: BenchParams, explicit: dict[str, str]) -> None:
+    """ConfigError when a key set explicitly (``explicit``: key -> where it was set) is moot."""
+    moot = unused_settings(p)
+    for key, origin in explicit.items():
+        hit = next((m for m in moot if key == m or key.startswith(m + ".")), None)
+        if hit is not None:
+            raise ConfigError(f"{key} ({origin}): this run never reads it: {moot[hit]}; remove it or change "
+                              "the experiment")
 
 
 def all_keys() -> list[str]:
@@ -90,11 +150,17 @@ def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
         exp_data["experiment"].setdefault("name", name)
         data = config.deep_merge(data, exp_data)
         source = str(path)
+    explicit: dict[str, str] = {}
     for f in extra_files:  # parameter files (e.g. the TOML written by bench validate --fit)
-        data = config.deep_merge(data, config.load_toml(Path(f)))
+        table = config.load_toml(Path(f))
+        data = config.deep_merge(data, table)
         source += f" + {f}"
+        explicit.update({k: f"parameter file {f}" for k in _dotted(table)})
     over = parse_overrides(overrides)
     if over:
         data = config.deep_merge(data, over)
         source += " + --set"
-    return config.build(BenchParams, data, source)
+        explicit.update({k: "--set" for k in _dotted(over)})
+    p = config.build(BenchParams, data, source)
+    check_explicit(p, explicit)
+    return p

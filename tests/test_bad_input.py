@@ -33,6 +33,8 @@ def _files(tmp: Path) -> dict[str, Path]:
     f["nokind"].write_text("[experiment]\nspeed_rpm = 2000.0\n")
     f["badtoml"] = tmp / "bad.toml"
     f["badtoml"].write_text("[experiment\nkind = \n")
+    f["tesparams"] = tmp / "tes_params.toml"
+    f["tesparams"].write_text("[tes]\nedge = 'falling'\n")
     f["dir"] = tmp / "a_folder"
     f["dir"].mkdir()
     f["afile"] = tmp / "a_file.txt"
@@ -124,6 +126,19 @@ CASES = [
                            "experiment.speed_rpm=450"], 2, r"engine speed 450.0 rpm is at or below the stall speed 500.0"),
     ("motoring point", ["run", "stationary", "--set", "experiment.throttle_deg=7", "--set", "experiment.speed_rpm=4000"],
      2, r"engine makes -\d+\.\d\d Nm: it would have to be motored"),
+    ("tes key on a torque step", ["run", "step_up", "--set", "tes.edge=falling"], 2,
+     r"tes.edge \(--set\): this run never reads it: experiment.kind = 'torque_step' has no sampling valve"),
+    ("torque demand on a TES run", ["run", "tes_rising", "--set", "experiment.torque_Nm=90"], 2,
+     r"experiment.torque_Nm \(--set\): this run never reads it.*the signal generator drives the throttle"),
+    ("brake gain with an ideal dyno", ["run", "step_up", "--set", "experiment.speed_control=ideal", "--set",
+                                       "brake.kp_per_rpm=0.01"], 2,
+     r"brake.kp_per_rpm \(--set\): this run never reads it: experiment.speed_control = 'ideal'"),
+    ("moot key in a parameter file", ["run", "step_up", "--params", "{tesparams}"], 2,
+     r"tes.edge \(parameter file .*tes_params.toml\): this run never reads it"),
+    ("torque with a fixed throttle", ["run", "stationary", "--set", "experiment.throttle_deg=20", "--set",
+                                      "experiment.torque_Nm=50"], 2, r"experiment.throttle_deg = 20 fixes the throttle"),
+    ("start below stall speed", ["run", "stationary", "--set", "engine.crank.start_speed_rpm=300"], 2,
+     r"engine.crank.start_speed_rpm \(300\) must exceed engine.crank.stall_speed_rpm \(350\)"),
     ("rt priority range", R + ["--rt-priority", "200"], 2, r"--rt-priority 200: SCHED_FIFO priorities are 1..99"),
     ("cpu not here", R + ["--cpu", "99"], 2, r"--cpu 99: this process may run on CPUs"),
     ("log level", R + ["--log-level", "loud"], 2, r"invalid choice: 'loud'"),

@@ -53,4 +53,4 @@ def test_the_brake_cannot_motor_the_engine_speed_sags_when_the_engine_stops_pull
     assert np.max(x[late]) < 1e-6
     assert n[-1] < 0.9 * p.experiment.speed_rpm
     falling = late & (n > 1000.0)  # down to where the closed-throttle engine balances the drag
-    assert falling.sum() > 50 and np.all(np.diff(n[falling]) <= 1e-9)
+    assert falling.sum() > 10 and np.all(np.diff(n[falling]) <= 1e-9)

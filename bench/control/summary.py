@@ -1,6 +1,6 @@
 """The run's summary: running extremes of every physics step since the bench settled.
 
-Lambda excursion (min/max of the in-cylinder lambda), torque reached (max, last), speed band
+Lambda excursion (min/max of the in-cylinder lambda while the engine runs), torque reached (max, last), speed band
 and whether the engine stalled -- over every step, whether the loop runs step by step or in runs
 of steps, so ``bench run`` can print them and write them to ``run.json``.
 """
@@ -25,8 +25,9 @@ State = np.dtype([
 @njit(cache=True, _nrt=False)
 def summary_step(t_s: float, dt_s: float, s, lambda_: float, torque_Nm: float, speed_rpm: float,
                  stalled: float) -> int:
-    s.lambda_min = min(s.lambda_min, lambda_)
-    s.lambda_max = max(s.lambda_max, lambda_)
+    if lambda_ == lambda_:  # NaN while the engine is off (stalled): no combustion, no lambda
+        s.lambda_min = min(s.lambda_min, lambda_)
+        s.lambda_max = max(s.lambda_max, lambda_)
     s.torque_max_Nm = max(s.torque_max_Nm, torque_Nm)
     s.torque_final_Nm = torque_Nm
     s.speed_min_rpm = min(s.speed_min_rpm, speed_rpm)

@@ -80,9 +80,14 @@ def _wgs_co(d: float, y: float) -> float:
 
 
 @njit(cache=True)
-def misfire_fraction(lam: float, lam_50: float, width: float) -> float:
-    """Share of misfiring cycles: a logistic rise around ``lam_50`` (Fig. 5.3: lambda ~ 1.5)."""
-    return 1.0 / (1.0 + math.exp(-(lam - lam_50) / width))
+def misfire_fraction(lam: float, lam_50: float, width: float, rich_lam_50: float = 0.0,
+                     rich_width: float = 1.0) -> float:
+    """Share of misfiring cycles: a logistic rise lean around ``lam_50`` (Fig. 5.3: lambda ~ 1.5)
+    and, independently, rich below ``rich_lam_50`` (a charge too rich to ignite):
+    1 - (1 - lean)(1 - rich)."""
+    lean = 1.0 / (1.0 + math.exp(-(lam - lam_50) / width))
+    rich = 1.0 / (1.0 + math.exp((lam - rich_lam_50) / rich_width)) if rich_lam_50 > 0.0 else 0.0
+    return 1.0 - (1.0 - lean) * (1.0 - rich)
 
 
 @njit(cache=True)

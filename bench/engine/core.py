@@ -34,9 +34,8 @@ import numpy as np
 
 from bench._jit import njit
 from bench.engine import air_path, ecu, exhaust, fuel_film, lambda_path
-from bench.engine.chemistry import misfire_fraction
 from bench.engine.crank import CRANK, crank_step
-from bench.engine.torque import TORQUE, brake_efficiency, engine_torque_Nm
+from bench.engine.torque import TORQUE, brake_efficiency, engine_torque_Nm, misfire_share
 from bench.numerics.interp import grid_point, grid_value, interp_w
 
 STATE = np.dtype([
@@ -116,14 +115,19 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     ecu.enrichment(st, e, c.ecu, p, p_old, dt_s)
     m_inj = ecu.injection_kgps(st, e, air_est, cut, stalled)
 
-    # wall wetting (eq. 5.12-5.13)
-    film_new, m_cyl = fuel_film.film_step(s.film_mass_kg, m_inj, p, omega, dt_s, k.film, c.film)
+    # wall wetting (eq. 5.12-5.13); a stalled engine is off: no fuel reaches the cylinders (the
+    # film stays on the cold wall), the cylinders pump air while the crank coasts down
+    if stalled:
+        film_new, m_cyl = s.film_mass_kg, 0.0
+    else:
+        film_new, m_cyl = fuel_film.film_step(s.film_mass_kg, m_inj, p, omega, dt_s, k.film, c.film)
     s.film_mass_kg = film_new
 
-    # in-cylinder lambda (eq. 5.15) and the gas it makes; the map point serves emissions and torque
+    # in-cylinder lambda (eq. 5.15) and the gas it makes; the map point serves emissions and torque.
+    # Engine off: no combustion, lambda undefined (NaN in engine.lambda), the charge is air
     lam = exhaust.charge_lambda(m_e, m_cyl, e.afs, ex.lambda_max)
     ia, wa, iw, ww = grid_point(tb.air, tb.omega, m_e, omega)
-    mis = misfire_fraction(lam, k.torque.misfire_lambda, k.torque.misfire_width)  # Fig. 5.3
+    mis = misfire_share(lam, k.torque)  # Fig. 5.3 (and the rich limit)
     exhaust.charge_gas(lam, mis, grid_value(tb.sigma, ia, wa, iw, ww), grid_value(tb.hc_frac, ia, wa, iw, ww),
                        grid_value(tb.nox, ia, wa, iw, ww), ex, charge)
     charge.made_s = t_s
@@ -167,7 +171,7 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     y.fuel_injected_gps = m_inj * 1000.0
     y.fuel_cylinder_gps = m_cyl * 1000.0
     y.film_mass_mg = film_new * 1e6
-    y.lambda_ = lam
+    y.lambda_ = lam if not stalled else math.nan
     y.stalled = 1.0 if stalled else 0.0
     y.efficiency = brake_efficiency(torque, omega, m_cyl, k.torque)
     y.sensor_lambda = st.sensor_lambda

@@ -23,7 +23,7 @@ from bench.engine import air_path, chemistry as chem, core, exhaust
 from bench.engine.fuel_film import film_steady_kg
 from bench.engine.params import KAPPA_AIR, R_AIR, EngineParams
 from bench.engine.stationary_map import SHIPPED_MAP, AirMap, build_air_map, load_map
-from bench.engine.torque import lambda_torque_factor  # noqa: F401  (re-exported for callers)
+from bench.engine.torque import lambda_torque_factor, misfire_share  # noqa: F401  (lambda_torque_factor re-exported for callers)
 from bench.memo import Memo
 from bench.gas import GAS, PortGas, from_record, new_gas
 from bench.numerics.delay import delay_fill, new_header
@@ -105,6 +105,7 @@ def make_constants(p: EngineParams, afs: float, inertia_kgm2: float):
     q = k.torque
     q.rich_peak_lambda, q.rich_peak_gain, q.lean_gain = tq.rich_peak_lambda, tq.rich_peak_gain, tq.lean_efficiency_gain
     q.misfire_lambda, q.misfire_width = tq.misfire_lambda, tq.misfire_width
+    q.misfire_rich_lambda, q.misfire_rich_width = tq.misfire_rich_lambda, tq.misfire_rich_width
     q.lhv_J_per_kg = p.fuel.lhv_MJ_per_kg * 1e6
     x = k.exhaust
     x.fuel_y, x.fuel_z, x.lambda_max = p.fuel.h_to_c, p.fuel.o_to_c, LAMBDA_MAX
@@ -395,6 +396,18 @@ class SIEngine(Component):
     def stalled(self) -> bool:
         return bool(self.state.stalled)
 
+    def restart(self) -> None:
+        """Start a stalled engine: the starter cranks it and it runs up to
+        ``engine.crank.start_speed_rpm`` (E) from the state it stopped in (the manifold, the film
+        and the ECU as they are); the dyno then loads it as before. A running engine is left alone."""
+        s = self.state
+        if not s.stalled:
+            return
+        s.stalled = 0
+        s.omega_rad_s = max(s.omega_rad_s, self._omega(self.params.crank.start_speed_rpm))
+        self.y.stalled = 0.0
+        self.y.speed_rpm = s.omega_rad_s * 30.0 / math.pi
+
     def outputs(self) -> dict[str, float]:
         return self.values()
 
@@ -421,7 +434,7 @@ _FIELD = {sig: f for f, sig in SIEngine.signals.items()}
 
 def _exhaust_state_impl(lam, air, omega, misfire_on, k, tb, out):
     ia, wa, iw, ww = grid_point(tb.air, tb.omega, air, omega)
-    mis = chem.misfire_fraction(lam, k.torque.misfire_lambda, k.torque.misfire_width)
+    mis = misfire_share(lam, k.torque)
     exhaust.charge_gas(lam, mis * misfire_on, grid_value(tb.sigma, ia, wa, iw, ww),
                        grid_value(tb.hc_frac, ia, wa, iw, ww), grid_value(tb.nox, ia, wa, iw, ww), k.exhaust, out)
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from bench.config import rng
+from bench.config import ConfigError, rng
 
 R_AIR = 287.05  # J/(kg K), gas constant of dry air
 KAPPA_AIR = 1.4  # ratio of specific heats of air (thesis 5.1)
@@ -148,6 +148,10 @@ class TorqueParams:
     lean_efficiency_gain: float = field(default=0.3, metadata=rng(0.0, 1.0))  # E
     misfire_lambda: float = field(default=1.5, metadata=rng(1.1, 3.0))  # E: 50 % misfire
     misfire_width: float = field(default=0.04, metadata=rng(gt=0.0, hi=0.5))  # E
+    # E: the rich limit: a charge richer than about lambda 0.5-0.6 does not ignite in an SI engine
+    # (cold-start enrichment stays above it); 50 % misfire here, logistic width below
+    misfire_rich_lambda: float = field(default=0.55, metadata=rng(0.0, 0.9))
+    misfire_rich_width: float = field(default=0.03, metadata=rng(gt=0.0, hi=0.5))  # E
 
 
 @dataclass(frozen=True)
@@ -167,6 +171,15 @@ class CrankParams:
     # E: a speed the engine cannot reach (the B234 revs to ~6500 rpm; the map ends there): beyond it
     # the run stops as a numerical fault (a runaway or a step too large for the inertia)
     max_speed_rpm: float = field(default=9000.0, metadata=rng(gt=0.0, hi=30000.0))
+    # E: the speed a restart (``Engine.restart``, the CAN run-control "restart") brings the engine
+    # to: the starter cranks it, it fires and runs up; above the stall speed, about the B234's idle
+    start_speed_rpm: float = field(default=850.0, metadata=rng(gt=0.0, hi=3000.0))
+
+    def __post_init__(self) -> None:
+        if self.start_speed_rpm <= self.stall_speed_rpm:
+            raise ConfigError(f"engine.crank.start_speed_rpm ({self.start_speed_rpm:g}) must exceed "
+                              f"engine.crank.stall_speed_rpm ({self.stall_speed_rpm:g}): a restarted engine would "
+                              "stall again at once")
 
 
 @dataclass(frozen=True)

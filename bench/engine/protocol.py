@@ -11,7 +11,9 @@ An engine is a bench part (``bench.component.Component``) that
 * settles at an operating point (``settle``; ``reset(speed_rpm, throttle_deg=...)``);
 * answers the stationary questions a dyno program asks: :meth:`steady_point` (the steady state at a
   throttle and speed, with its torque at lambda = 1) and :meth:`throttle_for_torque` (the inverse);
-* gives the gas at its port as a named tuple (:meth:`port_gas`).
+* gives the gas at its port as a named tuple (:meth:`port_gas`);
+* starts again after a stall (:meth:`restart`); while stalled it burns nothing and its
+  ``engine.lambda`` is NaN (no combustion: lambda is undefined).
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ class Engine(Protocol):
     def throttle_for_torque(self, torque_Nm: float, speed_rpm: float) -> float: ...
 
     def port_gas(self) -> PortGas: ...
+
+    def restart(self) -> None: ...
 
     @property
     def speed_rpm(self) -> float: ...

@@ -8,7 +8,8 @@ actual lambda; the loss stays:
 
 f: slight gain just rich of 1 (a parabola peaking at ``rich_peak_lambda``), fuel-limited fall
 lean (1/lambda with an efficiency gain), times the share of cycles that fire (misfire rises
-logistically around lambda ~ 1.5, ``bench.engine.chemistry.misfire_fraction``). A stalled engine
+logistically around lambda ~ 1.5 and below the rich limit ~ 0.55,
+``bench.engine.chemistry.misfire_fraction``). A stalled engine
 (or one at standstill) gives the loss only (or nothing at standstill).
 """
 
@@ -23,6 +24,7 @@ TORQUE = np.dtype([
     ("rich_peak_lambda", "f8"), ("rich_peak_gain", "f8"),  # E: Fig. 5.3 shape
     ("lean_gain", "f8"),  # lean-side efficiency gain
     ("misfire_lambda", "f8"), ("misfire_width", "f8"),  # misfire: 50 % at this lambda, logistic width
+    ("misfire_rich_lambda", "f8"), ("misfire_rich_width", "f8"),  # and the rich limit's
     ("lhv_J_per_kg", "f8"),  # the fuel's lower heating value (brake efficiency)
 ])
 
@@ -44,7 +46,13 @@ def lambda_factor(lam: float, mis: float, q) -> float:
 def lambda_torque_factor(lam: float, q) -> float:
     """Fig. 5.3 / app. E eq. 10: slight gain just rich of 1, fuel-limited fall lean, fast drop from
     misfire near lambda 1.5. Multiplies the indicated torque."""
-    return lambda_factor(lam, misfire_fraction(lam, q.misfire_lambda, q.misfire_width), q)
+    return lambda_factor(lam, misfire_share(lam, q), q)
+
+
+@njit(cache=True, inline="always")
+def misfire_share(lam: float, q) -> float:
+    """The share of cycles that misfire at ``lam`` (lean and rich limits of the TORQUE record)."""
+    return misfire_fraction(lam, q.misfire_lambda, q.misfire_width, q.misfire_rich_lambda, q.misfire_rich_width)
 
 
 @njit(cache=True, inline="always")
