@@ -6,6 +6,7 @@ import argparse
 import csv
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,7 @@ from bench.cli import tes as tes_cli
 from bench.config import ConfigError
 from bench.instruments.analyzer import GASES, Analyzer, dry_composition
 from bench.tes_valve import AnalyzerParams, TesParams, TesSampler, write_bag_json
-from bench.tes_valve.report import report
+from bench.tes_valve.report import format_report, report
 
 T_S = 5.0  # load cycle (0.2 Hz sine on the throttle)
 DT = 5e-3
@@ -128,7 +129,7 @@ def test_report_prints_the_table_and_writes_the_pngs(rising_run, capsys, tmp_pat
         assert row in out
     co_line = next(line for line in out.splitlines() if line.startswith("CO [%]"))
     assert f"{bag['transient']['co_pct']:.2f}" in co_line and f"{bag['stationary']['co_pct']:.2f}" in co_line
-    assert "where in the load cycle" in out and "transport lag, trigger -> gas made" in out
+    assert "where in the load cycle" in out and "left the cylinders" in out and "its opening's trigger" in out
     for name in ("tes_loop.png", "tes_valve.png", "tes_provenance.png"):
         f = tmp_path / "plots" / name
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 10_000
@@ -161,3 +162,23 @@ def test_missing_files_give_a_clear_error(tmp_path):
     (tmp_path / "measurement.csv").write_text("time_s,engine.map_kPa\n0.0,50\n")
     with pytest.raises(ConfigError, match="bag.json: file not found"):
         report(tmp_path)
+
+
+def test_report_wording_reads_naturally(rising_run):
+    """Issue 11: the title on its own line, the trigger lag without a minus sign, phase 0 named."""
+    _, bag = rising_run
+    text = format_report(bag, title="TES bag, tes_rising")
+    lines = text.splitlines()
+    assert lines[0] == "TES bag, tes_rising" and lines[1] == ""
+    assert "(edge: rising)TES" not in text and lines[2].endswith("(edge: rising)")
+    lag = bag["provenance"]["lag_trigger_to_made_s"]
+    assert lag["mean"] < 0 < lag["max"]  # on average made after the trigger, the earliest gas before it
+    line = next(ln for ln in lines if "its opening's trigger" in ln)
+    assert f"{-lag['mean']:.3f} s after its opening's trigger on average" in line
+    assert f"earliest {lag['max']:.3f} s before, latest {-lag['min']:.3f} s after the trigger" in line
+    assert not re.search(r"-\d", line), line  # no negative durations
+    assert "transport lag" not in text and "made_s" not in text
+    flat = " ".join(lines)
+    assert "phase 0 = the start of the signal generator's period: for a sine, the throttle set point rising " \
+           "through its offset" in flat
+    assert "time from the exhaust port to the bag: mean" in text

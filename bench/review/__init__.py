@@ -43,6 +43,27 @@ LOOP_TORQUES = ("dyno.engine_torque_calc_Nm", "engine.torque_Nm", "brake.torque_
 LAMBDA_SIGNALS = ("ecu.lambda_sensor", "lambda_meter.lambda", "engine.lambda")
 
 
+#: labels where the catalogue's description is a formula rather than a name
+LABELS = {"dyno.engine_torque_calc_Nm": "engine torque M_ICE = M_brake + J dω/dt (eq. 6.1)"}
+
+
+def signal_label(name: str, unit: str | None = None, short: bool = False) -> str:
+    """A plot label for a signal: the catalogue's description and unit ("crank speed [rpm]"),
+    not the raw name; a name the catalogue does not know stays as it is. ``short``: the
+    description up to its first comma or parenthesis."""
+    from bench.signals import BY_NAME
+
+    sig = BY_NAME.get(name)
+    text = name
+    if sig is not None:
+        text = LABELS.get(name) or sig.description.replace(" (foreign logs)", "")
+        if short:
+            for sep in (" (", ", "):
+                text = text.split(sep, 1)[0]
+        unit = sig.unit if unit is None else unit
+    return text + (f" [{unit}]" if unit and unit != "-" else "")
+
+
 def present_panels(channels) -> list[tuple[str, list[tuple[str, list[str]]]]]:
     """``PANELS`` restricted to the signals in ``channels`` (empty views/panels dropped)."""
     have = set(channels)

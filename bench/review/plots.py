@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bench.review import LAMBDA_SIGNALS, LOOP_SPEED, loop_torque, present_panels  # noqa: E402
+from bench.review import LAMBDA_SIGNALS, LOOP_SPEED, loop_torque, present_panels, signal_label  # noqa: E402
 from bench.review.logs import Log  # noqa: E402
 
 
@@ -33,15 +33,32 @@ def _views(channels) -> list[tuple[str, list[str]]]:
     return [(name, sigs) for _title, views in present_panels(channels) for name, sigs in views]
 
 
-def _label(log: Log, s: str) -> str:
-    u = log.units.get(s, "")
-    return s + (f" [{u}]" if u and u != "-" else "")
+def _label(log: Log, s: str, short: bool = False) -> str:
+    """The catalogue's description and the log's unit ("crank speed [rpm]"), not the raw name."""
+    return signal_label(s, log.units.get(s) or None, short=short)
+
+
+def _ylabel(name: str, log: Log, sigs: list[str]) -> str:
+    units = sorted({log.units.get(s, "") for s in sigs} - {"", "-"})
+    return name + (f" [{', '.join(units)}]" if units else "")
+
+
+def legend_outside(ax, **kw) -> None:
+    """The legend right of the axes, so it never hides data (the figure is saved with
+    ``bbox_inches="tight"`` to keep it)."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=7, frameon=False, **kw)
 
 
 def _axes(n: int, title: str):
     fig, axes = plt.subplots(n, 1, sharex=True, figsize=(12, 1.9 * n + 1.0), squeeze=False)
     fig.suptitle(title, fontsize=10)
     return fig, axes[:, 0]
+
+
+def _save(fig, path: Path, dpi: int = 110) -> Path:
+    fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    return path
 
 
 def plot_review(log: Log, out_dir: Path, transients: list[dict] | None = None) -> list[Path]:
@@ -59,15 +76,12 @@ def plot_review(log: Log, out_dir: Path, transients: list[dict] | None = None) -
             for tr in transients or ():
                 ax.axvspan(tr["t_start_s"], tr["t_end_s"], color="tab:green" if tr["kind"] == "tip-in" else "tab:red",
                            alpha=0.12, lw=0)
-            ax.set_ylabel(name, fontsize=8)
-            ax.legend(loc="upper right", fontsize=7, ncol=3)
+            ax.set_ylabel(_ylabel(name, log, sigs), fontsize=8)
+            legend_outside(ax)
             ax.grid(alpha=0.3)
         axes[-1].set_xlabel("time [s]" + ("  (green: tip-ins, red: tip-outs)" if transients else ""))
         fig.tight_layout(rect=(0, 0, 1, 1 - 0.4 / fig.get_figheight()))  # room for the suptitle
-        p = out_dir / "overview.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(fig, out_dir / "overview.png"))
     if transients:
         paths.append(plot_transients(log, transients, out_dir))
     tq = loop_torque(log.channels)
@@ -80,11 +94,8 @@ def plot_review(log: Log, out_dir: Path, transients: list[dict] | None = None) -
         ax.set_ylabel(_label(log, tq))
         ax.set_title(f"speed-torque loop (Fig. 6.1): {log.name}", fontsize=9)
         ax.grid(alpha=0.3)
-        fig.tight_layout(rect=(0, 0, 1, 1 - 0.4 / fig.get_figheight()))  # room for the suptitle
-        p = out_dir / "speed_torque_loop.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        fig.tight_layout()
+        paths.append(_save(fig, out_dir / "speed_torque_loop.png"))
     return paths
 
 
@@ -110,16 +121,13 @@ def plot_transients(log: Log, transients: list[dict], out_dir: Path, n: int = 6,
             if s == lam:
                 ax.axhline(1.0, color="0.4", lw=0.8, ls="--")
             if j == 0:
-                ax.set_ylabel(_label(log, s), fontsize=7)
+                ax.set_ylabel(_label(log, s, short=True), fontsize=7)
             ax.grid(alpha=0.3)
             ax.tick_params(labelsize=7)
         axes[0, j].set_title(f"{d['kind']} at {d['t_start_s']:.2f} s", fontsize=8)
         axes[-1, j].set_xlabel("time [s]", fontsize=7)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.4 / fig.get_figheight()))
-    p = out_dir / "transients.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    return p
+    return _save(fig, out_dir / "transients.png", dpi=100)
 
 
 def plot_compare(a: Log, b: Log, out_dir: Path) -> Path:
@@ -131,18 +139,14 @@ def plot_compare(a: Log, b: Log, out_dir: Path) -> Path:
     for ax, (name, sigs) in zip(axes, views):
         for i, s in enumerate(sigs):
             c = f"C{i}"
-            ax.plot(*_gapped(a.time_s, a.channels[s]), lw=0.9, color=c, label=f"A {_label(a, s)}")
-            ax.plot(*_gapped(b.time_s, b.channels[s]), lw=0.9, color=c, ls="--", label=f"B {s}")
+            ax.plot(*_gapped(a.time_s, a.channels[s]), lw=0.9, color=c, label=f"A: {_label(a, s)}")
+            ax.plot(*_gapped(b.time_s, b.channels[s]), lw=0.9, color=c, ls="--", label=f"B: {_label(b, s)}")
         if any(s in LAMBDA_SIGNALS for s in sigs):
             ax.axhline(1.0, color="0.4", lw=0.8, ls=":")
-        ax.set_ylabel(name, fontsize=8)
+        ax.set_ylabel(_ylabel(name, a, sigs), fontsize=8)
         if sigs:
-            ax.legend(loc="upper right", fontsize=7, ncol=2)
+            legend_outside(ax)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.4 / fig.get_figheight()))
-    p = out_dir / "compare.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
-
+    return _save(fig, out_dir / "compare.png")

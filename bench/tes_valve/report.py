@@ -2,8 +2,9 @@
 
 ``write_bag_json`` writes ``bag.json`` at the end of a TES run. ``report`` reads a run folder
 (``measurement.csv`` + ``bag.json``), returns the table (transient bag vs stationary reference),
-where in the load cycle the bag's gas was made (phase histogram, transport lag from the trigger
-back to the time the gas left the cylinder) and writes the PNG plots.
+where in the load cycle the bag's gas was made (phase histogram; phase 0 is the start of the
+signal generator's period), how long before or after its opening's trigger the gas left the
+cylinders, and writes the PNG plots.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import textwrap
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -18,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from bench.config import ConfigError
+from bench.review import signal_label
 from bench.tes_valve.valve import TesSampler
 
 GAS_ROWS = (("co_pct", "CO", "%", 2), ("hc_ppm", "HC", "ppm", 0), ("nox_ppm", "NOx", "ppm", 0),
@@ -51,8 +54,10 @@ def _opening_of(entered_s: float, openings: list[Mapping[str, float]]) -> Mappin
 def provenance_summary(parcels: list[Mapping[str, Any]], openings: list[Mapping[str, float]]) -> dict[str, Any]:
     """Phase histogram of the bag's moles and lag statistics (mole-weighted).
 
-    ``lag_trigger_to_made_s`` = trigger time of the parcel's opening - made_s (how long before the
-    trigger the gas left the cylinder); ``residence_s`` = entered_s - made_s (port -> bag).
+    ``lag_trigger_to_made_s`` = trigger time of the parcel's opening - made_s: how long before the
+    trigger the gas left the cylinder (> 0: made before the trigger, < 0: made after it, while the
+    valve was open); ``residence_s`` = entered_s - made_s (port -> bag). ``phase`` is the load
+    cycle's phase at made_s (0 = the start of the signal generator's period).
     """
     n = np.array([p["moles"] for p in parcels], dtype=float)
     out: dict[str, Any] = {"phase_bins": PHASE_BINS, "phase_histogram": [0.0] * PHASE_BINS}
@@ -130,6 +135,11 @@ def load_measurement(path: Path) -> dict[str, np.ndarray]:
         raise ConfigError(f"{path}: file not found (a run folder holds measurement.csv)") from None
     except StopIteration:
         raise ConfigError(f"{path}: empty file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a text CSV file (byte {exc.object[exc.start:exc.start + 1]!r} at offset "
+                          f"{exc.start} is not UTF-8); a run folder's measurement.csv is written by bench run") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not the run's measurement.csv") from None
     if not header or header[0].strip() != "time_s":
         raise ConfigError(f"{path}: first column must be 'time_s', got {header[:1]}")
     data = np.genfromtxt(path, delimiter=",", skip_header=1, dtype=float, ndmin=2)
@@ -155,10 +165,24 @@ def _fmt(v: Any, digits: int) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
 
+#: what phase 0 of the load cycle is (bench.servo.signal_generator.phase_of)
+PHASE_ZERO = ("phase 0 = the start of the signal generator's period: for a sine, the throttle set point rising "
+              "through its offset; 0.25 = its maximum, 0.75 = its minimum")
+
+
+def _before_after(lag_s: float) -> str:
+    """A trigger - made_s lag in words: "0.120 s before" / "0.350 s after" (the trigger)."""
+    if abs(lag_s) < 5e-4:
+        return "0.000 s before"
+    return f"{abs(lag_s):.3f} s {'before' if lag_s > 0 else 'after'}"
+
+
 def format_report(bag: Mapping[str, Any], title: str = "") -> str:
+    """The report text; ``title`` (e.g. "TES bag, tes_rising") is a line of its own above it."""
     edge = bag["edge"]
     tr, st = bag["transient"], bag.get("stationary") or {}
-    lines = [f"TES measurement: before catalyst, {EDGE_WORDS.get(edge, edge)} (edge: {edge}){title}", ""]
+    lines = ([title, ""] if title else []) + [
+        f"TES measurement: before catalyst, {EDGE_WORDS.get(edge, edge)} (edge: {edge})", ""]
     lines.append(f"{'Emission':<12}{'Transient operation':>22}{'Stationary operation':>22}")
     for key, name, unit, digits in GAS_ROWS:
         lines.append(f"{name + ' [' + unit + ']':<12}{_fmt(tr.get(key), digits):>22}{_fmt(st.get(key), digits):>22}")
@@ -174,16 +198,20 @@ def format_report(bag: Mapping[str, Any], title: str = "") -> str:
     prov = bag.get("provenance", {})
     hist = prov.get("phase_histogram")
     if hist and sum(hist) > 0:
-        lines += ["", "where in the load cycle the bag's gas was made (phase of made_s, share of moles):"]
+        lines += [""] + textwrap.wrap("where in the load cycle the bag's gas left the cylinders (share of the bag's "
+                                      f"moles per phase bin; {PHASE_ZERO}):", 100)
         nb = len(hist)
         for i, h in enumerate(hist):
             lines.append(f"  {i / nb:4.2f}-{(i + 1) / nb:4.2f} {100 * h:5.1f} % " + "#" * round(40 * h))
-    for key, label in (("lag_trigger_to_made_s", "transport lag, trigger -> gas made (trigger - made_s; + = made before)"),
-                       ("residence_s", "port -> bag (entered - made)"), ("lambda", "lambda of the bag's gas")):
+    lag = prov.get("lag_trigger_to_made_s")
+    if lag:  # trigger - made_s: > 0 the gas was made before the trigger
+        lines.append(f"the bag's gas left the cylinders {_before_after(lag['mean'])} its opening's trigger on average "
+                     f"(earliest {_before_after(lag['max'])}, latest {_before_after(lag['min'])} the trigger)")
+    for key, label, unit in (("residence_s", "time from the exhaust port to the bag", " s"),
+                             ("lambda", "lambda of the bag's gas", "")):
         s = prov.get(key)
         if s:
-            unit = "" if key == "lambda" else " s"
-            lines.append(f"{label}: mean {s['mean']:.3f}{unit} (min {s['min']:.3f}, max {s['max']:.3f})")
+            lines.append(f"{label}: mean {s['mean']:.3f}{unit} (min {s['min']:.3f}{unit}, max {s['max']:.3f}{unit})")
     if "rich_mole_fraction" in prov:
         lines.append(f"rich (lambda < 1) share of the bag: {100 * prov['rich_mole_fraction']:.0f} %")
     return "\n".join(lines)
@@ -219,9 +247,9 @@ def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Pa
         if pos is not None:
             m = pos > 0.5
             ax.plot(speed[m], torque[m], ".", ms=3, color="tab:red", label="valve open")
-        ax.set(xlabel="engine speed [rpm]", ylabel="engine torque M_ICE (eq. 6.1) [Nm]",
+        ax.set(xlabel=signal_label("engine.speed_rpm"), ylabel=signal_label("dyno.engine_torque_calc_Nm"),
                title="Speed and load change with the TES setup")
-        ax.legend(loc="center", fontsize=8)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8, frameon=False)
         ax.grid(alpha=0.3)
         files.append(out_dir / "tes_loop.png")
         fig.savefig(files[-1], dpi=100, bbox_inches="tight")
@@ -239,20 +267,26 @@ def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Pa
                                  squeeze=False)
         for ax, key in zip(axes[:, 0], rows or ["valve.position"]):
             if key in cols:
-                ax.plot(t[w], cols[key][w], color="tab:blue", label=key)
+                ax.plot(t[w], cols[key][w], color="tab:blue", label=signal_label(key, short=True))
             if key == "engine.map_kPa" and "valve.trigger_level_kPa" in cols:
-                ax.plot(t[w], cols["valve.trigger_level_kPa"][w], "--", color="tab:green", label="trigger level")
-            ax.set_ylabel(key.split(".")[-1])
+                ax.plot(t[w], cols["valve.trigger_level_kPa"][w], "--", color="tab:green",
+                        label=signal_label("valve.trigger_level_kPa"))
+            ax.set_ylabel({"dyno.engine_torque_calc_Nm": "engine torque M_ICE [Nm]",
+                           "engine.map_kPa": "manifold pressure [kPa]"}.get(key) or signal_label(key, short=True))
             ax.grid(alpha=0.3)
-            ax.legend(loc="upper left", fontsize=8)
             ax2 = ax.twinx()
             if cmd is not None:
-                ax2.step(t[w], cmd[w], where="post", color="tab:orange", lw=1.0, ls="--", label="valve.command")
+                ax2.step(t[w], cmd[w], where="post", color="tab:orange", lw=1.0, ls="--",
+                         label=signal_label("valve.command"))
             if pos is not None:
-                ax2.plot(t[w], pos[w], color="tab:red", lw=1.2, label="valve.position")
-            ax2.set_ylim(-0.05, 1.6)
-            ax2.set_ylabel("valve [0..1]")
-            ax2.legend(loc="upper right", fontsize=8)
+                ax2.plot(t[w], pos[w], color="tab:red", lw=1.2, label=signal_label("valve.position"))
+            ax2.set_ylim(-0.05, 1.15)
+            ax2.set_ylabel("valve (0 closed .. 1 open)", fontsize=8)
+            # one legend for both y axes, right of the plot where it hides no data
+            h1, l1 = ax.get_legend_handles_labels()
+            h2, l2 = ax2.get_legend_handles_labels()
+            ax.legend(h1 + h2, l1 + l2, loc="upper left", bbox_to_anchor=(1.1, 1.0), borderaxespad=0.0, fontsize=8,
+                      frameon=False)
         axes[-1, 0].set_xlabel("time [s]")
         axes[0, 0].set_title(f"Valve opening at {EDGE_WORDS.get(bag['edge'], bag['edge'])}")
         files.append(out_dir / "tes_valve.png")
@@ -269,7 +303,9 @@ def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Pa
         a1.set(ylabel="share of bag moles", title="Where in the load cycle the bag's gas was made")
         a2.scatter(ph[ok], lam[ok], s=6, c="tab:red")
         a2.axhline(1.0, color="0.4", lw=0.8)
-        a2.set(xlabel="phase of made_s in the load cycle [-]", ylabel="lambda [-]", xlim=(0, 1))
+        a2.set(xlabel="load-cycle phase when the gas left the cylinders [-]", ylabel="lambda of the gas [-]", xlim=(0, 1))
+        a2.text(0.0, -0.32, PHASE_ZERO.replace(": for", ":\nfor"), transform=a2.transAxes, fontsize=7, va="top",
+                color="0.3")
         for a in (a1, a2):
             a.grid(alpha=0.3)
         files.append(out_dir / "tes_provenance.png")
