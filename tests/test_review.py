@@ -274,3 +274,165 @@ def test_review_and_compare_cli_on_run_folders(tmp_path, capsys):
     assert {"compare.rrd", "compare.png", "compare.json"} <= {p.name for p in (tmp_path / "cmp").iterdir()}
     with pytest.raises(ConfigError, match="nope.csv: file not found"):
         main(["review", str(tmp_path / "nope.csv")])
+
+
+# ---------------------------------------------------------------- implausible values in foreign logs (issue 11)
+
+
+CODE = -2147483637  # the invalid-value code many ECU loggers write
+
+
+def dirty_log(tmp_path: Path) -> Path:
+    """20 Hz, 100 rows: rpm 1e12 in rows 10-14, +-1e308 in MAP rows 20-22, the logger's code in
+    rpm rows 30-31 and lambda rows 40-42, text in throttle rows 50-51, 'inf' in row 60,
+    time repeated in rows 70-72 (rows 71 and 72 repeat row 70's stamp), a time of 1e308 in row 80."""
+    rows = []
+    for i in range(100):
+        t = i * 0.05
+        rpm, mp, afr, tps = 2000.0 + i, 50.0 + 0.1 * i, 14.7, 10.0 + 0.2 * i
+        if 10 <= i < 15:
+            rpm = 1e12
+        if 20 <= i < 23:
+            mp = 1e308 if i % 2 else -1e308
+        if i in (30, 31):
+            rpm = CODE
+        if 40 <= i < 43:
+            afr = CODE
+        if i in (71, 72):
+            t = 70 * 0.05
+        rows.append([repr(t) if i != 80 else "1e308", repr(rpm), repr(mp / 100.0), repr(afr),
+                     "ERR" if i in (50, 51) else ("inf" if i == 60 else repr(tps))])
+    p = tmp_path / "dirty.csv"
+    p.write_text("t,rpm,map_bar,afr,tps\n" + "\n".join(",".join(r) for r in rows) + "\n")
+    return p
+
+
+def dirty_map(tmp_path: Path, extra: str = "") -> Path:
+    return write(tmp_path / "dirty.toml", f"""
+[file]
+invalid_values = [{CODE}]
+[time]
+column = "t"
+[channels."engine.speed_rpm"]
+column = "rpm"
+{extra}
+[channels."engine.map_kPa"]
+column = "map_bar"
+unit = "bar"
+[channels."lambda_meter.lambda"]
+column = "afr"
+unit = "AFR"
+afr_stoich = 14.7
+[channels."throttle.position_pct"]
+column = "tps"
+""")
+
+
+def test_implausible_values_are_left_out_and_counted_per_column(tmp_path):
+    log = load_log(dirty_log(tmp_path), dirty_map(tmp_path))
+    assert len(log) == 97  # rows 71, 72 (repeated time) and 80 (time 1e308) are left out
+    assert log.rejected["time"] == {"with a repeated time stamp (the first row of each stamp is kept)": 2,
+                                    "with a time beyond +-1e+12 s": 1}
+    assert log.rejected["engine.speed_rpm"] == {"outside the valid range 0 .. 10000 rpm": 5,
+                                                f"equal to the logger's invalid-value code {CODE}": 2}
+    assert log.rejected["engine.map_kPa"] == {"outside the valid range 0 .. 200 kPa": 3}
+    assert log.rejected["lambda_meter.lambda"] == {f"equal to the logger's invalid-value code {CODE}": 3}
+    assert log.rejected["throttle.position_pct"] == {"that are text, not numbers": 2, "that are infinite": 1}
+    rpm = log.channels["engine.speed_rpm"]
+    assert np.isnan(rpm).sum() == 7 and np.nanmax(rpm) < 2100  # nothing left of 1e12 or the code
+    assert np.nanmax(np.abs(log.channels["engine.map_kPa"])) < 61
+    assert np.all(np.diff(log.time_s) > 0)
+    # the summary keeps the ranges of what is left and says what was left out
+    s = summarize(log)
+    assert s["channels"]["engine.speed_rpm"]["max"] < 2100 and s["channels"]["engine.speed_rpm"]["left_out"] == 7
+    assert s["left_out"]["engine.map_kPa"] == {"outside the valid range 0 .. 200 kPa": 3}
+
+
+def test_a_map_widens_a_valid_range_and_names_its_own_codes(tmp_path):
+    log = load_log(dirty_log(tmp_path), dirty_map(tmp_path, extra="valid_max = 1e13\ninvalid_values = [2001.0]"))
+    assert log.rejected["engine.speed_rpm"] == {f"equal to the logger's invalid-value code {CODE}": 2,
+                                                "equal to the logger's invalid-value code 2001": 1}
+    assert np.nanmax(log.channels["engine.speed_rpm"]) == 1e12
+    with pytest.raises(ConfigError, match=r"valid_min 20 must be below valid_max 10"):
+        cm.load(dirty_map(tmp_path, extra="valid_min = 20.0\nvalid_max = 10.0"))
+
+
+def test_bench_csv_and_mdf4_are_checked_against_the_catalogue_ranges(tmp_path):
+    from asammdf import MDF, Signal
+
+    t = np.arange(0, 5, 0.05)
+    rpm = np.where((t > 1) & (t < 1.5), 1e12, 2000.0)
+    lam = np.where(t > 4, -1e308, 1.0)
+    (tmp_path / "b.csv").write_text("time_s,engine.speed_rpm,lambda_meter.lambda,fault.x\n" + "\n".join(
+        f"{a:.17g},{b:.17g},{c:.17g},{d:.17g}" for a, b, c, d in zip(t, rpm, lam, np.full(t.size, 1e30))) + "\n")
+    b = load_log(tmp_path / "b.csv")
+    n_rpm, n_lam = int(np.sum(rpm > 1e4)), int(np.sum(lam < 0))
+    assert b.rejected == {"engine.speed_rpm": {"outside the valid range 0 .. 10000 rpm": n_rpm},
+                          "lambda_meter.lambda": {"outside the valid range 0 .. 10": n_lam}}
+    assert np.all(b.channels["fault.x"] == 1e30)  # not a catalogue signal: no range to check against
+    mdf = MDF(version="4.10")
+    mdf.append([Signal(rpm, t, name="engine.speed_rpm", unit="rpm"), Signal(lam, t, name="lambda_meter.lambda")])
+    mdf.save(tmp_path / "m.mf4")
+    mdf.close()
+    m = load_log(tmp_path / "m.mf4")
+    assert m.rejected == b.rejected
+    # an MDF4 file under another name is read as MDF4 (its first bytes say so)
+    (tmp_path / "m.csv").write_bytes((tmp_path / "m.mf4").read_bytes())
+    assert load_log(tmp_path / "m.csv").rejected == b.rejected
+
+
+def test_review_and_compare_print_what_was_left_out(tmp_path, capsys):
+    log = dirty_log(tmp_path)
+    m = dirty_map(tmp_path)
+    assert cli(["review", str(log), "--map", str(m), "--out", str(tmp_path / "rev")]) == 0
+    out = capsys.readouterr().out
+    assert "left out of dirty (cannot be readings; the rest of the log is used):" in out
+    assert "  engine.speed_rpm: 7 values (5 outside the valid range 0 .. 10000 rpm, 2 equal to the logger's " \
+           f"invalid-value code {CODE})" in out
+    assert "  time: 3 rows (2 with a repeated time stamp" in out
+    assert "valid_min / valid_max" in out
+    assert json.loads((tmp_path / "rev" / "summary.json").read_text())["left_out"]["engine.map_kPa"] == {
+        "outside the valid range 0 .. 200 kPa": 3}
+    assert cli(["compare", str(log), str(log), "--map-a", str(m), "--map-b", str(m), "--out", str(tmp_path / "c")]) == 0
+    out = capsys.readouterr().out
+    assert "left out of A = dirty" in out and "left out of B = dirty" in out
+    c = json.loads((tmp_path / "c" / "compare.json").read_text())
+    assert c["signals"]["engine.speed_rpm"]["max_abs"] == 0 and c["left_out"]["b"]["engine.map_kPa"]
+
+
+def test_file_options_encoding_and_decimal_comma(tmp_path):
+    text = "Zeit;Drehzahl;Temp\ns;1/min;°C\n0,00;800,5;40,1\n0,02;810,0;40,2\n0,04;820,5;40,3\n"
+    (tmp_path / "de.csv").write_bytes(text.encode("cp1252"))
+    m = write(tmp_path / "de.toml", """
+[file]
+delimiter = ";"
+decimal = ","
+encoding = "cp1252"
+skip_rows_after_header = 1
+[time]
+column = "Zeit"
+[channels."engine.speed_rpm"]
+column = "Drehzahl"
+[channels."engine.manifold_temperature_K"]
+column = "Temp"
+unit = "K"
+offset = 273.15
+""")
+    log = load_log(tmp_path / "de.csv", m)
+    assert np.allclose(log.time_s, [0, 0.02, 0.04]) and np.allclose(log.channels["engine.speed_rpm"], [800.5, 810, 820.5])
+    assert np.allclose(log.channels["engine.manifold_temperature_K"], [313.25, 313.35, 313.45])
+    with pytest.raises(ConfigError, match=r"de\.csv: not utf-8 text: byte b'\\xb0' at offset \d+ \(line 2\).*encoding"):
+        load_log(tmp_path / "de.csv", write(tmp_path / "de8.toml", m.read_text().replace('encoding = "cp1252"', "")))
+
+
+def test_pandas_reader_keeps_the_former_cell_rules(tmp_path):
+    """Comment lines, a units row, ragged rows, blank cells, whitespace-only cells, blank rows
+    and quoted fields read as the cell-by-cell reader did."""
+    p = write(tmp_path / "r.csv", '# logger v1\ntime_s,engine.speed_rpm,engine.map_kPa,note\n'
+                                  '# units below\n0.0,800,50,"a, b"\n0.1,  ,51\n\n,,,\n0.2,820,52,x,extra\n'
+                                  '  0.3 , 830 ,  ,\n')
+    log = load_log(p)
+    assert np.allclose(log.time_s, [0, 0.1, 0.2, 0.3])
+    assert np.allclose(log.channels["engine.speed_rpm"], [800, np.nan, 820, 830], equal_nan=True)
+    assert np.allclose(log.channels["engine.map_kPa"], [50, 51, 52, np.nan], equal_nan=True)
+    assert "note" not in log.channels and log.rejected == {}  # a text column holds no number: absent

@@ -5,6 +5,11 @@ Writes into ``--out`` (default ``logs/compare-<A>-vs-<B>/``): ``compare.rrd`` (A
 B under ``b/``, overlaid in the same views), ``compare.png`` and ``compare.json``: for each
 common signal, after resampling B linearly onto A's time stamps in the common time span,
 RMSE, bias = mean(B - A) and max |B - A|.
+
+Values that cannot be readings (text, infinite, a logger's invalid-value code, outside the
+signal's valid range) and rows with an unusable or repeated time stamp are left out of A and
+B and listed per column with counts. Logs without a common signal or a common time span are
+an error (exit 2).
 """
 
 from __future__ import annotations
@@ -33,9 +38,9 @@ def run_compare(a_path: Path, b_path: Path, map_a=None, map_b=None, out: Path | 
     from bench.review.summary import compare_logs
 
     a, b = load_log(a_path, map_a), load_log(b_path, map_b)
+    c = compare_logs(a, b)  # no common signal or time span: an error before anything is written
     out = Path(out) if out else Path("logs") / f"compare-{safe_name(a.name)[:38]}-vs-{safe_name(b.name)[:38]}"
     out.mkdir(parents=True, exist_ok=True)
-    c = compare_logs(a, b)
     write_rrd(out / "compare.rrd", {"a": a, "b": b})
     c["files"] = {"rrd": "compare.rrd", "plot": plot_compare(a, b, out).name}
     (out / "compare.json").write_text(json.dumps(c, indent=2) + "\n", encoding="utf-8")

@@ -3,6 +3,12 @@
 Writes into ``--out`` (default ``logs/review-<name>/``): ``review.rrd`` (with the bench
 blueprint and the transients as text events), ``overview.png`` (+ ``speed_torque_loop.png``
 when the log has speed and torque), ``summary.json``; prints the summary.
+
+Values that cannot be readings (text, infinite, a logger's invalid-value code, outside the
+signal's valid range: the column map's valid_min/valid_max, by default the signal catalogue's)
+and rows with an unusable or repeated time stamp are left out and listed per column with
+counts. An empty or header-only log, a constant or backwards clock, and a binary or wrongly
+encoded file are errors (exit 2).
 """
 
 from __future__ import annotations

@@ -4,21 +4,27 @@ A map is a TOML file::
 
     name = "megasquirt"
     description = "..."
-    [file]        delimiter, header_row, comment, skip_rows_after_header
+    [file]        delimiter, decimal, encoding, header_row, comment, skip_rows_after_header,
+                  invalid_values (the logger's codes for "no value", e.g. -2147483637)
     [time]        column + unit/scale/offset/zero, or rate_Hz when the log has no time column
-    [channels."engine.speed_rpm"]   column, unit, scale, offset, afr_stoich
+    [channels."engine.speed_rpm"]   column, unit, scale, offset, afr_stoich,
+                  valid_min/valid_max (bench unit; default: the signal catalogue's range),
+                  invalid_values (this column's own codes)
 
 Each value is ``raw * scale + offset`` in ``unit``, then converted to the bench signal's
-unit (a small table of linear conversions, or AFR -> lambda by ``afr_stoich``).
+unit (a small table of linear conversions, or AFR -> lambda by ``afr_stoich``). Values that
+are a logger's invalid-value code, infinite, or outside the channel's valid range are left
+out (NaN) and counted per column (``bench.review.logs``).
 Shipped maps live in ``bench/review/maps/<name>.toml`` and are chosen by name.
 """
 
 from __future__ import annotations
 
+import codecs
 import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Optional
 
 from bench.config import ConfigError, build, load_toml, rng
 from bench.signals import BY_NAME
@@ -42,9 +48,12 @@ AFR = "AFR"  # file unit of an air/fuel ratio; needs afr_stoich and a lambda sig
 @dataclass(frozen=True)
 class FileOptions:
     delimiter: str = ","  # one character, or "whitespace" (runs of blanks/tabs)
+    decimal: Literal[".", ","] = "."  # decimal mark ("," for e.g. "12,5" in ';'-separated exports)
+    encoding: str = "utf-8"  # text encoding of the file (e.g. "cp1252", "latin-1" for a "°C" units row)
     header_row: int = field(default=0, metadata=rng(0, 1000))  # 0-based line of the column names
     comment: str = "#"  # lines starting with this are skipped ("" = none)
     skip_rows_after_header: int = field(default=0, metadata=rng(0, 1000))  # e.g. a units row
+    invalid_values: tuple[float, ...] = ()  # raw values the logger writes for "no value", in every column
 
 
 @dataclass(frozen=True)
@@ -64,6 +73,15 @@ class ChannelMap:
     scale: float = 1.0
     offset: float = 0.0
     afr_stoich: float = field(default=0.0, metadata=rng(0.0, 30.0))  # AFR -> lambda: lambda = AFR / afr_stoich
+    valid_min: Optional[float] = None  # noqa: UP045 - bench unit; None: the catalogue's minimum
+    valid_max: Optional[float] = None  # noqa: UP045 - bench unit; None: the catalogue's maximum
+    invalid_values: tuple[float, ...] = ()  # raw codes of this column (besides [file] invalid_values)
+
+    def valid_range(self, signal: str) -> tuple[float, float]:
+        """(lo, hi) in the bench unit: the map's valid_min/valid_max, else the catalogue's range."""
+        sig = BY_NAME[signal]
+        return (sig.minimum if self.valid_min is None else self.valid_min,
+                sig.maximum if self.valid_max is None else self.valid_max)
 
 
 @dataclass(frozen=True)
@@ -100,6 +118,9 @@ def resolve(map_arg: str | Path) -> Path:
     """A shipped map's name (``megasquirt``) or a path to a TOML file."""
     p = Path(map_arg)
     if p.suffix == ".toml" or p.exists() or "/" in str(map_arg):
+        if p.is_dir():
+            raise ConfigError(f"--map {map_arg}: is a folder; give a column map's .toml file or a shipped map's name "
+                              f"({', '.join(shipped_maps())})")
         if not p.is_file():
             raise ConfigError(f"--map {map_arg}: file not found")
         return p
@@ -116,7 +137,15 @@ def resolve(map_arg: str | Path) -> Path:
 
 def load(map_arg: str | Path) -> ColumnMap:
     path = resolve(map_arg)
-    return parse(load_toml(path), str(path))
+    try:
+        data = load_toml(path)
+    except UnicodeDecodeError as exc:  # tomllib decodes UTF-8 itself
+        raise ConfigError(f"--map {path}: not a text TOML file (byte {exc.start} is not UTF-8: "
+                          f"{exc.object[exc.start:exc.start + 1]!r}); a column map is a UTF-8 TOML file "
+                          "(docs/column_map.md)") from None
+    except OSError as exc:
+        raise ConfigError(f"--map {path}: cannot read: {exc.strerror or exc}") from None
+    return parse(data, str(path))
 
 
 def parse(data: dict, source: str) -> ColumnMap:
@@ -124,6 +153,14 @@ def parse(data: dict, source: str) -> ColumnMap:
     top = build(_Top, data, source)
     if top.file.delimiter != "whitespace" and len(top.file.delimiter) != 1:
         raise ConfigError(f"{source}: file.delimiter: {top.file.delimiter!r}; use one character or 'whitespace'")
+    if top.file.delimiter == top.file.decimal:
+        raise ConfigError(f"{source}: file.decimal {top.file.decimal!r} is also the delimiter; "
+                          "a ','-decimal export is ';'- or tab-separated")
+    try:
+        codecs.lookup(top.file.encoding)
+    except LookupError:
+        raise ConfigError(f"{source}: file.encoding: {top.file.encoding!r} is not a known text encoding; "
+                          "use e.g. 'utf-8', 'cp1252' or 'latin-1'") from None
     t = top.time
     if bool(t.column) == (t.rate_Hz > 0):
         raise ConfigError(f"{source}: [time]: give either column (a time column) or rate_Hz (> 0), not both or none")
@@ -155,7 +192,12 @@ def parse(data: dict, source: str) -> ColumnMap:
             raise ConfigError(f"{source}: {where}.unit: {unit!r} cannot become {target!r}; allowed: {', '.join(ok)}")
         elif ch.afr_stoich:
             raise ConfigError(f"{source}: {where}: afr_stoich is only for unit = 'AFR'")
-        channels[sig] = ChannelMap(ch.column, unit, ch.scale, ch.offset, ch.afr_stoich)
+        lo, hi = ch.valid_range(sig)
+        if not lo < hi:
+            raise ConfigError(f"{source}: {where}: valid_min {lo:g} must be below valid_max {hi:g} "
+                              f"(in {target}; the catalogue's range is {BY_NAME[sig].minimum:g} .. {BY_NAME[sig].maximum:g})")
+        channels[sig] = ChannelMap(ch.column, unit, ch.scale, ch.offset, ch.afr_stoich, ch.valid_min, ch.valid_max,
+                                   ch.invalid_values)
     if not isinstance(top.validate, dict):
         raise ConfigError(f"{source}: [validate] must be a table")
     return ColumnMap(source, top.name or Path(source).stem, top.description, top.file, top.time, channels, top.validate)

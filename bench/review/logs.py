@@ -10,15 +10,31 @@ Sources:
 * a foreign CSV (or an MDF4 with foreign names) through a column map
   (:mod:`bench.review.column_map`, docs/column_map.md).
 
+CSV files are parsed by pandas' C reader (``pandas.read_csv``); comment lines, the header row,
+a units row and ragged rows are handled as the column map says.
+
 Channel names are bench signal names; units are the bench units (``bench.signals``).
 Missing cells are NaN. Nothing is zero-filled: a channel a log lacks is absent.
+
+What a log cannot mean is left out and counted (``Log.rejected``, printed by ``bench review``,
+``compare`` and ``validate``):
+
+* rows whose time stamp is not a number, is the logger's invalid-value code, or lies beyond
+  +-1e12 s; rows that repeat the previous row's time stamp (the first row of a stamp is kept);
+* values that are text, infinite, one of the logger's invalid-value codes (the map's
+  ``invalid_values``, e.g. -2147483637), or outside the channel's valid range (the map's
+  ``valid_min``/``valid_max``, by default the signal catalogue's range, ``bench.signals``).
+
+A log that has nothing left (an empty or header-only file, every time stamp unusable, one
+constant time stamp), time that goes backwards, a binary file or text that is not in the
+declared encoding is a :class:`~bench.config.ConfigError` naming the file.
 """
 
 from __future__ import annotations
 
 import csv
 import difflib
-import math
+import io
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +45,17 @@ from bench.config import ConfigError
 from bench.review import column_map as cm
 from bench.signals import BY_NAME
 
+#: key of the time base in :attr:`Log.rejected`
+TIME = "time"
+#: time stamps beyond this (in s, after the map's conversion) are not a clock (e.g. a +-1e308 fill value)
+MAX_ABS_TIME_S = 1e12
+#: a time column that repeats its value in more than this share of rows is probably a coarse clock
+COARSE_CLOCK_SHARE = 0.1
+
+TEXT = "that are text, not numbers"
+INFINITE = "that are infinite"
+REPEATED_TIME = "with a repeated time stamp (the first row of each stamp is kept)"
+
 
 @dataclass
 class Log:
@@ -37,6 +64,10 @@ class Log:
     channels: dict[str, np.ndarray]
     units: dict[str, str] = field(default_factory=dict)
     source: str = ""
+    #: what the loader left out: ``TIME`` (rows) or a channel name (values) -> reason -> count
+    rejected: dict[str, dict[str, int]] = field(default_factory=dict)
+    #: remarks on the log for the reader (e.g. a coarse clock)
+    notes: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.time_s = np.asarray(self.time_s, dtype=float)
@@ -72,43 +103,181 @@ def safe_name(text: str) -> str:
 # ---------------------------------------------------------------- tables (column name -> array)
 
 
-def _float(cell: str) -> float:
-    try:
-        return float(cell)
-    except ValueError:
-        return math.nan
+@dataclass
+class Table:
+    """Every column of a file as float arrays; ``text[name]``: where a cell held text, not a number."""
+
+    columns: dict[str, np.ndarray]
+    text: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(next(iter(self.columns.values()))) if self.columns else 0
 
 
-def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> dict[str, np.ndarray]:
-    """Every column of a delimited text file as float arrays (non-numbers -> NaN)."""
+def _read_bytes(path: Path) -> bytes:
     try:
-        text = Path(path).read_text(encoding="utf-8", errors="replace")
+        return path.read_bytes()
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
-    lines = text.splitlines()
-    if opts.comment:
-        lines = [ln for ln in lines if not ln.lstrip().startswith(opts.comment)]
-    if len(lines) <= opts.header_row:
-        raise ConfigError(f"{path}: no header row {opts.header_row} (the file has {len(lines)} non-comment lines)")
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a log file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+
+
+def _check_text(path: Path, data: bytes, encoding: str) -> str:
+    """The file's text (decoded to check it); errors for an empty, binary or wrongly encoded file."""
+    if not data.strip():
+        raise ConfigError(f"{path}: empty file ({len(data)} bytes); a log needs a header row and data rows")
+    wide = codecs_name(encoding).startswith(("utf-16", "utf-32"))
+    if not wide:
+        if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
+            raise ConfigError(f"{path}: UTF-16 text; say so in a column map: [file] encoding = \"utf-16\"")
+        nul = data.find(b"\x00", 0, 1 << 16)
+        if nul >= 0:
+            what = " (it starts like an MDF file: name it .mf4)" if data[:3] == b"MDF" else ""
+            raise ConfigError(f"{path}: not a text file: binary data (a NUL byte at offset {nul}){what}; "
+                              "bench reads delimited text logs (CSV) and MDF4 files (.mf4)")
+    enc = "utf-8-sig" if codecs_name(encoding) == "utf-8" else encoding
+    try:
+        return data.decode(enc)
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise ConfigError(
+            f"{path}: not {encoding} text: byte {data[exc.start:exc.start + 1]!r} at offset {exc.start} (line {line}); "
+            "if the logger writes another encoding, name it in a column map: [file] encoding = \"cp1252\" "
+            "(or \"latin-1\"; docs/column_map.md)") from None
+
+
+def codecs_name(encoding: str) -> str:
+    import codecs
+
+    try:
+        return codecs.lookup(encoding).name
+    except LookupError:
+        return encoding.lower()
+
+
+def _split_fields(line: str, opts: cm.FileOptions) -> list[str]:
     if opts.delimiter == "whitespace":
-        rows = [ln.split() for ln in lines[opts.header_row:]]
-    else:
-        rows = list(csv.reader(lines[opts.header_row:], delimiter=opts.delimiter))
-    header = [h.strip() for h in rows[0]]
-    data = [r for r in rows[1 + opts.skip_rows_after_header:] if any(c.strip() for c in r)]
-    if len(header) < 2 and data and len(data[0]) > 1:
-        raise ConfigError(f"{path}: header has one column {header!r} but rows have {len(data[0])}; wrong delimiter?")
+        return line.split()
+    return next(csv.reader([line], delimiter=opts.delimiter), [])
+
+
+def _unique(names: list[str]) -> list[str]:
+    seen: dict[str, int] = {}
+    out = []
+    for h in names:
+        k = seen.get(h, 0) + 1
+        seen[h] = k
+        out.append(h if k == 1 else f"{h} ({k})")
+    return out
+
+
+def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> Table:
+    """Every column of a delimited text file as float arrays (empty and text cells -> NaN;
+    where text stood is kept in ``Table.text``). Rows with every cell empty are dropped.
+
+    The rows are parsed by ``pandas.read_csv`` (C engine) from the file's bytes; comment lines,
+    the header row and the rows after it (``skip_rows_after_header``) are taken off first."""
+    import warnings
+
+    import pandas as pd
+
+    path = Path(path)
+    data = _read_bytes(path)
+    text = _check_text(path, data, opts.encoding)
+    enc = codecs_name(opts.encoding)
+    if data.startswith(b"\xef\xbb\xbf") and enc == "utf-8":
+        data = data[3:]
+    if enc.startswith(("utf-16", "utf-32")):  # not ASCII-compatible: work on its UTF-8 twin
+        data, enc = text.encode("utf-8"), "utf-8"
+    del text
+    if b"\r" in data and b"\n" not in data:  # classic Mac line ends
+        data = data.replace(b"\r", b"\n")
+    cb = opts.comment.encode(enc) if opts.comment else b""
+    if cb and cb in data:
+        lines = data.split(b"\n")
+        kept = [ln for ln in lines if not ln.lstrip().startswith(cb)]
+        if len(kept) < len(lines):
+            data = b"\n".join(kept)
+        del lines, kept
+    if not data.strip():
+        raise ConfigError(f"{path}: no header row {opts.header_row}: the file holds only comment lines "
+                          f"(starting with {opts.comment!r})")
+    n_head = opts.header_row + 1 + opts.skip_rows_after_header
+    parts = data.split(b"\n", n_head)
+    head = [ln.decode(enc, errors="replace").rstrip("\r") for ln in parts[:n_head]]
+    body = parts[n_head] if len(parts) > n_head else b""
+    del parts
+    c = opts.comment
+    if len(head) <= opts.header_row:
+        raise ConfigError(f"{path}: no header row {opts.header_row} (the file has {len(head)} lines that are not "
+                          f"comments{' (' + repr(c) + ')' if c else ''})")
+    header = _unique([h.strip() for h in _split_fields(head[opts.header_row], opts)])
+    if not any(header):
+        raise ConfigError(f"{path}: header row {opts.header_row} names no columns")
     ncol = len(header)
-    cols: dict[str, list[float]] = {h: [] for h in header}
-    for r in data:
-        r = (r + [""] * ncol)[:ncol]
-        for h, c in zip(header, r):
-            cols[h].append(_float(c) if c.strip() else math.nan)
-    return {h: np.asarray(v, dtype=float) for h, v in cols.items()}
+    header_only = ConfigError(f"{path}: header only: {ncol} columns ({', '.join(header[:8])}"
+                              f"{', ...' if ncol > 8 else ''}) but no data rows")
+    first = next((ln for ln in body[:1 << 16].split(b"\n") if ln.strip()), None)
+    if first is None and not body[1 << 16:].strip():
+        raise header_only
+    if first is not None:
+        nfirst = len(_split_fields(first.decode(enc, errors="replace").rstrip("\r"), opts))
+        if ncol < 2 and nfirst > 1:
+            raise ConfigError(f"{path}: header has one column {header!r} but rows have {nfirst}; wrong delimiter?")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", pd.errors.DtypeWarning)  # mixed columns are coerced below
+            df = pd.read_csv(io.BytesIO(body), sep=r"\s+" if opts.delimiter == "whitespace" else opts.delimiter,
+                             header=None, names=list(range(ncol)), usecols=list(range(ncol)), index_col=False,
+                             decimal=opts.decimal, encoding=enc, skip_blank_lines=True, engine="c")
+    except pd.errors.ParserError as exc:
+        raise ConfigError(f"{path}: cannot split the rows into columns: {exc}") from None
+    except pd.errors.EmptyDataError:
+        raise header_only from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not {opts.encoding} text: {exc}") from None
+    cols: dict[str, np.ndarray] = {}
+    texts: dict[str, np.ndarray] = {}
+    empty = np.ones(len(df), bool)
+    for i, h in enumerate(header):
+        s = df[i]
+        if s.dtype.kind in "fiub":
+            v = s.to_numpy(dtype=float, copy=True)
+        else:  # text in the column: numbers where they parse, NaN elsewhere; blank cells are empty
+            num = pd.to_numeric(s, errors="coerce")
+            v = num.to_numpy(dtype=float, copy=True)
+            was_text = (s.notna() & num.isna()).to_numpy(dtype=bool, copy=True)
+            if was_text.any():
+                blank = s[was_text].astype(str).str.strip().eq("").to_numpy()
+                was_text[np.flatnonzero(was_text)[blank]] = False
+            if was_text.any():
+                texts[h] = was_text
+            empty &= ~was_text
+        empty &= np.isnan(v)
+        cols[h] = v
+    if empty.all():
+        raise header_only
+    if empty.any():
+        cols = {h: v[~empty] for h, v in cols.items()}
+        texts = {h: m[~empty] for h, m in texts.items()}
+    return Table(cols, texts)
 
 
-def read_mdf_table(path: Path) -> dict[str, np.ndarray]:
-    """Every channel of an MDF4 file on the time base of its longest group (``time_s`` key)."""
+def _is_mdf(path: Path) -> bool:
+    if path.suffix.lower() in (".mf4", ".mdf", ".dat"):
+        return True
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(8) == b"MDF     "
+    except OSError:
+        return False
+
+
+def read_mdf_table(path: Path) -> Table:
+    """Every numeric channel of an MDF4 file on the time base of its longest group (``time_s`` key)."""
     from asammdf import MDF
 
     try:
@@ -129,13 +298,20 @@ def read_mdf_table(path: Path) -> dict[str, np.ndarray]:
         for gi, names, tg in groups:
             tg = np.asarray(tg, dtype=float)
             for n in names:
-                v = np.asarray(mdf.get(n, group=gi).samples, dtype=float)
+                try:
+                    v = np.asarray(mdf.get(n, group=gi).samples, dtype=float)
+                except (TypeError, ValueError):  # text, byte arrays, structures: not a signal
+                    continue
+                if v.ndim != 1:
+                    continue
                 if len(tg) == len(t) and np.array_equal(tg, t):
                     out[n] = v
                 else:  # hold the last reading at or before t; NaN before the first
                     idx = np.searchsorted(tg, t, side="right") - 1
                     out[n] = np.where(idx >= 0, v[np.clip(idx, 0, None)], np.nan) if len(v) else np.full(len(t), np.nan)
-        return out
+        if not len(t):
+            raise ConfigError(f"{path}: MDF file holds no samples (channels: {', '.join(list(out)[1:9])})")
+        return Table(out)
     finally:
         mdf.close()
 
@@ -143,8 +319,8 @@ def read_mdf_table(path: Path) -> dict[str, np.ndarray]:
 # ---------------------------------------------------------------- tables -> Log
 
 
-def _missing_column(path: Path, m: cm.ColumnMap, key: str, column: str, table: dict) -> ConfigError:
-    cols = [c for c in table]
+def _missing_column(path: Path, m: cm.ColumnMap, key: str, column: str, table: Table) -> ConfigError:
+    cols = list(table.columns)
     near = difflib.get_close_matches(column, cols, n=3, cutoff=0.5)
     return ConfigError(
         f"{path}: column {column!r} (map {m.source}, {key}) is not in the log"
@@ -153,42 +329,150 @@ def _missing_column(path: Path, m: cm.ColumnMap, key: str, column: str, table: d
     )
 
 
-def apply_map(table: dict[str, np.ndarray], m: cm.ColumnMap, path: Path, name: str, master: bool = False) -> Log:
+def code_text(c: float) -> str:
+    """An invalid-value code as the logger writes it (-2147483637, not -2.14748e+09)."""
+    return str(int(c)) if float(c).is_integer() and abs(c) < 1e18 else repr(float(c))
+
+
+def _count(out: dict[str, int], why: str, mask: np.ndarray) -> None:
+    n = int(np.count_nonzero(mask))
+    if n:
+        out[why] = out.get(why, 0) + n
+
+
+def screen_time(path: Path, t: np.ndarray, raw: np.ndarray, codes: tuple[float, ...], column: str,
+                text: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, int], list[str]]:
+    """(time stamps kept, row mask into ``t``, rows left out by reason, notes). Errors for what
+    leaves no time base: nothing usable, one constant stamp, time going backwards."""
+    why: dict[str, int] = {}
+    bad = np.zeros(t.shape, bool)
+    for c in codes:
+        m = raw == c
+        _count(why, f"with the logger's invalid-value code {code_text(c)} as time", m)
+        bad |= m
+    if text is not None:
+        _count(why, "whose time is text, not a number", text & ~bad)
+        bad |= text
+    nan = ~np.isfinite(t) & ~bad
+    _count(why, "with an empty or non-numeric time", nan)
+    with np.errstate(invalid="ignore"):
+        far = np.isfinite(t) & (np.abs(t) > MAX_ABS_TIME_S) & ~bad
+    _count(why, f"with a time beyond +-{MAX_ABS_TIME_S:g} s", far)
+    keep = ~(bad | nan | far)
+    what = f"time column {column!r}" if column else "the time base"
+    if not keep.any():
+        raise ConfigError(f"{path}: no row has a usable time stamp ({len(t)} rows: "
+                          + ", ".join(f"{n} {w}" for w, n in why.items()) + f"); {what} holds no clock")
+    rows = np.flatnonzero(keep)
+    tk = t[keep]
+    d = np.diff(tk)
+    if np.any(d < 0):
+        i = int(np.argmax(d < 0)) + 1
+        raise ConfigError(f"{path}: time goes backwards at data row {rows[i] + 1} ({tk[i - 1]:.6g} -> {tk[i]:.6g} s) "
+                          f"in {what}; bench reads logs in time order (a logger restart? split the file there)")
+    rep = np.r_[False, d == 0]
+    notes: list[str] = []
+    if rep.any():
+        _count(why, REPEATED_TIME, rep)
+        if (~rep).sum() < 2:
+            raise ConfigError(f"{path}: {what} is constant ({tk[0]:.6g} s in all {len(tk)} usable rows): no time "
+                              "base; give a column that advances, or (a column map) [time] rate_Hz = ... for a fixed rate")
+        if rep.mean() > COARSE_CLOCK_SHARE:
+            notes.append(f"{what} repeats its value in {int(rep.sum())} of {len(tk)} rows: a coarse clock? "
+                         "a finer time column (or [time] rate_Hz) keeps those rows")
+        keep[rows[rep]] = False
+        tk = tk[~rep]
+    if len(tk) < 2:
+        raise ConfigError(f"{path}: one usable data row (t = {tk[0]:.6g} s); a log needs at least two time stamps")
+    return tk, keep, why, notes
+
+
+def screen_values(v: np.ndarray, raw: np.ndarray, codes: tuple[float, ...], lo: float | None, hi: float | None,
+                  unit: str, text: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, int]]:
+    """``v`` with what cannot be a reading set to NaN, and the counts by reason."""
+    why: dict[str, int] = {}
+    bad = np.zeros(v.shape, bool)
+    if text is not None:
+        _count(why, TEXT, text)
+        bad |= text
+    for c in codes:
+        m = (raw == c) & ~bad
+        _count(why, f"equal to the logger's invalid-value code {code_text(c)}", m)
+        bad |= m
+    inf = np.isinf(v) & ~bad
+    _count(why, INFINITE, inf)
+    bad |= inf
+    if lo is not None or hi is not None:
+        lo = -np.inf if lo is None else lo
+        hi = np.inf if hi is None else hi
+        with np.errstate(invalid="ignore"):
+            out = np.isfinite(v) & ~bad & ((v < lo) | (v > hi))
+        _count(why, f"outside the valid range {lo:g} .. {hi:g}" + (f" {unit}" if unit and unit != "-" else ""), out)
+        bad |= out
+    return (np.where(bad, np.nan, v) if bad.any() else v), why
+
+
+def apply_map(table: Table, m: cm.ColumnMap, path: Path, name: str, master: bool = False) -> Log:
     """``master``: the table's ``time_s`` is the file's own time base (MDF4); [time] is not used."""
-    n = len(next(iter(table.values()))) if table else 0
+    n = len(table)
     tm = m.time
+    codes = tuple(m.file.invalid_values)
+    t_text = None
     if master:
-        t = table["time_s"].copy()
+        t = table.columns["time_s"].copy()
+        t_raw = t
     elif tm.column:
-        if tm.column not in table:
+        if tm.column not in table.columns:
             raise _missing_column(path, m, "time.column", tm.column, table)
-        t = (table[tm.column] * tm.scale + tm.offset) * cm.UNIT_FACTORS[(tm.unit, "s")]
+        t_raw = table.columns[tm.column]
+        t_text = table.text.get(tm.column)
+        t = (t_raw * tm.scale + tm.offset) * cm.UNIT_FACTORS[(tm.unit, "s")]
     else:
         t = np.arange(n) / tm.rate_Hz
-    keep = np.isfinite(t)
-    if n and not keep.any():
-        raise ConfigError(f"{path}: time column {tm.column!r} holds no numbers")
-    t = t[keep]
-    if tm.zero and len(t) and not master:
-        t = t - t[0]
-    if len(t) > 1 and np.any(np.diff(t) < 0):
-        bad = int(np.argmax(np.diff(t) < 0)) + 1
-        raise ConfigError(f"{path}: time goes backwards at data row {bad} ({t[bad - 1]} -> {t[bad]} s)")
+        t_raw = t
+    if tm.zero and not master:
+        fin = np.flatnonzero(np.isfinite(t) & ~np.isin(t_raw, codes))
+        if fin.size:
+            t = t - t[fin[0]]
+    for sig, ch in m.channels.items():
+        if ch.column not in table.columns:
+            raise _missing_column(path, m, f"channels.{sig}.column", ch.column, table)
+    t, keep, t_why, notes = screen_time(path, t, t_raw, codes, "" if master else tm.column, t_text)
+    rejected: dict[str, dict[str, int]] = {TIME: t_why} if t_why else {}
     chans: dict[str, np.ndarray] = {}
     for sig, ch in m.channels.items():
-        if ch.column not in table:
-            raise _missing_column(path, m, f"channels.{sig}.column", ch.column, table)
-        chans[sig] = (table[ch.column][keep] * ch.scale + ch.offset) * m.factor(sig)
-    return Log(name, t, chans, {s: BY_NAME[s].unit for s in chans}, source=str(path))
+        raw = table.columns[ch.column][keep]
+        txt = table.text.get(ch.column)
+        v = (raw * ch.scale + ch.offset) * m.factor(sig)
+        lo, hi = ch.valid_range(sig)
+        chans[sig], why = screen_values(v, raw, codes + tuple(ch.invalid_values), lo, hi, BY_NAME[sig].unit,
+                                        None if txt is None else txt[keep])
+        if why:
+            rejected[sig] = why
+    return Log(name, t, chans, {s: BY_NAME[s].unit for s in chans}, source=str(path), rejected=rejected, notes=notes)
 
 
-def _bench_table_to_log(table: dict[str, np.ndarray], path: Path, name: str) -> Log:
-    if "time_s" not in table:
+def _bench_table_to_log(table: Table, path: Path, name: str) -> Log:
+    if "time_s" not in table.columns:
         raise ConfigError(f"{path}: no 'time_s' column, so not a bench measurement; columns: "
-                          f"{', '.join(table)}; give a column map with --map (shipped: {', '.join(cm.shipped_maps())})")
-    t = table["time_s"]
-    chans = {k: v for k, v in table.items() if k != "time_s" and not np.all(np.isnan(v))}
-    return Log(name, t, chans, source=str(path))
+                          f"{', '.join(table.columns)}; give a column map with --map (shipped: {', '.join(cm.shipped_maps())})")
+    t, keep, t_why, notes = screen_time(path, table.columns["time_s"], table.columns["time_s"], (), "time_s",
+                                        table.text.get("time_s"))
+    rejected: dict[str, dict[str, int]] = {TIME: t_why} if t_why else {}
+    chans: dict[str, np.ndarray] = {}
+    for k, v in table.columns.items():
+        if k == "time_s" or np.all(np.isnan(v)):
+            continue
+        v = v[keep]
+        sig = BY_NAME.get(k)
+        txt = table.text.get(k)
+        chans[k], why = screen_values(v, v, (), sig.minimum if sig else None, sig.maximum if sig else None,
+                                      sig.unit if sig else "", None if txt is None else txt[keep])
+        if why:
+            rejected[k] = why
+    if not chans:
+        raise ConfigError(f"{path}: no column besides time_s holds a number (columns: {', '.join(table.columns)})")
+    return Log(name, t, chans, source=str(path), rejected=rejected, notes=notes)
 
 
 def load_log(path: str | Path, map_arg: str | Path | None = None) -> Log:
@@ -201,13 +485,14 @@ def load_log(path: str | Path, map_arg: str | Path | None = None) -> Log:
                 path = path / fname
                 break
         else:
-            raise ConfigError(f"{path}: run folder has neither measurement.csv nor measurement.mf4")
+            raise ConfigError(f"{path}: a folder that is not a run folder (it has neither measurement.csv nor "
+                              "measurement.mf4); give a run folder or a log file")
     else:
         name = path.stem
     if not path.is_file():
-        raise ConfigError(f"{path}: file not found")
+        raise ConfigError(f"{path}: file not found" if not path.exists() else f"{path}: not a regular file")
     m = cm.load(map_arg) if map_arg is not None else None
-    if path.suffix.lower() in (".mf4", ".mdf", ".dat"):
+    if _is_mdf(path):
         table = read_mdf_table(path)
         if m is not None:
             return apply_map(table, m, path, name, master=True)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bench.config import ConfigError
 from bench.review.logs import Log
 
 TRANSIENT_SOURCES = ("throttle.angle_deg", "throttle.position_pct", "throttle.setpoint_deg", "engine.map_kPa")
@@ -36,7 +37,46 @@ class SummaryOptions:
 
 
 def _f(x: float) -> float | None:
+    """A time (or any value with an absolute resolution) for the JSON: 6 decimals."""
     return None if x is None or not math.isfinite(x) else round(float(x), 6)
+
+
+def _v(x: float) -> float | None:
+    """A measured value for the JSON: 6 significant digits."""
+    if x is None or not math.isfinite(x):
+        return None
+    return float(f"{float(x):.6g}")
+
+
+def num(x: float | None, unit: str = "", digits: int = 4) -> str:
+    """A value as a reader wants it: at most ``digits`` significant digits, no exponent between
+    1e-3 and 1e6, no trailing zeros (2049.87 rpm -> "2050", 50.1234 kPa -> "50.12", 668.0 ->
+    "668"); lambda-like ("-") 3 decimals."""
+    if x is None or not math.isfinite(x):
+        return "n/a"
+    ax = abs(x)
+    if ax == 0:
+        return "0"
+    if ax >= 1e6 or ax < 1e-3:
+        return f"{x:.{digits - 1}e}"
+    if unit == "-" and ax < 100:
+        return f"{x:.3f}"
+    dec = max(0, digits - 1 - math.floor(math.log10(ax)))
+    text = f"{x:.{dec}f}"
+    if "." in text:  # 668.0 -> 668, -0.1000 -> -0.1: the digits that carry information
+        text = text.rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
+def time_decimals(rate_Hz: float | None) -> int:
+    """Decimals that resolve one sample period: 2 at 20-99 Hz, 3 at 100-999 Hz."""
+    if not rate_Hz or not math.isfinite(rate_Hz) or rate_Hz <= 0:
+        return 3
+    return int(min(max(math.ceil(math.log10(rate_Hz) - 1e-9), 1), 6))
+
+
+def tnum(x: float | None, decimals: int) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{decimals}f}"
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -55,15 +95,19 @@ def _smooth(x: np.ndarray, n: int) -> np.ndarray:
 
 
 def channel_ranges(log: Log) -> dict[str, dict]:
+    """min, max, mean of the valid values; ``missing``: empty cells; ``left_out``: values the
+    loader rejected (``Log.rejected``: text, invalid-value codes, infinite, out of range)."""
     out = {}
     for k, v in log.channels.items():
         fin = v[np.isfinite(v)]
+        left_out = int(sum(log.rejected.get(k, {}).values()))
         out[k] = {
             "unit": log.units.get(k, ""),
-            "min": _f(fin.min()) if fin.size else None,
-            "max": _f(fin.max()) if fin.size else None,
-            "mean": _f(fin.mean()) if fin.size else None,
-            "missing": int(v.size - fin.size),
+            "min": _v(fin.min()) if fin.size else None,
+            "max": _v(fin.max()) if fin.size else None,
+            "mean": _v(fin.mean()) if fin.size else None,
+            "missing": int(v.size - fin.size) - left_out,
+            "left_out": left_out,
         }
     return out
 
@@ -125,15 +169,15 @@ def find_transients(log: Log, opt: SummaryOptions = SummaryOptions()) -> tuple[s
                 continue
             tr = {
                 "kind": kind, "signal": src, "unit": log.units.get(src, ""),
-                "t_start_s": _f(t[a]), "t_end_s": _f(t[b]), "from": _f(x[a]), "to": _f(x[b]),
-                "peak_rate_per_s": _f(rate[a:b + 1][np.argmax(sign * rate[a:b + 1])]),
+                "t_start_s": _f(t[a]), "t_end_s": _f(t[b]), "from": _v(x[a]), "to": _v(x[b]),
+                "peak_rate_per_s": _v(rate[a:b + 1][np.argmax(sign * rate[a:b + 1])]),
             }
             gap = float(np.max(np.diff(t[a:b + 1]), initial=0.0))
             if gap > 5.0 / fs:  # the "transient" spans a hole in the log: its rate is not measured
                 tr["spans_gap_s"] = _f(gap)
             if "engine.map_kPa" in log.channels and src != "engine.map_kPa":
                 mp = log.channels["engine.map_kPa"]
-                tr["map_from_kPa"], tr["map_to_kPa"] = _f(mp[a]), _f(mp[b])
+                tr["map_from_kPa"], tr["map_to_kPa"] = _v(mp[a]), _v(mp[b])
             if lam:
                 lv = log.channels[lam]
                 before = lv[(t >= t[a] - 0.5) & (t < t[a])]
@@ -143,9 +187,9 @@ def find_transients(log: Log, opt: SummaryOptions = SummaryOptions()) -> tuple[s
                     imax, imin = iw[np.argmax(lv[iw])], iw[np.argmin(lv[iw])]
                     tr["lambda"] = {
                         "signal": lam,
-                        "before": _f(np.nanmean(before)) if np.isfinite(before).any() else None,
-                        "lean_peak": _f(lv[imax]), "lean_peak_t_s": _f(t[imax]),
-                        "rich_peak": _f(lv[imin]), "rich_peak_t_s": _f(t[imin]),
+                        "before": _v(np.nanmean(before)) if np.isfinite(before).any() else None,
+                        "lean_peak": _v(lv[imax]), "lean_peak_t_s": _f(t[imax]),
+                        "rich_peak": _v(lv[imin]), "rich_peak_t_s": _f(t[imin]),
                     }
             found.append(tr)
     found.sort(key=lambda d: d["t_start_s"])
@@ -162,8 +206,8 @@ def lambda_excursions(log: Log, opt: SummaryOptions = SummaryOptions()) -> dict 
         return None
     out: dict = {"signal": lam, "band": opt.lambda_band}
     i_lean, i_rich = int(np.nanargmax(lv)), int(np.nanargmin(lv))
-    out["lean_peak"] = {"lambda": _f(lv[i_lean]), "t_s": _f(t[i_lean])}
-    out["rich_peak"] = {"lambda": _f(lv[i_rich]), "t_s": _f(t[i_rich])}
+    out["lean_peak"] = {"lambda": _v(lv[i_lean]), "t_s": _f(t[i_lean])}
+    out["rich_peak"] = {"lambda": _v(lv[i_rich]), "t_s": _f(t[i_rich])}
     dt = np.diff(t, append=t[-1])
     # time spent exactly at the extreme values: a long stay there is a clipped sensor
     # (e.g. a wideband reading its floor during overrun fuel cut-off), not a real peak
@@ -176,7 +220,7 @@ def lambda_excursions(log: Log, opt: SummaryOptions = SummaryOptions()) -> dict 
             if t[b - 1] - t[a] + (dt[b - 1] if b - 1 < len(dt) else 0) < opt.min_excursion_s:
                 continue
             k = a + int(pick(lv[a:b]))
-            items.append({"t_start_s": _f(t[a]), "t_end_s": _f(t[b - 1]), "peak": _f(lv[k]), "peak_t_s": _f(t[k])})
+            items.append({"t_start_s": _f(t[a]), "t_end_s": _f(t[b - 1]), "peak": _v(lv[k]), "peak_t_s": _f(t[k])})
         out[f"{side}_time_s"] = _f(float(dt[mask].sum()))
         out[f"{side}_count"] = len(items)
         items.sort(key=lambda d: -abs(d["peak"] - 1.0))
@@ -193,65 +237,118 @@ def summarize(log: Log, opt: SummaryOptions = SummaryOptions()) -> dict:
         "t_start_s": _f(log.time_s[0]) if len(log) else None,
         "t_end_s": _f(log.time_s[-1]) if len(log) else None,
         "duration_s": _f(log.duration_s),
-        "sample_rate_Hz": _f(log.sample_rate_Hz),
+        "sample_rate_Hz": _v(log.sample_rate_Hz),
         "gaps": find_gaps(log),
         "channels": channel_ranges(log),
+        "left_out": log.rejected,
+        "notes": list(log.notes),
         "transient_signal": src,
         "transients": transients,
         "lambda_excursions": lambda_excursions(log, opt),
     }
 
 
+def format_left_out(name: str, rejected: dict[str, dict[str, int]], notes: list[str] = ()) -> list[str]:
+    """Lines that say what the loader left out of a log, per column with counts."""
+    lines = []
+    rows = [(k, r) for k, r in rejected.items() if r]
+    if rows:
+        lines.append(f"left out of {name} (cannot be readings; the rest of the log is used):")
+        for k, r in rows:
+            what = "rows" if k == "time" else "values"
+            parts = sorted(r.items(), key=lambda x: -x[1])
+            if len(parts) == 1:
+                lines.append(f"  {k}: {parts[0][1]} {what} {parts[0][0]}")
+            else:
+                lines.append(f"  {k}: {sum(r.values())} {what} (" + ", ".join(f"{n} {why}" for why, n in parts) + ")")
+        if any("valid range" in why for r in rejected.values() for why in r):
+            lines.append("  (a column map's valid_min / valid_max set a channel's valid range, in the bench unit; "
+                         "the default is the signal catalogue's; docs/column_map.md)")
+    lines += [f"note: {n}" for n in notes]
+    return lines
+
+
 def format_summary(s: dict) -> str:
-    lines = [f"{s['name']}: {s['rows']} rows, {s['duration_s']} s "
-             f"({s['t_start_s']} .. {s['t_end_s']} s), {s['sample_rate_Hz']:.4g} Hz  [{s['source']}]"]
+    td = time_decimals(s["sample_rate_Hz"])
+    lines = [f"{s['name']}: {s['rows']} rows, {tnum(s['duration_s'], td)} s "
+             f"({tnum(s['t_start_s'], td)} .. {tnum(s['t_end_s'], td)} s), {s['sample_rate_Hz'] or 0:.4g} Hz  [{s['source']}]"]
+    lines += format_left_out(s["name"], s.get("left_out", {}), s.get("notes", []))
     if s["gaps"]:
         g = max(s["gaps"], key=lambda d: d["gap_s"])
-        lines.append(f"  {len(s['gaps'])} gaps in the time base (> 5 x the median step); longest {g['gap_s']} s at {g['t_s']} s")
+        lines.append(f"  {len(s['gaps'])} gaps in the time base (> 5 x the median step); longest "
+                     f"{tnum(g['gap_s'], td)} s at {tnum(g['t_s'], td)} s")
     w = max((len(k) for k in s["channels"]), default=0)
     for k, c in s["channels"].items():
-        lines.append(f"  {k:<{w}}  {c['min']!s:>12} .. {c['max']!s:<12} {c['unit']:<4} mean {c['mean']}"
-                     + (f"  ({c['missing']} missing)" if c["missing"] else ""))
+        u = c["unit"]
+        extra = []
+        if c["missing"]:
+            extra.append(f"{c['missing']} missing")
+        if c.get("left_out"):
+            extra.append(f"{c['left_out']} left out")
+        tail = f"  ({', '.join(extra)})" if extra else ""
+        if c["min"] is None:
+            lines.append(f"  {k:<{w}}  no valid values{tail}")
+            continue
+        lines.append(f"  {k:<{w}}  {num(c['min'], u):>9} .. {num(c['max'], u):<9} {u:<4} mean {num(c['mean'], u)}{tail}")
     tr = s["transients"]
-    lines.append(f"transients on {s['transient_signal']}: {len(tr)}"
-                 f" ({sum(d['kind'] == 'tip-in' for d in tr)} tip-ins, {sum(d['kind'] == 'tip-out' for d in tr)} tip-outs)")
+    if s["transient_signal"] is None:
+        lines.append("transients: none found (the log has no throttle or manifold pressure signal)")
+    else:
+        lines.append(f"transients on {s['transient_signal']}: {len(tr)}"
+                     f" ({sum(d['kind'] == 'tip-in' for d in tr)} tip-ins, {sum(d['kind'] == 'tip-out' for d in tr)} tip-outs)")
     for d in tr:
         lam = d.get("lambda")
-        lam_txt = (f"; lambda {lam['before']} -> lean {lam['lean_peak']} @ {lam['lean_peak_t_s']} s, "
-                   f"rich {lam['rich_peak']} @ {lam['rich_peak_t_s']} s") if lam else ""
-        lines.append(f"  {d['kind']:<8} {d['t_start_s']:>9.3f}-{d['t_end_s']:<9.3f} s  "
-                     f"{d['from']:.4g} -> {d['to']:.4g} {d['unit']}{lam_txt}"
-                     + (f"  [spans a {d['spans_gap_s']} s gap in the log]" if d.get("spans_gap_s") else ""))
+        lam_txt = (f"; lambda {num(lam['before'], '-')} -> lean {num(lam['lean_peak'], '-')} @ "
+                   f"{tnum(lam['lean_peak_t_s'], td)} s, rich {num(lam['rich_peak'], '-')} @ "
+                   f"{tnum(lam['rich_peak_t_s'], td)} s") if lam else ""
+        lines.append(f"  {d['kind']:<8} {tnum(d['t_start_s'], td):>9}-{tnum(d['t_end_s'], td):<9} s  "
+                     f"{num(d['from'], d['unit'])} -> {num(d['to'], d['unit'])} {d['unit']}{lam_txt}"
+                     + (f"  [spans a {tnum(d['spans_gap_s'], td)} s gap in the log]" if d.get("spans_gap_s") else ""))
     ex = s["lambda_excursions"]
     if ex:
-        lines.append(f"lambda ({ex['signal']}): lean peak {ex['lean_peak']['lambda']} @ {ex['lean_peak']['t_s']} s, "
-                     f"rich peak {ex['rich_peak']['lambda']} @ {ex['rich_peak']['t_s']} s; "
-                     f"outside 1 +- {ex['band']}: lean {ex['lean_count']} runs / {ex['lean_time_s']} s, "
-                     f"rich {ex['rich_count']} runs / {ex['rich_time_s']} s")
+        lines.append(f"lambda ({ex['signal']}): lean peak {num(ex['lean_peak']['lambda'], '-')} @ "
+                     f"{tnum(ex['lean_peak']['t_s'], td)} s, rich peak {num(ex['rich_peak']['lambda'], '-')} @ "
+                     f"{tnum(ex['rich_peak']['t_s'], td)} s; outside 1 +- {ex['band']:g}: lean {ex['lean_count']} runs / "
+                     f"{tnum(ex['lean_time_s'], 2)} s, rich {ex['rich_count']} runs / {tnum(ex['rich_time_s'], 2)} s")
         for side, key in (("minimum", "at_min_s"), ("maximum", "at_max_s")):
             if ex[key] and ex[key] >= 1.0:
-                lines.append(f"  note: lambda sits at its {side} for {ex[key]} s: probably a clipped sensor reading")
+                lines.append(f"  note: lambda sits at its {side} for {tnum(ex[key], 2)} s: probably a clipped sensor reading")
     return "\n".join(lines)
 
 
 # ---------------------------------------------------------------- compare
 
 
+def _span(log: Log) -> str:
+    td = time_decimals(log.sample_rate_Hz)
+    return f"{tnum(log.time_s[0], td)} .. {tnum(log.time_s[-1], td)} s"
+
+
 def compare_logs(a: Log, b: Log) -> dict:
-    """Differences B - A of the common signals over the common time span (B resampled onto A)."""
+    """Differences B - A of the common signals over the common time span (B resampled onto A).
+
+    Two logs without common signals, or whose time spans do not overlap, are a ConfigError."""
     common = [k for k in a.channels if k in b.channels]
+    if not common:
+        raise ConfigError(f"compare: {a.name} and {b.name} have no signal in common (A: {', '.join(a.channels) or '-'}; "
+                          f"B: {', '.join(b.channels) or '-'}); map both logs' columns to the same bench signals "
+                          "(--map-a / --map-b, docs/column_map.md)")
     t0, t1 = max(a.time_s[0], b.time_s[0]), min(a.time_s[-1], b.time_s[-1])
     sel = (a.time_s >= t0) & (a.time_s <= t1)
+    if not t1 > t0 or sel.sum() < 2:
+        how = "touch at one instant" if t1 == t0 else "do not overlap"
+        raise ConfigError(f"compare: the time spans of A = {a.name} ({_span(a)}) and B = {b.name} ({_span(b)}) {how}: "
+                          "no common time span to compare over; logs on different clocks can both start at 0 s "
+                          "with [time] zero = true in their column maps")
     out: dict = {
         "a": a.name, "b": b.name, "a_source": a.source, "b_source": b.source,
         "common_t_start_s": _f(t0), "common_t_end_s": _f(t1),
         "only_in_a": [k for k in a.channels if k not in b.channels],
         "only_in_b": [k for k in b.channels if k not in a.channels],
+        "left_out": {"a": a.rejected, "b": b.rejected},
+        "notes": {"a": list(a.notes), "b": list(b.notes)},
         "signals": {},
     }
-    if t1 <= t0 and not (t1 == t0 and sel.any()):
-        out["note"] = "no common time span"
-        return out
     ta = a.time_s[sel]
     for k in common:
         va = a.channels[k][sel]
@@ -265,20 +362,26 @@ def compare_logs(a: Log, b: Log) -> dict:
             continue
         out["signals"][k] = {
             "unit": a.units.get(k, ""), "samples": int(d.size),
-            "rmse": _f(math.sqrt(float(np.mean(d * d)))), "bias": _f(float(np.mean(d))),
-            "max_abs": _f(float(np.max(np.abs(d)))),
+            "rmse": _v(math.sqrt(float(np.mean(d * d)))), "bias": _v(float(np.mean(d))),
+            "max_abs": _v(float(np.max(np.abs(d)))),
         }
+    if not out["signals"]:
+        raise ConfigError(f"compare: no common signal of A = {a.name} and B = {b.name} holds valid values in the common "
+                          f"time span {_f(t0)} .. {_f(t1)} s (common: {', '.join(common)})")
     return out
 
 
 def format_compare(c: dict) -> str:
-    lines = [f"compare B = {c['b']} against A = {c['a']} over {c['common_t_start_s']} .. {c['common_t_end_s']} s"]
-    if c.get("note"):
-        lines.append("  " + c["note"])
+    lines = [f"compare B = {c['b']} against A = {c['a']} over {tnum(c['common_t_start_s'], 3)} .. "
+             f"{tnum(c['common_t_end_s'], 3)} s"]
+    for side in ("a", "b"):
+        lines += format_left_out(f"{side.upper()} = {c[side]}", c.get("left_out", {}).get(side, {}),
+                                 c.get("notes", {}).get(side, []))
     w = max((len(k) for k in c["signals"]), default=6)
-    lines.append(f"  {'signal':<{w}}  {'rmse':>12} {'bias (B-A)':>12} {'max |B-A|':>12}  unit")
+    lines.append(f"  {'signal':<{w}}  {'rmse':>10} {'bias (B-A)':>10} {'max |B-A|':>10}  unit")
     for k, s in c["signals"].items():
-        lines.append(f"  {k:<{w}}  {s['rmse']:>12.6g} {s['bias']:>12.6g} {s['max_abs']:>12.6g}  {s['unit']}")
+        u = s["unit"]
+        lines.append(f"  {k:<{w}}  {num(s['rmse'], u):>10} {num(s['bias'], u):>10} {num(s['max_abs'], u):>10}  {u}")
     for side in ("only_in_a", "only_in_b"):
         if c[side]:
             lines.append(f"  {side.replace('_', ' ')}: {', '.join(c[side])}")
