@@ -228,3 +228,23 @@ def test_megasquirt_fitted_model_beats_the_quasi_stationary_baseline_on_the_held
     assert mt["correlation"] > bt["correlation"]
     assert len(v.transients) >= 5
     assert v.transient_summary["model"]["mean_abs_peak_error"] < v.transient_summary["baseline"]["mean_abs_peak_error"]
+
+
+def test_set_validate_options_on_the_command_line_and_the_report_names_them(bench_log, tmp_path, capsys):
+    """Issue 11: --set validate.KEY=VALUE sets how the log is used, as a column map's [validate] does;
+    the report says how many samples each rule left out and which option changes it."""
+    run_dir, _ = bench_log
+    out = tmp_path / "val"
+    assert bench_main(["validate", str(run_dir), "--set", "validate.warmup_s=5", "--set", "validate.lambda_max=1.02",
+                       "--set", "engine.wall_wetting.tau_s=0.6", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "samples not compared:" in printed and "warm-up (first 5 s)" in printed
+    d = json.loads((out / "metrics.json").read_text())
+    ex = d["excluded_samples"]
+    assert ex["warm-up (first 5 s)"] > 0 and "lambda outside [0.6, 1.02]" in ex
+    assert sum(ex.values()) + d["usable_samples"]["train"] + d["usable_samples"]["test"] == d["samples"]
+    assert d["exclusion_options"]["warm-up (first 5 s)"].startswith("--set validate.warmup_s=...")
+    assert d["parameters"]["used"]["tau_s"] == pytest.approx(0.6)  # the bench --set still reaches the parameters
+    md = (out / "metrics.md").read_text()
+    assert "- warm-up (first 5 s): " in md and "change with --set validate.warmup_s=..." in md
+    assert d["log_values_left_out"] == {}  # the bench's own log has nothing implausible

@@ -9,6 +9,12 @@ correlation, best lag and per-transient lean/rich peak errors, beside the quasi-
 delay and a fuel scale by least squares on the part of the log before ``--train-until``
 (default: its first half) and reports the held-out part.
 
+Which samples are compared is set by the column map's ``[validate]`` table or by
+``--set validate.KEY=VALUE`` (lambda_min, lambda_max, warmup_s, holdoff_s, min_speed_rpm, ...;
+docs/column_map.md). The values the log check left out (text, infinite, invalid-value codes,
+outside the signal's valid range) are listed with counts; when no sample is left the error says
+how many each rule removed and which option changes it.
+
 Writes into ``--out`` (default ``logs/validate-<log name>/``): metrics.md, metrics.json,
 lambda_overlay.png, validate.rrd and, with --fit, fitted.toml (``bench run --params`` reads it).
 """
@@ -41,7 +47,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--fuel", default=None, choices=("auto", "logged", "pulse_width", "ecu"),
                    help="fuel source (default: the map's [validate] fuel, else auto)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="bench parameter override, e.g. engine.wall_wetting.tau_s=0.5 (repeatable)")
+                   help="bench parameter override, e.g. engine.wall_wetting.tau_s=0.5, or an option of how the log "
+                        "is used, validate.KEY (as in a column map's [validate] table), e.g. validate.lambda_min=0.5 "
+                        "(repeatable)")
     p.add_argument("--params", action="append", default=[], metavar="FILE.toml", help="bench parameter file (repeatable)")
     p.add_argument("--out", type=Path, help="output folder (default logs/validate-<name>/)")
     return p
@@ -50,6 +58,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def main(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from bench.config import deep_merge
     from bench.params import load_params
     from bench.review import column_map as cm
     from bench.review.logs import load_log, safe_name
@@ -61,7 +70,14 @@ def main(args: argparse.Namespace) -> int:
     if not args.fit and (args.fit_params or args.wall_wetting != "constant"):
         raise ConfigError("--fit-params and --wall-wetting choose what --fit identifies; add --fit")
     m = cm.load(args.map) if args.map else None
-    opt = parse_options(m.validate if m else {}, f"{m.source} [validate]" if m else "<defaults>")
+    opt_source = f"{m.source} [validate]" if m else "<defaults>"
+    opt_data = m.validate if m else {}
+    parse_options(opt_data, opt_source)  # a bad map is named before any --set
+    bench_set, opt_set = split_sets(args.set)
+    if opt_set:
+        opt_data = deep_merge(opt_data, opt_set)
+        opt_source += " + --set"
+    opt = parse_options(opt_data, opt_source)
     if args.air:
         opt = replace(opt, air=args.air)
     if args.fuel:
@@ -69,7 +85,7 @@ def main(args: argparse.Namespace) -> int:
     for f in args.params:
         if not Path(f).is_file():
             raise ConfigError(f"--params {f}: file not found")
-    params = load_params(None, args.set, args.params, base=opt.parameters,
+    params = load_params(None, bench_set, args.params, base=opt.parameters,
                          base_source=f"{m.source} [validate.parameters]" if m else "")
     log = load_log(Path(args.log), args.map)
     v = run_validation(log, params, opt, do_fit=args.fit, fit_names=names, train_until_s=args.train_until,
@@ -83,9 +99,33 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def split_sets(items: list[str]) -> tuple[list[str], dict]:
+    """``--set`` items: (bench parameter overrides, the ``validate.*`` ones as a [validate] table)."""
+    from bench.config import parse_value, set_dotted
+
+    bench_set: list[str] = []
+    opt: dict = {}
+    for item in items:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        if not key.startswith("validate."):
+            bench_set.append(item)
+            continue
+        if not eq or key == "validate.":
+            raise ConfigError(f"--set {item!r}: expected validate.KEY=VALUE, e.g. validate.lambda_min=0.5")
+        set_dotted(opt, key[len("validate."):], parse_value(text.strip()))
+    return bench_set, opt
+
+
 def _summary(v) -> str:
-    lines = [f"validate {v.inputs.log_name}: air {v.inputs.sources['air']}; fuel {v.inputs.sources['fuel']}",
-             f"split at {v.split_s:.2f} s: {int(v.train.sum())} training / {int(v.test.sum())} held-out usable samples"]
+    from bench.review.summary import format_left_out
+
+    inp = v.inputs
+    lines = [f"validate {inp.log_name}: air {inp.sources['air']}; fuel {inp.sources['fuel']}"]
+    lines += format_left_out(inp.log_name, v.log.rejected, v.log.notes)
+    ex = ", ".join(f"{k}: {n}" for k, n in sorted(inp.excluded.items(), key=lambda x: -x[1]) if n)
+    lines.append(f"samples not compared: {ex or 'none'} (of {len(inp.t_s)}; metrics.md names the option for each rule)")
+    lines.append(f"split at {v.split_s:.2f} s: {int(v.train.sum())} training / {int(v.test.sum())} held-out usable samples")
     if v.fit:
         f = v.fit
         lines.append(f"fit: {f.nfev} evaluations, {f.starts} starts, {f.seconds:.1f} s ({f.status})")
@@ -101,6 +141,8 @@ def _summary(v) -> str:
                      f"{'–' if te['correlation'] is None else format(te['correlation'], '.3f'):>7s}"
                      f"{'–' if te['best_lag_s'] is None else format(te['best_lag_s'], '.2f'):>7s}")
     ts = v.transient_summary
-    lines.append(f"transients: {ts['model']['transients']}; mean |peak error| model "
-                 f"{ts['model']['mean_abs_peak_error']}, baseline {ts['baseline']['mean_abs_peak_error']}")
+    def f3(x):
+        return "–" if x is None else f"{x:.3f}"
+    lines.append(f"transients: {ts['model']['transients']}; mean |peak error| of lambda: model "
+                 f"{f3(ts['model']['mean_abs_peak_error'])}, baseline {f3(ts['baseline']['mean_abs_peak_error'])}")
     return "\n".join(lines)

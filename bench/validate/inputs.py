@@ -11,7 +11,10 @@
   own ECU metering.
 * **Which samples count**: logged lambda finite and inside the valid range (the sensor's rails
   are cut off), engine running, no fuel cut-off within the hold-off before, not within the
-  hold-off after a hole in the log, not in the warm-up at the start.
+  hold-off after a hole in the log, not in the warm-up at the start. Each rule's option is
+  named in ``Inputs.exclusion_hints``; when no sample is left, the error says how many each
+  rule removed and which option (``--set validate.KEY=...`` or the column map's ``[validate]``)
+  changes it.
 """
 
 from __future__ import annotations
@@ -98,6 +101,8 @@ class Inputs:
     pw_grid_ms: np.ndarray | None = None
     pw_coeff_grid: np.ndarray | None = None
     dead_time_ms: float = 0.0
+    #: per reason in ``excluded``: the option that changes the rule
+    exclusion_hints: dict[str, str] = field(default_factory=dict)
 
     def fuel_at(self, dead_time_ms: float) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(fuel on the grid, fuel at the log's times) for an injector dead time."""
@@ -135,7 +140,10 @@ def _throttle_model(t, omega, phi_deg, a, tb, p_out, air_out):
 def _fill(t: np.ndarray, v: np.ndarray, name: str, log: Log) -> np.ndarray:
     ok = np.isfinite(v)
     if ok.sum() < 2:
-        raise ConfigError(f"{log.source or log.name}: channel {name} holds fewer than two numbers")
+        left = log.rejected.get(name, {})
+        why = (" (" + ", ".join(f"{n} values {w}" for w, n in left.items()) + " were left out by the log check; "
+               "a column map's valid_min / valid_max, or its scale and unit, change that)") if left else ""
+        raise ConfigError(f"{log.source or log.name}: channel {name} holds fewer than two usable numbers{why}")
     return np.interp(t, t[ok], v[ok])
 
 
@@ -264,24 +272,42 @@ def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
         fuel_desc = (f"model ECU (speed density x eta_v_error {ecu.eta_v_error:g}, fuel_scale, closed loop "
                      f"{'on' if ecu.lambda_control.enabled else 'off'})")
 
-    # ---- which samples count
+    # ---- which samples count (each left-out sample is counted under the first rule that takes it)
     excluded: dict[str, int] = {}
+    hints: dict[str, str] = {}
     valid = np.ones(len(t), bool)
 
-    def drop(reason: str, mask: np.ndarray) -> None:
+    def drop(reason: str, mask: np.ndarray, hint: str) -> None:
         nonlocal valid
         new = mask & valid
         excluded[reason] = int(new.sum())
+        hints[reason] = hint
         valid &= ~mask
 
+    where = "the column map's [validate] table"
     floor, ceil = _rails(lam, opt.rail_fraction)
-    drop("lambda missing", ~np.isfinite(lam))
+    left = sum(log.rejected.get(lam_name, {}).values())
+    out_of_range = any("valid range" in w for w in log.rejected.get(lam_name, {}))
+    drop("lambda missing" + (" (empty, or left out by the log check)" if left else ""), ~np.isfinite(lam),
+         f"the log's {lam_name} column" + (f"; {left} of its values were left out as not plausible (see the log check)"
+                                           if left else "")
+         + ("; an AFR logged as lambda? map it with unit = \"AFR\" and afr_stoich" if out_of_range else ""))
     lam_f = np.where(np.isfinite(lam), lam, np.nan)
+    fin = lam_f[np.isfinite(lam_f)]
+    span = f"; the logged lambda spans {fin.min():.3g} .. {fin.max():.3g}" if fin.size else ""
+    afr = ("; an AFR logged as lambda? map it with unit = \"AFR\" and afr_stoich"
+           if fin.size and np.median(fin) >= 8.0 else "")
     with np.errstate(invalid="ignore"):
-        drop(f"lambda outside [{opt.lambda_min:g}, {opt.lambda_max:g}]", (lam_f < opt.lambda_min) | (lam_f > opt.lambda_max))
-        drop("lambda on a sensor rail", (lam_f <= floor) | (lam_f >= ceil))
-    drop("engine not running", rpm < opt.min_speed_rpm)
-    drop(f"warm-up (first {opt.warmup_s:g} s)", t < t[0] + opt.warmup_s)
+        drop(f"lambda outside [{opt.lambda_min:g}, {opt.lambda_max:g}]", (lam_f < opt.lambda_min) | (lam_f > opt.lambda_max),
+             f"--set validate.lambda_min=... / validate.lambda_max=..., or lambda_min / lambda_max in {where}{span}{afr}")
+        drop("lambda on a sensor rail", (lam_f <= floor) | (lam_f >= ceil),
+             f"--set validate.rail_fraction=0 to turn the rail check off, or rail_fraction in {where}; a minimum or maximum "
+             f"held in {opt.rail_fraction:g} of the samples or more is a sensor rail")
+    drop(f"engine not running (below {opt.min_speed_rpm:g} rpm)", rpm < opt.min_speed_rpm,
+         f"--set validate.min_speed_rpm=..., or min_speed_rpm in {where}; the logged speed spans "
+         f"{float(np.min(rpm)):.0f} .. {float(np.max(rpm)):.0f} rpm")
+    drop(f"warm-up (first {opt.warmup_s:g} s)", t < t[0] + opt.warmup_s,
+         f"--set validate.warmup_s=..., or warmup_s in {where}; the log is {t[-1] - t[0]:.3g} s long")
     dt = np.diff(t)
     med = float(np.median(dt)) if dt.size else 0.0
     hole = np.zeros(len(t), bool)
@@ -290,14 +316,20 @@ def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
         ig = np.flatnonzero(dt > opt.gap_factor * med)
         hole[ig + 1] = True
         gaps = [(float(t[i]), float(dt[i])) for i in ig]
-    drop(f"within {opt.holdoff_s:g} s after a hole in the log", _holdoff_after(t, hole, opt.holdoff_s))
+    drop(f"within {opt.holdoff_s:g} s after a hole in the log", _holdoff_after(t, hole, opt.holdoff_s),
+         f"--set validate.holdoff_s=... / validate.gap_factor=..., or holdoff_s / gap_factor in {where}; a hole "
+         f"is a step longer than {opt.gap_factor:g} x the median step")
     if fuel_log is not None:
         cut = fuel_log * afs * 5.0 <= air_log  # lambda above 5: fuel cut-off (or next to it)
         if fuel == "pulse_width":  # the ECU's minimum pulse (overrun): fuel there hangs on the dead time
             running = rpm >= opt.min_speed_rpm
             pw_min = float(np.min(pw[running])) if running.any() else float(np.min(pw))
             cut |= pw <= pw_min + 0.1
-        drop(f"within {opt.holdoff_s:g} s after fuel cut-off", _holdoff_after(t, cut, opt.holdoff_s))
+        drop(f"within {opt.holdoff_s:g} s after fuel cut-off", _holdoff_after(t, cut, opt.holdoff_s),
+             f"--set validate.holdoff_s=..., or holdoff_s in {where}; fuel cut-off is fuel below 1/5 of "
+             f"stoichiometric{' or the smallest pulse width' if fuel == 'pulse_width' else ''}; --fuel chooses the fuel source")
+    if not valid.any():
+        raise ConfigError(f"{src}: no sample is left to compare: " + exclusion_text(len(t), excluded, hints))
 
     # ---- simulation grid
     step = min(opt.sim_dt_s, 0.5 * med) if med > 0 else opt.sim_dt_s  # at least two steps per log sample
@@ -322,4 +354,12 @@ def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
         log_name=log.name, t_s=t, lambda_log=lam, lambda_signal=lam_name, valid=valid, excluded=excluded,
         air_log_kgps=air_log, fuel_log_kgps=fuel_log, grid_t_s=grid, omega_radps=g_omega, map_kPa=g_map,
         air_kgps=g_air, fuel_kgps=g_fuel, m_ref_kgps=m_ref, afs=afs,
-        sources={"lambda": lam_name, "air": air_desc, "fuel": fuel_desc}, gaps=gaps, **pw_extra)
+        sources={"lambda": lam_name, "air": air_desc, "fuel": fuel_desc}, gaps=gaps, exclusion_hints=hints, **pw_extra)
+
+
+def exclusion_text(n: int, excluded: dict[str, int], hints: dict[str, str]) -> str:
+    """"of N samples, K were left out by ... (change with ...)", largest first."""
+    parts = [f"{k}: {c} (change with {hints[k]})" if k in hints else f"{k}: {c}"
+             for k, c in sorted(excluded.items(), key=lambda x: -x[1]) if c]
+    return (f"of {n} samples, {sum(excluded.values())} were left out (each counted under the first rule that "
+            "removes it) by " + "; ".join(parts) if parts else f"none of {n} samples was left out")

@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from bench.review import signal_label  # noqa: E402
 from bench.review.logs import Log  # noqa: E402
 from bench.review.plots import _gapped  # noqa: E402
 from bench.validate.fit import FITTABLE  # noqa: E402
@@ -32,7 +33,8 @@ def to_json(v: Validation, extra: dict | None = None) -> dict:
         "log": inp.log_name, "source": v.log.source, "samples": len(inp.t_s),
         "duration_s": _f(inp.t_s[-1] - inp.t_s[0], 3), "sources": inp.sources,
         "split_s": _f(v.split_s, 3), "usable_samples": {"train": int(v.train.sum()), "test": int(v.test.sum())},
-        "excluded_samples": inp.excluded, "holes": [{"t_s": _f(a, 3), "length_s": _f(b, 3)} for a, b in inp.gaps],
+        "excluded_samples": inp.excluded, "exclusion_options": inp.exclusion_hints,
+        "log_values_left_out": v.log.rejected, "log_notes": list(v.log.notes), "holes": [{"t_s": _f(a, 3), "length_s": _f(b, 3)} for a, b in inp.gaps],
         "reference_exhaust_flow_gps": _f(inp.m_ref_kgps * 1e3, 4),
         "parameters": {"initial": v.initial.as_dict(), "used": v.used.as_dict()},
         "baseline": {"description": "quasi-stationary: lambda = m_air / (AFs m_fuel), no film, no delays, no sensor",
@@ -68,8 +70,18 @@ def to_markdown(v: Validation) -> str:
     L.append(f"- fuel: {inp.sources['fuel']}")
     L.append(f"- training part: t < {v.split_s:.2f} s ({int(v.train.sum())} usable samples); held-out: "
              f"{int(v.test.sum())} usable samples")
-    ex = ", ".join(f"{k}: {n}" for k, n in inp.excluded.items() if n)
-    L.append(f"- samples left out: {ex or 'none'}")
+    ex = [(k, n) for k, n in inp.excluded.items() if n]
+    L.append("- samples left out of the comparison: " + ("none" if not ex else
+             "(each counted under the first rule that removes it)"))
+    for k, n in ex:
+        L.append(f"  - {k}: {n}" + (f" — change with {inp.exclusion_hints[k]}" if k in inp.exclusion_hints else ""))
+    left = [(k, r) for k, r in v.log.rejected.items() if r]
+    if left:
+        L.append("- values the log check left out (cannot be readings; see `bench review`):")
+        for k, r in left:
+            L.append(f"  - {k}: " + ", ".join(f"{c} {why}" for why, c in r.items()))
+    for note in v.log.notes:
+        L.append(f"- note: {note}")
     L.append(f"- baseline: quasi-stationary map-only prediction (no film, no delays, no sensor), "
              f"fuel scale {v.baseline_fuel_scale:.4f}" + (" (fitted on the training part)" if v.fit else ""))
     L += ["", "## Lambda agreement", "",
@@ -170,7 +182,7 @@ def plot_overlay(v: Validation, path: Path, n_zoom: int = 4) -> Path:
 
     lam_shown = np.where(inp.valid, inp.lambda_log, np.nan)
     ax.plot(*_gapped(t, inp.lambda_log), color="0.75", lw=0.8, label="logged (not used)")
-    ax.plot(*_gapped(t, lam_shown), color="k", lw=1.0, label=f"logged {inp.lambda_signal}")
+    ax.plot(*_gapped(t, lam_shown), color="k", lw=1.0, label=f"logged: {signal_label(inp.lambda_signal)}")
     ax.plot(*_gapped(t, v.lambda_model), color="tab:red", lw=1.0, label="model" + (" (fitted)" if v.fit else ""))
     ax.plot(*_gapped(t, v.lambda_baseline), color="tab:blue", lw=0.8, alpha=0.7, label="quasi-stationary baseline")
     ax.axvline(v.split_s, color="tab:green", ls="--", lw=1.2)
@@ -186,13 +198,13 @@ def plot_overlay(v: Validation, path: Path, n_zoom: int = 4) -> Path:
     ax.set_title(f"{inp.log_name}: lambda, held-out RMSE model {_fmt(mt['rmse'])} vs baseline {_fmt(bt['rmse'])}"
                  " (orange: tip-in, purple: tip-out)")
     ax.set_ylabel("lambda [-]")
-    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.06, 1.0), borderaxespad=0.0, fontsize=8, frameon=False)
     ax2 = fig.add_subplot(gs[1, :], sharex=ax)
     ax2.plot(*_gapped(t, np.interp(t, inp.grid_t_s, inp.map_kPa)), color="tab:brown", lw=0.8)
-    ax2.set_ylabel("MAP [kPa]", color="tab:brown")
+    ax2.set_ylabel("manifold pressure [kPa]", color="tab:brown")
     ax3 = ax2.twinx()
     ax3.plot(*_gapped(t, np.interp(t, inp.grid_t_s, inp.omega_radps) * 30.0 / math.pi), color="tab:gray", lw=0.8)
-    ax3.set_ylabel("speed [rpm]", color="tab:gray")
+    ax3.set_ylabel("crank speed [rpm]", color="tab:gray")
     ax2.set_xlabel("time [s]")
     if v.transients:
         def size(r):
@@ -214,7 +226,7 @@ def plot_overlay(v: Validation, path: Path, n_zoom: int = 4) -> Path:
             if i == 0:
                 az.set_ylabel("lambda [-]")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # the legend sits right of the plot, off the data
     plt.close(fig)
     return path
 

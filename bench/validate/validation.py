@@ -11,7 +11,7 @@ from bench.config import ConfigError
 from bench.params import BenchParams
 from bench.review.logs import Log
 from bench.validate.fit import FITTABLE, FitResult, baseline_fuel_scale, baseline_lambda, fit, lambda_at_log
-from bench.validate.inputs import Inputs, ValidateOptions, prepare
+from bench.validate.inputs import Inputs, ValidateOptions, exclusion_text, prepare
 from bench.validate.metrics import agreement, summarize_transients, transients
 from bench.validate.model import EcuModel, PathParams
 
@@ -96,9 +96,16 @@ def run_validation(log: Log, params: BenchParams, opt: ValidateOptions, do_fit: 
     for n in fit_names:  # a start outside the bounds would stop least_squares
         lo, hi = FITTABLE[n][:2]
         pp0 = pp0.with_vector((n,), np.array([min(max(getattr(pp0, n), lo), hi)]))
+    src = log.source or log.name
+    why = exclusion_text(len(inp.t_s), inp.excluded, inp.exclusion_hints)
     if int(test.sum()) < 10:
-        raise ConfigError(f"{log.source or log.name}: {int(test.sum())} usable samples after the split at {split:.3f} s; "
-                          "need at least 10 held-out samples (an earlier --train-until or a longer log)")
+        raise ConfigError(f"{src}: {int(test.sum())} usable samples after the split at {split:.3f} s "
+                          f"({int(inp.valid.sum())} usable in the whole log); need at least 10 held-out samples "
+                          f"(an earlier --train-until, a longer log, or fewer samples left out): {why}")
+    if do_fit and int(train.sum()) < 10:
+        raise ConfigError(f"{src}: {int(train.sum())} usable samples before the split at {split:.3f} s "
+                          f"({int(inp.valid.sum())} usable in the whole log); --fit needs at least 10 training samples "
+                          f"(a later --train-until, or fewer samples left out): {why}")
     fr = fit(inp, pp0, fit_names, train, ecu) if do_fit else None
     used = fr.params if fr else pp0
     lam_m = lambda_at_log(inp, used, ecu)
