@@ -18,6 +18,7 @@ import argparse
 import json
 from pathlib import Path
 
+from bench.cli.review import check_out, output_folder, write_failed
 from bench.review.logs import load_log, safe_name
 
 
@@ -37,10 +38,11 @@ def run_compare(a_path: Path, b_path: Path, map_a=None, map_b=None, out: Path | 
     from bench.review.plots import plot_compare
     from bench.review.summary import compare_logs
 
+    check_out(out)
     a, b = load_log(a_path, map_a), load_log(b_path, map_b)
     c = compare_logs(a, b)  # no common signal or time span: an error before anything is written
-    out = Path(out) if out else Path("logs") / f"compare-{safe_name(a.name)[:38]}-vs-{safe_name(b.name)[:38]}"
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(Path(out) if out else
+                        Path("logs") / f"compare-{safe_name(a.name)[:38]}-vs-{safe_name(b.name)[:38]}")
     write_rrd(out / "compare.rrd", {"a": a, "b": b})
     c["files"] = {"rrd": "compare.rrd", "plot": plot_compare(a, b, out).name}
     (out / "compare.json").write_text(json.dumps(c, indent=2) + "\n", encoding="utf-8")
@@ -50,7 +52,10 @@ def run_compare(a_path: Path, b_path: Path, map_a=None, map_b=None, out: Path | 
 def main(args: argparse.Namespace) -> int:
     from bench.review.summary import format_compare
 
-    out, c = run_compare(Path(args.a), Path(args.b), args.map_a, args.map_b, args.out)
+    try:
+        out, c = run_compare(Path(args.a), Path(args.b), args.map_a, args.map_b, args.out)
+    except OSError as exc:
+        return write_failed("compare", args.out, exc)
     print(format_compare(c))
     print(f"wrote {out}/: compare.rrd, {c['files']['plot']}, compare.json")
     return 0

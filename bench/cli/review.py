@@ -15,8 +15,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 from pathlib import Path
 
+from bench.config import ConfigError
 from bench.review.logs import load_log, safe_name
 
 
@@ -31,14 +34,40 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+def check_out(out: Path | None, option: str = "--out") -> None:
+    """Refuse, before any work, an output path that is a file."""
+    if out is not None and Path(out).exists() and not Path(out).is_dir():
+        raise ConfigError(f"{option} {out}: exists and is not a folder; give a folder for the output files")
+
+
+def output_folder(out: Path, option: str = "--out") -> Path:
+    """The output folder, created; a place that cannot hold it is a ConfigError."""
+    out = Path(out)
+    check_out(out, option)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{option} {out}: cannot create the folder: {exc.strerror or exc}") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {out}: the folder is not writable")
+    return out
+
+
+def write_failed(command: str, out: Path | None, exc: OSError) -> int:
+    """A file that could not be written (a full disk, a vanished folder): a clear line, exit 1."""
+    where = exc.filename or out or ""
+    print(f"bench {command}: error: writing {where}: {exc.strerror or exc}", file=sys.stderr)
+    return 1
+
+
 def run_review(log_path: Path, map_arg: str | None, out: Path | None) -> tuple[Path, dict]:
     from bench.rerun_sink import write_rrd
     from bench.review.plots import plot_review
     from bench.review.summary import summarize
 
+    check_out(out)
     log = load_log(log_path, map_arg)
-    out = Path(out) if out else Path("logs") / f"review-{safe_name(log.name)}"
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(Path(out) if out else Path("logs") / f"review-{safe_name(log.name)}")
     s = summarize(log)
     events = [(d["t_start_s"], f"{d['kind']} {d['signal']} {d['from']} -> {d['to']} {d['unit']}") for d in s["transients"]]
     write_rrd(out / "review.rrd", log, events={"": events})
@@ -50,7 +79,10 @@ def run_review(log_path: Path, map_arg: str | None, out: Path | None) -> tuple[P
 def main(args: argparse.Namespace) -> int:
     from bench.review.summary import format_summary
 
-    out, s = run_review(Path(args.log), args.map, args.out)
+    try:
+        out, s = run_review(Path(args.log), args.map, args.out)
+    except OSError as exc:
+        return write_failed("review", args.out, exc)
     print(format_summary(s))
     print(f"wrote {out}/: {s['files']['rrd']}, {', '.join(s['files']['plots'])}, summary.json")
     return 0

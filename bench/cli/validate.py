@@ -58,6 +58,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def main(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from bench.cli.review import check_out, output_folder, write_failed
     from bench.config import deep_merge
     from bench.params import load_params
     from bench.review import column_map as cm
@@ -66,6 +67,7 @@ def main(args: argparse.Namespace) -> int:
     from bench.validate.report import write_report
 
     t0 = time.perf_counter()
+    check_out(args.out)
     names = parse_fit_params(args.fit_params, args.wall_wetting) if args.fit else ()
     if not args.fit and (args.fit_params or args.wall_wetting != "constant"):
         raise ConfigError("--fit-params and --wall-wetting choose what --fit identifies; add --fit")
@@ -83,17 +85,27 @@ def main(args: argparse.Namespace) -> int:
     if args.fuel:
         opt = replace(opt, fuel=args.fuel)
     for f in args.params:
+        if Path(f).is_dir():
+            raise ConfigError(f"--params {f}: is a folder; give a parameter file (.toml)")
         if not Path(f).is_file():
             raise ConfigError(f"--params {f}: file not found")
+        try:
+            Path(f).read_bytes().decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"--params {f}: not a text TOML file (byte {exc.start} is not UTF-8)") from None
     params = load_params(None, bench_set, args.params, base=opt.parameters,
                          base_source=f"{m.source} [validate.parameters]" if m else "")
     log = load_log(Path(args.log), args.map)
     v = run_validation(log, params, opt, do_fit=args.fit, fit_names=names, train_until_s=args.train_until,
                        default_fit=not args.fit_params)
-    out = Path(args.out) if args.out else Path("logs") / f"validate-{safe_name(log.name)}"
-    files = write_report(v, out, extra={"command": {"map": args.map, "fit": args.fit, "train_until_s": args.train_until,
-                                                    "set": args.set, "params": args.params},
-                                        "seconds": round(time.perf_counter() - t0, 3)})
+    out = output_folder(Path(args.out) if args.out else Path("logs") / f"validate-{safe_name(log.name)}")
+    try:
+        files = write_report(v, out, extra={"command": {"map": args.map, "fit": args.fit,
+                                                        "train_until_s": args.train_until, "set": args.set,
+                                                        "params": args.params},
+                                            "seconds": round(time.perf_counter() - t0, 3)})
+    except OSError as exc:
+        return write_failed("validate", out, exc)
     print(_summary(v))
     print(f"wrote {out}/: {', '.join(files.values())}")
     return 0

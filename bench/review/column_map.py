@@ -138,14 +138,18 @@ def resolve(map_arg: str | Path) -> Path:
 def load(map_arg: str | Path) -> ColumnMap:
     path = resolve(map_arg)
     try:
-        data = load_toml(path)
-    except UnicodeDecodeError as exc:  # tomllib decodes UTF-8 itself
-        raise ConfigError(f"--map {path}: not a text TOML file (byte {exc.start} is not UTF-8: "
-                          f"{exc.object[exc.start:exc.start + 1]!r}); a column map is a UTF-8 TOML file "
-                          "(docs/column_map.md)") from None
+        raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"--map {path}: cannot read: {exc.strerror or exc}") from None
-    return parse(data, str(path))
+    try:
+        raw.decode("utf-8")
+        if b"\x00" in raw:
+            raise ValueError("NUL byte")
+    except (UnicodeDecodeError, ValueError) as exc:
+        at = exc.start if isinstance(exc, UnicodeDecodeError) else raw.index(b"\x00")
+        raise ConfigError(f"--map {path}: not a text TOML file (byte {at} is not UTF-8 text: {raw[at:at + 1]!r}); "
+                          "a column map is a UTF-8 TOML file (docs/column_map.md)") from None
+    return parse(load_toml(path), str(path))
 
 
 def parse(data: dict, source: str) -> ColumnMap:

@@ -109,6 +109,7 @@ class Table:
 
     columns: dict[str, np.ndarray]
     text: dict[str, np.ndarray] = field(default_factory=dict)
+    example: dict[str, str] = field(default_factory=dict)  # the first text cell of each column with text
 
     def __len__(self) -> int:
         return len(next(iter(self.columns.values()))) if self.columns else 0
@@ -241,6 +242,7 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> Table
         raise ConfigError(f"{path}: not {opts.encoding} text: {exc}") from None
     cols: dict[str, np.ndarray] = {}
     texts: dict[str, np.ndarray] = {}
+    examples: dict[str, str] = {}
     empty = np.ones(len(df), bool)
     for i, h in enumerate(header):
         s = df[i]
@@ -255,6 +257,7 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> Table
                 was_text[np.flatnonzero(was_text)[blank]] = False
             if was_text.any():
                 texts[h] = was_text
+                examples[h] = str(s[was_text].iloc[0])[:40]
             empty &= ~was_text
         empty &= np.isnan(v)
         cols[h] = v
@@ -263,7 +266,7 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> Table
     if empty.any():
         cols = {h: v[~empty] for h, v in cols.items()}
         texts = {h: m[~empty] for h, m in texts.items()}
-    return Table(cols, texts)
+    return Table(cols, texts, examples)
 
 
 def _is_mdf(path: Path) -> bool:
@@ -341,7 +344,8 @@ def _count(out: dict[str, int], why: str, mask: np.ndarray) -> None:
 
 
 def screen_time(path: Path, t: np.ndarray, raw: np.ndarray, codes: tuple[float, ...], column: str,
-                text: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, int], list[str]]:
+                text: np.ndarray | None = None, example: str | None = None,
+                ) -> tuple[np.ndarray, np.ndarray, dict[str, int], list[str]]:
     """(time stamps kept, row mask into ``t``, rows left out by reason, notes). Errors for what
     leaves no time base: nothing usable, one constant stamp, time going backwards."""
     why: dict[str, int] = {}
@@ -362,7 +366,9 @@ def screen_time(path: Path, t: np.ndarray, raw: np.ndarray, codes: tuple[float, 
     what = f"time column {column!r}" if column else "the time base"
     if not keep.any():
         raise ConfigError(f"{path}: no row has a usable time stamp ({len(t)} rows: "
-                          + ", ".join(f"{n} {w}" for w, n in why.items()) + f"); {what} holds no clock")
+                          + ", ".join(f"{n} {w}" for w, n in why.items()) + f"); {what} holds no clock"
+                          + (f" (e.g. {example!r}; bench reads time as a number in s, ms, us or min, "
+                             "or a fixed rate: [time] rate_Hz)" if example else ""))
     rows = np.flatnonzero(keep)
     tk = t[keep]
     d = np.diff(tk)
@@ -437,7 +443,8 @@ def apply_map(table: Table, m: cm.ColumnMap, path: Path, name: str, master: bool
     for sig, ch in m.channels.items():
         if ch.column not in table.columns:
             raise _missing_column(path, m, f"channels.{sig}.column", ch.column, table)
-    t, keep, t_why, notes = screen_time(path, t, t_raw, codes, "" if master else tm.column, t_text)
+    t, keep, t_why, notes = screen_time(path, t, t_raw, codes, "" if master else tm.column, t_text,
+                                        table.example.get(tm.column))
     rejected: dict[str, dict[str, int]] = {TIME: t_why} if t_why else {}
     chans: dict[str, np.ndarray] = {}
     for sig, ch in m.channels.items():
@@ -457,7 +464,7 @@ def _bench_table_to_log(table: Table, path: Path, name: str) -> Log:
         raise ConfigError(f"{path}: no 'time_s' column, so not a bench measurement; columns: "
                           f"{', '.join(table.columns)}; give a column map with --map (shipped: {', '.join(cm.shipped_maps())})")
     t, keep, t_why, notes = screen_time(path, table.columns["time_s"], table.columns["time_s"], (), "time_s",
-                                        table.text.get("time_s"))
+                                        table.text.get("time_s"), table.example.get("time_s"))
     rejected: dict[str, dict[str, int]] = {TIME: t_why} if t_why else {}
     chans: dict[str, np.ndarray] = {}
     for k, v in table.columns.items():

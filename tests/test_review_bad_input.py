@@ -126,7 +126,7 @@ CASES: dict[str, tuple[dict, list[str], int, list[str]]] = {
                                              2, ["unknown key 'validate.lambda_mx'", "validate.lambda_max"]),
     "validate: --set validate value out of range": (
         {"v.csv": GOOD}, ["validate", "{d}/v.csv", "--set", "validate.lambda_min=2"], 2,
-        ["validate.lambda_min", "outside the allowed range [0.0, 1.0]"]),
+        ["validate.lambda_min: 2.0 is outside the allowed range"]),
     "validate: --set validate without a value": ({"v.csv": GOOD}, ["validate", "{d}/v.csv", "--set", "validate.warmup_s"],
                                                  2, ["expected validate.KEY=VALUE"]),
     "validate: too few held-out samples say why": (
@@ -134,6 +134,22 @@ CASES: dict[str, tuple[dict, list[str], int, list[str]]] = {
         ["validate", "{d}/v.csv", "--train-until", "8"], 2,
         ["0 usable samples after the split at 8.000 s", "need at least 10 held-out samples",
          "engine not running (below 300 rpm): ", "validate.min_speed_rpm"]),
+    "time stamps as date text": ({"x.csv": "time_s,engine.speed_rpm\n2024-01-01 10:00:00,800\n2024-01-01 10:00:01,800\n"},
+                                 ["review", "{d}/x.csv"], 2, ["2 whose time is text", "e.g. '2024-01-01 10:00:00'",
+                                                              "[time] rate_Hz"]),
+    "review --out is a file": ({"l.csv": GOOD, "f": "x"}, ["review", "{d}/l.csv", "--out", "{d}/f"], 2,
+                               ["--out", "exists and is not a folder"]),
+    "review --out cannot be made": ({"l.csv": GOOD, "f": "x"}, ["review", "{d}/l.csv", "--out", "{d}/f/sub"], 2,
+                                    ["--out", "cannot create the folder: Not a directory"]),
+    "compare --out is a file": ({"l.csv": GOOD, "f": "x"}, ["compare", "{d}/l.csv", "{d}/l.csv", "--out", "{d}/f"], 2,
+                                ["bench compare: error: --out", "f: exists and is not a folder"]),
+    "validate --params binary": ({"l.csv": GOOD, "p.toml": bytes(range(255, 0, -1))},
+                                 ["validate", "{d}/l.csv", "--params", "{d}/p.toml"], 2,
+                                 ["--params", "p.toml: not a text TOML file"]),
+    "validate --params a folder": ({"l.csv": GOOD, "p/": ""}, ["validate", "{d}/l.csv", "--params", "{d}/p"], 2,
+                                   ["--params", "is a folder; give a parameter file"]),
+    "tes report --out is a file": ({"f": "x"}, ["tes", "report", "{d}", "--out", "{d}/f"], 2,
+                                   ["bench tes: error: --out", "exists and is not a folder"]),
     "tes report: binary measurement.csv": ({"run/": "", "run/bag.json": '{"edge": "rising", "openings": [], '
                                             '"transient": {}}', "run/measurement.csv": b"\xff\xfe\x00\x81" * 50},
                                            ["tes", "report", "{d}/run"], 2, ["measurement.csv", "not a text CSV file"]),
@@ -148,7 +164,7 @@ def test_bad_log_is_a_clear_error(case, tmp_path, capsys):
     build(d, files)
     out_dir = tmp_path / "out"
     argv = [a.format(d=d) for a in argv]
-    if argv[0] in ("review", "compare", "validate"):
+    if argv[0] in ("review", "compare", "validate") and "--out" not in argv:
         argv += ["--out", str(out_dir)]
     cwd = os.getcwd()
     os.chdir(tmp_path)  # a default output folder would land here
