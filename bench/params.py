@@ -20,6 +20,7 @@ from bench.config import ConfigError, rng
 from bench.daq import LoggerParams
 from bench.engine.params import EngineParams
 from bench.experiments import ExperimentParams, resolve
+from bench.faults import FaultParams
 from bench.instruments.lambda_meter import LambdaMeterParams
 from bench.instruments.torque_calc import TorqueCalcParams
 from bench.servo import ServoParams, SignalGeneratorParams
@@ -39,6 +40,7 @@ class BenchParams:
     tes: TesParams = TesParams()
     analyzer: AnalyzerParams = AnalyzerParams()
     daq: LoggerParams = LoggerParams()
+    faults: FaultParams = FaultParams()
     seed: int = field(default=1, metadata=rng(0, 2**31 - 1))
 
     @property
@@ -80,6 +82,12 @@ def unused_settings(p: BenchParams) -> dict[str, str]:
                                       "(throttle_deg = -1 sets it from torque_Nm)")
     if exp.kind != "tes":
         out["tes"] = f"experiment.kind = {exp.kind!r} has no sampling valve or bag (tes.* is read by kind 'tes')"
+    if exp.kind != "tes":
+        out["faults.valve_sticking"] = (f"experiment.kind = {exp.kind!r} has no sampling valve (the fault is read "
+                                        "by kind 'tes')")
+        if p.faults.sample_line_leak.where == "bag":
+            out["faults.sample_line_leak"] = (f"experiment.kind = {exp.kind!r} has no bag; faults.sample_line_leak."
+                                              "where = 'analyzer' leaks into the analyser's line")
     if exp.speed_control == "ideal":
         for f in _BRAKE_CONTROL:
             out[f"brake.{f}"] = ("experiment.speed_control = 'ideal' holds the speed at experiment.speed_rpm: the "

@@ -29,6 +29,7 @@ class Part:
 
 
 PARTS: tuple[Part, ...] = (
+    Part("faults", "bench.faults.schedule:FaultSchedule"),
     Part("signal_generator", "bench.servo.signal_generator:SignalGenerator"),
     Part("throttle_command", "bench.control.throttle_command:ThrottleCommand"),
     Part("servo", "bench.servo.servo:ThrottleServo"),

@@ -287,6 +287,7 @@ def run_experiment(
                            outcome=outcome, reason=reason,
                            extra={"loop": {**result.as_dict(), "realtime": realtime.as_dict()},
                                   "summary": stats.as_dict(), "sinks": sink_stats,
+                                  "faults": bench.parts["faults"].report(),
                                   "sink_status": {k: v for k, v in info.meta.items() if k != "start_time_utc"}})
     return RunResult(run_dir=run_dir, loop=result, bench=bench, summary=stats.as_dict(), bag=bag,
                      sink_stats=sink_stats)

@@ -100,6 +100,23 @@ SIGNALS: tuple[Signal, ...] = (
     _S("analyzer.hc_ppm", "ppm", 0.0, 100000.0, "analyser HC"),
     _S("analyzer.nox_ppm", "ppm", 0.0, 10000.0, "analyser NOx"),
     _S("analyzer.o2_pct", "%", 0.0, 21.0, "analyser O2"),
+    # faults (SPEC 18; bench.faults): each fault's effective value (healthy: 0, the tau factor 1)
+    _S("fault.active", "-", 0.0, 14.0, "number of faults active"),
+    _S("fault.intake_leak_mm2", "mm2", 0.0, 2000.0, "intake air leak after the throttle: leak area"),
+    _S("fault.bag_line_leak_fraction", "-", 0.0, 1.0, "ambient air share in the gas sampled into the bag"),
+    _S("fault.analyzer_line_leak_fraction", "-", 0.0, 1.0, "ambient air share in the analyser's sample"),
+    _S("fault.misfire_fraction", "-", 0.0, 1.0, "injected misfire: share of cycles that do not fire"),
+    _S("fault.injector_scale_error", "-", -1.0, 2.0, "injector scale error: true / commanded fuel - 1"),
+    _S("fault.stuck_injector", "-", 0.0, 1.0, "1 while one injector is stuck"),
+    _S("fault.air_meter_error", "-", -1.0, 2.0, "air-meter drift: hot-wire reading / true - 1"),
+    _S("fault.lambda_sensor_offset", "-", -0.5, 0.5, "lambda-sensor offset (the ECU's sensor sees lambda + it)"),
+    _S("fault.lambda_sensor_tau_factor", "-", 0.0, 1000.0, "lambda-sensor time constant factor (1 healthy)"),
+    _S("fault.lambda_sensor_stuck", "-", 0.0, 1.0, "1 while the lambda sensor's reading is stuck"),
+    _S("fault.map_sensor_offset_kPa", "kPa", -100.0, 100.0, "MAP-sensor offset (the ECU's reading - true)"),
+    _S("fault.valve_delay_s", "s", 0.0, 60.0, "sticking sampling valve: extra delay opening and closing"),
+    _S("fault.analyzer_drift_fraction", "-", -1.0, 1.0, "analyser span drift so far (reading x (1 + it))"),
+    _S("fault.analyzer_span_error", "-", -1.0, 2.0, "analyser span error (reading x (1 + it))"),
+    _S("fault.can_silence", "-", 0.0, 1.0, "1 while the bench sends no CAN frames"),
     # real-time loop (SPEC 9)
     _S("loop.jitter_us", "us", 0.0, 1.0e6, "step-start jitter against the deadline"),
     _S("loop.overruns", "-", 0.0, 1.0e9, "count of missed deadlines"),
@@ -134,6 +151,7 @@ SIGNALS: tuple[Signal, ...] = (
     _internal("valve.mean_position", "-", 0.0, 1.0, "valve position averaged over the step (what the bag takes)"),
     _bundle("engine.port_gas", "exhaust gas leaving the port (bench.gas.GAS)"),
     _bundle("valve.gas", "exhaust gas at the sampling valve (bench.gas.GAS)"),
+    _bundle("fault.engine", "the engine's faults (bench.engine.core.FAULTS)"),
 )
 
 BY_NAME: dict[str, Signal] = {s.name: s for s in SIGNALS}

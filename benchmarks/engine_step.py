@@ -36,7 +36,7 @@ def main() -> int:
     def run(n):
         done = core.run_steps(n, 0.0, 1e-3, e.state, e.constants, e.coeffs, e.tables, e.cycle_coords, e.cycle_rows,
                               e.cycle_hdr, e.exhaust_coords, e.exhaust_lambda, e.exhaust_hdr, e.charge, e.port, e.y,
-                              th, 0.0, 2000.0)
+                              th, 0.0, 2000.0, e.healthy)
         assert done == n, "numerical fault"
 
     run(1000)  # compile / warm up

@@ -79,7 +79,7 @@ def test_an_output_nobody_reads_is_fine():
 def test_the_shipped_bench_steps_in_the_order_its_wiring_implies():
     w = build_and_wire("tes_rising")
     order = [p.name for p in w.order]
-    assert order == ["signal_generator", "throttle_command", "servo", "brake", "engine", "lambda_meter",
+    assert order == ["faults", "signal_generator", "throttle_command", "servo", "brake", "engine", "lambda_meter",
                      "torque_calc", "transport", "trigger", "valve", "bag", "analyzer", "summary"]
     # the brake reads the speed and the eq. 6.1 torque (its feed-forward) at the start of the step,
     # the throttle command the eq. 6.1 torque before
@@ -87,7 +87,7 @@ def test_the_shipped_bench_steps_in_the_order_its_wiring_implies():
     assert before == {("brake", "engine.speed_rpm"), ("brake", "dyno.engine_torque_calc_Nm"),
                       ("throttle_command", "dyno.engine_torque_calc_Nm")}
     assert [p.name for p in build_and_wire("step_up").order] == [
-        "signal_generator", "throttle_command", "servo", "brake", "engine", "lambda_meter", "torque_calc",
+        "faults", "signal_generator", "throttle_command", "servo", "brake", "engine", "lambda_meter", "torque_calc",
         "analyzer", "summary"]
 
 
@@ -98,7 +98,7 @@ def build_and_wire(experiment: str):
 def test_bench_wiring_prints_every_part_input_and_output(capsys):
     assert bench_main(["wiring", "tes_rising"]) == 0
     out = capsys.readouterr().out
-    assert "step order: signal_generator -> throttle_command -> servo -> brake -> engine" in out
+    assert "step order: faults -> signal_generator -> throttle_command -> servo -> brake -> engine" in out
     assert re.search(r"in\s+speed_rpm\s+<- engine.speed_rpm\s+\(engine\)\s+\[value of the step before\]", out)
     assert re.search(r"out\s+engine.port_gas\s+\(record port\) -> transport, analyzer", out)
     assert "events: fired, full" in out

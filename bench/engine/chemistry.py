@@ -173,3 +173,21 @@ def composition(lam: float, sigma: float = 0.0, slip: float = 0.0, hc_frac: floa
         "n2_pct": 100 * d[N2],
         "hc_ppm": 1e6 * d[HC] / 3.0,  # ppm C3 (propane equivalent, as an FID analyser reports)
     }
+
+
+@njit(cache=True, inline="always")
+def dilute_with_air(g, fraction: float) -> None:
+    """Mix ambient (dry) air into the GAS record ``g`` in place: ``fraction`` of the moles are air
+    (a leak into a sampling line). Mole fractions and molar mass mix linearly; the density follows
+    the molar mass (same pressure and temperature); lambda and made_s stay those of the charge."""
+    if fraction <= 0.0:
+        return
+    keep = 1.0 - fraction
+    for i in range(g.x.shape[0]):
+        g.x[i] *= keep
+    g.x[O2] += fraction / (1.0 + N2_PER_O2)
+    g.x[N2] += fraction * N2_PER_O2 / (1.0 + N2_PER_O2)
+    m_old = g.molar_mass_kgpmol
+    g.molar_mass_kgpmol = keep * m_old + fraction * M_AIR
+    if m_old > 0.0:
+        g.density_kgpm3 *= g.molar_mass_kgpmol / m_old

@@ -69,6 +69,29 @@ OUTPUTS = np.dtype([
 ])
 FAULT = 1  # event: a numerical fault in this step
 
+# The faults the engine can be given (SPEC 18; the bench's ``faults`` part fills this record from
+# its schedule, ``bench.faults``); every field's healthy value is 0 except the sensor's tau factor (1).
+FAULTS = np.dtype([
+    ("intake_leak_area_m2", "f8"),  # unmetered air enters the manifold after the throttle (throttle eq. 5.1)
+    ("misfire_fraction", "f8"),  # share of cycles that misfire besides lambda's limits (unburnt mixture passes)
+    ("injector_scale_error", "f8"),  # true fuel / commanded fuel - 1
+    ("stuck_injector", np.int64),  # 1: one injector delivers stuck_injector_flow_kgps whatever its command
+    ("stuck_injector_flow_kgps", "f8"),  # 0: stuck closed
+    ("stuck_injector_share", "f8"),  # the share of the fuel one injector meters (1 / cylinders)
+    ("air_meter_error", "f8"),  # hot-wire reading / true throttle flow - 1
+    ("map_sensor_offset_Pa", "f8"),  # the ECU's manifold pressure reading - true (speed density)
+    ("lambda_sensor_offset", "f8"),  # the switching sensor sees lambda + this
+    ("lambda_sensor_tau_factor", "f8"),  # its time constant x this (1: healthy)
+    ("lambda_sensor_stuck", np.int64),  # 1: its reading holds where it is
+])
+
+
+def healthy_faults():
+    """A FAULTS record with no fault (a 1-element-array record, as parts keep them)."""
+    from bench.component import record
+
+    return record(FAULTS, lambda_sensor_tau_factor=1.0)
+
 
 class Tables(NamedTuple):
     """The engine's tables: the air map over (air flow [kg/s], speed [rad/s]) and eta_v at WOT."""
@@ -94,8 +117,9 @@ def engine_coeffs(k, c, dt: float) -> None:
 @njit(cache=True, _nrt=False)
 def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, cycle_rows: np.ndarray, cycle_hdr,
                 exhaust_coords: np.ndarray, exhaust_lambda: np.ndarray, exhaust_hdr, charge, port, y,
-                throttle_deg: float, load_torque_Nm: float, held_speed_rpm: float) -> int:
-    """One step from ``t_s`` (see the module docstring); ``held_speed_rpm`` NaN: the crank is free."""
+                throttle_deg: float, load_torque_Nm: float, held_speed_rpm: float, f) -> int:
+    """One step from ``t_s`` (see the module docstring); ``held_speed_rpm`` NaN: the crank is free;
+    ``f`` the faults (a FAULTS record)."""
     omega = s.omega_rad_s
     stalled = s.stalled != 0
     a = k.air
@@ -103,17 +127,24 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     ex = k.exhaust
     st = s.ecu
 
-    # air path: throttle + manifold + pumping (eq. 5.1-5.8)
+    # air path: throttle + manifold + pumping (eq. 5.1-5.8); an intake leak is an orifice in
+    # parallel with the throttle (same pressure ratio, so the flows divide as the areas)
     area = air_path.throttle_area_m2(throttle_deg, a)
     p_old = s.manifold_pressure_Pa
     wot = interp_w(tb.eta_omega, tb.eta_wot, omega)  # eta_v at WOT for this speed
-    p, m_th, m_e = air_path.solve_manifold(p_old, area, omega, dt_s, a, wot)
+    p, m_in, m_e = air_path.solve_manifold(p_old, area + f.intake_leak_area_m2, omega, dt_s, a, wot)
+    m_th = m_in * area / (area + f.intake_leak_area_m2) if f.intake_leak_area_m2 > 0.0 else m_in
 
-    # ECU: air estimate, fuel cut, enrichment, fuel command (eq. 5.14)
-    air_est = ecu.air_estimate_kgps(st, e, c.ecu, m_th, m_e)
+    # ECU: air estimate (from its faulty meters), fuel cut, enrichment, fuel command (eq. 5.14)
+    m_port_seen = m_e
+    if f.map_sensor_offset_Pa != 0.0:  # speed density computes the port flow from its MAP reading
+        m_port_seen = air_path.pumping_flow_kgps(omega, max(p + f.map_sensor_offset_Pa, 0.0), wot, a)
+    air_est = ecu.air_estimate_kgps(st, e, c.ecu, m_th * (1.0 + f.air_meter_error), m_port_seen)
     cut = ecu.fuel_cut(st, e, throttle_deg, omega)
     ecu.enrichment(st, e, c.ecu, p, p_old, dt_s)
-    m_inj = ecu.injection_kgps(st, e, air_est, cut, stalled)
+    m_inj = ecu.injection_kgps(st, e, air_est, cut, stalled) * (1.0 + f.injector_scale_error)
+    if f.stuck_injector != 0 and not stalled:  # one of n injectors ignores its command
+        m_inj = m_inj * (1.0 - f.stuck_injector_share) + f.stuck_injector_flow_kgps
 
     # wall wetting (eq. 5.12-5.13); a stalled engine is off: no fuel reaches the cylinders (the
     # film stays on the cold wall), the cylinders pump air while the crank coasts down
@@ -127,7 +158,7 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     # Engine off: no combustion, lambda undefined (NaN in engine.lambda), the charge is air
     lam = exhaust.charge_lambda(m_e, m_cyl, e.afs, ex.lambda_max)
     ia, wa, iw, ww = grid_point(tb.air, tb.omega, m_e, omega)
-    mis = misfire_share(lam, k.torque)  # Fig. 5.3 (and the rich limit)
+    mis = 1.0 - (1.0 - misfire_share(lam, k.torque)) * (1.0 - f.misfire_fraction)  # Fig. 5.3, limits, fault
     exhaust.charge_gas(lam, mis, grid_value(tb.sigma, ia, wa, iw, ww), grid_value(tb.hc_frac, ia, wa, iw, ww),
                        grid_value(tb.nox, ia, wa, iw, ww), ex, charge)
     charge.made_s = t_s
@@ -146,8 +177,15 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
                                                        s.exhaust_volume_m3, m_port / rho_exh, dt_s, port.lambda_,
                                                        ex.volume_to_sensor_m3)
 
-    # switching sensor (eq. 5.19) and controller (app. E)
-    ecu.lambda_control(st, e, c.ecu, lam_s, dt_s, not cut and not stalled)
+    # switching sensor (eq. 5.19) and controller (app. E); a faulty sensor sees an offset lambda,
+    # responds slower (the input scaled so its exact first-order update has tau x factor) or holds
+    seen = lam_s + f.lambda_sensor_offset
+    if f.lambda_sensor_stuck != 0:
+        seen = st.sensor_lambda
+    elif f.lambda_sensor_tau_factor != 1.0 and c.ecu.sensor_lag > 0.0:
+        slow_lag = 1.0 - math.exp(-dt_s / (e.sensor_tau_s * f.lambda_sensor_tau_factor))
+        seen = st.sensor_lambda + (seen - st.sensor_lambda) * slow_lag / c.ecu.sensor_lag
+    ecu.lambda_control(st, e, c.ecu, seen, dt_s, not cut and not stalled)
 
     # torque (eq. 5.11 + eq. 10): the indicated part corrected for lambda, the losses stay
     m_l1 = grid_value(tb.torque, ia, wa, iw, ww)
@@ -199,12 +237,12 @@ _engine_step_inlined = njit(inline="always", _nrt=False)(getattr(engine_step, "p
 @njit(cache=True, _nrt=False)
 def run_steps(n: int, t_s: float, dt_s: float, s, k, c, tb, cycle_coords, cycle_rows, cycle_hdr, exhaust_coords,
               exhaust_lambda, exhaust_hdr, charge, port, y, throttle_deg: float, load_torque_Nm: float,
-              held_speed_rpm: float) -> int:
+              held_speed_rpm: float, f) -> int:
     """n steps at constant input from ``t_s`` (benchmarks, settling); returns the steps done (it
     stops after a fault)."""
     for j in range(n):
         if _engine_step_inlined(t_s + j * dt_s, dt_s, s, k, c, tb, cycle_coords, cycle_rows, cycle_hdr, exhaust_coords,
                        exhaust_lambda, exhaust_hdr, charge, port, y, throttle_deg, load_torque_Nm,
-                       held_speed_rpm) != 0:
+                       held_speed_rpm, f) != 0:
             return j + 1
     return n

@@ -156,7 +156,7 @@ class SIEngine(Component):
     }
     bundles = {"port": "engine.port_gas"}
     inputs = (Input("throttle_deg", "throttle.angle_deg"), Input("load_torque_Nm", "brake.absorbed_torque_Nm"),
-              Input("held_speed_rpm", "brake.held_speed_rpm"))
+              Input("held_speed_rpm", "brake.held_speed_rpm"), Input("faults", "fault.engine"))
     data = ("state", "constants", "coeffs", "tables", "cycle_coords", "cycle_rows", "cycle_hdr", "exhaust_coords",
             "exhaust_lambda", "exhaust_hdr", "charge", "port", "y")
     events = ("fault",)
@@ -185,6 +185,7 @@ class SIEngine(Component):
         self.exhaust_coords = np.zeros(EXHAUST_ROWS)
         self.exhaust_lambda = np.zeros(EXHAUST_ROWS)
         self.exhaust_hdr = new_header()
+        self.healthy = core.healthy_faults()  # the faults record of Python steps without a fault part
         self.reset(2000.0, throttle_deg=20.0)
 
     @classmethod
@@ -330,7 +331,7 @@ class SIEngine(Component):
         self.prepare(1e-6)
         core.engine_step(0.0, 1e-6, s, k, self.coeffs, self.tables, self.cycle_coords, self.cycle_rows,
                          self.cycle_hdr, self.exhaust_coords, self.exhaust_lambda, self.exhaust_hdr, ch, self.port,
-                         self.y, throttle_deg, 0.0, speed_rpm)
+                         self.y, throttle_deg, 0.0, speed_rpm, self.healthy)
         copy_into(s, saved[0])
         self.cycle_coords[:], self.cycle_rows[:] = saved[1], saved[2]
         copy_into(self.cycle_hdr, saved[3])
@@ -366,13 +367,14 @@ class SIEngine(Component):
                 f"a step of {dt_s:g} s too large for the inertia of {self.constants.crank.inertia_kgm2:g} kg m2")
 
     def step(self, t_s: float, dt_s: float, throttle_deg: float, load_torque_Nm: float = 0.0,
-             speed_rpm: float | None = None, inertia_kgm2: float | None = None) -> None:
+             speed_rpm: float | None = None, inertia_kgm2: float | None = None, faults=None) -> None:
         """Advance one step. ``speed_rpm`` given: the speed is held there (ideal dyno);
         otherwise J dw/dt = M_engine - load_torque_Nm with J = ``inertia_kgm2`` (the one set
-        before when None)."""
+        before when None); ``faults`` a ``core.FAULTS`` record (None: healthy)."""
         if inertia_kgm2 is not None:
             self.constants.crank.inertia_kgm2 = inertia_kgm2
-        self.call_step(t_s, dt_s, throttle_deg, load_torque_Nm, math.nan if speed_rpm is None else speed_rpm)
+        self.call_step(t_s, dt_s, throttle_deg, load_torque_Nm, math.nan if speed_rpm is None else speed_rpm,
+                       self.healthy if faults is None else faults)
 
     # ------------------------------------------------------------ outputs
     @property

@@ -28,7 +28,8 @@ import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
-from bench.gas import Species, dry_pct_ppm, from_record, to_record
+from bench.engine.chemistry import dilute_with_air
+from bench.gas import Species, dry_pct_ppm, from_record, gas_copy, new_gas, to_record
 from bench.numerics.delay import DelayLine, delay_lerp, delay_locate, delay_push
 from bench.tes_valve.params import AnalyzerParams
 
@@ -59,6 +60,7 @@ def stage_tau_s(t90_s: float, order: int) -> float:
 State = np.dtype([
     ("t_s", "f8"),  # time at the end of the last step
     ("k", np.int64),  # index of the next output sample (time stamp clock_offset_s + k / output_rate_Hz)
+    ("gain", "f8"),  # 1 + span error + span drift (faults): the reading over the truth
 ])
 Constants = np.dtype([("sample_delay_s", "f8"), ("clock_offset_s", "f8"), ("output_rate_Hz", "f8"),
                       ("line_min_step_s", "f8")])
@@ -94,9 +96,22 @@ def _advance(s, k, a: np.ndarray, stages: np.ndarray, line_t: np.ndarray, line_v
 
 @njit(cache=True, _nrt=False)
 def analyzer_step(t_s: float, dt_s: float, s, k, coeffs: np.ndarray, stages: np.ndarray, line_t: np.ndarray,
-                  line_v: np.ndarray, line_hdr, x_in: np.ndarray, before: np.ndarray, u: np.ndarray, y, gas) -> int:
-    """The analyser samples pre-catalyst at the Y-coupling: the exhaust gas at the port (SPEC 7)."""
-    dry_pct_ppm(gas.x, u)
+                  line_v: np.ndarray, line_hdr, x_in: np.ndarray, before: np.ndarray, u: np.ndarray, y, sample,
+                  gas, leak_fraction: float, span_error: float, drift_fraction: float) -> int:
+    """The analyser samples pre-catalyst at the Y-coupling: the exhaust gas at the port (SPEC 7),
+    with ``leak_fraction`` of ambient air leaked into its line and its span off by
+    ``span_error + drift_fraction`` (faults, SPEC 18: the reading is x (1 + both))."""
+    if leak_fraction > 0.0:
+        gas_copy(sample, gas)
+        dilute_with_air(sample, leak_fraction)
+        dry_pct_ppm(sample.x, u)
+    else:
+        dry_pct_ppm(gas.x, u)
+    gain = 1.0 + span_error + drift_fraction
+    s.gain = gain
+    if gain != 1.0:
+        for g in range(u.shape[0]):
+            u[g] *= gain
     return _advance(s, k, coeffs, stages, line_t, line_v, line_hdr, x_in, before, t_s, dt_s, u)
 
 
@@ -112,8 +127,10 @@ class Analyzer(Component):
 
     State, Outputs = State, Outputs
     signals = {g: f"analyzer.{g}" for g in GASES}
-    inputs = (Input("gas", "engine.port_gas"),)
-    data = ("state", "constants", "coeffs", "stages", "line_t", "line_v", "line_hdr", "x_in", "before", "u", "y")
+    inputs = (Input("gas", "engine.port_gas"), Input("leak_fraction", "fault.analyzer_line_leak_fraction"),
+              Input("span_error", "fault.analyzer_span_error"), Input("drift_fraction", "fault.analyzer_drift_fraction"))
+    data = ("state", "constants", "coeffs", "stages", "line_t", "line_v", "line_hdr", "x_in", "before", "u", "y",
+            "sample")
     events = ("sample",)
     step_function = staticmethod(analyzer_step)
 
@@ -135,6 +152,8 @@ class Analyzer(Component):
         self.before = np.zeros(len(GASES))
         self.coeffs = np.zeros(len(GASES))
         self.y = record(Outputs)
+        self.sample = new_gas()  # the gas in the analyser's line (a leak dilutes it)
+        self.state.gain = 1.0
         self._a_dt = math.nan
         self._new: list[tuple[float, dict[str, float]]] = []
         self._last: dict[str, float] = {}
@@ -231,5 +250,6 @@ class Analyzer(Component):
         comp = bag.composition()
         if any(math.isnan(comp[g]) for g in GASES):
             return comp
-        m = self._measure(np.array([comp[g] for g in GASES]))
+        # (read with the span the analyser has now: a span fault reads the bag off too)
+        m = self._measure(np.array([comp[g] for g in GASES]) * float(self.state.gain))
         return {g: float(x) for g, x in zip(GASES, m)}

@@ -17,6 +17,7 @@ import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
+from bench.engine.chemistry import dilute_with_air
 from bench.gas import GAS, PortGas, from_record, gas_copy, gas_lerp, new_gas, to_record
 from bench.numerics.delay import delay_fill, delay_locate, delay_push, new_header
 
@@ -33,9 +34,10 @@ Outputs = np.dtype([("gas_age_s", "f8")])
 
 @njit(cache=True, _nrt=False)
 def transport_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: np.ndarray, line_hdr, at_valve, y,
-                   gas) -> int:
+                   gas, leak_fraction: float) -> int:
     """Advance one step (t_s at its start) with the port gas ``gas``; the gas at the valve goes to
-    ``at_valve``. No events."""
+    ``at_valve``, with ``leak_fraction`` of its moles ambient air (a sample-line leak, SPEC 18).
+    No events."""
     rho = gas.density_kgpm3
     q = gas.mass_flow_kgps / rho if rho > 0 else 0.0  # volume flow
     s.volume_m3 += q * dt_s  # cumulative volume, eq. 5.17
@@ -45,6 +47,7 @@ def transport_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: 
     gas_lerp(at_valve, line_gas, delay_locate(line_v, line_hdr, s.volume_m3 - k.pipe_volume_m3))
     # the same volume flow leaves at the valve, at the density of the parcel there
     at_valve.mass_flow_kgps = q * at_valve.density_kgpm3
+    dilute_with_air(at_valve, leak_fraction)
     s.has_gas = 1
     y.gas_age_s = s.t_s - at_valve.made_s
     return 0
@@ -61,7 +64,7 @@ class ExhaustTransport(Component):
     State, Outputs = State, Outputs
     signals = {"gas_age_s": "valve.gas_age_s"}
     bundles = {"at_valve": "valve.gas"}
-    inputs = (Input("gas", "engine.port_gas"),)
+    inputs = (Input("gas", "engine.port_gas"), Input("leak_fraction", "fault.bag_line_leak_fraction"))
     data = ("state", "constants", "line_v", "line_gas", "line_hdr", "at_valve", "y")
     step_function = staticmethod(transport_step)
 
@@ -115,7 +118,7 @@ class ExhaustTransport(Component):
 
     def step(self, t_s: float, dt_s: float, port_gas: PortGas) -> PortGas:
         """Advance one step (t_s at its start) with ``port_gas`` leaving the port; returns the gas at the valve."""
-        self.call_step(t_s, dt_s, to_record(port_gas, self._in))
+        self.call_step(t_s, dt_s, to_record(port_gas, self._in), 0.0)
         return self.gas_at_valve
 
     def publishes(self) -> bool:

@@ -35,6 +35,8 @@ State = np.dtype([
     ("n", np.int64),  # commands so far
     ("prev_open_s", "f8"), ("prev_close_s", "f8"),  # the command before the last one
     ("last_open_s", "f8"), ("last_close_s", "f8"),  # the last command
+    ("prev_stick_s", "f8"), ("last_stick_s", "f8"),  # a sticking valve's extra delay for each (fault)
+    ("stick_s", "f8"),  # the sticking delay a command started now gets (fault.valve_delay_s)
 ])
 Constants = np.dtype([("open_duration_s", "f8"), ("open_delay_s", "f8"), ("close_delay_s", "f8"), ("stroke_s", "f8")])
 Outputs = np.dtype([("command", "f8"), ("position", "f8"), ("mean_position", "f8")])
@@ -65,9 +67,11 @@ def _position(v, k, t: float) -> float:
     s = k.stroke_s
     pos = 0.0
     if v.n >= 2:  # the last two commands, oldest first
-        pos += _ramp(t, v.prev_open_s + k.open_delay_s, s) - _ramp(t, v.prev_close_s + k.close_delay_s, s)
+        d = v.prev_stick_s
+        pos += _ramp(t, v.prev_open_s + k.open_delay_s + d, s) - _ramp(t, v.prev_close_s + k.close_delay_s + d, s)
     if v.n >= 1:
-        pos += _ramp(t, v.last_open_s + k.open_delay_s, s) - _ramp(t, v.last_close_s + k.close_delay_s, s)
+        d = v.last_stick_s
+        pos += _ramp(t, v.last_open_s + k.open_delay_s + d, s) - _ramp(t, v.last_close_s + k.close_delay_s + d, s)
     return min(max(pos, 0.0), 1.0)
 
 
@@ -78,6 +82,8 @@ def valve_command_open(v, k, t_s: float) -> bool:
         return False
     v.prev_open_s = v.last_open_s
     v.prev_close_s = v.last_close_s
+    v.prev_stick_s = v.last_stick_s
+    v.last_stick_s = v.stick_s  # a sticking valve opens and closes this much later (SPEC 18)
     v.last_open_s = t_s
     v.last_close_s = t_s + k.open_duration_s
     v.n += 1
@@ -91,11 +97,11 @@ def _move(v, k, t_s: float, dt_s: float) -> None:
     s = k.stroke_s
     area = 0.0
     if v.n >= 2:
-        a, b = v.prev_open_s + k.open_delay_s, v.prev_close_s + k.close_delay_s
+        a, b = v.prev_open_s + k.open_delay_s + v.prev_stick_s, v.prev_close_s + k.close_delay_s + v.prev_stick_s
         area += _ramp_integral(t1, a, s) - _ramp_integral(t_s, a, s)
         area -= _ramp_integral(t1, b, s) - _ramp_integral(t_s, b, s)
     if v.n >= 1:
-        a, b = v.last_open_s + k.open_delay_s, v.last_close_s + k.close_delay_s
+        a, b = v.last_open_s + k.open_delay_s + v.last_stick_s, v.last_close_s + k.close_delay_s + v.last_stick_s
         area += _ramp_integral(t1, a, s) - _ramp_integral(t_s, a, s)
         area -= _ramp_integral(t1, b, s) - _ramp_integral(t_s, b, s)
     v.mean_position = min(max(area / dt_s, 0.0), 1.0) if dt_s > 0 else _position(v, k, t1)
@@ -104,8 +110,10 @@ def _move(v, k, t_s: float, dt_s: float) -> None:
 
 
 @njit(cache=True, _nrt=False)
-def valve_step(t_s: float, dt_s: float, v, k, y, fire: float) -> int:
-    """A command starts at the end of the step when the trigger fired in it; then the valve moves."""
+def valve_step(t_s: float, dt_s: float, v, k, y, fire: float, stick_s: float) -> int:
+    """A command starts at the end of the step when the trigger fired in it; then the valve moves.
+    ``stick_s``: a sticking valve's extra delay (fault.valve_delay_s) for a command started now."""
+    v.stick_s = stick_s
     ev = 0
     if fire != 0.0 and valve_command_open(v, k, t_s + dt_s):
         ev = OPENED
@@ -121,7 +129,7 @@ class ValveActuator(Component):
 
     State, Outputs = State, Outputs
     signals = {"command": "valve.command", "position": "valve.position", "mean_position": "valve.mean_position"}
-    inputs = (Input("fire", "valve.trigger_fire"),)
+    inputs = (Input("fire", "valve.trigger_fire"), Input("stick_s", "fault.valve_delay_s"))
     data = ("state", "constants", "y")
     events = ("opened",)
     step_function = staticmethod(valve_step)
@@ -183,7 +191,7 @@ class ValveActuator(Component):
 
     def step(self, t_s: float, dt_s: float) -> None:
         """Advance to t_s + dt_s; ``mean_position`` is the exact mean over the step."""
-        self.call_step(t_s, dt_s, 0.0)
+        self.call_step(t_s, dt_s, 0.0, float(self.state.stick_s))
 
     def outputs(self) -> dict[str, float]:
         """The logged signals (command, position)."""
@@ -252,7 +260,7 @@ class TesSampler:
     def step(self, t_s: float, dt_s: float, map_kPa: float, port_gas: PortGas) -> PortGas:
         gas = self.transport.step(t_s, dt_s, port_gas)
         self.trigger.step(t_s, dt_s, map_kPa)
-        self.valve.call_step(t_s, dt_s, float(self.trigger.y.fire))
+        self.valve.call_step(t_s, dt_s, float(self.trigger.y.fire), 0.0)
         self.bag.call_step(t_s, dt_s, self.valve.mean_position, self.transport.at_valve)
         return gas
 
