@@ -5,7 +5,9 @@ the frame rate of a fully loaded 1 Mbit/s bus) for ``--duration`` seconds (defau
 receiver in a second process counts them. Each payload carries a sequence number and the send
 time (µs, mod 2^32), so the receiver reports lost, duplicated and out-of-order frames and the
 latency send -> kernel receive time stamp (``msg.timestamp``, SO_TIMESTAMPNS) and send ->
-application (``time.time()`` after ``recv``), p50/p99/max.
+application (``time.time()`` after ``recv``), p50/p99/max, and the datagrams the kernel dropped
+on the receiving socket (``SO_RXQ_OVFL`` / ``/proc/net/udp``). Both ends use the bench's own
+udp_multicast bus (``bench.can.interfaces.open_bus``: bound and joined on loopback, TTL 0).
 
     python benchmarks/can_throughput.py --duration 60
 """
@@ -20,13 +22,11 @@ import struct
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import can
 
-import can  # noqa: E402
-
-from bench.can.interfaces import enlarge_receive_buffer, ensure_multicast_route, parse_interface  # noqa: E402
+from bench.can.interfaces import enlarge_receive_buffer, open_bus, parse_spec
+from bench.config import ConfigError
 
 DATA_ID, END_ID = 0x123, 0x7FF
 PAYLOAD = struct.Struct("<II")  # sequence, send time in µs mod 2^32
@@ -49,7 +49,7 @@ def receiver(iface: str) -> int:
     last = -1
     lat_kernel: list[float] = []
     lat_app: list[float] = []
-    with can.Bus(**parse_interface(iface)) as bus:
+    with open_bus(iface) as bus:
         rcvbuf = enlarge_receive_buffer(bus)
         print("ready", flush=True)
         idle_since = time.monotonic()
@@ -74,7 +74,9 @@ def receiver(iface: str) -> int:
             last = max(last, seq)
             lat_kernel.append((((int(msg.timestamp * 1e6) & 0xFFFFFFFF) - sent) & 0xFFFFFFFF))
             lat_app.append(((t_app - sent) & 0xFFFFFFFF))
-    res = {"received": len(seen), "duplicates": dup, "out_of_order": out_of_order, "rcvbuf": rcvbuf}
+        kernel_drops = bus.kernel_drops() if hasattr(bus, "kernel_drops") else -1
+    res = {"received": len(seen), "duplicates": dup, "out_of_order": out_of_order, "rcvbuf": rcvbuf,
+           "kernel_drops": kernel_drops}
     for name, xs in (("kernel", lat_kernel), ("app", lat_app)):
         res.update({f"{name}_p50_us": _pct(xs, 0.5), f"{name}_p99_us": _pct(xs, 0.99), f"{name}_max_us": max(xs or [0])})
     print(json.dumps(res), flush=True)
@@ -82,10 +84,11 @@ def receiver(iface: str) -> int:
 
 
 def sender(iface: str, rate: float, duration_s: float) -> int:
-    reason = ensure_multicast_route(parse_interface(iface)["channel"])
-    if reason:
-        print(f"cannot run: {reason}", file=sys.stderr)
-        return 1
+    try:
+        parse_spec(iface)
+    except ConfigError as exc:
+        print(f"cannot run: {exc}", file=sys.stderr)
+        return 2
     rx = subprocess.Popen([sys.executable, __file__, "--role", "receiver", "--can", iface],
                           stdout=subprocess.PIPE, text=True)
     assert rx.stdout is not None
@@ -96,7 +99,7 @@ def sender(iface: str, rate: float, duration_s: float) -> int:
     per_tick = rate * tick_s
     sent = errors = 0
     late_ticks = 0
-    with can.Bus(**parse_interface(iface)) as bus:
+    with open_bus(iface) as bus:
         t0 = time.perf_counter()
         due = t0
         owed = 0.0
@@ -124,13 +127,14 @@ def sender(iface: str, rate: float, duration_s: float) -> int:
     res = json.loads(out.strip().splitlines()[-1])
     print(f"machine: {platform.node()} {platform.platform()} {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, Python {platform.python_version()}, python-can {can.__version__}")
-    print(f"bus: {iface} (classic CAN, 8-byte frames, msgpack over UDP multicast; "
+    print(f"bus: {iface} (classic CAN, 8-byte frames, msgpack over UDP multicast on loopback; "
           f"receiver socket buffer {res['rcvbuf']} bytes)")
     print(f"duration {elapsed:.1f} s, target {rate:.0f} frames/s, achieved {sent / elapsed:.0f} frames/s "
           f"(late 1 ms ticks: {late_ticks}, send errors: {errors})")
     lost = sent - res["received"]
     print(f"sent {sent}, received {res['received']}, lost {lost} ({100 * lost / max(sent, 1):.3f} %), "
-          f"duplicates {res['duplicates']}, out of order {res['out_of_order']}")
+          f"duplicates {res['duplicates']}, out of order {res['out_of_order']}, "
+          f"dropped by the receiver's kernel socket {res['kernel_drops']}")
     for name, what in (("kernel", "send -> kernel rx time stamp"), ("app", "send -> receiver application")):
         print(f"latency {what}: p50 {res[f'{name}_p50_us']:.0f} us, p99 {res[f'{name}_p99_us']:.0f} us, "
               f"max {res[f'{name}_max_us']:.0f} us")

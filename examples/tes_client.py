@@ -10,7 +10,10 @@ drives the throttle set point with a sine (``--mode setpoint``: ``cmd_throttle_s
 every ``--period-s``; ``--mode siggen``: one ``cmd_signal_generator`` command, then the
 unchanged valve configuration as keep-alive), prints what it sees (engine speed, MAP, throttle,
 valve, watchdog) twice a second, and finally releases control (``cmd_run_action = release``).
-Every frame carries its alive counter and CRC8 (``bench.can.CommandSender``).
+Every frame carries its alive counter and E2E CRC-16 (``bench.can.CommandSender``); the first
+frame of each id only synchronises the bench's counter, so one-shot commands go out with
+``CommandSender.frames`` (synchronising frame + command). ``--can`` takes the bench's forms
+(``bench.can.interfaces``): udp_multicast stays on this host unless ``@IFACE`` is given.
 """
 
 from __future__ import annotations
@@ -19,21 +22,19 @@ import argparse
 import math
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import can
 
-import can  # noqa: E402
-
-from bench.can import (  # noqa: E402
+from bench.can import (
     CommandSender,
     RunControl,
     SignalGeneratorCommand,
     ThrottleSetpoint,
     ValveCommand,
     load_dbc,
-    parse_interface,
+    open_bus,
 )
+from bench.config import ConfigError
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,7 +67,12 @@ def main(argv: list[str] | None = None) -> int:
                 pass  # not a frame of the DBC (e.g. another client's command echo)
             msg = bus.recv(0)
 
-    with can.Bus(**parse_interface(a.can)) as bus:
+    try:
+        bus = open_bus(a.can)
+    except ConfigError as exc:
+        print(f"tes_client: {exc}", file=sys.stderr)
+        return 2
+    with bus:
         t_wait = time.monotonic()
         while "engine_speed_rpm" not in seen and time.monotonic() - t_wait < a.wait_s:
             drain(bus, 0.1)
@@ -75,9 +81,11 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         print(f"bench found on {a.can}: engine speed {seen['engine_speed_rpm']} rpm; taking control")
         valve = ValveCommand(open_now=False, edge=a.edge, duration_s=a.valve_duration_s, trigger_enabled=True)
-        bus.send(sender.message(valve))
+        for m in sender.frames(valve):
+            bus.send(m)
         if a.mode == "siggen":
-            bus.send(sender.message(SignalGeneratorCommand("sine", a.frequency_Hz, a.amplitude_deg, a.offset_deg)))
+            for m in sender.frames(SignalGeneratorCommand("sine", a.frequency_Hz, a.amplitude_deg, a.offset_deg)):
+                bus.send(m)
         t0 = time.monotonic()
         due = t0
         next_print = t0
@@ -104,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:
             pass
         finally:
-            bus.send(sender.message(RunControl("release")))
+            for m in sender.frames(RunControl("release")):
+                bus.send(m)
             print("released control")
         rejected = {k[len("can_rx_rejected_"):]: v for k, v in seen.items() if k.startswith("can_rx_rejected_")}
         print(f"summary: {frames} status frames decoded; bench accepted {seen.get('can_rx_accepted', '?')} "

@@ -73,27 +73,31 @@ def test_commands_are_accepted_or_rejected_counted_and_reported_in_health():
     ch = _channel()
     snd = CommandSender()
     with CanBridge(f"virtual:{ch}") as bridge, can.Bus(interface="virtual", channel=ch) as client:
-        good = snd.message(ThrottleSetpoint(22.5))
+        sync, good = snd.frames(ThrottleSetpoint(22.5))  # the first frame of an id synchronises its counter
         bad_crc = can.Message(arbitration_id=0x100, data=bytes([good.data[0] ^ 0xFF]) + bytes(good.data[1:]),
                               is_extended_id=False)
         short = can.Message(arbitration_id=0x103, data=b"\x00\x01", is_extended_id=False)
-        for m in (good, bad_crc, short, good):  # the last one repeats the counter
+        for m in (sync, good, bad_crc, short, good):  # the last one repeats the counter
             client.send(m)
         client.send(can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False))  # a status id: ignored
-        _wait_rx(bridge, 5)
+        _wait_rx(bridge, 6)
         cmds = bridge.poll(0.0)
         assert cmds == [ThrottleSetpoint(22.5)]
         h = bridge.health
-        assert h["can.rx_accepted"] == 1 and h["can.rx_rejected_bad_crc"] == 1
+        assert h["can.rx_accepted"] == 1 and h["can.rx_rejected_bad_crc"] == 1 and h["can.rx_synchronised"] == 1
         assert h["can.rx_rejected_wrong_length"] == 1 and h["can.rx_rejected_stale_counter"] == 1
-        assert bridge.received == 4 and bridge.rx_ignored == 1
+        assert bridge.received == 5 and bridge.rx_ignored == 1
         bridge.publish(0.0, SIGNALS)
         frames = {m.arbitration_id: m for m in _drain(client)}
     rx = DB.decode_message(0x211, frames[0x211].data, decode_choices=False)
-    assert (rx["can_rx_rejected_bad_crc"], rx["can_rx_rejected_wrong_length"], rx["can_rx_rejected_stale_counter"]) \
+    rx2 = DB.decode_message(0x212, frames[0x212].data, decode_choices=False)
+    rx3 = DB.decode_message(0x213, frames[0x213].data, decode_choices=False)
+    assert (rx["can_rx_rejected_bad_crc"], rx["can_rx_rejected_wrong_length"], rx2["can_rx_rejected_stale_counter"]) \
         == (1, 1, 1)
+    assert rx3["can_rx_synchronised"] == 1
     hl = DB.decode_message(0x210, frames[0x210].data)
     assert hl["can_rx_accepted"] == 1 and str(hl["can_watchdog_state"]) == "armed" and str(hl["can_control_owner"]) == "can"
+    assert str(hl["can_safe_state"]) == "inactive"
 
 
 def test_watchdog_trips_in_simulated_time_gives_safe_state_and_recovers():
@@ -102,24 +106,26 @@ def test_watchdog_trips_in_simulated_time_gives_safe_state_and_recovers():
     with CanBridge(f"virtual:{ch}", params=CanParams(watchdog_timeout_s=0.5)) as bridge, \
             can.Bus(interface="virtual", channel=ch) as client:
         assert bridge.poll(10.0) == []  # no client yet: nothing trips
-        client.send(snd.message(ThrottleSetpoint(30.0)))
-        _wait_rx(bridge, 1)
+        for m in snd.frames(ThrottleSetpoint(30.0)):  # synchronising frame + the command
+            client.send(m)
+        _wait_rx(bridge, 2)
         assert bridge.poll(10.0) == [ThrottleSetpoint(30.0)]
         assert bridge.poll(10.5) == []  # exactly the timeout
-        assert bridge.poll(10.501) == [SafeState()]  # throttle closed, valve closed, brake holds speed
+        assert bridge.poll(10.501) == [SafeState()]  # throttle to idle, valve closed, brake unloaded
         assert bridge.poll(11.0) == []  # reported once
         assert bridge.health["can.watchdog_state"] == 2 and bridge.health["can.watchdog_trips"] == 1
         bridge.publish(11.0, SIGNALS)
         hl = DB.decode_message(0x210, next(m for m in _drain(client) if m.arbitration_id == 0x210).data)
-        assert str(hl["can_watchdog_state"]) == "tripped"
+        assert str(hl["can_watchdog_state"]) == "tripped" and str(hl["can_safe_state"]) == "active"
         fresh = CommandSender(start=7)  # a restarted client: new counters
         client.send(fresh.message(ThrottleSetpoint(5.0)))
         client.send(fresh.message(ThrottleSetpoint(6.0)))
         _wait_rx(bridge, 2)
         assert bridge.poll(11.1) == [ThrottleSetpoint(6.0)]  # first re-synchronises, second applies
-        assert bridge.health["can.watchdog_state"] == 1
-        client.send(fresh.message(RunControl("release")))
-        _wait_rx(bridge, 1)
+        assert bridge.health["can.watchdog_state"] == 1 and bridge.health["can.safe_state"] == 0
+        for m in fresh.frames(RunControl("release")):  # a new id: synchronising frame first
+            client.send(m)
+        _wait_rx(bridge, 2)
         assert bridge.poll(11.2) == [RunControl("release")]
         assert bridge.health["can.watchdog_state"] == 0 and bridge.poll(20.0) == []  # released: no trip
 
@@ -134,9 +140,9 @@ def test_blf_log_reads_back_and_decodes_through_the_dbc(tmp_path):
             for k in range(201):
                 bridge.publish(k * 1e-3, SIGNALS)
                 if k == 100:
-                    client.send(snd.message(ThrottleSetpoint(12.0)))
-                    client.send(snd.message(ValveCommand(True, "falling", 0.5, True)))
-                    _wait_rx(bridge, 2)
+                    for m in snd.frames(ThrottleSetpoint(12.0)) + snd.frames(ValveCommand(True, "falling", 0.5, True)):
+                        client.send(m)
+                    _wait_rx(bridge, 4)
                     assert len(bridge.poll(k * 1e-3)) == 2
             sent = bridge.tx_frames
         finally:
@@ -144,8 +150,8 @@ def test_blf_log_reads_back_and_decodes_through_the_dbc(tmp_path):
     msgs = list(can.BLFReader(blf))
     tx = [m for m in msgs if not m.is_rx]
     rx = [m for m in msgs if m.is_rx]
-    assert len(tx) == sent and len(rx) == 2
-    assert [m.arbitration_id for m in rx] == [0x100, 0x103]
+    assert len(tx) == sent and len(rx) == 4  # every received frame is logged, the synchronising ones too
+    assert [m.arbitration_id for m in rx] == [0x100, 0x100, 0x103, 0x103]
     for m in msgs:
         DB.decode_message(m.arbitration_id, m.data)  # every logged frame decodes
     assert DB.decode_message(0x200, tx[0].data)["engine_speed_rpm"] == 2000.0
@@ -157,7 +163,7 @@ def test_bad_interface_is_a_config_error_before_anything_opens():
     with pytest.raises(ConfigError, match="not a multicast group"):
         CanBridge("udp_multicast:10.1.2.3")
     with pytest.raises(ConfigError, match="unknown interface"):
-        CanBridge("pcan")
+        CanBridge("nosuchbus:0")
 
 
 # ------------------------------------------------------------------ between processes (udp_multicast)

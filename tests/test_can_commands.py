@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 
 import can
 import pytest
@@ -15,14 +16,17 @@ from bench.can.commands import (
     CanParams,
     CommandSender,
     CommandState,
+    KeepAlive,
     Rejection,
     RunControl,
+    SafeState,
     SignalGeneratorCommand,
+    Synchronised,
     ThrottleSetpoint,
     ValveCommand,
     Watchdog,
     command_crc,
-    crc8,
+    crc16,
     decode_command,
     encode_command,
 )
@@ -38,6 +42,7 @@ COMMANDS = [
     BrakeCommand("torque", 0.0, 180.0, 0.0),
     BrakeCommand("excitation", 0.0, 0.0, 0.4),
     SignalGeneratorCommand("sine", 0.5, 5.0, 15.0, 90.0),
+    SignalGeneratorCommand("sine", 0.25, 4.0, 15.85, 0.0),  # tes_rising's generator
     SignalGeneratorCommand("square", 20.0, 90.0, -90.0, -360.0),
     ValveCommand(True, "falling", 0.5, False),
     ValveCommand(False, "both", 10.0, True),
@@ -45,44 +50,55 @@ COMMANDS = [
     RunControl("stop"),
     RunControl("reset"),
     RunControl("release"),
+    KeepAlive("cmd_run_control"),
+    KeepAlive("cmd_brake"),
 ]
 
 
-def test_crc8_sae_j1850_check_value():
-    assert crc8(b"123456789") == 0x4B  # CRC-8/SAE-J1850 catalogue check value
-    assert crc8(b"") == 0x00  # init 0xFF xor xorout 0xFF
+def test_crc16_ccitt_false_check_value():
+    assert crc16(b"123456789") == 0x29B1  # CRC-16/CCITT-FALSE catalogue check value (AUTOSAR Crc_CalculateCRC16)
+    assert crc16(b"") == 0xFFFF
 
 
-def test_command_crc_covers_the_id_and_every_payload_bit():
+def test_command_crc_covers_the_data_id_and_every_payload_bit():
     msg = encode_command(ThrottleSetpoint(20.0), 3)
     data = bytes(msg.data)
-    assert data[0] == command_crc(0x100, data)
-    assert command_crc(0x101, data) != data[0]  # same payload on another id is not valid
-    for byte in range(1, 8):
+    crc = int.from_bytes(data[0:2], "little")
+    assert crc == command_crc(0x100, data)
+    for other in (0x101, 0x102, 0x103, 0x104):
+        assert command_crc(other, data) != crc  # same payload on another id (another data ID) is not valid
+    for byte in range(2, 8):
         for bit in range(8):
             flipped = bytearray(data)
             flipped[byte] ^= 1 << bit
-            assert command_crc(0x100, flipped) != data[0], (byte, bit)
+            assert command_crc(0x100, flipped) != crc, (byte, bit)
 
 
 def _close(a, b):
     for k, v in vars(a).items():
         w = getattr(b, k)
-        assert w == pytest.approx(v, abs=0.1) if isinstance(v, float) else w == v, k
+        if k == "phase_deg":  # sent modulo 360 deg in 1.40625 deg steps
+            assert (w - v) % 360.0 == pytest.approx(0.0, abs=0.71) or (w - v) % 360.0 == pytest.approx(360.0, abs=0.71)
+        elif isinstance(v, float):
+            assert w == pytest.approx(v, abs=0.051), k
+        else:
+            assert w == v, k
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=repr)
 def test_every_command_round_trips(cmd):
     state = CommandState()
-    got = decode_command(encode_command(cmd, 5), DB, state)
+    first = decode_command(encode_command(cmd, 5), DB, state)
+    assert first == Synchronised(encode_command(cmd, 5).arbitration_id, 5)  # the first frame of an id only syncs
+    got = decode_command(encode_command(cmd, 6), DB, state)
     assert type(got) is type(cmd)
     _close(cmd, got)
-    assert state.accepted == 1 and state.received == 1
+    assert state.accepted == 1 and state.synchronised == 1 and state.received == 2
 
 
 def _fix_crc(fid: int, data: bytes) -> bytes:
     d = bytearray(data)
-    d[0] = command_crc(fid, d)
+    d[0:2] = command_crc(fid, d).to_bytes(2, "little")
     return bytes(d)
 
 
@@ -92,7 +108,26 @@ def _msg(fid, data, **kw):
 
 def _reason(msg, state=None):
     r = decode_command(msg, DB, state or CommandState())
-    return r.reason if isinstance(r, Rejection) else "accepted"
+    if isinstance(r, Rejection):
+        return r.reason
+    return "synchronised" if isinstance(r, Synchronised) else "accepted"
+
+
+def _synced(*fids):
+    state = CommandState()
+    for fid in fids:
+        state.last_counter[fid] = 0
+    return state
+
+
+def _raw(name: str, counter: int = 1, **fields: int) -> bytes:
+    """A frame of message ``name`` with raw field values (no range check), CRC fixed."""
+    m = DB.get_message_by_name(name)
+    raw = (counter & 0xF) << 16
+    for sname, v in fields.items():
+        sig = m.get_signal_by_name(sname)
+        raw |= (v & ((1 << sig.length) - 1)) << sig.start
+    return _fix_crc(m.frame_id, raw.to_bytes(8, "little"))
 
 
 def test_rejections_by_reason(caplog):
@@ -101,30 +136,32 @@ def test_rejections_by_reason(caplog):
     assert _reason(_msg(0x100, good[:7])) == "wrong_length"
     assert _reason(_msg(0x100, None, is_remote_frame=True, dlc=8)) == "wrong_length"
     assert _reason(_msg(0x100, good, is_fd=True)) == "wrong_length"
-    assert _reason(_msg(0x110, _fix_crc(0x110, good))) == "unknown_id"  # free id in the command range
+    assert _reason(_msg(0x110, good)) == "unknown_id"  # free id in the command range
     assert _reason(_msg(0x200, good)) == "unknown_id"  # a status id is not a command
     assert _reason(_msg(0x100, good, ext=True)) == "unknown_id"
     assert _reason(_msg(0x100, bytes([good[0] ^ 1]) + good[1:])) == "bad_crc"
-    raw = bytearray(good)
-    raw[1], raw[2], raw[3] = (raw[1] & 0x0F) | 0xF0, 0xFF, 0x0F  # set point raw 0xFFFF -> 655 deg > 90
-    assert _reason(_msg(0x100, _fix_crc(0x100, raw))) == "out_of_range"
-    shape = bytearray(encode_command(SignalGeneratorCommand("sine", 1.0, 1.0, 1.0), 0).data)
-    shape[1] = (shape[1] & 0x0F) | 0x70  # shape code 7 is not defined
-    assert _reason(_msg(0x102, _fix_crc(0x102, shape))) == "out_of_range"
-    action = bytearray(encode_command(RunControl("start"), 0).data)
-    action[1] &= 0x0F  # action 0
-    assert _reason(_msg(0x104, _fix_crc(0x104, action))) == "out_of_range"
+    assert _reason(_msg(0x101, _fix_crc(0x100, good))) == "bad_crc"  # valid on 0x100, not on 0x101 (data ID)
+    s = _synced(0x100, 0x101, 0x102, 0x104)
+    assert _reason(_msg(0x100, _raw("cmd_throttle", cmd_throttle_setpoint_deg=0xFFFF)), s) == "out_of_range"  # 655 deg
+    reserved = bytearray(_raw("cmd_throttle", cmd_throttle_setpoint_deg=100))
+    reserved[7] |= 0x80  # a reserved bit
+    assert _reason(_msg(0x100, _fix_crc(0x100, reserved)), s) == "out_of_range"
+    assert _reason(_msg(0x102, _raw("cmd_signal_generator", cmd_siggen_shape=7)), s) == "out_of_range"  # no shape 7
+    assert _reason(_msg(0x104, _raw("cmd_run_control", cmd_run_action=5)), s) == "out_of_range"  # no action 5
+    assert _reason(_msg(0x101, _raw("cmd_brake", cmd_brake_mode=3, cmd_brake_excitation=10)), s) == "out_of_range"
+    assert _reason(_msg(0x101, _raw("cmd_brake", cmd_brake_mode=1, cmd_brake_speed_setpoint_rpm=60000)), s) \
+        == "out_of_range"  # 12,000 rpm
     shared = CommandState()
-    assert _reason(_msg(0x100, good), shared) == "accepted"
+    assert _reason(_msg(0x100, good), shared) == "synchronised"
     assert _reason(_msg(0x100, good), shared) == "stale_counter"  # the same frame again: replay
     logged = {m for r in caplog.records for m in REASONS if f"({m}," in r.getMessage()}
-    assert logged == set(REASONS)  # every rejection is logged with its reason
+    assert logged == set(REASONS)  # every rejection reason is logged
 
 
 def test_alive_counter_rule():
     state = CommandState(max_counter_jump=3)
     s = lambda k: _reason(encode_command(ThrottleSetpoint(10.0), k), state)  # noqa: E731
-    assert s(9) == "accepted"  # first frame synchronises
+    assert s(9) == "synchronised"  # the first frame synchronises, is not applied
     assert s(9) == "stale_counter"  # repeated
     assert s(10) == "accepted"  # +1
     assert s(13) == "accepted"  # +3: two frames lost, tolerated
@@ -133,16 +170,29 @@ def test_alive_counter_rule():
     assert s(14) == "accepted"
     assert s(15) == "accepted" and s(0) == "accepted"  # wraps modulo 16
     # counters are per id: the brake frame synchronises on its own
-    assert _reason(encode_command(BrakeCommand("speed", 1000.0), 0), state) == "accepted"
-    assert state.accepted == 7 and state.rejected["stale_counter"] == 3 and state.received == 10
+    assert _reason(encode_command(BrakeCommand("speed", 1000.0), 0), state) == "synchronised"
+    assert state.accepted == 5 and state.synchronised == 2 and state.rejected["stale_counter"] == 3
+    assert state.received == 10
 
 
 def test_sender_counts_up_per_id():
     snd = CommandSender()
     state = CommandState(max_counter_jump=1)
+    assert _reason(snd.message(ThrottleSetpoint(5.0)), state) == "synchronised"
+    assert _reason(snd.message(ValveCommand(False)), state) == "synchronised"
     for _ in range(40):  # 2.5 wraps, strict +1 rule
         assert _reason(snd.message(ThrottleSetpoint(5.0)), state) == "accepted"
         assert _reason(snd.message(ValveCommand(False)), state) == "accepted"
+
+
+def test_sender_frames_prime_an_id_so_a_one_shot_command_applies():
+    snd = CommandSender(start=11)
+    state = CommandState()
+    first = snd.frames(RunControl("release"))
+    assert len(first) == 2 and [_reason(m, state) for m in first] == ["synchronised", "accepted"]
+    assert len(snd.frames(RunControl("stop"))) == 1  # the id is synchronised now
+    snd.resync()
+    assert len(snd.frames(RunControl("stop"))) == 2
 
 
 ids = st.one_of(st.integers(0, 0x7FF), st.sampled_from([0x100, 0x101, 0x102, 0x103, 0x104]))
@@ -153,8 +203,8 @@ def frames(draw):
     ext = draw(st.booleans()) and draw(st.booleans())
     fid = draw(st.integers(0, 0x1FFFFFFF)) if ext else draw(ids)
     data = draw(st.binary(min_size=0, max_size=8 if not draw(st.booleans()) else 8))
-    if len(data) == 8 and draw(st.booleans()):
-        data = _fix_crc(fid, data)  # get past the CRC into the counter and range checks
+    if len(data) == 8 and 0x100 <= fid <= 0x104 and draw(st.booleans()):
+        data = _fix_crc(fid, data)  # get past the CRC into the plausibility and counter checks
     return can.Message(arbitration_id=fid, is_extended_id=ext, data=data,
                        is_remote_frame=draw(st.booleans()) and draw(st.booleans()) and not data)
 
@@ -165,23 +215,24 @@ def test_fuzzed_frames_never_raise_and_are_all_counted(msgs):
     state = CommandState()
     for m in msgs:
         r = decode_command(m, DB, state)
-        assert isinstance(r, Rejection) and r.reason in REASONS or not isinstance(r, Rejection)
-    assert state.accepted + sum(state.rejected.values()) == len(msgs) == state.received
+        assert isinstance(r, (Rejection, Synchronised)) or type(r).__module__ == "bench.can.commands"
+        assert not isinstance(r, Rejection) or r.reason in REASONS
+    assert state.accepted + state.synchronised + sum(state.rejected.values()) == len(msgs) == state.received
 
 
-def test_watchdog_trips_in_simulated_time_and_recovers_with_a_new_sequence():
+def test_watchdog_trips_in_simulated_time_and_rearms_on_the_next_applied_command():
     wd = Watchdog(0.5)
     assert wd.state == "off" and not wd.check(100.0)  # never trips before a client took control
-    assert wd.accept(1.0, 0x100) and wd.state == "armed"
+    wd.accept(1.0)
+    assert wd.state == "armed" and not wd.safe_state
     assert not wd.check(1.5)  # exactly the timeout: not yet
-    assert wd.accept(1.4, 0x100) and not wd.check(1.9)
-    assert wd.check(1.901) and wd.state == "tripped" and wd.trips == 1
+    wd.accept(1.4)
+    assert not wd.check(1.9)
+    assert wd.check(1.901) and wd.state == "tripped" and wd.trips == 1 and wd.safe_state
     assert not wd.check(5.0)  # the trip is reported once
-    assert not wd.accept(5.0, 0x100)  # first frame of the new sequence: synchronises, not applied
-    assert not wd.accept(5.1, 0x101)  # another id starts the sequence again
-    assert not wd.accept(6.0, 0x101) and wd.state == "tripped"  # too late after its first: starts again
-    assert wd.accept(6.1, 0x101) and wd.state == "armed"  # second frame in time: recovered, applied
-    assert wd.check(6.7) and wd.trips == 2
+    wd.accept(5.1)  # the bridge feeds it only applied frames: after a trip the second of an id
+    assert wd.state == "armed" and not wd.safe_state
+    assert wd.check(5.7) and wd.trips == 2
     wd.release()
     assert wd.state == "off" and not wd.check(100.0)
 
@@ -220,3 +271,55 @@ def test_valve_command_sets_edge_duration_and_enable_on_a_running_bench():
         b.step(t, dt)
         t = (k + 1) * dt
     assert len(b.tes.valve.openings) == n  # crossings no longer open it
+
+
+_SAFE_STATE_XFAIL = pytest.mark.xfail(strict=True, reason=(
+    "bench.dyno.Bench.apply_command's SafeState branch ignores SafeState.brake_mode/brake_excitation and "
+    "holds the brake in speed mode at the present speed: from a loaded point the speed loop keeps the brake "
+    "loaded while the closed throttle's film-rich mixture gives little torque, and the engine stalls within "
+    "~1 s. Fix (lead, bench/dyno.py): unload the brake as SafeState says (set_excitation(cmd.brake_excitation); "
+    "set_mode(cmd.brake_mode)); then remove this marker"))
+
+
+@pytest.mark.parametrize("load", [
+    "tes",  # the TES loop at its light load: survives today
+    pytest.param("wide_open_throttle", marks=_SAFE_STATE_XFAIL),
+    pytest.param("brake_excitation", marks=_SAFE_STATE_XFAIL),
+])
+def test_safe_state_holds_the_engine_at_idle(load):
+    """A client that took control and vanished: the watchdog's SafeState must leave the engine
+    idling (throttle at the idle position, brake unloaded), not stalled, over 10 s."""
+    from bench.dyno import Bench
+    from bench.params import load_params
+
+    b = Bench(load_params("tes_rising"))
+    b.reset(0.0)
+    dt, k = 1e-3, 0
+    lowest = math.inf
+
+    def run(n: int) -> dict:
+        nonlocal k, lowest
+        s = b.last
+        for _ in range(n // 50):
+            s = b.advance(k, k + 50, dt)
+            k += 50
+            lowest = min(lowest, s["engine.speed_rpm"])
+        return s
+
+    run(500)
+    if load == "wide_open_throttle":  # 60 deg against the brake's 2000 rpm speed loop: ~200 Nm
+        b.apply_command(ThrottleSetpoint(60.0), k * dt)
+    elif load == "brake_excitation":  # 30 deg against half excitation: ~200 Nm at ~1400 rpm
+        b.apply_command(ThrottleSetpoint(30.0), k * dt)
+        b.apply_command(BrakeCommand("excitation", 0.0, 0.0, 0.5), k * dt)
+    before = run(2500)
+    b.apply_command(SafeState(), k * dt)
+    lowest = math.inf
+    after = run(10_000)
+    travel_min = b.p.servo.travel_min_deg
+    assert not b.summary["stalled"] and after["engine.stalled"] == 0.0, f"stalled after the safe state ({load})"
+    assert lowest > 400.0, f"speed fell to {lowest:.0f} rpm"
+    assert after["engine.speed_rpm"] == pytest.approx(850.0, abs=100.0)  # the engine's own idle (bypass air)
+    assert after["throttle.angle_deg"] == pytest.approx(travel_min, abs=0.05)  # the idle position
+    assert after["brake.torque_Nm"] < 5.0 < before["brake.torque_Nm"] + 5.0  # unloaded
+    assert after["engine.lambda"] == pytest.approx(1.0, abs=0.1)  # idling, not a rich misfire

@@ -44,12 +44,18 @@ def test_classic_standard_frames_on_their_id_ranges():
     assert {m.frame_id for m in DB.messages if m.senders == ["bench"]} <= set(STATUS_IDS)
 
 
-def test_command_frames_carry_crc8_and_alive_counter_and_no_cycle_time():
+def test_command_frames_carry_the_e2e_header_a_data_id_and_a_cycle_time():
+    data_ids = set()
     for fr in COMMAND_FRAMES:
         m = DB.get_message_by_name(fr.name)
-        crc, alive = m.get_signal_by_name("crc8"), m.get_signal_by_name("alive_counter")
-        assert (crc.start, crc.length, alive.start, alive.length) == (0, 8, 8, 4)
-        assert "0x1D" in m.comment and m.cycle_time is None
+        crc, alive = m.get_signal_by_name("crc16"), m.get_signal_by_name("alive_counter")
+        assert (crc.start, crc.length, alive.start, alive.length) == (0, 16, 16, 4)
+        assert min(s.start for s in m.signals if s.name not in ("crc16", "alive_counter")) == 20
+        assert "0x1021" in m.comment and "data ID" in m.comment
+        assert m.cycle_time and m.cycle_time <= 100  # cyclic: also the watchdog's keep-alive (0.5 s)
+        did = m.dbc.attributes["E2E_DataID"].value
+        assert did == fr.data_id and did not in data_ids
+        data_ids.add(did)
 
 
 def test_status_frames_have_stated_cycle_times():
@@ -58,7 +64,7 @@ def test_status_frames_have_stated_cycle_times():
     assert rates_ms["bench_valve"] == 50 and rates_ms["bench_health"] == 100  # 20 Hz, 10 Hz
     assert rates_ms["bench_analyzer_1"] == 1000  # 1 Hz
     assert all(rates_ms.values())
-    assert DBC_PATH.read_text().count('BA_ "GenMsgCycleTime" BO_') == len(STATUS_FRAMES)
+    assert DBC_PATH.read_text().count('BA_ "GenMsgCycleTime" BO_') == len(STATUS_FRAMES) + len(COMMAND_FRAMES)
 
 
 def test_signal_names_units_and_ranges_follow_the_catalogue():
@@ -100,7 +106,7 @@ def test_status_values_are_clamped_before_encoding_never_raise():
     eng = dec[0x200]
     assert eng["engine_speed_rpm"] == 10000.0 and eng["engine_torque_Nm"] == -200.0
     assert eng["engine_map_kPa"] == 0.0 and eng["engine_air_flow_gps"] == 0.0  # NaN and missing -> 0
-    assert dec[0x204]["brake_mode"] == 3 and dec[0x203]["ecu_fuel_correction"] == -1.0
+    assert dec[0x204]["brake_mode"] == 2 and dec[0x203]["ecu_fuel_correction"] == -1.0  # [0|2]: its value table
 
 
 def test_status_values_decode_to_what_was_sent_within_resolution():
@@ -129,7 +135,7 @@ def test_schedule_sends_each_frame_at_its_rate_over_one_second():
             counts[m.arbitration_id] = counts.get(m.arbitration_id, 0) + 1
         prev = t
     for m in DB.messages:
-        if m.cycle_time:
+        if m.frame_id in STATUS_IDS:
             assert counts[m.frame_id] == 1000 // m.cycle_time + 1, m.name  # + the frame at t = 0
 
 

@@ -1,4 +1,5 @@
-"""Virtual CAN (SPEC 10): the shipped DBC, status frames, validated commands, watchdog, BLF log."""
+"""CAN (SPEC 10, 14, 17): the shipped DBC, status frames, E2E-protected commands, watchdog, BLF log,
+any python-can interface (udp_multicast on loopback by default)."""
 
 import importlib
 
@@ -19,8 +20,11 @@ _EXPORTS = {
     "ThrottleSetpoint": "bench.can.commands",
     "ValveCommand": "bench.can.commands",
     "Watchdog": "bench.can.commands",
+    "KeepAlive": "bench.can.commands",
+    "Synchronised": "bench.can.commands",
+    "Unconfirmed": "bench.can.commands",
     "command_crc": "bench.can.commands",
-    "crc8": "bench.can.commands",
+    "crc16": "bench.can.commands",
     "decode_command": "bench.can.commands",
     "encode_command": "bench.can.commands",
     "COMMAND_IDS": "bench.can.dbc",
@@ -30,8 +34,14 @@ _EXPORTS = {
     "dbc_text": "bench.can.dbc",
     "load_dbc": "bench.can.dbc",
     "encode_status": "bench.can.frames",
+    "CanConfig": "bench.can.interfaces",
+    "FROM_PYTHON_CAN_CONFIG": "bench.can.interfaces",
     "ensure_multicast_route": "bench.can.interfaces",
+    "open_bus": "bench.can.interfaces",
+    "open_check": "bench.can.interfaces",
     "parse_interface": "bench.can.interfaces",
+    "parse_spec": "bench.can.interfaces",
+    "BenchUdpMulticastBus": "bench.can.udp",
 }
 
 
@@ -44,7 +54,8 @@ def __getattr__(name: str):
 __all__ = [
     "REASONS", "BrakeCommand", "CanBridge", "CanParams", "Command", "CommandSender", "CommandState",
     "Rejection", "RunControl", "SafeState", "SignalGeneratorCommand", "ThrottleSetpoint", "ValveCommand",
-    "Watchdog", "command_crc", "crc8", "decode_command", "encode_command", "COMMAND_IDS", "DBC_PATH",
-    "STATUS_IDS", "build_database", "dbc_text", "load_dbc", "encode_status", "ensure_multicast_route",
-    "parse_interface",
+    "Watchdog", "KeepAlive", "Synchronised", "Unconfirmed", "command_crc", "crc16", "decode_command", "encode_command",
+    "COMMAND_IDS", "DBC_PATH", "STATUS_IDS", "build_database", "dbc_text", "load_dbc", "encode_status",
+    "CanConfig", "FROM_PYTHON_CAN_CONFIG", "ensure_multicast_route", "open_bus", "open_check", "parse_interface",
+    "parse_spec", "BenchUdpMulticastBus",
 ]

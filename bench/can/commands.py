@@ -1,30 +1,53 @@
-"""Command frames: dataclasses, encoding (client side), validation and the watchdog (SPEC 10, 14).
+"""Command frames: dataclasses, encoding (client side), the end-to-end receiver and the watchdog
+(SPEC 10, 14, 17).
 
-Every command frame (ids 0x100..0x11F, see :mod:`bench.can.dbc`) carries ``crc8`` in byte 0 and
-``alive_counter`` in bits 8..11. :func:`decode_command` accepts a frame only when, in this order:
+End-to-end protection, in the style of AUTOSAR E2E profile 5 (layout in :mod:`bench.can.dbc`):
+every command frame carries ``crc16`` (bits 0..15) and ``alive_counter`` (bits 16..19); the CRC
+is CRC-16/CCITT-FALSE over bytes 2..7 and then the frame's 16-bit *data ID* (not sent, one per
+frame id: ``0xBE00 + id - 0x100``, DBC attribute ``E2E_DataID``), so a frame valid on one id is
+not valid on another. :func:`decode_command` accepts a frame only when, in this order:
 
-1. the id is a command id of the DBC (standard 11-bit)         else ``unknown_id``
-2. it is a classic data frame of exactly 8 bytes               else ``wrong_length``
-3. byte 0 equals :func:`command_crc` of the id and bytes 1..7  else ``bad_crc``
-4. the alive counter advanced: per id, the first frame (after open, a trip or a release)
-   synchronises; afterwards ``(counter - last) mod 16`` must be in ``1..max_counter_jump``
-   (so up to ``max_counter_jump - 1`` lost frames are tolerated; a repeat or a jump
-   backwards is a replay)                                       else ``stale_counter``
-5. every value is inside its DBC [min, max] and enumerations are known else ``out_of_range``
+1. the id is a command id of the DBC (standard 11-bit)            else ``unknown_id``
+2. it is a classic data frame of exactly 8 bytes (DLC 8)           else ``wrong_length``
+3. bytes 0..1 equal :func:`command_crc` of the id and bytes 2..7   else ``bad_crc``
+4. plausibility: every bit no signal uses (reserved) is 0, every value is inside its DBC
+   [min, max], every enumeration code is defined, and a brake frame in mode ``hold`` carries
+   zero set points                                                 else ``out_of_range``
+5. the alive counter: per id, the first valid frame (after open, a watchdog trip or a
+   release) only *synchronises* (:class:`Synchronised`, not applied: AUTOSAR's E2E state
+   machine with two OK frames to leave its initial state); afterwards ``(counter - last) mod
+   16`` must be in ``1..max_counter_jump`` (up to ``max_counter_jump - 1`` lost frames are
+   tolerated; a repeat or a jump backwards is a replay and does not move the counter)
+                                                                   else ``stale_counter``
+6. confirmation of the frames whose every bit carries a value (``cmd_brake``,
+   ``cmd_signal_generator``: plausibility alone passes a good part of random payloads): a
+   *changed* command is applied when the next frame of the id (counter in the window) carries
+   the same values; the first is :class:`Unconfirmed` (not applied). A cyclic sender's change
+   takes effect one cycle later; :meth:`CommandSender.frames` sends a change twice.
 
-Anything else is a :class:`Rejection`, counted per reason and logged; nothing raises.
+Random traffic: a random 8-byte frame on a random id of 0x100..0x11F passes steps 1-3 with
+probability 5/32 x 2**-16; then it needs plausible values (reserved bits 0, ranges, codes: below
+1e-8 for the throttle, valve and run-control frames, ~0.1 and ~0.5 for the full brake and
+signal-generator frames) and, to be applied, a second such frame of the same id with the counter
+1..3 ahead (step 5) or, next to a client in control, the same values twice in a row (step 6).
+``benchmarks/can_random_frames.py`` measures it: 0 of 1e6, with and without a client.
+
+Every frame gets one verdict, counted in :class:`CommandState` (``accepted``, ``synchronised``,
+``rejected`` by reason); rejections are logged rate-limited (one warning per reason per second,
+the rest counted). Nothing raises.
 
 Watchdog (in the bench's simulated time ``t_s``, so fast mode is deterministic): off until the
-first accepted command (a CAN client takes control -> ``armed``); if no command is accepted for
-more than ``timeout_s`` it trips: the bridge emits :class:`SafeState` once (throttle closed, valve
-closed, brake holding its present speed) and the alive counters are forgotten. Recovery: a new
-sequence of two accepted frames of one id within ``timeout_s`` (the first re-synchronises the
-counter and is *not* applied, the second proves the counter advances and re-arms the watchdog;
-it and all later commands are applied). ``RunControl("release")`` hands control back (``off``).
+first applied command (a CAN client takes control -> ``armed``); when no frame is accepted for
+more than ``timeout_s`` it trips: the bridge emits :class:`SafeState` once (throttle to the idle
+position, valve closed, brake unloaded), the safe state is reported in the health frame
+(``can_safe_state``) and every alive counter is forgotten. Recovery: the next applied command
+(which, the counters being forgotten, is the second in-window frame of its id since the trip)
+re-arms the watchdog. ``RunControl("release")`` hands control back (``off``).
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections import Counter
 from dataclasses import dataclass, field
@@ -33,39 +56,45 @@ from typing import Literal, Union
 import can
 from cantools.database.can import Database
 
-from bench.can.dbc import COMMAND_FRAMES, load_dbc
+from bench.can.dbc import COMMAND_FRAMES, E2E_HEADER_BITS, load_dbc
+from bench.can.ratelimit import RateLimitedLog
 from bench.config import rng
 
 log = logging.getLogger("bench.can")
 
 REASONS = ("wrong_length", "unknown_id", "bad_crc", "stale_counter", "out_of_range")
-CRC8_POLY, CRC8_INIT, CRC8_XOROUT = 0x1D, 0xFF, 0xFF  # CRC-8/SAE-J1850
+CRC16_POLY, CRC16_INIT = 0x1021, 0xFFFF  # CRC-16/CCITT-FALSE (AUTOSAR Crc_CalculateCRC16)
+COUNTER_MODULUS = 16
+DATA_IDS: dict[int, int] = {fr.frame_id: fr.data_id for fr in COMMAND_FRAMES}  # type: ignore[misc]
 
 
-def _table(poly: int) -> tuple[int, ...]:
+def _table16(poly: int) -> tuple[int, ...]:
     out = []
     for b in range(256):
-        c = b
+        c = b << 8
         for _ in range(8):
-            c = ((c << 1) ^ poly) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+            c = ((c << 1) ^ poly) & 0xFFFF if c & 0x8000 else (c << 1) & 0xFFFF
         out.append(c)
     return tuple(out)
 
 
-_CRC_TABLE = _table(CRC8_POLY)
+_CRC16_TABLE = _table16(CRC16_POLY)
 
 
-def crc8(data: bytes | bytearray, init: int = CRC8_INIT, xorout: int = CRC8_XOROUT) -> int:
-    """CRC-8/SAE-J1850: poly 0x1D, init 0xFF, xorout 0xFF, not reflected; check = 0x4B."""
+def crc16(data: bytes | bytearray, init: int = CRC16_INIT) -> int:
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, not reflected, xorout 0; check = 0x29B1."""
     c = init
+    t = _CRC16_TABLE
     for b in data:
-        c = _CRC_TABLE[c ^ b]
-    return c ^ xorout
+        c = ((c << 8) & 0xFFFF) ^ t[(c >> 8) ^ b]
+    return c
 
 
 def command_crc(frame_id: int, data: bytes | bytearray) -> int:
-    """CRC of a command frame: over id low byte, id high byte, then data bytes 1..7."""
-    return crc8(bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF)) + bytes(data[1:8]))
+    """E2E CRC of a command frame: over data bytes 2..7, then the id's data ID (low, high byte).
+    KeyError for an id that is not a command id."""
+    did = DATA_IDS[frame_id]
+    return crc16(bytes(data[2:8]) + bytes((did & 0xFF, did >> 8)))
 
 
 # ----------------------------------------------------------------------------- commands
@@ -94,7 +123,7 @@ class SignalGeneratorCommand:
     frequency_Hz: float
     amplitude: float  # deg of throttle set point (as SignalGeneratorParams)
     offset: float  # deg
-    phase_deg: float = 0.0
+    phase_deg: float = 0.0  # sent modulo 360 deg in 256 steps (1.40625 deg)
 
 
 @dataclass(frozen=True)
@@ -111,16 +140,27 @@ class RunControl:
 
 
 @dataclass(frozen=True)
+class KeepAlive:
+    """A frame that requests nothing (run action ``none``, brake mode ``hold``): it keeps the
+    watchdog fed and changes nothing. ``frame`` names the frame it is sent as."""
+
+    frame: Literal["cmd_run_control", "cmd_brake"] = "cmd_run_control"
+
+
+@dataclass(frozen=True)
 class SafeState:
-    """Emitted once when the watchdog trips: close the throttle and the valve, brake holds speed."""
+    """Emitted once when the watchdog trips: the throttle to its idle position (the travel
+    minimum, where the engine idles on its bypass air), the valve closed, the brake unloaded
+    (excitation mode, excitation 0: the brake's own excitation lag unloads it smoothly)."""
 
     reason: str = "watchdog"
-    throttle_deg: float = 0.0
+    throttle_deg: float = 0.0  # clipped to the servo's travel minimum: the idle position
     valve_open: bool = False
-    brake_mode: BrakeMode = "speed"  # hold the speed the engine has now
+    brake_mode: BrakeMode = "excitation"
+    brake_excitation: float = 0.0
 
 
-Command = Union[ThrottleSetpoint, BrakeCommand, SignalGeneratorCommand, ValveCommand, RunControl]
+Command = Union[ThrottleSetpoint, BrakeCommand, SignalGeneratorCommand, ValveCommand, RunControl, KeepAlive]
 
 
 @dataclass(frozen=True)
@@ -130,28 +170,50 @@ class Rejection:
     detail: str = ""
 
 
+@dataclass(frozen=True)
+class Synchronised:
+    """A valid frame that only synchronised its id's alive counter (not applied)."""
+
+    frame_id: int
+    counter: int
+
+
+@dataclass(frozen=True)
+class Unconfirmed:
+    """A valid frame of a confirmed id whose values changed: applied when the next repeats them."""
+
+    frame_id: int
+
+
 _BRAKE = ("excitation", "speed", "torque")
+BRAKE_HOLD = 3
 _SHAPES = ("constant", "sine", "triangle", "square", "saw")
 _EDGES = ("rising", "falling", "both")
-_ACTIONS = {1: "start", 2: "stop", 3: "reset", 4: "release"}
+_ACTIONS = {0: "none", 1: "start", 2: "stop", 3: "reset", 4: "release"}
+_ACTION_CODES = {a: k for k, a in _ACTIONS.items()}
 _IDS = {fr.name: fr.frame_id for fr in COMMAND_FRAMES}
+CONFIRMED_IDS = frozenset((_IDS["cmd_brake"], _IDS["cmd_signal_generator"]))
+PHASE_STEP_DEG = 360.0 / 256
 
 
 def _to_command(name: str, v: dict[str, float]) -> Command:
     if name == "cmd_throttle":
         return ThrottleSetpoint(v["cmd_throttle_setpoint_deg"])
     if name == "cmd_brake":
-        return BrakeCommand(_BRAKE[int(v["cmd_brake_mode"])], v["cmd_brake_speed_setpoint_rpm"],
+        if int(v["cmd_brake_mode"]) == BRAKE_HOLD:
+            return KeepAlive("cmd_brake")
+        return BrakeCommand(_BRAKE[int(v["cmd_brake_mode"])], v["cmd_brake_speed_setpoint_rpm"],  # type: ignore[arg-type]
                             v["cmd_brake_torque_setpoint_Nm"], v["cmd_brake_excitation"])
     if name == "cmd_signal_generator":
-        return SignalGeneratorCommand(_SHAPES[int(v["cmd_siggen_shape"])], v["cmd_siggen_frequency_Hz"],
+        return SignalGeneratorCommand(_SHAPES[int(v["cmd_siggen_shape"])], v["cmd_siggen_frequency_Hz"],  # type: ignore[arg-type]
                                       v["cmd_siggen_amplitude_deg"], v["cmd_siggen_offset_deg"],
                                       v["cmd_siggen_phase_deg"])
     if name == "cmd_valve":
-        return ValveCommand(bool(v["cmd_valve_open"]), _EDGES[int(v["cmd_valve_trigger_edge"])],
+        return ValveCommand(bool(v["cmd_valve_open"]), _EDGES[int(v["cmd_valve_trigger_edge"])],  # type: ignore[arg-type]
                             v["cmd_valve_duration_s"], bool(v["cmd_valve_trigger_enable"]))
     if name == "cmd_run_control":
-        return RunControl(_ACTIONS[int(v["cmd_run_action"])])  # type: ignore[arg-type]
+        action = _ACTIONS[int(v["cmd_run_action"])]
+        return KeepAlive("cmd_run_control") if action == "none" else RunControl(action)  # type: ignore[arg-type]
     raise KeyError(name)
 
 
@@ -164,42 +226,68 @@ def _values(cmd: Command) -> tuple[str, dict[str, float]]:
                              "cmd_brake_torque_setpoint_Nm": cmd.torque_setpoint_Nm,
                              "cmd_brake_excitation": cmd.excitation}
     if isinstance(cmd, SignalGeneratorCommand):
+        phase = (round((cmd.phase_deg % 360.0) / PHASE_STEP_DEG) % 256) * PHASE_STEP_DEG
         return "cmd_signal_generator", {"cmd_siggen_shape": _SHAPES.index(cmd.shape),
                                         "cmd_siggen_frequency_Hz": cmd.frequency_Hz,
                                         "cmd_siggen_amplitude_deg": cmd.amplitude,
-                                        "cmd_siggen_offset_deg": cmd.offset, "cmd_siggen_phase_deg": cmd.phase_deg}
+                                        "cmd_siggen_offset_deg": cmd.offset, "cmd_siggen_phase_deg": phase}
     if isinstance(cmd, ValveCommand):
         return "cmd_valve", {"cmd_valve_open": int(cmd.open_now), "cmd_valve_trigger_enable": int(cmd.trigger_enabled),
                              "cmd_valve_trigger_edge": _EDGES.index(cmd.edge), "cmd_valve_duration_s": cmd.duration_s}
     if isinstance(cmd, RunControl):
-        return "cmd_run_control", {"cmd_run_action": {a: k for k, a in _ACTIONS.items()}[cmd.action]}
+        return "cmd_run_control", {"cmd_run_action": _ACTION_CODES[cmd.action]}
+    if isinstance(cmd, KeepAlive):
+        if cmd.frame == "cmd_brake":
+            return "cmd_brake", {"cmd_brake_mode": BRAKE_HOLD, "cmd_brake_speed_setpoint_rpm": 0.0,
+                                 "cmd_brake_torque_setpoint_Nm": 0.0, "cmd_brake_excitation": 0.0}
+        return "cmd_run_control", {"cmd_run_action": 0}
     raise TypeError(f"not a command: {cmd!r}")
 
 
 def encode_command(cmd: Command, alive_counter: int, dbc: Database | None = None) -> can.Message:
-    """The client side: a command frame with the given alive counter and its CRC8. Values
+    """The client side: a command frame with the given alive counter and its E2E CRC. Values
     outside the DBC range raise (cantools strict): a client should not send them."""
     dbc = dbc or load_dbc()
     name, values = _values(cmd)
     msg = dbc.get_message_by_name(name)
-    data = bytearray(msg.encode({"crc8": 0, "alive_counter": alive_counter % 16, **values}, strict=True))
-    data[0] = command_crc(msg.frame_id, data)
+    data = bytearray(msg.encode({"crc16": 0, "alive_counter": alive_counter % COUNTER_MODULUS, **values}, strict=True))
+    data[0:2] = command_crc(msg.frame_id, data).to_bytes(2, "little")
     return can.Message(arbitration_id=msg.frame_id, is_extended_id=False, data=bytes(data), dlc=8)
 
 
 class CommandSender:
-    """Client helper: keeps one alive counter per command id (+1 per frame mod 16)."""
+    """Client helper: keeps one alive counter per command id (+1 per frame mod 16).
+
+    The bench applies a frame of an id only after a first frame of that id synchronised its
+    counter. Cyclic senders need not care (their first frame is the synchronisation);
+    :meth:`frames` returns the synchronising frame too the first time an id is used, so a
+    one-shot command (``RunControl("release")`` at exit) is applied."""
 
     def __init__(self, dbc: Database | None = None, start: int = 0):
         self.dbc = dbc or load_dbc()
         self._next: dict[str, int] = {}
         self._start = start
+        self._last: dict[str, Command] = {}
 
     def message(self, cmd: Command) -> can.Message:
         name = _values(cmd)[0]
         k = self._next.get(name, self._start)
-        self._next[name] = (k + 1) % 16
+        self._next[name] = (k + 1) % COUNTER_MODULUS
         return encode_command(cmd, k, self.dbc)
+
+    def frames(self, cmd: Command) -> list[can.Message]:
+        """The frames that get ``cmd`` applied when sent once: one, or two when this id was never
+        sent (or after :meth:`resync`: the first synchronises) or when a confirmed frame
+        (brake, signal generator) changes (the second confirms)."""
+        name = _values(cmd)[0]
+        twice = name not in self._next or (_IDS[name] in CONFIRMED_IDS and self._last.get(name) != cmd)
+        self._last[name] = cmd
+        return [self.message(cmd) for _ in range(2 if twice else 1)]
+
+    def resync(self) -> None:
+        """Send synchronising frames again (e.g. after the bench's watchdog tripped)."""
+        self._next.clear()
+        self._last.clear()
 
 
 # ----------------------------------------------------------------------------- validation
@@ -210,64 +298,107 @@ class CanParams:
     watchdog_timeout_s: float = field(default=0.5, metadata=rng(gt=0.0))  # E: estimate
     max_counter_jump: int = field(default=3, metadata=rng(1, 15))  # E: estimate, tolerates 2 lost frames
     rx_queue_size: int = field(default=10000, metadata=rng(1, 10_000_000))
+    warn_interval_s: float = field(default=1.0, metadata=rng(0.0, 3600.0))  # one warning per reason per interval
 
 
 @dataclass
 class CommandState:
-    """Per-bus RX state: last alive counter per id and counts per outcome."""
+    """Per-bus RX state of the E2E receiver: last alive counter per id and counts per verdict."""
 
     max_counter_jump: int = 3
     last_counter: dict[int, int] = field(default_factory=dict)
+    last_values: dict[int, bytes] = field(default_factory=dict)  # confirmed ids: the values last seen
     accepted: int = 0
+    synchronised: int = 0
+    unconfirmed: int = 0
     rejected: Counter = field(default_factory=Counter)
+    warnings: RateLimitedLog = field(default_factory=lambda: RateLimitedLog(log))
 
     @property
     def received(self) -> int:
-        return self.accepted + sum(self.rejected.values())
+        return self.accepted + self.synchronised + self.unconfirmed + sum(self.rejected.values())
 
     def resync(self) -> None:
         self.last_counter.clear()
-
-
-_LOG_FIRST, _LOG_EVERY = 10, 1000
+        self.last_values.clear()
 
 
 def _reject(state: CommandState, reason: str, frame_id: int, detail: str) -> Rejection:
     state.rejected[reason] += 1
-    n = state.rejected[reason]
-    level = logging.WARNING if n <= _LOG_FIRST or n % _LOG_EVERY == 0 else logging.DEBUG
-    log.log(level, "CAN command rejected (%s, #%d): id=%#x %s", reason, n, frame_id, detail)
+    state.warnings.warn(reason, "CAN command rejected (%s, %d so far): id=%#x %s", reason, state.rejected[reason],
+                        frame_id, detail)
     return Rejection(reason, frame_id, detail)
 
 
-def decode_command(msg: can.Message, dbc: Database | None, state: CommandState) -> Command | Rejection:
+@dataclass(frozen=True)
+class _Check:
+    """What plausibility needs of one command frame, prepared once per database."""
+
+    mdef: object  # cantools Message
+    reserved_mask: int
+    limits: tuple[tuple[str, float, float, frozenset | None], ...]
+
+
+@functools.lru_cache(maxsize=8)
+def _checks(dbc: Database) -> dict[int, _Check]:
+    out = {}
+    for fid in _IDS.values():
+        mdef = dbc.get_message_by_frame_id(fid)
+        used = 0
+        for s in mdef.signals:
+            if s.byte_order != "little_endian":
+                raise ValueError(f"{mdef.name}.{s.name}: command signals are little-endian")
+            used |= ((1 << s.length) - 1) << s.start
+        limits = tuple((s.name, float(s.minimum), float(s.maximum), frozenset(s.choices) if s.choices else None)
+                       for s in mdef.signals)
+        out[fid] = _Check(mdef, ~used & ((1 << 64) - 1), limits)
+    return out
+
+
+def decode_command(msg: can.Message, dbc: Database | None,
+                   state: CommandState) -> Command | Rejection | Synchronised | Unconfirmed:
     """Validate one received frame (rules in the module docstring); never raises."""
     fid = -1
     try:
         dbc = dbc or load_dbc()
         fid = int(msg.arbitration_id)
-        if msg.is_extended_id or fid not in _IDS.values():
+        if msg.is_extended_id or fid not in DATA_IDS:
             return _reject(state, "unknown_id", fid, "extended id" if msg.is_extended_id else "")
         data = bytes(msg.data or b"")
         if msg.is_remote_frame or msg.is_error_frame or msg.is_fd or len(data) != 8 or msg.dlc != 8:
             return _reject(state, "wrong_length", fid, f"dlc={msg.dlc} len={len(data)} fd={msg.is_fd} "
                                                         f"remote={msg.is_remote_frame} error={msg.is_error_frame}")
-        want = command_crc(fid, data)
-        if data[0] != want:
-            return _reject(state, "bad_crc", fid, f"got {data[0]:#04x}, want {want:#04x}")
-        counter = data[1] & 0x0F
+        got, want = int.from_bytes(data[0:2], "little"), command_crc(fid, data)
+        if got != want:
+            return _reject(state, "bad_crc", fid, f"got {got:#06x}, want {want:#06x}")
+        chk = _checks(dbc)[fid]
+        raw = int.from_bytes(data, "little")
+        if raw & chk.reserved_mask:
+            return _reject(state, "out_of_range", fid, f"reserved bits set: {raw & chk.reserved_mask:#018x}")
+        values = chk.mdef.decode(data, decode_choices=False, scaling=True)  # type: ignore[attr-defined]
+        for name, lo, hi, choices in chk.limits:
+            v = values[name]
+            if v < lo - 1e-9 or v > hi + 1e-9 or (choices is not None and int(v) not in choices):
+                return _reject(state, "out_of_range", fid, f"{name}={v} not in [{lo}, {hi}]")
+        cmd = _to_command(chk.mdef.name, values)  # type: ignore[attr-defined]
+        if isinstance(cmd, KeepAlive) and cmd.frame == "cmd_brake" and any(
+                values[k] for k in ("cmd_brake_speed_setpoint_rpm", "cmd_brake_torque_setpoint_Nm", "cmd_brake_excitation")):
+            return _reject(state, "out_of_range", fid, "brake mode hold with a set point")
+        counter = data[2] & 0x0F
         last = state.last_counter.get(fid)
-        if last is not None and not 1 <= (counter - last) % 16 <= state.max_counter_jump:
+        values_now = bytes((data[2] & 0xF0,)) + data[3:8] if fid in CONFIRMED_IDS else b""
+        if last is None:
+            state.last_counter[fid] = counter
+            state.last_values[fid] = values_now
+            state.synchronised += 1
+            return Synchronised(fid, counter)
+        if not 1 <= (counter - last) % COUNTER_MODULUS <= state.max_counter_jump:
             return _reject(state, "stale_counter", fid, f"counter {counter} after {last}")
         state.last_counter[fid] = counter
-        mdef = dbc.get_message_by_frame_id(fid)
-        values = mdef.decode(data, decode_choices=False, scaling=True)
-        for s in mdef.signals:
-            v = values[s.name]
-            if (s.minimum is not None and v < s.minimum - 1e-9) or (s.maximum is not None and v > s.maximum + 1e-9) \
-                    or (s.choices and int(v) not in s.choices):
-                return _reject(state, "out_of_range", fid, f"{s.name}={v} not in [{s.minimum}, {s.maximum}]")
-        cmd = _to_command(mdef.name, values)
+        if fid in CONFIRMED_IDS and state.last_values.get(fid) != values_now:
+            state.last_values[fid] = values_now
+            state.unconfirmed += 1
+            return Unconfirmed(fid)
     except Exception as exc:  # noqa: BLE001 - the RX path must never raise
         return _reject(state, "out_of_range", fid, f"undecodable: {exc!r}")
     state.accepted += 1
@@ -289,32 +420,27 @@ class Watchdog:
         self.state: WatchdogState = "off"
         self.trips = 0
         self._last_t: float | None = None
-        self._recover: tuple[int, float] | None = None  # (frame id, t_s) of the first frame after a trip
 
-    def accept(self, t_s: float, frame_id: int) -> bool:
-        """An accepted command arrived at ``t_s``; returns whether to apply it."""
-        if self.state == "tripped":
-            first = self._recover
-            if first is None or first[0] != frame_id or t_s - first[1] > self.timeout_s:
-                self._recover = (frame_id, t_s)
-                return False
-            self._recover = None
+    @property
+    def safe_state(self) -> bool:
+        """True from a trip until a client re-arms the watchdog or releases control."""
+        return self.state == "tripped"
+
+    def accept(self, t_s: float) -> None:
+        """An accepted (applied) command arrived at ``t_s``: a client is in control."""
         self.state = "armed"
         self._last_t = t_s
-        return True
 
     def check(self, t_s: float) -> bool:
         """Advance to ``t_s``; True exactly when the watchdog trips now."""
         if self.state == "armed" and self._last_t is not None and t_s - self._last_t > self.timeout_s:
             self.state = "tripped"
             self.trips += 1
-            self._recover = None
-            log.warning("CAN command watchdog tripped at t=%.3f s (no valid command for %.3f s): safe state",
-                        t_s, self.timeout_s)
+            log.warning("CAN command watchdog tripped at t=%.3f s (no valid command for %.3f s): safe state "
+                        "(throttle to idle, valve closed, brake unloaded)", t_s, self.timeout_s)
             return True
         return False
 
     def release(self) -> None:
         self.state = "off"
         self._last_t = None
-        self._recover = None

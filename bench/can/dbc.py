@@ -1,29 +1,55 @@
-"""The bench's CAN map (SPEC 10), generated from :mod:`bench.signals` and the command table.
+"""The bench's CAN map (SPEC 10, 17), generated from :mod:`bench.signals` and the command table.
 
 ``bench/can/bench.dbc`` is the shipped DBC; it is this module's output, regenerated with
 ``python -m bench.can.dbc`` (a test checks the shipped file equals the generator's output).
 
 Layout rules: classic CAN, standard 11-bit ids, 8-byte frames, little-endian (Intel) signals,
 offset 0, signed where the range is negative. Signal names are the catalogue names with
-``.`` -> ``_``; units and min/max come from the catalogue unless a frame narrows the range
-(counters that saturate). Periodic frames carry ``GenMsgCycleTime`` (ms).
+``.`` -> ``_``; units and min/max come from the catalogue unless a frame narrows the range.
+Every flag and enumeration has a value table (``VAL_``).
+
+Counters in the health frames wrap: a counter field of N bits carries the exact total modulo
+2**N (``wraps modulo 65536`` in its comment); a receiver unwraps it from the difference of
+successive frames, which is unambiguous while fewer than 2**N events happen between two health
+frames (10 Hz: 655,360 frames/s for the 16-bit counters). The exact totals are in the bridge's
+``health`` dict and in ``run.json`` (``sinks.can``).
+
+Attributes for Vector tools (a CANoe interaction layer reads them): ``BusType`` "CAN",
+``DBName``, ``GenMsgILSupport`` "Yes", ``GenMsgSendType`` "Cyclic" and ``GenMsgCycleTime`` (ms)
+on every frame (status *and* command frames: a client sends its commands cyclically, which is
+also the watchdog's keep-alive), ``GenSigSendType`` "Cyclic", ``GenSigStartValue`` (raw) on
+every signal. The start values of the command signals are safe "no request" values: brake mode
+3 ``hold`` (keep the present brake setting), run action 0 ``none``, valve not opened; a client
+that starts sending its frames with the start values changes nothing on the bench but the
+throttle source (throttle start value 0 deg: closed). The ``E2E_DataID`` attribute of a command
+frame is the data ID folded into its CRC.
 
 Status frames (bench -> bus), ids 0x200..0x21F:
   engine, engine_aux, brake, throttle 100 Hz; fuel, ecu (fuel/lambda), exhaust_1/2 50 Hz;
-  valve/bag, valve_flow, lambda meter 20 Hz; health, health_rx 10 Hz; analyser_1/2 1 Hz.
-Command frames (client -> bench), ids 0x100..0x11F: byte 0 ``crc8``, bits 8..11
-``alive_counter``; see :mod:`bench.can.commands` for the acceptance rules.
+  valve/bag, valve_flow, lambda meter 20 Hz; health, health_rx, health_rx_2, health_rx_3 10 Hz;
+  analyser_1/2 1 Hz.
+
+Command frames (client -> bench), ids 0x100..0x11F, end-to-end protected in the style of
+AUTOSAR E2E profile 5 (see :mod:`bench.can.commands` for the receiver's rules):
+  bits 0..15  ``crc16``: CRC-16/CCITT-FALSE over bytes 2..7, then the frame's 16-bit data ID
+              (low byte, high byte; the data ID is not sent);
+  bits 16..19 ``alive_counter``: +1 per frame of that id, modulo 16;
+  bits 20..63 the command's signals; every bit no signal uses is reserved and must be 0.
 """
 
 from __future__ import annotations
 
 import functools
 import sys
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
 import cantools
 from cantools.database.can import Database, Message, Node, Signal
+from cantools.database.can.formats.dbc import DbcSpecifics
+from cantools.database.can.formats.dbc.dbc_attribute import DbcAttribute
+from cantools.database.can.formats.dbc.dbc_attribute_definition import DbcAttributeDefinition
 from cantools.database.conversion import BaseConversion
 
 from bench.signals import BY_NAME
@@ -32,16 +58,20 @@ DBC_PATH = Path(__file__).with_name("bench.dbc")
 COMMAND_IDS = range(0x100, 0x120)
 STATUS_IDS = range(0x200, 0x220)
 BENCH_NODE, CLIENT_NODE = "bench", "client"
+E2E_HEADER_BITS = 20  # crc16 + alive_counter
 CRC_COMMENT = (
-    "CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF, no reflection; check('123456789') = 0x4B) "
-    "over the frame id low byte, the frame id high byte, then data bytes 1..7"
+    "E2E CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, xorout 0; check('123456789') "
+    "= 0x29B1) over data bytes 2..7, then the frame's data ID low byte and high byte (attribute E2E_DataID)"
 )
+ALIVE_COMMENT = "E2E alive counter, +1 per frame of this id modulo 16; the bench accepts advances of 1..3"
 
 
 @dataclass(frozen=True)
 class Field:
     """One signal of a frame. ``name`` is a catalogue name (``engine.speed_rpm``) or, for
-    frame-local fields (counters, command fields), the DBC name itself with ``unit``/range given."""
+    frame-local fields (counters, command fields), a name of its own with ``unit``/range given.
+    ``wrap``: a counter that carries its total modulo 2**length. ``start``: the physical start
+    value (``GenSigStartValue``; 0 when None)."""
 
     name: str
     length: int
@@ -52,6 +82,8 @@ class Field:
     comment: str | None = None
     choices: tuple[tuple[int, str], ...] = ()
     signed: bool | None = None  # None: signed when the minimum is negative
+    wrap: bool = False
+    start: float | None = None
 
     @property
     def dbc_name(self) -> str:
@@ -59,10 +91,14 @@ class Field:
 
     def resolved(self) -> tuple[float, float, str, str]:
         sig = BY_NAME.get(self.name)
+        if sig is None and (self.minimum is None or self.maximum is None or self.unit is None):
+            raise ValueError(f"{self.name}: not a catalogue signal, so unit, minimum and maximum must be given")
         lo = self.minimum if self.minimum is not None else sig.minimum  # type: ignore[union-attr]
         hi = self.maximum if self.maximum is not None else sig.maximum  # type: ignore[union-attr]
-        unit = self.unit if self.unit is not None else (sig.unit if sig else "")
+        unit = self.unit if self.unit is not None else sig.unit  # type: ignore[union-attr]
         comment = self.comment if self.comment is not None else (sig.description if sig else "")
+        if self.wrap:
+            comment = f"{comment} (wraps modulo {2 ** self.length})"
         return lo, hi, unit, comment
 
 
@@ -72,14 +108,30 @@ class Frame:
     frame_id: int
     fields: tuple[Field, ...]
     comment: str
-    cycle_ms: int | None = None  # periodic status frames; commands are event-driven (None)
+    cycle_ms: int
     sender: str = BENCH_NODE
+    data_id: int | None = None  # command frames: the E2E data ID folded into the CRC
+
+    @property
+    def is_command(self) -> bool:
+        return self.sender == CLIENT_NODE
 
 
 F = Field
-ALIVE = F("alive_counter", 4, minimum=0, maximum=15, unit="", comment="alive counter, +1 per frame mod 16")
-CRC = F("crc8", 8, minimum=0, maximum=255, unit="", comment=CRC_COMMENT)
-_COUNT12 = dict(minimum=0, maximum=4095)  # saturating 12-bit counters in the health_rx frame
+OFF_ON = ((0, "off"), (1, "on"))
+CRC = F("crc16", 16, minimum=0, maximum=65535, unit="", comment=CRC_COMMENT)
+ALIVE = F("alive_counter", 4, minimum=0, maximum=15, unit="", comment=ALIVE_COMMENT)
+
+
+def _count(name: str, length: int = 16, comment: str | None = None) -> Field:
+    """A wrapping event counter of the health frames (exact totals in the health dict)."""
+    return F(name, length, minimum=0, maximum=2**length - 1, unit=None if name in BY_NAME else "-", comment=comment,
+             wrap=True)
+
+
+def _alive(prefix: str) -> Field:
+    return F(f"{prefix}_alive_counter", 4, minimum=0, maximum=15, unit="", comment="+1 per frame mod 16")
+
 
 STATUS_FRAMES: tuple[Frame, ...] = (
     Frame("bench_engine", 0x200, (
@@ -88,7 +140,8 @@ STATUS_FRAMES: tuple[Frame, ...] = (
     ), "engine: speed, torque, manifold pressure, cylinder air flow", 10),
     Frame("bench_engine_aux", 0x201, (
         F("engine.throttle_air_flow_gps", 16, 0.01), F("ecu.air_estimate_gps", 16, 0.01),
-        F("engine.stalled", 1), F("ecu.fuel_cut", 1),
+        F("engine.stalled", 1, choices=((0, "running"), (1, "stalled"))),
+        F("ecu.fuel_cut", 1, choices=((0, "fuelling"), (1, "fuel_cut"))),
     ), "engine: throttle air flow, ECU air estimate, stall and fuel-cut flags", 10),
     Frame("bench_fuel", 0x202, (
         F("engine.fuel_injected_gps", 16, 0.001), F("engine.fuel_cylinder_gps", 16, 0.001),
@@ -100,15 +153,19 @@ STATUS_FRAMES: tuple[Frame, ...] = (
     Frame("bench_brake", 0x204, (
         F("brake.torque_Nm", 16, 0.01), F("brake.speed_setpoint_rpm", 16, 0.2),
         F("dyno.engine_torque_calc_Nm", 16, 0.02), F("brake.excitation", 8, 0.004),
-        F("brake.mode", 2, choices=((0, "excitation"), (1, "speed"), (2, "torque"))),
+        F("brake.mode", 2, maximum=2.0, choices=((0, "excitation"), (1, "speed"), (2, "torque"))),
     ), "eddy-current brake: load cell torque, speed set point, eq. 6.1 engine torque, excitation, mode", 10),
     Frame("bench_throttle", 0x205, (
         F("throttle.setpoint_deg", 16, 0.01), F("throttle.angle_deg", 16, 0.01),
-    ), "throttle servo: set point and plate angle", 10),
+        F("throttle.source", 2, minimum=0.0, maximum=3.0, unit="-",
+          comment="source of the throttle set point: 0 experiment, 1 signal generator, 2 CAN client, 3 safe state",
+          choices=((0, "experiment"), (1, "signal_generator"), (2, "can"), (3, "safe"))),
+    ), "throttle servo: set point, plate angle and the source in control", 10),
     Frame("bench_valve", 0x206, (
-        F("valve.command", 1), F("valve.position", 8, 0.004), F("valve.trigger_level_kPa", 16, 0.01),
-        F("valve.trigger_armed", 1), F("valve.openings", 10, maximum=1000),
-        F("bag.volume_l", 16, 0.02), F("bag.fill", 8, 0.01), F("bag.overfill", 1),
+        F("valve.command", 1, choices=((0, "closed"), (1, "open"))), F("valve.position", 8, 0.004),
+        F("valve.trigger_level_kPa", 16, 0.01),
+        F("valve.trigger_armed", 1, choices=((0, "learning"), (1, "armed"))), F("valve.openings", 10, maximum=1000),
+        F("bag.volume_l", 16, 0.02), F("bag.fill", 8, 0.01), F("bag.overfill", 1, choices=((0, "ok"), (1, "overfilled"))),
     ), "TES valve and bag", 50),
     Frame("bench_valve_flow", 0x20C, (
         F("valve.gas_age_s", 16, 0.01), F("valve.sample_flow_gps", 16, 0.01),
@@ -131,56 +188,102 @@ STATUS_FRAMES: tuple[Frame, ...] = (
     Frame("bench_health", 0x210, (
         F("health_alive_counter", 4, minimum=0, maximum=15, unit="", comment="+1 per health frame mod 16"),
         F("can.watchdog_state", 2, choices=((0, "off"), (1, "armed"), (2, "tripped"))),
-        F("can.control_owner", 2, maximum=1, choices=((0, "local"), (1, "can"))),
-        F("can.rx_accepted", 16, maximum=65535, comment="command frames accepted (saturates)"),
-        F("loop.overruns", 24, maximum=16777215, comment="count of missed deadlines (saturates)"),
-        F("loop.jitter_us", 16, maximum=65535, comment="step-start jitter (saturates)"),
-    ), "bench health: alive counter, command watchdog, control owner, loop timing", 100),
+        F("can.control_owner", 1, maximum=1, choices=((0, "local"), (1, "can"))),
+        F("can.safe_state", 1, minimum=0.0, maximum=1.0, unit="-",
+          comment="1 while the bench holds the safe state the command watchdog put it in",
+          choices=((0, "inactive"), (1, "active"))),
+        _count("can.rx_accepted", 16, "command frames accepted and applied"),
+        _count("loop.overruns", 24, "count of missed deadlines"),
+        F("loop.jitter_us", 16, maximum=65535, comment="step-start jitter (saturates at 65535 us)"),
+    ), "bench health: alive counter, command watchdog, control owner, safe state, loop timing", 100),
     Frame("bench_health_rx", 0x211, (
-        F("health_rx_alive_counter", 4, minimum=0, maximum=15, unit="", comment="+1 per frame mod 16"),
-        F("can.rx_rejected_wrong_length", 12, **_COUNT12), F("can.rx_rejected_unknown_id", 12, **_COUNT12),
-        F("can.rx_rejected_bad_crc", 12, **_COUNT12), F("can.rx_rejected_stale_counter", 12, **_COUNT12),
-        F("can.rx_rejected_out_of_range", 12, **_COUNT12),
-    ), "bench health: rejected command frames by reason (12-bit, saturating)", 100),
+        _alive("health_rx"),
+        _count("can.rx_rejected_wrong_length"), _count("can.rx_rejected_unknown_id"),
+        _count("can.rx_rejected_bad_crc"),
+        _count("can.rx_unconfirmed", 12,
+               "changed brake / signal-generator commands not applied until repeated (E2E confirmation)"),
+    ), "bench health: rejected command frames by reason (1/3), unconfirmed changes", 100),
+    Frame("bench_health_rx_2", 0x212, (
+        _alive("health_rx_2"),
+        _count("can.rx_rejected_stale_counter"), _count("can.rx_rejected_out_of_range"),
+        _count("can.rx_undecodable", comment="received datagrams that are not CAN frames (python-can cannot parse them)"),
+    ), "bench health: rejected command frames by reason (2/3), undecodable datagrams", 100),
+    Frame("bench_health_rx_3", 0x213, (
+        _alive("health_rx_3"),
+        _count("can.rx_dropped", comment="received frames lost to the bridge's full RX queue"),
+        _count("can.rx_dropped_kernel",
+               comment="datagrams the kernel dropped on the bench's socket (full receive buffer; udp_multicast only)"),
+        _count("can.rx_synchronised", comment="command frames that only synchronised an alive counter"),
+        _count("can.watchdog_trips", 12, "times the command watchdog tripped"),
+    ), "bench health: receive losses, counter synchronisations, watchdog trips", 100),
 )
 
 _C = dict(unit="")
+_DATA_ID_BASE = 0xBE00  # data ID of a command frame: 0xBE00 + (frame id - 0x100)
 COMMAND_FRAMES: tuple[Frame, ...] = (
     Frame("cmd_throttle", 0x100, (
         CRC, ALIVE, F("cmd_throttle_setpoint_deg", 16, 0.01, 0.0, 90.0, "deg", "throttle set point"),
-    ), "command: throttle set point (leaves the signal generator)", sender=CLIENT_NODE),
+    ), "command: throttle set point (leaves the signal generator)", 20, CLIENT_NODE, _DATA_ID_BASE + 0x00),
     Frame("cmd_brake", 0x101, (
         CRC, ALIVE,
-        F("cmd_brake_mode", 4, minimum=0, maximum=2, **_C, comment="brake control mode",
-          choices=((0, "excitation"), (1, "speed"), (2, "torque"))),
+        F("cmd_brake_mode", 2, minimum=0, maximum=3, **_C, start=3,
+          comment="brake control mode; 3 hold: keep the present brake setting (set points must be 0)",
+          choices=((0, "excitation"), (1, "speed"), (2, "torque"), (3, "hold"))),
         F("cmd_brake_speed_setpoint_rpm", 16, 0.2, 0.0, 10000.0, "rpm", "speed set point (mode speed)"),
         F("cmd_brake_torque_setpoint_Nm", 16, 0.01, 0.0, 500.0, "Nm", "torque set point (mode torque)"),
         F("cmd_brake_excitation", 8, 0.004, 0.0, 1.0, "-", "excitation (mode excitation)"),
-    ), "command: brake mode and set points", sender=CLIENT_NODE),
+    ), "command: brake mode and set points", 50, CLIENT_NODE, _DATA_ID_BASE + 0x01),
     Frame("cmd_signal_generator", 0x102, (
         CRC, ALIVE,
-        F("cmd_siggen_shape", 4, minimum=0, maximum=4, **_C, comment="waveform of the throttle set point",
+        F("cmd_siggen_shape", 3, minimum=0, maximum=4, **_C, comment="waveform of the throttle set point",
           choices=((0, "constant"), (1, "sine"), (2, "triangle"), (3, "square"), (4, "saw"))),
-        F("cmd_siggen_frequency_Hz", 12, 0.005, 0.0, 20.0, "Hz", "frequency"),
-        F("cmd_siggen_amplitude_deg", 12, 0.025, 0.0, 90.0, "deg", "amplitude"),
+        F("cmd_siggen_frequency_Hz", 11, 0.01, 0.0, 20.0, "Hz", "frequency"),
+        F("cmd_siggen_amplitude_deg", 10, 0.1, 0.0, 90.0, "deg", "amplitude"),
         F("cmd_siggen_offset_deg", 12, 0.05, -90.0, 90.0, "deg", "offset"),
-        F("cmd_siggen_phase_deg", 12, 0.2, -360.0, 360.0, "deg", "phase"),
-    ), "command: signal generator driving the throttle set point", sender=CLIENT_NODE),
+        F("cmd_siggen_phase_deg", 8, 1.40625, 0.0, 358.59375, "deg", "phase, modulo 360 deg (binary angle, 256 steps)"),
+    ), "command: signal generator driving the throttle set point", 100, CLIENT_NODE, _DATA_ID_BASE + 0x02),
     Frame("cmd_valve", 0x103, (
         CRC, ALIVE,
-        F("cmd_valve_open", 1, minimum=0, maximum=1, **_C, comment="1: open the valve now (manual opening)"),
-        F("cmd_valve_trigger_enable", 1, minimum=0, maximum=1, **_C, comment="1: MAP trigger enabled"),
+        F("cmd_valve_open", 1, minimum=0, maximum=1, **_C,
+          comment="1: open the valve now (manual opening; acted on when it changes 0 -> 1)",
+          choices=((0, "no_request"), (1, "open"))),
+        F("cmd_valve_trigger_enable", 1, minimum=0, maximum=1, **_C, start=1, comment="1: MAP trigger enabled",
+          choices=((0, "disabled"), (1, "enabled"))),
         F("cmd_valve_trigger_edge", 2, minimum=0, maximum=2, **_C, comment="trigger edge",
           choices=((0, "rising"), (1, "falling"), (2, "both"))),
-        F("cmd_valve_duration_s", 16, 0.001, 0.01, 10.0, "s", "opening duration"),
-    ), "command: TES valve manual opening and trigger configuration", sender=CLIENT_NODE),
+        F("cmd_valve_duration_s", 16, 0.001, 0.01, 10.0, "s", "opening duration", start=0.5),
+    ), "command: TES valve manual opening and trigger configuration", 100, CLIENT_NODE, _DATA_ID_BASE + 0x03),
     Frame("cmd_run_control", 0x104, (
         CRC, ALIVE,
-        F("cmd_run_action", 4, minimum=1, maximum=4, **_C, comment="run control action",
-          choices=((1, "start"), (2, "stop"), (3, "reset"), (4, "release"))),
-    ), "command: run control; release hands control back to the local experiment", sender=CLIENT_NODE),
+        F("cmd_run_action", 3, minimum=0, maximum=4, **_C,
+          comment="run control action, acted on when it changes; 0 none (keep-alive); release hands control back",
+          choices=((0, "none"), (1, "start"), (2, "stop"), (3, "reset"), (4, "release"))),
+    ), "command: run control; release hands control back to the local experiment", 100, CLIENT_NODE,
+        _DATA_ID_BASE + 0x04),
 )
 FRAMES: tuple[Frame, ...] = STATUS_FRAMES + COMMAND_FRAMES
+FIELDS_BY_DBC_NAME: dict[str, Field] = {f.dbc_name: f for fr in FRAMES for f in fr.fields}
+
+# Vector attribute definitions (the CANdb++ interaction-layer template's names and enum order)
+_MSG_SEND_TYPES = ["Cyclic", "NotUsed", "NotUsed", "NotUsed", "NotUsed", "NotUsed", "NotUsed", "IfActive",
+                   "NoMsgSendType"]
+_SIG_SEND_TYPES = ["Cyclic", "OnWrite", "OnWriteWithRepetition", "OnChange", "OnChangeWithRepetition", "IfActive",
+                   "IfActiveWithRepetition", "NoSigSendType"]
+_DEF = DbcAttributeDefinition
+ATTRIBUTE_DEFINITIONS = OrderedDict((d.name, d) for d in (
+    _DEF("BusType", default_value="CAN", type_name="STRING"),
+    _DEF("DBName", default_value="", type_name="STRING"),
+    _DEF("GenMsgCycleTime", default_value=0, kind="BO_", type_name="INT", minimum=0, maximum=65535),
+    _DEF("GenMsgSendType", default_value="NoMsgSendType", kind="BO_", type_name="ENUM", choices=_MSG_SEND_TYPES),
+    _DEF("GenMsgILSupport", default_value="Yes", kind="BO_", type_name="ENUM", choices=["No", "Yes"]),
+    _DEF("E2E_DataID", default_value=0, kind="BO_", type_name="INT", minimum=0, maximum=65535),
+    _DEF("GenSigSendType", default_value="Cyclic", kind="SG_", type_name="ENUM", choices=_SIG_SEND_TYPES),
+    _DEF("GenSigStartValue", default_value=0.0, kind="SG_", type_name="FLOAT", minimum=0, maximum=4294967295),
+))
+
+
+def _attr(name: str, value: object) -> DbcAttribute:
+    return DbcAttribute(value, ATTRIBUTE_DEFINITIONS[name])  # type: ignore[arg-type]
 
 
 def _signals(frame: Frame) -> list[Signal]:
@@ -191,11 +294,18 @@ def _signals(frame: Frame) -> list[Signal]:
         raw_lo, raw_hi = (-(2 ** (f.length - 1)), 2 ** (f.length - 1) - 1) if signed else (0, 2**f.length - 1)
         if not (raw_lo * f.scale <= lo + 1e-9 and hi <= raw_hi * f.scale + 1e-9):
             raise ValueError(f"{frame.name}.{f.dbc_name}: range [{lo}, {hi}] does not fit {f.length} bits x {f.scale}")
+        if f.choices and not (lo <= min(k for k, _ in f.choices) and max(k for k, _ in f.choices) <= hi):
+            raise ValueError(f"{frame.name}.{f.dbc_name}: value table outside [{lo}, {hi}]")
+        if f.choices and (lo, hi) != (min(k for k, _ in f.choices), max(k for k, _ in f.choices)):
+            raise ValueError(f"{frame.name}.{f.dbc_name}: limits [{lo}, {hi}] do not match the value table")
         choices = dict(f.choices) or None
+        # GenSigStartValue: explicit on every command signal and where a start value is given; other
+        # status signals take the definition's default 0
+        raw_start = round((f.start or 0.0) / f.scale) if (frame.is_command or f.start is not None) else None
         out.append(Signal(
             f.dbc_name, start=start, length=f.length, byte_order="little_endian", is_signed=signed,
             conversion=BaseConversion.factory(scale=f.scale, offset=0, choices=choices, is_float=False),
-            minimum=lo, maximum=hi, unit=unit, comment=comment,
+            minimum=lo, maximum=hi, unit=unit, comment=comment, raw_initial=raw_start,
             receivers=[CLIENT_NODE if frame.sender == BENCH_NODE else BENCH_NODE],
         ))
         start += f.length
@@ -207,15 +317,24 @@ def _signals(frame: Frame) -> list[Signal]:
 def build_database() -> Database:
     ids = [fr.frame_id for fr in FRAMES]
     assert len(set(ids)) == len(ids), "duplicate frame id"
+    data_ids = [fr.data_id for fr in COMMAND_FRAMES]
+    assert None not in data_ids and len(set(data_ids)) == len(data_ids), "command frames need distinct data IDs"
     msgs = []
     for fr in FRAMES:
-        pool = COMMAND_IDS if fr.sender == CLIENT_NODE else STATUS_IDS
+        pool = COMMAND_IDS if fr.is_command else STATUS_IDS
         assert fr.frame_id in pool, f"{fr.name}: id {fr.frame_id:#x} outside its range"
-        comment = fr.comment + (f". {CRC_COMMENT}" if fr.sender == CLIENT_NODE else "")
-        msgs.append(Message(fr.frame_id, fr.name, 8, _signals(fr), comment=comment,
-                            cycle_time=fr.cycle_ms, senders=[fr.sender]))
+        comment = fr.comment
+        attrs = OrderedDict([("GenMsgSendType", _attr("GenMsgSendType", _MSG_SEND_TYPES.index("Cyclic")))])
+        if fr.is_command:
+            comment += (f". E2E protected (data ID {fr.data_id:#06x}): {CRC_COMMENT}; "
+                        "bits not used by a signal are reserved and must be 0")
+            attrs["E2E_DataID"] = _attr("E2E_DataID", fr.data_id)
+        msgs.append(Message(fr.frame_id, fr.name, 8, _signals(fr), comment=comment, cycle_time=fr.cycle_ms,
+                            senders=[fr.sender], send_type="Cyclic", dbc_specifics=DbcSpecifics(attributes=attrs)))
+    db_attrs = OrderedDict([("BusType", _attr("BusType", "CAN")), ("DBName", _attr("DBName", "bench"))])
     return Database(msgs, nodes=[Node(BENCH_NODE, "the TES bench emulator"), Node(CLIENT_NODE, "test-cell client")],
-                    version="bench 1")
+                    version="bench 2", dbc_specifics=DbcSpecifics(attributes=db_attrs,
+                                                                  attribute_definitions=OrderedDict(ATTRIBUTE_DEFINITIONS)))
 
 
 def dbc_text() -> str:

@@ -5,11 +5,12 @@ Schedule: a frame with cycle time P is due at the instants k*P of the bench's si
 returns the frames with a grid instant in ``(since_s, t_s]`` (all periodic frames when
 ``since_s`` is None), one message per frame even when several instants were skipped.
 
-Missing signals: a frame none of whose catalogue signals is in ``signals`` is not sent (a
-signal a run does not have is absent); a missing signal inside a sent frame encodes as 0
-clamped into its range. Values are clamped into the DBC [min, max]; NaN encodes like missing,
-+-inf clamps. Alive counters of the health frames are ``k mod 16`` of the grid instant, so the
-function is pure: same inputs, same frames.
+Missing signals: a frame none of whose signals is in ``signals`` is not sent (a signal a run
+does not have is absent); a missing signal inside a sent frame encodes as 0 clamped into its
+range. Values are clamped into the DBC [min, max]; NaN encodes like missing, +-inf clamps.
+Wrapping counters (``Field.wrap``, the health frames' event counts) encode their value modulo
+2**length instead of saturating. Alive counters of the health frames are ``k mod 16`` of the
+grid instant, so the function is pure: same inputs, same frames.
 """
 
 from __future__ import annotations
@@ -21,16 +22,16 @@ from typing import Mapping
 import can
 from cantools.database.can import Database
 
-from bench.can.dbc import STATUS_FRAMES, load_dbc
-from bench.signals import BY_NAME
+from bench.can.dbc import FIELDS_BY_DBC_NAME, STATUS_FRAMES, load_dbc
 
 
 @dataclass(frozen=True)
 class _Slot:
     dbc_name: str
-    key: str | None  # catalogue name; None for the frame's alive counter
+    key: str | None  # catalogue (or frame-local) name; None for the frame's alive counter
     minimum: float
     maximum: float
+    modulus: int = 0  # wrapping counter: encode value mod this (0: clamp)
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,6 @@ def clamp_value(value: float | None, lo: float, hi: float) -> float:
 
 
 _PLANS: dict[int, tuple[Database, tuple[_Plan, ...]]] = {}
-_DBC_TO_SIGNAL = {s.dbc_name: s.name for s in BY_NAME.values()}
 
 
 def _plans(dbc: Database) -> tuple[_Plan, ...]:
@@ -60,8 +60,10 @@ def _plans(dbc: Database) -> tuple[_Plan, ...]:
                 continue
             slots = []
             for s in msg.signals:
-                name = None if s.name.endswith("alive_counter") else _DBC_TO_SIGNAL.get(s.name, s.name)
-                slots.append(_Slot(s.name, name, float(s.minimum), float(s.maximum)))
+                f = FIELDS_BY_DBC_NAME.get(s.name)
+                name = None if s.name.endswith("alive_counter") else (f.name if f else s.name)
+                modulus = 2**s.length if f is not None and f.wrap else 0
+                slots.append(_Slot(s.name, name, float(s.minimum), float(s.maximum), modulus))
             plans.append(_Plan(msg, int(msg.cycle_time) * 1000, tuple(slots)))
         _PLANS[key] = (dbc, tuple(plans))
     return _PLANS[key][1]
@@ -70,10 +72,12 @@ def _plans(dbc: Database) -> tuple[_Plan, ...]:
 def encode_frame(plan: _Plan, signals: Mapping[str, float], alive: int) -> bytes | None:
     if not any(sl.key in signals for sl in plan.slots if sl.key):
         return None
-    data = {
-        sl.dbc_name: clamp_value(alive % 16 if sl.key is None else signals.get(sl.key), sl.minimum, sl.maximum)
-        for sl in plan.slots
-    }
+    data = {}
+    for sl in plan.slots:
+        v = alive % 16 if sl.key is None else signals.get(sl.key)
+        if sl.modulus and v is not None and math.isfinite(v) and v >= 0:
+            v = float(int(v) % sl.modulus)
+        data[sl.dbc_name] = clamp_value(v, sl.minimum, sl.maximum)
     return plan.message.encode(data, scaling=True, padding=False, strict=True)  # type: ignore[attr-defined]
 
 

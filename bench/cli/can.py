@@ -1,20 +1,24 @@
 """``bench can``: the CAN map and a live monitor.
 
 * ``bench can dbc`` prints the path of the shipped DBC.
-* ``bench can monitor [--can IFACE] [--duration S] [--once] [--refresh-Hz F]`` listens on the
-  bus, decodes every frame through the DBC and prints a plain-text table (latest value of each
-  signal, frame rates, unknown ids); headless-safe (no curses), Ctrl-C ends it.
+* ``bench can monitor [--can IFACE] [--can-bitrate B] [--duration S] [--once] [--refresh-Hz F]``
+  listens on the bus, decodes every frame through the DBC and prints a plain-text table (latest
+  value of each signal, frame rates, unknown ids, undecodable datagrams and kernel drops);
+  headless-safe (no curses), Ctrl-C ends it. ``--can`` takes every form of ``bench run --can``
+  (``bench.can.interfaces``; udp_multicast on loopback unless ``@IFACE``).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections import Counter
 from typing import Any
 
-from bench.can.interfaces import DEFAULT_MULTICAST_GROUP, enlarge_receive_buffer, parse_interface
+from bench.can.interfaces import DEFAULT_MULTICAST_GROUP, enlarge_receive_buffer, open_bus, parse_spec
+from bench.config import ConfigError
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -23,8 +27,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="can_command", metavar="SUBCOMMAND")
     sub.add_parser("dbc", help="print the path of the shipped DBC")
     m = sub.add_parser("monitor", help="decode and show the frames on a bus")
-    m.add_argument("--can", default=f"udp_multicast:{DEFAULT_MULTICAST_GROUP}",
-                   help="bus: virtual[:CH], udp_multicast[:GROUP[:PORT]], socketcan:CH (default %(default)s)")
+    m.add_argument("--can", default=f"udp_multicast:{DEFAULT_MULTICAST_GROUP}", metavar="INTERFACE[:CHANNEL]",
+                   help="bus: INTERFACE:CHANNEL of python-can (socketcan:vcan0, pcan:PCAN_USBBUS1, virtual:bench), "
+                        "udp_multicast[:GROUP[:PORT]][@IFACE] (loopback only unless @IFACE), or python-can "
+                        "(its own configuration); default %(default)s")
+    m.add_argument("--can-bitrate", dest="can_bitrate", default=None, metavar="BIT_PER_S",
+                   help="nominal bit rate of a hardware interface, e.g. 500000")
     m.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: until Ctrl-C)")
     m.add_argument("--once", action="store_true", help="listen for --duration (default 1 s), print one table, exit")
     m.add_argument("--refresh-Hz", dest="refresh_Hz", type=float, default=2.0, help="table refresh rate")
@@ -78,10 +86,17 @@ class Monitor:
         return "\n".join(lines)
 
 
-def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: float, out: Any = sys.stdout) -> int:
-    import can
+def _check(duration_s: float | None, refresh_Hz: float) -> None:
+    if duration_s is not None and not (math.isfinite(duration_s) and 0 < duration_s <= 86400.0):
+        raise ConfigError(f"--duration {duration_s!r}: must be > 0 and at most 86400 s")
+    if not (math.isfinite(refresh_Hz) and 0.1 <= refresh_Hz <= 100.0):
+        raise ConfigError(f"--refresh-Hz {refresh_Hz!r}: must be 0.1..100 Hz")
 
-    kwargs = parse_interface(can_spec)
+
+def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: float, out: Any = sys.stdout,
+            bitrate: object = None) -> int:
+    _check(duration_s, refresh_Hz)
+    conf = parse_spec(can_spec, bitrate)  # ConfigError before anything opens
     if once and duration_s is None:
         duration_s = 1.0
     mon = Monitor()
@@ -89,7 +104,7 @@ def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: flo
     clear = "\x1b[H\x1b[2J" if out.isatty() and not once else ""
     t0 = time.monotonic()
     next_print = t0 + period
-    with can.Bus(**kwargs) as bus:
+    with open_bus(conf) as bus:
         enlarge_receive_buffer(bus)
         print(f"bench can monitor: listening on {can_spec}", file=sys.stderr, flush=True)
         try:
@@ -106,7 +121,12 @@ def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: flo
                     next_print += period
         except KeyboardInterrupt:
             pass
-    print(mon.table(time.monotonic() - t0, can_spec), file=out, flush=True)
+        stats = bus.stats() if hasattr(bus, "stats") else {}
+    table = mon.table(time.monotonic() - t0, can_spec)
+    if stats:
+        table += (f"\n(bus: {stats['datagrams']} datagrams, {stats['undecodable']} undecodable, "
+                  f"{stats['kernel_drops']} dropped by the kernel)")
+    print(table, file=out, flush=True)
     return 0
 
 
@@ -117,6 +137,6 @@ def main(args: argparse.Namespace) -> int:
         print(DBC_PATH)
         return 0
     if args.can_command == "monitor":
-        return monitor(args.can, args.duration, args.once, args.refresh_Hz)
+        return monitor(args.can, args.duration, args.once, args.refresh_Hz, bitrate=args.can_bitrate)
     args._can_parser.print_help()
     return 2
