@@ -112,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:
             pass
         finally:
+            if str(seen.get("can_watchdog_state")) == "tripped":
+                sender.resync()  # the bench forgot our counters: synchronise again
             for m in sender.frames(RunControl("release")):
                 bus.send(m)
             print("released control")

@@ -142,7 +142,7 @@ def test_blf_log_reads_back_and_decodes_through_the_dbc(tmp_path):
                 if k == 100:
                     for m in snd.frames(ThrottleSetpoint(12.0)) + snd.frames(ValveCommand(True, "falling", 0.5, True)):
                         client.send(m)
-                    _wait_rx(bridge, 4)
+                    _wait_rx(bridge, 5)  # sync + throttle, sync + open + request taken back
                     assert len(bridge.poll(k * 1e-3)) == 2
             sent = bridge.tx_frames
         finally:
@@ -150,8 +150,8 @@ def test_blf_log_reads_back_and_decodes_through_the_dbc(tmp_path):
     msgs = list(can.BLFReader(blf))
     tx = [m for m in msgs if not m.is_rx]
     rx = [m for m in msgs if m.is_rx]
-    assert len(tx) == sent and len(rx) == 4  # every received frame is logged, the synchronising ones too
-    assert [m.arbitration_id for m in rx] == [0x100, 0x100, 0x103, 0x103]
+    assert len(tx) == sent and len(rx) == 5  # every received frame is logged, the synchronising ones too
+    assert [m.arbitration_id for m in rx] == [0x100, 0x100, 0x103, 0x103, 0x103]
     for m in msgs:
         DB.decode_message(m.arbitration_id, m.data)  # every logged frame decodes
     assert DB.decode_message(0x200, tx[0].data)["engine_speed_rpm"] == 2000.0

@@ -185,14 +185,20 @@ def test_sender_counts_up_per_id():
         assert _reason(snd.message(ValveCommand(False)), state) == "accepted"
 
 
-def test_sender_frames_prime_an_id_so_a_one_shot_command_applies():
+def test_sender_frames_make_a_one_shot_command_apply_once():
+    from bench.can import CanBridge
+
+    bridge = CanBridge("virtual:frames")
     snd = CommandSender(start=11)
-    state = CommandState()
-    first = snd.frames(RunControl("release"))
-    assert len(first) == 2 and [_reason(m, state) for m in first] == ["synchronised", "accepted"]
-    assert len(snd.frames(RunControl("stop"))) == 1  # the id is synchronised now
-    snd.resync()
-    assert len(snd.frames(RunControl("stop"))) == 2
+    applied = lambda cmd: [c for m in snd.frames(cmd) for c in bridge.handle(m, 0.0)]  # noqa: E731
+    assert applied(RunControl("reset")) == [RunControl("reset")]  # synchronising frame, reset, none
+    assert applied(RunControl("reset")) == [RunControl("reset")]  # the bag can be reset again
+    assert applied(ValveCommand(True, "rising", 0.5)) == [ValveCommand(True, "rising", 0.5)]
+    assert applied(ValveCommand(True, "rising", 0.5)) == [ValveCommand(True, "rising", 0.5)]  # opens again
+    assert applied(RunControl("release")) == [RunControl("release")] and bridge.watchdog.state == "off"
+    assert applied(ThrottleSetpoint(12.0)) == [ThrottleSetpoint(12.0)]  # the bench forgot the counters; so did snd
+    assert applied(RunControl("release")) == [RunControl("release")]  # a second release is applied too
+    assert bridge.stats()["rx_rejected_stale_counter"] == 0
 
 
 ids = st.one_of(st.integers(0, 0x7FF), st.sampled_from([0x100, 0x101, 0x102, 0x103, 0x104]))

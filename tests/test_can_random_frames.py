@@ -71,7 +71,9 @@ def test_100k_random_frames_next_to_a_client_in_control_apply_nothing():
         random_applied += bridge.handle(_random(rng), t)
         assert not bridge.watchdog.check(t)
     assert random_applied == []
-    assert legit_applied == 3 * 1000  # 1000 turns of each id: throttle, signal generator, valve; keep-alives apply nothing
+    # 1000 turns of each id: throttle and signal generator each time, the unchanged valve configuration once,
+    # keep-alives nothing
+    assert legit_applied == 2 * 1000 + 1
     assert bridge.received == 100_000 + n_legit
 
 

@@ -13,10 +13,12 @@ every frame sent and received. The loop calls
 RX rules (``handle``): frames with a status id (0x200..0x21F: another bench's, or our own
 echoed by a stock python-can bus) are ignored; every other frame gets one verdict from the
 E2E receiver (:func:`bench.can.commands.decode_command`): accepted, synchronised, unconfirmed
-(a changed brake or signal-generator command waiting for its repetition), or rejected by reason. Of the accepted ones, ``KeepAlive`` frames (run action ``none``, brake mode ``hold``)
-only feed the watchdog; a run action and the valve's ``open_now`` request act when they change
-(a client repeating the same frame cyclically does not reset the bag or re-open the valve
-every cycle); everything else is applied. While the watchdog is tripped (safe state) nothing
+(a changed brake or signal-generator command waiting for its repetition), or rejected by
+reason. Of the accepted ones, ``KeepAlive`` frames (run action ``none``, brake mode ``hold``)
+only feed the watchdog; a run action and the valve's ``open_now`` request act when they change,
+the valve's trigger configuration when it changes (a client repeating the same frame
+cyclically does not reset the bag, re-open the valve or re-configure the trigger every cycle);
+everything else is applied. While the watchdog is tripped (safe state) nothing
 is applied until a frame re-arms it.
 
 Every received datagram is counted (``stats()``; exact totals, also in ``run.json`` via
@@ -121,6 +123,7 @@ class CanBridge:
         self._last_pub_t: float | None = None
         self._last_action: str | None = None  # edge memory of the run action
         self._valve_open_requested = False  # edge memory of the valve's open_now
+        self._valve_config: ValveCommand | None = None  # the trigger configuration last applied
         self._health_period_us = min(int(m.cycle_time) * 1000 for m in self.dbc.messages
                                      if any(sg.name.startswith("can_") for sg in m.signals))
 
@@ -219,6 +222,7 @@ class CanBridge:
         self.state.resync()
         self._last_action = None
         self._valve_open_requested = False
+        self._valve_config = None
 
     def handle(self, msg: can.Message, t_s: float) -> list[Command]:
         """One received frame at simulated time ``t_s``: its verdict counted, the commands to
@@ -242,14 +246,18 @@ class CanBridge:
             if r.action == self._last_action:
                 return []
             self._last_action = r.action
-            if r.action == "release":
+            if r.action == "release":  # control handed back: a new session starts from scratch
                 self.watchdog.release()
-                self.state.resync()
+                self._forget()
             return [r]
         if isinstance(r, ValveCommand):
             was, self._valve_open_requested = self._valve_open_requested, r.open_now
             if r.open_now and was:
                 r = replace(r, open_now=False)  # the request is still set: configuration only
+            config = replace(r, open_now=False)
+            if not r.open_now and config == self._valve_config:
+                return []  # nothing changes: the same configuration again
+            self._valve_config = config
         return [r]
 
     # ------------------------------------------------------------------ health

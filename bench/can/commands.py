@@ -50,7 +50,7 @@ from __future__ import annotations
 import functools
 import logging
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal, Union
 
 import can
@@ -259,9 +259,12 @@ class CommandSender:
     """Client helper: keeps one alive counter per command id (+1 per frame mod 16).
 
     The bench applies a frame of an id only after a first frame of that id synchronised its
-    counter. Cyclic senders need not care (their first frame is the synchronisation);
-    :meth:`frames` returns the synchronising frame too the first time an id is used, so a
-    one-shot command (``RunControl("release")`` at exit) is applied."""
+    counter, a changed brake or signal-generator command only when repeated, and a run action
+    or a valve ``open_now`` only when it changes. Cyclic senders need not care. :meth:`frames`
+    returns what a one-shot command needs to be applied exactly once: a synchronising frame the
+    first time an id is used, a confirming repetition of a changed brake / signal-generator
+    command, and after a run action or a valve opening the frame that takes the request back
+    (run action ``none``, ``open_now`` False) so the next one acts again."""
 
     def __init__(self, dbc: Database | None = None, start: int = 0):
         self.dbc = dbc or load_dbc()
@@ -276,16 +279,22 @@ class CommandSender:
         return encode_command(cmd, k, self.dbc)
 
     def frames(self, cmd: Command) -> list[can.Message]:
-        """The frames that get ``cmd`` applied when sent once: one, or two when this id was never
-        sent (or after :meth:`resync`: the first synchronises) or when a confirmed frame
-        (brake, signal generator) changes (the second confirms)."""
+        """The frames that get ``cmd`` applied once when sent in a row (class docstring)."""
         name = _values(cmd)[0]
         twice = name not in self._next or (_IDS[name] in CONFIRMED_IDS and self._last.get(name) != cmd)
         self._last[name] = cmd
-        return [self.message(cmd) for _ in range(2 if twice else 1)]
+        out = [self.message(cmd) for _ in range(2 if twice else 1)]
+        if isinstance(cmd, RunControl) and cmd.action == "release":
+            self.resync()  # the bench forgets every counter when it hands control back
+        elif isinstance(cmd, RunControl):
+            out.append(self.message(KeepAlive("cmd_run_control")))
+        elif isinstance(cmd, ValveCommand) and cmd.open_now:
+            out.append(self.message(replace(cmd, open_now=False)))
+        return out
 
     def resync(self) -> None:
-        """Send synchronising frames again (e.g. after the bench's watchdog tripped)."""
+        """Send synchronising frames again: after a release, or when the bench's health frame
+        shows its watchdog tripped (it then forgot every counter)."""
         self._next.clear()
         self._last.clear()
 
