@@ -111,7 +111,7 @@ def test_watchdog_trips_in_simulated_time_gives_safe_state_and_recovers():
         _wait_rx(bridge, 2)
         assert bridge.poll(10.0) == [ThrottleSetpoint(30.0)]
         assert bridge.poll(10.5) == []  # exactly the timeout
-        assert bridge.poll(10.501) == [SafeState()]  # throttle to idle, valve closed, brake unloaded
+        assert bridge.poll(10.501) == [SafeState()]  # throttle ramped to idle, valve closed, brake holds speed
         assert bridge.poll(11.0) == []  # reported once
         assert bridge.health["can.watchdog_state"] == 2 and bridge.health["can.watchdog_trips"] == 1
         bridge.publish(11.0, SIGNALS)

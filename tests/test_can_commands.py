@@ -280,25 +280,26 @@ def test_valve_command_sets_edge_duration_and_enable_on_a_running_bench():
 
 
 _SAFE_STATE_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "bench.dyno.Bench.apply_command's SafeState branch ignores SafeState.brake_mode/brake_excitation and "
-    "holds the brake in speed mode at the present speed: from a loaded point the speed loop keeps the brake "
-    "loaded while the closed throttle's film-rich mixture gives little torque, and the engine stalls within "
-    "~1 s. Fix (lead, bench/dyno.py): unload the brake as SafeState says (set_excitation(cmd.brake_excitation); "
-    "set_mode(cmd.brake_mode)); then remove this marker"))
+    "bench.dyno.Bench.apply_command's SafeState branch snaps the throttle closed (source 'safe' = travel "
+    "minimum at once): from a loaded point the wall film floods the cylinders past the rich limit, the charge "
+    "misfires and the engine stalls within ~1 s. Fix (lead, bench/dyno.py + bench/control/throttle_command.py): "
+    "ramp the set point from its value at the trip down to the travel minimum at "
+    "SafeState.throttle_rate_deg_per_s (10 deg/s), brake holding the present speed as now; then remove this marker"))
 
 
 @pytest.mark.parametrize("load", [
     "tes",  # the TES loop at its light load: survives today
     pytest.param("wide_open_throttle", marks=_SAFE_STATE_XFAIL),
     pytest.param("brake_excitation", marks=_SAFE_STATE_XFAIL),
+    pytest.param("step_up", marks=_SAFE_STATE_XFAIL),
 ])
 def test_safe_state_holds_the_engine_at_idle(load):
     """A client that took control and vanished: the watchdog's SafeState must leave the engine
-    idling (throttle at the idle position, brake unloaded), not stalled, over 10 s."""
+    idling (throttle at the idle position, brake unloaded by its speed loop), not stalled, within 10 s."""
     from bench.dyno import Bench
     from bench.params import load_params
 
-    b = Bench(load_params("tes_rising"))
+    b = Bench(load_params("step_up" if load == "step_up" else "tes_rising"))
     b.reset(0.0)
     dt, k = 1e-3, 0
     lowest = math.inf
@@ -315,7 +316,7 @@ def test_safe_state_holds_the_engine_at_idle(load):
     run(500)
     if load == "wide_open_throttle":  # 60 deg against the brake's 2000 rpm speed loop: ~200 Nm
         b.apply_command(ThrottleSetpoint(60.0), k * dt)
-    elif load == "brake_excitation":  # 30 deg against half excitation: ~200 Nm at ~1400 rpm
+    elif load == "brake_excitation":  # 30 deg against half excitation: ~200 Nm at ~1200 rpm
         b.apply_command(ThrottleSetpoint(30.0), k * dt)
         b.apply_command(BrakeCommand("excitation", 0.0, 0.0, 0.5), k * dt)
     before = run(2500)

@@ -38,8 +38,8 @@ the rest counted). Nothing raises.
 
 Watchdog (in the bench's simulated time ``t_s``, so fast mode is deterministic): off until the
 first applied command (a CAN client takes control -> ``armed``); when no frame is accepted for
-more than ``timeout_s`` it trips: the bridge emits :class:`SafeState` once (throttle to the idle
-position, valve closed, brake unloaded), the safe state is reported in the health frame
+more than ``timeout_s`` it trips: the bridge emits :class:`SafeState` once (throttle ramped to
+the idle position, valve closed, brake holding the speed), the safe state is reported in the health frame
 (``can_safe_state``) and every alive counter is forgotten. Recovery: the next applied command
 (which, the counters being forgotten, is the second in-window frame of its id since the trip)
 re-arms the watchdog. ``RunControl("release")`` hands control back (``off``).
@@ -149,15 +149,19 @@ class KeepAlive:
 
 @dataclass(frozen=True)
 class SafeState:
-    """Emitted once when the watchdog trips: the throttle to its idle position (the travel
-    minimum, where the engine idles on its bypass air), the valve closed, the brake unloaded
-    (excitation mode, excitation 0: the brake's own excitation lag unloads it smoothly)."""
+    """Emitted once when the watchdog trips: the engine to a safe idle. The throttle set point
+    ramps down at ``throttle_rate_deg_per_s`` to its idle position (the travel minimum, where the
+    engine idles on its bypass air; a snap closed from high load dumps the wall film into the
+    cylinders, the charge goes beyond the rich limit and the engine stalls), the valve closes,
+    the brake holds the speed of the moment (speed mode: it unloads by itself as the engine
+    torque falls, an eddy-current brake only absorbs) so the engine cannot run away while the
+    throttle is still open."""
 
     reason: str = "watchdog"
     throttle_deg: float = 0.0  # clipped to the servo's travel minimum: the idle position
+    throttle_rate_deg_per_s: float = 10.0
     valve_open: bool = False
-    brake_mode: BrakeMode = "excitation"
-    brake_excitation: float = 0.0
+    brake_mode: BrakeMode = "speed"  # at the present speed
 
 
 Command = Union[ThrottleSetpoint, BrakeCommand, SignalGeneratorCommand, ValveCommand, RunControl, KeepAlive]
@@ -446,7 +450,7 @@ class Watchdog:
             self.state = "tripped"
             self.trips += 1
             log.warning("CAN command watchdog tripped at t=%.3f s (no valid command for %.3f s): safe state "
-                        "(throttle to idle, valve closed, brake unloaded)", t_s, self.timeout_s)
+                        "(throttle ramped to idle, valve closed, brake holding the speed)", t_s, self.timeout_s)
             return True
         return False
 
