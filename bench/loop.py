@@ -56,7 +56,7 @@ from fractions import Fraction
 from typing import Any, Callable, Iterator, Literal, Mapping
 
 from bench.config import ConfigError
-from bench.sinks import RunInfo, Sink
+from bench.sinks import RunInfo, Sink, SinkWriteError, is_write_error
 
 __all__ = [
     "Task",
@@ -64,6 +64,8 @@ __all__ = [
     "LoopResult",
     "SinkRunner",
     "install_signal_handlers",
+    "handle_stop_signals",
+    "SignalState",
     "Sink",
     "RunInfo",
 ]
@@ -331,64 +333,138 @@ class RealTimeLoop:
         )
 
 
+STOP_SIGNALS = tuple(getattr(_signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(_signal, n))
+
+
 class SignalState:
-    """What :func:`install_signal_handlers` saw: the name of the first signal, if any."""
+    """What :func:`install_signal_handlers` saw: the first signal, if any.
+
+    ``signal`` is its name (``"SIGTERM"``), ``signum`` its number; ``exit_code`` is the
+    shell's convention for a process ended by it (128 + number: 130 SIGINT, 143 SIGTERM,
+    129 SIGHUP), ``None`` before any signal. After :meth:`hold`, a repeated signal is only
+    counted (``repeats``), not raised: the files and run.json are being written.
+    """
 
     def __init__(self) -> None:
         self.signal: str | None = None
+        self.signum: int | None = None
+        self.repeats = 0
+        self.held = False
+        self._restore: Callable[[], None] | None = None
+
+    @property
+    def exit_code(self) -> int | None:
+        return None if self.signum is None else 128 + int(self.signum)
+
+    @property
+    def reason(self) -> str | None:
+        return None if self.signal is None else f"signal {self.signal}"
+
+    def hold(self) -> None:
+        """From now on a repeated signal does not raise KeyboardInterrupt (the run is closing)."""
+        self.held = True
+
+    def restore(self) -> None:
+        """Put the previous handlers back (idempotent)."""
+        if self._restore is not None:
+            fn, self._restore = self._restore, None
+            fn()
+
+
+def handle_stop_signals(stop_event: threading.Event) -> SignalState:
+    """SIGINT/SIGTERM/SIGHUP -> ``stop_event.set()``; returns the state (call ``restore()``).
+
+    The non-``with`` form of :func:`install_signal_handlers`, for code whose handlers must
+    stay installed through its own closing (``SignalState.hold``). Outside the main thread
+    this installs nothing.
+    """
+    state = SignalState()
+    if threading.current_thread() is not threading.main_thread():
+        return state
+
+    def handler(signum: int, _frame: Any) -> None:
+        if stop_event.is_set() and state.signum is not None:
+            state.repeats += 1
+            if not state.held:
+                raise KeyboardInterrupt
+            return
+        state.signal = _signal.Signals(signum).name
+        state.signum = int(signum)
+        stop_event.set()
+
+    old = {s: _signal.signal(s, handler) for s in STOP_SIGNALS}
+
+    def restore() -> None:
+        for s, h in old.items():
+            _signal.signal(s, h)
+
+    state._restore = restore
+    return state
 
 
 @contextlib.contextmanager
 def install_signal_handlers(stop_event: threading.Event) -> Iterator[SignalState]:
-    """SIGINT/SIGTERM -> ``stop_event.set()`` (the loop ends ``interrupted``); old handlers restored.
+    """SIGINT/SIGTERM/SIGHUP -> ``stop_event.set()`` (the loop ends ``interrupted``); old handlers restored.
 
     A second signal while the stop is pending raises ``KeyboardInterrupt`` (the loop still
-    reports ``interrupted``). Outside the main thread this installs nothing.
+    reports ``interrupted``) unless ``SignalState.hold()`` was called. Outside the main
+    thread this installs nothing.
     """
-    state = SignalState()
-    if threading.current_thread() is not threading.main_thread():
-        yield state
-        return
-
-    def handler(signum: int, _frame: Any) -> None:
-        if stop_event.is_set():
-            raise KeyboardInterrupt
-        state.signal = _signal.Signals(signum).name
-        stop_event.set()
-
-    old = {s: _signal.signal(s, handler) for s in (_signal.SIGINT, _signal.SIGTERM)}
+    state = handle_stop_signals(stop_event)
     try:
         yield state
     finally:
-        for s, h in old.items():
-            _signal.signal(s, h)
+        state.restore()
 
 
 _STOP = object()
 
 
 class SinkRunner:
-    """A sink on its own daemon thread behind a bounded queue; ``put`` never blocks.
+    """A sink on its own daemon thread behind a bounded queue.
 
-    A full queue drops the sample (``dropped`` += 1). An exception from ``sink.write``
-    is recorded in ``error`` (first one, as text) and the sink is not called again;
-    later samples count as dropped. The physics never waits for a sink.
+    ``overflow="drop"`` (real time): ``put`` never blocks; a full queue drops the sample
+    (``dropped`` += 1), the physics never waits for a sink. ``overflow="block"`` (fast mode,
+    where no deadline is missed by waiting): ``put`` waits for room, so nothing is dropped
+    and memory stays bounded by ``maxsize`` samples.
+
+    An exception from the sink is recorded in ``error`` (first one, as text) and the sink is
+    not called again; later samples count as dropped. A *write error*
+    (``bench.sinks.is_write_error``: a full disk, a file-size limit) is also ``fatal``: its
+    reason names the file and errno, and ``stop_event`` (if given) is set so the run stops;
+    the runner then ends it ``failed``. The sink's optional ``tick()`` is called at least
+    every ``TICK_S`` of wall time, also while no samples arrive.
     """
 
-    def __init__(self, sink: Sink, maxsize: int = 10_000):
+    TICK_S = 0.2
+
+    def __init__(self, sink: Sink, maxsize: int = 10_000, *, overflow: Literal["drop", "block"] = "drop",
+                 stop_event: threading.Event | None = None):
         if maxsize < 1:
             raise ConfigError(f"SinkRunner maxsize: {maxsize!r} must be >= 1")
+        if overflow not in ("drop", "block"):
+            raise ConfigError(f"SinkRunner overflow: {overflow!r}; allowed: drop, block")
         self.sink = sink
         self.name = getattr(sink, "name", type(sink).__name__)
         self._q: queue.Queue[Any] = queue.Queue(maxsize)
         self._thread: threading.Thread | None = None
+        self.overflow = overflow
+        self.stop_event = stop_event
         self.dropped = 0
         self.written = 0
         self.error: str | None = None
+        self.fatal: str | None = None  # a write error: the run must end "failed" with this reason
+        if overflow == "block":
+            self.put = self._put_blocking  # type: ignore[method-assign]
 
     def open(self, run: RunInfo) -> None:
         """Open the sink on the caller's thread (errors surface before the run), start the thread."""
-        self.sink.open(run)
+        try:
+            self.sink.open(run)
+        except Exception as e:
+            if not is_write_error(e):
+                raise
+            self._failed(e)  # e.g. the disk is already full: the run stops at once, "failed"
         self._thread = threading.Thread(target=self._work, name=f"sink-{self.name}", daemon=True)
         self._thread.start()
 
@@ -399,21 +475,57 @@ class SinkRunner:
         except queue.Full:
             self.dropped += 1
 
+    def _put_blocking(self, t_s: float, values: Mapping[str, float]) -> None:
+        if self.error is not None:  # a dead sink would never make room
+            self.dropped += 1
+            return
+        while True:
+            try:
+                self._q.put((t_s, values), timeout=0.5)
+                return
+            except queue.Full:
+                if self.error is not None or self._thread is None or not self._thread.is_alive():
+                    self.dropped += 1
+                    return
+
+    def _failed(self, e: BaseException) -> None:
+        text = str(e) if isinstance(e, SinkWriteError) else f"{type(e).__name__}: {e}"
+        self.error = self.error or text
+        if is_write_error(e) and self.fatal is None:
+            self.fatal = f"{self.name}: {text}"
+            if self.stop_event is not None:
+                self.stop_event.set()
+
     def _work(self) -> None:
         q, write = self._q, self.sink.write
+        tick = getattr(self.sink, "tick", None)
+        tick_s = self.TICK_S
+        last = time.monotonic()
         while True:
-            item = q.get()
+            try:
+                item = q.get(timeout=tick_s) if tick is not None else q.get()
+            except queue.Empty:
+                item = None
             if item is _STOP:
                 return
-            if self.error is not None:
-                self.dropped += 1
-                continue
-            try:
-                write(*item)
-                self.written += 1
-            except Exception as e:  # noqa: BLE001 - a broken sink must never stop the physics
-                self.error = f"{type(e).__name__}: {e}"
-                self.dropped += 1
+            if item is not None:
+                if self.error is not None:
+                    self.dropped += 1
+                    continue
+                try:
+                    write(*item)
+                    self.written += 1
+                except Exception as e:  # noqa: BLE001 - a broken sink must never stop the physics
+                    self._failed(e)
+                    self.dropped += 1
+            if tick is not None and self.error is None:
+                now = time.monotonic()
+                if item is None or now - last >= tick_s:
+                    last = now
+                    try:
+                        tick()
+                    except Exception as e:  # noqa: BLE001
+                        self._failed(e)
 
     def close(self, outcome: str, timeout_s: float | None = None) -> None:
         """Drain the queue, join the thread, then ``sink.close(outcome)`` (errors recorded)."""
@@ -427,11 +539,15 @@ class SinkRunner:
         try:
             self.sink.close(outcome)
         except Exception as e:  # noqa: BLE001
-            self.error = self.error or f"{type(e).__name__}: {e}"
+            self._failed(e)
 
     def stats(self) -> dict[str, Any]:
         """For run.json: counts, the runner's error, and the sink's own ``errors`` if it keeps any."""
         out: dict[str, Any] = {"written": self.written, "dropped": self.dropped, "error": self.error}
+        if self.fatal is not None:
+            out["fatal"] = self.fatal
         if isinstance(getattr(self.sink, "errors", None), list):
             out["errors"] = list(self.sink.errors)
+        if getattr(self.sink, "warnings", None):
+            out["warnings"] = list(self.sink.warnings)
         return out

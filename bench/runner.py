@@ -24,7 +24,7 @@ from bench import config
 from bench.config import ConfigError
 from bench.daq import DaqLogger, make_run_dir, write_run_json
 from bench.dyno import Bench
-from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, install_signal_handlers
+from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, handle_stop_signals
 from bench.params import BenchParams
 from bench import signals as catalogue
 from bench.sinks import RunInfo, Sink
@@ -38,6 +38,9 @@ class RunResult:
     summary: dict[str, Any] = field(default_factory=dict)
     bag: dict[str, Any] | None = None
     sink_stats: dict[str, Any] = field(default_factory=dict)
+    outcome: str = ""  # the run's (run.json's): the loop's, or "failed" for a sink write error / bag analysis
+    reason: str | None = None
+    exit_code: int = 0  # for the CLI: 0 completed, 1 failed, 128 + signal number (130 without a signal) interrupted
 
 
 class _Stats:
@@ -129,7 +132,12 @@ def run_experiment(
 
             sinks.append(RerunSink(rerun, run_dir / "run.rrd" if rerun == "save" else None))
     sinks.extend(extra_sinks)
-    runners = [SinkRunner(s, maxsize=100_000) for s in sinks]
+    stop = stop_event or threading.Event()
+    # fast mode waits for a sink (nothing dropped, memory bounded); real time never does. A
+    # sink's write error (full disk) sets `stop`: the run ends "failed" (below)
+    fast = str(speed) == "fast"
+    runners = [SinkRunner(s, maxsize=2_000 if fast else 100_000, overflow="block" if fast else "drop",
+                          stop_event=stop) for s in sinks]
     for r in runners:
         r.open(info)
 
@@ -160,17 +168,22 @@ def run_experiment(
     first["loop.jitter_us"] = 0.0
     first["loop.overruns"] = 0.0
     log_task(0.0, first)
-    stop = stop_event or threading.Event()
     # fast mode without per-step hooks (CAN polling, on_step): the bench runs the steps between
     # two loop tasks in one call (same values, see Bench.advance)
     per_step = bridge is not None or on_step is not None
     loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop,
                         advance=None if per_step else advance)
-    with install_signal_handlers(stop):
-        result = loop.run()
+    signals = handle_stop_signals(stop)  # SIGINT/SIGTERM/SIGHUP: "interrupted"; kept until run.json is written
+    result = loop.run()
+    signals.hold()  # a repeated signal while the files close is counted, not raised
 
     bag = None
     outcome, reason = result.outcome, result.reason
+    if outcome == "interrupted" and signals.signal:
+        reason = signals.reason
+    fatal = next((r.fatal for r in runners if r.fatal), None)
+    if fatal:
+        outcome, reason = "failed", fatal
     try:
         if bench.tes is not None and outcome == "completed":
             from bench.tes_valve import write_bag_json
@@ -193,6 +206,9 @@ def run_experiment(
         for r in runners:
             r.close(outcome)
             sink_stats[r.sink.name] = r.stats()
+        fatal = next((r.fatal for r in runners if r.fatal), None)
+        if fatal and outcome != "failed":  # a write error while closing the files
+            outcome, reason = "failed", fatal
         if bridge is not None:
             bridge.close()
             sink_stats["can"] = dict(bridge.health)
@@ -201,5 +217,7 @@ def run_experiment(
                            outcome=outcome, reason=reason,
                            extra={"loop": result.as_dict(), "summary": stats.as_dict(), "sinks": sink_stats,
                                   "sink_status": {k: v for k, v in info.meta.items() if k != "start_time_utc"}})
+        signals.restore()
+    code = 0 if outcome == "completed" else 1 if outcome == "failed" else (signals.exit_code or 130)
     return RunResult(run_dir=run_dir, loop=result, bench=bench, summary=stats.as_dict(), bag=bag,
-                     sink_stats=sink_stats)
+                     sink_stats=sink_stats, outcome=outcome, reason=reason, exit_code=code)

@@ -2,13 +2,53 @@
 
 A sink receives samples ``(t_s, values)`` from the loop's sink thread. It never
 sees the physics step directly and must not assume it runs on the loop thread.
+
+Optional hooks a sink may have (``bench.loop.SinkRunner`` calls them when present):
+
+* ``tick()`` - called on the sink thread at least every ``SinkRunner.TICK_S`` of wall time,
+  also while no samples arrive, so a sink can flush its files on time;
+* ``failure`` - a text naming what failed, once a write error made the sink unusable.
+
+A write error that loses data (a full disk, a file-size limit, an I/O error) is raised as
+:class:`SinkWriteError`: the runner stops the run with outcome ``failed`` and this reason.
+Other exceptions from a sink are recorded and the run goes on without that sink.
 """
 
 from __future__ import annotations
 
+import errno as _errno
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Protocol, runtime_checkable
+
+# errors of the storage itself: no sink can go on writing after one of these
+STORAGE_ERRNOS = frozenset(
+    e for e in (getattr(_errno, n, None) for n in ("ENOSPC", "EFBIG", "EDQUOT", "EIO", "EROFS")) if e
+)
+
+
+class SinkWriteError(OSError):
+    """Writing a file failed: ``str(error)`` names the file and the errno (``[Errno 28] ENOSPC ...``)."""
+
+    def __init__(self, path: Path | str, cause: OSError | None = None, message: str | None = None,
+                 *, reason: str | None = None):
+        code = getattr(cause, "errno", None)
+        name = _errno.errorcode.get(code, "") if code else ""
+        text = message or (cause.strerror if cause is not None and cause.strerror else str(cause))
+        super().__init__(code, text)
+        self.path = str(path)
+        self.filename = str(path)
+        self.cause = cause
+        # reason: given whole (an error passed on), else "write error on PATH: [Errno N] NAME: text"
+        self.reason = reason or f"write error on {path}: " + (f"[Errno {code}] {name}: {text}" if code else text)
+
+    def __str__(self) -> str:
+        return self.reason
+
+
+def is_write_error(exc: BaseException) -> bool:
+    """True for an exception that means data could not be stored (see the module docstring)."""
+    return isinstance(exc, SinkWriteError) or (isinstance(exc, OSError) and exc.errno in STORAGE_ERRNOS)
 
 
 @dataclass
@@ -23,6 +63,13 @@ class RunInfo:
     channels: tuple[str, ...]  # signal names this run has (bench.signals names)
     config: Mapping[str, Any] = field(default_factory=dict)  # configuration after overrides
     meta: dict[str, Any] = field(default_factory=dict)  # free-form extras (start time, ...)
+
+    @property
+    def duration_s(self) -> float | None:
+        """The run's planned simulated duration (``config["run"]["duration_s"]``), if known."""
+        run = self.config.get("run") if isinstance(self.config, Mapping) else None
+        d = run.get("duration_s") if isinstance(run, Mapping) else None
+        return float(d) if isinstance(d, (int, float)) else None
 
 
 @runtime_checkable

@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -87,7 +88,7 @@ def test_mdf4_reads_back_with_names_units_rates_and_equals_csv(tmp_path):
         assert names == set(CHANNELS)
         t_csv = np.array([float(r[0]) for r in rows])
         for i, name in enumerate(logger_ch):
-            s = mdf.get(name)
+            s = mdf.get(name, raw=True)  # raw: the numbers behind value-to-text conversions (valve.command)
             assert s.unit == BY_NAME[name].unit and s.comment == BY_NAME[name].description
             assert np.allclose(np.diff(s.timestamps), 0.05, rtol=0, atol=1e-12)  # 20 Hz
             assert len(s.samples) == 60
@@ -150,22 +151,23 @@ def test_same_seed_identical_files_different_seed_differs(tmp_path):
         assert 0 < np.std(d) < 3 * 1e-3 * 10000.0
 
 
-def test_full_disk_keeps_what_was_written(tmp_path):
+def test_full_disk_stops_the_run_and_keeps_what_was_written(tmp_path):
     os.symlink("/dev/full", tmp_path / "measurement.csv")  # every CSV write fails with ENOSPC
-    logger = DaqLogger(LoggerParams(checkpoint_s=0.0))
-    runner = SinkRunner(logger, 1000)
+    logger = DaqLogger(LoggerParams())
+    stop = threading.Event()
+    runner = SinkRunner(logger, 1000, stop_event=stop)
     runner.open(RunInfo(tmp_path, "demo", 1, 0.001, 20.0, CHANNELS, meta={"start_time_utc": START}))
-    res = RealTimeLoop(_step, 0.001, "fast", [Task("daq", 0.05, runner.put)], 1.0).run()
-    # the MDF4 save on close now also hits a full disk
-    os.symlink("/dev/full", tmp_path / "measurement.mf4.tmp")
+    res = RealTimeLoop(_step, 0.001, "fast", [Task("daq", 0.05, runner.put)], 1.0, stop).run()
     runner.close(res.outcome)
-    assert res.outcome == "completed" and runner.error is None  # the run went on
-    assert any("measurement.csv" in e and "No space left" in e for e in logger.errors)
-    assert any("measurement.mf4" in e and "No space left" in e for e in logger.errors)
-    # the measurement.mf4 written at open is still there and readable; no temp file is left
-    assert not os.path.lexists(tmp_path / "measurement.mf4.tmp")
+    # the write error stops the run (the runner then ends it "failed" with this reason)
+    assert stop.is_set() and res.outcome == "interrupted" and res.steps < 1000
+    assert runner.fatal is not None and "measurement.csv" in runner.fatal and "ENOSPC" in runner.fatal
+    assert "[Errno 28]" in runner.fatal
+    assert runner.fatal == f"daq: {logger.failure}" and logger.failure.startswith(f"write error on {tmp_path}")
+    # the other file is closed properly and readable
     with MDF(tmp_path / "measurement.mf4") as mdf:
         assert len(mdf.get("engine.speed_rpm").samples) == 0
+    assert not list(tmp_path.glob("*.tmp"))
 
 
 def test_writer_for_chooses_by_suffix(tmp_path):

@@ -44,7 +44,8 @@ def main(args: argparse.Namespace) -> int:
                          rate_Hz=args.rate, duration_s=args.duration, can=args.can, rerun=args.rerun)
     s, loop = res.summary, res.loop
     exp = params.experiment
-    print(f"bench run {exp.name}: {loop.outcome}" + (f" ({loop.reason})" if loop.reason else ""))
+    outcome, reason = res.outcome or loop.outcome, res.reason if res.outcome else loop.reason
+    print(f"bench run {exp.name}: {outcome}" + (f" ({reason})" if reason else ""))
     print(f"  simulated {loop.sim_time_s:.2f} s in {loop.wall_time_s:.2f} s wall ({loop.speed}), "
           f"{loop.steps} steps of {args.dt * 1e3:g} ms, overruns {loop.overruns}")
     print(f"  lambda excursion: min {_f(s['lambda_min'])}, max {_f(s['lambda_max'])}")
@@ -57,7 +58,10 @@ def main(args: argparse.Namespace) -> int:
         print(format_report(res.bag, title=f"TES bag, {exp.name}"))
     if res.run_dir is not None:
         print(f"  run folder: {res.run_dir}")
-    return 0 if loop.outcome == "completed" else (130 if loop.outcome == "interrupted" else 1)
+    if outcome == "failed" and reason:
+        print(f"bench run: error: {reason}", file=sys.stderr)
+    # 0 completed, 1 failed, 128 + the signal's number when a signal stopped it (130 SIGINT, 143 SIGTERM, 129 SIGHUP)
+    return res.exit_code
 
 
 if __name__ == "__main__":  # pragma: no cover

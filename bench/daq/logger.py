@@ -13,22 +13,41 @@ signal's range from ``bench.signals``, or a per-channel std in the signal's unit
 quantisation to ``quantisation_bits`` over the signal's range (clamped to it). Noise
 comes from ``numpy.random.default_rng(seed)``, drawn in a fixed channel order, so the same
 seed gives identical files.
+
+Files are streamed (``bench.daq.writers``): flushed at least every ``flush_s`` of wall time
+(also while no rows arrive: the sink runner calls :meth:`DaqLogger.tick`), with a heartbeat
+in ``run.json`` after each flush (``bench.daq.run_folder.heartbeat``), so memory stays flat
+and a killed run keeps its rows. A write error (full disk, file-size limit) is raised as
+``bench.sinks.SinkWriteError``: the runner ends the run ``failed`` with that reason; the
+other files are still closed properly. Before the first row, the free space of the run
+folder's file system (and ``RLIMIT_FSIZE``) is checked against the expected file sizes
+(:func:`expected_bytes`) and a ``ResourceWarning`` is issued when they do not fit.
+
+Enumerations and flags (:data:`VALUE_TABLES`) get value-to-text conversions in the MDF4;
+its header names the author (the user), the project (``bench``) and the subject (the
+experiment).
 """
 
 from __future__ import annotations
 
 import math
+import os
+import sys
+import time
+import warnings
 from dataclasses import dataclass, field
 from datetime import datetime
+from operator import itemgetter
 from typing import Literal, Mapping, Optional
 
 import numpy as np
 
 from bench.config import ConfigError, rng
 from bench.signals import BY_NAME
-from bench.sinks import RunInfo
+from bench.sinks import RunInfo, SinkWriteError
 
-from .writers import Channel, Layout, Mdf4Writer, Writer, utc, writer_for
+from . import run_folder
+from .writers import Channel, Layout, Writer, utc, writer_for
 
 # SPEC 8: the lab logger's 20 Hz channels and the analyser's 1 Hz channels
 DEFAULT_CHANNELS: tuple[str, ...] = (
@@ -53,6 +72,51 @@ ANALYZER_CHANNELS: tuple[str, ...] = (
 ANALYZER_PREFIX = "analyzer."
 AD_EXEMPT_PREFIXES = (ANALYZER_PREFIX, "loop.")
 
+# value-to-text tables of the enumeration and flag signals (the MDF4's conversions; the CAN
+# DBC's value tables say the same for the signals it carries)
+VALUE_TABLES: dict[str, tuple[tuple[int, str], ...]] = {
+    "brake.mode": ((0, "excitation"), (1, "speed"), (2, "torque")),
+    "valve.command": ((0, "closed"), (1, "open")),
+    "valve.trigger_armed": ((0, "learning"), (1, "armed")),
+    "bag.overfill": ((0, "ok"), (1, "overfilled")),
+    "engine.stalled": ((0, "running"), (1, "stalled")),
+    "ecu.fuel_cut": ((0, "fuelling"), (1, "fuel cut")),
+    "can.watchdog_state": ((0, "off"), (1, "armed"), (2, "tripped")),
+    "can.control_owner": ((0, "local"), (1, "can")),
+}
+
+
+def value_table(name: str) -> tuple[tuple[int, str], ...]:
+    """The value-to-text table of a signal (empty for a plain number)."""
+    if name in VALUE_TABLES:
+        return VALUE_TABLES[name]
+    if name in ("throttle.source", "throttle_command.source"):  # who sets the throttle
+        from bench.control.throttle_command import SOURCES
+
+        return tuple(enumerate(SOURCES))
+    return ()
+
+
+def _user() -> str:
+    try:
+        import getpass
+
+        return getpass.getuser()
+    except Exception:  # noqa: BLE001 - no passwd entry, no LOGNAME: not worth failing a run
+        return "unknown"
+
+
+# bytes a CSV cell takes on average (repr of a float64 is up to 24 characters, plus the comma)
+CSV_BYTES_PER_CELL = 20
+MDF_BYTES_PER_CELL = 8
+
+
+def expected_bytes(n_rows: int, n_logger: int, n_analyzer: int, analyzer_rows: int) -> dict[str, int]:
+    """Expected size of each file kind for a run (rows x channels x bytes per value)."""
+    return {
+        ".csv": n_rows * (1 + n_logger + n_analyzer) * CSV_BYTES_PER_CELL,
+        ".mf4": n_rows * (1 + 8 * (1 + n_logger)) + analyzer_rows * (1 + 8 * (1 + n_analyzer)) + 64 * 1024,
+    }
 
 @dataclass(frozen=True)
 class LoggerParams:
@@ -69,7 +133,7 @@ class LoggerParams:
     noise_std_channels: tuple[str, ...] = ()  # per-channel std overrides: names ...
     noise_std_values: tuple[float, ...] = ()  # ... and std in the signal's own unit
     seed: Optional[int] = None  # None: the run's seed
-    checkpoint_s: float = field(default=10.0, metadata=rng(0.0))  # MDF4 rewrite interval (wall), 0 = off
+    flush_s: float = field(default=0.5, metadata=rng(gt=0.0, hi=1.0))  # wall time between file flushes
 
     def __post_init__(self) -> None:
         for name in self.channels + self.noise_std_channels:
@@ -95,18 +159,21 @@ class LoggerParams:
 
 def _channel(name: str) -> Channel:
     s = BY_NAME.get(name)
-    return Channel(name, s.unit, s.description) if s else Channel(name, "", "")
+    return Channel(name, s.unit, s.description, value_table(name)) if s else Channel(name, "", "", value_table(name))
 
 
 class DaqLogger:
     """Sink ``"daq"``: logger rows at ``rate_Hz`` and the analyser group, to MDF4 + CSV."""
 
     name = "daq"
+    HEARTBEAT_EVERY_S = 1.0
 
     def __init__(self, params: LoggerParams = LoggerParams()):
         self.params = params
         self.writers: list[Writer] = []
-        self.errors: list[str] = []  # OSErrors from writers (e.g. full disk); the run goes on
+        self.errors: list[str] = []  # write errors (each also stops the run: see `failure`)
+        self.warnings: list[str] = []  # e.g. the free-space check
+        self.failure: str | None = None  # the first write error: the run must end "failed"
         self.rows = 0
         self.analyzer_rows = 0
         self.logger_channels: tuple[str, ...] = ()
@@ -120,8 +187,10 @@ class DaqLogger:
         self._start = utc(run.meta.get("start_time_utc"))
         p = self.params
         self._rng = np.random.default_rng(run.seed if p.seed is None else p.seed)
-        self.writers, self.errors, self.rows, self.analyzer_rows = [], [], 0, 0
+        self.writers, self.errors, self.warnings, self.rows, self.analyzer_rows = [], [], [], 0, 0
+        self.failure = None
         self._failed: set[int] = set()
+        self._beat = time.monotonic()
         self.logger_channels = self.analyzer_channels = ()
         if run.channels:
             self._layout(run.channels)
@@ -138,12 +207,16 @@ class DaqLogger:
                 row = [float(values.get(c, math.nan)) for c in self.analyzer_channels]
                 self.analyzer_rows += 1
                 self._each("write_analyzer", t_s, row)
-        get, nan = values.get, math.nan
+        try:
+            raw = self._get(values)  # every logger channel present: one C call
+        except KeyError:
+            get, nan = values.get, math.nan
+            raw = [get(c, nan) for c in self.logger_channels]
         if self._noise_std is None and self._q_idx is None:  # no AD effects: the values as floats
             self.rows += 1
-            self._each("write_logger", t_s, [float(get(c, nan)) for c in self.logger_channels])
+            self._each("write_logger", t_s, raw)
             return
-        row = np.array([get(c, nan) for c in self.logger_channels], dtype=float)
+        row = np.array(raw, dtype=float)
         if self._noise_std is not None:
             row += self._rng.standard_normal(row.size) * self._noise_std
         if self._q_idx is not None:
@@ -152,13 +225,30 @@ class DaqLogger:
         self.rows += 1
         self._each("write_logger", t_s, row.tolist())
 
+    def tick(self) -> None:
+        """Flush the files whose ``flush_s`` has passed; a heartbeat into run.json about once a second."""
+        for i, w in enumerate(self.writers):
+            if i not in self._failed:
+                try:
+                    w.tick()
+                except OSError as e:
+                    self._record(i, e)
+        now = time.monotonic()
+        if now - self._beat >= self.HEARTBEAT_EVERY_S and self._run is not None and self._run.run_dir is not None:
+            self._beat = now
+            run_folder.heartbeat(self._run.run_dir, rows=self.rows, failure=self.failure)
+        if self.failure is not None:
+            raise SinkWriteError(self._failed_path(), reason=self.failure)
+
     def close(self, outcome: str) -> None:
         for i, w in enumerate(self.writers):
             try:
                 w.close(outcome)
             except OSError as e:
-                self._record(i, e)
-            self.errors.extend(f"{w.path.name}: {m}" for m in getattr(w, "errors", ()))
+                if i not in self._failed:
+                    self._record(i, e)
+        if self.failure is not None:
+            raise SinkWriteError(self._failed_path(), reason=self.failure)
 
     # -- internals --------------------------------------------------------------------
     def _layout(self, available: tuple[str, ...]) -> None:
@@ -168,6 +258,8 @@ class DaqLogger:
         names = tuple(dict.fromkeys(names))
         self.analyzer_channels = tuple(c for c in names if c.startswith(ANALYZER_PREFIX))
         self.logger_channels = tuple(c for c in names if not c.startswith(ANALYZER_PREFIX))
+        lc = self.logger_channels
+        self._get = (lambda v: [v[lc[0]]]) if len(lc) == 1 else ((lambda v: []) if not lc else itemgetter(*lc))
         rate = run.rate_Hz or p.rate_Hz
         layout = Layout(
             logger=tuple(map(_channel, self.logger_channels)),
@@ -176,6 +268,9 @@ class DaqLogger:
             analyzer_rate_Hz=p.analyzer_rate_Hz,
             start_time_utc=self._start or utc(None),
             comment=f"experiment: {run.experiment}; seed: {run.seed}; dt_s: {run.dt_s:g}",
+            author=_user(),
+            project="bench",
+            subject=run.experiment,
         )
         # AD effects: per logger channel, over the signal's range; exempt channels unaffected
         ad = np.array([not c.startswith(AD_EXEMPT_PREFIXES) and c in BY_NAME for c in self.logger_channels], bool)
@@ -193,16 +288,55 @@ class DaqLogger:
             self._lo, self._hi = lo[ad], hi[ad]
             self._q_step = (self._hi - self._lo) / (2.0**p.quantisation_bits - 1)
         if run.run_dir is not None:
+            self._check_space(run)
             for i, f in enumerate(p.files):
                 w = writer_for(run.run_dir / f)
-                if isinstance(w, Mdf4Writer):
-                    w.checkpoint_s = p.checkpoint_s
+                w.flush_s = p.flush_s  # type: ignore[attr-defined]
                 self.writers.append(w)
                 try:
                     w.open(layout)
                 except OSError as e:
                     self._record(i, e)
         self._opened = True
+        if self.failure is not None:
+            raise SinkWriteError(self._failed_path(), reason=self.failure)
+
+    def _check_space(self, run: RunInfo) -> None:
+        """Warn when the expected files will not fit the free space or the file-size limit."""
+        duration = run.duration_s
+        if duration is None or not math.isfinite(duration) or run.run_dir is None:
+            return
+        rate = run.rate_Hz or self.params.rate_Hz
+        rows = int(duration * rate) + 1
+        ana = int(duration * self.params.analyzer_rate_Hz) if self.analyzer_channels else 0
+        sizes = expected_bytes(rows, len(self.logger_channels), len(self.analyzer_channels), ana)
+        files = [(f, sizes.get(os.path.splitext(f)[1].lower(), 0)) for f in self.params.files]
+        total = sum(n for _, n in files)
+        problems = []
+        try:
+            import shutil
+
+            free = shutil.disk_usage(run.run_dir).free
+            if total > free:
+                problems.append(f"the measurement files need about {_mb(total)} for {duration:g} s at {rate:g} Hz, "
+                                f"but {run.run_dir} has {_mb(free)} free")
+        except OSError:
+            pass
+        try:
+            import resource
+
+            limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+            if limit != resource.RLIM_INFINITY:
+                for f, n in files:
+                    if n > limit:
+                        problems.append(f"{f} needs about {_mb(n)} but the file-size limit (ulimit -f) is {_mb(limit)}")
+        except (ImportError, OSError, ValueError):
+            pass
+        for msg in problems:
+            text = f"daq: {msg}: the run will fail when the disk is full"
+            self.warnings.append(text)
+            warnings.warn(text, ResourceWarning, stacklevel=2)
+            print(f"warning: {text}", file=sys.stderr)
 
     def _each(self, method: str, t_s: float, row: list[float]) -> None:
         for i, w in enumerate(self.writers):
@@ -212,8 +346,19 @@ class DaqLogger:
                 getattr(w, method)(t_s, row)
             except OSError as e:
                 self._record(i, e)
+        if self.failure is not None:
+            raise SinkWriteError(self._failed_path(), reason=self.failure)
 
     def _record(self, i: int, e: OSError) -> None:
         self._failed.add(i)
-        self.errors.append(f"{self.writers[i].path.name}: {type(e).__name__}: {e}")
+        text = e.reason if isinstance(e, SinkWriteError) else f"write error on {self.writers[i].path}: {e}"
+        self.errors.append(text)
+        if self.failure is None:
+            self.failure = text
 
+    def _failed_path(self) -> str:
+        return str(self.writers[min(self._failed)].path) if self._failed else "measurement"
+
+
+def _mb(n: float) -> str:
+    return f"{n / 1e6:.1f} MB" if n < 1e9 else f"{n / 1e9:.2f} GB"

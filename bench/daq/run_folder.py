@@ -8,6 +8,17 @@ is used as given (the user chose that path explicitly).
 ``run.json`` is written atomically (temp file + fsync + ``os.replace``): at the start with
 ``outcome: "running"`` and again at the end with ``completed`` / ``interrupted`` /
 ``failed`` and the reason, so a reader never sees half a file.
+
+While a run is ``running`` its ``run.json`` names the process (``process``: pid, host, the
+process's start time in clock ticks) and carries ``heartbeat_utc``, the wall time of the
+last flush of the measurement files (:func:`heartbeat`, called by the DAQ logger about once
+a second). A folder whose process died without writing the end (SIGKILL, power cut, OOM)
+stays ``running`` on disk; :func:`run_status` reports it as ``killed`` (the PID is gone or
+belongs to another process, or, for a folder from another host, the heartbeat is older than
+``HEARTBEAT_STALE_S``). Every command that reads a run folder should ask ``run_status``.
+
+A full disk must not keep the end from being written: while running, a small reserve file
+(``.run.json.reserve``, ``RESERVE_BYTES``) holds space that the final write frees first.
 """
 
 from __future__ import annotations
@@ -16,6 +27,8 @@ import json
 import os
 import platform
 import re
+import socket
+import threading
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
@@ -25,6 +38,12 @@ from bench.config import ConfigError
 
 _NAME = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]{0,63}")
 OUTCOMES = ("running", "completed", "interrupted", "failed")
+STATUSES = OUTCOMES + ("killed",)  # what run_status reports: "killed" = left running by a dead process
+HEARTBEAT_STALE_S = 60.0  # a heartbeat older than this, from a process we cannot check, is a dead run
+RESERVE_BYTES = 64 * 1024
+RESERVE_NAME = ".run.json.reserve"
+_LOCK = threading.Lock()  # run.json writes: the end and the heartbeats never interleave
+_RUNNING: dict[str, dict[str, Any]] = {}  # run folder -> its running run.json (for heartbeats)
 PACKAGES = ("bench", "numpy", "scipy", "python-can", "cantools", "asammdf", "rerun-sdk")
 
 
@@ -117,6 +136,49 @@ def atomic_write_text(path: Path, text: str) -> None:
         raise
 
 
+def _start_ticks(pid: int) -> int | None:
+    """The process's start time in clock ticks since boot (/proc/PID/stat field 22), if readable."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            stat = fh.read().decode("ascii", "replace")
+        return int(stat.rsplit(")", 1)[1].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def process_info() -> dict[str, Any]:
+    """This process, as run.json names it: pid, host, start time in clock ticks (PID reuse check)."""
+    return {"pid": os.getpid(), "host": socket.gethostname(), "start_ticks": _start_ticks(os.getpid())}
+
+
+def _now_iso() -> str:
+    return _iso(datetime.now(timezone.utc))
+
+
+def _reserve(run_dir: Path) -> None:
+    path = run_dir / RESERVE_NAME
+    if path.exists():
+        return
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o644)
+        try:
+            os.posix_fallocate(fd, 0, RESERVE_BYTES)
+        finally:
+            os.close(fd)
+    except (OSError, AttributeError):  # no space even for the reserve: the run's own writes will say so
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+
+
+def _release(run_dir: Path) -> None:
+    try:
+        os.unlink(run_dir / RESERVE_NAME)
+    except OSError:
+        pass
+
+
 def write_run_json(
     run_dir: Path | str,
     *,
@@ -128,7 +190,10 @@ def write_run_json(
     reason: str | None = None,
     extra: Mapping[str, Any] | None = None,
 ) -> Path:
-    """Write ``run_dir/run.json`` atomically; ``extra`` adds keys (e.g. ``loop``, ``sinks``)."""
+    """Write ``run_dir/run.json`` atomically; ``extra`` adds keys (e.g. ``loop``, ``sinks``).
+
+    ``running`` also records the process and a first heartbeat and keeps the space reserve;
+    any other outcome frees the reserve first and ends the heartbeats."""
     if outcome not in OUTCOMES:
         raise ValueError(f"outcome {outcome!r}: use one of {', '.join(OUTCOMES)}")
     doc: dict[str, Any] = {
@@ -139,14 +204,115 @@ def write_run_json(
         "start_time_utc": _iso(start_time_utc),
         "outcome": outcome,
         "reason": reason,
+        "process": process_info(),
     }
+    if outcome == "running":
+        doc["heartbeat_utc"] = _now_iso()
     for k, v in (extra or {}).items():
         if k in doc:
             raise ValueError(f"run.json extra key {k!r} would overwrite a standard key")
         doc[k] = v
-    path = Path(run_dir) / "run.json"
-    atomic_write_text(path, json.dumps(doc, indent=2, default=str) + "\n")
+    run_dir = Path(run_dir)
+    path = run_dir / "run.json"
+    key = str(run_dir.resolve())
+    with _LOCK:
+        if outcome == "running":
+            _reserve(run_dir)
+            _RUNNING[key] = doc
+        else:
+            _RUNNING.pop(key, None)
+            _release(run_dir)
+        atomic_write_text(path, json.dumps(doc, indent=2, default=str) + "\n")
     return path
+
+
+def heartbeat(run_dir: Path | str, **fields: Any) -> bool:
+    """Rewrite a running ``run.json`` with ``heartbeat_utc`` = now (and ``fields`` under
+    ``heartbeat``); a no-op (False) once the run's end is written or if this process did
+    not write it. A failed write (a full disk) is not an error here: False."""
+    run_dir = Path(run_dir)
+    key = str(run_dir.resolve())
+    with _LOCK:
+        doc = _RUNNING.get(key)
+        if doc is None:
+            return False
+        doc["heartbeat_utc"] = _now_iso()
+        if fields:
+            doc["heartbeat"] = dict(fields)
+        try:
+            atomic_write_text(run_dir / "run.json", json.dumps(doc, indent=2, default=str) + "\n")
+        except OSError:
+            return False
+    return True
+
+
+def _pid_alive(pid: int, start_ticks: int | None) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # exists, another user's
+    except OSError:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            stat = fh.read().decode("ascii", "replace")
+        state = stat.rsplit(")", 1)[1].split()[0]
+        if state in ("Z", "X"):  # a zombie: dead, not yet reaped
+            return False
+    except (OSError, IndexError):
+        return True
+    if start_ticks is not None:
+        now_ticks = _start_ticks(pid)
+        if now_ticks is not None and now_ticks != start_ticks:
+            return False  # the PID now belongs to another process
+    return True
+
+
+def _age_s(iso: str | None, now: datetime) -> float | None:
+    if not iso:
+        return None
+    try:
+        t = datetime.fromisoformat(str(iso).replace("Z", "+00:00"))
+    except ValueError:
+        return None
+    if t.tzinfo is None:
+        t = t.replace(tzinfo=timezone.utc)
+    return (now - t).total_seconds()
+
+
+def run_status(run_dir: Path | str, *, now: datetime | None = None,
+               stale_s: float = HEARTBEAT_STALE_S) -> tuple[str, str | None]:
+    """``(outcome, reason)`` of a run folder as it stands: run.json's outcome, except that a
+    folder left ``running`` by a process that is gone is ``("killed", reason)`` (module
+    docstring). Raises ``ConfigError`` for a folder without a readable run.json."""
+    try:
+        doc = read_run_json(run_dir)
+    except FileNotFoundError:
+        raise ConfigError(f"{run_dir}: not a run folder (no run.json)") from None
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{run_dir}/run.json: unreadable: {type(e).__name__}: {e}") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{run_dir}/run.json: not a run description (a JSON object)")
+    outcome, reason = doc.get("outcome"), doc.get("reason")
+    if outcome != "running":
+        return str(outcome), reason
+    now = now or datetime.now(timezone.utc)
+    proc = doc.get("process") if isinstance(doc.get("process"), dict) else {}
+    pid, host = proc.get("pid"), proc.get("host")
+    beat = doc.get("heartbeat_utc") or doc.get("start_time_utc")
+    age = _age_s(beat, now)
+    last = f"last flush {beat}" + (f", {age:.0f} s ago" if age is not None else "")
+    if isinstance(pid, int) and host == socket.gethostname():
+        if _pid_alive(pid, proc.get("start_ticks")):
+            return "running", None
+        return "killed", (f"the process (pid {pid}) ended without writing the run's end "
+                          f"(killed or crashed); {last}")
+    if age is None or age > stale_s:
+        who = f"pid {pid} on {host}" if pid else "no process recorded"
+        return "killed", f"no heartbeat for more than {stale_s:g} s ({who}); {last}"
+    return "running", None
 
 
 def read_run_json(run_dir: Path | str) -> dict[str, Any]:
