@@ -426,7 +426,8 @@ class SinkRunner:
     ``overflow="drop"`` (real time): ``put`` never blocks; a full queue drops the sample
     (``dropped`` += 1), the physics never waits for a sink. ``overflow="block"`` (fast mode,
     where no deadline is missed by waiting): ``put`` waits for room, so nothing is dropped
-    and memory stays bounded by ``maxsize`` samples.
+    and memory stays bounded by ``maxsize`` samples. (Handing samples over in batches was
+    measured: no faster, so one at a time.)
 
     An exception from the sink is recorded in ``error`` (first one, as text) and the sink is
     not called again; later samples count as dropped. A *write error*
@@ -476,17 +477,14 @@ class SinkRunner:
             self.dropped += 1
 
     def _put_blocking(self, t_s: float, values: Mapping[str, float]) -> None:
-        if self.error is not None:  # a dead sink would never make room
-            self.dropped += 1
-            return
-        while True:
+        while self.error is None:  # a dead sink would never make room
             try:
                 self._q.put((t_s, values), timeout=0.5)
                 return
             except queue.Full:
-                if self.error is not None or self._thread is None or not self._thread.is_alive():
-                    self.dropped += 1
-                    return
+                if self._thread is None or not self._thread.is_alive():
+                    break
+        self.dropped += 1
 
     def _failed(self, e: BaseException) -> None:
         text = str(e) if isinstance(e, SinkWriteError) else f"{type(e).__name__}: {e}"

@@ -52,7 +52,7 @@ import time
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
-from typing import Protocol, Sequence
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -123,8 +123,10 @@ class _File:
             raise SinkWriteError(self.path, e) from e
         self.size = 0
 
-    def append(self, data: bytes | bytearray | memoryview) -> None:
-        """Write all of ``data`` at the end, or cut the file back and raise SinkWriteError."""
+    def append(self, data: bytes | bytearray | memoryview, whole: Callable[[int], int] | None = None) -> int:
+        """Write all of ``data`` at the end and return its length; on an error keep the whole
+        units that made it (``whole(n)``: how many of the first n bytes end on a whole unit,
+        default none), cut the file there and raise SinkWriteError (``.kept`` = those bytes)."""
         view = memoryview(data)
         done = 0
         try:
@@ -134,9 +136,14 @@ class _File:
                     raise OSError(28, os.strerror(28))
                 done += n
         except OSError as e:
+            kept = whole(done) if whole is not None and done else 0
+            self.size += kept
             self._cut()
-            raise SinkWriteError(self.path, e) from e
+            err = SinkWriteError(self.path, e)
+            err.kept = kept  # type: ignore[attr-defined]
+            raise err from e
         self.size += done
+        return done
 
     def patch(self, offset: int, data: bytes) -> None:
         """Overwrite bytes inside what is already written (no growth: a full disk cannot refuse it)."""
@@ -215,8 +222,13 @@ class CsvWriter(_Streaming):
         self._file.create()
         names = ["time_s"] + [c.name for c in layout.logger] + [c.name for c in layout.analyzer]
         self._last = [""] * len(layout.analyzer)
-        self._buf, self._nbuf, self.rows, self._pending = [",".join(names) + "\n"], 0, 0, 0
-        self.flush()
+        self._buf, self._nbuf, self.rows, self._pending = [], 0, 0, 0
+        try:
+            self._file.append((",".join(names) + "\n").encode("ascii"))
+            self._file.sync(force=True)
+        except SinkWriteError as e:
+            raise self._fail(e) from e
+        self._flushed = time.monotonic()
 
     def write_analyzer(self, t_s: float, row: Sequence[float]) -> None:
         self._last = [_cell(v) for v in row]
@@ -238,9 +250,11 @@ class CsvWriter(_Streaming):
         if self._buf:
             data = "".join(self._buf).encode("ascii")
             self._buf, self._nbuf = [], 0
-            try:
-                self._file.append(data)  # whole rows or nothing (cut back on error)
+            try:  # on an error: the whole rows that made it stay, the part of a row is cut off
+                self._file.append(data, lambda n: data.rfind(b"\n", 0, n) + 1)
             except SinkWriteError as e:
+                self.rows += data.count(b"\n", 0, getattr(e, "kept", 0))
+                self._pending = 0
                 raise self._fail(e) from e
             self.rows += self._pending
             self._pending = 0
@@ -372,6 +386,7 @@ class Mdf4Writer(_Streaming):
             skel[dg0 + _DG_REC_ID_SIZE] = 1
             skel[dg0 + _DG_DATA:dg0 + _DG_DATA + 8] = _u64(self._dt)
             skel += b"##DT" + bytes(4) + _u64(24) + _u64(0)
+        self._size_log, self._size_ana = 1 + 8 * (len(layout.logger) + 1), 1 + 8 * (len(layout.analyzer) + 1)
         self._pack_log = struct.Struct("<B" + "d" * (len(layout.logger) + 1)).pack if layout.logger else None
         self._pack_ana = struct.Struct("<B" + "d" * (len(layout.analyzer) + 1)).pack if layout.analyzer else None
         self._pending = bytearray()
@@ -407,18 +422,42 @@ class Mdf4Writer(_Streaming):
         f = self._file
         try:
             if self._pending:
-                f.append(self._pending)  # records first: cut back to the last flush on error
-                self._pending = bytearray()
-                self.rows += self._p_rows
-                self.analyzer_rows += self._p_ana
-                self._p_rows = self._p_ana = 0
-                f.patch(self._dt + 8, _u64(f.size - self._dt))
-                for rid, n in ((1, self.rows), (2, self.analyzer_rows)):
-                    if rid in self._cycles:
-                        f.patch(self._cycles[rid], _u64(n))
+                data, self._pending = self._pending, bytearray()
+                try:  # records first; on an error the whole records that made it are counted
+                    f.append(data, lambda n: self._whole_records(data, n)[0])
+                    n_log, n_ana = self._p_rows, self._p_ana
+                except SinkWriteError as e:
+                    _, n_log, n_ana = self._whole_records(data, getattr(e, "kept", 0))
+                    self._count(n_log, n_ana)
+                    raise
+                self._count(n_log, n_ana)
             f.sync()
         except SinkWriteError as e:
             raise self._fail(e) from e
+
+    def _count(self, n_log: int, n_ana: int) -> None:
+        """The DT block's length and the groups' cycle counters, for what the file holds now."""
+        f = self._file
+        self.rows += n_log
+        self.analyzer_rows += n_ana
+        self._p_rows = self._p_ana = 0
+        f.patch(self._dt + 8, _u64(f.size - self._dt))
+        for rid, n in ((1, self.rows), (2, self.analyzer_rows)):
+            if rid in self._cycles:
+                f.patch(self._cycles[rid], _u64(n))
+
+    def _whole_records(self, data: bytes | bytearray, n: int) -> tuple[int, int, int]:
+        """(bytes, logger records, analyser records) of the whole records in data[:n]."""
+        size = {1: self._size_log, 2: self._size_ana}
+        off = n_log = n_ana = 0
+        while off < n:
+            rid = data[off]
+            if off + size[rid] > n:
+                break
+            off += size[rid]
+            n_log += rid == 1
+            n_ana += rid == 2
+        return off, n_log, n_ana
 
     def close(self, outcome: str) -> None:
         if self._file.fd < 0 or self._layout is None:
