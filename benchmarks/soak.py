@@ -64,17 +64,20 @@ def run_child(args: list[str], sample_s: float | None = None) -> dict:
     """Run ``bench run ARGS`` in a fresh process; its peak RSS (wait4), wall time, RSS samples."""
     cmd = [sys.executable, "-m", "bench.cli.__main__", "run", *args]
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    samples: list[tuple[float, int]] = []
-    if sample_s:
-        while proc.poll() is None:
+    with tempfile.TemporaryFile() as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+        samples: list[tuple[float, int]] = []
+        while True:  # wait4, not poll: the child's own rusage (poll would reap it first)
+            pid, status, usage = os.wait4(proc.pid, os.WNOHANG if sample_s else 0)
+            if pid:
+                break
             rss = _rss_kb(proc.pid)
             if rss:
                 samples.append((time.perf_counter() - t0, rss))
-            time.sleep(sample_s)
-    out = proc.stdout.read().decode(errors="replace") if proc.stdout else ""
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
+            time.sleep(sample_s or 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        log.seek(0)
+        out = log.read().decode(errors="replace")
     return {"rc": proc.returncode, "wall_s": time.perf_counter() - t0, "peak_rss_mb": usage.ru_maxrss / 1024,
             "cpu_s": usage.ru_utime + usage.ru_stime,
             "output": out, "samples": samples}
@@ -138,7 +141,6 @@ def soak(duration_s: float, root: Path, can: bool, rerun: bool) -> dict:
     meta = json.loads((out / "run.json").read_text())
     loop = meta.get("loop") or {}
     s = r["samples"]
-    third = max(1, len(s) // 3)
     rss = [kb / 1024 for _, kb in s]
     print(f"  soak {duration_s:g} s at 1 kHz logging, CAN {'on' if can else 'off'}, Rerun {'save' if rerun else 'off'}:"
           f" {meta['outcome']} (rc {r['rc']})")
@@ -148,11 +150,16 @@ def soak(duration_s: float, root: Path, can: bool, rerun: bool) -> dict:
         if isinstance(st, dict) and "dropped" in st:
             print(f"    sink {name}: written {st.get('written')}, dropped {st.get('dropped')}, error {st.get('error')}")
         elif isinstance(st, dict):
-            keys = {k: v for k, v in st.items() if isinstance(v, (int, float)) and v}
+            keys = {k: v for k, v in st.items() if not isinstance(v, (dict, list))}
             print(f"    {name}: {keys}")
     if rss:
-        print(f"    RSS: first third mean {sum(rss[:third]) / third:.1f} MB, last third mean "
-              f"{sum(rss[-third:]) / third:.1f} MB, peak {r['peak_rss_mb']:.1f} MB ({len(rss)} samples)")
+        # after start-up (imports, compile cache, files opened): RSS at 20 % of the run and at the end,
+        # and the growth rate between them
+        t = [ts for ts, _ in s]
+        i0 = next((i for i, ts in enumerate(t) if ts >= 0.2 * t[-1]), 0)
+        rate = (rss[-1] - rss[i0]) / max(t[-1] - t[i0], 1e-9) * 60
+        print(f"    RSS: {rss[i0]:.1f} MB at {t[i0]:.0f} s, {rss[-1]:.1f} MB at {t[-1]:.0f} s "
+              f"({rate:+.2f} MB/min), peak {r['peak_rss_mb']:.1f} MB ({len(rss)} samples)")
     print(f"    files {_folder_bytes(out) / 1e6:.1f} MB", flush=True)
     shutil.rmtree(out, ignore_errors=True)
     return {"meta": meta, **r}

@@ -212,9 +212,15 @@ class DaqLogger:
         except KeyError:
             get, nan = values.get, math.nan
             raw = [get(c, nan) for c in self.logger_channels]
-        if self._noise_std is None and self._q_idx is None:  # no AD effects: the values as floats
+        if self._plain:  # no AD effects: the values as they are
             self.rows += 1
-            self._each("write_logger", t_s, raw)
+            done = 0
+            try:
+                for fn in self._write_logger:
+                    fn(t_s, raw)
+                    done += 1
+            except OSError as e:
+                self._after_error(done, e, t_s, raw)
             return
         row = np.array(raw, dtype=float)
         if self._noise_std is not None:
@@ -297,6 +303,8 @@ class DaqLogger:
                     w.open(layout)
                 except OSError as e:
                     self._record(i, e)
+        self._plain = self._noise_std is None and self._q_idx is None
+        self._write_logger = [self.writers[i].write_logger for i in self._live()]
         self._opened = True
         if self.failure is not None:
             raise SinkWriteError(self._failed_path(), reason=self.failure)
@@ -338,7 +346,23 @@ class DaqLogger:
             warnings.warn(text, ResourceWarning, stacklevel=2)
             print(f"warning: {text}", file=sys.stderr)
 
-    def _each(self, method: str, t_s: float, row: list[float]) -> None:
+    def _live(self) -> list[int]:
+        return [i for i in range(len(self.writers)) if i not in self._failed]
+
+    def _after_error(self, done: int, e: OSError, t_s: float, row) -> None:
+        """The fast path's writer number ``done`` raised: record it, give the row to the rest."""
+        live = self._live()
+        self._record(live[done], e)
+        for i in live[done + 1:]:
+            try:
+                self.writers[i].write_logger(t_s, row)
+            except OSError as e2:
+                self._record(i, e2)
+        self._write_logger = [self.writers[i].write_logger for i in self._live()]
+        if self.failure is not None:
+            raise SinkWriteError(self._failed_path(), reason=self.failure)
+
+    def _each(self, method: str, t_s: float, row) -> None:
         for i, w in enumerate(self.writers):
             if i in self._failed:
                 continue
@@ -346,6 +370,7 @@ class DaqLogger:
                 getattr(w, method)(t_s, row)
             except OSError as e:
                 self._record(i, e)
+        self._write_logger = [self.writers[i].write_logger for i in self._live()]
         if self.failure is not None:
             raise SinkWriteError(self._failed_path(), reason=self.failure)
 

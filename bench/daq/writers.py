@@ -7,8 +7,9 @@ logger rate and the analyser channels at 1 Hz with their own time stamps) and ro
   same time stamp);
 * ``write_logger(t_s, row)`` - one logger row;
 * ``flush()`` - put everything received so far into the file; ``due()`` tells whether
-  ``flush_s`` of wall time (default ``FLUSH_EVERY_S``) have passed since the last flush
-  (``tick()`` = flush if due).
+  ``flush_s`` of wall time (default ``FLUSH_EVERY_S``) have passed since the last flush;
+  ``tick()`` flushes if due. Rows only flush by buffer size; the wall-time flushes come from
+  ``tick()``, which the DAQ logger's sink runner calls at least every 0.2 s.
 
 **How the 1 Hz analyser channels appear** (both files agree):
 
@@ -18,8 +19,9 @@ logger rate and the analyser channels at 1 Hz with their own time stamps) and ro
   analyser channels merged by time stamp: each row holds the *last analyser reading at or
   before* ``time_s`` and is empty before the first reading.
 
-CSV numbers are written with ``repr`` (shortest exact round trip), so the CSV holds the
-same float64 values as the MDF4; a missing value (NaN) is an empty cell.
+CSV numbers are written as ``repr`` writes them (shortest exact round trip; compiled, see
+``bench.numerics.float_repr``), so the CSV holds the same float64 values as the MDF4; a
+missing value (NaN) is an empty cell.
 
 **Streaming, flat memory, crash safety.** Both files are streams: rows are buffered in
 memory for at most ``FLUSH_EVERY_S`` of wall time (0.5 s) or ``MAX_BUFFER_BYTES``, then
@@ -49,6 +51,7 @@ import math
 import os
 import struct
 import time
+from array import array
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -57,6 +60,7 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 from bench.config import ConfigError
+from bench.numerics import float_repr
 from bench.sinks import SinkWriteError
 
 FLUSH_EVERY_S = 0.5  # wall time between flushes (the issue asks for at least one a second)
@@ -205,14 +209,19 @@ class _Streaming:
 
 
 class CsvWriter(_Streaming):
-    """measurement.csv: ``time_s``, logger channels, analyser channels (last reading)."""
+    """measurement.csv: ``time_s``, logger channels, analyser channels (last reading).
+
+    Rows are kept as float64 (``array('d')``, no per-cell objects) and turned into text at
+    each flush by ``bench.numerics.float_repr.format_rows`` (``repr`` of each cell, compiled,
+    without the GIL); with ``BENCH_NO_JIT=1`` by ``repr`` in Python, the same text.
+    """
 
     def __init__(self, path: Path):
         self.path = Path(path)
         self._file = _File(self.path)
-        self._last: list[str] = []
-        self._buf: list[str] = []
-        self._nbuf = 0
+        self._last: list[float] = []
+        self._buf = array("d")
+        self._width = 1
         self.rows = 0  # rows in the file
         self._pending = 0
         self.failed = None
@@ -221,8 +230,10 @@ class CsvWriter(_Streaming):
     def open(self, layout: Layout) -> None:
         self._file.create()
         names = ["time_s"] + [c.name for c in layout.logger] + [c.name for c in layout.analyzer]
-        self._last = [""] * len(layout.analyzer)
-        self._buf, self._nbuf, self.rows, self._pending = [], 0, 0, 0
+        self._last = [math.nan] * len(layout.analyzer)  # empty cells before the first reading
+        self._width = len(names)
+        self._max_rows = max(1, MAX_BUFFER_BYTES // (8 * self._width))
+        self._buf, self.rows, self._pending = array("d"), 0, 0
         try:
             self._file.append((",".join(names) + "\n").encode("ascii"))
             self._file.sync(force=True)
@@ -231,29 +242,37 @@ class CsvWriter(_Streaming):
         self._flushed = time.monotonic()
 
     def write_analyzer(self, t_s: float, row: Sequence[float]) -> None:
-        self._last = [_cell(v) for v in row]
+        self._last = [float(v) for v in row]
 
     def write_logger(self, t_s: float, row: Sequence[float]) -> None:
         self._check()
-        f = float
-        cells = [repr(f(v)) if v == v else "" for v in row]  # == map(_cell, row): NaN -> empty cell
-        line = ",".join([repr(f(t_s)), *cells, *self._last]) + "\n"
-        self._buf.append(line)
-        self._nbuf += len(line)
+        buf = self._buf
+        buf.append(t_s)
+        buf.extend(row)
+        buf.extend(self._last)
         self._pending += 1
-        if self._nbuf >= MAX_BUFFER_BYTES or self.due():
+        if self._pending >= self._max_rows:
             self.flush()
+
+    def _text(self) -> bytes | memoryview:
+        """The buffered rows as CSV text (every cell repr(), NaN empty)."""
+        table = np.frombuffer(self._buf, dtype=np.float64).reshape(-1, self._width)
+        if float_repr.COMPILED:
+            out = np.empty(table.size * float_repr.MAX_CELL_BYTES + len(table), np.uint8)
+            n = float_repr.format_rows(table.view(np.uint64), out)
+            return memoryview(out)[:n]
+        return "".join(",".join([_cell(v) for v in r]) + "\n" for r in table.tolist()).encode("ascii")
 
     def flush(self) -> None:
         self._check()
         self._flushed = time.monotonic()
-        if self._buf:
-            data = "".join(self._buf).encode("ascii")
-            self._buf, self._nbuf = [], 0
+        if self._pending:
+            data = self._text()
+            self._buf = array("d")
             try:  # on an error: the whole rows that made it stay, the part of a row is cut off
-                self._file.append(data, lambda n: data.rfind(b"\n", 0, n) + 1)
+                self._file.append(data, lambda n: bytes(data[:n]).rfind(b"\n") + 1)
             except SinkWriteError as e:
-                self.rows += data.count(b"\n", 0, getattr(e, "kept", 0))
+                self.rows += bytes(data[:getattr(e, "kept", 0)]).count(b"\n")
                 self._pending = 0
                 raise self._fail(e) from e
             self.rows += self._pending
@@ -412,7 +431,7 @@ class Mdf4Writer(_Streaming):
             self._pending += self._pack_log(1, t_s, *row)
             self._p_rows += 1
         self._last_t = t_s
-        if len(self._pending) >= MAX_BUFFER_BYTES or self.due():
+        if len(self._pending) >= MAX_BUFFER_BYTES:
             self.flush()
 
     def flush(self) -> None:
