@@ -324,3 +324,16 @@ def test_sink_runner_blocks_instead_of_dropping_in_fast_mode():
     RealTimeLoop(lambda t, dt: {}, 0.001, "fast", [Task("s", 0.001, runner.put)], 0.2).run()
     runner.close("completed")
     assert runner.dropped == 0 and len(got) == 200 == runner.written
+
+
+def test_review_reads_the_mdf4_enumerations_as_numbers(tmp_path):
+    """Value-to-text channels come back as their numbers to `bench review` (same as the CSV)."""
+    from bench.cli.__main__ import main
+    from bench.review.logs import read_mdf_table
+
+    assert main(["run", "step_up", "--duration", "1", "--out", str(tmp_path / "r")]) == 0
+    table = read_mdf_table(tmp_path / "r" / "measurement.mf4")
+    rows = list(csv.reader(open(tmp_path / "r" / "measurement.csv")))
+    col = rows[0].index("brake.mode")
+    assert list(table["brake.mode"]) == [float(r[col]) for r in rows[1:]]
+    assert list(table["engine.stalled"]) == [0.0] * (len(rows) - 1)

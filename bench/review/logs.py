@@ -129,7 +129,10 @@ def read_mdf_table(path: Path) -> dict[str, np.ndarray]:
         for gi, names, tg in groups:
             tg = np.asarray(tg, dtype=float)
             for n in names:
-                v = np.asarray(mdf.get(n, group=gi).samples, dtype=float)
+                sig = mdf.get(n, group=gi)
+                if sig.samples.dtype.kind in "SUO":  # a value-to-text channel (an enum, a flag): its numbers
+                    sig = mdf.get(n, group=gi, raw=True)
+                v = np.asarray(sig.samples, dtype=float)
                 if len(tg) == len(t) and np.array_equal(tg, t):
                     out[n] = v
                 else:  # hold the last reading at or before t; NaN before the first
