@@ -235,9 +235,14 @@ class Bench:
             elif cmd.action == "reset" and self.tes is not None:
                 self.tes.reset_bag()
         elif isinstance(cmd, cc.SafeState):
-            c.set_source("safe")
+            # the throttle ramps to idle, the brake holds the speed of the moment (it unloads by
+            # itself as the engine's torque falls), the sampling valve closes
+            c.set_safe(t_s, float(self.last.get("throttle.setpoint_deg", c.y.command_deg)), cmd.throttle_rate_deg_per_s)
             self.brake.set_speed_setpoint(max(self.engine.speed_rpm, 0.0))
             self.brake.set_mode("speed")
+            if self.tes is not None:  # no new opening, one in progress cut short
+                self.tes.configure(trigger_enabled=False)
+                self.tes.valve.close(t_s)
 
     # ------------------------------------------------------------------ the step
     def step(self, t_s: float, dt_s: float) -> dict[str, float]:

@@ -26,7 +26,7 @@ from bench import config
 from bench.config import ConfigError
 from bench.daq import DaqLogger, make_run_dir, write_run_json
 from bench.dyno import Bench
-from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, install_signal_handlers
+from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, handle_stop_signals
 from bench.params import BenchParams
 from bench import signals as catalogue
 from bench.sinks import RunInfo, Sink
@@ -40,6 +40,9 @@ class RunResult:
     summary: dict[str, Any] = field(default_factory=dict)
     bag: dict[str, Any] | None = None
     sink_stats: dict[str, Any] = field(default_factory=dict)
+    outcome: str = ""  # the run's (run.json's): the loop's, or "failed" for a sink write error / bag analysis
+    reason: str | None = None
+    exit_code: int = 0  # for the CLI: 0 completed, 1 failed, 128 + signal number (130 without a signal) interrupted
 
 
 class _Stats:
@@ -76,9 +79,10 @@ def _duration_limit_s() -> float:
 
 
 def check_run_options(params: BenchParams, *, speed, dt_s: float, rate_Hz: float | None, duration_s: float | None,
-                      can: str | None, rerun: str, can_bitrate: int | None = None) -> tuple[float, float]:
-    """The run's options checked (ConfigError naming the option and what is allowed); returns the
-    logging rate and the duration."""
+                      can: str | None, rerun: str, can_bitrate: int | None = None):
+    """The run's options checked (ConfigError naming the option and what is allowed; a CAN
+    interface is opened once and closed); returns the logging rate, the duration and the CAN
+    configuration (None without ``can``)."""
     if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and 0 < dt_s <= 0.05):
         raise ConfigError(f"--dt {dt_s!r}: must be > 0 and at most 0.05 s (1 ms default, 10 ms as in the thesis)")
     rate = float(rate_Hz if rate_Hz is not None else params.daq.rate_Hz)
@@ -93,15 +97,14 @@ def check_run_options(params: BenchParams, *, speed, dt_s: float, rate_Hz: float
     from bench.rerun_sink import parse_mode
 
     parse_mode(rerun)
+    can_config = None
     if can is not None:
-        from bench.can.interfaces import parse_interface
+        from bench.can.interfaces import open_check
 
-        if not str(can).strip():
-            raise ConfigError("--can '': give an interface, e.g. virtual, udp_multicast:239.74.163.2, socketcan:vcan0")
-        if can_bitrate is not None and not 1000 <= can_bitrate <= 8_000_000:
-            raise ConfigError(f"--can-bitrate {can_bitrate}: a CAN bitrate is 1000..8000000 bit/s (e.g. 500000)")
-        parse_interface(can, can_bitrate)
-    return rate, duration
+        can_config = open_check(can, can_bitrate)  # bad spec, bit rate or an interface that cannot open
+    elif can_bitrate is not None:
+        raise ConfigError(f"--can-bitrate {can_bitrate}: needs --can (the interface it is the bit rate of)")
+    return rate, duration, can_config
 
 
 def check_out(out: Path | str | None, overwrite: bool) -> None:
@@ -164,8 +167,8 @@ def run_experiment(
 
     rt_opts.check(rt_priority, cpu)
     # every option is checked before anything is written (SPEC 14)
-    rate, duration = check_run_options(params, speed=speed, dt_s=dt_s, rate_Hz=rate_Hz, duration_s=duration_s,
-                                       can=can, rerun=rerun, can_bitrate=can_bitrate)
+    rate, duration, can_config = check_run_options(params, speed=speed, dt_s=dt_s, rate_Hz=rate_Hz,
+                                                   duration_s=duration_s, can=can, rerun=rerun, can_bitrate=can_bitrate)
     params = dataclasses.replace(params, daq=dataclasses.replace(params.daq, rate_Hz=rate))
     bench = Bench(params) if parts is None else Bench(params, parts)  # bad configuration fails here
     bench.check_step(dt_s)  # a step too large for the fastest time constant fails here
@@ -177,16 +180,17 @@ def run_experiment(
     start = datetime.now(timezone.utc)
     run_dir = make_run_dir(out, exp.name, Path(logs_root), start) if write_files else None
     cfg = config.to_dict(params)
-    cfg["run"] = {"speed": str(speed), "dt_s": dt_s, "rate_Hz": rate, "duration_s": duration, "can": can,
-                  "rerun": rerun}
+    cfg["run"] = {"speed": str(speed), "dt_s": dt_s, "rate_Hz": rate, "requested_duration_s": duration,
+                  "duration_from": "--duration" if duration_s is not None else "experiment.duration_s",
+                  "can": can_config.describe() if can_config is not None else None, "rerun": rerun}
     if run_dir is not None:
         write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
                        outcome="running")
     bridge = None
-    if can:
+    if can_config is not None:
         from bench.can.bridge import CanBridge
 
-        bridge = CanBridge(can, blf_path=run_dir / "can.blf" if run_dir is not None else None)
+        bridge = CanBridge(can_config, blf_path=run_dir / "can.blf" if run_dir is not None else None)
 
     # the logged signals in catalogue order; the 1 Hz analyser ones appear after its first reading
     analyzer = tuple(s.name for s in catalogue.SIGNALS if s.name.startswith("analyzer."))
@@ -202,7 +206,12 @@ def run_experiment(
 
             sinks.append(RerunSink(rerun, run_dir / "run.rrd" if rerun == "save" else None))
     sinks.extend(extra_sinks)
-    runners = [SinkRunner(s, maxsize=100_000) for s in sinks]
+    stop = stop_event or threading.Event()
+    # fast mode waits for a sink (nothing dropped, memory bounded); real time never does. A
+    # sink's write error (full disk) sets `stop`: the run ends "failed" (below)
+    fast = str(speed) == "fast"
+    runners = [SinkRunner(s, maxsize=2_000 if fast else 100_000, overflow="block" if fast else "drop",
+                          stop_event=stop) for s in sinks]
     for r in runners:
         r.open(info)
 
@@ -227,7 +236,12 @@ def run_experiment(
     tasks = [Task("log", 1.0 / rate, log_task)]
     if bridge is not None:
         bridge.open()
-        tasks.append(Task("can", dt_s, lambda t, s: bridge.publish(t, s)))
+        control = bench.control
+
+        def publish(t: float, s: dict[str, float]) -> None:  # (the throttle's source is the CAN status too)
+            bridge.publish(t, {**s, "throttle.source": float(control.state.source)})
+
+        tasks.append(Task("can", dt_s, publish))
     status_line = None
     if status:
         from bench.status import StatusLine
@@ -240,23 +254,36 @@ def run_experiment(
     first["loop.jitter_us"] = 0.0
     first["loop.overruns"] = 0.0
     log_task(0.0, first)
-    stop = stop_event or threading.Event()
     # fast mode without per-step hooks (CAN polling, on_step): the bench runs the steps between
     # two loop tasks in one call (same values, see Bench.advance)
     per_step = bridge is not None or on_step is not None
     loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop,
                         advance=None if per_step else advance)
     realtime = rt_opts.apply(rt_priority, cpu, lock_memory)
+    signals = handle_stop_signals(stop)  # SIGINT/SIGTERM/SIGHUP: "interrupted"; kept until run.json is written
     try:
-        with install_signal_handlers(stop):
-            result = loop.run()
+        result = loop.run()
+    except BaseException:
+        signals.restore()
+        raise
     finally:
+        signals.hold()  # a repeated signal while the files close is counted, not raised
         rt_opts.restore(realtime)
         if status_line is not None:
             status_line.close()
 
+    # what the run covered (the configured experiment stays in configuration.experiment)
+    cfg["run"]["duration_s"] = result.sim_time_s
+    cfg["run"]["duration_note"] = ("simulated seconds this run covered; configuration.experiment.duration_s is the "
+                                   "experiment as configured"
+                                   + (f", which --duration {duration:g} s replaced" if duration_s is not None else ""))
     bag = None
     outcome, reason = result.outcome, result.reason
+    if outcome == "interrupted" and signals.signal:
+        reason = signals.reason
+    fatal = next((r.fatal for r in runners if r.fatal), None)
+    if fatal:
+        outcome, reason = "failed", fatal
     try:
         if bench.tes is not None and outcome == "completed":
             from bench.tes_valve import write_bag_json
@@ -279,9 +306,12 @@ def run_experiment(
         for r in runners:
             r.close(outcome)
             sink_stats[r.sink.name] = r.stats()
+        fatal = next((r.fatal for r in runners if r.fatal), None)
+        if fatal and outcome != "failed":  # a write error while closing the files
+            outcome, reason = "failed", fatal
         if bridge is not None:
             bridge.close()
-            sink_stats["can"] = dict(bridge.health)
+            sink_stats["can"] = {**bridge.health, "stats": bridge.stats()}
         if run_dir is not None:
             write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
                            outcome=outcome, reason=reason,
@@ -289,5 +319,7 @@ def run_experiment(
                                   "summary": stats.as_dict(), "sinks": sink_stats,
                                   "faults": bench.parts["faults"].report(),
                                   "sink_status": {k: v for k, v in info.meta.items() if k != "start_time_utc"}})
+        signals.restore()
+    code = 0 if outcome == "completed" else 1 if outcome == "failed" else (signals.exit_code or 130)
     return RunResult(run_dir=run_dir, loop=result, bench=bench, summary=stats.as_dict(), bag=bag,
-                     sink_stats=sink_stats)
+                     sink_stats=sink_stats, outcome=outcome, reason=reason, exit_code=code)

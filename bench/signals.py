@@ -75,11 +75,13 @@ SIGNALS: tuple[Signal, ...] = (
     # throttle servo and signal generator (SPEC 5)
     _S("throttle.setpoint_deg", "deg", 0.0, 90.0, "throttle servo set point"),
     _S("throttle.angle_deg", "deg", 0.0, 90.0, "throttle plate angle"),
+    _S("throttle.source", "-", 0.0, 3.0, "source of the throttle set point: 0 experiment, 1 signal generator, "
+       "2 CAN client, 3 safe state (CAN status; not logged as a channel)"),
     # brake (SPEC 4)
     _S("brake.torque_Nm", "Nm", 0.0, 500.0, "brake torque (load cell, filtered)"),
     _S("brake.speed_setpoint_rpm", "rpm", 0.0, 10000.0, "brake speed set point"),
     _S("brake.excitation", "-", 0.0, 1.0, "brake excitation (fraction of full)"),
-    _S("brake.mode", "-", 0.0, 3.0, "0 open excitation, 1 constant speed, 2 constant torque"),
+    _S("brake.mode", "-", 0.0, 2.0, "0 open excitation, 1 constant speed, 2 constant torque"),
     _S("dyno.engine_torque_calc_Nm", "Nm", -500.0, 600.0, "M_ICE = M_brake + J dw/dt (eq. 6.1)"),
     # instruments (SPEC 7)
     _S("lambda_meter.lambda", "-", 0.0, 10.0, "broadband lambda meter"),
@@ -126,11 +128,16 @@ SIGNALS: tuple[Signal, ...] = (
     _S("can.rx_accepted", "-", 0.0, 1.0e9, "command frames accepted"),
     _S("can.rx_rejected_wrong_length", "-", 0.0, 1.0e9, "command frames rejected: wrong length/kind"),
     _S("can.rx_rejected_unknown_id", "-", 0.0, 1.0e9, "command frames rejected: unknown id"),
-    _S("can.rx_rejected_bad_crc", "-", 0.0, 1.0e9, "command frames rejected: CRC8 mismatch"),
+    _S("can.rx_rejected_bad_crc", "-", 0.0, 1.0e9, "command frames rejected: E2E CRC mismatch"),
     _S("can.rx_rejected_stale_counter", "-", 0.0, 1.0e9, "command frames rejected: alive counter not advanced"),
     _S("can.rx_rejected_out_of_range", "-", 0.0, 1.0e9, "command frames rejected: value out of range"),
     _S("can.rx_dropped", "-", 0.0, 1.0e9, "received frames lost to a full RX queue"),
     _S("can.watchdog_trips", "-", 0.0, 1.0e9, "times the command watchdog tripped"),
+    _S("can.safe_state", "-", 0.0, 1.0, "1 while the bench holds the safe state the command watchdog put it in"),
+    _S("can.rx_synchronised", "-", 0.0, 1.0e9, "command frames that only synchronised an alive counter"),
+    _S("can.rx_unconfirmed", "-", 0.0, 1.0e9, "changed brake / signal-generator commands not applied until repeated"),
+    _S("can.rx_undecodable", "-", 0.0, 1.0e9, "received datagrams that are not CAN frames"),
+    _S("can.rx_dropped_kernel", "-", 0.0, 1.0e9, "received datagrams the kernel dropped (full socket buffer)"),
     # foreign-log channels (review, SPEC 12; bench.review.column_map targets)
     _S("throttle.position_pct", "%", -5.0, 105.0, "throttle position sensor, % of travel (foreign logs)"),
     _S("ecu.pulse_width_ms", "ms", 0.0, 100.0, "injector pulse width (foreign logs)"),

@@ -70,7 +70,7 @@ CASES = [
     ("rerun garbage", ["run", "step_up", "--rerun", "garbage"], 2, r"--rerun 'garbage': use save, off or a viewer URL"),
     ("rerun http url", ["run", "step_up", "--rerun", "http://x"], 2, r"--rerun 'http://x'"),
     ("rerun bad port", ["run", "step_up", "--rerun", "rerun+http://127.0.0.1:99999/proxy"], 2, r"bad port"),
-    ("can empty", ["run", "step_up", "--can", ""], 2, r"--can '': give an interface"),
+    ("can empty", ["run", "step_up", "--can", ""], 2, r"--can '': empty interface; use INTERFACE:CHANNEL"),
     ("can unknown", ["run", "step_up", "--can", "bogus:0"], 2, r"bogus"),
     ("can not multicast", ["run", "step_up", "--can", "udp_multicast:10.0.0.1"], 2, r"not a multicast group"),
     ("can bitrate", ["run", "step_up", "--can", "virtual", "--can-bitrate", "3"], 2, r"--can-bitrate 3"),

@@ -279,19 +279,11 @@ def test_valve_command_sets_edge_duration_and_enable_on_a_running_bench():
     assert len(b.tes.valve.openings) == n  # crossings no longer open it
 
 
-_SAFE_STATE_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "bench.dyno.Bench.apply_command's SafeState branch snaps the throttle closed (source 'safe' = travel "
-    "minimum at once): from a loaded point the wall film floods the cylinders past the rich limit, the charge "
-    "misfires and the engine stalls within ~1 s. Fix (lead, bench/dyno.py + bench/control/throttle_command.py): "
-    "ramp the set point from its value at the trip down to the travel minimum at "
-    "SafeState.throttle_rate_deg_per_s (10 deg/s), brake holding the present speed as now; then remove this marker"))
-
-
 @pytest.mark.parametrize("load", [
     "tes",  # the TES loop at its light load: survives today
-    pytest.param("wide_open_throttle", marks=_SAFE_STATE_XFAIL),
-    pytest.param("brake_excitation", marks=_SAFE_STATE_XFAIL),
-    pytest.param("step_up", marks=_SAFE_STATE_XFAIL),
+    "wide_open_throttle",
+    "brake_excitation",
+    "step_up",
 ])
 def test_safe_state_holds_the_engine_at_idle(load):
     """A client that took control and vanished: the watchdog's SafeState must leave the engine

@@ -23,12 +23,14 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="override a parameter or experiment field, e.g. engine.wall_wetting.tau_s=0.5")
     p.add_argument("--params", action="append", default=[], metavar="FILE.toml",
                    help="parameter file(s) merged before --set (e.g. the output of bench validate --fit)")
-    p.add_argument("--can", default=None, metavar="INTERFACE[:CHANNEL]",
-                   help="publish CAN frames and accept commands: virtual, udp_multicast:239.74.163.2, socketcan:vcan0")
+    p.add_argument("--can", nargs="?", const="python-can", default=None, metavar="INTERFACE[:CHANNEL]",
+                   help="publish CAN frames and accept commands: INTERFACE:CHANNEL[,KEY=VALUE] (socketcan:vcan0, "
+                        "pcan:PCAN_USBBUS1, vector:0, virtual:bench), udp_multicast[:GROUP[:PORT]][@IFACE] (loopback "
+                        "only unless @IFACE); without a value python-can's own configuration")
     p.add_argument("--rerun", default="off", metavar="save|off|URL",
                    help="Rerun recording: save (run.rrd in the run folder), a viewer URL, or off (default)")
     p.add_argument("--can-bitrate", type=int, default=None, metavar="BIT/S",
-                   help="bus bitrate for hardware interfaces (e.g. 500000)")
+                   help="bus bit rate for hardware interfaces, 1000..1000000 (e.g. 500000)")
     p.add_argument("--overwrite", action="store_true",
                    help="--out names an earlier run folder: clear it first (else that is an error)")
     p.add_argument("--quiet", action="store_true", help="no status line and no summary, only errors")
@@ -75,7 +77,8 @@ def main(args: argparse.Namespace) -> int:
         return 0 if res.loop.outcome == "completed" else (130 if res.loop.outcome == "interrupted" else 1)
     s, loop = res.summary, res.loop
     exp = params.experiment
-    print(f"bench run {exp.name}: {loop.outcome}" + (f" ({loop.reason})" if loop.reason else ""))
+    outcome, reason = res.outcome or loop.outcome, res.reason if res.outcome else loop.reason
+    print(f"bench run {exp.name}: {outcome}" + (f" ({reason})" if reason else ""))
     print(f"  simulated {loop.sim_time_s:.2f} s in {loop.wall_time_s:.2f} s wall ({loop.speed}), "
           f"{loop.steps} steps of {args.dt * 1e3:g} ms, overruns {loop.overruns}")
     print(f"  lambda excursion: min {_f(s['lambda_min'])}, max {_f(s['lambda_max'])}")
@@ -88,7 +91,10 @@ def main(args: argparse.Namespace) -> int:
         print(format_report(res.bag, title=f"TES bag, {exp.name}"))
     if res.run_dir is not None:
         print(f"  run folder: {res.run_dir}")
-    return 0 if loop.outcome == "completed" else (130 if loop.outcome == "interrupted" else 1)
+    if outcome == "failed" and reason:
+        print(f"bench run: error: {reason}", file=sys.stderr)
+    # 0 completed, 1 failed, 128 + the signal's number when a signal stopped it (130 SIGINT, 143 SIGTERM, 129 SIGHUP)
+    return res.exit_code
 
 
 if __name__ == "__main__":  # pragma: no cover

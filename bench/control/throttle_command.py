@@ -41,6 +41,8 @@ State = np.dtype([
     ("source", np.int64),  # Source
     ("can_deg", "f8"),  # a CAN client's set point
     ("pi_integral_deg", "f8"),  # the torque PI's integrator
+    # the safe state's ramp: from safe_from_deg at safe_t0_s down at safe_rate_deg_per_s
+    ("safe_from_deg", "f8"), ("safe_t0_s", "f8"), ("safe_rate_deg_per_s", "f8"),
 ])
 Constants = np.dtype([
     ("fixed", np.int64),  # 1: stationary at a fixed throttle_deg
@@ -63,8 +65,8 @@ def setpoint_deg(s, k, d, t_s: float, dt_s: float, table_tq: np.ndarray, table_t
     src = s.source
     if src == CAN:
         return s.can_deg
-    if src == SAFE:
-        return k.travel_min_deg
+    if src == SAFE:  # ramped to the idle position (a snap closed floods the cylinders with wall film)
+        return max(k.travel_min_deg, s.safe_from_deg - s.safe_rate_deg_per_s * max(t_s - s.safe_t0_s, 0.0))
     if src == SIGNAL_GENERATOR:
         return siggen_deg
     if k.fixed != 0:
@@ -155,6 +157,14 @@ class ThrottleCommand(Component):
         self.state.source = SOURCES.index(src)
         if self.needs_table():
             self.build_table()
+
+    def set_safe(self, t_s: float, from_deg: float, rate_deg_per_s: float) -> None:
+        """The safe state from ``t_s``: the set point ramps from ``from_deg`` down to the travel
+        minimum (the idle position) at ``rate_deg_per_s`` (inf: at once)."""
+        s = self.state
+        s.safe_t0_s, s.safe_from_deg = float(t_s), float(from_deg)
+        s.safe_rate_deg_per_s = float(rate_deg_per_s) if rate_deg_per_s > 0 else math.inf
+        self.set_source("safe")
 
     def set_can(self, angle_deg: float) -> None:
         self.state.can_deg = float(angle_deg)

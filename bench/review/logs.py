@@ -302,7 +302,10 @@ def read_mdf_table(path: Path) -> Table:
             tg = np.asarray(tg, dtype=float)
             for n in names:
                 try:
-                    v = np.asarray(mdf.get(n, group=gi).samples, dtype=float)
+                    sig = mdf.get(n, group=gi)
+                    if sig.samples.dtype.kind in "SUO":  # a value-to-text channel (an enum, a flag): its numbers
+                        sig = mdf.get(n, group=gi, raw=True)
+                    v = np.asarray(sig.samples, dtype=float)
                 except (TypeError, ValueError):  # text, byte arrays, structures: not a signal
                     continue
                 if v.ndim != 1:

@@ -189,6 +189,14 @@ class ValveActuator(Component):
             return True
         return False
 
+    def close(self, t_s: float) -> None:
+        """End a command that is on at ``t_s`` now (the valve then closes after its delay)."""
+        v = self.state
+        if v.n >= 1 and v.last_open_s <= t_s < v.last_close_s:
+            v.last_close_s = float(t_s)
+            if self.openings:
+                self.openings[-1]["close_s"] = float(t_s)
+
     def step(self, t_s: float, dt_s: float) -> None:
         """Advance to t_s + dt_s; ``mean_position`` is the exact mean over the step."""
         self.call_step(t_s, dt_s, 0.0, float(self.state.stick_s))
