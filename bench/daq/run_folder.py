@@ -24,6 +24,7 @@ A full disk must not keep the end from being written: while running, a small res
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import re
@@ -179,6 +180,22 @@ def _release(run_dir: Path) -> None:
         pass
 
 
+def _strict(v: Any) -> Any:
+    """JSON that every reader accepts: a non-finite number (an unlimited duration, an empty
+    extreme) becomes the string "inf", "-inf" or "nan" (JSON has no such numbers)."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return "nan" if v != v else ("inf" if v > 0 else "-inf")
+    if isinstance(v, Mapping):
+        return {k: _strict(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_strict(x) for x in v]
+    return v
+
+
+def _json_text(doc: Mapping[str, Any]) -> str:
+    return json.dumps(_strict(doc), indent=2, default=str, allow_nan=False) + "\n"
+
+
 def write_run_json(
     run_dir: Path | str,
     *,
@@ -222,7 +239,7 @@ def write_run_json(
         else:
             _RUNNING.pop(key, None)
             _release(run_dir)
-        atomic_write_text(path, json.dumps(doc, indent=2, default=str) + "\n")
+        atomic_write_text(path, _json_text(doc))
     return path
 
 
@@ -240,7 +257,7 @@ def heartbeat(run_dir: Path | str, **fields: Any) -> bool:
         if fields:
             doc["heartbeat"] = dict(fields)
         try:
-            atomic_write_text(run_dir / "run.json", json.dumps(doc, indent=2, default=str) + "\n")
+            atomic_write_text(run_dir / "run.json", _json_text(doc))
         except OSError:
             return False
     return True

@@ -488,8 +488,13 @@ def _bench_table_to_log(table: Table, path: Path, name: str) -> Log:
 def load_log(path: str | Path, map_arg: str | Path | None = None) -> Log:
     """A run folder, an MDF4 file or a CSV file (with a column map for foreign names)."""
     path = Path(path)
+    status = None
     if path.is_dir():
         name = path.name
+        if (path / "run.json").is_file():
+            from bench.daq.run_folder import run_status
+
+            status = run_status(path)  # a run left "running" by a dead process is "killed"
         for fname in ("measurement.csv", "measurement.mf4"):
             if (path / fname).is_file():
                 path = path / fname
@@ -504,9 +509,12 @@ def load_log(path: str | Path, map_arg: str | Path | None = None) -> Log:
     m = cm.load(map_arg) if map_arg is not None else None
     if _is_mdf(path):
         table = read_mdf_table(path)
-        if m is not None:
-            return apply_map(table, m, path, name, master=True)
-        return _bench_table_to_log(table, path, name)
-    if m is not None:
-        return apply_map(read_csv_table(path, m.file), m, path, name)
-    return _bench_table_to_log(read_csv_table(path), path, name)
+        log = apply_map(table, m, path, name, master=True) if m is not None else _bench_table_to_log(table, path, name)
+    elif m is not None:
+        log = apply_map(read_csv_table(path, m.file), m, path, name)
+    else:
+        log = _bench_table_to_log(read_csv_table(path), path, name)
+    if status is not None and status[0] != "completed":
+        log.notes.insert(0, f"the run did not complete: {status[0]}" + (f" ({status[1]})" if status[1] else "")
+                         + "; the log ends where it stopped")
+    return log

@@ -319,6 +319,13 @@ def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool =
     run = Path(run_dir)
     if not run.is_dir():
         raise ConfigError(f"{run}: not a run folder")
+    if (run / "run.json").is_file() and not (run / "bag.json").is_file():
+        from bench.daq.run_folder import run_status
+
+        outcome, reason = run_status(run)
+        if outcome != "completed":  # the bag is analysed when a run completes
+            raise ConfigError(f"{run}: the run did not complete ({outcome}" + (f": {reason}" if reason else "")
+                              + "), so it has no bag.json to report; the measurement files hold what it logged")
     bag = load_bag(run / "bag.json")
     cols = load_measurement(run / "measurement.csv")
     text = format_report(bag)
