@@ -6,7 +6,10 @@ wiring's step order, each input read by name from its producer's output record
 (``engine_y.speed_rpm``) or bundle (``engine_port``), and stops after a step in which a part
 returned events (they are left in the ``events`` record, one field per part that has events).
 Its arguments are every part's data by name (``brake_state``, ``brake_constants``, ...), then the
-noise draws of the parts that have noise (``brake_noise[j]``).
+noise draws of the parts that have noise (``brake_noise[j]``), then the recording: after every
+step whose end is a multiple of ``rec_i[1]`` steps (0: none), the bus (every part's outputs,
+one float array the output records are views of) is copied into row ``rec_i[0]`` of ``rec`` with
+its time in ``rec_t`` (a block of rows for the logger, without a Python call per sample).
 
 The loop keeps the GIL: in fast mode, releasing it for every run of steps let the sink threads
 take it and made the loop wait for it back at every return (the whole run took 1.6x longer);
@@ -93,6 +96,7 @@ def loop_source(w: Wiring) -> str:
         else:
             calls.append(call)
     params += [f"{p.name}_noise" for p in w.order if p.noise_stream is not None]
+    params += ["bus", "rec", "rec_t", "rec_i"]
     signature = ", ".join(["k0", "n", "t_mul", "t_div", "dt_s", "events_a", *params])
     order = ", ".join(p.name for p in w.order)
     return (
@@ -103,10 +107,18 @@ def loop_source(w: Wiring) -> str:
         f"def bench_steps({signature}):\n"
         '    """Steps k0 .. k0 + n - 1 at t = k t_mul / t_div; returns the steps done (events: see events)."""\n'
         + textwrap.indent("\n".join(unwrap), " " * 4) + "\n"
+        "    every = rec_i[1]\n"
+        "    k_int = int(k0)\n"
         "    for j in range(n):\n"
         "        t_s = (k0 + j) * t_mul / t_div\n"
         "        stop = False\n"
         + textwrap.indent("\n".join(calls), " " * 8) + "\n"
+        "        if every > 0 and (k_int + j + 1) % every == 0 and rec_i[0] < rec.shape[0]:\n"
+        "            r = rec_i[0]\n"
+        "            for c in range(bus.shape[0]):\n"
+        "                rec[r, c] = bus[c]\n"
+        "            rec_t[r] = (k0 + j + 1) * t_mul / t_div\n"
+        "            rec_i[0] = r + 1\n"
         "        if stop:\n"
         "            return j + 1\n"
         "    return n\n"

@@ -45,6 +45,26 @@ def wiring_for(params: BenchParams, registry: tuple[Part, ...] = PARTS) -> Wirin
     return compile_wiring(build_parts(params, registry))
 
 
+class Recorder:
+    """Rows of every bus signal that the compiled loop records after each step ending on a
+    multiple of ``every`` steps (``Bench.advance(..., record=)``): ``names`` the columns,
+    ``take()`` the rows so far (times, rows) and starts again. ``capacity`` rows at most per
+    take; a run of steps longer than ``capacity * every`` must be split by the caller."""
+
+    def __init__(self, bench: "Bench", every: int, capacity: int) -> None:
+        self.names = tuple(bench._bus_names)
+        self.every = int(every)
+        self.capacity = int(capacity)
+        self.rows = np.zeros((self.capacity, len(self.names)))
+        self.t = np.zeros(self.capacity)
+        self.i = np.array([0, self.every], dtype=np.int64)  # next row, every
+
+    def take(self) -> tuple[np.ndarray, np.ndarray]:
+        n = int(self.i[0])
+        self.i[0] = 0
+        return self.t[:n].copy(), self.rows[:n].copy()
+
+
 MOTORING_TOLERANCE_NM = 0.5  # a first operating point needing less motoring settles a few rpm lower
 
 
@@ -62,6 +82,7 @@ class Bench:
         self._events = record(codegen.events_dtype(self.wiring))
         self._events_arg = codegen.as_argument(self._events)
         self._bus_names, self._bus = self._make_bus()
+        self._no_record = Recorder(self, 0, 1)  # the loop's recording arguments when nothing is recorded
         self._zeros = np.zeros(0)
         self._entry = None
         self._args_ids: list[int] | None = None
@@ -117,7 +138,9 @@ class Bench:
             names += [p.signals[f] for f in p.Outputs.names]
         bus = np.zeros(len(names))
         off = 0
+        self._bus_columns: dict[str, slice] = {}
         for p, n in sizes:
+            self._bus_columns[p.name] = slice(off, off + n)
             view = bus[off:off + n].view(p.Outputs).view(np.recarray)[0]
             copy_into(view, p.y)
             p.y = view
@@ -251,16 +274,19 @@ class Bench:
         self.last = self._collect()
         return self.last
 
-    def advance(self, k_start: int, k_end: int, dt_s: float, steps_per_s: float | None = None) -> dict[str, float]:
+    def advance(self, k_start: int, k_end: int, dt_s: float, steps_per_s: float | None = None,
+                record: "Recorder | None" = None) -> dict[str, float]:
         """Steps k_start .. k_end-1, step k from t_k = k / steps_per_s (the loop's time grid) or,
         without ``steps_per_s``, t_k = k * dt_s; returns the signals after the last step (the
         same as ``step(t_k, dt_s)`` for each k in turn would). A NumericalFault carries the
-        failing step's index k in ``step_index``."""
+        failing step's index k in ``step_index``. ``record``: every signal after each step that
+        ends on a multiple of ``record.every`` steps goes into its rows (what the signals would
+        have been then; absent ones NaN)."""
         n = int(k_end) - int(k_start)
         if n <= 0:
             return self.last
         t_mul, t_div = (1.0, float(steps_per_s)) if steps_per_s is not None else (float(dt_s), 1.0)
-        self._run(float(k_start), n, t_mul, t_div, float(dt_s), int(k_start))
+        self._run(float(k_start), n, t_mul, t_div, float(dt_s), int(k_start), record or self._no_record)
         self.last = self._collect()
         return self.last
 
@@ -286,16 +312,19 @@ class Bench:
         are written after the bench is built, and a paced run should start stepping at once."""
         if self._entry is None:
             z = self._zero(1)
+            r = self._no_record
             self._entry = entry_point(self._loop, (0.0, 0, 1.0, 1.0, float(dt_s), self._events_arg, *self._args(dt_s),
-                                                   *[z for _ in self._noisy]))
+                                                   *[z for _ in self._noisy], self._bus, r.rows, r.t, r.i))
 
     def _zero(self, n: int) -> np.ndarray:
         if len(self._zeros) < n:
             self._zeros = np.zeros(max(n, 2 * len(self._zeros), 128))
         return self._zeros
 
-    def _run(self, k0: float, n: int, t_mul: float, t_div: float, dt_s: float, k_index: int | None) -> float:
+    def _run(self, k0: float, n: int, t_mul: float, t_div: float, dt_s: float, k_index: int | None,
+             rec: "Recorder | None" = None) -> float:
         """Run n steps from index k0 (t = k t_mul / t_div); returns the end time of the last one."""
+        rec = rec or self._no_record
         noise = []
         for p in self._noisy:
             z = p.draw_noise(n) if p.noisy else None
@@ -306,8 +335,9 @@ class Bench:
         while done < n:
             args = self._args(dt_s)
             flags[:] = 0
+            r0 = int(rec.i[0])
             m = self._entry(k0 + done, n - done, t_mul, t_div, dt_s, self._events_arg, *args,
-                            *[z[done:] for z in noise])
+                            *[z[done:] for z in noise], self._bus, rec.rows, rec.t, rec.i)
             done += m
             if flags.any():
                 t_s = (k0 + (done - 1)) * t_mul / t_div
@@ -323,5 +353,12 @@ class Bench:
                     if isinstance(errors[0], NumericalFault) and k_index is not None:
                         errors[0].step_index = k_index + done - 1
                     raise errors[0]
+                # a row of the step that stopped the loop holds the signals after its events
+                if rec.i[0] > r0 and rec.t[rec.i[0] - 1] == (k0 + done) * t_mul / t_div:
+                    rec.rows[rec.i[0] - 1] = self._bus
+            if rec.i[0] > r0:
+                for p in self._publishers:  # absent outputs (an analyser before its first sample)
+                    if not p.publishes():
+                        rec.rows[r0:rec.i[0], self._bus_columns[p.name]] = np.nan
         return (k0 + (n - 1)) * t_mul / t_div + dt_s
 

@@ -14,6 +14,12 @@ task) instead of ``step`` once per step; the tasks see the same values. If it ra
 attribute ``step_index`` on the exception names the step that failed (else the segment's
 first step is taken).
 
+A *block task* (:class:`BlockTask`, fast mode with ``advance`` only) is a periodic task whose
+samples the model records itself: ``advance(..., record=task.recorder)`` fills the recorder's
+rows at the task's due steps inside one call, and the loop hands them over as one block,
+``fn(times, rows)``, per segment (segments of up to ``BLOCK_SEGMENT`` steps): no Python call
+per sample, the same values (the 1 kHz logger's path).
+
 Pacing, one code path for every speed (``_Pacer.wait`` is the only difference):
 
 * deadline of step k: ``start_ns + floor(k * dt_s / speed * 1e9)`` computed exactly with
@@ -72,6 +78,7 @@ __all__ = [
 
 SPIN_NS = 300_000  # spin (busy-wait) for the last 0.3 ms before a deadline
 MAX_SEGMENT = 100  # steps between stop_event checks when no task falls due sooner
+BLOCK_SEGMENT = 1000  # the same with a block task (its samples do not end a segment)
 SWITCH_INTERVAL_S = 1e-4  # GIL switch interval while pacing (see RealTimeLoop.run)
 
 
@@ -98,6 +105,17 @@ class Task:
     name: str
     period_s: float
     fn: Callable[[float, Mapping[str, float]], None]
+
+
+@dataclass
+class BlockTask:
+    """A periodic task fed in blocks: ``fn(times, rows)`` with the rows ``recorder`` (e.g.
+    ``bench.dyno.Recorder``: ``every``, ``capacity``, ``take()``) took at every due step."""
+
+    name: str
+    period_s: float
+    fn: Callable[[Any, Any], None]
+    recorder: Any
 
 
 @dataclass
@@ -198,7 +216,8 @@ class RealTimeLoop:
         stop_event: threading.Event | None = None,
         *,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
-        advance: Callable[[int, int, float, float], Mapping[str, float]] | None = None,
+        advance: Callable[..., Mapping[str, float]] | None = None,
+        block: BlockTask | None = None,
     ):
         if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
             raise ConfigError(f"dt_s: {dt_s!r} must be a finite number > 0")
@@ -215,6 +234,15 @@ class RealTimeLoop:
             self.n_steps = math.floor(duration_s / self.dt_s + 1e-9)
         self.tasks = list(tasks)
         self._every = [_steps_per(t.period_s, self.dt_s, f"task {t.name!r}") for t in self.tasks]
+        self.block = block
+        if block is not None:
+            if advance is None or factor is not None:
+                raise ConfigError(f"block task {block.name!r}: only in fast mode with an advance function")
+            every = _steps_per(block.period_s, self.dt_s, f"task {block.name!r}")
+            if every != block.recorder.every:
+                raise ConfigError(f"block task {block.name!r}: its recorder records every {block.recorder.every} "
+                                  f"steps, the task is due every {every}")
+            self._block_segment = max(1, min(BLOCK_SEGMENT, block.recorder.capacity * every))
         self.stop_event = threading.Event() if stop_event is None else stop_event
 
     @staticmethod
@@ -239,6 +267,9 @@ class RealTimeLoop:
         stop = self.stop_event
         tasks, every = self.tasks, self._every
         calls = [0] * len(tasks)
+        block = self.block
+        block_calls = 0
+        segment = self._block_segment if block is not None else MAX_SEGMENT
         next_due = list(every)  # step count at which each task is next due
         nearest = min(next_due) if next_due else -1
         n_steps = self.n_steps
@@ -268,13 +299,20 @@ class RealTimeLoop:
                     outcome, reason = "interrupted", "stop requested"
                     break
                 # a segment: the steps up to the next due task (at most MAX_SEGMENT steps)
-                end = done + MAX_SEGMENT
+                end = done + segment
                 if 0 < nearest < end:
                     end = nearest
                 if n_steps is not None and n_steps < end:
                     end = n_steps
                 jit = 0
-                if advance is not None:
+                if block is not None:
+                    k = done
+                    out = advance(done, end, inv, dt, record=block.recorder)
+                    times, rows = block.recorder.take()
+                    if len(times):
+                        block.fn(times, rows)
+                        block_calls += len(times)
+                elif advance is not None:
                     k = done
                     out = advance(done, end, inv, dt)
                 else:
@@ -305,6 +343,17 @@ class RealTimeLoop:
                 failed = getattr(e, "step_index", None) if advance is not None else None
                 done = failed if isinstance(failed, int) else k
         finally:
+            if block is not None:  # the rows of a segment that stopped early (a fault, an interrupt)
+                times, rows = block.recorder.take()
+                keep = times <= done / inv + 1e-9 * dt  # not the failed step's own row
+                times, rows = times[keep], rows[keep]
+                if len(times):
+                    try:
+                        block.fn(times, rows)
+                        block_calls += len(times)
+                    except Exception as e:  # noqa: BLE001 - the run's own failure is reported first
+                        if exc is None:
+                            outcome, reason, exc = "failed", f"{type(e).__name__}: {e}", e
             if not fast:
                 sys.setswitchinterval(old_switch)
                 gc.unfreeze()
@@ -327,7 +376,7 @@ class RealTimeLoop:
             jitter_max_us=jmax,
             wall_time_s=wall,
             speed=self.speed_label,
-            task_calls={t.name: c for t, c in zip(tasks, calls)},
+            task_calls={**{t.name: c for t, c in zip(tasks, calls)}, **({block.name: block_calls} if block else {})},
             exception=exc,
             traceback=tb,
         )
@@ -418,6 +467,7 @@ def install_signal_handlers(stop_event: threading.Event) -> Iterator[SignalState
 
 
 _STOP = object()
+_BLOCK = object()  # a queue item (_BLOCK, times, names, rows): many samples at once
 
 
 class SinkRunner:
@@ -448,6 +498,9 @@ class SinkRunner:
         self.sink = sink
         self.name = getattr(sink, "name", type(sink).__name__)
         self._q: queue.Queue[Any] = queue.Queue(maxsize)
+        self.maxsize = maxsize
+        self._block_rows = 0  # samples queued in blocks (bounded by maxsize like single samples)
+        self._room = threading.Condition()
         self._thread: threading.Thread | None = None
         self.overflow = overflow
         self.stop_event = stop_event
@@ -477,14 +530,57 @@ class SinkRunner:
             self.dropped += 1
 
     def _put_blocking(self, t_s: float, values: Mapping[str, float]) -> None:
+        self._put_item((t_s, values), 1)
+
+    def _put_item(self, item, n: int) -> None:
         while self.error is None:  # a dead sink would never make room
             try:
-                self._q.put((t_s, values), timeout=0.5)
+                self._q.put(item, timeout=0.5)
                 return
             except queue.Full:
                 if self._thread is None or not self._thread.is_alive():
                     break
-        self.dropped += 1
+        self.dropped += n
+
+    def put_block(self, times, names: tuple[str, ...], rows) -> None:
+        """Queue many samples at once (``rows[i]`` over ``names`` at ``times[i]``; the arrays are
+        the caller's to give away). A sink with ``write_block`` takes them so; another gets
+        one ``write(t, {name: value, "loop.jitter_us": 0, "loop.overruns": 0})`` per sample."""
+        item = (_BLOCK, times, names, rows)
+        n = len(times)
+        with self._room:
+            if self.overflow == "block":
+                while (self._block_rows and self._block_rows + n > self.maxsize and self.error is None
+                       and self._thread is not None and self._thread.is_alive()):
+                    self._room.wait(0.5)
+            elif self._block_rows and self._block_rows + n > self.maxsize:
+                self.dropped += n
+                return
+            self._block_rows += n
+        if self.overflow == "block":
+            self._put_item(item, n)
+            return
+        try:
+            self._q.put_nowait(item)
+        except queue.Full:
+            self.dropped += n
+            self._done_rows(n)
+
+    def _done_rows(self, n: int) -> None:
+        with self._room:
+            self._block_rows -= n
+            self._room.notify_all()
+
+    def _write_block(self, times, names, rows) -> None:
+        wb = getattr(self.sink, "write_block", None)
+        if wb is not None:
+            wb(times, names, rows)
+            return
+        write = self.sink.write
+        for t, row in zip(times.tolist(), rows.tolist()):
+            values = dict(zip(names, row))
+            values["loop.jitter_us"] = values["loop.overruns"] = 0.0
+            write(t, values)
 
     def _failed(self, e: BaseException) -> None:
         text = str(e) if isinstance(e, SinkWriteError) else f"{type(e).__name__}: {e}"
@@ -507,15 +603,24 @@ class SinkRunner:
             if item is _STOP:
                 return
             if item is not None:
-                if self.error is not None:
-                    self.dropped += 1
-                    continue
+                blk = item[0] is _BLOCK
+                n = len(item[1]) if blk else 1
                 try:
-                    write(*item)
-                    self.written += 1
-                except Exception as e:  # noqa: BLE001 - a broken sink must never stop the physics
-                    self._failed(e)
-                    self.dropped += 1
+                    if self.error is not None:
+                        self.dropped += n
+                        continue
+                    try:
+                        if blk:
+                            self._write_block(*item[1:])
+                        else:
+                            write(*item)
+                        self.written += n
+                    except Exception as e:  # noqa: BLE001 - a broken sink must never stop the physics
+                        self._failed(e)
+                        self.dropped += n
+                finally:
+                    if blk:
+                        self._done_rows(n)
             if tick is not None and self.error is None:
                 now = time.monotonic()
                 if item is None or now - last >= tick_s:

@@ -230,8 +230,8 @@ def run_experiment(
             on_step(t_s, s)
         return s
 
-    def advance(k_start: int, k_end: int, steps_per_s: float, dt: float) -> dict[str, float]:
-        return bench.advance(k_start, k_end, dt, steps_per_s=steps_per_s)
+    def advance(k_start: int, k_end: int, steps_per_s: float, dt: float, record=None) -> dict[str, float]:
+        return bench.advance(k_start, k_end, dt, steps_per_s=steps_per_s, record=record)
 
     tasks = [Task("log", 1.0 / rate, log_task)]
     if bridge is not None:
@@ -248,7 +248,9 @@ def run_experiment(
 
         extra = (lambda: {**bridge.health, "can.tx_frames": bridge.tx_frames}) if bridge is not None else None
         status_line = StatusLine(duration, extra=extra)
-        tasks.append(Task("status", 1.0 / rate, status_line.update))
+        # at the log rate, at most 10 Hz of simulated time (a multiple of the step)
+        every_s = max(1.0 / rate, dt_s * max(1, round(0.1 / dt_s)))
+        tasks.append(Task("status", every_s, status_line.update))
     # the initial sample (t = 0, the steady state of the first operating point)
     first = dict(bench.last)
     first["loop.jitter_us"] = 0.0
@@ -257,8 +259,25 @@ def run_experiment(
     # fast mode without per-step hooks (CAN polling, on_step): the bench runs the steps between
     # two loop tasks in one call (same values, see Bench.advance)
     per_step = bridge is not None or on_step is not None
+    block = None
+    if not per_step and str(speed) == "fast":
+        # fast mode: the compiled loop records the logged samples itself, handed over in blocks
+        from bench.dyno import Recorder
+        from bench.loop import BLOCK_SEGMENT, BlockTask
+
+        every = tasks[0]
+        n_every = max(1, round(1.0 / (rate * dt_s)))
+        recorder = Recorder(bench, n_every, BLOCK_SEGMENT // n_every + 1)
+        names = recorder.names
+
+        def log_block(times, rows) -> None:
+            for r in runners:
+                r.put_block(times, names, rows)
+
+        tasks = tasks[1:]
+        block = BlockTask(every.name, every.period_s, log_block, recorder)
     loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop,
-                        advance=None if per_step else advance)
+                        advance=None if per_step else advance, block=block)
     realtime = rt_opts.apply(rt_priority, cpu, lock_memory)
     signals = handle_stop_signals(stop)  # SIGINT/SIGTERM/SIGHUP: "interrupted"; kept until run.json is written
     try:

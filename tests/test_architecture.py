@@ -113,9 +113,11 @@ def test_the_generated_loop_calls_every_part_by_name_and_reads_inputs_by_field()
     assert "servo__step(t_s, dt_s, servo_state, servo_constants, servo_drive, servo_spring, servo_y, " \
            "throttle_command_y.command_deg)" in src
     assert "engine_y.speed_rpm" in src and "transport_at_valve" in src
-    # no positional slots: the only subscripts take a record out of its array and a step's noise draw
+    # no positional slots: the only subscripts take a record out of its array, a step's noise draw,
+    # and the recorder's copy of the whole bus (every column alike, the logger's rows)
     subscripts = set(re.findall(r"\w+\[[^\]]*\]", src))
-    assert all(s.endswith("_a[0]") or s.endswith("_noise[j]") for s in subscripts), subscripts
+    recording = {"rec_i[1]", "rec_i[0]", "rec[r, c]", "bus[c]", "rec_t[r]", "shape[0]"}
+    assert all(s.endswith("_a[0]") or s.endswith("_noise[j]") or s in recording for s in subscripts), subscripts
 
 
 def test_the_cache_key_covers_every_module_with_compiled_code():

@@ -231,6 +231,59 @@ class DaqLogger:
         self.rows += 1
         self._each("write_logger", t_s, row.tolist())
 
+    def write_block(self, times: np.ndarray, names: tuple[str, ...], rows: np.ndarray) -> None:
+        """Many samples at once (``rows[i]`` over ``names`` at ``times[i]``; a missing channel is
+        NaN, ``loop.*`` 0 as in fast mode): the same files as :meth:`write` for each sample."""
+        if not self._opened:
+            self._layout(tuple(names) + ("loop.jitter_us", "loop.overruns"))
+        key = id(names)
+        if getattr(self, "_block_key", None) != key:
+            col = {n: i for i, n in enumerate(names)}
+            self._block_cols = (np.array([col.get(c, -1) for c in self.logger_channels], dtype=np.int64),
+                                np.array([col.get(c, -1) for c in self.analyzer_channels], dtype=np.int64))
+            self._block_key = key
+        lcols, acols = self._block_cols
+        wide = np.empty((len(times), rows.shape[1] + 1))  # a last column for what the rows lack
+        wide[:, :-1] = rows
+        wide[:, -1] = math.nan
+        block = wide[:, lcols]  # (-1: the last column)
+        for j, c in enumerate(self.logger_channels):
+            if lcols[j] < 0 and c.startswith("loop."):
+                block[:, j] = 0.0  # fast mode: no jitter, no overruns
+        p = self.params
+        if not self._plain:
+            if self._noise_std is not None:
+                block += self._rng.standard_normal(block.shape) * self._noise_std
+            if self._q_idx is not None:
+                i, lo, step = self._q_idx, self._lo, self._q_step
+                block[:, i] = np.round((np.clip(block[:, i], lo, self._hi) - lo) / step) * step + lo
+        # the analyser's rows (at its rate) go in between, as write() puts them before a sample's row
+        cuts = []
+        if self.analyzer_channels:
+            n = times * p.analyzer_rate_Hz
+            cuts = np.flatnonzero(np.abs(n - np.round(n)) < 1e-6).tolist()
+        start = 0
+        for i in cuts + [len(times)]:
+            if i > start:
+                self.rows += i - start
+                self._each_block(times[start:i], block[start:i])
+            if i < len(times):
+                self.analyzer_rows += 1
+                self._each("write_analyzer", float(times[i]), wide[i, acols].tolist())
+            start = i
+
+    def _each_block(self, times: np.ndarray, block: np.ndarray) -> None:
+        for i, w in enumerate(self.writers):
+            if i in self._failed:
+                continue
+            try:
+                w.write_logger_block(times, block)
+            except OSError as e:
+                self._record(i, e)
+        self._write_logger = [self.writers[i].write_logger for i in self._live()]
+        if self.failure is not None:
+            raise SinkWriteError(self._failed_path(), reason=self.failure)
+
     def tick(self) -> None:
         """Flush the files whose ``flush_s`` has passed; a heartbeat into run.json about once a second."""
         for i, w in enumerate(self.writers):

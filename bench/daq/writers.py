@@ -97,6 +97,10 @@ class Writer(Protocol):
 
     def write_logger(self, t_s: float, row: Sequence[float]) -> None: ...
 
+    def write_logger_block(self, times: np.ndarray, rows: np.ndarray) -> None:
+        """Many logger rows at once (``rows[i]`` at ``times[i]``): the same file as
+        ``write_logger`` for each."""
+
     def write_analyzer(self, t_s: float, row: Sequence[float]) -> None: ...
 
     def flush(self) -> None: ...
@@ -251,6 +255,21 @@ class CsvWriter(_Streaming):
         buf.extend(row)
         buf.extend(self._last)
         self._pending += 1
+        if self._pending >= self._max_rows:
+            self.flush()
+
+    def write_logger_block(self, times: np.ndarray, rows: np.ndarray) -> None:
+        self._check()
+        n = len(times)
+        if not n:
+            return
+        table = np.empty((n, self._width))
+        table[:, 0] = times
+        k = rows.shape[1]
+        table[:, 1:1 + k] = rows
+        table[:, 1 + k:] = self._last
+        self._buf.frombytes(table.tobytes())
+        self._pending += n
         if self._pending >= self._max_rows:
             self.flush()
 
@@ -431,6 +450,22 @@ class Mdf4Writer(_Streaming):
             self._pending += self._pack_log(1, t_s, *row)
             self._p_rows += 1
         self._last_t = t_s
+        if len(self._pending) >= MAX_BUFFER_BYTES:
+            self.flush()
+
+    def write_logger_block(self, times: np.ndarray, rows: np.ndarray) -> None:
+        self._check()
+        n = len(times)
+        if not n:
+            return
+        if self._pack_log is not None:  # the records as _pack_log makes them: id byte, time, channels
+            rec = np.empty(n, np.dtype([("id", "u1"), ("v", "<f8", (rows.shape[1] + 1,))]))
+            rec["id"] = 1
+            rec["v"][:, 0] = times
+            rec["v"][:, 1:] = rows
+            self._pending += rec.tobytes()
+            self._p_rows += n
+        self._last_t = float(times[-1])
         if len(self._pending) >= MAX_BUFFER_BYTES:
             self.flush()
 
