@@ -234,6 +234,10 @@ class Bench:
                 c.set_source("signal_generator" if self.is_tes else "experiment")
             elif cmd.action == "reset" and self.tes is not None:
                 self.tes.reset_bag()
+            elif cmd.action == "restart":  # a stalled engine starts again (a running one is left alone)
+                self.restart_engine()
+        elif isinstance(cmd, cc.FaultCommand):
+            self.parts["faults"].force(cmd.fault, cmd.on, by="CAN")
         elif isinstance(cmd, cc.SafeState):
             # the throttle ramps to idle, the brake holds the speed of the moment (it unloads by
             # itself as the engine's torque falls), the sampling valve closes

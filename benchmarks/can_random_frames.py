@@ -7,7 +7,8 @@ edges), in two situations:
 
 * ``fresh``: a bench no client has taken over (every id unsynchronised);
 * ``client``: a client in control sends cyclic frames of every command id (as a CANoe
-  interaction layer would: throttle, brake hold, signal generator, valve, run-control keep-alive;
+  interaction layer would: throttle, brake hold, signal generator, valve, run-control and fault
+  keep-alives;
   one in ``--client-every`` frames), the random frames come in between; a random frame then
   needs only plausible values and the counter window of an id the client keeps synchronised;
 * ``crc_right``: as ``client``, but every random frame has a correct CRC for its id (a sender
@@ -41,6 +42,7 @@ import can
 from bench.can import CanBridge, CommandSender, ThrottleSetpoint
 from bench.can.commands import (
     BRAKE_HOLD,
+    CONFIRMED_IDS,
     DATA_IDS,
     REASONS,
     CommandState,
@@ -54,7 +56,7 @@ from bench.can.commands import (
 from bench.can.dbc import COMMAND_FRAMES, COMMAND_IDS, load_dbc
 
 CLIENT = (ThrottleSetpoint(20.0), KeepAlive("cmd_brake"), SignalGeneratorCommand("sine", 0.25, 4.0, 15.85),
-          ValveCommand(False, "rising", 0.5, True), KeepAlive("cmd_run_control"))
+          ValveCommand(False, "rising", 0.5, True), KeepAlive("cmd_run_control"), KeepAlive("cmd_fault"))
 
 
 def _as_received(cmd):
@@ -133,7 +135,8 @@ def plausibility() -> dict[str, float]:
     """Per command frame: the fraction of random payloads that pass the plausibility checks,
     from the DBC (valid raw values of each signal / 2**length, times 2**-reserved bits; the
     fields are independent bits of a random payload). A brake frame in mode hold needs zero set
-    points (~2**-40) and is left out."""
+    points (~2**-40), a fault frame with action none fault code 0 (~2**-8 of its share); both are
+    left out."""
     db = load_dbc()
     out = {}
     for fr in COMMAND_FRAMES:
@@ -147,7 +150,8 @@ def plausibility() -> dict[str, float]:
             hi_raw = lo_raw + 2**sg.length - 1
             if sg.choices:
                 valid = sum(1 for k in sg.choices if lo_raw <= int(k) <= hi_raw and
-                            not (fr.name == "cmd_brake" and int(k) == BRAKE_HOLD))
+                            not (fr.name == "cmd_brake" and int(k) == BRAKE_HOLD) and
+                            not (sg.name == "cmd_fault_action" and int(k) == 0))
             else:
                 valid = min(hi_raw, math.floor(sg.maximum / sg.scale + 1e-9)) \
                     - max(lo_raw, math.ceil(sg.minimum / sg.scale - 1e-9)) + 1
@@ -161,7 +165,7 @@ def _expected(situation: str, n: int, plaus: dict[str, float]) -> str:
     c = 1.0 if situation == "crc_right" else 2.0**-16  # the CRC
     per = n / len(COMMAND_IDS) * c  # random frames of one id that pass the CRC
     window, same_values = 3 / 16, 2.0**-44  # counter 1..3 ahead; a confirmed frame repeating a random one
-    confirmed = {"cmd_brake", "cmd_signal_generator"}
+    confirmed = {fr.name for fr in COMMAND_FRAMES if fr.frame_id in CONFIRMED_IDS}
     k = {name: (same_values if name in confirmed else 1.0) for name in plaus}
     past = per * len(COMMAND_FRAMES)
     if situation == "fresh":  # a first plausible frame synchronises, a second one in the window applies

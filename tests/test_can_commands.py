@@ -147,7 +147,10 @@ def test_rejections_by_reason(caplog):
     reserved[7] |= 0x80  # a reserved bit
     assert _reason(_msg(0x100, _fix_crc(0x100, reserved)), s) == "out_of_range"
     assert _reason(_msg(0x102, _raw("cmd_signal_generator", cmd_siggen_shape=7)), s) == "out_of_range"  # no shape 7
-    assert _reason(_msg(0x104, _raw("cmd_run_control", cmd_run_action=5)), s) == "out_of_range"  # no action 5
+    assert _reason(_msg(0x104, _raw("cmd_run_control", cmd_run_action=6)), s) == "out_of_range"  # no action 6
+    s.last_counter[0x105] = 0
+    assert _reason(_msg(0x105, _raw("cmd_fault", cmd_fault_code=14, cmd_fault_action=1)), s) == "out_of_range"  # 14 faults
+    assert _reason(_msg(0x105, _raw("cmd_fault", 2, cmd_fault_code=3, cmd_fault_action=0)), s) == "out_of_range"  # none+code
     assert _reason(_msg(0x101, _raw("cmd_brake", cmd_brake_mode=3, cmd_brake_excitation=10)), s) == "out_of_range"
     assert _reason(_msg(0x101, _raw("cmd_brake", cmd_brake_mode=1, cmd_brake_speed_setpoint_rpm=60000)), s) \
         == "out_of_range"  # 12,000 rpm

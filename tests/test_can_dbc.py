@@ -105,7 +105,10 @@ def test_status_values_are_clamped_before_encoding_never_raise():
     dec = _decoded(encode_status(sig, 0.0))
     eng = dec[0x200]
     assert eng["engine_speed_rpm"] == 10000.0 and eng["engine_torque_Nm"] == -200.0
-    assert eng["engine_map_kPa"] == 0.0 and eng["engine_air_flow_gps"] == 0.0  # NaN and missing -> 0
+    # NaN and missing: not available (all bits set), never a number such as 0
+    raw = DB.decode_message(0x200, encode_status(sig, 0.0)[0].data, scaling=False, decode_choices=False)
+    assert raw["engine_map_kPa"] == 0xFFFF and raw["engine_air_flow_gps"] == 0xFFFF
+    assert eng["engine_map_kPa"] == 655.35 > DB.get_message_by_frame_id(0x200).get_signal_by_name("engine_map_kPa").maximum
     assert dec[0x204]["brake_mode"] == 2 and dec[0x203]["ecu_fuel_correction"] == -1.0  # [0|2]: its value table
 
 

@@ -10,8 +10,9 @@ import cantools
 import pytest
 
 from bench.can.commands import CommandState, KeepAlive, Synchronised, ValveCommand, command_crc, decode_command
-from bench.can.dbc import COMMAND_FRAMES, DBC_PATH
+from bench.can.dbc import COMMAND_FRAMES, DBC_PATH, NOT_AVAILABLE, STATUS_FRAMES, STATUS_IDS
 from bench.can.frames import encode_status
+from bench.faults import FAULT_NAMES
 
 DB = cantools.database.load_file(str(DBC_PATH), database_format="dbc", strict=True)
 
@@ -31,7 +32,9 @@ ENUMS = {  # frame signal -> its codes (the thesis bench's flags and modes, the 
     "cmd_valve_open": {0: "no_request", 1: "open"},
     "cmd_valve_trigger_enable": {0: "disabled", 1: "enabled"},
     "cmd_valve_trigger_edge": {0: "rising", 1: "falling", 2: "both"},
-    "cmd_run_action": {0: "none", 1: "start", 2: "stop", 3: "reset", 4: "release"},
+    "cmd_run_action": {0: "none", 1: "start", 2: "stop", 3: "reset", 4: "release", 5: "restart"},
+    "cmd_fault_code": dict(enumerate(FAULT_NAMES)),
+    "cmd_fault_action": {0: "none", 1: "on", 2: "off", 3: "release"},
 }
 
 
@@ -52,12 +55,38 @@ def test_no_flag_or_small_code_without_a_value_table():
                 assert s.choices, f"{m.name}.{s.name}: a {s.length}-bit code without VAL_"
 
 
+def _is_na_table(s):
+    return s.choices and list(map(str, s.choices.values())) == [NOT_AVAILABLE]
+
+
 def test_limits_match_the_value_tables():
     for m in DB.messages:
         for s in m.signals:
-            if s.choices:
+            if s.choices and not _is_na_table(s):
                 assert (s.minimum, s.maximum) == (min(s.choices), max(s.choices)), f"{m.name}.{s.name}"
     assert (_signal("brake_mode").minimum, _signal("brake_mode").maximum) == (0, 2)
+
+
+def test_every_status_value_signal_reserves_all_bits_set_for_not_available():
+    """J1939's convention: the top raw value means "no value" (NaN); the range ends below it, so
+    no number encodes as it, and a value signal with a negative range is offset binary."""
+    n = 0
+    for m in DB.messages:
+        for s in m.signals:
+            value = m.frame_id in STATUS_IDS and not s.name.endswith("alive_counter") and "wraps modulo" not in \
+                (s.comment or "") and not (s.choices and not _is_na_table(s))
+            if not value:
+                assert not _is_na_table(s), f"{m.name}.{s.name}"
+                continue
+            n += 1
+            top = 2**s.length - 1
+            assert not s.is_signed and {int(k): str(v) for k, v in s.choices.items()} == {top: NOT_AVAILABLE}, s.name
+            assert s.maximum <= (top - 1) * s.scale + s.offset + 1e-9, s.name  # the range ends below it
+            assert s.minimum == (s.offset if s.minimum < 0 else 0.0) and s.offset <= 0.0, s.name
+            assert f"raw {top:#x} (all bits set): not available" in s.comment, s.name
+            assert s.raw_initial == top, s.name  # before the bench has a value: not available
+    assert n == sum(fr.not_available(f) for fr in STATUS_FRAMES for f in fr.fields) == 40
+    assert _signal("engine_torque_Nm").offset == -200.0 and _signal("loop_jitter_us").maximum == 65534
 
 
 def test_vector_attributes():
@@ -70,7 +99,8 @@ def test_vector_attributes():
         assert m.send_type == "Cyclic", m.name
         assert m.cycle_time and m.cycle_time > 0, m.name  # status and command frames
     assert {m.name: m.cycle_time for m in DB.messages if m.senders == ["client"]} == {
-        "cmd_throttle": 20, "cmd_brake": 50, "cmd_signal_generator": 100, "cmd_valve": 100, "cmd_run_control": 100}
+        "cmd_throttle": 20, "cmd_brake": 50, "cmd_signal_generator": 100, "cmd_valve": 100, "cmd_run_control": 100,
+        "cmd_fault": 100}
 
 
 def test_command_signals_have_start_values_that_request_nothing():
@@ -87,7 +117,7 @@ def test_command_signals_have_start_values_that_request_nothing():
         data[0:2] = command_crc(m.frame_id, data).to_bytes(2, "little")
         got = decode_command(can.Message(arbitration_id=m.frame_id, data=bytes(data), is_extended_id=False), DB, state)
         want = {"cmd_throttle": None, "cmd_brake": KeepAlive("cmd_brake"), "cmd_run_control": KeepAlive("cmd_run_control"),
-                "cmd_valve": ValveCommand(False, "rising", 0.5, True)}.get(fr.name)
+                "cmd_valve": ValveCommand(False, "rising", 0.5, True), "cmd_fault": KeepAlive("cmd_fault")}.get(fr.name)
         if fr.name == "cmd_signal_generator":
             assert got.shape == "constant" and got.amplitude == 0 and got.offset == 0
         elif fr.name == "cmd_throttle":

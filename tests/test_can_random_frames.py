@@ -20,6 +20,7 @@ from bench.can.commands import (
     ThrottleSetpoint,
     Unconfirmed,
     ValveCommand,
+    DATA_IDS,
     command_crc,
     decode_command,
 )
@@ -27,12 +28,12 @@ from bench.can.dbc import COMMAND_IDS
 from bench.can.interfaces import open_bus
 
 CLIENT = (ThrottleSetpoint(20.0), KeepAlive("cmd_brake"), SignalGeneratorCommand("sine", 0.25, 4.0, 15.85),
-          ValveCommand(False, "rising", 0.5, True), KeepAlive("cmd_run_control"))
+          ValveCommand(False, "rising", 0.5, True), KeepAlive("cmd_run_control"), KeepAlive("cmd_fault"))
 
 
 def _random(rng: random.Random, crc_right: bool = False) -> can.Message:
     fid, data = rng.randint(COMMAND_IDS.start, COMMAND_IDS.stop - 1), bytearray(rng.randbytes(8))
-    if crc_right and fid <= 0x104:
+    if crc_right and fid in DATA_IDS:
         data[0:2] = command_crc(fid, data).to_bytes(2, "little")
     return can.Message(arbitration_id=fid, data=bytes(data), is_extended_id=False)
 
@@ -71,9 +72,10 @@ def test_100k_random_frames_next_to_a_client_in_control_apply_nothing():
         random_applied += bridge.handle(_random(rng), t)
         assert not bridge.watchdog.check(t)
     assert random_applied == []
-    # 1000 turns of each id: throttle and signal generator each time, the unchanged valve configuration once,
-    # keep-alives nothing
-    assert legit_applied == 2 * 1000 + 1
+    # 5000 turns over the ids: throttle and signal generator each of theirs, the unchanged valve configuration
+    # once, keep-alives nothing
+    turns = [sum(1 for k in range(5000) if k % len(CLIENT) == i) for i in range(len(CLIENT))]
+    assert legit_applied == turns[0] + turns[2] + 1
     assert bridge.received == 100_000 + n_legit
 
 

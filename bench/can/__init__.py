@@ -11,6 +11,7 @@ _EXPORTS = {
     "BrakeCommand": "bench.can.commands",
     "CanParams": "bench.can.commands",
     "Command": "bench.can.commands",
+    "FaultCommand": "bench.can.commands",
     "CommandSender": "bench.can.commands",
     "CommandState": "bench.can.commands",
     "Rejection": "bench.can.commands",
@@ -34,6 +35,8 @@ _EXPORTS = {
     "dbc_text": "bench.can.dbc",
     "load_dbc": "bench.can.dbc",
     "encode_status": "bench.can.frames",
+    "decode_status": "bench.can.frames",
+    "NOT_AVAILABLE": "bench.can.dbc",
     "CanConfig": "bench.can.interfaces",
     "FROM_PYTHON_CAN_CONFIG": "bench.can.interfaces",
     "ensure_multicast_route": "bench.can.interfaces",
@@ -52,10 +55,11 @@ def __getattr__(name: str):
 
 
 __all__ = [
-    "REASONS", "BrakeCommand", "CanBridge", "CanParams", "Command", "CommandSender", "CommandState",
+    "REASONS", "BrakeCommand", "CanBridge", "CanParams", "Command", "CommandSender", "CommandState", "FaultCommand",
     "Rejection", "RunControl", "SafeState", "SignalGeneratorCommand", "ThrottleSetpoint", "ValveCommand",
     "Watchdog", "KeepAlive", "Synchronised", "Unconfirmed", "command_crc", "crc16", "decode_command", "encode_command",
-    "COMMAND_IDS", "DBC_PATH", "STATUS_IDS", "build_database", "dbc_text", "load_dbc", "encode_status",
+    "COMMAND_IDS", "DBC_PATH", "STATUS_IDS", "build_database", "dbc_text", "load_dbc", "encode_status", "decode_status",
+    "NOT_AVAILABLE",
     "CanConfig", "FROM_PYTHON_CAN_CONFIG", "ensure_multicast_route", "open_bus", "open_check", "parse_interface",
     "parse_spec", "BenchUdpMulticastBus",
 ]

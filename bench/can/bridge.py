@@ -6,7 +6,11 @@ thread that only queues received frames (bounded queue, drops counted), and the 
 every frame sent and received. The loop calls
 
 * ``publish(t_s, signals)`` every physics step (or at 1 kHz): the frames whose cycle instant
-  passed (``bench.can.frames.encode_status``) are clamped, encoded and sent;
+  passed (``bench.can.frames.encode_status``) are clamped, encoded and sent -- except while
+  ``signals["fault.can_silence"]`` is 1 (the fault ``can_silence``): then nothing is sent (nor
+  logged in the BLF: it was not on the bus), the frames left out are counted (``tx_suppressed``,
+  ``tx_silences`` = how many silent spells; in ``stats()``, ``run.json`` and, once the bench
+  speaks again, the ``bench_health_tx`` frame); receiving, the watchdog and commands go on;
 * ``poll(t_s)``: drains the queue, hands each frame to :meth:`CanBridge.handle` and returns
   the commands to apply, plus ``SafeState`` once when the watchdog trips.
 
@@ -18,8 +22,11 @@ reason. Of the accepted ones, ``KeepAlive`` frames (run action ``none``, brake m
 only feed the watchdog; a run action and the valve's ``open_now`` request act when they change,
 the valve's trigger configuration when it changes (a client repeating the same frame
 cyclically does not reset the bag, re-open the valve or re-configure the trigger every cycle);
-everything else is applied. While the watchdog is tripped (safe state) nothing
-is applied until a frame re-arms it.
+everything else is applied (a ``FaultCommand`` every time it is accepted: it is a level, the
+fault part holds it). While the watchdog is tripped (safe state) nothing is applied until a
+frame re-arms it. The faults a CAN client forced on or off go back to their time schedule
+(``FaultCommand(name, "release")``, returned after the ``SafeState`` or the ``release``) when the
+watchdog trips or the client releases control: a vanished client leaves no fault behind.
 
 Every received datagram is counted (``stats()``; exact totals, also in ``run.json`` via
 ``health``)::
@@ -55,6 +62,7 @@ from bench.can.commands import (
     CanParams,
     Command,
     CommandState,
+    FaultCommand,
     KeepAlive,
     Rejection,
     RunControl,
@@ -114,6 +122,10 @@ class CanBridge:
         self.rx_ignored = 0
         self.tx_frames = 0
         self.tx_errors = 0
+        self.tx_suppressed = 0  # status frames not sent under the can_silence fault
+        self.tx_silences = 0  # silent spells begun
+        self._silent = False
+        self._forced_faults: list[str] = []  # faults a CAN client switched on or off (in order)
         self.epoch_s = 0.0
         self.bus: can.BusABC | None = None
         self._rx = _Rx(params.rx_queue_size, self.warnings)
@@ -176,7 +188,8 @@ class CanBridge:
                 self._blf.on_message_received(msg)
 
     def publish(self, t_s: float, signals: Mapping[str, float]) -> int:
-        """Send the status frames due at ``t_s`` (bench health added); returns how many were sent."""
+        """Send the status frames due at ``t_s`` (bench health added); returns how many were sent
+        (0 while the fault ``can_silence`` acts: they are counted in ``tx_suppressed``)."""
         if self.bus is None:
             raise RuntimeError("CanBridge.publish before open()")
         if self._last_pub_t is not None and t_s < self._last_pub_t:
@@ -185,6 +198,14 @@ class CanBridge:
         self._last_pub_t = t_s
         health = self.health if self._health_due(t_s, since) else {}
         msgs = encode_status({**signals, **health}, t_s, since, self.dbc)
+        silent = signals.get("fault.can_silence", 0.0) >= 0.5  # (NaN: not silent)
+        if silent != self._silent:
+            self._silent = silent
+            self.tx_silences += silent
+            log.info("CAN silence (fault can_silence) %s at t=%.3f s", "begins" if silent else "ends", t_s)
+        if silent:
+            self.tx_suppressed += len(msgs)
+            return 0
         for m in msgs:
             m.timestamp = self.epoch_s + t_s
             m.is_rx = False
@@ -215,6 +236,13 @@ class CanBridge:
         if self.watchdog.check(t_s):
             self._forget()
             out.append(SafeState())
+            out.extend(self._release_faults())
+        return out
+
+    def _release_faults(self) -> list[Command]:
+        """The faults a client forced, back to their schedule (after a trip or a release)."""
+        out: list[Command] = [FaultCommand(name, "release") for name in self._forced_faults]
+        self._forced_faults.clear()
         return out
 
     def _forget(self) -> None:
@@ -249,6 +277,13 @@ class CanBridge:
             if r.action == "release":  # control handed back: a new session starts from scratch
                 self.watchdog.release()
                 self._forget()
+                return [r, *self._release_faults()]
+            return [r]
+        if isinstance(r, FaultCommand):
+            if r.fault in self._forced_faults:
+                self._forced_faults.remove(r.fault)
+            if r.action != "release":
+                self._forced_faults.append(r.fault)
             return [r]
         if isinstance(r, ValveCommand):
             was, self._valve_open_requested = self._valve_open_requested, r.open_now
@@ -271,6 +306,9 @@ class CanBridge:
             "can.control_owner": 0.0 if self.watchdog.state == "off" else 1.0,
             "can.safe_state": 1.0 if self.watchdog.safe_state else 0.0,
             "can.watchdog_trips": float(self.watchdog.trips),
+            "can.tx_frames": float(self.tx_frames),
+            "can.tx_suppressed": float(self.tx_suppressed),
+            "can.tx_errors": float(self.tx_errors),
         }
         for k in ("accepted", "synchronised", "unconfirmed", "undecodable", "rx_dropped", "rx_dropped_kernel",
                   "rx_ignored"):
@@ -299,6 +337,9 @@ class CanBridge:
             "polled": self.rx_ignored + self.state.received,
             "tx_frames": self.tx_frames,
             "tx_errors": self.tx_errors,
+            "tx_suppressed": self.tx_suppressed,
+            "tx_silences": self.tx_silences,
+            "faults_forced": list(self._forced_faults),
             "watchdog_trips": self.watchdog.trips,
             "watchdog_state": self.watchdog.state,
         }

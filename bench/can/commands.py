@@ -11,8 +11,8 @@ not valid on another. :func:`decode_command` accepts a frame only when, in this 
 2. it is a classic data frame of exactly 8 bytes (DLC 8)           else ``wrong_length``
 3. bytes 0..1 equal :func:`command_crc` of the id and bytes 2..7   else ``bad_crc``
 4. plausibility: every bit no signal uses (reserved) is 0, every value is inside its DBC
-   [min, max], every enumeration code is defined, and a brake frame in mode ``hold`` carries
-   zero set points                                                 else ``out_of_range``
+   [min, max], every enumeration code is defined, a brake frame in mode ``hold`` carries
+   zero set points and a fault frame with action ``none`` fault code 0  else ``out_of_range``
 5. the alive counter: per id, the first valid frame (after open, a watchdog trip or a
    release) only *synchronises* (:class:`Synchronised`, not applied: AUTOSAR's E2E state
    machine with two OK frames to leave its initial state); afterwards ``(counter - last) mod
@@ -20,14 +20,16 @@ not valid on another. :func:`decode_command` accepts a frame only when, in this 
    tolerated; a repeat or a jump backwards is a replay and does not move the counter)
                                                                    else ``stale_counter``
 6. confirmation of the frames whose every bit carries a value (``cmd_brake``,
-   ``cmd_signal_generator``: plausibility alone passes a good part of random payloads): a
-   *changed* command is applied when the next frame of the id (counter in the window) carries
-   the same values; the first is :class:`Unconfirmed` (not applied). A cyclic sender's change
-   takes effect one cycle later; :meth:`CommandSender.frames` sends a change twice.
+   ``cmd_signal_generator``: plausibility alone passes a good part of random payloads) and of
+   ``cmd_fault`` (a fault switched on or off by one corrupted or stray frame would change the
+   engine or the bus behind the test's back): a *changed* command is applied when the next
+   frame of the id (counter in the window) carries the same values; the first is
+   :class:`Unconfirmed` (not applied). A cyclic sender's change takes effect one cycle later;
+   :meth:`CommandSender.frames` sends a change twice.
 
 Random traffic: a random 8-byte frame on a random id of 0x100..0x11F passes steps 1-3 with
 probability 5/32 x 2**-16; then it needs plausible values (reserved bits 0, ranges, codes: below
-1e-8 for the throttle, valve and run-control frames, ~0.1 and ~0.5 for the full brake and
+1e-8 for the throttle, valve, run-control and fault frames, ~0.1 and ~0.5 for the full brake and
 signal-generator frames) and, to be applied, a second such frame of the same id with the counter
 1..3 ahead (step 5) or, next to a client in control, the same values twice in a row (step 6).
 ``benchmarks/can_random_frames.py`` measures it: 0 of 1e6, with and without a client.
@@ -58,7 +60,8 @@ from cantools.database.can import Database
 
 from bench.can.dbc import COMMAND_FRAMES, E2E_HEADER_BITS, load_dbc
 from bench.can.ratelimit import RateLimitedLog
-from bench.config import rng
+from bench.config import ConfigError, rng
+from bench.faults import FAULT_NAMES, fault_index
 
 log = logging.getLogger("bench.can")
 
@@ -101,7 +104,8 @@ def command_crc(frame_id: int, data: bytes | bytearray) -> int:
 BrakeMode = Literal["excitation", "speed", "torque"]
 Shape = Literal["constant", "sine", "triangle", "square", "saw"]
 Edge = Literal["rising", "falling", "both"]
-Action = Literal["start", "stop", "reset", "release"]
+Action = Literal["start", "stop", "reset", "release", "restart"]
+FaultAction = Literal["on", "off", "release"]
 
 
 @dataclass(frozen=True)
@@ -136,15 +140,41 @@ class ValveCommand:
 
 @dataclass(frozen=True)
 class RunControl:
+    """``start``/``stop``/``reset`` (the bag), ``release`` (control back to the local
+    experiment), ``restart`` (start a stalled engine again: :meth:`bench.dyno.Bench.restart_engine`)."""
+
     action: Action
 
 
 @dataclass(frozen=True)
-class KeepAlive:
-    """A frame that requests nothing (run action ``none``, brake mode ``hold``): it keeps the
-    watchdog fed and changes nothing. ``frame`` names the frame it is sent as."""
+class FaultCommand:
+    """Switch the fault ``fault`` (a name of :data:`bench.faults.FAULT_NAMES`) ``on`` or ``off``
+    by command, or ``release`` it back to its time schedule (``[faults.NAME]``; a fault without
+    one is then off). Applied as :meth:`bench.faults.schedule.FaultSchedule.force` with
+    ``by="CAN"``. The bench holds the last command per fault (level, not edge: a cyclic sender
+    may repeat it); the faults a CAN client forced go back to their schedule when it releases
+    control or the command watchdog trips."""
 
-    frame: Literal["cmd_run_control", "cmd_brake"] = "cmd_run_control"
+    fault: str
+    action: FaultAction = "on"
+
+    def __post_init__(self) -> None:
+        fault_index(self.fault)  # ConfigError naming the faults there are
+        if self.action not in ("on", "off", "release"):  # ("none" is KeepAlive("cmd_fault"))
+            raise ConfigError(f"fault action {self.action!r}: must be one of on, off, release")
+
+    @property
+    def on(self) -> bool | None:
+        """What :meth:`FaultSchedule.force` takes: True, False, or None (back to its schedule)."""
+        return {"on": True, "off": False}.get(self.action)
+
+
+@dataclass(frozen=True)
+class KeepAlive:
+    """A frame that requests nothing (run action ``none``, brake mode ``hold``, fault action
+    ``none``): it keeps the watchdog fed and changes nothing. ``frame`` names the frame it is sent as."""
+
+    frame: Literal["cmd_run_control", "cmd_brake", "cmd_fault"] = "cmd_run_control"
 
 
 @dataclass(frozen=True)
@@ -164,7 +194,8 @@ class SafeState:
     brake_mode: BrakeMode = "speed"  # at the present speed
 
 
-Command = Union[ThrottleSetpoint, BrakeCommand, SignalGeneratorCommand, ValveCommand, RunControl, KeepAlive]
+Command = Union[ThrottleSetpoint, BrakeCommand, SignalGeneratorCommand, ValveCommand, RunControl, FaultCommand,
+                KeepAlive]
 
 
 @dataclass(frozen=True)
@@ -193,10 +224,12 @@ _BRAKE = ("excitation", "speed", "torque")
 BRAKE_HOLD = 3
 _SHAPES = ("constant", "sine", "triangle", "square", "saw")
 _EDGES = ("rising", "falling", "both")
-_ACTIONS = {0: "none", 1: "start", 2: "stop", 3: "reset", 4: "release"}
+_ACTIONS = {0: "none", 1: "start", 2: "stop", 3: "reset", 4: "release", 5: "restart"}
 _ACTION_CODES = {a: k for k, a in _ACTIONS.items()}
+_FAULT_ACTIONS = {0: "none", 1: "on", 2: "off", 3: "release"}
+_FAULT_ACTION_CODES = {a: k for k, a in _FAULT_ACTIONS.items()}
 _IDS = {fr.name: fr.frame_id for fr in COMMAND_FRAMES}
-CONFIRMED_IDS = frozenset((_IDS["cmd_brake"], _IDS["cmd_signal_generator"]))
+CONFIRMED_IDS = frozenset((_IDS["cmd_brake"], _IDS["cmd_signal_generator"], _IDS["cmd_fault"]))
 PHASE_STEP_DEG = 360.0 / 256
 
 
@@ -218,6 +251,11 @@ def _to_command(name: str, v: dict[str, float]) -> Command:
     if name == "cmd_run_control":
         action = _ACTIONS[int(v["cmd_run_action"])]
         return KeepAlive("cmd_run_control") if action == "none" else RunControl(action)  # type: ignore[arg-type]
+    if name == "cmd_fault":
+        action = _FAULT_ACTIONS[int(v["cmd_fault_action"])]
+        if action == "none":
+            return KeepAlive("cmd_fault")
+        return FaultCommand(FAULT_NAMES[int(v["cmd_fault_code"])], action)  # type: ignore[arg-type]
     raise KeyError(name)
 
 
@@ -240,7 +278,11 @@ def _values(cmd: Command) -> tuple[str, dict[str, float]]:
                              "cmd_valve_trigger_edge": _EDGES.index(cmd.edge), "cmd_valve_duration_s": cmd.duration_s}
     if isinstance(cmd, RunControl):
         return "cmd_run_control", {"cmd_run_action": _ACTION_CODES[cmd.action]}
+    if isinstance(cmd, FaultCommand):
+        return "cmd_fault", {"cmd_fault_code": fault_index(cmd.fault), "cmd_fault_action": _FAULT_ACTION_CODES[cmd.action]}
     if isinstance(cmd, KeepAlive):
+        if cmd.frame == "cmd_fault":
+            return "cmd_fault", {"cmd_fault_code": 0, "cmd_fault_action": 0}
         if cmd.frame == "cmd_brake":
             return "cmd_brake", {"cmd_brake_mode": BRAKE_HOLD, "cmd_brake_speed_setpoint_rpm": 0.0,
                                  "cmd_brake_torque_setpoint_Nm": 0.0, "cmd_brake_excitation": 0.0}
@@ -263,12 +305,14 @@ class CommandSender:
     """Client helper: keeps one alive counter per command id (+1 per frame mod 16).
 
     The bench applies a frame of an id only after a first frame of that id synchronised its
-    counter, a changed brake or signal-generator command only when repeated, and a run action
-    or a valve ``open_now`` only when it changes. Cyclic senders need not care. :meth:`frames`
-    returns what a one-shot command needs to be applied exactly once: a synchronising frame the
-    first time an id is used, a confirming repetition of a changed brake / signal-generator
-    command, and after a run action or a valve opening the frame that takes the request back
-    (run action ``none``, ``open_now`` False) so the next one acts again."""
+    counter, a changed brake, signal-generator or fault command only when repeated, and a run
+    action or a valve ``open_now`` only when it changes. Cyclic senders need not care.
+    :meth:`frames` returns what a one-shot command needs to be applied exactly once: a
+    synchronising frame the first time an id is used, a confirming repetition of a changed
+    brake / signal-generator / fault command, and after a run action or a valve opening the
+    frame that takes the request back (run action ``none``, ``open_now`` False) so the next one
+    acts again. (A fault command is a level: the bench holds it until another one for that
+    fault; nothing is taken back.)"""
 
     def __init__(self, dbc: Database | None = None, start: int = 0):
         self.dbc = dbc or load_dbc()
@@ -397,6 +441,8 @@ def decode_command(msg: can.Message, dbc: Database | None,
         if isinstance(cmd, KeepAlive) and cmd.frame == "cmd_brake" and any(
                 values[k] for k in ("cmd_brake_speed_setpoint_rpm", "cmd_brake_torque_setpoint_Nm", "cmd_brake_excitation")):
             return _reject(state, "out_of_range", fid, "brake mode hold with a set point")
+        if isinstance(cmd, KeepAlive) and cmd.frame == "cmd_fault" and values["cmd_fault_code"]:
+            return _reject(state, "out_of_range", fid, "fault action none with a fault code")
         counter = data[2] & 0x0F
         last = state.last_counter.get(fid)
         values_now = bytes((data[2] & 0xF0,)) + data[3:8] if fid in CONFIRMED_IDS else b""

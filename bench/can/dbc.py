@@ -3,10 +3,21 @@
 ``bench/can/bench.dbc`` is the shipped DBC; it is this module's output, regenerated with
 ``python -m bench.can.dbc`` (a test checks the shipped file equals the generator's output).
 
-Layout rules: classic CAN, standard 11-bit ids, 8-byte frames, little-endian (Intel) signals,
-offset 0, signed where the range is negative. Signal names are the catalogue names with
-``.`` -> ``_``; units and min/max come from the catalogue unless a frame narrows the range.
-Every flag and enumeration has a value table (``VAL_``).
+Layout rules: classic CAN, standard 11-bit ids, 8-byte frames, little-endian (Intel) signals.
+Signal names are the catalogue names with ``.`` -> ``_``; units and min/max come from the
+catalogue unless a frame narrows the range. Every flag and enumeration has a value table (``VAL_``).
+
+"Not available" (SAE J1939's convention): every *value* signal of a status frame (not a flag,
+enumeration, counter or alive counter) reserves its all-bits-set raw value (0xFFFF for 16 bits)
+for "the bench has no value": a NaN (``engine.lambda`` of a stalled engine: no combustion, no
+lambda) or a signal missing from a frame that is sent. Its value table has that one entry,
+``not_available``; the range ends below it (values above the maximum clamp to the maximum, so no
+number ever encodes as not available). Value signals whose range is negative are offset binary
+(unsigned raw, offset = the minimum, a multiple of the scale so 0 is exact), as J1939's, so that
+all bits set is free there too; other signals have offset 0. Command signals are signed where
+their range is negative and have no not-available value (a command always carries a value).
+:func:`bench.can.frames.decode_status` (used by ``bench can monitor`` and the examples) turns
+``not_available`` back into NaN; a plain cantools decode shows the value-table text.
 
 Counters in the health frames wrap: a counter field of N bits carries the exact total modulo
 2**N (``wraps modulo 65536`` in its comment); a receiver unwraps it from the difference of
@@ -26,8 +37,10 @@ frame is the data ID folded into its CRC.
 
 Status frames (bench -> bus), ids 0x200..0x21F:
   engine, engine_aux, brake, throttle 100 Hz; fuel, ecu (fuel/lambda), exhaust_1/2 50 Hz;
-  valve/bag, valve_flow, lambda meter 20 Hz; health, health_rx, health_rx_2, health_rx_3 10 Hz;
-  analyser_1/2 1 Hz.
+  valve/bag, valve_flow, lambda meter 20 Hz; health, health_rx, health_rx_2, health_rx_3,
+  health_tx 10 Hz; analyser_1/2 1 Hz. While the fault ``can_silence`` acts the bench sends none of
+  them (it keeps receiving); ``bench_health_tx`` counts the frames it left out
+  (``can_tx_suppressed``).
 
 Command frames (client -> bench), ids 0x100..0x11F, end-to-end protected in the style of
 AUTOSAR E2E profile 5 (see :mod:`bench.can.commands` for the receiver's rules):
@@ -35,6 +48,9 @@ AUTOSAR E2E profile 5 (see :mod:`bench.can.commands` for the receiver's rules):
               (low byte, high byte; the data ID is not sent);
   bits 16..19 ``alive_counter``: +1 per frame of that id, modulo 16;
   bits 20..63 the command's signals; every bit no signal uses is reserved and must be 0.
+  ``cmd_fault`` switches one fault of :mod:`bench.faults` (code = its index in ``FAULT_NAMES``)
+  on or off, or releases it to its time schedule; ``cmd_run_action`` ``restart`` starts a stalled
+  engine again.
 """
 
 from __future__ import annotations
@@ -52,6 +68,7 @@ from cantools.database.can.formats.dbc.dbc_attribute import DbcAttribute
 from cantools.database.can.formats.dbc.dbc_attribute_definition import DbcAttributeDefinition
 from cantools.database.conversion import BaseConversion
 
+from bench.faults import FAULT_NAMES
 from bench.signals import BY_NAME
 
 DBC_PATH = Path(__file__).with_name("bench.dbc")
@@ -64,6 +81,7 @@ CRC_COMMENT = (
     "= 0x29B1) over data bytes 2..7, then the frame's data ID low byte and high byte (attribute E2E_DataID)"
 )
 ALIVE_COMMENT = "E2E alive counter, +1 per frame of this id modulo 16; the bench accepts advances of 1..3"
+NOT_AVAILABLE = "not_available"  # the value-table text of a value signal's all-bits-set raw value (J1939)
 
 
 @dataclass(frozen=True)
@@ -115,6 +133,10 @@ class Frame:
     @property
     def is_command(self) -> bool:
         return self.sender == CLIENT_NODE
+
+    def not_available(self, f: Field) -> bool:
+        """Whether ``f`` is a value signal of a status frame: all bits set = not available."""
+        return not self.is_command and not f.choices and not f.wrap and not f.dbc_name.endswith("alive_counter")
 
 
 F = Field
@@ -194,7 +216,7 @@ STATUS_FRAMES: tuple[Frame, ...] = (
           choices=((0, "inactive"), (1, "active"))),
         _count("can.rx_accepted", 16, "command frames accepted and applied"),
         _count("loop.overruns", 24, "count of missed deadlines"),
-        F("loop.jitter_us", 16, maximum=65535, comment="step-start jitter (saturates at 65535 us)"),
+        F("loop.jitter_us", 16, maximum=65534, comment="step-start jitter (saturates at 65534 us)"),
     ), "bench health: alive counter, command watchdog, control owner, safe state, loop timing", 100),
     Frame("bench_health_rx", 0x211, (
         _alive("health_rx"),
@@ -216,6 +238,13 @@ STATUS_FRAMES: tuple[Frame, ...] = (
         _count("can.rx_synchronised", comment="command frames that only synchronised an alive counter"),
         _count("can.watchdog_trips", 12, "times the command watchdog tripped"),
     ), "bench health: receive losses, counter synchronisations, watchdog trips", 100),
+    Frame("bench_health_tx", 0x214, (
+        _alive("health_tx"),
+        _count("can.tx_frames", 24, "status frames sent before this one"),
+        _count("can.tx_suppressed", 24, "status frames not sent while the fault can_silence acted"),
+        _count("can.tx_errors", 8, "status frames the bus refused to send"),
+        F("fault.active", 4),
+    ), "bench health: frames sent, left out under the can_silence fault and refused; faults active", 100),
 )
 
 _C = dict(unit="")
@@ -255,11 +284,23 @@ COMMAND_FRAMES: tuple[Frame, ...] = (
     ), "command: TES valve manual opening and trigger configuration", 100, CLIENT_NODE, _DATA_ID_BASE + 0x03),
     Frame("cmd_run_control", 0x104, (
         CRC, ALIVE,
-        F("cmd_run_action", 3, minimum=0, maximum=4, **_C,
-          comment="run control action, acted on when it changes; 0 none (keep-alive); release hands control back",
-          choices=((0, "none"), (1, "start"), (2, "stop"), (3, "reset"), (4, "release"))),
-    ), "command: run control; release hands control back to the local experiment", 100, CLIENT_NODE,
-        _DATA_ID_BASE + 0x04),
+        F("cmd_run_action", 3, minimum=0, maximum=5, **_C,
+          comment="run control action, acted on when it changes; 0 none (keep-alive); release hands control back; "
+                  "restart starts a stalled engine again",
+          choices=((0, "none"), (1, "start"), (2, "stop"), (3, "reset"), (4, "release"), (5, "restart"))),
+    ), "command: run control; release hands control back to the local experiment, restart starts a stalled engine",
+        100, CLIENT_NODE, _DATA_ID_BASE + 0x04),
+    Frame("cmd_fault", 0x105, (
+        CRC, ALIVE,
+        F("cmd_fault_code", 8, minimum=0, maximum=len(FAULT_NAMES) - 1, **_C,
+          comment="the fault (bench.faults.FAULT_NAMES order); 0 with action none",
+          choices=tuple(enumerate(FAULT_NAMES))),
+        F("cmd_fault_action", 2, minimum=0, maximum=3, **_C,
+          comment="0 none (keep-alive, changes nothing); 1 on, 2 off: forced by command until released; "
+                  "3 release: back to its time schedule. A changed command acts when the next frame repeats it",
+          choices=((0, "none"), (1, "on"), (2, "off"), (3, "release"))),
+    ), "command: switch a fault on or off, or release it to its time schedule ([faults.NAME])", 100, CLIENT_NODE,
+        _DATA_ID_BASE + 0x05),
 )
 FRAMES: tuple[Frame, ...] = STATUS_FRAMES + COMMAND_FRAMES
 FIELDS_BY_DBC_NAME: dict[str, Field] = {f.dbc_name: f for fr in FRAMES for f in fr.fields}
@@ -290,21 +331,39 @@ def _signals(frame: Frame) -> list[Signal]:
     out, start = [], 0
     for f in frame.fields:
         lo, hi, unit, comment = f.resolved()
-        signed = f.signed if f.signed is not None else lo < 0
+        na = frame.not_available(f)
+        # value signals of status frames: unsigned, offset binary when negative (J1939), all bits set reserved
+        if na and f.signed:
+            raise ValueError(f"{frame.name}.{f.dbc_name}: a status value signal is offset binary, not signed")
+        signed = False if na else (f.signed if f.signed is not None else lo < 0)
+        offset = lo if na and lo < 0 else 0.0
+        if offset and abs(offset / f.scale - round(offset / f.scale)) > 1e-9:
+            raise ValueError(f"{frame.name}.{f.dbc_name}: offset {offset} is not a multiple of the scale {f.scale}")
         raw_lo, raw_hi = (-(2 ** (f.length - 1)), 2 ** (f.length - 1) - 1) if signed else (0, 2**f.length - 1)
-        if not (raw_lo * f.scale <= lo + 1e-9 and hi <= raw_hi * f.scale + 1e-9):
-            raise ValueError(f"{frame.name}.{f.dbc_name}: range [{lo}, {hi}] does not fit {f.length} bits x {f.scale}")
+        top = raw_hi - 1 if na else raw_hi  # all bits set: not available
+        if not (raw_lo * f.scale + offset <= lo + 1e-9 and hi <= top * f.scale + offset + 1e-9):
+            raise ValueError(f"{frame.name}.{f.dbc_name}: range [{lo}, {hi}] does not fit {f.length} bits x {f.scale}"
+                             + (f" below its not-available value {raw_hi}" if na else ""))
         if f.choices and not (lo <= min(k for k, _ in f.choices) and max(k for k, _ in f.choices) <= hi):
             raise ValueError(f"{frame.name}.{f.dbc_name}: value table outside [{lo}, {hi}]")
         if f.choices and (lo, hi) != (min(k for k, _ in f.choices), max(k for k, _ in f.choices)):
             raise ValueError(f"{frame.name}.{f.dbc_name}: limits [{lo}, {hi}] do not match the value table")
         choices = dict(f.choices) or None
-        # GenSigStartValue: explicit on every command signal and where a start value is given; other
-        # status signals take the definition's default 0
-        raw_start = round((f.start or 0.0) / f.scale) if (frame.is_command or f.start is not None) else None
+        if na:
+            choices = {raw_hi: NOT_AVAILABLE}
+            comment = (f"{comment}; " if comment else "") + (
+                f"raw {raw_hi:#x} (all bits set): not available (J1939), the bench has no value for it (NaN)")
+        # GenSigStartValue: explicit on every command signal and where a start value is given; a
+        # status value signal starts not available; other status signals take the definition's default 0
+        if na:
+            raw_start: int | None = raw_hi
+        elif frame.is_command or f.start is not None:
+            raw_start = round((f.start or 0.0) / f.scale)
+        else:
+            raw_start = None
         out.append(Signal(
             f.dbc_name, start=start, length=f.length, byte_order="little_endian", is_signed=signed,
-            conversion=BaseConversion.factory(scale=f.scale, offset=0, choices=choices, is_float=False),
+            conversion=BaseConversion.factory(scale=f.scale, offset=offset, choices=choices, is_float=False),
             minimum=lo, maximum=hi, unit=unit, comment=comment, raw_initial=raw_start,
             receivers=[CLIENT_NODE if frame.sender == BENCH_NODE else BENCH_NODE],
         ))
@@ -333,7 +392,7 @@ def build_database() -> Database:
                             senders=[fr.sender], send_type="Cyclic", dbc_specifics=DbcSpecifics(attributes=attrs)))
     db_attrs = OrderedDict([("BusType", _attr("BusType", "CAN")), ("DBName", _attr("DBName", "bench"))])
     return Database(msgs, nodes=[Node(BENCH_NODE, "the TES bench emulator"), Node(CLIENT_NODE, "test-cell client")],
-                    version="bench 2", dbc_specifics=DbcSpecifics(attributes=db_attrs,
+                    version="bench 3", dbc_specifics=DbcSpecifics(attributes=db_attrs,
                                                                   attribute_definitions=OrderedDict(ATTRIBUTE_DEFINITIONS)))
 
 

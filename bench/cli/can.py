@@ -3,7 +3,9 @@
 * ``bench can dbc`` prints the path of the shipped DBC.
 * ``bench can monitor [--can IFACE] [--can-bitrate B] [--duration S] [--once] [--refresh-Hz F]``
   listens on the bus, decodes every frame through the DBC and prints a plain-text table (latest
-  value of each signal, frame rates, unknown ids, undecodable datagrams and kernel drops);
+  value of each signal, ``n/a`` where the bench sent "not available" (all bits set: it has no
+  value, e.g. the lambda of a stalled engine), frame rates, unknown ids, undecodable datagrams
+  and kernel drops);
   headless-safe (no curses), Ctrl-C ends it. ``--can`` takes every form of ``bench run --can``
   (``bench.can.interfaces``; udp_multicast on loopback unless ``@IFACE``).
 """
@@ -44,11 +46,11 @@ class Monitor:
     """Latest decoded values per frame, frame counts and rates."""
 
     def __init__(self, dbc: Any = None):
-        if dbc is None:
-            from bench.can.dbc import load_dbc  # cantools: imported where used
+        from bench.can.dbc import load_dbc  # cantools: imported where used
+        from bench.can.frames import decode_status
 
-            dbc = load_dbc()
-        self.dbc = dbc
+        self._decode = decode_status
+        self.dbc = dbc if dbc is not None else load_dbc()
         self.latest: dict[int, dict[str, Any]] = {}
         self.counts: Counter[int] = Counter()
         self.unknown: Counter[int] = Counter()
@@ -63,7 +65,7 @@ class Monitor:
             self.unknown[msg.arbitration_id] += 1
             return
         try:
-            self.latest[mdef.frame_id] = mdef.decode(bytes(msg.data), decode_choices=True)
+            self.latest[mdef.frame_id] = self._decode(msg, self.dbc)  # not available -> NaN
             self.counts[mdef.frame_id] += 1
         except Exception:  # noqa: BLE001 - a bad frame is shown as a count, never a crash
             self.errors += 1
@@ -77,7 +79,7 @@ class Monitor:
             lines.append(f"0x{fid:03X} {mdef.name:<22} n={self.counts[fid]:<7} {rate:8.1f} Hz")
             for s in mdef.signals:
                 v = self.latest[fid].get(s.name)
-                vs = f"{v:.6g}" if isinstance(v, (int, float)) else str(v)
+                vs = ("n/a" if v != v else f"{v:.6g}") if isinstance(v, (int, float)) else str(v)  # (NaN != NaN)
                 lines.append(f"      {s.name:<34} {vs:>12} {s.unit or ''}")
         for fid, n in sorted(self.unknown.items()):
             lines.append(f"0x{fid:03X} (not in the DBC)           n={n}")
