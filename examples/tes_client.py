@@ -4,12 +4,19 @@ Start the bench, then the client::
 
     bench run stationary --can udp_multicast:239.74.163.2 --speed realtime
     python examples/tes_client.py --duration 20
+    python examples/tes_client.py --duration 20 --fault misfire:5:3 --fault can_silence:12:2
 
 It waits for the bench's status frames, configures the TES valve trigger (edge, duration),
 drives the throttle set point with a sine (``--mode setpoint``: ``cmd_throttle_setpoint_deg``
 every ``--period-s``; ``--mode siggen``: one ``cmd_signal_generator`` command, then the
 unchanged valve configuration as keep-alive), prints what it sees (engine speed, MAP, throttle,
-valve, watchdog) twice a second, and finally releases control (``cmd_run_action = release``).
+valve, lambda, watchdog) twice a second, and finally releases control (``cmd_run_action =
+release``). ``--fault NAME:START_S[:DURATION_S]`` (repeatable) switches a fault of
+``bench.faults`` on at START_S seconds after taking control and releases it to the bench's own
+schedule after DURATION_S (``cmd_fault``); ``--restart-on-stall`` sends ``cmd_run_action =
+restart`` when the bench reports its engine stalled. Values the bench has none for (all bits
+set, "not available": the lambda of a stalled engine) print as ``n/a``
+(``bench.can.decode_status`` gives NaN).
 Every frame carries its alive counter and E2E CRC-16 (``bench.can.CommandSender``); the first
 frame of each id only synchronises the bench's counter, so one-shot commands go out with
 ``CommandSender.frames`` (synchronising frame + command). ``--can`` takes the bench's forms
@@ -27,14 +34,39 @@ import can
 
 from bench.can import (
     CommandSender,
+    FaultCommand,
     RunControl,
     SignalGeneratorCommand,
     ThrottleSetpoint,
     ValveCommand,
+    decode_status,
     load_dbc,
     open_bus,
 )
 from bench.config import ConfigError
+
+
+def parse_fault(text: str) -> tuple[str, float, float]:
+    """``NAME:START_S[:DURATION_S]`` -> (name, start, end); ConfigError naming what is wrong."""
+    parts = text.split(":")
+    try:
+        if not 2 <= len(parts) <= 3:
+            raise ValueError
+        start = float(parts[1])
+        duration = float(parts[2]) if len(parts) == 3 else math.inf
+    except ValueError:
+        raise ConfigError(f"--fault {text!r}: must be NAME:START_S[:DURATION_S], e.g. misfire:5:3") from None
+    if not (math.isfinite(start) and start >= 0 and duration > 0):
+        raise ConfigError(f"--fault {text!r}: START_S must be >= 0 and DURATION_S > 0")
+    try:
+        FaultCommand(parts[0])
+    except ConfigError as exc:  # it names the faults there are
+        raise ConfigError(f"--fault {text!r}: {exc}") from None
+    return parts[0], start, start + duration
+
+
+def _fmt(v: object) -> str:
+    return "n/a" if isinstance(v, float) and v != v else str(v)  # NaN: not available
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,7 +81,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--valve-duration-s", dest="valve_duration_s", type=float, default=0.5)
     ap.add_argument("--period-s", dest="period_s", type=float, default=0.02, help="command period")
     ap.add_argument("--wait-s", dest="wait_s", type=float, default=10.0, help="how long to wait for the bench")
+    ap.add_argument("--fault", action="append", default=[], metavar="NAME:START_S[:DURATION_S]",
+                    help="switch a fault on START_S after taking control, back to its schedule after DURATION_S")
+    ap.add_argument("--restart-on-stall", dest="restart_on_stall", action="store_true",
+                    help="restart the engine by command when the bench reports it stalled")
     a = ap.parse_args(argv)
+    try:
+        faults = [parse_fault(f) for f in a.fault]
+    except ConfigError as exc:
+        print(f"tes_client: {exc}", file=sys.stderr)
+        return 2
 
     dbc = load_dbc()
     sender = CommandSender(dbc)
@@ -61,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         msg = bus.recv(timeout)
         while msg is not None:
             try:
-                seen.update(dbc.decode_message(msg.arbitration_id, bytes(msg.data)))
+                seen.update(decode_status(msg, dbc))  # "not available" -> NaN
                 frames += 1
             except (KeyError, ValueError):
                 pass  # not a frame of the DBC (e.g. another client's command echo)
@@ -89,8 +130,23 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.monotonic()
         due = t0
         next_print = t0
+        faults_on: set[str] = set()
+        last_restart = -math.inf
         try:
             while (now := time.monotonic()) - t0 < a.duration:
+                for name, start, end in faults:
+                    want = start <= now - t0 < end
+                    if want != (name in faults_on):
+                        for m in sender.frames(FaultCommand(name, "on" if want else "release")):
+                            bus.send(m)
+                        (faults_on.add if want else faults_on.discard)(name)
+                        print(f"t={now - t0:6.2f} s  fault {name} {'on' if want else 'back to its schedule'}",
+                              flush=True)
+                if a.restart_on_stall and str(seen.get("engine_stalled")) == "stalled" and now - last_restart > 2.0:
+                    for m in sender.frames(RunControl("restart")):
+                        bus.send(m)
+                    last_restart = now
+                    print(f"t={now - t0:6.2f} s  engine stalled: restart sent", flush=True)
                 if now >= due:
                     t = now - t0
                     if a.mode == "setpoint":
@@ -104,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
                           f"MAP={seen.get('engine_map_kPa', '?')} kPa  "
                           f"throttle={seen.get('throttle_angle_deg', '?')}/{seen.get('throttle_setpoint_deg', '?')} deg  "
                           f"valve={seen.get('valve_command', '?')} pos={seen.get('valve_position', '?')} "
-                          f"openings={seen.get('valve_openings', '?')}  "
+                          f"openings={seen.get('valve_openings', '?')}  lambda={_fmt(seen.get('engine_lambda', '?'))}  "
                           f"watchdog={seen.get('can_watchdog_state', '?')} owner={seen.get('can_control_owner', '?')}",
                           flush=True)
                     next_print += 0.5
@@ -114,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             if str(seen.get("can_watchdog_state")) == "tripped":
                 sender.resync()  # the bench forgot our counters: synchronise again
+            for name in sorted(faults_on):  # (releasing control would do it too)
+                for m in sender.frames(FaultCommand(name, "release")):
+                    bus.send(m)
             for m in sender.frames(RunControl("release")):
                 bus.send(m)
             print("released control")
