@@ -394,3 +394,36 @@ def test_not_available_survives_the_dbc_file_round_trip():
         assert {int(k): str(v) for k, v in a.choices.items()} == {int(k): str(v) for k, v in b.choices.items()} \
             == {2**a.length - 1: NOT_AVAILABLE}
         assert (a.offset, a.scale, a.minimum, a.maximum) == (b.offset, b.scale, b.minimum, b.maximum)
+
+
+def test_tes_client_switches_a_fault_over_udp_multicast_and_hands_it_back(multicast):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    iface = f"udp_multicast:239.74.163.2:{random.randint(40000, 50000)}"
+    client = subprocess.Popen([sys.executable, str(root / "examples/tes_client.py"), "--can", iface, "--duration", "1.2",
+                               "--fault", "misfire:0.3:0.4", "--fault", "can_silence:0.9"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONPATH": str(root)})
+    got = []
+    with CanBridge(iface) as bridge:
+        t0 = time.monotonic()
+        while client.poll() is None and time.monotonic() - t0 < 30:
+            t = time.monotonic() - t0
+            bridge.publish(t, {"engine.speed_rpm": 2000.0, "engine.lambda": math.nan})
+            got += bridge.poll(t)
+            time.sleep(0.001)
+        time.sleep(0.2)
+        got += bridge.poll(time.monotonic() - t0)
+    out, err = client.communicate(timeout=10)
+    assert client.returncode == 0, err
+    faults = [c for c in got if isinstance(c, FaultCommand)]
+    assert faults == [FaultCommand("misfire", "on"), FaultCommand("misfire", "release"),
+                      FaultCommand("can_silence", "on"), FaultCommand("can_silence", "release")]
+    assert got[-1] == RunControl("release")
+    assert "fault misfire on" in out and "fault misfire back to its schedule" in out
+    assert "lambda=n/a" in out  # NaN on the bus, shown as not available
+    assert bridge.stats()["rx_rejected_out_of_range"] == 0
