@@ -182,3 +182,120 @@ def test_report_wording_reads_naturally(rising_run):
     assert "phase 0 = the start of the signal generator's period: for a sine, the throttle set point rising " \
            "through its offset" in flat
     assert "time from the exhaust port to the bag: mean" in text
+
+
+# --- --reference thesis (issue 12): the run's table beside the thesis's ----------------------------
+from bench.tes_valve.report import compare_with_reference, format_reference  # noqa: E402
+
+# thesis Tables 6.1 (increasing torque) and 6.2 (decreasing load), typed from the thesis, section 6.6
+TABLE_6_1 = {"co_pct": (2.25, 0.4), "hc_ppm": (1200, 1880), "nox_ppm": (2200, 3500), "o2_pct": (2.0, 0.88)}
+TABLE_6_2 = {"co_pct": (3.3, 0.8), "hc_ppm": (1000, 720), "nox_ppm": (1400, 2500), "o2_pct": (1.0, 0.72)}
+
+
+def _bag(edge: str, transient: dict, stationary: dict | None) -> dict:
+    return {"edge": edge, "openings": [], "transient": {"co2_pct": 14.0, **transient},
+            "stationary": None if stationary is None else {"co2_pct": 14.0, **stationary}}
+
+
+def _by_gas(rows):
+    return {r.gas: r for r in rows}
+
+
+def test_reference_tables_are_the_thesis_numbers():
+    for edge, table, number in (("rising", TABLE_6_1, "6.1"), ("falling", TABLE_6_2, "6.2")):
+        ref, rows = compare_with_reference(_bag(edge, {g: 1.0 for g in table}, {g: 1.0 for g in table}))
+        assert ref["table"] == number
+        assert [r.gas for r in rows] == ["co_pct", "hc_ppm", "nox_ppm", "o2_pct"]  # the thesis's order
+        assert {r.gas: (r.ref_transient, r.ref_stationary) for r in rows} == table
+
+
+def test_comparison_of_known_numbers():
+    # the thesis's own numbers: every ratio the same, every direction right
+    _, rows = compare_with_reference(_bag("rising", {k: v[0] for k, v in TABLE_6_1.items()},
+                                          {k: v[1] for k, v in TABLE_6_1.items()}))
+    for r in rows:
+        assert r.quotient == pytest.approx(1.0) and r.direction_agrees and r.within
+    # bench numbers worked out by hand (stationary point of its own, 2x the thesis's):
+    transient = {"co_pct": 2.25 * 1.5 * 2, "hc_ppm": 1200 / 1.6 * 2, "nox_ppm": 3500 * 2 * 1.1, "o2_pct": 0.0}
+    stationary = {"co_pct": 0.4 * 2, "hc_ppm": 1880 * 2, "nox_ppm": 3500 * 2, "o2_pct": 0.88 * 2}
+    r = _by_gas(compare_with_reference(_bag("rising", transient, stationary))[1])
+    assert r["co_pct"].ratio == pytest.approx(5.625 * 1.5) and r["co_pct"].ref_ratio == pytest.approx(5.625)
+    assert r["co_pct"].quotient == pytest.approx(1.5) and r["co_pct"].within  # the factor itself is within
+    assert r["co_pct"].direction == "up" and r["co_pct"].direction_agrees
+    assert r["hc_ppm"].quotient == pytest.approx(1 / 1.6) and not r["hc_ppm"].within  # beyond 1/1.5
+    assert r["hc_ppm"].direction == "down" and r["hc_ppm"].direction_agrees
+    # NOx up 10 % where the thesis has it down 37 %: wrong direction, quotient 1.1 / 0.629 = 1.75
+    assert r["nox_ppm"].direction == "up" and r["nox_ppm"].ref_direction == "down"
+    assert not r["nox_ppm"].direction_agrees and r["nox_ppm"].quotient == pytest.approx(1.1 / (2200 / 3500))
+    assert not r["nox_ppm"].within
+    assert r["o2_pct"].ratio == 0.0 and r["o2_pct"].direction == "down" and not r["o2_pct"].within
+    text = format_reference(*compare_with_reference(_bag("rising", transient, stationary)))
+    assert "thesis Table 6.1" in text
+    assert "direction right for 2 of 4; ratio within a factor 1.5 of the thesis's for 1 of 4" in text
+    nox = next(line for line in text.splitlines() if line.startswith("NOx"))
+    assert nox.split()[-5:] == ["1.75", "up", "(thesis", "down)", "no"]
+
+
+def test_comparison_edge_cases():
+    # falling edge: Table 6.2; a stationary 0 gives an infinite ratio: direction right, not "within"
+    tr = {"co_pct": 3.3, "hc_ppm": 1000.0, "nox_ppm": 1400.0, "o2_pct": 1.0}
+    st = {"co_pct": 0.0, "hc_ppm": 720.0, "nox_ppm": 2500.0, "o2_pct": 0.72}
+    table, rows = compare_with_reference(_bag("falling", tr, st))
+    r = _by_gas(rows)
+    assert table["table"] == "6.2"
+    assert math.isinf(r["co_pct"].ratio) and r["co_pct"].direction_agrees and not r["co_pct"].within
+    assert all(r[g].within and r[g].direction_agrees for g in ("hc_ppm", "nox_ppm", "o2_pct"))
+    # equal values: "same", which no thesis entry is
+    r = _by_gas(compare_with_reference(_bag("falling", {**tr, "hc_ppm": 720.0}, st))[1])
+    assert r["hc_ppm"].direction == "same" and not r["hc_ppm"].direction_agrees
+    # a missing transient value (an analyser gas not read): no ratio, nothing agrees
+    r = _by_gas(compare_with_reference(_bag("falling", {**tr, "o2_pct": None}, st))[1])
+    assert r["o2_pct"].direction == "?" and not r["o2_pct"].direction_agrees and not r["o2_pct"].within
+    with pytest.raises(ConfigError, match="no stationary reference"):
+        compare_with_reference(_bag("rising", tr, None))
+    with pytest.raises(ConfigError, match="edge 'both', which no thesis table matches"):
+        compare_with_reference(_bag("both", tr, st))
+    with pytest.raises(ConfigError, match="--reference 'paper': unknown; choose thesis"):
+        compare_with_reference(_bag("rising", tr, st), reference="paper")
+
+
+def test_report_reference_on_a_both_edge_run_is_a_clear_error(tmp_path, capsys):
+    from bench.cli.__main__ import main
+
+    d = tmp_path / "both"
+    make_run(d, edge="both", cycles=3.0)
+    assert main(["tes", "report", str(d), "--no-plots", "--reference", "thesis"]) == 2
+    err = capsys.readouterr().err
+    assert "no thesis table matches" in err and "Traceback" not in err
+    with pytest.raises(SystemExit) as exc:  # argparse: only the references there are
+        main(["tes", "report", str(d), "--reference", "paper"])
+    assert exc.value.code == 2
+
+
+def test_report_reference_end_to_end_on_a_shipped_run(tmp_path, capsys):
+    """bench run table_6_2, then bench tes report RUN --reference thesis: the run's numbers and the
+    thesis's, with the ratios and the checks worked out here from bag.json."""
+    from bench.cli.__main__ import main
+
+    run = tmp_path / "t62"
+    assert main(["run", "table_6_2", "--out", str(run), "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["tes", "report", str(run), "--reference", "thesis", "--out", str(tmp_path / "png")]) == 0
+    out = capsys.readouterr().out
+    assert ("Compared with thesis Table 6.2 (TES measurement: before the catalyst, decreasing load), "
+            "run table_6_2") in out
+    bag = json.loads((run / "bag.json").read_text())
+    section = out.split("Compared with thesis")[1].splitlines()
+    lines = {ln.split()[0]: ln for ln in section if ln[:2] in ("CO", "HC", "NO", "O2")}
+    for gas, name, digits in (("co_pct", "CO", 2), ("hc_ppm", "HC", 0), ("nox_ppm", "NOx", 0), ("o2_pct", "O2", 2)):
+        tr, st = bag["transient"][gas], bag["stationary"][gas]
+        t_th, s_th = TABLE_6_2[gas]
+        q = (tr / st) / (t_th / s_th)
+        cells = lines[name].split()
+        assert cells[2:4] == [f"{tr:.{digits}f}", f"{st:.{digits}f}"], lines[name]
+        assert float(cells[4]) == pytest.approx(tr / st, abs=0.006)
+        assert float(cells[7]) == pytest.approx(t_th / s_th, abs=0.006)
+        assert float(cells[8]) == pytest.approx(q, abs=0.006)
+        assert cells[-1] == ("yes" if 1 / 1.5 <= q <= 1.5 else "no")
+        assert ("right" in lines[name]) == ((tr > st) == (t_th > s_th))
+    assert (tmp_path / "png" / "tes_loop.png").is_file()

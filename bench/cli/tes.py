@@ -1,4 +1,5 @@
-"""``bench tes report RUN_DIR``: the TES bag report (table like Tables 6.1/6.2, provenance, PNGs)."""
+"""``bench tes report RUN_DIR [--reference thesis]``: the TES bag report (table like Tables 6.1/6.2,
+provenance, PNGs; with ``--reference thesis`` the thesis's table for the run's edge beside it)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("run_dir", metavar="RUN_DIR", help="run folder holding measurement.csv and bag.json")
     r.add_argument("--out", metavar="DIR", help="folder for the PNG plots (default: RUN_DIR)")
     r.add_argument("--no-plots", action="store_true", help="print the table only")
+    r.add_argument("--reference", choices=("thesis",),
+                   help="set the thesis's table for the run's edge beside it (rising: Table 6.1, falling: 6.2) "
+                        "with each transient/stationary ratio, the thesis's, their quotient and whether the "
+                        "direction agrees and the ratio is within a factor 1.5")
     return p
 
 
@@ -26,7 +31,8 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit("bench tes: choose a subcommand: report")
     check_out(args.out)
     try:
-        text, files = report(args.run_dir, args.out, plots=not args.no_plots)
+        text, files = report(args.run_dir, args.out, plots=not args.no_plots,
+                             reference=getattr(args, "reference", None))
     except OSError as exc:
         if args.out and not Path(args.out).is_dir():
             raise ConfigError(f"--out {args.out}: cannot create the folder: {exc.strerror or exc}") from None

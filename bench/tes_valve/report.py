@@ -4,7 +4,10 @@
 (``measurement.csv`` + ``bag.json``), returns the table (transient bag vs stationary reference),
 where in the load cycle the bag's gas was made (phase histogram; phase 0 is the start of the
 signal generator's period), how long before or after its opening's trigger the gas left the
-cylinders, and writes the PNG plots.
+cylinders, and writes the PNG plots. With ``reference="thesis"`` it also sets the run's table
+beside the thesis's own (Table 6.1 for a rising-edge bag, 6.2 for a falling one): each gas's
+transient/stationary ratio, the thesis's ratio, their quotient, whether the direction agrees
+and whether the ratio is within a factor 1.5 (:func:`compare_with_reference`).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import json
 import math
 import textwrap
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -217,6 +221,149 @@ def format_report(bag: Mapping[str, Any], title: str = "") -> str:
     return "\n".join(lines)
 
 
+# --- the thesis's tables beside the run's ------------------------------------------------------
+#: P. Strandh (Lund 2002), section 6.6: the TES bag ("transient operation") and the stationary
+#: point, before the catalyst, per edge: (transient, stationary) per gas, in the table's order
+THESIS_TABLES: dict[str, dict[str, Any]] = {
+    "rising": {"table": "6.1", "caption": "TES measurement: before catalyst, increasing torque",
+               "values": {"co_pct": (2.25, 0.4), "hc_ppm": (1200.0, 1880.0), "nox_ppm": (2200.0, 3500.0),
+                          "o2_pct": (2.0, 0.88)}},
+    "falling": {"table": "6.2", "caption": "TES measurement: before the catalyst, decreasing load",
+                "values": {"co_pct": (3.3, 0.8), "hc_ppm": (1000.0, 720.0), "nox_ppm": (1400.0, 2500.0),
+                           "o2_pct": (1.0, 0.72)}},
+}
+REFERENCES = ("thesis",)
+RATIO_FACTOR = 1.5  # the issue's criterion: the bench's ratio within this factor of the thesis's
+
+
+def ratio(transient: float | None, stationary: float | None) -> float:
+    """transient / stationary; inf when only the stationary value is 0, NaN when either is missing
+    (or both are 0)."""
+    if transient is None or stationary is None or not (math.isfinite(transient) and math.isfinite(stationary)):
+        return math.nan
+    if stationary == 0.0:
+        return math.inf if transient > 0.0 else math.nan
+    return transient / stationary
+
+
+def direction(transient: float | None, stationary: float | None) -> str:
+    """"up" (transient above the stationary value), "down", "same", or "?" when a value is missing."""
+    if transient is None or stationary is None or not (math.isfinite(transient) and math.isfinite(stationary)):
+        return "?"
+    return "up" if transient > stationary else "down" if transient < stationary else "same"
+
+
+@dataclass(frozen=True)
+class ReferenceRow:
+    """One gas of a run's table beside a reference table."""
+
+    gas: str  # analyser key, e.g. "co_pct"
+    label: str  # "CO [%]"
+    digits: int
+    transient: float | None  # the run's bag
+    stationary: float | None  # the run's stationary reference
+    ref_transient: float
+    ref_stationary: float
+    factor: float = RATIO_FACTOR
+
+    @property
+    def ratio(self) -> float:
+        return ratio(self.transient, self.stationary)
+
+    @property
+    def ref_ratio(self) -> float:
+        return ratio(self.ref_transient, self.ref_stationary)
+
+    @property
+    def quotient(self) -> float:
+        """The run's ratio over the reference's (1: the same relative change)."""
+        r, q = self.ratio, self.ref_ratio
+        if not (math.isfinite(q) and q > 0) or math.isnan(r):
+            return math.nan
+        return r / q
+
+    @property
+    def direction(self) -> str:
+        return direction(self.transient, self.stationary)
+
+    @property
+    def ref_direction(self) -> str:
+        return direction(self.ref_transient, self.ref_stationary)
+
+    @property
+    def direction_agrees(self) -> bool:
+        return self.direction != "?" and self.direction == self.ref_direction
+
+    @property
+    def within(self) -> bool:
+        """The run's ratio within ``factor`` of the reference's (both finite)."""
+        q = self.quotient
+        return math.isfinite(q) and 1.0 / self.factor <= q <= self.factor
+
+
+def reference_table(edge: str, reference: str = "thesis") -> dict[str, Any]:
+    """The reference table for a bag filled on ``edge`` (a ConfigError names what there is)."""
+    if reference not in REFERENCES:
+        raise ConfigError(f"--reference {reference!r}: unknown; choose {', '.join(REFERENCES)}")
+    if edge not in THESIS_TABLES:
+        raise ConfigError(f"--reference thesis: the thesis has Table 6.1 for a bag filled on rising torque (edge "
+                          f"'rising') and Table 6.2 for falling torque ('falling'); this run's bag was filled on "
+                          f"edge {edge!r}, which no thesis table matches")
+    return THESIS_TABLES[edge]
+
+
+def compare_with_reference(bag: Mapping[str, Any], reference: str = "thesis",
+                           factor: float = RATIO_FACTOR) -> tuple[dict[str, Any], list[ReferenceRow]]:
+    """The run's bag table (``bag.json``'s transient and stationary columns) beside the reference
+    table for its edge: (the table, one :class:`ReferenceRow` per gas of the table, in its order)."""
+    table = reference_table(bag["edge"], reference)
+    tr, st = bag["transient"], bag.get("stationary")
+    if not st:
+        raise ConfigError("bag.json has no stationary reference, so there are no transient/stationary ratios to "
+                          "compare; a TES run that completes writes one (experiment.stationary_reference_s)")
+    rows = []
+    for key, name, unit, digits in GAS_ROWS:
+        if key not in table["values"]:
+            continue
+        rt, rs = table["values"][key]
+        rows.append(ReferenceRow(key, f"{name} [{unit}]", digits, tr.get(key), st.get(key), rt, rs, factor))
+    return table, rows
+
+
+def _fmt_ratio(v: float) -> str:
+    if math.isnan(v):
+        return "-"
+    if math.isinf(v):
+        return "inf"
+    return f"{v:.2f}" if v >= 0.095 else f"{v:.3f}"
+
+
+def format_reference(table: Mapping[str, Any], rows: list[ReferenceRow], experiment: str | None = None) -> str:
+    """The comparison as text: the run's and the thesis's columns, the ratios, their quotient,
+    direction and factor checks, and a count."""
+    factor = rows[0].factor if rows else RATIO_FACTOR
+    head = f"Compared with thesis Table {table['table']} ({table['caption']})"
+    lines = [head + (f", run {experiment}:" if experiment else ":"),
+             "ratio = transient / stationary; the bench's stationary point is not the SAAB's, so ratios are compared",
+             "",
+             f"{'':<12}{' bench ':-^28} {' thesis ':-^28}",
+             f"{'Emission':<11}{'transient':>10}{'stationary':>11}{'ratio':>8}{'transient':>10}{'stationary':>11}"
+             f"{'ratio':>8}{'bench/thesis':>14}  {'direction':<18}{'within x' + format(factor, 'g'):>11}"]
+    for r in rows:
+        if r.direction_agrees:
+            d = f"{r.direction}: right"
+        else:
+            d = f"{r.direction} (thesis {r.ref_direction})"
+        ours = f"{_fmt(r.transient, r.digits):>10}{_fmt(r.stationary, r.digits):>11}{_fmt_ratio(r.ratio):>8}"
+        ref = f"{_fmt(r.ref_transient, r.digits):>10}{_fmt(r.ref_stationary, r.digits):>11}{_fmt_ratio(r.ref_ratio):>8}"
+        checks = f"{_fmt_ratio(r.quotient):>14}  {d:<18}{'yes' if r.within else 'no':>11}"
+        lines.append(f"{r.label:<11}{ours}{ref}{checks}")
+    n = len(rows)
+    lines += ["", f"direction right for {sum(r.direction_agrees for r in rows)} of {n}; ratio within a factor "
+                  f"{factor:g} of the thesis's for {sum(r.within for r in rows)} of {n}"]
+    return "\n".join(lines)
+
+
 def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Path) -> list[Path]:
     """Figs 6.1-6.3 style PNGs: speed-torque loop, valve against torque and MAP, provenance."""
     import matplotlib
@@ -314,8 +461,12 @@ def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Pa
     return files
 
 
-def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool = True) -> tuple[str, list[Path]]:
-    """Text report and PNG files for a TES run folder."""
+def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool = True,
+           reference: str | None = None) -> tuple[str, list[Path]]:
+    """Text report and PNG files for a TES run folder; ``reference="thesis"``: the thesis's table
+    for the run's edge beside it (:func:`compare_with_reference`)."""
+    if reference is not None and reference not in REFERENCES:
+        raise ConfigError(f"--reference {reference!r}: unknown; choose {', '.join(REFERENCES)}")
     run = Path(run_dir)
     if not run.is_dir():
         raise ConfigError(f"{run}: not a run folder")
@@ -329,5 +480,8 @@ def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool =
     bag = load_bag(run / "bag.json")
     cols = load_measurement(run / "measurement.csv")
     text = format_report(bag)
+    if reference is not None:
+        table, rows = compare_with_reference(bag, reference)
+        text += "\n\n" + format_reference(table, rows, bag.get("experiment"))
     files = plot_run(cols, bag, Path(out_dir) if out_dir else run) if plots else []
     return text, files
