@@ -9,14 +9,28 @@ by the log's measured inputs:
 * wall wetting, ``bench.engine.fuel_film.film_step`` (eq. 5.12-5.13, exact for inputs held over a
   step), X and tau depending on MAP and speed as the engine's;
 * in-cylinder lambda = m_air / (AFs m_fc) (eq. 5.15);
-* the engine-cycle delay on the crank angle and the plug flow to the sensor,
-  ``bench.engine.lambda_path.cycle_delay`` / ``plug_flow`` (eq. 5.16-5.18). The exhaust density is
-  held constant (an approximation: it moves with the molar mass, a few % rich), so the plug flow
-  is parameterised by its delay ``transport_delay_s`` at a reference exhaust flow ``m_ref``: the
-  line's coordinate is the exhaust mass that has flowed and the pipe holds ``transport_delay_s x
-  m_ref`` of it;
-* the meter: ``bench.instruments.lambda_meter.lambda_step`` (its input clipped to the measuring
-  range [meter_min, meter_max], a dead time, a first-order lag, eq. 5.19), at full resolution.
+* the engine-cycle delay on the crank angle, ``bench.engine.lambda_path.cycle_delay`` (eq. 5.16);
+* the transport to the sensor, ``delay_model``: ``"plug_flow"`` (``lambda_path.plug_flow``,
+  eq. 5.17-5.18; the exhaust density is held constant, an approximation: it moves with the molar
+  mass, a few % rich, so the plug flow is parameterised by its delay ``transport_delay_s`` at a
+  reference exhaust flow ``m_ref``: the line's coordinate is the exhaust mass that has flowed and
+  the pipe holds ``transport_delay_s x m_ref`` of it), or ``"constant"``: the same delay line on
+  time, a fixed ``transport_delay_s`` (a sample drawn to the meter at constant flow, a logger's
+  latency);
+* the meter: a dead time on a time delay line, then ``bench.instruments.lambda_meter.lambda_step``
+  (its own dead time 0 here: the clip to the measuring range [meter_min, meter_max], a first-order
+  lag, eq. 5.19) at full resolution; ``meter_clips = "output"`` clips the lagged reading instead of
+  the input (a wideband controller's analogue output range). Beside it the same meter without a
+  range, so a caller sees where the reading depends on the saturation.
+
+**Unbiased in the step.** A value of step k stands for the time t[k] at its end (the film's
+cylinder fuel over a step with the inputs of sample k held is the fuel at t[k] to second order).
+Every delay line is therefore pushed at the coordinate of t[k] and read, interpolated, at that
+coordinate less the delay; the crank angle and the exhaust mass advance by the trapezoidal rule;
+the meter's lag, which holds its input over the step, is fed the delayed value at the point of the
+step where a held input gives the exact response to one varying linearly over it (the middle for
+tau >> dt, the end for tau << dt). So the step shifts no delay (main shifted all by -1.5 steps:
+tests/test_validate_unbiased.py).
 
 When the log has no injected fuel, fuel is the ECU's (``bench.engine.ecu``): the air estimate
 (speed density: ``eta_v_error`` x the port air) / AFs x fuel scale x (1 + closed-loop correction),
@@ -39,6 +53,7 @@ from bench.component import record
 from bench.engine import ecu as ecu_m
 from bench.engine import fuel_film, lambda_path
 from bench.engine.exhaust import charge_lambda
+from bench.engine.lambda_path import EXHAUST_ROWS_PER_VOLUME
 from bench.engine.model import CYCLE_ROWS, EXHAUST_ROWS, LAMBDA_MAX
 from bench.gas import GAS, gas_copy, new_gas
 from bench.instruments.lambda_meter import Constants as MeterConstants
@@ -46,9 +61,13 @@ from bench.instruments.lambda_meter import Coeffs as MeterCoeffs
 from bench.instruments.lambda_meter import State as MeterState
 from bench.instruments.lambda_meter import Outputs as MeterOutputs
 from bench.instruments.lambda_meter import lambda_step
-from bench.numerics.delay import delay_fill, new_header
+from bench.numerics.delay import delay_fill, delay_lerp1, delay_locate, delay_push, new_header
 from bench.numerics.ring import new_ring
 
+
+
+DELAY_MODELS = ("plug_flow", "constant")
+METER_CLIPS = ("input", "output")
 
 
 @dataclass(frozen=True)
@@ -68,8 +87,10 @@ class PathParams:
     p_ref_kPa: float = 50.0
     speed_ref_rpm: float = 2000.0
     injector_dead_time_ms: float = 0.0  # pulse-width logs only: opening time inside the pulse width
-    meter_min: float = 0.65  # the meter's measuring range: its input is clipped to it (lambda_meter)
+    meter_min: float = 0.65  # the logging meter's measuring range (lambda_meter: LSU 4.9 0.65 .. air)
     meter_max: float = 10.0
+    delay_model: str = "plug_flow"  # port -> sensor: "plug_flow" (delay ~ 1 / exhaust flow) or "constant" (s)
+    meter_clips: str = "input"  # the range clips the meter's input (before its lag, as lambda_meter) or "output"
 
     def with_vector(self, names: tuple[str, ...], values: np.ndarray) -> "PathParams":
         return replace(self, **{n: float(v) for n, v in zip(names, values)})
@@ -94,14 +115,18 @@ class EcuModel:
 
 @njit(cache=True, _nrt=False)
 def _simulate(t, omega, p_kPa, m_air, m_inj, use_ecu, fuel_scale, fs_slope, p_ref_kPa, afs, film, film_c, e, e_c,
-              est, pipe_kg, sensor_tau_s, cyc_c, cyc_rows, cyc_hdr, exh_c, exh_v, exh_hdr, charge, port, ms, mk, mc, mq,
-              mq_hdr, my, lam_cyl, lam_port, lam_at_sensor, lam_meter, m_fc):
+              est, pipe, constant_delay, dead_time_s, sensor_tau_s, clip_output, meter_min, meter_max, cyc_c,
+              cyc_rows, cyc_hdr, exh_c, exh_v, exh_hdr, dl_c, dl_v, dl_hdr, charge, port, ms, mk, mc, mq, mq_hdr, my,
+              mu, mku, mqu, mqu_hdr, myu, lam_cyl, lam_port, lam_at_sensor, lam_meter, m_fc, lam_free, unclipped):
     n = t.shape[0]
     theta = 0.0
-    vex = 0.0  # the plug-flow coordinate: exhaust mass that has left the port, kg
+    vex = 0.0  # the transport line's coordinate: exhaust mass that has left the port (kg), or time (s)
     dt = 0.0
     dt_c = -1.0
     film_kg = 0.0
+    flow_prev = 0.0
+    back = 0.0
+    dl_step = max(dead_time_s, 1e-6) / EXHAUST_ROWS_PER_VOLUME  # row spacing of the dead-time line
     for k in range(n):
         p_Pa = p_kPa[k] * 1e3
         fs = fuel_scale * max(1.0 + fs_slope * (p_kPa[k] - p_ref_kPa), 0.05)
@@ -116,6 +141,9 @@ def _simulate(t, omega, p_kPa, m_air, m_inj, use_ecu, fuel_scale, fs_slope, p_re
                 fuel_film.film_coeffs(film, film_c, dt)
                 ecu_m.ecu_coeffs(e, e_c, dt)
                 mc.lag = 1.0 - math.exp(-dt / sensor_tau_s)
+                # the lag holds its input over the step: the held value that gives the exact response
+                # to an input linear over the step lies w of the step in (1/2 for tau >> dt, 1 for << dt)
+                back = (1.0 - (1.0 / mc.lag - sensor_tau_s / dt)) * dt
                 dt_c = dt
             if use_ecu:
                 e.fuel_scale = fs
@@ -132,28 +160,56 @@ def _simulate(t, omega, p_kPa, m_air, m_inj, use_ecu, fuel_scale, fs_slope, p_re
             delay_fill(cyc_c, cyc_hdr, 0.0, 8.0 * math.pi)
             gas_copy(cyc_rows[0], charge)
             gas_copy(cyc_rows[1], charge)
-            delay_fill(exh_c, exh_hdr, 0.0, 2.0 * pipe_kg)
+            delay_fill(exh_c, exh_hdr, 0.0, 2.0 * pipe + 1e-9)
             exh_v[0] = lam
             exh_v[1] = lam
+            delay_fill(dl_c, dl_hdr, 0.0, 2.0 * dead_time_s + 1.0)
+            dl_v[0] = lam
+            dl_v[1] = lam
             gas_copy(port, charge)
-            ls = lam
+            flow_prev = port.mass_flow_kgps
             est.sensor_lambda = lam
             est.lean = 1 if lam > e.switch_lambda else 0
-            ms.reading = min(max(lam, mk.lambda_min), mk.lambda_max)
+            r0 = min(max(lam, meter_min), meter_max)
+            ms.reading = lam if clip_output else r0
             ms.held = ms.reading
+            mu.reading = lam
+            mu.held = lam
+            lam_free[0] = lam
             lam_port[0] = lam
             lam_at_sensor[0] = lam
-            lam_meter[0] = ms.reading
+            lam_meter[0] = r0
             continue
-        # engine cycle on the crank angle, then plug flow on the exhaust mass (rho held constant)
-        theta = lambda_path.cycle_delay(cyc_c, cyc_rows, cyc_hdr, theta, omega[k], dt, charge, port)
-        vex, ls = lambda_path.plug_flow(exh_c, exh_v, exh_hdr, vex, port.mass_flow_kgps, dt, port.lambda_, pipe_kg)
+        # Every value of step k stands for the time t[k] at its end (the film's cylinder fuel over a
+        # step with the inputs of sample k held is the fuel at t[k] to second order), so each delay
+        # line is pushed at the coordinate of t[k] and read, interpolated, at that coordinate less
+        # the delay: the step size does not shift the delays.
+        # engine cycle on the crank angle (the crank advanced here, trapezoidal in the speed)
+        theta += 0.5 * (omega[k - 1] + omega[k]) * dt
+        lambda_path.cycle_delay(cyc_c, cyc_rows, cyc_hdr, theta, omega[k], 0.0, charge, port)
         lam_port[k] = port.lambda_
+        # port -> sensor: plug flow on the exhaust mass (rho held constant), or a constant time
+        if constant_delay:
+            vex, ls = lambda_path.plug_flow(exh_c, exh_v, exh_hdr, vex, 1.0, dt, port.lambda_, pipe)
+        else:
+            flow = port.mass_flow_kgps
+            vex, ls = lambda_path.plug_flow(exh_c, exh_v, exh_hdr, vex, 0.5 * (flow_prev + flow), dt, port.lambda_,
+                                            pipe)
+            flow_prev = flow
         lam_at_sensor[k] = ls
         if use_ecu:  # the ECU's switching sensor and controller (app. E)
             ecu_m.lambda_control(est, e, e_c, ls, dt, True)
-        lambda_step(t[k - 1], dt, ms, mk, mc, mq, mq_hdr, my, ls)
-        lam_meter[k] = ms.reading
+        # the meter's dead time on a time line, read interpolated where the held input of the lag is
+        # exact, then the meter itself (its own dead time 0 here: the clip, the first-order lag)
+        tk = t[k] - t[0]
+        i = delay_push(dl_c, dl_hdr, tk, dl_step)
+        dl_v[i] = ls
+        held = delay_lerp1(dl_v, delay_locate(dl_c, dl_hdr, tk - dead_time_s - back))
+        lambda_step(t[k - 1], dt, ms, mk, mc, mq, mq_hdr, my, held)
+        lam_meter[k] = min(max(ms.reading, meter_min), meter_max) if clip_output else ms.reading
+        if unclipped:  # the same meter without its range: where the two differ, the reading depends on it
+            lambda_step(t[k - 1], dt, mu, mku, mc, mqu, mqu_hdr, myu, held)
+            lam_free[k] = mu.reading
 
 
 @dataclass
@@ -166,12 +222,14 @@ class Trace:
     lambda_at_sensor: np.ndarray
     lambda_meter: np.ndarray
     fuel_cylinder_kgps: np.ndarray
+    lambda_meter_unclipped: np.ndarray  # the same meter without its measuring range
 
 
 def simulate(t_s: np.ndarray, omega_radps: np.ndarray, map_kPa: np.ndarray, air_kgps: np.ndarray,
              fuel_kgps: np.ndarray | None, pp: PathParams, m_ref_kgps: float, afs: float,
-             ecu: EcuModel | None = None) -> Trace:
-    """Run the lambda path on an increasing grid; ``fuel_kgps=None`` uses ``ecu``."""
+             ecu: EcuModel | None = None, unclipped: bool = True) -> Trace:
+    """Run the lambda path on an increasing grid; ``fuel_kgps=None`` uses ``ecu``. ``unclipped=False``
+    leaves ``Trace.lambda_meter_unclipped`` unset (NaN) and saves its time."""
     t = np.ascontiguousarray(t_s, float)
     n = t.shape[0]
     if n < 2:
@@ -188,21 +246,31 @@ def simulate(t_s: np.ndarray, omega_radps: np.ndarray, map_kPa: np.ndarray, air_
                closed_loop=1 if ec.closed_loop else 0, ramp_per_s=ec.ramp_per_s, jump=ec.jump, limit=ec.limit,
                sensor_tau_s=ec.switch_tau_s, switch_lambda=ec.switch_lambda, enrichment=0, enrichment_tau_s=1.0,
                fuel_cut=0)
-    dts = np.diff(t)
-    rows = int(math.ceil(max(pp.dead_time_s, 0.0) / max(float(dts.min()), 1e-9))) + 16
-    mq, mq_hdr = new_ring(rows)
-    mk = record(MeterConstants, lambda_min=pp.meter_min, lambda_max=pp.meter_max, dead_time_s=pp.dead_time_s,
-                resolution=0.0)
+    if pp.delay_model not in DELAY_MODELS:
+        raise ValueError(f"delay_model {pp.delay_model!r}: allowed: {', '.join(DELAY_MODELS)}")
+    if pp.meter_clips not in METER_CLIPS:
+        raise ValueError(f"meter_clips {pp.meter_clips!r}: allowed: {', '.join(METER_CLIPS)}")
+    constant = pp.delay_model == "constant"
+    clip_output = pp.meter_clips == "output"
+    mq, mq_hdr = new_ring(16)  # the meter's own dead time is 0 here: its queue never holds a row
+    # the meter clips its input (the bench's meter) or, for an output range, nothing before its lag
+    lo, hi = (0.0, 1e3) if clip_output else (pp.meter_min, pp.meter_max)
+    mk = record(MeterConstants, lambda_min=lo, lambda_max=hi, dead_time_s=0.0, resolution=0.0)
     mc = record(MeterCoeffs)
-    out = [np.empty(n) for _ in range(5)]
+    mku = record(MeterConstants, lambda_min=0.0, lambda_max=1e3, dead_time_s=0.0, resolution=0.0)
+    mqu, mqu_hdr = new_ring(16)
+    out = [np.empty(n) for _ in range(5)] + [np.full(n, np.nan)]
+    pipe = pp.transport_delay_s if constant else pp.transport_delay_s * m_ref_kgps
     _simulate(t, np.ascontiguousarray(omega_radps, float), np.ascontiguousarray(map_kPa, float),
               np.ascontiguousarray(air_kgps, float), fuel, use_ecu, pp.fuel_scale, pp.fuel_scale_per_kPa,
               pp.p_ref_kPa, afs, film, record(fuel_film.FILM_COEFFS), e, record(ecu_m.ECU_COEFFS),
-              record(ecu_m.ECU_STATE), pp.transport_delay_s * m_ref_kgps, pp.sensor_tau_s,
+              record(ecu_m.ECU_STATE), max(pipe, 0.0), constant, max(pp.dead_time_s, 0.0), pp.sensor_tau_s,
+              clip_output, pp.meter_min, pp.meter_max,
               np.zeros(CYCLE_ROWS), np.zeros(CYCLE_ROWS, GAS).view(np.recarray), new_header(), np.zeros(EXHAUST_ROWS),
-              np.zeros(EXHAUST_ROWS), new_header(), new_gas(), new_gas(), record(MeterState), mk, mc, mq, mq_hdr,
-              record(MeterOutputs), *out)
-    return Trace(t, out[0], out[1], out[2], out[3], out[4])
+              np.zeros(EXHAUST_ROWS), new_header(), np.zeros(EXHAUST_ROWS), np.zeros(EXHAUST_ROWS), new_header(),
+              new_gas(), new_gas(), record(MeterState), mk, mc, mq, mq_hdr, record(MeterOutputs), record(MeterState),
+              mku, mqu, mqu_hdr, record(MeterOutputs), *out, unclipped)
+    return Trace(t, out[0], out[1], out[2], out[3], out[4], out[5])
 
 
 def quasi_stationary(air_kgps: np.ndarray, fuel_kgps: np.ndarray | None, fuel_scale, afs: float,
