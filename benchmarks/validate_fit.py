@@ -64,7 +64,7 @@ def main() -> int:
         v = run_validation(log, params, opt, do_fit=True, fit_names=DEFAULT_FIT, default_fit=True)
         times.append(time.perf_counter() - t0)
         f = v.fit
-        iters = sum(1 for _ in f.history)
+        iters = f.starts
         print(f"  validate --fit: {times[-1]:.2f} s total, fit {f.seconds:.2f} s, {f.nfev} function evaluations, "
               f"{f.njev} iterations (Jacobian evaluations) over {iters} starts ({f.status})")
     mt, bt = v.metrics["model"]["test"]["rmse"], v.metrics["baseline"]["test"]["rmse"]

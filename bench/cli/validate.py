@@ -7,10 +7,18 @@ ECU), and compares the simulated lambda at the log's sensor with the logged one:
 correlation, best lag and per-transient lean/rich peak errors, beside the quasi-stationary
 (map-only) baseline. ``--fit`` identifies X, tau, the sensor time constant, the transport
 delay and a fuel scale by least squares on the part of the log before ``--train-until``
-(default: its first half) and reports the held-out part.
+(default: its first half) and reports the held-out part. The transport delay is plug flow
+(``--delay-model plug_flow``, it scales as 1 / exhaust flow) or a constant time
+(``--delay-model constant``); the other model is fitted too and its RMSE and AIC reported. A
+parameter that ends on a bound, or that the lambda does not depend on, is reported with its
+profile-likelihood interval ("at lower bound", "not identifiable") instead of a Jacobian sigma.
+Samples where the model meter's reading depends on its measuring range (a saturated meter) are
+not compared; declare the range of the meter that made the log with
+``--set lambda_meter.lambda_min=...`` (or in the column map).
 
 Which samples are compared is set by the column map's ``[validate]`` table or by
-``--set validate.KEY=VALUE`` (lambda_min, lambda_max, warmup_s, holdoff_s, min_speed_rpm, ...;
+``--set validate.KEY=VALUE`` (lambda_min, lambda_max, warmup_s, holdoff_s, min_speed_rpm, delay_model,
+meter_clips, sim_dt_s, profile, ...;
 docs/column_map.md). The values the log check left out (text, infinite, invalid-value codes,
 outside the signal's valid range) are listed with counts; when no sample is left the error says
 how many each rule removed and which option changes it.
@@ -46,6 +54,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="air source (default: the map's [validate] air, else auto)")
     p.add_argument("--fuel", default=None, choices=("auto", "logged", "pulse_width", "ecu"),
                    help="fuel source (default: the map's [validate] fuel, else auto)")
+    p.add_argument("--delay-model", default=None, choices=("plug_flow", "constant"),
+                   help="transport from the exhaust port to the sensor: plug_flow (delay ~ 1 / exhaust flow, a sensor "
+                        "in the exhaust pipe) or constant (a fixed time, e.g. gas drawn to the meter at constant "
+                        "flow); default: the map's [validate] delay_model, else plug_flow")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="bench parameter override, e.g. engine.wall_wetting.tau_s=0.5, or an option of how the log "
                         "is used, validate.KEY (as in a column map's [validate] table), e.g. validate.lambda_min=0.5 "
@@ -84,6 +96,8 @@ def main(args: argparse.Namespace) -> int:
         opt = replace(opt, air=args.air)
     if args.fuel:
         opt = replace(opt, fuel=args.fuel)
+    if args.delay_model:
+        opt = replace(opt, delay_model=args.delay_model)
     for f in args.params:
         if Path(f).is_dir():
             raise ConfigError(f"--params {f}: is a folder; give a parameter file (.toml)")
@@ -131,6 +145,7 @@ def split_sets(items: list[str]) -> tuple[list[str], dict]:
 
 def _summary(v) -> str:
     from bench.review.summary import format_left_out
+    from bench.validate.report import delay_model_text, param_text
 
     inp = v.inputs
     lines = [f"validate {inp.log_name}: air {inp.sources['air']}; fuel {inp.sources['fuel']}"]
@@ -141,8 +156,15 @@ def _summary(v) -> str:
     if v.fit:
         f = v.fit
         lines.append(f"fit: {f.nfev} evaluations, {f.starts} starts, {f.seconds:.1f} s ({f.status})")
+        n_sat = int((f.saturated & v.train).sum()) if f.saturated is not None else 0
+        if n_sat:
+            lines.append(f"  left out of the fit: {n_sat} training samples where the model meter saturated (range "
+                         f"{f.params.meter_min:g} .. {f.params.meter_max:g}; metrics.md says how to declare the log's)")
         for n in f.names:
-            lines.append(f"  {n:18s} {getattr(f.params, n):10.4g} +- {f.sigma[n]:.2g}" + ("  (at bound)" if f.at_bound[n] else ""))
+            lines.append(f"  {n:18s} {param_text(f, n)}")
+        dm = delay_model_text(f)
+        if dm:
+            lines.append(dm)
     lines.append(f"{'':10s}{'RMSE train':>12s}{'RMSE held-out':>15s}{'bias':>9s}{'corr':>7s}{'lag s':>7s}")
     for name in ("model", "baseline"):
         tr, te = v.metrics[name]["train"], v.metrics[name]["test"]

@@ -20,7 +20,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -65,7 +65,11 @@ class ValidateOptions:
     gap_factor: float = field(default=5.0, metadata=rng(1.5, 1e3))  # a step > factor x median step is a hole
     holdoff_s: float = field(default=2.0, metadata=rng(0.0, 60.0))  # after holes and fuel cut-off
     min_speed_rpm: float = field(default=300.0, metadata=rng(0.0, 5000.0))
-    sim_dt_s: float = field(default=0.01, metadata=rng(1e-4, 0.1))  # simulation grid step (at most)
+    sim_dt_s: float = field(default=0.002, metadata=rng(1e-4, 0.1))  # simulation grid step (at most)
+    meter_clips: Literal["input", "output"] = "input"  # the logging meter's range clips its input (LSU) or its output
+    delay_model: Literal["plug_flow", "constant"] = "plug_flow"  # port -> sensor transport
+    profile: Literal["bounds", "all"] = "bounds"  # profile-likelihood intervals: parameters on a bound, or every one
+    compare_delay_models: bool = True  # also fit the other delay model and report its fit quality
     injector: InjectorParams = field(default_factory=InjectorParams)
     parameters: dict = field(default_factory=dict)  # bench parameter tree of the engine that made the log
 
@@ -103,6 +107,29 @@ class Inputs:
     dead_time_ms: float = 0.0
     #: per reason in ``excluded``: the option that changes the rule
     exclusion_hints: dict[str, str] = field(default_factory=dict)
+    delay_model: str = "plug_flow"  # ValidateOptions.delay_model
+    meter_clips: str = "input"  # ValidateOptions.meter_clips
+    omega_log_radps: np.ndarray | None = None  # speed and MAP on the log's times (the grid's source)
+    map_log_kPa: np.ndarray | None = None
+
+    @property
+    def step_s(self) -> float:
+        """The simulation grid's step (the last one may be shorter)."""
+        return float(self.grid_t_s[1] - self.grid_t_s[0]) if self.grid_t_s.size > 1 else math.nan
+
+    def on_grid(self, step: float) -> "Inputs":
+        """The same inputs on a simulation grid of ``step`` (the log's inputs interpolated onto it)."""
+        t = self.t_s
+        m = int(math.floor((t[-1] - t[0]) / step)) + 1
+        grid = t[0] + np.arange(m) * step
+        if grid[-1] < t[-1]:
+            grid = np.append(grid, t[-1])
+        pw = {}
+        if self.pw_log_ms is not None:
+            pw = dict(pw_grid_ms=np.interp(grid, t, self.pw_log_ms), pw_coeff_grid=np.interp(grid, t, self.pw_coeff_log))
+        return replace(self, grid_t_s=grid, omega_radps=np.interp(grid, t, self.omega_log_radps),
+                       map_kPa=np.interp(grid, t, self.map_log_kPa), air_kgps=np.interp(grid, t, self.air_log_kgps),
+                       fuel_kgps=None if self.fuel_log_kgps is None else np.interp(grid, t, self.fuel_log_kgps), **pw)
 
     def fuel_at(self, dead_time_ms: float) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(fuel on the grid, fuel at the log's times) for an injector dead time."""
@@ -180,6 +207,14 @@ def _holdoff_after(t: np.ndarray, events: np.ndarray, holdoff: float) -> np.ndar
     has = idx >= 0
     out[has] = t[has] - te[idx[has]] <= holdoff
     return out
+
+
+def meter_hint(lo: float, hi: float) -> str:
+    """How a user declares the range of the meter that made the log (the model's is ``lo .. hi``)."""
+    return ("declare the range of the meter that made the log: --set lambda_meter.lambda_min=... / "
+            "lambda_meter.lambda_max=..., or lambda_min / lambda_max in the column map's "
+            f"[validate.parameters.lambda_meter] table (now {lo:g} .. {hi:g}), and where its range acts with "
+            "meter_clips = \"input\" | \"output\" in the column map's [validate] table")
 
 
 def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
@@ -303,6 +338,16 @@ def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
         drop("lambda on a sensor rail", (lam_f <= floor) | (lam_f >= ceil),
              f"--set validate.rail_fraction=0 to turn the rail check off, or rail_fraction in {where}; a minimum or maximum "
              f"held in {opt.rail_fraction:g} of the samples or more is a sensor rail")
+    # the model's meter saturates where the logging meter does (lambda_meter.lambda_min/max: the
+    # instrument that made the log); a logged value beyond that range is one the model cannot read.
+    # (The samples whose model reading depends on the saturation at all are left out by the fit:
+    # bench.validate.fit.saturated.)
+    m_lo, m_hi = params.lambda_meter.lambda_min, params.lambda_meter.lambda_max
+    with np.errstate(invalid="ignore"):
+        beyond = (lam_f < m_lo - 1e-9) | (lam_f > m_hi + 1e-9)
+    drop(f"lambda beyond the meter's range [{m_lo:g}, {m_hi:g}]", beyond, meter_hint(m_lo, m_hi)
+         + (f"; the log reads down to {np.nanmin(lam_f):.3g} / up to {np.nanmax(lam_f):.3g}: its meter reads "
+            "further than the model's" if beyond.any() else ""))
     drop(f"engine not running (below {opt.min_speed_rpm:g} rpm)", rpm < opt.min_speed_rpm,
          f"--set validate.min_speed_rpm=..., or min_speed_rpm in {where}; the logged speed spans "
          f"{float(np.min(rpm)):.0f} .. {float(np.max(rpm)):.0f} rpm")
@@ -333,28 +378,21 @@ def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
 
     # ---- simulation grid
     step = min(opt.sim_dt_s, 0.5 * med) if med > 0 else opt.sim_dt_s  # at least two steps per log sample
-    m = int(math.floor((t[-1] - t[0]) / step)) + 1
-    grid = t[0] + np.arange(m) * step
-    if grid[-1] < t[-1]:
-        grid = np.append(grid, t[-1])
-    g_omega = np.interp(grid, t, omega_log)
-    g_map = np.interp(grid, t, map_log)
-    g_air = np.interp(grid, t, air_log)
-    g_fuel = None if fuel_log is None else np.interp(grid, t, fuel_log)
     pw_extra = {}
     if fuel == "pulse_width":
-        pw_extra = dict(pw_log_ms=pw, pw_coeff_log=pw_coeff, pw_grid_ms=np.interp(grid, t, pw),
-                        pw_coeff_grid=np.interp(grid, t, pw_coeff), dead_time_ms=inj.dead_time_ms)
+        pw_extra = dict(pw_log_ms=pw, pw_coeff_log=pw_coeff, dead_time_ms=inj.dead_time_ms)
     run = rpm >= opt.min_speed_rpm
     exh = air_log + (fuel_log if fuel_log is not None else air_log / afs)
     m_ref = float(np.median(exh[run])) if run.any() else float(np.median(exh))
     if not m_ref > 0:
         raise ConfigError(f"{src}: the air path gives no flow while the engine runs; check the air and speed channels")
+    e = np.empty(0)
     return Inputs(
         log_name=log.name, t_s=t, lambda_log=lam, lambda_signal=lam_name, valid=valid, excluded=excluded,
-        air_log_kgps=air_log, fuel_log_kgps=fuel_log, grid_t_s=grid, omega_radps=g_omega, map_kPa=g_map,
-        air_kgps=g_air, fuel_kgps=g_fuel, m_ref_kgps=m_ref, afs=afs,
-        sources={"lambda": lam_name, "air": air_desc, "fuel": fuel_desc}, gaps=gaps, exclusion_hints=hints, **pw_extra)
+        air_log_kgps=air_log, fuel_log_kgps=fuel_log, grid_t_s=e, omega_radps=e, map_kPa=e,
+        air_kgps=e, fuel_kgps=None, m_ref_kgps=m_ref, afs=afs, omega_log_radps=omega_log, map_log_kPa=map_log,
+        sources={"lambda": lam_name, "air": air_desc, "fuel": fuel_desc}, gaps=gaps, exclusion_hints=hints,
+        delay_model=opt.delay_model, meter_clips=opt.meter_clips, **pw_extra).on_grid(step)
 
 
 def exclusion_text(n: int, excluded: dict[str, int], hints: dict[str, str]) -> str:

@@ -41,20 +41,79 @@ def to_json(v: Validation, extra: dict | None = None) -> dict:
                      "fuel_scale": _f(v.baseline_fuel_scale)},
         "metrics": v.metrics, "transients": v.transients, "transient_summary": v.transient_summary,
     }
+    d["model"] = {"delay_model": v.used.delay_model, "meter_range": [v.used.meter_min, v.used.meter_max],
+                  "meter_clips": v.used.meter_clips, "simulation_step_s": _f(_sim_step(inp), 6)}
     if v.fit:
         f = v.fit
         d["fit"] = {
-            "parameters": {n: {"value": _f(getattr(f.params, n)), "sigma": _f(f.sigma[n]), "unit": FITTABLE[n][3],
-                               "at_bound": f.at_bound[n], "bounds": list(FITTABLE[n][:2])} for n in f.names},
+            "parameters": {n: _param_json(f, n) for n in f.names},
             "correlation": {"names": list(f.names), "matrix": f.correlation},
             "rmse_train": _f(f.rmse_train), "samples": f.samples, "function_evaluations": f.nfev,
             "jacobian_evaluations": f.njev, "starts": f.starts, "status": f.status, "seconds": _f(f.seconds, 3),
             "residual_autocorrelation_lag1": _f(f.autocorr_lag1, 4), "sigma_inflation": _f(f.inflation, 3),
             "exhaust_volume_l": _f(exhaust_volume_l(v.params, inp, f.params.transport_delay_s), 4),
+            "delay_model": f.params.delay_model, "aic": _f(f.aic, 3),
+            "samples_saturated": int((f.saturated & v.train).sum()) if f.saturated is not None else 0,
         }
+        if f.other:
+            o = f.other
+            d["fit"]["other_delay_model"] = {
+                "delay_model": o["delay_model"], "rmse_train": _f(o["rmse_train"]), "rmse_test": _f(o.get("rmse_test")),
+                "aic": _f(o["aic"], 3), "delta_aic": _f(o["aic"] - f.aic, 3), "status": o["status"],
+                "parameters": {n: _f(getattr(o["params"], n)) for n in f.names}}
     if extra:
         d.update(extra)
     return d
+
+
+def _sim_step(inp) -> float:
+    g = np.diff(inp.grid_t_s)
+    return float(np.median(g)) if g.size else float("nan")
+
+
+def _param_json(f, n: str) -> dict:
+    iv = f.interval(n)
+    d = {"value": _f(getattr(f.params, n)), "sigma": _f(f.sigma[n]), "unit": FITTABLE[n][3],
+         "at_bound": f.at_bound[n], "bound": f.bound.get(n, ""), "bounds": list(FITTABLE[n][:2]),
+         "identifiable": f.identifiable.get(n, True), "interval_1sigma": None if iv is None else [_f(iv[0]), _f(iv[1])],
+         "note": f.note(n)}
+    pr = f.profile.get(n)
+    if pr is not None:
+        d["profile"] = {"lower": _f(pr["lower"]), "upper": _f(pr["upper"]), "threshold_ssr": _f(pr["threshold"], 9),
+                        "points": [[_f(a), _f(b, 9)] for a, b in pr["points"]],
+                        "lower_cost_found": pr["lower_cost_found"]}
+    return d
+
+
+def _sig(x: float) -> str:
+    return f"{x:.2g}" if math.isfinite(x) else "–"
+
+
+def param_text(f, n: str) -> str:
+    """"0.3 +- 0.002" or "0 (at lower bound; 1-sigma profile interval 0 .. 0.0002)" or "... not identifiable"."""
+    v = getattr(f.params, n)
+    note = f.note(n)
+    pr = f.profile.get(n)
+    if pr is None:
+        return f"{v:.4g} +- {_sig(f.sigma[n])}" + (f" ({note})" if note else "")
+    lo, hi = f.interval(n)
+    if not pr["identifiable"]:
+        return (f"{v:.4g} ({note}: the cost rises by less than the 1-sigma threshold over {lo:.4g} .. {hi:.4g})")
+    return f"{v:.4g} ({note + '; ' if note else ''}1-sigma profile interval {lo:.4g} .. {hi:.4g})"
+
+
+def delay_model_text(f) -> str | None:
+    """Both delay models' fit quality, and which the training part supports."""
+    o = f.other
+    if not o:
+        return None
+    da = o["aic"] - f.aic
+    verdict = (f"the chosen {f.params.delay_model} fits better" if da > 10 else
+               f"the other model ({o['delay_model']}) fits better: consider --set validate.delay_model={o['delay_model']}"
+               if da < -10 else "the training part hardly tells them apart")
+    return (f"delay model {f.params.delay_model}: RMSE train {f.rmse_train:.4f}; {o['delay_model']}: RMSE train "
+            f"{o['rmse_train']:.4f}" + (f", held-out {o['rmse_test']:.4f}" if o.get("rmse_test") is not None else "")
+            + f"; AIC({o['delay_model']}) - AIC({f.params.delay_model}) = {da:+.0f}: {verdict}")
 
 
 def _fmt(x, nd=4) -> str:
@@ -68,6 +127,9 @@ def to_markdown(v: Validation) -> str:
              f"compared signal `{inp.sources['lambda']}`")
     L.append(f"- air: {inp.sources['air']}")
     L.append(f"- fuel: {inp.sources['fuel']}")
+    L.append(f"- model: transport {v.used.delay_model.replace('_', ' ')}; meter range {v.used.meter_min:g} .. "
+             f"{v.used.meter_max:g} clipping its {v.used.meter_clips}; simulation step {_sim_step(inp) * 1e3:.3g} ms "
+             "(the delays are interpolated: the step does not shift them)")
     L.append(f"- training part: t < {v.split_s:.2f} s ({int(v.train.sum())} usable samples); held-out: "
              f"{int(v.test.sum())} usable samples")
     ex = [(k, n) for k, n in inp.excluded.items() if n]
@@ -97,16 +159,45 @@ def to_markdown(v: Validation) -> str:
         f = v.fit
         L += ["## Fitted parameters", "",
               f"`scipy.optimize.least_squares` (trf), {f.starts} starts, {f.nfev} function evaluations, "
-              f"{f.seconds:.1f} s; status: {f.status}. 1-sigma from the Jacobian, inflated x{f.inflation:.1f} "
-              f"for the residuals' lag-1 autocorrelation {f.autocorr_lag1:.2f}.", "",
-              "| parameter | initial | fitted | 1 sigma | unit | note |", "|---|---:|---:|---:|---|---|"]
+              f"{f.seconds:.1f} s; status: {f.status.rstrip('.')}. 1-sigma from the Jacobian, inflated x{f.inflation:.1f} "
+              f"for the residuals' lag-1 autocorrelation {f.autocorr_lag1:.2f}. A parameter on a bound, or one the "
+              "lambda does not depend on, has no Jacobian sigma: its interval is the profile likelihood's (the other "
+              "parameters fitted again at fixed values of it; the 1-sigma ends lie where the sum of squares has "
+              "risen by the chi-square 1-dof threshold 1.0 times the residual variance and the same inflation), "
+              "and \"not identifiable\" where the sum of squares does not rise that much before the bounds.", "",
+              "| parameter | initial | fitted | 1 sigma | 1-sigma interval | unit | note |",
+              "|---|---:|---:|---:|---|---|---|"]
         for n in f.names:
-            note = "at a bound" if f.at_bound[n] else ""
-            L.append(f"| {n} | {getattr(v.initial, n):.4g} | {getattr(f.params, n):.4g} | {f.sigma[n]:.2g} | "
-                     f"{FITTABLE[n][3]} | {note} |")
-        L += ["", f"Transport delay is the plug-flow delay at the reference exhaust flow "
-              f"{inp.m_ref_kgps * 1e3:.2f} g/s (the log's median); it scales as 1/flow. As an exhaust volume: "
-              f"{exhaust_volume_l(v.params, inp, f.params.transport_delay_s):.3f} l.", ""]
+            iv = f.interval(n)
+            ivs = "–" if iv is None else f"{iv[0]:.4g} .. {iv[1]:.4g}" + (" (profile)" if n in f.profile else "")
+            L.append(f"| {n} | {getattr(v.initial, n):.4g} | {getattr(f.params, n):.4g} | {_sig(f.sigma[n])} | "
+                     f"{ivs} | {FITTABLE[n][3]} | {f.note(n)} |")
+        n_sat = int((f.saturated & v.train).sum()) if f.saturated is not None else 0
+        L += ["", f"Left out of the fit: {n_sat} training samples where the model meter saturated (its reading "
+              f"depends on its range {f.params.meter_min:g} .. {f.params.meter_max:g}, clipping its "
+              f"{f.params.meter_clips}: there model and log agree only if the two meters saturate alike)"
+              + ("; to compare them, declare the range of the meter that made the log (--set "
+                 "lambda_meter.lambda_min=... / lambda_max=..., or [validate.parameters.lambda_meter] in the "
+                 "column map)." if n_sat else ".")]
+        if f.params.delay_model == "constant":
+            L += ["", f"Transport delay is a constant time from the exhaust port to the sensor (delay_model = "
+                  f"constant). The bench's own lambda path is plug flow: the exhaust volume that gives this delay at "
+                  f"the log's median exhaust flow {inp.m_ref_kgps * 1e3:.2f} g/s is "
+                  f"{exhaust_volume_l(v.params, inp, f.params.transport_delay_s):.3f} l.", ""]
+        else:
+            L += ["", f"Transport delay is the plug-flow delay at the reference exhaust flow "
+                  f"{inp.m_ref_kgps * 1e3:.2f} g/s (the log's median); it scales as 1/flow. As an exhaust volume: "
+                  f"{exhaust_volume_l(v.params, inp, f.params.transport_delay_s):.3f} l.", ""]
+        dm = delay_model_text(f)
+        if dm:
+            L += ["## Delay model", "", f"Both transport models fitted to the same samples: {dm}.",
+                  "(AIC with the sample count divided by the autocorrelation inflation; a difference above 10 is "
+                  "strong support for the lower.)", "",
+                  "| delay model | RMSE train | RMSE held-out | AIC |", "|---|---:|---:|---:|",
+                  f"| {f.params.delay_model} (used) | {f.rmse_train:.4f} | {_fmt(v.metrics['model']['test']['rmse'])} | "
+                  f"{f.aic:.1f} |",
+                  f"| {f.other['delay_model']} | {f.other['rmse_train']:.4f} | {_fmt(f.other.get('rmse_test'))} | "
+                  f"{f.other['aic']:.1f} |", ""]
     else:
         L += ["## Parameters used", "", "| parameter | value |", "|---|---:|"]
         for n in FITTABLE:
@@ -137,8 +228,13 @@ def fitted_toml(v: Validation) -> str:
     inp = v.inputs
     L = [f"# Written by bench validate --fit on {v.log.source}, trained on t < {v.split_s:.2f} s.",
          "# Load with: bench run EXPERIMENT --params THIS_FILE", ""]
-    ww = [f"x = {p.x:.6g}  # +- {f.sigma.get('x', 0):.2g}" if "x" in f.names else None,
-          f"tau_s = {p.tau_s:.6g}  # +- {f.sigma.get('tau_s', 0):.2g}" if "tau_s" in f.names else None,
+    def u(n):  # the uncertainty, as text for a comment
+        return param_text(f, n).split(" ", 1)[1] if n in f.names else ""
+
+    def c(n):
+        return "  # " + u(n) if n in f.names else ""
+    ww = [f"x = {p.x:.6g}{c('x')}" if "x" in f.names else None,
+          f"tau_s = {p.tau_s:.6g}{c('tau_s')}" if "tau_s" in f.names else None,
           f"x_per_kPa = {p.x_per_kPa:.6g}" if "x_per_kPa" in f.names else None,
           f"tau_map_exponent = {p.tau_map_exponent:.6g}" if "tau_map_exponent" in f.names else None]
     ww = [s for s in ww if s]
@@ -146,12 +242,14 @@ def fitted_toml(v: Validation) -> str:
         L += ["[engine.wall_wetting]", *ww, f"p_ref_kPa = {p.p_ref_kPa:.6g}", ""]
     if "transport_delay_s" in f.names:
         vol = exhaust_volume_l(v.params, inp, p.transport_delay_s)
+        what = ("a constant transport delay (delay_model = constant); the bench's lambda path is plug flow, and this "
+                "volume gives that delay" if p.delay_model == "constant" else "transport delay")
         L += ["[engine.lambda_path]",
-              f"# transport delay {p.transport_delay_s:.4g} s at {inp.m_ref_kgps * 1e3:.3g} g/s exhaust flow",
+              f"# {what} {p.transport_delay_s:.4g} s ({u('transport_delay_s')}) at {inp.m_ref_kgps * 1e3:.3g} g/s exhaust flow",
               f"exhaust_volume_l = {max(vol, 1e-6):.6g}", ""]
     lm = []
     if "sensor_tau_s" in f.names:
-        lm.append(f"tau_s = {p.sensor_tau_s:.6g}  # +- {f.sigma['sensor_tau_s']:.2g}")
+        lm.append(f"tau_s = {p.sensor_tau_s:.6g}{c('sensor_tau_s')}")
     if "dead_time_s" in f.names:
         lm.append(f"dead_time_s = {p.dead_time_s:.6g}")
     if lm:
@@ -159,13 +257,13 @@ def fitted_toml(v: Validation) -> str:
     if "fuel_scale" in f.names:
         if inp.fuel_kgps is None and 0.5 <= p.fuel_scale <= 1.5:  # the model's ECU metered: its error
             L += ["[engine.ecu]", "# the bench ECU's injector flow error that matches the log",
-                  f"fuel_scale = {p.fuel_scale:.6g}  # +- {f.sigma['fuel_scale']:.2g}", ""]
+                  f"fuel_scale = {p.fuel_scale:.6g}{c('fuel_scale')}", ""]
         else:
-            L += [f"# fuel_scale = {p.fuel_scale:.6g} (+- {f.sigma['fuel_scale']:.2g}) corrects the log's own fuel "
+            L += [f"# fuel_scale = {param_text(f, 'fuel_scale')} corrects the log's own fuel "
                   f"({inp.sources['fuel']});",
                   "# it is a calibration of that log, not an error of the bench ECU, so it is not applied here.", ""]
     if "injector_dead_time_ms" in f.names:
-        L += [f"# injector dead time {p.injector_dead_time_ms:.4g} ms (+- {f.sigma['injector_dead_time_ms']:.2g}): "
+        L += [f"# injector dead time {param_text(f, 'injector_dead_time_ms')} ms: "
               "for the column map's [validate.injector] dead_time_ms", ""]
     return "\n".join(L)
 

@@ -32,13 +32,15 @@ def path_params(params: BenchParams, inp: Inputs) -> PathParams:
     v = params.engine.lambda_path.exhaust_volume_l * 1e-3
     return PathParams(
         x=ww.x, tau_s=ww.tau_s, sensor_tau_s=params.lambda_meter.tau_s,
+        # plug flow: the pipe's delay at the reference flow; constant: the same number, as a fixed delay
         transport_delay_s=v * exhaust_density_kgpm3(params) / inp.m_ref_kgps,
         dead_time_s=params.lambda_meter.dead_time_s,
         # logged fuel already carries the bench ECU's fuel_scale; the model ECU applies it itself
         fuel_scale=params.engine.ecu.fuel_scale if inp.fuel_kgps is None else 1.0,
         x_per_kPa=ww.x_per_kPa, tau_map_exponent=ww.tau_map_exponent, tau_speed_exponent=ww.tau_speed_exponent,
         p_ref_kPa=ww.p_ref_kPa, speed_ref_rpm=ww.speed_ref_rpm,
-        injector_dead_time_ms=inp.dead_time_ms, meter_min=params.lambda_meter.lambda_min, meter_max=params.lambda_meter.lambda_max)
+        injector_dead_time_ms=inp.dead_time_ms, meter_min=params.lambda_meter.lambda_min,
+        meter_max=params.lambda_meter.lambda_max, delay_model=inp.delay_model, meter_clips=inp.meter_clips)
 
 
 def ecu_model(params: BenchParams, inp: Inputs) -> EcuModel | None:
@@ -106,7 +108,8 @@ def run_validation(log: Log, params: BenchParams, opt: ValidateOptions, do_fit: 
         raise ConfigError(f"{src}: {int(train.sum())} usable samples before the split at {split:.3f} s "
                           f"({int(inp.valid.sum())} usable in the whole log); --fit needs at least 10 training samples "
                           f"(a later --train-until, or fewer samples left out): {why}")
-    fr = fit(inp, pp0, fit_names, train, ecu) if do_fit else None
+    fr = fit(inp, pp0, fit_names, train, ecu, profile=opt.profile,
+             compare_delay_models=opt.compare_delay_models) if do_fit else None
     used = fr.params if fr else pp0
     lam_m = lambda_at_log(inp, used, ecu)
     # the map-only baseline gets its own best fuel scale when fitting, the same scale otherwise
@@ -117,6 +120,9 @@ def run_validation(log: Log, params: BenchParams, opt: ValidateOptions, do_fit: 
     metrics = {name: {"train": agreement(t, v, inp.lambda_log, train), "test": agreement(t, v, inp.lambda_log, test),
                       "all": agreement(t, v, inp.lambda_log, inp.valid)}
                for name, v in (("model", lam_m), ("baseline", lam_b))}
+    if fr is not None and fr.other is not None:  # the other delay model on the same samples
+        lam_o = lambda_at_log(inp, fr.other["params"], ecu)
+        fr.other["rmse_test"] = agreement(t, lam_o, inp.lambda_log, test)["rmse"]
     trs = transients(log, inp.lambda_log, {"model": lam_m, "baseline": lam_b}, inp.valid)
     return Validation(log=log, inputs=inp, params=params, initial=pp0, used=used, fit=fr, baseline_fuel_scale=fs_b,
                       split_s=split, train=train, test=test, lambda_model=lam_m, lambda_baseline=lam_b,
