@@ -13,7 +13,7 @@ delay and a fuel scale by least squares on the part of the log before ``--train-
 parameter that ends on a bound, or that the lambda does not depend on, is reported with its
 profile-likelihood interval ("at lower bound", "not identifiable") instead of a Jacobian sigma.
 Samples where the model meter's reading depends on its measuring range (a saturated meter) are
-not compared; declare the range of the meter that made the log with
+left out of the fit; declare the range of the meter that made the log with
 ``--set lambda_meter.lambda_min=...`` (or in the column map).
 
 Which samples are compared is set by the column map's ``[validate]`` table or by
