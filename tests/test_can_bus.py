@@ -174,6 +174,12 @@ def multicast():
         pytest.skip(reason)
 
 
+def _sigint_default() -> None:
+    """In the child before exec: SIGINT as by default (a shell's background job ignores it, and
+    python-can's logger, which the test stops with SIGINT, installs no handler of its own)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _iface() -> str:
     return f"udp_multicast:{GROUP}:{random.randint(40000, 50000)}"
 
@@ -202,7 +208,8 @@ def test_can_logger_records_a_bridge_in_another_process_and_cantools_decodes(mul
     logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", GROUP,
                                "--bus-kwargs", f"port={port}", "-f", str(log)],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                              env={**_env(), "PYTHONUNBUFFERED": "1"})
+                              env={**_env(), "PYTHONUNBUFFERED": "1"},
+                              preexec_fn=_sigint_default)
     try:
         while "Can Logger" not in (line := logger.stdout.readline()) and line:  # joined the group
             pass

@@ -13,8 +13,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import signal
 import sys
+import threading
 import time
 from collections import Counter
 from typing import Any
@@ -95,6 +98,21 @@ def _check(duration_s: float | None, refresh_Hz: float) -> None:
         raise ConfigError(f"--refresh-Hz {refresh_Hz!r}: must be 0.1..100 Hz")
 
 
+@contextlib.contextmanager
+def _interruptible():
+    """SIGINT and SIGTERM end the monitor with its final table, also where the shell started it
+    with SIGINT ignored (a background job of a script inherits that)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, signal.default_int_handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: float, out: Any = sys.stdout,
             bitrate: object = None) -> int:
     _check(duration_s, refresh_Hz)
@@ -106,7 +124,7 @@ def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: flo
     clear = "\x1b[H\x1b[2J" if out.isatty() and not once else ""
     t0 = time.monotonic()
     next_print = t0 + period
-    with open_bus(conf) as bus:
+    with open_bus(conf) as bus, _interruptible():
         enlarge_receive_buffer(bus)
         print(f"bench can monitor: listening on {can_spec}", file=sys.stderr, flush=True)
         try:
