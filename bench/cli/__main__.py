@@ -23,6 +23,8 @@ SUBCOMMANDS = {
     "compare": "bench.cli.compare",
     "validate": "bench.cli.validate",
     "wiring": "bench.cli.wiring",
+    "sweep": "bench.cli.sweep",
+    "map": "bench.cli.map",
 }
 
 

@@ -1,0 +1,81 @@
+"""Sweeps (SPEC 19): many runs of the bench over parameter points, in parallel.
+
+The one execution API every sweep command uses (``bench sweep border``, ``bench sweep grid``,
+``bench map``):
+
+* a :class:`PointTask` -- picklable, built once per worker process (:meth:`PointTask.setup`: build
+  the bench, compile, settle caches), then asked for many points (:meth:`PointTask.run`: a point's
+  coordinates -> its metrics, a flat dict of numbers/strings);
+* :func:`run_points` -- runs a task over points and returns one row per point, in point order:
+  ``{"point": i, **coordinates, **metrics, "outcome": "completed" | "failed", "reason": ...}``. A
+  point that raises is a row with ``outcome = "failed"`` and the reason, never a failed sweep.
+
+Execution (``bench.sweep.execute``): ``jobs=1`` in this process; ``jobs > 1`` (default: all local
+cores) on worker processes that each set the task up once; ``scheduler="tcp://HOST:PORT"`` on an
+existing Dask distributed cluster (optional extra ``[cluster]``). The rows do not depend on where
+a point ran.
+"""
+
+from __future__ import annotations
+
+import math
+import traceback
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping, Protocol, Sequence, runtime_checkable
+
+
+@dataclass(frozen=True)
+class Point:
+    """One point of a sweep: its number and its coordinates (name -> value)."""
+
+    index: int
+    values: Mapping[str, Any] = field(default_factory=dict)
+
+
+@runtime_checkable
+class PointTask(Protocol):
+    """What a sweep runs at each point (picklable; no open files or threads before setup)."""
+
+    def setup(self) -> None:
+        """Once per worker, before its first point (build and compile what all points share)."""
+
+    def run(self, point: Point) -> Mapping[str, Any]:
+        """The point's metrics (flat: numbers, strings, None)."""
+
+
+OUTCOMES = ("completed", "failed")
+
+
+def run_one(task: PointTask, point: Point) -> dict[str, Any]:
+    """The row of one point: its coordinates, the task's metrics and the outcome; an exception
+    from the task is the row's ``failed`` outcome with the reason (the exception type and text)."""
+    row: dict[str, Any] = {"point": point.index, **dict(point.values)}
+    try:
+        metrics = task.run(point)
+        clash = set(metrics) & (set(row) | {"outcome", "reason"})
+        if clash:
+            raise ValueError(f"metric name(s) {', '.join(sorted(clash))} clash with the point's coordinates")
+        row.update(metrics)
+        row["outcome"], row["reason"] = "completed", None
+    except Exception as e:  # noqa: BLE001 - a failed point is a row, not a failed sweep
+        row["outcome"], row["reason"] = "failed", f"{type(e).__name__}: {e}"
+        row["traceback"] = traceback.format_exc(limit=8)
+    return row
+
+
+def run_points(task: PointTask, points: Sequence[Point], *, jobs: int | None = 1, scheduler: str | None = None,
+               done: Iterable[Mapping[str, Any]] = (), on_row: Callable[[dict[str, Any]], None] | None = None,
+               progress: bool = False) -> list[dict[str, Any]]:
+    """One row per point, in point order (see the module docstring). ``done``: rows of an earlier,
+    interrupted run of the same sweep (``--resume``): their points are not run again. ``on_row``
+    is called with each new row as it finishes (to append it to the output at once, so Ctrl-C
+    keeps every finished point). ``jobs``: worker processes (None: all local cores)."""
+    from bench.sweep.execute import execute
+
+    return execute(task, list(points), jobs=jobs, scheduler=scheduler, done=list(done), on_row=on_row,
+                   progress=progress)
+
+
+def finite_or_none(x: float) -> float | None:
+    """A metric value for a table: NaN/inf -> None (an empty cell)."""
+    return float(x) if x is not None and math.isfinite(x) else None
