@@ -46,6 +46,24 @@ class PointTask(Protocol):
 OUTCOMES = ("completed", "failed")
 
 
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM) stopped a sweep: ``finished`` of ``total`` points have rows (``new`` of
+    them in this run; every one went to ``on_row`` as it finished), ``rows`` those rows in point
+    order. A KeyboardInterrupt, so code that does not look for it still stops as on Ctrl-C."""
+
+    def __init__(self, finished: int, total: int, new: int = 0, rows: Sequence[Mapping[str, Any]] = ()) -> None:
+        super().__init__(f"sweep interrupted: {finished} of {total} points finished")
+        self.finished, self.total, self.new, self.rows = finished, total, new, list(rows)
+
+    def hint(self, out: Any = None) -> str:
+        """What to tell the user: how many points finished, where they are, how to go on."""
+        left = self.total - self.finished
+        where = f" in {out}" if out is not None else ""
+        return (f"interrupted: {self.finished} of {self.total} points finished ({self.new} in this run); their "
+                f"rows are kept{where}. Run the same command again with --resume"
+                + (f" --out {out}" if out is not None else "") + f" to run the other {left}.")
+
+
 def run_one(task: PointTask, point: Point) -> dict[str, Any]:
     """The row of one point: its coordinates, the task's metrics and the outcome; an exception
     from the task is the row's ``failed`` outcome with the reason (the exception type and text)."""
@@ -65,15 +83,26 @@ def run_one(task: PointTask, point: Point) -> dict[str, Any]:
 
 def run_points(task: PointTask, points: Sequence[Point], *, jobs: int | None = 1, scheduler: str | None = None,
                done: Iterable[Mapping[str, Any]] = (), on_row: Callable[[dict[str, Any]], None] | None = None,
-               progress: bool = False) -> list[dict[str, Any]]:
+               progress: bool = False, label: str = "sweep") -> list[dict[str, Any]]:
     """One row per point, in point order (see the module docstring). ``done``: rows of an earlier,
     interrupted run of the same sweep (``--resume``): their points are not run again. ``on_row``
     is called with each new row as it finishes (to append it to the output at once, so Ctrl-C
-    keeps every finished point). ``jobs``: worker processes (None: all local cores)."""
+    keeps every finished point). ``jobs``: worker processes (None: all local cores).
+    ``progress``: a progress bar with ETA on stderr (``label`` first). Ctrl-C raises
+    :class:`SweepInterrupted` after every finished row went to ``on_row``."""
     from bench.sweep.execute import execute
 
     return execute(task, list(points), jobs=jobs, scheduler=scheduler, done=list(done), on_row=on_row,
-                   progress=progress)
+                   progress=progress, label=label)
+
+
+def workers(task: PointTask, *, jobs: int | None = 1, scheduler: str | None = None):
+    """Workers that stay set up between calls, for a sweep that runs its points in rounds (a
+    bisection): ``with workers(task, jobs=N) as w: rows = w.run(points, done=, on_row=,
+    progress=)``, as often as needed; the same rows as :func:`run_points`."""
+    from bench.sweep.execute import open_runner
+
+    return open_runner(task, jobs=jobs, scheduler=scheduler)
 
 
 def finite_or_none(x: float) -> float | None:
