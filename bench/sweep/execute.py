@@ -559,7 +559,7 @@ class DaskRunner(Runner):
                                    pure=False, retries=0)
             futures[f] = p
         try:
-            pending = distributed.as_completed(list(futures), with_results=False)
+            pending = distributed.as_completed(list(futures), loop=self.client.loop, with_results=False)
             for f in pending:
                 p = futures[f]
                 try:
