@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import json
+import multiprocessing
 import os
 import signal
 import socket
@@ -58,7 +59,11 @@ def _strip(rows):
     return [{k: v for k, v in r.items() if k != "traceback"} for r in rows]
 
 
-def test_jobs_1_and_jobs_2_give_the_same_rows():
+@pytest.mark.parametrize("method", ["fork", "forkserver"])
+def test_jobs_1_and_jobs_2_give_the_same_rows(method, monkeypatch):
+    if method not in multiprocessing.get_all_start_methods():
+        pytest.skip(f"no {method} on this platform")
+    monkeypatch.setenv("BENCH_SWEEP_START", method)  # (a fork while single-threaded, else a forkserver)
     task, pts = grid_task(), tau_points(4)
     serial = run_points(task, pts, jobs=1)
     parallel = run_points(task, pts, jobs=2)

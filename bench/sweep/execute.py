@@ -8,7 +8,10 @@ distributed cluster; the rows are the same, point by point, wherever a point ran
   point never holds others back and the parent always knows which point each worker is running.
   A point whose worker dies (a crash, the out-of-memory killer) is a ``failed`` row naming the
   signal; the worker is replaced. The workers sit in their own process group: Ctrl-C at the
-  terminal reaches only the parent, which stops them.
+  terminal reaches only the parent, which stops them. A worker is a fork of this process while
+  it runs no other thread (it starts at once, with what this process imported and loaded), else
+  a fork of a forkserver (:func:`start_method`); a script that uses the latter, or spawn, must
+  start its sweep under ``if __name__ == "__main__":``, as with multiprocessing.
 * ``scheduler="tcp://HOST:PORT"``: an existing Dask distributed cluster (``pip install -e
   '.[cluster]'``; workers started with ``dask worker tcp://HOST:PORT --nworkers N --nthreads 1``,
   with this same version of bench installed). The task goes to each worker once; each worker
@@ -45,10 +48,25 @@ from typing import Any, Callable, Mapping, Sequence, TextIO
 from bench.config import ConfigError
 from bench.sweep import Point, PointTask, SweepInterrupted, run_one
 
-# how worker processes start: forkserver (a clean server process that has imported the bench
-# once; each worker is a fork of it) where the platform has it, else spawn. Never plain fork of
-# the caller, which may hold threads (sinks, a Dask client) and their locks.
-START_METHOD = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+# how worker processes start: a fork of this process while it runs no other thread (the workers
+# start at once, with bench imported and the compiled code this process loaded); else (a thread
+# could hold a lock the fork would copy locked: sinks, a Dask client) forkserver (a clean server
+# process that imported bench once; each worker a fork of it), or spawn where there is neither.
+METHODS = multiprocessing.get_all_start_methods()
+FALLBACK_METHOD = "forkserver" if "forkserver" in METHODS else "spawn"
+
+
+def start_method() -> str:
+    """The start method for worker processes now (see above)."""
+    forced = os.environ.get("BENCH_SWEEP_START")  # (tests run every method)
+    if forced:
+        if forced not in METHODS:
+            raise ConfigError(f"BENCH_SWEEP_START={forced!r}: this platform starts processes by "
+                              f"{', '.join(METHODS)}")
+        return forced
+    return "fork" if "fork" in METHODS and threading.active_count() == 1 else FALLBACK_METHOD
+
+
 PRELOAD = ("bench.sweep.execute", "bench.runner", "bench.dyno", "bench.params")
 SHUTDOWN_S = 5.0  # a worker asked to stop is killed after this long
 CLUSTER_HINT = "pip install -e '.[cluster]'"
@@ -289,6 +307,8 @@ def _worker_main(conn, blob: bytes) -> None:
     except OSError:  # pragma: no cover
         pass
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for sig in (signal.SIGTERM, signal.SIGHUP):  # (a fork has the parent's handlers)
+        signal.signal(sig, signal.SIG_DFL)
     try:
         task = pickle.loads(blob)
         task.setup()
@@ -353,12 +373,12 @@ class LocalRunner(Runner):
         self._ctx = None
 
     def _context(self):
-        if self._ctx is None:
-            ctx = multiprocessing.get_context(START_METHOD)
-            if START_METHOD == "forkserver":
-                ctx.set_forkserver_preload(list(PRELOAD) + [type(self.task).__module__])
+        method = start_method()
+        ctx = multiprocessing.get_context(method)
+        if method == "forkserver" and self._ctx is None:
+            ctx.set_forkserver_preload(list(PRELOAD) + [type(self.task).__module__])
             self._ctx = ctx
-        return self._ctx
+        return ctx
 
     def _start(self, n: int) -> None:
         ctx = self._context()
@@ -405,7 +425,10 @@ class LocalRunner(Runner):
         w.conn.close()
         if not w.ready:
             self.close(abandon=True)
-            raise RuntimeError(f"sweep: a worker process died while setting the task up ({why})")
+            raise RuntimeError(f"sweep: a worker process died while setting the task up ({why}; its error, if any, "
+                               "is above on stderr). A script that runs a sweep on worker processes must start it "
+                               "under 'if __name__ == \"__main__\":' (each worker imports the script's main module, "
+                               "as with multiprocessing's spawn), or use jobs=1")
         if w.point is not None:
             p = w.point
             record({"point": p.index, **dict(p.values), "outcome": "failed",
