@@ -96,9 +96,10 @@ def main(args: argparse.Namespace) -> int:
     meta_path = out / "sweep.json"
     if args.resume:
         if meta_path.is_file():
-            before = json.loads(meta_path.read_text(encoding="utf-8")).get("asked")
-            if before is not None and before != asked:
-                diff = sorted(k for k in set(before) | set(asked) if before.get(k) != asked.get(k))
+            before = json.loads(meta_path.read_text(encoding="utf-8")).get("asked") or {}
+            # (keep_runs only decides which folders are kept: not part of the question)
+            diff = sorted(k for k in set(before) | set(asked) if k != "keep_runs" and before.get(k) != asked.get(k))
+            if before and diff:
                 raise ConfigError(f"--resume: {out} holds a sweep asked otherwise ({', '.join(diff)} differ); "
                                   "resume with the same command, or use another --out")
         done = store.load()
@@ -147,7 +148,7 @@ def main(args: argparse.Namespace) -> int:
     failed = [r for r in rows if r.get("outcome") != "completed"]
     _print_table(rows, axes, metrics)
     print(f"bench sweep grid {args.experiment}: {len(rows)} points ({design}), {len(rows) - len(failed)} completed, "
-          f"{len(failed)} failed; {files['parquet']}, {files['csv']}, {meta_path}, {len(pngs)} PNGs in {out}")
+          f"{len(failed)} failed; {files['parquet']}, {files['csv']}, {meta_path}, {len(pngs)} PNG{'' if len(pngs) == 1 else 's'} in {out}")
     return 0
 
 
