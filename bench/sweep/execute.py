@@ -456,17 +456,17 @@ class LocalRunner(Runner):
 
 
 # ---- Dask
-_DASK_TASKS: "OrderedDict[tuple[str, int], PointTask]" = OrderedDict()  # (task token, thread) -> set-up task
-_DASK_KEEP = 8
+_DASK_TASKS: "OrderedDict[str, dict[int, PointTask]]" = OrderedDict()  # task token -> thread -> set-up task
+_DASK_KEEP = 2  # the sweeps (tokens) a worker keeps set up: this one and the one before
 _DASK_LOCK = threading.Lock()
 
 
 def _dask_point(blob: bytes, token: str, point: Point) -> dict[str, Any]:
     """On a Dask worker: the row of one point, with the worker thread's own copy of the task (set
     up on its first point of this sweep; a Bench is not shared between threads)."""
-    key = (token, threading.get_ident())
+    me = threading.get_ident()
     with _DASK_LOCK:
-        task = _DASK_TASKS.get(key)
+        task = _DASK_TASKS.get(token, {}).get(me)
     if task is None:
         try:
             task = pickle.loads(blob)
@@ -474,7 +474,8 @@ def _dask_point(blob: bytes, token: str, point: Point) -> dict[str, Any]:
         except Exception as e:  # noqa: BLE001 - the client raises it (a sweep that cannot start)
             raise TaskSetupError(f"{type(e).__name__}: {e}", _pickled(e)) from e
         with _DASK_LOCK:
-            _DASK_TASKS[key] = task
+            _DASK_TASKS.setdefault(token, {})[me] = task
+            _DASK_TASKS.move_to_end(token)
             while len(_DASK_TASKS) > _DASK_KEEP:
                 _DASK_TASKS.popitem(last=False)
     return run_one(task, point)
