@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 
+from bench.cli.__main__ import main
 from bench.config import ConfigError
 from bench.sweep import Point, SweepInterrupted, run_points, workers
 from bench.sweep.execute import Progress, check_scheduler, resolve_jobs
@@ -175,9 +176,7 @@ def test_dask_scheduler_and_worker_subprocesses_give_the_local_rows(tmp_path):
         args = ["sweep", "grid", "step_up", "engine.wall_wetting.tau_s=0.25:1:3", "--duration-s", "1.5",
                 "--set", "experiment.step_time_s=0.5", "--metric", "lambda_max", "--metric",
                 "engine.lambda:mean@0.5:1.5", "--quiet"]
-        local = subprocess.run([*BENCH, *args, "--jobs", "1", "--out", str(tmp_path / "local")],
-                               capture_output=True, text=True, timeout=120)
-        assert local.returncode == 0, local.stderr
+        assert main([*args, "--jobs", "1", "--out", str(tmp_path / "local")]) == 0  # (in this process)
         remote = subprocess.run([*BENCH, *args, "--scheduler", address, "--out", str(tmp_path / "dask")],
                                 capture_output=True, text=True, timeout=180)
         assert remote.returncode == 0, remote.stderr
