@@ -84,6 +84,25 @@ def test_a_failing_point_is_a_row_on_workers_too():
         assert rows[4]["y"] == 8.0 and rows[4]["reason"] is None
 
 
+class Dies:
+    """A task whose point 2 ends its worker process (as a crash or the out-of-memory killer would)."""
+
+    def setup(self) -> None:
+        pass
+
+    def run(self, point: Point) -> dict:
+        if point.index == 2:
+            os._exit(3)
+        return {"y": point.values["x"]}
+
+
+def test_a_worker_that_dies_makes_its_point_a_failed_row_and_the_sweep_goes_on():
+    rows = run_points(Dies(), [Point(i, {"x": float(i)}) for i in range(6)], jobs=2)
+    assert [r["outcome"] for r in rows] == ["completed", "completed", "failed", "completed", "completed", "completed"]
+    assert rows[2]["reason"] == "the worker process running this point died (exit code 3)"
+    assert [r.get("y") for r in rows] == [0.0, 1.0, None, 3.0, 4.0, 5.0]
+
+
 def test_resume_runs_only_the_points_not_finished(tmp_path):
     pts = [Point(i, {"x": float(i)}) for i in range(6)]
     store = RowStore(tmp_path)
