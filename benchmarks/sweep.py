@@ -7,13 +7,16 @@ beyond the simulated steps.
 * 1 job: the sweep's points in this process (the task set up once), wall / points;
   overhead per point = that time - steps per point x the step time (building the point's bench
   from its parameters, the run's set-up, the summary and metrics);
-* N jobs (all cores by default): ``cold``, one ``run_points`` call from nothing (worker processes
-  start, import bench and load the compiled code: what a short sweep pays), and ``warm``, a second
+* inside a point: the wall and CPU time a point took where it ran (1 job / N jobs), which tells
+  a point that waited for a core (another process's load) from one that cost more;
+* N jobs (all cores by default): ``cold``, one ``run_points`` call from nothing (the worker
+  processes start and set the task up: what a short sweep pays), and ``warm``, a second
   round on the same workers (``bench.sweep.workers``: what each further point costs);
   speed-up = rate N / rate 1, efficiency = speed-up / N.
 
-Each timing is the fastest of ``--repeat`` rounds (the cold one: a single round). The points are a grid over ``engine.wall_wetting.tau_s`` (every point the same number of steps).
-The machine may be shared: the load average before and after is printed with the figures.
+Each timing is the fastest of ``--repeat`` rounds (the cold one: a single round). The points are
+a grid over ``engine.wall_wetting.tau_s`` (every point the same number of steps). The machine may
+be shared: the load average before and after is printed with the figures.
 
     python benchmarks/sweep.py [--experiment step_up] [--points 40] [--duration-s 8] [--jobs N]
 """
@@ -25,6 +28,7 @@ import os
 import platform
 import sys
 import time
+from dataclasses import dataclass
 
 from bench.sweep import run_points, workers
 from bench.sweep.execute import local_cores
@@ -54,14 +58,15 @@ def main() -> int:
           f"{platform.system()} {platform.release()} python={platform.python_version()}")
     print(f"load average before: {_load()}")
     steps = int(round(args.duration_s / args.dt))
-    task = GridTask(args.experiment, default_metrics(False), duration_s=args.duration_s, dt_s=args.dt)
+    grid = GridTask(args.experiment, default_metrics(False), duration_s=args.duration_s, dt_s=args.dt)
+    task = Timed(grid)
     pts = grid_points([parse_axis(f"engine.wall_wetting.tau_s=0.3:1.2:{args.points}")])
 
     # the step time of one long run (warm)
     from bench.runner import run_experiment
 
     task.setup()
-    base = task.params({})
+    base = grid.params({})
     run_experiment(base, write_files=False, duration_s=1.0, dt_s=args.dt)
     n_long = int(round(args.long_s / args.dt))
     step_s = _best(args.repeat, lambda: run_experiment(base, write_files=False, duration_s=args.long_s,
@@ -98,8 +103,29 @@ def main() -> int:
               f"{speedup:.2f}x, parallel efficiency {100 * speedup / jobs:.0f} %"
               + (" (goal >= 1.8x on 2 cores)" if name == "warm" else " (worker start-up included)"))
     print(f"  rows identical on 1 and {jobs} jobs: {same}")
+    for name, rows in (("1 job", rows1), (f"{jobs} jobs", rows_warm)):
+        wall = sum(r["_wall_s"] for r in rows) / len(rows)
+        cpu = sum(r["_cpu_s"] for r in rows) / len(rows)
+        print(f"  inside a point, {name}: {wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU")
+    print("  (wall > CPU inside a point: it waited for a core that another process had; the same CPU on 1 and "
+          f"{jobs} jobs: no cost of running in parallel)")
     print(f"load average after: {_load()}")
     return 0 if same else 1
+
+
+@dataclass
+class Timed:
+    """The grid task, each row with the wall and CPU time the point took where it ran."""
+
+    task: GridTask
+
+    def setup(self) -> None:
+        self.task.setup()
+
+    def run(self, point) -> dict:
+        c0, w0 = time.process_time(), time.perf_counter()
+        m = self.task.run(point)
+        return {**m, "_wall_s": time.perf_counter() - w0, "_cpu_s": time.process_time() - c0}
 
 
 def _best(n: int, fn) -> float:
@@ -113,7 +139,10 @@ def _best(n: int, fn) -> float:
 
 
 def _same(a: dict, b: dict) -> bool:
-    return {k: v for k, v in a.items() if k != "traceback"} == {k: v for k, v in b.items() if k != "traceback"}
+    def keep(r: dict) -> dict:
+        return {k: v for k, v in r.items() if k != "traceback" and not k.startswith("_")}
+
+    return keep(a) == keep(b)
 
 
 if __name__ == "__main__":
