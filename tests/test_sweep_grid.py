@@ -149,12 +149,16 @@ def test_grid_sweep_through_the_cli(tmp_path, capsys):
 
 def test_latin_hypercube_sweep_and_resume_checks_the_question(tmp_path, capsys):
     out = tmp_path / "lhs"
-    args = ["sweep", "grid", "step_up", "engine.wall_wetting.tau_s=0.25:1", "experiment.torque_to_Nm=120:180",
-            "--samples", "3", "--seed", "3", "--duration-s", "1", "--metric", "lambda_max", "--jobs", "1",
+    # (axes may follow --metric NAME ...)
+    args = ["sweep", "grid", "step_up", "--metric", "lambda_max", "torque_final_Nm", "engine.wall_wetting.tau_s=0.25:1",
+            "experiment.torque_to_Nm=120:180", "--samples", "3", "--seed", "3", "--duration-s", "1", "--jobs", "1",
             "--quiet", "--out", str(out)]
     assert main(args) == 0
-    rows = pq.read_table(out / "sweep.parquet").to_pylist()
+    table = pq.read_table(out / "sweep.parquet")
+    rows = table.to_pylist()
     assert len(rows) == 3 and all(r["outcome"] == "completed" for r in rows)
+    assert table.column_names == ["point", "engine.wall_wetting.tau_s", "experiment.torque_to_Nm", "lambda_max",
+                                  "torque_final_Nm", "outcome", "reason"]
     assert main([*args, "--resume"]) == 0  # all finished: nothing to run, the same table
     assert pq.read_table(out / "sweep.parquet").to_pylist() == rows
     capsys.readouterr()

@@ -24,14 +24,15 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("grid", help="an experiment over a parameter grid or Latin hypercube, metrics tabulated",
                        description=__doc__, epilog=metric_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("experiment", help="a shipped experiment's name or a TOML file (as bench run)")
-    p.add_argument("axes", nargs="+", metavar="KEY=VALUES",
+    p.add_argument("axes", nargs="*", metavar="KEY=VALUES",
                    help="a swept parameter: KEY=v1,v2,... or KEY=lo:hi:n (n values, ends included); with "
                         "--samples: KEY=lo:hi")
     p.add_argument("--samples", type=int, default=None, metavar="N",
                    help="N points of a Latin hypercube in the axes' ranges instead of the full grid")
     p.add_argument("--seed", type=int, default=1, help="the Latin hypercube's random seed (default 1)")
-    p.add_argument("--metric", action="append", default=None, metavar="NAME",
-                   help="a metric per point (repeat; default: the summary metrics); see below")
+    p.add_argument("--metric", action="extend", nargs="+", default=None, metavar="NAME",
+                   help="metrics per point (--metric A B or --metric A --metric B; default: the summary "
+                        "metrics); see below")
     p.add_argument("--keep-runs", action="store_true",
                    help="keep each point's run folder (measurement.mf4/.csv, run.json) under OUT/runs/")
     p.add_argument("--duration-s", type=float, default=None, metavar="S",
@@ -58,7 +59,11 @@ def main(args: argparse.Namespace) -> int:
     from bench.sweep.execute import check_scheduler, code_version, resolve_jobs
     from bench.sweep.store import RowStore
 
-    # everything is checked before any point runs
+    # everything is checked before any point runs. (Axes written after --metric A B land in the
+    # metrics: a metric never holds "=", an axis always does.)
+    if args.metric:
+        args.axes = [*args.axes, *(m for m in args.metric if "=" in m)]
+        args.metric = [m for m in args.metric if "=" not in m] or None
     axes = [g.parse_axis(a) for a in args.axes]
     if args.samples is not None:
         points = g.lhs_points(axes, args.samples, args.seed)

@@ -151,7 +151,7 @@ def parse_axis(text: str, keys: Sequence[str] | None = None) -> Axis:
 
 def check_axes(axes: Sequence[Axis]) -> None:
     if not axes:
-        raise ConfigError("bench sweep grid: no axis; give at least one KEY=v1,v2,... or KEY=lo:hi:n")
+        raise ConfigError("grid: no axis (KEY=VALUES); give at least one KEY=v1,v2,... or KEY=lo:hi:n")
     seen = set()
     for a in axes:
         if a.key in seen:
