@@ -109,6 +109,12 @@ def main() -> int:
         print(f"  inside a point, {name}: {wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU")
     print("  (wall > CPU inside a point: it waited for a core that another process had; the same CPU on 1 and "
           f"{jobs} jobs: no cost of running in parallel)")
+    in_wall = sum(r["_wall_s"] for r in rows_warm) / len(rows_warm)
+    in_cpu = sum(r["_cpu_s"] for r in rows_warm) / len(rows_warm)
+    print(f"  {jobs} workers busy all the time at that wall time per point would give {jobs / in_wall:.1f} points/s "
+          f"(measured {len(pts) / wall_warm:.1f}); with the cores to themselves "
+          f"(wall = CPU) {jobs / in_cpu:.1f} points/s = {jobs / in_cpu / rate1:.2f}x one job (an estimate, not a "
+          "measurement)")
     print(f"load average after: {_load()}")
     return 0 if same else 1
 
