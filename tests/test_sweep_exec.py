@@ -245,3 +245,25 @@ def test_ctrl_c_keeps_finished_points_and_resume_completes_the_sweep(tmp_path):
     assert final[:len(kept)] == kept
     meta = json.loads((out / "sweep.json").read_text())
     assert meta["complete"] is True and meta["completed"] == n
+
+
+def test_sigterm_stops_a_sweep_in_this_process_like_ctrl_c(tmp_path):
+    out = tmp_path / "sweep"
+    n = 6
+    # --jobs 1: the points run in the command's process, whose run (bench.runner) takes the signal
+    proc = subprocess.Popen([*BENCH, "sweep", "grid", "step_up", f"engine.wall_wetting.tau_s=0.25:1:{n}",
+                             "--duration-s", "60", "--dt", "0.0005", "--metric", "lambda_max", "--jobs", "1",
+                             "--quiet", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rows = out / "rows.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if rows.is_file() and rows.read_text().count("\n") >= 1:
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "the sweep ended before it could be stopped"
+    proc.terminate()
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    kept = RowStore(out).load()
+    assert 1 <= len(kept) < n and all(r["outcome"] == "completed" for r in kept)  # the point in flight is no row
+    assert f"{len(kept)} of {n} points finished" in err

@@ -5,8 +5,12 @@ the execution options every sweep takes are :func:`add_execution_options`."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import importlib.util
+import signal
+import sys
+import threading
 
 KINDS = {"border": "bench.cli.sweep_border", "grid": "bench.cli.sweep_grid"}
 
@@ -37,9 +41,35 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
+@contextlib.contextmanager
+def stop_signals():
+    """SIGTERM and SIGHUP stop a sweep as Ctrl-C does (KeyboardInterrupt: every finished point is
+    kept, ``--resume`` runs the rest); the handlers before are restored after. (Main thread only.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def main(args: argparse.Namespace) -> int:
     fn = getattr(args, "_sweep_main", None)
     if fn is None:
         args._sweep_parser.print_help()
         return 2
-    return int(fn(args) or 0)
+    from bench.sweep import SweepInterrupted
+
+    with stop_signals():
+        try:
+            return int(fn(args) or 0)
+        except SweepInterrupted as e:  # (a kind that does not say it itself)
+            print(f"bench sweep {args.sweep_kind}: {e.hint(getattr(args, 'out', None))}", file=sys.stderr)
+            return 130

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 from datetime import datetime, timezone
 from pathlib import Path
@@ -129,14 +128,7 @@ def main(args: argparse.Namespace) -> int:
 
     write_meta(done, complete=False)
     cols = g.columns(axes, metrics)
-    old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)}
-
-    def stop(signum, frame):  # SIGTERM/SIGHUP stop the sweep like Ctrl-C: finished points are kept
-        raise KeyboardInterrupt
-
-    for s in old:
-        signal.signal(s, stop)
-    try:
+    try:  # (SIGTERM/SIGHUP stop it like Ctrl-C: bench.cli.sweep.stop_signals)
         rows = run_points(task, points, jobs=jobs, scheduler=args.scheduler, done=done, on_row=store.append,
                           progress=not args.quiet, label="grid")
     except SweepInterrupted as e:
@@ -144,9 +136,6 @@ def main(args: argparse.Namespace) -> int:
         write_meta(e.rows, complete=False)
         print(f"bench sweep grid: {e.hint(out)}", file=sys.stderr)
         return 130
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
     files = g.write_tables(out, rows, cols)
     pngs = g.plot_metrics(out, rows, axes, metrics, design)
     write_meta(rows, complete=True)
