@@ -214,6 +214,17 @@ def test_dask_scheduler_and_worker_subprocesses_give_the_local_rows(tmp_path):
 
 
 # ---------------------------------------------------------------------------------- Ctrl-C
+def _wait_for_rows(proc: subprocess.Popen, out: Path, n: int) -> None:
+    """Until the sweep in ``proc`` has ``n`` finished rows (it must still be running then)."""
+    rows = out / "rows.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if rows.is_file() and rows.read_text().count("\n") >= n:
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "the sweep ended before the signal could stop it"
+
+
 def test_ctrl_c_keeps_finished_points_and_resume_completes_the_sweep(tmp_path):
     out = tmp_path / "sweep"
     n = 12
@@ -222,13 +233,7 @@ def test_ctrl_c_keeps_finished_points_and_resume_completes_the_sweep(tmp_path):
             "0.0005", "--metric", "lambda_max", "--jobs", "2", "--quiet", "--out", str(out)]
     proc = subprocess.Popen([*BENCH, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=_sigint_default)
-    rows = out / "rows.jsonl"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if rows.is_file() and rows.read_text().count("\n") >= 2:
-            break
-        time.sleep(0.02)
-    assert proc.poll() is None, "the sweep ended before it could be interrupted"
+    _wait_for_rows(proc, out, 2)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -254,13 +259,7 @@ def test_sigterm_stops_a_sweep_in_this_process_like_ctrl_c(tmp_path):
     proc = subprocess.Popen([*BENCH, "sweep", "grid", "step_up", f"engine.wall_wetting.tau_s=0.25:1:{n}",
                              "--duration-s", "60", "--dt", "0.0005", "--metric", "lambda_max", "--jobs", "1",
                              "--quiet", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    rows = out / "rows.jsonl"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if rows.is_file() and rows.read_text().count("\n") >= 1:
-            break
-        time.sleep(0.02)
-    assert proc.poll() is None, "the sweep ended before it could be stopped"
+    _wait_for_rows(proc, out, 1)
     proc.terminate()
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
