@@ -78,6 +78,7 @@ def main() -> int:
     run_points(task, pts[:2], jobs=1)  # (first points: caches)
     rows1 = run_points(task, pts, jobs=1)
     wall1 = _best(args.repeat, lambda: run_points(task, pts, jobs=1))
+    warm1 = _best.last  # (a round after the first: for the times inside a point)
     per_point = wall1 / len(pts)
     overhead = per_point - steps * step_s
     rate1 = len(pts) / wall1
@@ -95,6 +96,7 @@ def main() -> int:
         w.run(pts[:jobs])  # every worker started and set up
         rows_warm = w.run(pts)
         wall_warm = _best(args.repeat, lambda: w.run(pts))
+        warm_n = _best.last
     same = all(_same(a, b) and _same(a, c) for a, b, c in zip(rows1, rows_cold, rows_warm))
     for name, wall in (("cold", wall_cold), ("warm", wall_warm)):
         rate = len(pts) / wall
@@ -103,18 +105,15 @@ def main() -> int:
               f"{speedup:.2f}x, parallel efficiency {100 * speedup / jobs:.0f} %"
               + (" (goal >= 1.8x on 2 cores)" if name == "warm" else " (worker start-up included)"))
     print(f"  rows identical on 1 and {jobs} jobs: {same}")
-    for name, rows in (("1 job", rows1), (f"{jobs} jobs", rows_warm)):
+    for name, rows in (("1 job", warm1), (f"{jobs} jobs", warm_n)):
         wall = sum(r["_wall_s"] for r in rows) / len(rows)
         cpu = sum(r["_cpu_s"] for r in rows) / len(rows)
         print(f"  inside a point, {name}: {wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU")
     print("  (wall > CPU inside a point: it waited for a core that another process had; the same CPU on 1 and "
           f"{jobs} jobs: no cost of running in parallel)")
-    in_wall = sum(r["_wall_s"] for r in rows_warm) / len(rows_warm)
-    in_cpu = sum(r["_cpu_s"] for r in rows_warm) / len(rows_warm)
+    in_wall = sum(r["_wall_s"] for r in warm_n) / len(warm_n)
     print(f"  {jobs} workers busy all the time at that wall time per point would give {jobs / in_wall:.1f} points/s "
-          f"(measured {len(pts) / wall_warm:.1f}); with the cores to themselves "
-          f"(wall = CPU) {jobs / in_cpu:.1f} points/s = {jobs / in_cpu / rate1:.2f}x one job (an estimate, not a "
-          "measurement)")
+          f"(measured {len(pts) / wall_warm:.1f})")
     print(f"load average after: {_load()}")
     return 0 if same else 1
 
@@ -135,11 +134,12 @@ class Timed:
 
 
 def _best(n: int, fn) -> float:
-    """The fastest of ``n`` timed calls of ``fn`` (the machine may be shared)."""
+    """The fastest of ``n`` timed calls of ``fn`` (the machine may be shared); ``_best.last``: what
+    the last call returned."""
     best = float("inf")
     for _ in range(max(1, n)):
         t0 = time.perf_counter()
-        fn()
+        _best.last = fn()
         best = min(best, time.perf_counter() - t0)
     return best
 
