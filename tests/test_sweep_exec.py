@@ -175,6 +175,19 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def test_no_scheduler_at_the_address_is_an_error_that_leaves_nothing(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("distributed")
+    from bench.sweep.execute import DaskRunner
+
+    monkeypatch.setattr(DaskRunner, "CONNECT_S", 1.0)
+    out = tmp_path / "sweep"
+    address = f"tcp://127.0.0.1:{_free_port()}"  # (nothing listens there)
+    assert main(["sweep", "grid", "step_up", "engine.wall_wetting.tau_s=0.5,1", "--duration-s", "1",
+                 "--scheduler", address, "--quiet", "--out", str(out)]) == 2
+    assert f"--scheduler {address}: no Dask scheduler answered" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def _sigint_default() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)  # (a background job inherits SIGINT ignored)
 

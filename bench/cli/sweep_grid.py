@@ -131,6 +131,12 @@ def main(args: argparse.Namespace) -> int:
     try:  # (SIGTERM/SIGHUP stop it like Ctrl-C: bench.cli.sweep.stop_signals)
         rows = run_points(task, points, jobs=jobs, scheduler=args.scheduler, done=done, on_row=store.append,
                           progress=not args.quiet, label="grid")
+    except ConfigError:  # e.g. no Dask scheduler answered: nothing ran, so nothing is left behind
+        if not args.resume and not store.path.exists():
+            meta_path.unlink(missing_ok=True)
+            if not any(out.iterdir()):
+                out.rmdir()
+        raise
     except SweepInterrupted as e:
         g.write_tables(out, e.rows, cols)
         write_meta(e.rows, complete=False)
