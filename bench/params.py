@@ -16,6 +16,7 @@ from typing import Any, Iterable
 
 from bench import config
 from bench.brake import BrakeParams
+from bench.catalyst import CatalystParams, ExhaustTemperatureParams
 from bench.config import ConfigError, rng
 from bench.daq import LoggerParams
 from bench.engine.params import EngineParams
@@ -41,6 +42,8 @@ class BenchParams:
     analyzer: AnalyzerParams = AnalyzerParams()
     daq: LoggerParams = LoggerParams()
     faults: FaultParams = FaultParams()
+    exhaust_temperature: ExhaustTemperatureParams = ExhaustTemperatureParams()
+    catalyst: CatalystParams = CatalystParams()
     seed: int = field(default=1, metadata=rng(0, 2**31 - 1))
 
     @property

@@ -17,6 +17,10 @@ def _tes(params) -> bool:
     return params.experiment.kind == "tes"
 
 
+def _catalyst(params) -> bool:
+    return params.catalyst.enabled
+
+
 @dataclass(frozen=True)
 class Part:
     name: str
@@ -37,6 +41,8 @@ PARTS: tuple[Part, ...] = (
     Part("engine", "bench.engine.model:SIEngine"),
     Part("lambda_meter", "bench.instruments.lambda_meter:BroadbandLambdaMeter"),
     Part("torque_calc", "bench.instruments.torque_calc:EngineTorqueCalc"),
+    Part("exhaust_temperature", "bench.catalyst.exhaust_temperature:ExhaustTemperature"),
+    Part("catalyst", "bench.catalyst.twc:Catalyst", when=_catalyst),
     Part("transport", "bench.tes_valve.transport:ExhaustTransport", when=_tes),
     Part("trigger", "bench.tes_valve.trigger:ValveTrigger", when=_tes),
     Part("valve", "bench.tes_valve.valve:ValveActuator", when=_tes),

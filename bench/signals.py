@@ -72,6 +72,25 @@ SIGNALS: tuple[Signal, ...] = (
     _S("exhaust.nox_ppm", "ppm", 0.0, 10000.0, "engine-out NOx, dry"),
     _S("exhaust.o2_pct", "%", 0.0, 21.0, "engine-out O2, dry"),
     _S("exhaust.h2_pct", "%", 0.0, 20.0, "engine-out H2, dry"),
+    # exhaust temperatures and the three-way catalyst (SPEC 20; bench.catalyst)
+    _S("exhaust.port_temperature_C", "degC", -50.0, 1400.0, "exhaust gas temperature at the port (map term)"),
+    _S("exhaust.cat_inlet_temperature_C", "degC", -50.0, 1400.0,
+       "exhaust gas temperature at the catalyst face (after the manifold and pipe walls)"),
+    _S("catalyst.oxygen_storage_fill", "-", 0.0, 1.0, "oxygen storage fill (0 empty .. 1 full)"),
+    _S("catalyst.brick_temperature_C", "degC", -50.0, 1400.0, "catalyst brick temperature"),
+    _S("catalyst.co_conversion", "-", 0.0, 1.0, "CO conversion (1 - out / in)"),
+    _S("catalyst.hc_conversion", "-", 0.0, 1.0, "HC conversion (1 - out / in)"),
+    _S("catalyst.nox_conversion", "-", 0.0, 1.0, "NOx conversion (1 - out / in)"),
+    _S("catalyst.inlet_o2_excess_gps", "g/s", -100.0, 100.0,
+       "oxygen excess (+, lean) or deficit (-, rich) of the gas at the catalyst face, g O2/s"),
+    _S("tailpipe.co_pct", "%", 0.0, 20.0, "post-catalyst CO, dry"),
+    _S("tailpipe.co2_pct", "%", 0.0, 20.0, "post-catalyst CO2, dry"),
+    _S("tailpipe.hc_ppm", "ppm", 0.0, 100000.0, "post-catalyst HC, dry, ppm C3"),
+    _S("tailpipe.nox_ppm", "ppm", 0.0, 10000.0, "post-catalyst NOx, dry"),
+    _S("tailpipe.o2_pct", "%", 0.0, 21.0, "post-catalyst O2, dry"),
+    _S("tailpipe.h2_pct", "%", 0.0, 20.0, "post-catalyst H2, dry"),
+    _S("tailpipe.lambda", "-", 0.0, 10.0, "post-catalyst lambda (from the elements of the gas)"),
+    _S("ecu.post_cat_sensor_V", "V", 0.0, 1.2, "post-catalyst switching lambda sensor (rich ~0.85 V, lean ~0.08 V)"),
     # throttle servo and signal generator (SPEC 5)
     _S("throttle.setpoint_deg", "deg", 0.0, 90.0, "throttle servo set point"),
     _S("throttle.angle_deg", "deg", 0.0, 90.0, "throttle plate angle"),
@@ -158,6 +177,7 @@ SIGNALS: tuple[Signal, ...] = (
     _internal("valve.mean_position", "-", 0.0, 1.0, "valve position averaged over the step (what the bag takes)"),
     _bundle("engine.port_gas", "exhaust gas leaving the port (bench.gas.GAS)"),
     _bundle("valve.gas", "exhaust gas at the sampling valve (bench.gas.GAS)"),
+    _bundle("tailpipe.gas", "exhaust gas after the catalyst (bench.gas.GAS)"),
     _bundle("fault.engine", "the engine's faults (bench.engine.core.FAULTS)"),
 )
 

@@ -24,6 +24,8 @@ o2_pct              yes       engine-out O2, dry, % (reference: the model's O2 f
 co2_pct             no        not used: CO2 follows from the element balance
 map_kPa             no        manifold pressure (kept for reference)
 friction_Nm         no        motoring (friction + pumping) torque; else Barnes-Moss estimate
+exhaust_temperature_C no      exhaust port gas temperature at lambda = 1 (degC); else the
+                              estimate of bench.catalyst.exhaust_temperature
 ==================  ========  ==========================================================
 
 At least 2 speeds with at least 3 loads each; every value finite; at one speed
@@ -46,7 +48,7 @@ from bench.engine import chemistry as chem
 SHIPPED_MAP = Path(__file__).with_name("data") / "b234_stationary.csv"
 
 REQUIRED = ("speed_rpm", "torque_Nm", "co_pct", "hc_ppm", "nox_ppm", "o2_pct")
-OPTIONAL = ("air_flow_gps", "fuel_flow_gps", "co2_pct", "map_kPa", "friction_Nm")
+OPTIONAL = ("air_flow_gps", "fuel_flow_gps", "co2_pct", "map_kPa", "friction_Nm", "exhaust_temperature_C")
 
 
 # the range each column of a stationary table must lie in (engine-out, lambda = 1, dry): a value
@@ -56,6 +58,7 @@ PHYSICAL_RANGE: dict[str, tuple[float, float]] = {
     "speed_rpm": (1.0, 30000.0), "torque_Nm": (-2000.0, 20000.0), "air_flow_gps": (0.0, 10000.0),
     "fuel_flow_gps": (0.0, 1000.0), "co_pct": (0.0, 15.0), "hc_ppm": (0.0, 50000.0), "nox_ppm": (0.0, 10000.0),
     "o2_pct": (0.0, 20.95), "co2_pct": (0.0, 20.0), "map_kPa": (0.0, 500.0), "friction_Nm": (0.0, 2000.0),
+    "exhaust_temperature_C": (0.0, 1400.0),
 }
 
 
@@ -75,6 +78,7 @@ class StationaryMap:
     o2_pct: np.ndarray
     friction_Nm: np.ndarray | None
     map_kPa: np.ndarray | None
+    exhaust_temperature_C: np.ndarray | None = None  # port gas at lambda = 1 (SPEC 20)
 
 
 class AirMap(NamedTuple):
@@ -173,6 +177,7 @@ def load_map(path: str | Path, afr_stoich: float, displacement_m3: float) -> Sta
         speed_rpm=cols["speed_rpm"], torque_Nm=cols["torque_Nm"], air_flow_gps=cols["air_flow_gps"],
         co_pct=cols["co_pct"], hc_ppm=cols["hc_ppm"], nox_ppm=cols["nox_ppm"], o2_pct=cols["o2_pct"],
         friction_Nm=cols.get("friction_Nm"), map_kPa=cols.get("map_kPa"),
+        exhaust_temperature_C=cols.get("exhaust_temperature_C"),
     )
 
 

@@ -160,7 +160,13 @@ class Analyzer(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "Analyzer":
-        return cls(params.analyzer, rng=ctx.rng(2))
+        from bench.tes_valve.params import sample_gas_signal
+
+        part = cls(params.analyzer, rng=ctx.rng(2))
+        sig = sample_gas_signal(params.analyzer.sample_point, params.catalyst.enabled, "analyzer.sample_point")
+        if sig != "engine.port_gas":  # post_cat: the probe sits after the catalyst
+            part.inputs = (Input("gas", sig),) + tuple(cls.inputs[1:])
+        return part
 
     def reset(self, dry: Mapping[str, float], t_s: float = 0.0) -> None:
         """Steady state on ``dry`` composition; the first output sample is the first t_k after t_s."""

@@ -47,6 +47,9 @@ class TesParams:
     std_temperature_K: float = field(default=273.15, metadata=rng(gt=0.0, hi=400.0))  # DIN 1343 normal state
     std_pressure_kPa: float = field(default=101.325, metadata=rng(gt=0.0, hi=200.0))  # DIN 1343 normal state
     provenance_bin_s: float = field(default=0.01, metadata=rng(lo=0.0, hi=1.0))  # parcels merged over this made_s span
+    # where the valve's branch takes its gas: at the Y-coupling before the catalyst (the thesis's
+    # bench, chapter 6) or after the catalyst (needs catalyst.enabled); SPEC 20
+    sample_point: Literal["pre_cat", "post_cat"] = "pre_cat"
 
     def __post_init__(self) -> None:
         check_edge(self.edge)
@@ -75,6 +78,20 @@ class AnalyzerParams:
     resolution_hc_ppm: float = field(default=1.0, metadata=rng(lo=0.0, hi=100.0))  # E
     resolution_nox_ppm: float = field(default=1.0, metadata=rng(lo=0.0, hi=100.0))  # E
     resolution_o2_pct: float = field(default=0.01, metadata=rng(lo=0.0, hi=1.0))  # E
+    sample_point: Literal["pre_cat", "post_cat"] = "pre_cat"  # the analyser's probe (SPEC 20)
+
+
+SAMPLE_POINT_TITLE = {"pre_cat": "before the catalyst", "post_cat": "after the catalyst"}
+
+
+def sample_gas_signal(sample_point: str, catalyst_enabled: bool, key: str) -> str:
+    """The bundle a sampling part reads for ``sample_point``; post_cat without a catalyst is an error."""
+    if sample_point == "pre_cat":
+        return "engine.port_gas"
+    if not catalyst_enabled:
+        raise ConfigError(f"{key} = 'post_cat' samples after the catalyst, but catalyst.enabled = false; set "
+                          "catalyst.enabled = true or use 'pre_cat'")
+    return "tailpipe.gas"
 
 
 def validate_tes(params: TesParams, cycle_period_s: float | None) -> None:

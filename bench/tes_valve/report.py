@@ -118,6 +118,8 @@ def bag_report(sampler: TesSampler, *, transient: Mapping[str, float], stationar
         "provenance": {"bin_s": p.provenance_bin_s, "parcels": parcels, **provenance_summary(parcels, openings)},
         "units": {"hc_ppm": "ppm C3 (propane equivalent), dry", "others": "dry mole fraction"},
     }
+    if p.sample_point != "pre_cat":  # (pre_cat, the thesis's bench, is the default and keeps the key out)
+        data["sample_point"] = p.sample_point
     if extra:
         data.update(extra)
     return _clean(data)
@@ -181,12 +183,16 @@ def _before_after(lag_s: float) -> str:
     return f"{abs(lag_s):.3f} s {'before' if lag_s > 0 else 'after'}"
 
 
+_POSITION = {"pre_cat": "before catalyst", "post_cat": "after catalyst"}  # as the thesis's Table 6.1/6.2 titles
+
+
 def format_report(bag: Mapping[str, Any], title: str = "") -> str:
     """The report text; ``title`` (e.g. "TES bag, tes_rising") is a line of its own above it."""
     edge = bag["edge"]
     tr, st = bag["transient"], bag.get("stationary") or {}
     lines = ([title, ""] if title else []) + [
-        f"TES measurement: before catalyst, {EDGE_WORDS.get(edge, edge)} (edge: {edge})", ""]
+        f"TES measurement: {_POSITION.get(bag.get('sample_point', 'pre_cat'), 'before catalyst')}, "
+        f"{EDGE_WORDS.get(edge, edge)} (edge: {edge})", ""]
     lines.append(f"{'Emission':<12}{'Transient operation':>22}{'Stationary operation':>22}")
     for key, name, unit, digits in GAS_ROWS:
         lines.append(f"{name + ' [' + unit + ']':<12}{_fmt(tr.get(key), digits):>22}{_fmt(st.get(key), digits):>22}")

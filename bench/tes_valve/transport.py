@@ -86,7 +86,13 @@ class ExhaustTransport(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "ExhaustTransport":
-        return cls(params.tes.volume_to_valve_l)
+        from bench.tes_valve.params import sample_gas_signal
+
+        part = cls(params.tes.volume_to_valve_l)
+        sig = sample_gas_signal(params.tes.sample_point, params.catalyst.enabled, "tes.sample_point")
+        if sig != "engine.port_gas":  # post_cat: the valve's branch takes the gas after the catalyst
+            part.inputs = (Input("gas", sig), cls.inputs[1])
+        return part
 
     @property
     def gas_at_valve(self) -> PortGas | None:

@@ -1,0 +1,74 @@
+"""Parameters of the exhaust temperatures and the three-way catalyst (SPEC 20).
+
+``# E: estimate`` marks values that neither the thesis nor a cited source gives for this engine;
+each block says where its equations come from (module docstrings of
+``bench.catalyst.exhaust_temperature`` and ``bench.catalyst.twc``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from bench.config import rng
+
+SamplePoint = Literal["pre_cat", "post_cat"]
+
+
+@dataclass(frozen=True)
+class ExhaustTemperatureParams:
+    """Port gas temperature (stationary map term) and the walls of manifold and pipe."""
+
+    # the lambda term of the port temperature: peak at lambda = 1, falling both ways (Heywood 1988,
+    # ch. 14: enrichment and leaning both cool the exhaust); slopes are estimates
+    rich_slope_K: float = field(default=500.0, metadata=rng(0.0, 5000.0))  # E: K per unit lambda below 1
+    lean_slope_K: float = field(default=600.0, metadata=rng(0.0, 5000.0))  # E: K per unit lambda above 1
+    gas_cp_J_per_kgK: float = field(default=1150.0, metadata=rng(gt=0.0, hi=3000.0))  # exhaust cp at 600-900 K
+    # manifold port -> Y-coupling: thin-wall cast/sheet manifold (E)
+    manifold_heat_capacity_J_per_K: float = field(default=2500.0, metadata=rng(gt=0.0, hi=1e6))  # E: ~5 kg steel
+    manifold_ntu_ref: float = field(default=0.35, metadata=rng(gt=0.0, hi=20.0))  # E: hA / (m cp) at the reference flow
+    manifold_loss_W_per_K: float = field(default=3.0, metadata=rng(0.0, 1000.0))  # E: wall -> ambient
+    # pipe Y-coupling -> catalyst
+    pipe_heat_capacity_J_per_K: float = field(default=1500.0, metadata=rng(gt=0.0, hi=1e6))  # E: ~3 kg steel
+    pipe_ntu_ref: float = field(default=0.25, metadata=rng(gt=0.0, hi=20.0))  # E
+    pipe_loss_W_per_K: float = field(default=2.0, metadata=rng(0.0, 1000.0))  # E
+    reference_flow_gps: float = field(default=20.0, metadata=rng(gt=0.0, hi=1000.0))  # where the NTUs hold
+    # start: "steady" settles the walls (and the brick) at the first operating point; "cold" starts
+    # them at cold_temperature_C (a cold start)
+    start: Literal["steady", "cold"] = "steady"
+    cold_temperature_C: float = field(default=20.0, metadata=rng(-40.0, 60.0))
+
+
+@dataclass(frozen=True)
+class CatalystParams:
+    """A lumped three-way catalyst with oxygen storage (bench.catalyst.twc)."""
+
+    enabled: bool = False  # the thesis's bench samples before the catalyst; its tables are pre-cat
+    # plug flow port -> catalyst face (manifold + pipe through the Y-coupling)
+    volume_to_catalyst_l: float = field(default=2.0, metadata=rng(gt=0.0, hi=100.0))  # E
+    # oxygen storage (ceria): capacity of the fresh brick, and ageing as a scale on it
+    oxygen_storage_capacity_g: float = field(default=0.6, metadata=rng(gt=0.0, hi=100.0))  # E: g O2, ~1.3 l brick
+    ageing_capacity_scale: float = field(default=1.0, metadata=rng(gt=0.0, hi=1.0))  # 1 fresh; aged < 1
+    storage_damkoehler: float = field(default=200.0, metadata=rng(gt=0.0, hi=2000.0))  # E: sharpness of breakthrough
+    nox_damkoehler: float = field(default=60.0, metadata=rng(gt=0.0, hi=2000.0))  # E: NO reduction on vacant sites
+    max_conversion: float = field(default=0.998, metadata=rng(0.0, 1.0))  # E: mass-transfer limit when warm
+    # light-off: conversion x 1 / (1 + exp(-(T - T50) / width)) of the brick temperature
+    t50_co_C: float = field(default=250.0, metadata=rng(0.0, 1000.0))  # E
+    t50_h2_C: float = field(default=230.0, metadata=rng(0.0, 1000.0))  # E
+    t50_hc_C: float = field(default=280.0, metadata=rng(0.0, 1000.0))  # E
+    t50_nox_C: float = field(default=270.0, metadata=rng(0.0, 1000.0))  # E
+    t50_storage_C: float = field(default=250.0, metadata=rng(0.0, 1000.0))  # E
+    lightoff_width_K: float = field(default=15.0, metadata=rng(gt=0.0, hi=500.0))  # E
+    # brick heat balance
+    brick_heat_capacity_J_per_K: float = field(default=1100.0, metadata=rng(gt=0.0, hi=1e6))  # E: ~1 kg cordierite + washcoat
+    brick_ntu: float = field(default=5.0, metadata=rng(gt=0.0, hi=100.0))  # E: monolith channels: gas leaves near brick T
+    brick_loss_W_per_K: float = field(default=1.5, metadata=rng(0.0, 1000.0))  # E: insulated can -> ambient
+    # switching post-catalyst sensor (zirconia, Nernst): rich ~0.8 V, lean ~0.1 V
+    sensor_rich_V: float = field(default=0.85, metadata=rng(0.0, 1.2))
+    sensor_lean_V: float = field(default=0.08, metadata=rng(0.0, 1.2))
+    sensor_width: float = field(default=0.002, metadata=rng(gt=0.0, hi=0.1))  # E: lambda width of the switch
+    sensor_tau_s: float = field(default=0.1, metadata=rng(gt=0.0, hi=10.0))  # E: as the pre-cat sensor (SPEC 16)
+    # the storage monitor's thresholds: the sensor reads lean below monitor_lean_V, rich above
+    # monitor_rich_V (the OBD catalyst monitor's delay method; the sensor's midpoint is lambda = 1)
+    monitor_lean_V: float = field(default=0.3, metadata=rng(0.0, 1.2))  # E
+    monitor_rich_V: float = field(default=0.6, metadata=rng(0.0, 1.2))  # E

@@ -1,0 +1,452 @@
+"""A fast three-way catalyst with oxygen storage (SPEC 20, issue 14 item 2; thesis 7.3).
+
+One lumped brick (Brandt, Wang and Grizzle, "Dynamic modeling of a three-way catalyst for SI
+engine exhaust emission control", IEEE TCST 8(5), 2000; Auckenthaler, "Modelling and control of
+three-way catalytic converters", ETH Zurich diss. 15326, 2005; Peyton Jones, Roberts and
+Muske's lumped oxygen-storage models): the gas is quasi-stationary (its residence time is
+milliseconds), the states are the oxygen storage fill theta and the brick temperature T.
+
+Per step, with the inlet molar flows held (``twc_react``):
+
+* light-off: each path converts at most ``eta_i(T) = eta_max / (1 + exp(-(T - T50_i) / dT))``
+  of its species (the sigmoid light-off curve of control-oriented TWC models, Auckenthaler 2005;
+  T50 values in Koltsakis and Stamatelos, Prog. Energy Combust. Sci. 23, 1997, give 200-300 degC);
+* NO reduction on vacant storage sites (Brandt et al. 2000: NO is reduced while the oxygen sites
+  are not full): ``r_NO = eta_NO(T) (1 - exp(-Da_NO (1 - theta))) n_NO``; its O joins the pool;
+* the lit-off CO, H2 and HC (CH_y O_z: 2 + y/2 - z O atoms per C) are oxidised by the gas-phase
+  O2 and the NO's O; an oxygen SURPLUS E > 0 (lean) fills the storage, a DEFICIT (rich) is drawn
+  from it, at the rate of Brandt et al.'s storage equation with the lumped plug-flow form of its
+  first-order site dependence::
+
+      C d(theta)/dt = E (1 - exp(-Da (1 - theta)))     lean, E > 0   (O atoms, mol/s)
+      C d(theta)/dt = E (1 - exp(-Da theta))           rich, E < 0
+
+  This ODE is separable and solved EXACTLY for a step (no stiffness, any dt):
+  u1 = ln(1 + (exp(Da u0) - 1) exp(-|E| Da dt / C)) / Da, u the empty (lean) or full (rich)
+  share. What the storage does not take leaves as O2 (lean); what it cannot give leaves as
+  unburnt CO, H2 and HC in proportion (rich). Every reaction moves whole atoms, so C, H, O, N
+  close exactly (``elements``; tests/test_catalyst.py to 1e-9);
+* brick heat balance: ``C_b dT/dt = m cp (1 - exp(-NTU)) (T_in - T) + Q_reaction - H (T - T_amb)``
+  (the lumped thermal model of the same papers; Q from the heats of combustion of what burned,
+  the storage's own enthalpy neglected), linear in T for the step: exact exponential update.
+
+Ageing is the capacity scale (``catalyst.ageing_capacity_scale``: the OBD catalyst monitor's
+measure, the oxygen storage capacity, falls as the ceria ages; Auckenthaler 2005).
+
+The switching post-catalyst sensor: V = V_lean + (V_rich - V_lean) / (1 + exp((lambda - 1) / w))
+(a zirconia Nernst cell's switch at lambda = 1), first order tau. lambda of a gas from its
+elements: (O - z C) / (2 C + H / 2 - z C).
+
+An OBD-style monitor in the step measures the storage from the delay (what ``cat_storage``
+prints): from the step in which the inlet's oxygen balance turns lean (rich) until the
+post-catalyst sensor switches lean (rich) it integrates the inlet's oxygen excess (deficit),
+in g O2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bench._jit import njit
+from bench.component import Component, Input, OperatingPoint, record
+from bench.gas import CO, CO2, GAS, H2, H2O, HC, N2, NOX, O2, N_SPECIES, from_record, gas_copy, gas_lerp, new_gas, to_record
+from bench.numerics.delay import delay_fill, delay_locate, delay_push, new_header
+
+KELVIN = 273.15
+M_O2 = 31.998e-3
+Q_CO_J_PER_MOL = 283.0e3  # CO + 1/2 O2 -> CO2 (lower heating values, Heywood 1988 app. D)
+Q_H2_J_PER_MOL = 241.8e3  # H2 + 1/2 O2 -> H2O (gas)
+
+Constants = np.dtype([
+    ("cap_molO", "f8"), ("da_store", "f8"), ("da_nox", "f8"), ("eta_max", "f8"),
+    ("t50_co_K", "f8"), ("t50_h2_K", "f8"), ("t50_hc_K", "f8"), ("t50_nox_K", "f8"), ("t50_st_K", "f8"),
+    ("width_K", "f8"), ("y", "f8"), ("z", "f8"), ("q_hc_J_per_molC", "f8"),
+    ("c_brick", "f8"), ("ntu", "f8"), ("h_loss", "f8"), ("cp", "f8"), ("t_amb_K", "f8"),
+    ("v_rich", "f8"), ("v_lean", "f8"), ("s_width", "f8"), ("s_tau_s", "f8"), ("mon_lean_V", "f8"), ("mon_rich_V", "f8"),
+    ("pipe_volume_m3", "f8"), ("min_step_m3", "f8"),
+])
+State = np.dtype([
+    ("theta", "f8"), ("brick_K", "f8"), ("sensor_V", "f8"),
+    ("volume_m3", "f8"), ("t_s", "f8"),
+    ("mon_phase", np.int64), ("mon_g", "f8"), ("measured_lean_g", "f8"), ("measured_rich_g", "f8"),
+    ("measured_n", np.int64),
+    ("lightoff_s", "f8"), ("start_s", "f8"),
+    ("stored_molO", "f8"),  # oxygen atoms in storage (= fill x capacity; for the balance tests)
+])
+Outputs = np.dtype([
+    ("storage_fill", "f8"), ("brick_temperature_C", "f8"), ("co_conversion", "f8"), ("hc_conversion", "f8"),
+    ("nox_conversion", "f8"), ("co_pct", "f8"), ("co2_pct", "f8"), ("hc_ppm", "f8"), ("nox_ppm", "f8"),
+    ("o2_pct", "f8"), ("h2_pct", "f8"), ("lambda_", "f8"), ("sensor_V", "f8"),
+    ("inlet_o2_excess_gps", "f8"),
+])
+# molar masses in Species order (HC per C atom: set from the fuel; NOx as NO)
+_M_BASE = (28.010e-3, 44.009e-3, 2.016e-3, 18.015e-3, 31.998e-3, 28.014e-3, 0.0, 30.006e-3)
+
+
+def molar_masses(y: float, z: float) -> np.ndarray:
+    m = np.array(_M_BASE)
+    m[HC] = 12.011e-3 + 1.008e-3 * y + 15.999e-3 * z
+    return m
+
+
+@njit(cache=True, inline="always")
+def _sig(t_K: float, t50_K: float, width_K: float, eta_max: float) -> float:
+    a = (t50_K - t_K) / width_K
+    if a > 50.0:
+        return 0.0
+    return eta_max / (1.0 + math.exp(a))
+
+
+@njit(cache=True, inline="always")
+def storage_exact(u0: float, rate_per_s: float, da: float, dt_s: float) -> float:
+    """u after dt of du/dt = -rate (1 - exp(-da u)) (module docstring), exact."""
+    if u0 <= 0.0 or rate_per_s <= 0.0 or da <= 0.0:
+        return u0
+    x = da * u0
+    decay = math.exp(-rate_per_s * da * dt_s)
+    if x > 700.0:  # exp(x) would overflow: ln(1 + (e^x - 1) d) = x + ln(d) + ln(1 - e^-x + e^-x / d)
+        return max(u0 - rate_per_s * dt_s, 0.0) if decay > 0.0 else 0.0
+    return math.log1p(math.expm1(x) * decay) / da
+
+
+@njit(cache=True)
+def twc_react(n_in: np.ndarray, fill0: float, t_K: float, dt_s: float, k, n_out: np.ndarray, rx: np.ndarray) -> float:
+    """One step of the lumped catalyst for inlet molar flows ``n_in`` (mol/s, Species order) held
+    over ``dt_s`` at brick temperature ``t_K``: the outlet flows (averages over the step) into
+    ``n_out``; ``rx``: [O atoms stored (+) / released (-) per s, reaction heat W, CO, HC, NOx
+    conversion, the O surplus E before storage]; returns the fill at the end of the step."""
+    e_co = _sig(t_K, k.t50_co_K, k.width_K, k.eta_max)
+    e_h2 = _sig(t_K, k.t50_h2_K, k.width_K, k.eta_max)
+    e_hc = _sig(t_K, k.t50_hc_K, k.width_K, k.eta_max)
+    e_no = _sig(t_K, k.t50_nox_K, k.width_K, k.eta_max)
+    da = k.da_store * _sig(t_K, k.t50_st_K, k.width_K, 1.0)
+    a_hc = 2.0 + 0.5 * k.y - k.z
+    u0 = 1.0 - fill0
+    r_no = e_no * (1.0 - math.exp(-k.da_nox * u0)) * n_in[NOX]
+    d_co = e_co * n_in[CO]
+    d_h2 = e_h2 * n_in[H2]
+    d_hc = e_hc * n_in[HC]
+    demand = d_co + d_h2 + a_hc * d_hc
+    supply = 2.0 * n_in[O2] + r_no
+    e = supply - demand
+    cap = k.cap_molO
+    if e >= 0.0:  # lean: everything lit burns, the surplus fills the storage
+        u1 = storage_exact(u0, e / cap, da, dt_s)
+        stored = cap * (u0 - u1) / dt_s
+        fill1 = 1.0 - u1
+        f = 1.0
+        o2_out = 0.5 * (e - stored)
+    else:  # rich: the O2 is used up, the storage gives what it can
+        th1 = storage_exact(fill0, -e / cap, da, dt_s)
+        stored = -cap * (fill0 - th1) / dt_s
+        fill1 = th1
+        f = (supply - stored) / demand
+        o2_out = 0.0
+    for i in range(N_SPECIES):
+        n_out[i] = n_in[i]
+    n_out[CO] = n_in[CO] - f * d_co
+    n_out[H2] = n_in[H2] - f * d_h2
+    n_out[HC] = n_in[HC] - f * d_hc
+    n_out[CO2] = n_in[CO2] + f * (d_co + d_hc)
+    n_out[H2O] = n_in[H2O] + f * (d_h2 + 0.5 * k.y * d_hc)
+    n_out[NOX] = n_in[NOX] - r_no
+    n_out[N2] = n_in[N2] + 0.5 * r_no
+    n_out[O2] = o2_out
+    rx[0] = stored
+    rx[5] = e
+    rx[1] = f * (d_co * Q_CO_J_PER_MOL + d_h2 * Q_H2_J_PER_MOL + d_hc * k.q_hc_J_per_molC)
+    rx[2] = f * d_co / n_in[CO] if n_in[CO] > 0.0 else math.nan
+    rx[3] = f * d_hc / n_in[HC] if n_in[HC] > 0.0 else math.nan
+    rx[4] = r_no / n_in[NOX] if n_in[NOX] > 0.0 else math.nan
+    return fill1
+
+
+@njit(cache=True, inline="always")
+def book_nox(n: np.ndarray) -> None:
+    """Book the engine's NOx trace against the gas's O2 and N2 (N2 + O2 -> 2 NO, as it formed in
+    the cylinder). The engine adds NOx from its map as a trace outside its element balance
+    (bench.engine.exhaust), so its gas at lambda = 1 holds the NO's O and N on top of the air's;
+    a catalyst fed that would see every lambda = 1 gas lean by ~NO / (2 C + H / 2) (0.007 at
+    3000 ppm) and a window shifted off lambda = 1. The catalyst's inlet is this booked gas; its
+    element balance (``elements``) is closed against it."""
+    d = min(0.5 * n[NOX], n[O2], n[N2])
+    n[O2] -= d
+    n[N2] -= d
+
+
+@njit(cache=True, inline="always")
+def elements(n: np.ndarray, y: float, z: float):
+    """Atoms C, H, O, N in molar flows ``n`` (Species order; HC as CH_y O_z per C, NOx as NO)."""
+    c = n[CO] + n[CO2] + n[HC]
+    h = 2.0 * n[H2] + 2.0 * n[H2O] + y * n[HC]
+    o = n[CO] + 2.0 * n[CO2] + n[H2O] + 2.0 * n[O2] + z * n[HC] + n[NOX]
+    nn = 2.0 * n[N2] + n[NOX]
+    return c, h, o, nn
+
+
+@njit(cache=True, inline="always")
+def lambda_of(n: np.ndarray, y: float, z: float) -> float:
+    """lambda from the elements: (O - z C) / (2 C + H / 2 - z C)."""
+    c, h, o, nn = elements(n, y, z)
+    need = 2.0 * c + 0.5 * h - z * c
+    if need <= 0.0:
+        return 10.0
+    return min((o - z * c) / need, 10.0)
+
+
+@njit(cache=True, inline="always")
+def o_excess(n: np.ndarray, y: float, z: float) -> float:
+    """The oxygen excess of a gas in O atoms per s: O2 and NO against CO, H2 and HC."""
+    return 2.0 * n[O2] + n[NOX] - n[CO] - n[H2] - (2.0 + 0.5 * y - z) * n[HC]
+
+
+@njit(cache=True, _nrt=False)
+def catalyst_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: np.ndarray, line_hdr, inlet, out,
+                  m: np.ndarray, n_in: np.ndarray, n_out: np.ndarray, rx: np.ndarray, y, gas,
+                  inlet_temperature_C: float) -> int:
+    # plug flow port -> catalyst face (eq. 5.17 on the cumulative volume, as the TES transport)
+    rho = gas.density_kgpm3
+    q = gas.mass_flow_kgps / rho if rho > 0 else 0.0
+    s.volume_m3 += q * dt_s
+    i = delay_push(line_v, line_hdr, s.volume_m3, k.min_step_m3)
+    gas_copy(line_gas[i], gas)
+    gas_lerp(inlet, line_gas, delay_locate(line_v, line_hdr, s.volume_m3 - k.pipe_volume_m3))
+    inlet.mass_flow_kgps = q * inlet.density_kgpm3
+    mm_in = inlet.molar_mass_kgpmol
+    n_tot = inlet.mass_flow_kgps / mm_in if mm_in > 0.0 else 0.0
+    for j in range(N_SPECIES):
+        n_in[j] = n_tot * inlet.x[j]
+    book_nox(n_in)
+    t0 = s.brick_K
+    fill1 = twc_react(n_in, s.theta, t0, dt_s, k, n_out, rx)
+    s.theta = fill1
+    s.stored_molO = fill1 * k.cap_molO
+    # brick: exact first order with the inlet temperature and the reaction heat held
+    t_in = inlet_temperature_C + KELVIN
+    mdot = inlet.mass_flow_kgps
+    g = mdot * k.cp * (1.0 - math.exp(-k.ntu)) if mdot > 0.0 else 0.0
+    gh = g + k.h_loss
+    if gh > 0.0:
+        t_eq = (g * t_in + rx[1] + k.h_loss * k.t_amb_K) / gh
+        s.brick_K = t_eq + (t0 - t_eq) * math.exp(-gh * dt_s / k.c_brick)
+    else:
+        s.brick_K = t0 + rx[1] * dt_s / k.c_brick
+    # the outlet gas (the tailpipe), its dry readings and lambda
+    tot = 0.0
+    mass = 0.0
+    for j in range(N_SPECIES):
+        tot += n_out[j]
+        mass += n_out[j] * m[j]
+    gas_copy(out, inlet)
+    if tot > 0.0:
+        for j in range(N_SPECIES):
+            out.x[j] = n_out[j] / tot
+        out.molar_mass_kgpmol = mass / tot
+        out.density_kgpm3 = inlet.density_kgpm3 * out.molar_mass_kgpmol / mm_in
+    out.mass_flow_kgps = mass
+    lam = lambda_of(n_out, k.y, k.z) if tot > 0.0 else 10.0
+    out.lambda_ = lam
+    dry = 1.0 - out.x[H2O]
+    y.co_pct = 100.0 * out.x[CO] / dry
+    y.co2_pct = 100.0 * out.x[CO2] / dry
+    y.hc_ppm = 1e6 * out.x[HC] / dry / 3.0
+    y.nox_ppm = 1e6 * out.x[NOX] / dry
+    y.o2_pct = 100.0 * out.x[O2] / dry
+    y.h2_pct = 100.0 * out.x[H2] / dry
+    y.lambda_ = lam
+    # post-catalyst switching sensor
+    a = (lam - 1.0) / k.s_width
+    a = min(max(a, -50.0), 50.0)
+    v_target = k.v_lean + (k.v_rich - k.v_lean) / (1.0 + math.exp(a))
+    s.sensor_V += (v_target - s.sensor_V) * (1.0 - math.exp(-dt_s / k.s_tau_s))
+    # OBD-style monitor: storage from the delay between the inlet's turn and the sensor's switch
+    ex = o_excess(n_in, k.y, k.z)
+    ex_g = 0.5 * ex * M_O2  # g O2 / s ... (kg: x1000 below)
+    if ex > 0.0:
+        if s.mon_phase != 1 and s.sensor_V > k.mon_rich_V:  # the inlet turns lean after a rich spell
+            s.mon_phase = 1
+            s.mon_g = 0.0
+        if s.mon_phase == 1:
+            s.mon_g += ex_g * 1e3 * dt_s
+            if s.sensor_V < k.mon_lean_V:
+                s.measured_lean_g = s.mon_g
+                s.measured_n += 1
+                s.mon_phase = 0
+    elif ex < 0.0:
+        if s.mon_phase != 2 and s.sensor_V < k.mon_lean_V:  # the inlet turns rich after a lean spell
+            s.mon_phase = 2
+            s.mon_g = 0.0
+        if s.mon_phase == 2:
+            s.mon_g -= ex_g * 1e3 * dt_s
+            if s.sensor_V > k.mon_rich_V:
+                s.measured_rich_g = s.mon_g
+                s.measured_n += 1
+                s.mon_phase = 0
+    s.t_s = t_s + dt_s
+    if s.lightoff_s != s.lightoff_s and rx[2] >= 0.5:
+        s.lightoff_s = s.t_s - s.start_s
+    y.storage_fill = fill1
+    y.brick_temperature_C = s.brick_K - KELVIN
+    y.co_conversion = rx[2]
+    y.hc_conversion = rx[3]
+    y.nox_conversion = rx[4]
+    y.sensor_V = s.sensor_V
+    y.inlet_o2_excess_gps = ex_g * 1e3
+    return 0
+
+
+class Catalyst(Component):
+    """The three-way catalyst on the catalyst branch of the Y-coupling (module docstring)."""
+
+    State, Outputs = State, Outputs
+    signals = {
+        "storage_fill": "catalyst.oxygen_storage_fill", "brick_temperature_C": "catalyst.brick_temperature_C",
+        "co_conversion": "catalyst.co_conversion", "hc_conversion": "catalyst.hc_conversion",
+        "nox_conversion": "catalyst.nox_conversion", "co_pct": "tailpipe.co_pct", "co2_pct": "tailpipe.co2_pct",
+        "hc_ppm": "tailpipe.hc_ppm", "nox_ppm": "tailpipe.nox_ppm", "o2_pct": "tailpipe.o2_pct",
+        "h2_pct": "tailpipe.h2_pct", "lambda_": "tailpipe.lambda", "sensor_V": "ecu.post_cat_sensor_V",
+        "inlet_o2_excess_gps": "catalyst.inlet_o2_excess_gps",
+    }
+    bundles = {"out": "tailpipe.gas"}
+    inputs = (Input("gas", "engine.port_gas"), Input("inlet_temperature_C", "exhaust.cat_inlet_temperature_C"))
+    data = ("state", "constants", "line_v", "line_gas", "line_hdr", "inlet", "out", "m", "n_in", "n_out", "rx", "y")
+    step_function = staticmethod(catalyst_step)
+
+    def __init__(self, params=None, fuel_y: float = 1.87, fuel_z: float = 0.0, lhv_J_per_kg: float = 43.0e6,
+                 ambient_K: float = 298.15, cold_start_C: float | None = None, resolution: int = 500) -> None:
+        from bench.catalyst.params import CatalystParams
+
+        self.params = p = params or CatalystParams()
+        self.m = molar_masses(fuel_y, fuel_z)
+        vol = p.volume_to_catalyst_l * 1e-3
+        self.constants = record(
+            Constants, cap_molO=2.0 * p.oxygen_storage_capacity_g * p.ageing_capacity_scale * 1e-3 / M_O2,
+            da_store=p.storage_damkoehler, da_nox=p.nox_damkoehler, eta_max=p.max_conversion,
+            t50_co_K=p.t50_co_C + KELVIN, t50_h2_K=p.t50_h2_C + KELVIN, t50_hc_K=p.t50_hc_C + KELVIN,
+            t50_nox_K=p.t50_nox_C + KELVIN, t50_st_K=p.t50_storage_C + KELVIN, width_K=p.lightoff_width_K,
+            y=fuel_y, z=fuel_z, q_hc_J_per_molC=lhv_J_per_kg * self.m[HC],
+            c_brick=p.brick_heat_capacity_J_per_K, ntu=p.brick_ntu, h_loss=p.brick_loss_W_per_K, cp=1150.0,
+            t_amb_K=ambient_K, v_rich=p.sensor_rich_V, v_lean=p.sensor_lean_V, s_width=p.sensor_width,
+            s_tau_s=p.sensor_tau_s, mon_lean_V=p.monitor_lean_V, mon_rich_V=p.monitor_rich_V, pipe_volume_m3=vol, min_step_m3=vol / resolution)
+        self.cold_start_C = cold_start_C
+        n = 2 * resolution + 16
+        self.line_v = np.zeros(n)
+        self.line_gas = np.zeros(n, GAS).view(np.recarray)
+        self.line_hdr = new_header()
+        self.inlet, self.out = new_gas(), new_gas()
+        self.n_in, self.n_out, self.rx = np.zeros(N_SPECIES), np.zeros(N_SPECIES), np.zeros(6)
+        self.state, self.y = record(State), record(Outputs)
+        self.state.lightoff_s = math.nan
+
+    @property
+    def capacity_g(self) -> float:
+        """The oxygen storage capacity in g O2 (fresh capacity x ageing scale)."""
+        return float(self.constants.cap_molO * 0.5 * M_O2 * 1e3)
+
+    @classmethod
+    def build(cls, params, ctx) -> "Catalyst":
+        e = params.engine
+        x = params.exhaust_temperature
+        return cls(params.catalyst, e.fuel.h_to_c, e.fuel.o_to_c, e.fuel.lhv_MJ_per_kg * 1e6, e.ambient.temperature_K,
+                   x.cold_temperature_C if x.start == "cold" else None)
+
+    # ------------------------------------------------------------ steady state
+    def steady_fill(self, gas, brick_K: float) -> float:
+        """The storage a long hold of ``gas`` (a GAS record) at ``brick_K`` leaves: where the oxygen
+        balance of the storage is zero (full when the gas is lean at any fill, empty when rich at
+        any, else the fill where NO reduction on the vacant sites balances the unburnt share)."""
+        k = self.constants
+        n = np.array(gas.x, dtype=float) * (float(gas.mass_flow_kgps) / float(gas.molar_mass_kgpmol))
+        book_nox(n)
+        out, rx = np.zeros(N_SPECIES), np.zeros(6)
+
+        def rate(th: float) -> float:
+            twc_react(n, th, brick_K, 1e-3, k, out, rx)
+            return float(rx[5])  # the sign of d(theta)/dt
+
+        if rate(1.0 - 1e-15) >= 0.0 and rate(1.0) >= 0.0 and o_excess(n, k.y, k.z) > 0.0:
+            return 1.0
+        lo, hi = 0.0, 1.0
+        if rate(0.0) <= 0.0:
+            return 0.0
+        if rate(1.0 - 1e-12) >= 0.0:
+            return 1.0
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if rate(mid) > 0.0:
+                lo = mid
+            else:
+                hi = mid
+            if hi - lo < 1e-15:
+                break
+        return 0.5 * (lo + hi)
+
+    def reset(self, gas, inlet_temperature_C: float, t_s: float = 0.0) -> None:
+        """The steady state for a steady inlet ``gas`` (GAS record) at ``inlet_temperature_C`` (a cold
+        start: brick at ``cold_start_C``, storage full of the soak's air)."""
+        s, k = self.state, self.constants
+        delay_fill(self.line_v, self.line_hdr, 0.0, k.pipe_volume_m3 * 1.5)
+        self.line_gas[0] = gas
+        self.line_gas[1] = gas
+        s.volume_m3 = 0.0
+        s.t_s = s.start_s = t_s
+        s.mon_phase, s.mon_g, s.measured_lean_g, s.measured_rich_g, s.measured_n = 0, 0.0, math.nan, math.nan, 0
+        s.lightoff_s = math.nan
+        if self.cold_start_C is not None:
+            s.theta = 1.0
+            s.brick_K = self.cold_start_C + KELVIN
+        else:
+            s.brick_K = inlet_temperature_C + KELVIN
+            for _ in range(60):  # the brick's steady temperature with its reaction heat
+                s.theta = self.steady_fill(gas, s.brick_K)
+                self._probe(gas, inlet_temperature_C, 1e-3)
+                mdot = float(gas.mass_flow_kgps)
+                g = mdot * k.cp * (1.0 - math.exp(-k.ntu))
+                t_new = (g * (inlet_temperature_C + KELVIN) + self.rx[1] + k.h_loss * k.t_amb_K) / (g + k.h_loss)
+                if abs(t_new - s.brick_K) < 1e-9:
+                    break
+                s.brick_K = t_new
+        s.stored_molO = s.theta * k.cap_molO
+        s.sensor_V = math.nan
+        self._probe(gas, inlet_temperature_C, 1e-6)  # outputs consistent with the state; sensor settled
+        a = (self.y.lambda_ - 1.0) / k.s_width
+        s.sensor_V = k.v_lean + (k.v_rich - k.v_lean) / (1.0 + math.exp(min(max(a, -50.0), 50.0)))
+        self.y.sensor_V = s.sensor_V
+        # a warm start is lit off from the start; a cold start's light-off time is found by the step
+        self.state.lightoff_s = 0.0 if self.cold_start_C is None and s.brick_K >= k.t50_co_K else math.nan
+
+    def _probe(self, gas, inlet_temperature_C: float, dt_s: float) -> None:
+        """A zero-length step that leaves the state as it is and fills the outputs."""
+        saved = self.state.copy(), self.line_v.copy(), self.line_gas.copy(), self.line_hdr.copy()
+        sv = saved[0].sensor_V
+        catalyst_step(0.0, dt_s, self.state, self.constants, self.line_v, self.line_gas, self.line_hdr, self.inlet,
+                      self.out, self.m, self.n_in, self.n_out, self.rx, self.y, gas, inlet_temperature_C)
+        for f in self.state.dtype.names:
+            self.state[f] = saved[0][f]
+        self.state.sensor_V = sv
+        self.line_v[:], self.line_gas[:] = saved[1], saved[2]
+        self.line_hdr.head, self.line_hdr.count = saved[3].head, saved[3].count
+
+    def settle(self, point: OperatingPoint, inputs: dict) -> None:
+        self.reset(inputs["gas"], float(inputs["inlet_temperature_C"]), point.t_s)
+
+    def step(self, t_s: float, dt_s: float, gas, inlet_temperature_C: float) -> None:
+        rec = gas if isinstance(gas, np.void) else to_record(gas)
+        self.call_step(t_s, dt_s, rec, inlet_temperature_C)
+
+    # ------------------------------------------------------------ reports
+    def report(self) -> dict:
+        """What the run's summary prints: light-off time, the storage measured from the delay."""
+        s = self.state
+        return {"oxygen_storage_capacity_g": self.capacity_g, "lightoff_s": float(s.lightoff_s),
+                "measured_storage_lean_g": float(s.measured_lean_g), "measured_storage_rich_g": float(s.measured_rich_g),
+                "measurements": int(s.measured_n), "brick_temperature_C": float(s.brick_K - KELVIN),
+                "oxygen_storage_fill": float(s.theta)}
+
+    def tailpipe_gas(self):
+        return from_record(self.out)
+
+
+__all__ = ["Catalyst", "book_nox", "catalyst_step", "elements", "lambda_of", "molar_masses", "o_excess", "storage_exact", "twc_react"]
