@@ -134,13 +134,13 @@ def twc_react(n_in: np.ndarray, fill0: float, t_K: float, dt_s: float, k, n_out:
     cap = k.cap_molO
     if e >= 0.0:  # lean: everything lit burns, the surplus fills the storage
         u1 = storage_exact(u0, e / cap, da, dt_s)
-        stored = cap * (u0 - u1) / dt_s
+        stored = min(cap * (u0 - u1) / dt_s, e)  # (min: rounding never leaves negative O2)
         fill1 = 1.0 - u1
         f = 1.0
         o2_out = 0.5 * (e - stored)
     else:  # rich: the O2 is used up, the storage gives what it can
         th1 = storage_exact(fill0, -e / cap, da, dt_s)
-        stored = -cap * (fill0 - th1) / dt_s
+        stored = max(-cap * (fill0 - th1) / dt_s, -(demand - supply))
         fill1 = th1
         f = (supply - stored) / demand
         o2_out = 0.0
