@@ -15,6 +15,12 @@ Optionally (``--bare``) also ``Bench.step`` alone in a Python loop (no loop, no 
 The first run of the process pays the numba compile/cache load; a warm-up run comes first.
 
     .venv/bin/python benchmarks/bench_fast.py [--repeat 3] [--experiments tes_rising step_up] [--bare]
+    .venv/bin/python benchmarks/bench_fast.py --catalyst     # also: the step time with and without it
+
+``--catalyst`` (issue 14: the catalyst may add at most 30 % to the whole-bench step time) times
+the whole bench's compiled step (``Bench.advance`` over the experiment, no sinks) for each
+experiment with ``catalyst.enabled`` false and true, alternating, and prints both step times
+and the catalyst's share.
 """
 
 from __future__ import annotations
@@ -58,16 +64,44 @@ def bare_once(name: str, dt_s: float) -> tuple[int, float, float]:
     return n, n * dt_s, time.perf_counter() - t0
 
 
+def step_time_us(name: str, dt_s: float, sets: list[str], chunk: int = 1000) -> float:
+    """Microseconds per whole-bench step (the compiled loop, no sinks) over the experiment."""
+    b = Bench(load_params(name, sets, []))
+    n = int(round(b.p.experiment.duration_s / dt_s))
+    t0 = time.perf_counter()
+    for k in range(0, n - chunk + 1, chunk):
+        b.advance(k, k + chunk, dt_s)
+    return (time.perf_counter() - t0) / (n - n % chunk) * 1e6
+
+
+def catalyst_cost(names: list[str], dt_s: float, repeat: int) -> None:
+    for name in names:
+        step_time_us(name, dt_s, ["catalyst.enabled=true"])  # warm-up (compile / cache load)
+        step_time_us(name, dt_s, [])
+        off, on = [], []
+        for _ in range(repeat):
+            off.append(step_time_us(name, dt_s, []))
+            on.append(step_time_us(name, dt_s, ["catalyst.enabled=true"]))
+        a, b = statistics.median(off), statistics.median(on)
+        print(f"{name}: whole-bench step, median of {repeat}: without catalyst {a:.3f} us, with catalyst "
+              f"{b:.3f} us: +{100 * (b / a - 1):.1f} % (goal <= +30 %)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--experiments", nargs="+", default=["tes_rising", "step_up"])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--dt", type=float, default=1e-3)
     ap.add_argument("--bare", action="store_true", help="also time Bench.step alone in a Python loop")
+    ap.add_argument("--catalyst", action="store_true",
+                    help="only the whole-bench step time with and without the catalyst (issue 14)")
     args = ap.parse_args()
     print(f"machine: {platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()} "
           f"{platform.system()} {platform.release()} python={platform.python_version()} "
           f"numba={'on' if JIT else 'off'}")
+    if args.catalyst:
+        catalyst_cost(args.experiments, args.dt, max(args.repeat, 5))
+        return 0
     with tempfile.TemporaryDirectory(prefix="bench_fast_") as tmp:
         root = Path(tmp)
         run_once(args.experiments[0], args.dt, root, -1)  # warm-up: numba cache, imports, map tables

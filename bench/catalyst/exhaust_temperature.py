@@ -81,12 +81,21 @@ def port_temperature_K(t_map_K: float, lam: float, k) -> float:
 
 
 @njit(cache=True, inline="always")
+def exp_neg(x: float) -> float:
+    """exp(-x); for 0 <= x < 1e-4 (a heat capacity's share of one step) its Taylor series to the
+    x^3 term, whose error x^4 / 24 < 5e-18 lies below the last bit."""
+    if 0.0 <= x < 1e-4:
+        return 1.0 - x * (1.0 - x * (0.5 - x / 6.0))
+    return math.exp(-x)
+
+
+@njit(cache=True, inline="always")
 def wall_step(t_wall_K: float, t_in_K: float, m_kgps: float, dt_s: float, c_J_per_K: float, ntu_ref: float,
-              h_W_per_K: float, m_ref_kgps: float, cp: float, t_amb_K: float):
-    """One exact step of a lumped wall passed by the gas (module docstring); returns the wall and
-    the gas leaving it, both at the end of the step."""
+              h_W_per_K: float, flow_factor: float, cp: float, t_amb_K: float):
+    """One exact step of a lumped wall passed by the gas (module docstring); ``flow_factor`` is
+    (m / m_ref)^-0.2; returns the wall and the gas leaving it, both at the end of the step."""
     if m_kgps > 1e-9:
-        ntu = ntu_ref * (m_kgps / m_ref_kgps) ** -0.2
+        ntu = ntu_ref * flow_factor
         keep = math.exp(-ntu)
         g = m_kgps * cp * (1.0 - keep)
     else:
@@ -95,7 +104,7 @@ def wall_step(t_wall_K: float, t_in_K: float, m_kgps: float, dt_s: float, c_J_pe
     gh = g + h_W_per_K
     if gh > 0.0:
         t_eq = (g * t_in_K + h_W_per_K * t_amb_K) / gh
-        t_wall_K = t_eq + (t_wall_K - t_eq) * math.exp(-gh * dt_s / c_J_per_K)
+        t_wall_K = t_eq + (t_wall_K - t_eq) * exp_neg(gh * dt_s / c_J_per_K)
     return t_wall_K, t_wall_K + (t_in_K - t_wall_K) * keep
 
 
@@ -122,10 +131,10 @@ def exhaust_temperature_step(t_s: float, dt_s: float, s, k, air_axis: np.ndarray
     m = gas.mass_flow_kgps
     t_port = port_temperature_K(grid_value(t_map_K, ia, wa, iw, ww), gas.lambda_, k) if m > 1e-9 else k.t_amb_K
     s.port_K = t_port
-    s.manifold_wall_K, t1 = wall_step(s.manifold_wall_K, t_port, m, dt_s, k.c_man, k.ntu_man, k.h_man, k.m_ref_kgps,
-                                      k.cp, k.t_amb_K)
-    s.pipe_wall_K, t2 = wall_step(s.pipe_wall_K, t1, m, dt_s, k.c_pipe, k.ntu_pipe, k.h_pipe, k.m_ref_kgps, k.cp,
-                                  k.t_amb_K)
+    ff = (m / k.m_ref_kgps) ** -0.2 if m > 1e-9 else 0.0
+    s.manifold_wall_K, t1 = wall_step(s.manifold_wall_K, t_port, m, dt_s, k.c_man, k.ntu_man, k.h_man, ff, k.cp,
+                                      k.t_amb_K)
+    s.pipe_wall_K, t2 = wall_step(s.pipe_wall_K, t1, m, dt_s, k.c_pipe, k.ntu_pipe, k.h_pipe, ff, k.cp, k.t_amb_K)
     s.cat_inlet_K = t2
     y.port_temperature_C = t_port - 273.15
     y.cat_inlet_temperature_C = t2 - 273.15

@@ -50,6 +50,7 @@ import math
 import numpy as np
 
 from bench._jit import njit
+from bench.catalyst.exhaust_temperature import exp_neg
 from bench.component import Component, Input, OperatingPoint, record
 from bench.gas import CO, CO2, GAS, H2, H2O, HC, N2, NOX, O2, N_SPECIES, from_record, gas_copy, gas_lerp, new_gas, to_record
 from bench.numerics.delay import delay_fill, delay_locate, delay_push, new_header
@@ -63,7 +64,7 @@ Constants = np.dtype([
     ("cap_molO", "f8"), ("da_store", "f8"), ("da_nox", "f8"), ("eta_max", "f8"),
     ("t50_co_K", "f8"), ("t50_h2_K", "f8"), ("t50_hc_K", "f8"), ("t50_nox_K", "f8"), ("t50_st_K", "f8"),
     ("width_K", "f8"), ("y", "f8"), ("z", "f8"), ("q_hc_J_per_molC", "f8"),
-    ("c_brick", "f8"), ("ntu", "f8"), ("h_loss", "f8"), ("cp", "f8"), ("t_amb_K", "f8"),
+    ("c_brick", "f8"), ("ntu", "f8"), ("effectiveness", "f8"), ("h_loss", "f8"), ("cp", "f8"), ("t_amb_K", "f8"),
     ("v_rich", "f8"), ("v_lean", "f8"), ("s_width", "f8"), ("s_tau_s", "f8"), ("mon_lean_V", "f8"), ("mon_rich_V", "f8"),
     ("pipe_volume_m3", "f8"), ("min_step_m3", "f8"),
 ])
@@ -73,6 +74,7 @@ State = np.dtype([
     ("mon_phase", np.int64), ("mon_g", "f8"), ("measured_lean_g", "f8"), ("measured_rich_g", "f8"),
     ("measured_n", np.int64),
     ("lightoff_s", "f8"), ("start_s", "f8"),
+    ("lag_dt_s", "f8"), ("lag", "f8"),  # the sensor's lag coefficient for steps of lag_dt_s
     ("stored_molO", "f8"),  # oxygen atoms in storage (= fill x capacity; for the balance tests)
 ])
 Outputs = np.dtype([
@@ -96,6 +98,8 @@ def _sig(t_K: float, t50_K: float, width_K: float, eta_max: float) -> float:
     a = (t50_K - t_K) / width_K
     if a > 50.0:
         return 0.0
+    if a < -40.0:  # exp(a) < 5e-18: eta_max to the last bit (a warm brick needs no exp)
+        return eta_max
     return eta_max / (1.0 + math.exp(a))
 
 
@@ -105,6 +109,9 @@ def storage_exact(u0: float, rate_per_s: float, da: float, dt_s: float) -> float
     if u0 <= 0.0 or rate_per_s <= 0.0 or da <= 0.0:
         return u0
     x = da * u0
+    if x > 40.0 and rate_per_s * dt_s < 0.5 * u0:
+        # far from breakthrough (exp(-x) < 5e-18): ln(1 + (e^x - 1) d) = x + ln d to the last bit
+        return u0 - rate_per_s * dt_s
     decay = math.exp(-rate_per_s * da * dt_s)
     if x > 700.0:  # exp(x) would overflow: ln(1 + (e^x - 1) d) = x + ln(d) + ln(1 - e^-x + e^-x / d)
         return max(u0 - rate_per_s * dt_s, 0.0) if decay > 0.0 else 0.0
@@ -124,7 +131,8 @@ def twc_react(n_in: np.ndarray, fill0: float, t_K: float, dt_s: float, k, n_out:
     da = k.da_store * _sig(t_K, k.t50_st_K, k.width_K, 1.0)
     a_hc = 2.0 + 0.5 * k.y - k.z
     u0 = 1.0 - fill0
-    r_no = e_no * (1.0 - math.exp(-k.da_nox * u0)) * n_in[NOX]
+    x_no = k.da_nox * u0
+    r_no = e_no * (1.0 - math.exp(-x_no)) * n_in[NOX] if x_no < 40.0 else e_no * n_in[NOX]
     d_co = e_co * n_in[CO]
     d_h2 = e_h2 * n_in[H2]
     d_hc = e_hc * n_in[HC]
@@ -226,11 +234,11 @@ def catalyst_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: n
     # brick: exact first order with the inlet temperature and the reaction heat held
     t_in = inlet_temperature_C + KELVIN
     mdot = inlet.mass_flow_kgps
-    g = mdot * k.cp * (1.0 - math.exp(-k.ntu)) if mdot > 0.0 else 0.0
+    g = mdot * k.cp * k.effectiveness if mdot > 0.0 else 0.0
     gh = g + k.h_loss
     if gh > 0.0:
         t_eq = (g * t_in + rx[1] + k.h_loss * k.t_amb_K) / gh
-        s.brick_K = t_eq + (t0 - t_eq) * math.exp(-gh * dt_s / k.c_brick)
+        s.brick_K = t_eq + (t0 - t_eq) * exp_neg(gh * dt_s / k.c_brick)
     else:
         s.brick_K = t0 + rx[1] * dt_s / k.c_brick
     # the outlet gas (the tailpipe), its dry readings and lambda
@@ -258,9 +266,16 @@ def catalyst_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: n
     y.lambda_ = lam
     # post-catalyst switching sensor
     a = (lam - 1.0) / k.s_width
-    a = min(max(a, -50.0), 50.0)
-    v_target = k.v_lean + (k.v_rich - k.v_lean) / (1.0 + math.exp(a))
-    s.sensor_V += (v_target - s.sensor_V) * (1.0 - math.exp(-dt_s / k.s_tau_s))
+    if a > 40.0:
+        v_target = k.v_lean
+    elif a < -40.0:
+        v_target = k.v_rich
+    else:
+        v_target = k.v_lean + (k.v_rich - k.v_lean) / (1.0 + math.exp(a))
+    if dt_s != s.lag_dt_s:  # first order, exact for the input held; coefficient kept per step size
+        s.lag_dt_s = dt_s
+        s.lag = -math.expm1(-dt_s / k.s_tau_s)
+    s.sensor_V += (v_target - s.sensor_V) * s.lag
     # OBD-style monitor: storage from the delay between the inlet's turn and the sensor's switch
     ex = o_excess(n_in, k.y, k.z)
     ex_g = 0.5 * ex * M_O2  # g O2 / s ... (kg: x1000 below)
@@ -327,7 +342,7 @@ class Catalyst(Component):
             t50_co_K=p.t50_co_C + KELVIN, t50_h2_K=p.t50_h2_C + KELVIN, t50_hc_K=p.t50_hc_C + KELVIN,
             t50_nox_K=p.t50_nox_C + KELVIN, t50_st_K=p.t50_storage_C + KELVIN, width_K=p.lightoff_width_K,
             y=fuel_y, z=fuel_z, q_hc_J_per_molC=lhv_J_per_kg * self.m[HC],
-            c_brick=p.brick_heat_capacity_J_per_K, ntu=p.brick_ntu, h_loss=p.brick_loss_W_per_K, cp=1150.0,
+            c_brick=p.brick_heat_capacity_J_per_K, ntu=p.brick_ntu, effectiveness=-math.expm1(-p.brick_ntu), h_loss=p.brick_loss_W_per_K, cp=1150.0,
             t_amb_K=ambient_K, v_rich=p.sensor_rich_V, v_lean=p.sensor_lean_V, s_width=p.sensor_width,
             s_tau_s=p.sensor_tau_s, mon_lean_V=p.monitor_lean_V, mon_rich_V=p.monitor_rich_V, pipe_volume_m3=vol, min_step_m3=vol / resolution)
         self.cold_start_C = cold_start_C
@@ -403,7 +418,7 @@ class Catalyst(Component):
                 s.theta = self.steady_fill(gas, s.brick_K)
                 self._probe(gas, inlet_temperature_C, 1e-3)
                 mdot = float(gas.mass_flow_kgps)
-                g = mdot * k.cp * (1.0 - math.exp(-k.ntu))
+                g = mdot * k.cp * k.effectiveness
                 t_new = (g * (inlet_temperature_C + KELVIN) + self.rx[1] + k.h_loss * k.t_amb_K) / (g + k.h_loss)
                 if abs(t_new - s.brick_K) < 1e-9:
                     break
