@@ -21,6 +21,10 @@ def _catalyst(params) -> bool:
     return params.catalyst.enabled
 
 
+def _trim(params) -> bool:
+    return params.catalyst.ecu_trim.enabled
+
+
 @dataclass(frozen=True)
 class Part:
     name: str
@@ -43,6 +47,7 @@ PARTS: tuple[Part, ...] = (
     Part("torque_calc", "bench.instruments.torque_calc:EngineTorqueCalc"),
     Part("exhaust_temperature", "bench.catalyst.exhaust_temperature:ExhaustTemperature"),
     Part("catalyst", "bench.catalyst.twc:Catalyst", when=_catalyst),
+    Part("post_cat_trim", "bench.catalyst.trim:PostCatTrim", when=_trim),
     Part("transport", "bench.tes_valve.transport:ExhaustTransport", when=_tes),
     Part("trigger", "bench.tes_valve.trigger:ValveTrigger", when=_tes),
     Part("valve", "bench.tes_valve.valve:ValveActuator", when=_tes),

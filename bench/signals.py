@@ -90,6 +90,8 @@ SIGNALS: tuple[Signal, ...] = (
     _S("tailpipe.o2_pct", "%", 0.0, 21.0, "post-catalyst O2, dry"),
     _S("tailpipe.h2_pct", "%", 0.0, 20.0, "post-catalyst H2, dry"),
     _S("tailpipe.lambda", "-", 0.0, 10.0, "post-catalyst lambda (from the elements of the gas)"),
+    _S("ecu.post_cat_trim", "-", -0.2, 0.2, "ECU outer trim on the post-catalyst sensor: lambda offset the "
+       "pre-catalyst loop sees (lambda settles near 1 - it)"),
     _S("ecu.post_cat_sensor_V", "V", 0.0, 1.2, "post-catalyst switching lambda sensor (rich ~0.85 V, lean ~0.08 V)"),
     # throttle servo and signal generator (SPEC 5)
     _S("throttle.setpoint_deg", "deg", 0.0, 90.0, "throttle servo set point"),

@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 QUIET = [
-    "catalyst.enabled=true", "signal_generator.amplitude=0.0", "brake.noise_Nm=0.0", "torque_calc.speed_noise_rpm=0.0", "engine.ecu.lambda_control.enabled=false",
+    "catalyst.enabled=true", "catalyst.ecu_trim.enabled=true", "signal_generator.amplitude=0.0", "brake.noise_Nm=0.0", "torque_calc.speed_noise_rpm=0.0", "engine.ecu.lambda_control.enabled=false",
     *(f"analyzer.noise_{g}=0.0" for g in ("co_pct", "co2_pct", "hc_ppm", "nox_ppm", "o2_pct")),
     *(f"analyzer.resolution_{g}=0.0" for g in ("co_pct", "co2_pct", "hc_ppm", "nox_ppm", "o2_pct")),
 ]

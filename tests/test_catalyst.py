@@ -205,3 +205,26 @@ def test_the_pre_cat_bench_is_unchanged_by_the_catalyst():
     for k, v in a.items():
         assert c[k] == v or (math.isnan(v) and math.isnan(c[k])), k
     assert "tailpipe.co_pct" in c and "tailpipe.co_pct" not in a
+
+
+def test_the_post_cat_trim_takes_out_a_pre_cat_sensor_offset():
+    """A pre-catalyst sensor reading 0.01 lean makes the fast loop run rich and the catalyst lose CO;
+    the outer trim on the post-catalyst sensor (off by default) brings the conversion back."""
+    from bench.dyno import Bench
+    from bench.engine.model import SIEngine, TrimmedSIEngine
+    from bench.params import load_params
+
+    base = ["catalyst.enabled=true", "experiment.duration_s=80", "faults.lambda_sensor_offset.enabled=true",
+            "faults.lambda_sensor_offset.offset=0.01"]
+    out = {}
+    for trim in (False, True):
+        b = Bench(load_params("stationary", base + [f"catalyst.ecu_trim.enabled={str(trim).lower()}"]))
+        assert type(b.parts["engine"]) is (TrimmedSIEngine if trim else SIEngine)
+        assert ("post_cat_trim" in b.parts) == trim
+        co = []
+        for k in range(0, 8000, 100):
+            b.advance(k, k + 100, 1e-2)
+            if k >= 6000:
+                co.append(float(b.parts["catalyst"].y.co_conversion))
+        out[trim] = float(np.mean(co))
+    assert out[False] < 0.9 < 0.97 < out[True], out

@@ -40,6 +40,19 @@ class ExhaustTemperatureParams:
 
 
 @dataclass(frozen=True)
+class PostCatTrimParams:
+    """The ECU's outer lambda trim on the post-catalyst sensor (as production ECUs: the slow loop
+    shifts what the fast pre-catalyst loop regulates to, so the catalyst's output stays at the
+    sensor voltage of best conversion). Off by default: the thesis's ECU has no such loop."""
+
+    enabled: bool = False
+    target_V: float = field(default=0.5, metadata=rng(0.0, 1.2))  # E: just rich of the sensor's midpoint (0.465 V, lambda 1)
+    gain_per_V_s: float = field(default=0.005, metadata=rng(0.0, 1.0))  # E: lambda offset per V error per s
+    limit: float = field(default=0.02, metadata=rng(0.0, 0.2))  # E: the trim's authority, +- lambda
+    deadband_V: float = field(default=0.05, metadata=rng(0.0, 0.5))  # E: no change inside target +- this
+
+
+@dataclass(frozen=True)
 class CatalystParams:
     """A lumped three-way catalyst with oxygen storage (bench.catalyst.twc)."""
 
@@ -72,3 +85,4 @@ class CatalystParams:
     # monitor_rich_V (the OBD catalyst monitor's delay method; the sensor's midpoint is lambda = 1)
     monitor_lean_V: float = field(default=0.3, metadata=rng(0.0, 1.2))  # E
     monitor_rich_V: float = field(default=0.6, metadata=rng(0.0, 1.2))  # E
+    ecu_trim: PostCatTrimParams = PostCatTrimParams()

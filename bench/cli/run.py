@@ -85,10 +85,19 @@ def main(args: argparse.Namespace) -> int:
     print(f"  torque: final {_f(s['torque_final_Nm'], '.1f')} Nm, max {_f(s['torque_max_Nm'], '.1f')} Nm; "
           f"speed {_f(s['speed_min_rpm'], '.0f')}-{_f(s['speed_max_rpm'], '.0f')} rpm"
           + ("; ENGINE STALLED" if s["stalled"] else ""))
+    cat = res.bench.parts.get("catalyst") if res.bench is not None else None
+    if cat is not None:  # SPEC 20: light-off and the storage the post-cat sensor's delay shows
+        r = cat.report()
+        print(f"  catalyst: brick {_f(r['brick_temperature_C'], '.0f')} degC, oxygen storage fill "
+              f"{_f(r['oxygen_storage_fill'], '.2f')}; light-off (CO conversion 50 %) at {_f(r['lightoff_s'], '.1f')} s")
+        print(f"  catalyst: oxygen storage capacity {r['oxygen_storage_capacity_g']:.3f} g O2 (parameter); measured "
+              f"from the post-cat sensor's delay: lean step {_f(r['measured_storage_lean_g'])} g, rich step "
+              f"{_f(r['measured_storage_rich_g'])} g")
     if res.bag is not None:
         from bench.tes_valve.report import format_report
 
-        print(format_report(res.bag, title=f"TES bag, {exp.name}"))
+        where = "after the catalyst" if params.tes.sample_point == "post_cat" else "before the catalyst"
+        print(format_report(res.bag, title=f"TES bag, {exp.name}, sampled {where}"))
     if res.run_dir is not None:
         print(f"  run folder: {res.run_dir}")
     if outcome == "failed" and reason:

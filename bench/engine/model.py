@@ -190,6 +190,8 @@ class SIEngine(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "SIEngine":
+        if params.catalyst.ecu_trim.enabled and cls is SIEngine:
+            return TrimmedSIEngine(params.engine, inertia_kgm2=params.inertia_kgm2)
         return cls(params.engine, inertia_kgm2=params.inertia_kgm2)
 
     # ------------------------------------------------------------ steady state and inverses
@@ -444,3 +446,33 @@ def _exhaust_state_impl(lam, air, omega, misfire_on, k, tb, out):
 from bench._jit import njit  # noqa: E402
 
 _exhaust_state = njit(cache=True)(_exhaust_state_impl)
+
+
+@njit(cache=True, _nrt=False)
+def engine_step_trimmed(t_s, dt_s, s, k, c, tb, cycle_coords, cycle_rows, cycle_hdr, exhaust_coords, exhaust_lambda,
+                        exhaust_hdr, charge, port, y, throttle_deg, load_torque_Nm, held_speed_rpm, f,
+                        lambda_trim):
+    """``core.engine_step`` with the ECU's post-catalyst trim (bench.catalyst.trim) added to what its
+    switching loop sees, as the lambda-sensor offset is (the faults record is restored after)."""
+    old = f.lambda_sensor_offset
+    f.lambda_sensor_offset = old + lambda_trim
+    ev = core.engine_step(t_s, dt_s, s, k, c, tb, cycle_coords, cycle_rows, cycle_hdr, exhaust_coords, exhaust_lambda,
+                          exhaust_hdr, charge, port, y, throttle_deg, load_torque_Nm, held_speed_rpm, f)
+    f.lambda_sensor_offset = old
+    return ev
+
+
+class TrimmedSIEngine(SIEngine):
+    """The engine whose ECU has the outer trim loop on the post-catalyst sensor (issue 14 item 4):
+    it reads ``ecu.post_cat_trim`` of the step before."""
+
+    inputs = SIEngine.inputs + (Input("lambda_trim", "ecu.post_cat_trim", feedthrough=False),)
+    step_function = staticmethod(engine_step_trimmed)
+
+    def step(self, t_s: float, dt_s: float, throttle_deg: float, load_torque_Nm: float = 0.0,
+             speed_rpm: float | None = None, inertia_kgm2: float | None = None, faults=None,
+             lambda_trim: float = 0.0) -> None:
+        if inertia_kgm2 is not None:
+            self.constants.crank.inertia_kgm2 = inertia_kgm2
+        self.call_step(t_s, dt_s, throttle_deg, load_torque_Nm, math.nan if speed_rpm is None else speed_rpm,
+                       self.healthy if faults is None else faults, lambda_trim)
