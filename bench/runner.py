@@ -337,6 +337,7 @@ def run_experiment(
                            extra={"loop": {**result.as_dict(), "realtime": realtime.as_dict()},
                                   "summary": stats.as_dict(), "sinks": sink_stats,
                                   "faults": bench.parts["faults"].report(),
+                                  **({"catalyst": bench.parts["catalyst"].report()} if "catalyst" in bench.parts else {}),
                                   "sink_status": {k: v for k, v in info.meta.items() if k != "start_time_utc"}})
         signals.restore()
     code = 0 if outcome == "completed" else 1 if outcome == "failed" else (signals.exit_code or 130)

@@ -74,7 +74,9 @@ State = np.dtype([
     ("mon_phase", np.int64), ("mon_g", "f8"), ("measured_lean_g", "f8"), ("measured_rich_g", "f8"),
     ("measured_n", np.int64),
     ("lightoff_s", "f8"), ("start_s", "f8"),
-    ("lag_dt_s", "f8"), ("lag", "f8"),  # the sensor's lag coefficient for steps of lag_dt_s
+    ("lag_dt_s", "f8"), ("lag", "f8"),
+    ("in_mol", "f8", (3,)), ("out_mol", "f8", (3,)),  # CO, HC (C1), NOx into / out of the brick since the reset
+    ("run_s", "f8"),  # the sensor's lag coefficient for steps of lag_dt_s
     ("stored_molO", "f8"),  # oxygen atoms in storage (= fill x capacity; for the balance tests)
 ])
 Outputs = np.dtype([
@@ -299,6 +301,13 @@ def catalyst_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: n
                 s.measured_rich_g = s.mon_g
                 s.measured_n += 1
                 s.mon_phase = 0
+    s.in_mol[0] += n_in[CO] * dt_s
+    s.in_mol[1] += n_in[HC] * dt_s
+    s.in_mol[2] += n_in[NOX] * dt_s
+    s.out_mol[0] += n_out[CO] * dt_s
+    s.out_mol[1] += n_out[HC] * dt_s
+    s.out_mol[2] += n_out[NOX] * dt_s
+    s.run_s += dt_s
     s.t_s = t_s + dt_s
     if s.lightoff_s != s.lightoff_s and rx[2] >= 0.5:
         s.lightoff_s = s.t_s - s.start_s
@@ -409,6 +418,9 @@ class Catalyst(Component):
         s.t_s = s.start_s = t_s
         s.mon_phase, s.mon_g, s.measured_lean_g, s.measured_rich_g, s.measured_n = 0, 0.0, math.nan, math.nan, 0
         s.lightoff_s = math.nan
+        s.in_mol[:] = 0.0
+        s.out_mol[:] = 0.0
+        s.run_s = 0.0
         if self.cold_start_C is not None:
             s.theta = 1.0
             s.brick_K = self.cold_start_C + KELVIN
@@ -458,7 +470,19 @@ class Catalyst(Component):
         return {"oxygen_storage_capacity_g": self.capacity_g, "lightoff_s": float(s.lightoff_s),
                 "measured_storage_lean_g": float(s.measured_lean_g), "measured_storage_rich_g": float(s.measured_rich_g),
                 "measurements": int(s.measured_n), "brick_temperature_C": float(s.brick_K - KELVIN),
-                "oxygen_storage_fill": float(s.theta)}
+                "oxygen_storage_fill": float(s.theta), **self.run_emissions()}
+
+    def run_emissions(self) -> dict:
+        """Since the reset: each gas's conversion over the run (1 - moles out / moles in) and the
+        mean engine-out and tailpipe mass flows in mg/s (the cleaning effect a sweep compares)."""
+        s, out = self.state, {}
+        t = float(s.run_s)
+        for i, (gas, m) in enumerate((("co", self.m[CO]), ("hc", self.m[HC]), ("nox", self.m[NOX]))):
+            a, b = float(s.in_mol[i]), float(s.out_mol[i])
+            out[f"{gas}_run_conversion"] = 1.0 - b / a if a > 0.0 else math.nan
+            out[f"engine_out_{gas}_mgps"] = a * m * 1e6 / t if t > 0.0 else math.nan
+            out[f"tailpipe_{gas}_mgps"] = b * m * 1e6 / t if t > 0.0 else math.nan
+        return out
 
     def tailpipe_gas(self):
         return from_record(self.out)

@@ -93,6 +93,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"  catalyst: oxygen storage capacity {r['oxygen_storage_capacity_g']:.3f} g O2 (parameter); measured "
               f"from the post-cat sensor's delay: lean step {_f(r['measured_storage_lean_g'])} g, rich step "
               f"{_f(r['measured_storage_rich_g'])} g")
+        print("  catalyst over the run: conversion CO {}, HC {}, NOx {}; tailpipe CO {} mg/s, HC {} mg/s (C1), NOx {} mg/s "
+              "(as NO)".format(*(_f(r[f"{g}_run_conversion"], ".4f") for g in ("co", "hc", "nox")),
+                               *(_f(r[f"tailpipe_{g}_mgps"], ".2f") for g in ("co", "hc", "nox"))))
     if res.bag is not None:
         from bench.tes_valve.report import format_report
 

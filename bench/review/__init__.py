@@ -33,6 +33,13 @@ PANELS: tuple[tuple[str, tuple[tuple[str, tuple[str, ...]], ...]], ...] = (
         ("gases %", ("analyzer.co_pct", "analyzer.co2_pct", "analyzer.o2_pct")),
         ("gases ppm", ("analyzer.hc_ppm", "analyzer.nox_ppm")),
     )),
+    ("exhaust temperature and catalyst", (
+        ("temperatures", ("exhaust.port_temperature_C", "exhaust.cat_inlet_temperature_C",
+                          "catalyst.brick_temperature_C")),
+        ("conversion and storage", ("catalyst.co_conversion", "catalyst.hc_conversion", "catalyst.nox_conversion",
+                                    "catalyst.oxygen_storage_fill")),
+        ("post-catalyst sensor", ("ecu.post_cat_sensor_V",)),
+    )),
 )
 # fmt: on
 
