@@ -10,6 +10,7 @@ both the key and what makes it moot (:func:`unused_settings`): nothing set is si
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
@@ -91,6 +92,15 @@ def unused_settings(p: BenchParams) -> dict[str, str]:
         if p.faults.sample_line_leak.where == "bag":
             out["faults.sample_line_leak"] = (f"experiment.kind = {exp.kind!r} has no bag; faults.sample_line_leak."
                                               "where = 'analyzer' leaks into the analyser's line")
+    if not p.catalyst.enabled:  # SPEC 20: the catalyst's parameters without the catalyst
+        for f in dataclasses.fields(p.catalyst):
+            if f.name != "enabled":
+                out[f"catalyst.{f.name}"] = "catalyst.enabled = false: the bench has no catalyst (set it true)"
+    elif not p.catalyst.ecu_trim.enabled:
+        for f in dataclasses.fields(p.catalyst.ecu_trim):
+            if f.name != "enabled":
+                out[f"catalyst.ecu_trim.{f.name}"] = ("catalyst.ecu_trim.enabled = false: the ECU has no post-catalyst "
+                                                      "trim (set it true)")
     if exp.speed_control == "ideal":
         for f in _BRAKE_CONTROL:
             out[f"brake.{f}"] = ("experiment.speed_control = 'ideal' holds the speed at experiment.speed_rpm: the "

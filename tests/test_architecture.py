@@ -80,7 +80,8 @@ def test_the_shipped_bench_steps_in_the_order_its_wiring_implies():
     w = build_and_wire("tes_rising")
     order = [p.name for p in w.order]
     assert order == ["faults", "signal_generator", "throttle_command", "servo", "brake", "engine", "lambda_meter",
-                     "torque_calc", "transport", "trigger", "valve", "bag", "analyzer", "summary"]
+                     "torque_calc", "exhaust_temperature", "transport", "trigger", "valve", "bag", "analyzer",
+                     "summary"]
     # the brake reads the speed and the eq. 6.1 torque (its feed-forward) at the start of the step,
     # the throttle command the eq. 6.1 torque before
     before = {(c.part, c.input.signal) for c in w.connections if not c.input.feedthrough}
@@ -88,7 +89,14 @@ def test_the_shipped_bench_steps_in_the_order_its_wiring_implies():
                       ("throttle_command", "dyno.engine_torque_calc_Nm")}
     assert [p.name for p in build_and_wire("step_up").order] == [
         "faults", "signal_generator", "throttle_command", "servo", "brake", "engine", "lambda_meter", "torque_calc",
-        "analyzer", "summary"]
+        "exhaust_temperature", "analyzer", "summary"]
+    # the catalyst (SPEC 20) after the exhaust temperatures; the ECU's trim after it, read by the
+    # engine from the step before
+    w = compile_wiring(build_parts(load_params("step_up", ["catalyst.enabled=true", "catalyst.ecu_trim.enabled=true"])))
+    assert [p.name for p in w.order][7:] == ["torque_calc", "exhaust_temperature", "catalyst", "post_cat_trim",
+                                             "analyzer", "summary"]
+    assert ("engine", "ecu.post_cat_trim") in {(c.part, c.input.signal) for c in w.connections
+                                               if not c.input.feedthrough}
 
 
 def build_and_wire(experiment: str):
@@ -100,7 +108,7 @@ def test_bench_wiring_prints_every_part_input_and_output(capsys):
     out = capsys.readouterr().out
     assert "step order: faults -> signal_generator -> throttle_command -> servo -> brake -> engine" in out
     assert re.search(r"in\s+speed_rpm\s+<- engine.speed_rpm\s+\(engine\)\s+\[value of the step before\]", out)
-    assert re.search(r"out\s+engine.port_gas\s+\(record port\) -> transport, analyzer", out)
+    assert re.search(r"out\s+engine.port_gas\s+\(record port\) -> exhaust_temperature, transport, analyzer", out)
     assert "events: fired, full" in out
 
 

@@ -228,3 +228,51 @@ def test_the_post_cat_trim_takes_out_a_pre_cat_sensor_offset():
                 co.append(float(b.parts["catalyst"].y.co_conversion))
         out[trim] = float(np.mean(co))
     assert out[False] < 0.9 < 0.97 < out[True], out
+
+
+def test_cat_storage_prints_the_storage_it_measures(tmp_path, capsys):
+    """`bench run cat_storage` prints the capacity it measures from the post-cat sensor's delay,
+    within 5 % of the parameter, and writes it to run.json."""
+    import json
+    import re
+
+    from bench.cli.__main__ import main
+
+    assert main(["run", "cat_storage", "--out", str(tmp_path / "run"), "--rerun", "off"]) == 0
+    out = capsys.readouterr().out
+    m = re.search(r"capacity ([\d.]+) g O2 \(parameter\); measured from the post-cat sensor's delay: lean step "
+                  r"([\d.]+) g, rich step ([\d.]+) g", out)
+    assert m, out
+    cap, lean, rich = map(float, m.groups())
+    assert cap == pytest.approx(0.6)
+    assert lean == pytest.approx(cap, rel=0.05) and rich == pytest.approx(cap, rel=0.05)
+    info = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert info["catalyst"]["measured_storage_lean_g"] == pytest.approx(cap, rel=0.05)
+
+
+def test_cat_lightoff_lights_off_and_10ms_agrees():
+    """The cold start lights off within the experiment, at 1 ms and at the thesis's 10 ms alike."""
+    from bench.dyno import Bench
+    from bench.params import load_params
+
+    times = {}
+    for dt in (1e-3, 1e-2):
+        b = Bench(load_params("cat_lightoff", ["experiment.duration_s=90"]))
+        n = int(round(90.0 / dt))
+        b.advance(0, n, dt)
+        times[dt] = b.parts["catalyst"].report()["lightoff_s"]
+    assert 10.0 < times[1e-3] < 90.0, times
+    assert times[1e-2] == pytest.approx(times[1e-3], abs=0.5)
+
+
+def test_catalyst_settings_without_the_catalyst_are_an_error():
+    """Nothing set is silently dropped: a catalyst parameter while catalyst.enabled = false (and a
+    trim parameter while the trim is off) names the switch."""
+    from bench.params import load_params
+
+    with pytest.raises(ConfigError, match="catalyst.enabled = false"):
+        load_params("step_up", ["catalyst.oxygen_storage_capacity_g=1.0"])
+    with pytest.raises(ConfigError, match="catalyst.ecu_trim.enabled = false"):
+        load_params("step_up", ["catalyst.enabled=true", "catalyst.ecu_trim.gain_per_V_s=0.01"])
+    assert load_params("step_up", ["catalyst.enabled=false"]).catalyst.enabled is False
+    assert load_params("step_up", ["catalyst.enabled=true", "catalyst.ageing_capacity_scale=0.5"]).catalyst.enabled
