@@ -230,15 +230,16 @@ def test_the_post_cat_trim_takes_out_a_pre_cat_sensor_offset():
     assert out[False] < 0.9 < 0.97 < out[True], out
 
 
-def test_cat_storage_prints_the_storage_it_measures(tmp_path, capsys):
+@pytest.mark.parametrize("dt", ["0.001", "0.01"])
+def test_cat_storage_prints_the_storage_it_measures(tmp_path, capsys, dt):
     """`bench run cat_storage` prints the capacity it measures from the post-cat sensor's delay,
-    within 5 % of the parameter, and writes it to run.json."""
+    within 5 % of the parameter (at 1 ms and at the thesis's 10 ms), and writes it to run.json."""
     import json
     import re
 
     from bench.cli.__main__ import main
 
-    assert main(["run", "cat_storage", "--out", str(tmp_path / "run"), "--rerun", "off"]) == 0
+    assert main(["run", "cat_storage", "--out", str(tmp_path / "run"), "--rerun", "off", "--dt", dt]) == 0
     out = capsys.readouterr().out
     m = re.search(r"capacity ([\d.]+) g O2 \(parameter\); measured from the post-cat sensor's delay: lean step "
                   r"([\d.]+) g, rich step ([\d.]+) g", out)
@@ -276,3 +277,23 @@ def test_catalyst_settings_without_the_catalyst_are_an_error():
         load_params("step_up", ["catalyst.enabled=true", "catalyst.ecu_trim.gain_per_V_s=0.01"])
     assert load_params("step_up", ["catalyst.enabled=false"]).catalyst.enabled is False
     assert load_params("step_up", ["catalyst.enabled=true", "catalyst.ageing_capacity_scale=0.5"]).catalyst.enabled
+
+
+def test_a_tes_run_sampled_after_the_catalyst_says_so(tmp_path, capsys):
+    """tes.sample_point = post_cat: the bag holds tailpipe gas (CO converted) and the report's title
+    names the position, as the thesis's tables do ("before the catalyst")."""
+    import json
+
+    from bench.cli.__main__ import main
+
+    args = ["run", "tes_rising", "--duration", "14", "--rerun", "off", "--set", "catalyst.enabled=true"]
+    assert main(args + ["--out", str(tmp_path / "pre")]) == 0
+    pre = capsys.readouterr().out
+    assert main(args + ["--set", "tes.sample_point=post_cat", "--out", str(tmp_path / "post")]) == 0
+    post = capsys.readouterr().out
+    assert "TES measurement: before catalyst" in pre and "sampled before the catalyst" in pre
+    assert "TES measurement: after catalyst" in post and "sampled after the catalyst" in post
+    bag_pre = json.loads((tmp_path / "pre" / "bag.json").read_text())
+    bag_post = json.loads((tmp_path / "post" / "bag.json").read_text())
+    assert "sample_point" not in bag_pre and bag_post["sample_point"] == "post_cat"
+    assert bag_post["bag_composition"]["co_pct"] < 0.1 * bag_pre["bag_composition"]["co_pct"]
