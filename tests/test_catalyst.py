@@ -297,3 +297,11 @@ def test_a_tes_run_sampled_after_the_catalyst_says_so(tmp_path, capsys):
     bag_post = json.loads((tmp_path / "post" / "bag.json").read_text())
     assert "sample_point" not in bag_pre and bag_post["sample_point"] == "post_cat"
     assert bag_post["bag_composition"]["co_pct"] < 0.1 * bag_pre["bag_composition"]["co_pct"]
+
+
+def test_a_post_cat_bag_is_not_compared_with_the_thesis_pre_cat_tables():
+    from bench.tes_valve.report import compare_with_reference
+
+    bag = {"edge": "rising", "sample_point": "post_cat", "transient": {}, "stationary": {}}
+    with pytest.raises(ConfigError, match="before the catalyst"):
+        compare_with_reference(bag)

@@ -322,6 +322,10 @@ def compare_with_reference(bag: Mapping[str, Any], reference: str = "thesis",
                            factor: float = RATIO_FACTOR) -> tuple[dict[str, Any], list[ReferenceRow]]:
     """The run's bag table (``bag.json``'s transient and stationary columns) beside the reference
     table for its edge: (the table, one :class:`ReferenceRow` per gas of the table, in its order)."""
+    if bag.get("sample_point", "pre_cat") != "pre_cat":
+        raise ConfigError(f"--reference {reference}: the thesis's Tables 6.1/6.2 were sampled before the catalyst, "
+                          f"this bag after it (tes.sample_point = {bag['sample_point']!r}); rerun with "
+                          "tes.sample_point = 'pre_cat' to compare")
     table = reference_table(bag["edge"], reference)
     tr, st = bag["transient"], bag.get("stationary")
     if not st:
