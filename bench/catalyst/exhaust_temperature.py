@@ -40,7 +40,6 @@ import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
-from bench.gas import from_record
 from bench.numerics.interp import grid_point, grid_value
 
 KELVIN = 273.15
@@ -225,8 +224,5 @@ class ExhaustTemperature(Component):
         rec = gas if isinstance(gas, np.void) else to_record(gas)
         self.call_step(t_s, dt_s, rec, air_flow_gps, speed_rpm)
 
-    def describe_source(self) -> str:
-        return "stationary map column exhaust_temperature_C" if self.from_map else "estimate (map has no column)"
 
-
-__all__ = ["ExhaustTemperature", "port_temperature_estimate_C", "temperature_table_K", "wall_step", "from_record"]
+__all__ = ["ExhaustTemperature", "exp_neg", "port_temperature_estimate_C", "temperature_table_K", "wall_step"]

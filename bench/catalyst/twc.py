@@ -280,7 +280,7 @@ def catalyst_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: n
     s.sensor_V += (v_target - s.sensor_V) * s.lag
     # OBD-style monitor: storage from the delay between the inlet's turn and the sensor's switch
     ex = o_excess(n_in, k.y, k.z)
-    ex_g = 0.5 * ex * M_O2  # g O2 / s ... (kg: x1000 below)
+    ex_g = 0.5 * ex * M_O2  # kg O2 / s (mol O atoms / s -> O2)
     if ex > 0.0:
         if s.mon_phase != 1 and s.sensor_V > k.mon_rich_V:  # the inlet turns lean after a rich spell
             s.mon_phase = 1
@@ -339,7 +339,8 @@ class Catalyst(Component):
     step_function = staticmethod(catalyst_step)
 
     def __init__(self, params=None, fuel_y: float = 1.87, fuel_z: float = 0.0, lhv_J_per_kg: float = 43.0e6,
-                 ambient_K: float = 298.15, cold_start_C: float | None = None, resolution: int = 500) -> None:
+                 ambient_K: float = 298.15, cold_start_C: float | None = None, resolution: int = 500,
+                 gas_cp_J_per_kgK: float = 1150.0) -> None:
         from bench.catalyst.params import CatalystParams
 
         self.params = p = params or CatalystParams()
@@ -351,7 +352,7 @@ class Catalyst(Component):
             t50_co_K=p.t50_co_C + KELVIN, t50_h2_K=p.t50_h2_C + KELVIN, t50_hc_K=p.t50_hc_C + KELVIN,
             t50_nox_K=p.t50_nox_C + KELVIN, t50_st_K=p.t50_storage_C + KELVIN, width_K=p.lightoff_width_K,
             y=fuel_y, z=fuel_z, q_hc_J_per_molC=lhv_J_per_kg * self.m[HC],
-            c_brick=p.brick_heat_capacity_J_per_K, ntu=p.brick_ntu, effectiveness=-math.expm1(-p.brick_ntu), h_loss=p.brick_loss_W_per_K, cp=1150.0,
+            c_brick=p.brick_heat_capacity_J_per_K, ntu=p.brick_ntu, effectiveness=-math.expm1(-p.brick_ntu), h_loss=p.brick_loss_W_per_K, cp=gas_cp_J_per_kgK,
             t_amb_K=ambient_K, v_rich=p.sensor_rich_V, v_lean=p.sensor_lean_V, s_width=p.sensor_width,
             s_tau_s=p.sensor_tau_s, mon_lean_V=p.monitor_lean_V, mon_rich_V=p.monitor_rich_V, pipe_volume_m3=vol, min_step_m3=vol / resolution)
         self.cold_start_C = cold_start_C
@@ -374,7 +375,7 @@ class Catalyst(Component):
         e = params.engine
         x = params.exhaust_temperature
         return cls(params.catalyst, e.fuel.h_to_c, e.fuel.o_to_c, e.fuel.lhv_MJ_per_kg * 1e6, e.ambient.temperature_K,
-                   x.cold_temperature_C if x.start == "cold" else None)
+                   x.cold_temperature_C if x.start == "cold" else None, gas_cp_J_per_kgK=x.gas_cp_J_per_kgK)
 
     # ------------------------------------------------------------ steady state
     def steady_fill(self, gas, brick_K: float) -> float:
