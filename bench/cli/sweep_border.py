@@ -1,0 +1,197 @@
+"""``bench sweep border``: the border frequency of the lambda controller per wall-wetting time
+constant (thesis app. E "Finding the border frequency", Fig. 12; SPEC 3 and 19).
+
+For each ``--tau-s`` the sine-load experiment runs at the ``--freq-Hz`` scan; the lowest load
+frequency at which the ECU's switching sensor stops its own limit cycle (at most two switches per
+load period: locked to the load) is bracketed by the scan and refined by bisection to ``--tol-Hz``
+(the definition: ``bench.sweep.border``). Prints the table; writes ``border.csv`` (one row per
+tau), ``points.csv`` (every point run), ``border.png`` (lean and rich sectors of the load cycle
+over frequency, one panel per tau, like the thesis's Fig. 12) and ``sweep.json`` to ``--out``."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as _dt
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from bench.config import ConfigError
+
+POINT_COLUMNS = ("point", "set", "tau_s", "frequency_Hz", "stage", "state", "switches", "switches_per_period",
+                 "counts", "lean_fraction", "lambda_min", "lambda_max", "lambda_rms_dev", "settle_periods",
+                 "simulated_s", "outcome", "reason", "pattern")
+BORDER_COLUMNS = ("set", "tau_s", "border_Hz", "bracket_lo_Hz", "bracket_hi_Hz", "tol_Hz", "thesis_Hz", "points",
+                  "note")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    from bench.cli.sweep import add_execution_options
+    from bench.sweep import border
+
+    p = sub.add_parser("border", help="the border frequency of the lambda control per wall-wetting tau (app. E)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--experiment", default="sine_load", metavar="NAME|FILE.toml",
+                   help="a sine-load experiment (default: the shipped sine_load, 75 +/- 50 Nm at 2000 rpm)")
+    p.add_argument("--tau-s", nargs="+", type=float, default=list(border.DEFAULT_TAUS_S), metavar="S",
+                   help="wall-wetting time constants, one parameter set each (default: 1.0 0.5, the thesis's)")
+    p.add_argument("--freq-Hz", nargs="+", default=None, metavar="F|LO:HI:N",
+                   help="the coarse scan's load frequencies: values, or LO:HI:N for N evenly spaced from LO to HI "
+                        f"(default: {' '.join(f'{f:g}' for f in border.DEFAULT_FREQS_HZ)})")
+    p.add_argument("--tol-Hz", type=float, default=border.DEFAULT_TOL_HZ, metavar="HZ",
+                   help=f"bisect until the bracket is at most this wide (default {border.DEFAULT_TOL_HZ:g} Hz)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter for every set, e.g. engine.ecu.lambda_control.ramp_per_s=0.2")
+    p.add_argument("--params", action="append", default=[], metavar="FILE.toml|NAME",
+                   help="parameter file(s) merged before --set; a NAME is one shipped in bench/experiments/params "
+                        "(thesis_controller: the controller structure of app. E's pseudo code)")
+    p.add_argument("--dt", type=float, default=1e-3, metavar="S", help="physics step (default 0.001 s)")
+    p.add_argument("--periods", type=int, default=6, metavar="K",
+                   help="load periods counted per point after settling (default 6)")
+    p.add_argument("--settle-s", type=float, default=10.0, metavar="S",
+                   help="simulated seconds (whole load periods, at least 2) before counting (default 10)")
+    add_execution_options(p)
+    return p
+
+
+def parse_freqs(items: Sequence[str] | None) -> list[float]:
+    from bench.sweep import border
+
+    if not items:
+        return list(border.DEFAULT_FREQS_HZ)
+    out: list[float] = []
+    for it in items:
+        s = str(it).strip()
+        if ":" in s:
+            parts = s.split(":")
+            try:
+                if len(parts) != 3:
+                    raise ValueError
+                lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
+            except ValueError:
+                raise ConfigError(f"--freq-Hz {s}: a range is LO:HI:N (e.g. 0.05:0.5:10)") from None
+            if n < 2 or not hi > lo:
+                raise ConfigError(f"--freq-Hz {s}: a range needs HI > LO and N >= 2")
+            out.extend(lo + (hi - lo) * k / (n - 1) for k in range(n))
+        else:
+            try:
+                out.append(float(s))
+            except ValueError:
+                raise ConfigError(f"--freq-Hz {s}: not a frequency in Hz (a number, or LO:HI:N)") from None
+    return out
+
+
+def _request(args: argparse.Namespace, freqs: list[float], params_files: list[str]) -> dict[str, Any]:
+    from bench import __version__
+
+    return {"kind": "border", "experiment": args.experiment, "tau_s": [float(x) for x in args.tau_s],
+            "freq_Hz": sorted(set(freqs)), "tol_Hz": float(args.tol_Hz), "set": list(args.set),
+            "params": params_files, "dt_s": float(args.dt), "periods": int(args.periods),
+            "settle_s": float(args.settle_s), "bench_version": __version__}
+
+
+def _same_request(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
+    keys = set(a) | set(b)
+    keys.discard("bench_version")
+    return all(a.get(k) == b.get(k) for k in keys)
+
+
+def _cell(v: Any) -> Any:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ""
+    return v
+
+
+def write_csv(path: Path, columns: Sequence[str], rows: Sequence[Mapping[str, Any]]) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(columns)
+        for r in rows:
+            w.writerow([_cell(r.get(c)) for c in columns])
+
+
+def format_table(results, tol_Hz: float) -> str:
+    lines = [f"{'tau_s':>6}  {'border_Hz':>9}  {'bracket_Hz':>17}  {'thesis_Hz':>9}  {'points':>6}  note"]
+    for r in results:
+        b = f"{r.border_Hz:.4f}" if r.border_Hz is not None else "-"
+        lo = f"{r.lo_Hz:.4f}" if r.lo_Hz is not None else "?"
+        hi = f"{r.hi_Hz:.4f}" if r.hi_Hz is not None else "?"
+        th = f"{r.thesis_Hz:g}" if r.thesis_Hz is not None else "-"
+        lines.append(f"{r.tau_s:>6g}  {b:>9}  {lo + ' .. ' + hi:>17}  {th:>9}  {r.points:>6}  {r.note}")
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    from bench.sweep import Point, run_points
+    from bench.sweep import border
+    from bench.sweep.store import RowStore
+
+    freqs = parse_freqs(args.freq_Hz)
+    border.check_request([float(x) for x in args.tau_s], freqs, float(args.tol_Hz))
+    params_files = [str(border.resolve_params_file(f)) for f in args.params]
+    task = border.BorderTask(experiment=args.experiment, overrides=tuple(args.set), params_files=tuple(params_files),
+                             dt_s=float(args.dt), settle_s=float(args.settle_s), periods=int(args.periods))
+    for tau in args.tau_s:  # bad parameters are one error now, not a failed row per point
+        task.check(float(tau), max(freqs))
+    exp = task.params(float(args.tau_s[0]), freqs[0]).experiment
+
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    out = Path(args.out) if args.out else Path("logs") / f"sweep-border-{stamp}"
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a folder")
+    request = _request(args, freqs, params_files)
+    store = RowStore(out)
+    req_path = out / "sweep.json"
+    done: dict[int, dict[str, Any]] = {}
+    if args.resume:
+        if req_path.is_file():
+            old = json.loads(req_path.read_text(encoding="utf-8")).get("request", {})
+            if not _same_request(old, request):
+                raise ConfigError(f"--resume: {out} holds a different border sweep ({req_path}); give the same "
+                                  "options, or another --out")
+        done = {int(r["point"]): r for r in store.load()}
+    else:
+        store.clear()
+    out.mkdir(parents=True, exist_ok=True)
+    req_path.write_text(json.dumps({"request": request, "results": None}, indent=2), encoding="utf-8")
+
+    def run(points: Sequence[Point]) -> list[dict[str, Any]]:
+        mine = []
+        for p in points:
+            r = done.get(p.index)
+            if r is None:
+                continue
+            if (int(r.get("set", -1)) != p.values["set"] or float(r.get("tau_s", math.nan)) != p.values["tau_s"]
+                    or float(r.get("frequency_Hz", math.nan)) != p.values["frequency_Hz"]):
+                raise ConfigError(f"--resume: point {p.index} in {store.path} is not the point this sweep asks for; "
+                                  "the folder holds another sweep")
+            mine.append(r)
+        return run_points(task, points, jobs=args.jobs, scheduler=args.scheduler, done=mine, on_row=store.append,
+                          progress=not args.quiet)
+
+    results, rows = border.find_borders(run, [float(x) for x in args.tau_s], freqs, float(args.tol_Hz))
+    rows = sorted(rows, key=lambda r: (r["set"], float(r["frequency_Hz"])))
+    write_csv(out / "points.csv", POINT_COLUMNS, rows)
+    write_csv(out / "border.csv", BORDER_COLUMNS, [r.as_row(float(args.tol_Hz)) for r in results])
+    sw = "engine.lambda_path.sensor_switch_lambda"
+    title = (f"{args.experiment}: {exp.torque_Nm:g} +/- {exp.amplitude_Nm:g} Nm at {exp.speed_rpm:g} rpm; "
+             f"switches of ecu.lambda_sensor over {sw}; " + (" ".join(args.set + [Path(f).name for f in params_files])
+                                                              or "default controller"))
+    border.plot_fig12(rows, results, out / "border.png", title=title,
+                      demand=(exp.torque_Nm, exp.amplitude_Nm))
+    req_path.write_text(json.dumps({"request": request, "results": [r.as_row(float(args.tol_Hz)) for r in results],
+                                    "definition": border.DEFINITION}, indent=2), encoding="utf-8")
+    print(f"border frequency: {args.experiment} ({exp.torque_Nm:g} +/- {exp.amplitude_Nm:g} Nm at "
+          f"{exp.speed_rpm:g} rpm), the lowest load frequency without a limit cycle of ecu.lambda_sensor "
+          f"(<= 2 switches per load period over {args.periods} periods); bisected to {args.tol_Hz:g} Hz")
+    print(format_table(results, float(args.tol_Hz)))
+    print(f"files: {out / 'border.csv'}, {out / 'points.csv'}, {out / 'border.png'}")
+    failed = sum(1 for r in rows if r.get("outcome") != "completed")
+    if failed:
+        print(f"{failed} point(s) failed: see points.csv (outcome, reason)", file=sys.stderr)
+    return 0
