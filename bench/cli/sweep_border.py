@@ -24,8 +24,8 @@ from bench.config import ConfigError
 POINT_COLUMNS = ("point", "set", "tau_s", "frequency_Hz", "stage", "state", "switches", "switches_per_period",
                  "counts", "lean_fraction", "lambda_min", "lambda_max", "lambda_rms_dev", "settle_periods",
                  "simulated_s", "outcome", "reason", "pattern")
-BORDER_COLUMNS = ("set", "tau_s", "border_Hz", "bracket_lo_Hz", "bracket_hi_Hz", "tol_Hz", "thesis_Hz", "points",
-                  "note")
+BORDER_COLUMNS = ("set", "tau_s", "border_Hz", "bracket_lo_Hz", "bracket_hi_Hz", "tol_Hz", "thesis_Hz", "ratio",
+                  "points", "note")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -116,18 +116,52 @@ def write_csv(path: Path, columns: Sequence[str], rows: Sequence[Mapping[str, An
 
 
 def format_table(results, tol_Hz: float) -> str:
-    lines = [f"{'tau_s':>6}  {'border_Hz':>9}  {'bracket_Hz':>17}  {'thesis_Hz':>9}  {'points':>6}  note"]
+    """The printed table: tau, border, bracket, the thesis's value and bench / thesis."""
+    lines = [f"{'tau_s':>6}  {'border_Hz':>9}  {'bracket_Hz':>17}  {'thesis_Hz':>9}  {'ratio':>5}  {'points':>6}  note"]
     for r in results:
         b = f"{r.border_Hz:.4f}" if r.border_Hz is not None else "-"
         lo = f"{r.lo_Hz:.4f}" if r.lo_Hz is not None else "?"
         hi = f"{r.hi_Hz:.4f}" if r.hi_Hz is not None else "?"
         th = f"{r.thesis_Hz:g}" if r.thesis_Hz is not None else "-"
-        lines.append(f"{r.tau_s:>6g}  {b:>9}  {lo + ' .. ' + hi:>17}  {th:>9}  {r.points:>6}  {r.note}")
+        ra = f"{r.ratio:.2f}" if r.ratio is not None else "-"
+        lines.append(f"{r.tau_s:>6g}  {b:>9}  {lo + ' .. ' + hi:>17}  {th:>9}  {ra:>5}  {r.points:>6}  {r.note}")
     return "\n".join(lines)
 
 
+class _RunPoints:
+    """``bench.sweep.run_points`` behind the interface of ``bench.sweep.workers`` (a runner whose
+    ``run`` is called once per bisection round), for a build without ``workers``."""
+
+    def __init__(self, task: Any, jobs: int | None, scheduler: str | None) -> None:
+        self.task, self.jobs, self.scheduler = task, jobs, scheduler
+
+    def run(self, points: Sequence[Any], *, done: Sequence[Mapping[str, Any]] = (), on_row: Any = None,
+            progress: bool = False, label: str = "sweep") -> list[dict[str, Any]]:
+        from bench.sweep import run_points
+
+        return run_points(self.task, points, jobs=self.jobs, scheduler=self.scheduler, done=done, on_row=on_row,
+                          progress=progress)
+
+    def __enter__(self) -> "_RunPoints":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        return None
+
+
+def open_workers(task: Any, jobs: int | None, scheduler: str | None) -> Any:
+    """Workers kept set up across the scan and every bisection round: ``bench.sweep.workers``
+    where the build has it, else :class:`_RunPoints` (a context manager with ``run``)."""
+    import bench.sweep as sweep
+
+    workers = getattr(sweep, "workers", None)
+    if workers is not None:
+        return workers(task, jobs=jobs, scheduler=scheduler)
+    return _RunPoints(task, jobs, scheduler)
+
+
 def main(args: argparse.Namespace) -> int:
-    from bench.sweep import Point, run_points
+    from bench.sweep import Point
     from bench.sweep import border
     from bench.sweep.store import RowStore
 
@@ -171,10 +205,17 @@ def main(args: argparse.Namespace) -> int:
                 raise ConfigError(f"--resume: point {p.index} in {store.path} is not the point this sweep asks for; "
                                   "the folder holds another sweep")
             mine.append(r)
-        return run_points(task, points, jobs=args.jobs, scheduler=args.scheduler, done=mine, on_row=store.append,
-                          progress=not args.quiet)
+        stage = points[0].values["stage"] if points else "scan"
+        return runner.run(points, done=mine, on_row=store.append, progress=not args.quiet, label=f"border {stage}")
 
-    results, rows = border.find_borders(run, [float(x) for x in args.tau_s], freqs, float(args.tol_Hz))
+    try:
+        with open_workers(task, args.jobs, args.scheduler) as runner:
+            results, rows = border.find_borders(run, [float(x) for x in args.tau_s], freqs, float(args.tol_Hz))
+    except KeyboardInterrupt:
+        kept = len(store.load())
+        print(f"bench sweep border: interrupted; {kept} finished point(s) kept in {store.path}; the same command "
+              "with --resume runs the rest", file=sys.stderr)
+        return 130
     rows = sorted(rows, key=lambda r: (r["set"], float(r["frequency_Hz"])))
     write_csv(out / "points.csv", POINT_COLUMNS, rows)
     write_csv(out / "border.csv", BORDER_COLUMNS, [r.as_row(float(args.tol_Hz)) for r in results])
@@ -187,8 +228,8 @@ def main(args: argparse.Namespace) -> int:
     req_path.write_text(json.dumps({"request": request, "results": [r.as_row(float(args.tol_Hz)) for r in results],
                                     "definition": border.DEFINITION}, indent=2), encoding="utf-8")
     print(f"border frequency: {args.experiment} ({exp.torque_Nm:g} +/- {exp.amplitude_Nm:g} Nm at "
-          f"{exp.speed_rpm:g} rpm), the lowest load frequency without a limit cycle of ecu.lambda_sensor "
-          f"(<= 2 switches per load period over {args.periods} periods); bisected to {args.tol_Hz:g} Hz")
+          f"{exp.speed_rpm:g} rpm): the lowest load frequency without a limit cycle of ecu.lambda_sensor "
+          f"(at most 2K + 1 switches over K = {args.periods} load periods); bisected to {args.tol_Hz:g} Hz")
     print(format_table(results, float(args.tol_Hz)))
     print(f"files: {out / 'border.csv'}, {out / 'points.csv'}, {out / 'border.png'}")
     failed = sum(1 for r in rows if r.get("outcome") != "completed")

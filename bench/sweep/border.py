@@ -219,10 +219,9 @@ class BorderTask:
         k0 = max(int(math.floor(t0 / dt)) - 1, 0)  # a sample at or before the window's start
         k1 = int(math.ceil(t1 / dt)) + 1
         b.advance(0, k0, dt)
-        names = b._bus_names
-        i_sens, i_lam = names.index("ecu.lambda_sensor"), names.index("engine.lambda")
         chunk = int(self.chunk_steps)
         rec = Recorder(b, 1, chunk)
+        i_sens, i_lam = rec.names.index("ecu.lambda_sensor"), rec.names.index("engine.lambda")
         ts, sens, lam = [], [], []
         k = k0
         while k < k1:
@@ -279,10 +278,16 @@ class BorderResult:
     def thesis_Hz(self) -> float | None:
         return THESIS_BORDER_HZ.get(self.tau_s)
 
+    @property
+    def ratio(self) -> float | None:
+        """bench / thesis (None without a thesis value or a border)."""
+        th = self.thesis_Hz
+        return self.border_Hz / th if th and self.border_Hz is not None else None
+
     def as_row(self, tol_Hz: float) -> dict[str, Any]:
         return {"set": self.set, "tau_s": self.tau_s, "border_Hz": self.border_Hz, "bracket_lo_Hz": self.lo_Hz,
-                "bracket_hi_Hz": self.hi_Hz, "tol_Hz": tol_Hz, "thesis_Hz": self.thesis_Hz, "points": self.points,
-                "note": self.note}
+                "bracket_hi_Hz": self.hi_Hz, "tol_Hz": tol_Hz, "thesis_Hz": self.thesis_Hz, "ratio": self.ratio,
+                "points": self.points, "note": self.note}
 
 
 def bracket(rows: Iterable[Mapping[str, Any]]) -> tuple[float | None, float | None, str]:
