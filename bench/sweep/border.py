@@ -183,11 +183,14 @@ class BorderTask:
     def check(self, tau_s: float, frequency_Hz: float) -> None:
         """A ConfigError now (not a failed row per point) when the parameters are wrong or the
         experiment is not a sine load."""
-        p = self.params(tau_s, frequency_Hz)
-        if p.experiment.kind != "sine_load":
-            raise ConfigError(f"bench sweep border: experiment {self.experiment!r} is kind {p.experiment.kind!r}; "
+        from bench.params import load_params
+
+        kind = load_params(self.experiment, list(self.overrides), [Path(f) for f in self.params_files]).experiment.kind
+        if kind != "sine_load":
+            raise ConfigError(f"bench sweep border: experiment {self.experiment!r} is kind {kind!r}; "
                               "the border frequency needs a sine load (kind = 'sine_load', e.g. the shipped "
                               "sine_load)")
+        p = self.params(tau_s, frequency_Hz)
         if not p.engine.ecu.lambda_control.enabled:
             raise ConfigError("bench sweep border: engine.ecu.lambda_control.enabled is false: without the "
                               "closed-loop controller there is no limit cycle and no border frequency")
