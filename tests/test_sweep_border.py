@@ -288,3 +288,15 @@ def test_parse_freqs_range():
 
     assert parse_freqs(["0.1:0.3:3", "0.5"]) == pytest.approx([0.1, 0.2, 0.3, 0.5])
     assert parse_freqs(None) == list(bd.DEFAULT_FREQS_HZ)
+
+
+def test_shipped_thesis_controller_file():
+    """The thesis's controller as far as its text gives it: a pure ramp (no jump), switch at 1."""
+    path = bd.resolve_params_file("thesis_controller")
+    assert path == bd.PARAMS_DIR / "thesis_controller.toml"
+    task = bd.BorderTask(params_files=(str(path),), dt_s=0.01)
+    task.check(1.0, 0.3)
+    p = task.params(1.0, 0.1)
+    assert p.engine.ecu.lambda_control.jump == 0.0
+    assert p.engine.lambda_path.sensor_switch_lambda == 1.0
+    assert p.engine.wall_wetting.tau_s == 1.0 and p.experiment.frequency_Hz == 0.1
