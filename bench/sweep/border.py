@@ -144,7 +144,7 @@ def parse_pattern(text: str) -> tuple[bool, np.ndarray]:
 class BorderTask:
     """A point of a border sweep: ``{"tau_s", "frequency_Hz"}`` -> the switching of the ECU's
     sensor over ``periods`` load periods after settling (see the module docstring). Picklable;
-    a new bench per point (the compiled loop is shared: building one costs ~15 ms)."""
+    a new bench per point (the compiled loop is shared: building one costs ~11 ms)."""
 
     experiment: str = "sine_load"
     overrides: tuple[str, ...] = ()
@@ -448,7 +448,8 @@ def plot_fig12(rows: Sequence[Mapping[str, Any]], results: Sequence[BorderResult
         ax_top.plot(x, demand[0] + demand[1] * np.sin(2 * np.pi * x), color="k", lw=1)
         ax_top.set_xlim(0, cycles)
         ax_top.set_xticks([])
-        ax_top.set_ylabel("demand\n(Nm)", fontsize=8)
+        if res.set == 0:
+            ax_top.set_ylabel("demand\n(Nm)", fontsize=8)
         ax_top.set_title(f"tau = {res.tau_s:g} s  (dark: lean, light: rich)", fontsize=10)
     if title:
         fig.suptitle(title, fontsize=10)
