@@ -300,3 +300,42 @@ def test_shipped_thesis_controller_file():
     assert p.engine.ecu.lambda_control.jump == 0.0
     assert p.engine.lambda_path.sensor_switch_lambda == 1.0
     assert p.engine.wall_wetting.tau_s == 1.0 and p.experiment.frequency_Hz == 0.1
+
+
+def test_ctrl_c_keeps_finished_points_and_resume_finishes(tmp_path, capsys, monkeypatch):
+    """An interrupt during the bisection: exit 130, the scan's rows kept; --resume runs only the
+    rest and gives the uninterrupted sweep's table."""
+    import bench.cli.sweep_border as sb
+
+    args = ["sweep", "border", "--tau-s", "0.5", "--freq-Hz", "0.15", "0.3", "--tol-Hz", "0.05", "--periods", "2",
+            "--settle-s", "2", "--jobs", "1", "--quiet"]
+    assert cli_main([*args, "--out", str(tmp_path / "whole")]) == 0
+    real = sb.open_workers
+
+    class Interrupting:
+        def __init__(self, inner):
+            self.inner, self.calls = inner, 0
+
+        def run(self, points, **kw):
+            self.calls += 1
+            if self.calls == 2:  # the first bisection round: Ctrl-C before its point finishes
+                raise KeyboardInterrupt
+            return self.inner.run(points, **kw)
+
+        def __enter__(self):
+            self.inner.__enter__()
+            return self
+
+        def __exit__(self, *exc):
+            return self.inner.__exit__(*exc)
+
+    monkeypatch.setattr(sb, "open_workers", lambda *a: Interrupting(real(*a)))
+    out = tmp_path / "cut"
+    assert cli_main([*args, "--out", str(out)]) == 130
+    assert "--resume" in capsys.readouterr().err
+    assert len((out / "rows.jsonl").read_text().splitlines()) == 2  # the scan
+    assert not (out / "border.csv").exists()
+    monkeypatch.setattr(sb, "open_workers", real)
+    assert cli_main([*args, "--out", str(out), "--resume"]) == 0
+    assert _read(out / "border.csv") == _read(tmp_path / "whole" / "border.csv")
+    assert _read(out / "points.csv") == _read(tmp_path / "whole" / "points.csv")
