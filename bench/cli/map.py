@@ -78,9 +78,7 @@ def main(args: argparse.Namespace) -> int:
     speeds = args.speeds_rpm if args.speeds_rpm is not None else [float(s) for s in
                                                                   mp.engine_speed_range(overrides)[3]]
     task = mp.MapTask(load=load, overrides=overrides, settle=settle, dt_s=args.dt, friction=args.friction)
-    # the configuration is checked once here (a bad --set is an error, not a row per point)
-    task.params(float(speeds[0]) if speeds else 2000.0, 30.0)
-    points = mp.plan_points(task, speeds, levels)
+    points = mp.plan_points(task, speeds, levels)  # (a bad --set is an error here, not a row per point)
     out = Path(args.out) if args.out else Path("logs") / f"map-{time.strftime('%Y%m%d-%H%M%S')}"
     progress = not args.quiet and sys.stderr.isatty()
     t0 = time.perf_counter()

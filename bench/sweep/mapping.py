@@ -516,7 +516,8 @@ def roundtrip(task: MapTask, rows: Sequence[Mapping[str, Any]], produced_csv: st
 
     ``table``: at each completed grid point of a ``map_kPa`` grid, the produced map's torque and
     air flow against the reference map's row at the same speed and MAP (the reference: the
-    engine's map, ``engine.map_csv`` of ``task.overrides``, else the shipped one).
+    engine's map, ``engine.map_csv`` of ``task.overrides``, else the shipped one). A diagnostic:
+    it includes how far the engine departs from its own CSV (the loader's 48-point air axis).
     ``grid`` and ``between``: the bench run with ``engine.map_csv=<produced>`` against the bench
     run with the reference map, both held at the same speed and throttle by the same settle
     criterion: at the grid points (the throttles the mapping found or was given) and between
