@@ -82,6 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     for kind, s in rt["summary"].items():
         print(f"{kind:8} {s['n']:4d} {100 * s['torque_err']['max']:10.3f}% {100 * s['torque_err']['mean']:7.3f}% "
               f"{100 * s['air_err']['max']:8.4f}% {100 * s['air_err']['mean']:7.4f}%  {s['torque_err']['worst_at']}")
+        if "friction_err" in s:
+            print(f"{'':8} friction (motoring) vs the CSV's friction_Nm: max {100 * s['friction_err']['max']:.3f}% "
+                  f"mean {100 * s['friction_err']['mean']:.3f}%")
     out = Path(a.out)
     (out / "roundtrip.json").write_text(json.dumps(rt, indent=1), encoding="utf-8")
     mp.write_results(out / "roundtrip.csv", rt["points"])

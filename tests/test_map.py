@@ -71,6 +71,7 @@ def test_round_trip_within_1_percent_at_grid_points_and_2_between(mapped):
         assert s[kind]["failed"] == 0
         assert s[kind]["torque_err"]["max"] <= goal, (kind, s[kind])
         assert s[kind]["air_err"]["max"] <= goal, (kind, s[kind])
+    assert s["table"]["friction_err"]["max"] <= 0.005  # the motoring torque against the CSV's friction_Nm
 
 
 def test_round_trip_sees_a_wrong_map(mapped, tmp_path):
@@ -117,6 +118,15 @@ def test_throttle_grid_failed_points_are_rows_not_a_failed_map(tmp_path):
     row = run_points(strict, [Point(0, {"speed_rpm": 2000.0, "throttle_deg": 20.0})], jobs=1)[0]
     assert row["outcome"] == "failed" and row["reason"].startswith("NotSettled: not settled within 2 s"), row["reason"]
     assert "engine_lambda changed" in row["reason"]
+
+
+def test_an_ideal_dyno_maps_what_needs_motoring():
+    """With speed_control = ideal (a dyno that motors) the 3000 rpm / 10 deg point completes with the
+    engine's negative torque (the brake has no load cell reading there: the shaft torque is used)."""
+    task = mp.MapTask(load="throttle", settle=QUICK, overrides=("experiment.speed_control=ideal",))
+    row = run_points(task, [Point(0, {"speed_rpm": 3000.0, "throttle_deg": 10.0})], jobs=1)[0]
+    assert row["outcome"] == "completed", row["reason"]
+    assert row["torque_Nm"] == pytest.approx(row["engine_torque_Nm"]) and -20.0 < row["torque_Nm"] < -12.0
 
 
 def test_torque_search_reaches_the_target_or_names_the_range():

@@ -26,7 +26,8 @@ controller (from the first to the last lean-to-rich switch of the ECU's switchin
 least two cycles lie in it, so that the limit cycle does not bias the mean.
 
 Measured (means over the averaging window; the signals of ``bench.signals``):
-``torque_Nm`` the dyno's eq. 6.1 torque (load cell + inertia, ``dyno.engine_torque_calc_Nm``),
+``torque_Nm`` the dyno's eq. 6.1 torque (load cell + inertia, ``dyno.engine_torque_calc_Nm``; on
+an ideal dyno, ``speed_control = "ideal"``, which has no brake or load cell: the shaft torque),
 ``air_flow_gps`` (``engine.air_flow_gps``, into the cylinders), ``fuel_flow_gps`` (the injected
 fuel, ``engine.fuel_injected_gps``), ``lambda`` (the bench's lambda meter) and ``engine_lambda``
 (the charge's), ``map_kPa``, the engine-out dry emissions ``co_pct hc_ppm nox_ppm co2_pct o2_pct
@@ -170,6 +171,8 @@ class MapTask:
         rec = Recorder(b, every, cap)
         names = rec.names
         col = {k: names.index(s) for k, s in SIGNALS.items()}
+        if p.experiment.speed_control == "ideal":  # no brake, no load cell: the ideal dyno's shaft torque
+            col["torque_Nm"] = col["engine_torque_Nm"]
         i_sensor, i_stall = names.index("ecu.lambda_sensor"), names.index("engine.stalled")
         switch = p.engine.lambda_path.sensor_switch_lambda
         per_check = max(1, int(round(st.check_s / dt)))
@@ -557,7 +560,10 @@ def roundtrip(task: MapTask, rows: Sequence[Mapping[str, Any]], produced_csv: st
                 "torque_Nm": float(r["torque_Nm"]), "torque_ref_Nm": float(ref["torque_Nm"]),
                 "air_flow_gps": float(r["air_flow_gps"]), "air_ref_gps": float(ref["air_flow_gps"]),
                 "torque_err": rel_err(float(r["torque_Nm"]), float(ref["torque_Nm"]), TORQUE_FLOOR_NM),
-                "air_err": rel_err(float(r["air_flow_gps"]), float(ref["air_flow_gps"]))})
+                "air_err": rel_err(float(r["air_flow_gps"]), float(ref["air_flow_gps"])),
+                **({"friction_Nm": float(r["friction_Nm"]), "friction_ref_Nm": float(ref["friction_Nm"]),
+                    "friction_err": rel_err(float(r["friction_Nm"]), float(ref["friction_Nm"]))}
+                   if r.get("friction_Nm") is not None and ref.get("friction_Nm") else {})})
 
     # the bench with the produced map against the bench with the reference map
     grid = {(float(r["speed_rpm"]), float(r[key])): float(r[th_key]) for r in done}
@@ -597,7 +603,9 @@ def roundtrip(task: MapTask, rows: Sequence[Mapping[str, Any]], produced_csv: st
         if not pts:
             continue
         summary[kind] = {"n": len(pts), "failed": sum(1 for p in out["points"] if p["kind"] == kind and "error" in p)}
-        for q in ("torque_err", "air_err"):
+        for q in ("torque_err", "air_err", "friction_err"):
+            if not all(q in p for p in pts):
+                continue
             a = np.abs([p[q] for p in pts])
             worst = pts[int(np.argmax(a))]
             summary[kind][q] = {"max": float(a.max()), "mean": float(a.mean()),
