@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -54,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     levels = a.maps_kPa if a.maps_kPa is not None else mp.engine_map_levels(over)
     task = mp.MapTask(load="map", overrides=over, friction=a.friction,
                       settle=mp.Settle(window_s=a.settle_window_s, average_s=a.average_s))
-    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
+    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} "
+          f"{os.cpu_count()} cores, python {platform.python_version()}")
     print(f"mapping {len(speeds)} speeds x {len(levels)} MAP levels; {task.settle.describe()}")
     t0 = time.perf_counter()
     res = mp.map_experiment(task, mp.plan_points(task, speeds, levels), a.out, jobs=a.jobs)

@@ -251,7 +251,6 @@ class MapTask:
     def run(self, point: Point) -> Mapping[str, Any]:
         v = point.values
         speed = float(v["speed_rpm"])
-        lo, hi = self.travel()
         out: dict[str, Any] = {}
         if self.load == "throttle":
             th = float(v["throttle_deg"])
