@@ -159,8 +159,8 @@ def test_cold_walls_warm_up(engine):
     from bench.catalyst.params import ExhaustTemperatureParams
 
     g = gas_at(engine, 1.0)
-    warm = ExhaustTemperature(None, engine.tables.air, engine.tables.omega, np.full((48, 16), 900.0)[
-        :engine.tables.air.size, :engine.tables.omega.size])
+    warm = ExhaustTemperature(None, engine.tables.air, engine.tables.omega, np.full(
+        (engine.tables.air.size, engine.tables.omega.size), 900.0))
     cold = ExhaustTemperature(ExhaustTemperatureParams(start="cold"), warm.air_axis, warm.omega_axis, warm.t_map_K)
     inputs = {"gas": g, "air_flow_gps": AIR_KGPS * 1e3, "speed_rpm": 2000.0}
     warm.settle(None, inputs)

@@ -263,3 +263,46 @@ def test_brake_efficiency_is_power_over_fuel_heat_and_plausible():
     e2.reset(2000.0, throttle_deg=e2.throttle_for_torque(180.0, 2000.0))
     e2.step(0.0, 1e-3, e2.throttle_deg, speed_rpm=2000.0)
     assert e2.outputs()["engine.efficiency"] == pytest.approx(out[180.0] / 2, rel=0.01)
+
+
+def test_the_engine_reproduces_its_own_map_at_every_map_point():
+    """The air map (eq. 5.10 -> 5.11 resampled onto an even air axis) gives back the CSV's torque,
+    friction, NOx and O2 at every point of the map, at every speed: with a coarse axis the light-
+    load points of the low speeds were cut by up to 4.5 % (found by the bench map round trip)."""
+    from bench.engine.model import air_map_for
+    from bench.engine.stationary_map import SHIPPED_MAP, load_map
+    from bench.numerics.interp import grid_point, grid_value
+
+    p = EngineParams()
+    m = load_map(str(SHIPPED_MAP), chem.afr_stoich(p.fuel.h_to_c, p.fuel.o_to_c), p.geometry.displacement_l * 1e-3)
+    am = air_map_for(p)
+    worst = {}
+    for k in range(m.speed_rpm.size):
+        cell = grid_point(am.air_kgps, am.omega_radps, m.air_flow_gps[k] / 1000.0, m.speed_rpm[k] * math.pi / 30.0)
+        for name, table, want, floor in (("torque", am.torque_Nm, m.torque_Nm[k], 10.0),
+                                         ("nox", am.nox_ppm, m.nox_ppm[k], 50.0),
+                                         ("o2", am.o2_pct, m.o2_pct[k], 0.05)):
+            err = abs(grid_value(table, *cell) - want) / max(abs(want), floor)
+            worst[name] = max(worst.get(name, 0.0), err)
+    assert worst["torque"] < 0.002, worst
+    assert worst["nox"] < 0.01 and worst["o2"] < 0.01, worst
+
+
+def test_the_chemistry_fitted_at_the_map_points_gives_their_co_and_hc():
+    """sigma and the HC fraction are fitted at each map point and interpolated between: at the
+    points the chemistry gives back the CSV's CO and HC (2000 and 700 rpm columns)."""
+    from bench.engine.model import air_map_for
+    from bench.engine.stationary_map import SHIPPED_MAP, load_map
+    from bench.numerics.interp import grid_point, grid_value
+
+    p = EngineParams()
+    y, z = p.fuel.h_to_c, p.fuel.o_to_c
+    m = load_map(str(SHIPPED_MAP), chem.afr_stoich(y, z), p.geometry.displacement_l * 1e-3)
+    am = air_map_for(p)
+    prod, dry = np.zeros(chem.N_SPECIES), np.zeros(chem.N_SPECIES)
+    for k in np.nonzero(np.isin(m.speed_rpm, (700.0, 2000.0)))[0]:
+        cell = grid_point(am.air_kgps, am.omega_radps, m.air_flow_gps[k] / 1000.0, m.speed_rpm[k] * math.pi / 30.0)
+        chem.products(1.0, grid_value(am.sigma, *cell), 0.0, grid_value(am.hc_frac, *cell), 0.0, y, z, prod)
+        chem.dry_fractions(prod, dry)
+        assert 100 * dry[chem.CO] == pytest.approx(m.co_pct[k], rel=0.01, abs=0.005)
+        assert 1e6 * dry[chem.HC] / 3.0 == pytest.approx(m.hc_ppm[k], rel=0.02, abs=5.0)  # C1 -> ppm C3

@@ -39,7 +39,7 @@ _cache: dict[tuple, AirMap] = {}
 def air_map_for(p: EngineParams) -> AirMap:
     """The air map of the engine's stationary table (``engine.map_csv``, else the shipped one).
 
-    Building it fits the chemistry's spread to every map point (a few hundred small fits, ~0.5 s),
+    Building it fits the chemistry's spread to every map point (one small fit per map point, ~0.5 s),
     so it is kept in memory and in the compile cache's folder (``bench._jit``), keyed by the
     table's bytes, the fuel and the displacement; the folder's own key covers the code that
     builds it. The table is read (and checked) every time."""

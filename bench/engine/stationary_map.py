@@ -206,7 +206,16 @@ def _fit_mixing(co_pct: float, hc_ppm_c3: float, y: float, z: float) -> tuple[fl
     return float(sol.x[0]), float(sol.x[1])
 
 
-def build_air_map(m: StationaryMap, displacement_m3: float, y: float, z: float, n_air: int = 48) -> AirMap:
+# The air axis's points. Each speed column is piecewise linear in air between the map's own points;
+# resampled onto an even axis, a cell that holds one of those points cuts its corner by up to
+# (slope change) x (spacing). With the old 48 points (3.4 g/s apart on the shipped map, whose
+# 700 rpm column spans 1.6-12 g/s) the engine made 9.88 Nm where its own CSV says 9.45 (700 rpm,
+# 27 kPa; found by the bench map round trip). 1024 points (0.15 g/s) bring every map point within
+# 0.2 % of the CSV; the lookup stays one division (the axis is even), the tables 128 kB each.
+N_AIR = 1024
+
+
+def build_air_map(m: StationaryMap, displacement_m3: float, y: float, z: float, n_air: int = N_AIR) -> AirMap:
     """Invert each speed column onto a common air-flow axis (eq. 5.10 -> 5.11)."""
     speeds = np.unique(m.speed_rpm)
     air_max_kgps = 1.25 * float(m.air_flow_gps.max()) / 1000.0
@@ -236,15 +245,23 @@ def build_air_map(m: StationaryMap, displacement_m3: float, y: float, z: float, 
         o2[:, j] = np.interp(air_axis, a, m.o2_pct[idx])
         hc[:, j] = np.interp(air_axis, a, m.hc_ppm[idx])
         nox[:, j] = np.interp(air_axis, a, m.nox_ppm[idx])
+    # the chemistry's spread (sigma) and HC fraction fitted to each map point's CO and HC, then
+    # interpolated along its column like the other columns (one fit per map point, not per cell)
     sigma = np.empty(shape)
     hcf = np.empty(shape)
     cache: dict[tuple[float, float], tuple[float, float]] = {}
-    for i in range(n_air):
-        for j in range(speeds.size):
-            key = (round(co[i, j], 5), round(hc[i, j], 2))
+    for j, s in enumerate(speeds):
+        idx = np.nonzero(m.speed_rpm == s)[0]
+        idx = idx[np.argsort(m.air_flow_gps[idx])]
+        fits = np.empty((idx.size, 2))
+        for k, i in enumerate(idx):
+            key = (round(float(m.co_pct[i]), 5), round(float(m.hc_ppm[i]), 2))
             if key not in cache:
-                cache[key] = _fit_mixing(co[i, j], hc[i, j], y, z)
-            sigma[i, j], hcf[i, j] = cache[key]
+                cache[key] = _fit_mixing(key[0], key[1], y, z)
+            fits[k] = cache[key]
+        a = m.air_flow_gps[idx] / 1000.0
+        sigma[:, j] = np.interp(air_axis, a, fits[:, 0])
+        hcf[:, j] = np.interp(air_axis, a, fits[:, 1])
     return AirMap(
         air_kgps=air_axis, omega_radps=speeds * math.pi / 30.0, torque_Nm=torque, loss_Nm=loss,
         sigma=sigma, hc_frac=hcf, nox_ppm=nox, o2_pct=o2,
