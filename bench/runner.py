@@ -156,12 +156,20 @@ def run_experiment(
     rt_priority: int | None = None,
     cpu: int | None = None,
     lock_memory: bool = False,
+    xcp: str | None = None,
+    xcp_seed_key=None,
+    replay_calibration: Path | str | list | None = None,
+    on_xcp: Callable[[Any], None] | None = None,
 ) -> RunResult:
     """What ``bench run`` does (module docstring); ``parts``: a registry other than
     ``bench.parts.PARTS`` (a bench with parts of your own); ``overwrite``: an ``out`` folder that
     holds an earlier run is cleared first (else it is an error); ``status``: a status line on
     stderr (bench.status); ``rt_priority``, ``cpu``, ``lock_memory``: SCHED_FIFO priority, CPU
-    affinity and mlockall for the loop's thread where permitted (bench.rt; recorded in run.json)."""
+    affinity and mlockall for the loop's thread where permitted (bench.rt; recorded in run.json);
+    ``xcp``: an XCP slave (``udp[:PORT]``, ``udp:HOST:PORT``, ``can`` on the ``can`` bus; bench.xcp)
+    with ``xcp_seed_key`` (a bench.xcp.seedkey plug-in: calibration locked until UNLOCK) and
+    ``on_xcp(server)`` called once it listens; ``replay_calibration``: a run folder (or its
+    calibration events) whose recorded calibration changes are applied at their times."""
     exp = params.experiment
     from bench import rt as rt_opts
 
@@ -191,6 +199,20 @@ def run_experiment(
         from bench.can.bridge import CanBridge
 
         bridge = CanBridge(can_config, blf_path=run_dir / "can.blf" if run_dir is not None else None)
+    xcp_server = replay = None
+    if xcp is not None:
+        from bench.xcp.server import XcpServer
+
+        xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, bridge=bridge, seed_key=xcp_seed_key)
+        cfg["run"]["xcp"] = xcp
+    if replay_calibration is not None:
+        from bench.xcp.record import Replay, load_run_calibration
+
+        events = (replay_calibration if isinstance(replay_calibration, list)
+                  else load_run_calibration(replay_calibration))
+        replay = Replay(bench, events, dt_s)
+        cfg["run"]["replay_calibration"] = (str(replay_calibration) if not isinstance(replay_calibration, list)
+                                            else "events")
 
     # the logged signals in catalogue order; the 1 Hz analyser ones appear after its first reading
     analyzer = tuple(s.name for s in catalogue.SIGNALS if s.name.startswith("analyzer."))
@@ -242,6 +264,10 @@ def run_experiment(
             bridge.publish(t, {**s, "throttle.source": float(control.state.source)})
 
         tasks.append(Task("can", dt_s, publish))
+    if xcp_server is not None:
+        tasks.append(xcp_server.task())
+    if replay is not None:
+        tasks.append(Task("replay_calibration", dt_s, replay.on_step))
     status_line = None
     if status:
         from bench.status import StatusLine
@@ -258,7 +284,7 @@ def run_experiment(
     log_task(0.0, first)
     # fast mode without per-step hooks (CAN polling, on_step): the bench runs the steps between
     # two loop tasks in one call (same values, see Bench.advance)
-    per_step = bridge is not None or on_step is not None
+    per_step = bridge is not None or on_step is not None or xcp_server is not None or replay is not None
     block = None
     if not per_step and str(speed) == "fast":
         # fast mode: the compiled loop records the logged samples itself, handed over in blocks
@@ -279,6 +305,10 @@ def run_experiment(
     loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop,
                         advance=None if per_step else advance, block=block)
     realtime = rt_opts.apply(rt_priority, cpu, lock_memory)
+    if xcp_server is not None:
+        xcp_server.start()
+        if on_xcp is not None:
+            on_xcp(xcp_server)
     signals = handle_stop_signals(stop)  # SIGINT/SIGTERM/SIGHUP: "interrupted"; kept until run.json is written
     try:
         result = loop.run()
@@ -328,15 +358,31 @@ def run_experiment(
         fatal = next((r.fatal for r in runners if r.fatal), None)
         if fatal and outcome != "failed":  # a write error while closing the files
             outcome, reason = "failed", fatal
+        calibration = None
+        if xcp_server is not None:
+            xcp_server.close()
+            sink_stats["xcp"] = xcp_server.report()
+            calibration = xcp_server.calibration_log
+        if replay is not None:
+            calibration = (calibration or []) + replay.calibration_log
         if bridge is not None:
             bridge.close()
             sink_stats["can"] = {**bridge.health, "stats": bridge.stats()}
+        if calibration and run_dir is not None and (run_dir / "measurement.mf4").is_file():
+            from bench.xcp.calibration import characteristics
+            from bench.xcp.record import write_mdf_group
+
+            try:
+                write_mdf_group(run_dir / "measurement.mf4", calibration, [c.name for c in characteristics(bench)])
+            except Exception as exc:  # noqa: BLE001 - run.json still holds the record
+                sink_stats.setdefault("xcp", {})["mdf_error"] = f"{type(exc).__name__}: {exc}"
         if run_dir is not None:
             write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
                            outcome=outcome, reason=reason,
                            extra={"loop": {**result.as_dict(), "realtime": realtime.as_dict()},
                                   "summary": stats.as_dict(), "sinks": sink_stats,
                                   "faults": bench.parts["faults"].report(),
+                                  **({"calibration": calibration} if calibration is not None else {}),
                                   "sink_status": {k: v for k, v in info.meta.items() if k != "start_time_utc"}})
         signals.restore()
     code = 0 if outcome == "completed" else 1 if outcome == "failed" else (signals.exit_code or 130)

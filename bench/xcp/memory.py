@@ -1,0 +1,89 @@
+"""The slave's address space: where each catalogue signal and each calibratable parameter lives.
+
+Addresses depend only on the build (the signal catalogue and the characteristic list of
+``bench.xcp.calibration``), not on the run: the A2L that ``bench xcp a2l`` writes for a build
+matches every bench of that build with the same experiment kind.
+
+* ``MEASUREMENT_BASE``: one float64 (8 bytes, Intel) per non-bundle catalogue signal, in catalogue
+  order (``bench.signals.SIGNALS``); read-only. The values are those after the last completed
+  physics step; a signal this bench does not have reads NaN.
+* ``CALIBRATION_BASE``: segment 0, one 8-byte slot per characteristic (FLOAT64_IEEE, or UBYTE in
+  the slot's first byte for a switch), two pages: 0 the working page (RAM, writable), 1 the
+  reference page (the run's start values, read-only).
+* ``INFO_BASE``: read-only text the slave points the MTA at (GET_ID, event channel names).
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench import signals as catalogue
+
+MEASUREMENT_BASE = 0x0001_0000
+CALIBRATION_BASE = 0x0008_0000
+INFO_BASE = 0x000F_0000
+SLOT = 8
+
+
+def measurement_names() -> tuple[str, ...]:
+    """The measured signals in address order (every catalogue signal that is a number)."""
+    return tuple(s.name for s in catalogue.SIGNALS if not s.bundle)
+
+
+def measurement_address(name: str, names: tuple[str, ...] | None = None) -> int:
+    return MEASUREMENT_BASE + SLOT * (names or measurement_names()).index(name)
+
+
+@dataclass(frozen=True)
+class Region:
+    start: int
+    size: int
+
+    def holds(self, address: int, n: int) -> bool:
+        return self.start <= address and address + n <= self.start + self.size
+
+
+def pack_value(kind: str, v: float) -> bytes:
+    if kind == "u1":
+        return bytes([int(v)]) + bytes(SLOT - 1)
+    return struct.pack("<d", float(v))
+
+
+def unpack_value(kind: str, b: bytes) -> float:
+    if kind == "u1":
+        return float(b[0])
+    return struct.unpack("<d", bytes(b[:SLOT]))[0]
+
+
+class MeasurementImage:
+    """The measured values after the last completed step, as the bytes UPLOAD and DAQ read."""
+
+    def __init__(self, bench) -> None:
+        self.names = measurement_names()
+        self.values = np.full(len(self.names), np.nan)
+        self.bytes = self.values.view(np.uint8)
+        bus = list(bench._bus_names)
+        pairs = [(i, bus.index(n)) for i, n in enumerate(self.names) if n in bus]
+        self._img_idx = np.array([p[0] for p in pairs], dtype=np.intp)
+        self._bus_idx = np.array([p[1] for p in pairs], dtype=np.intp)
+        self._bus = bench._bus
+        self._jitter = self.names.index("loop.jitter_us") if "loop.jitter_us" in self.names else -1
+        self._overruns = self.names.index("loop.overruns") if "loop.overruns" in self.names else -1
+        self.region = Region(MEASUREMENT_BASE, SLOT * len(self.names))
+        self.update()
+
+    def update(self, values=None) -> None:
+        """Copy the bus (and the loop's own signals from ``values``) into the image."""
+        self.values[self._img_idx] = self._bus[self._bus_idx]
+        if values is not None:
+            if self._jitter >= 0:
+                self.values[self._jitter] = values.get("loop.jitter_us", np.nan)
+            if self._overruns >= 0:
+                self.values[self._overruns] = values.get("loop.overruns", np.nan)
+
+    def read(self, address: int, n: int) -> bytes:
+        off = address - MEASUREMENT_BASE
+        return self.bytes[off:off + n].tobytes()

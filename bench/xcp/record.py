@@ -1,0 +1,107 @@
+"""The record of a run's calibration: the MDF4 channel group, run.json, and the replay.
+
+Every change that reached the bench (``XcpSlave.calibration_log``: ``t_s`` the simulated time from
+which the value acts, i.e. the end of the step after which it was applied, ``name`` the
+characteristic, ``old``, ``new``, ``how`` the XCP command) goes
+
+* into ``run.json`` as ``calibration`` (a list of those dicts, in order);
+* into ``measurement.mf4`` as the channel group ``calibration``: master ``time_s`` and the channels
+  ``calibration.parameter`` (the characteristic's number with a value-to-text conversion to its
+  name), ``calibration.old`` and ``calibration.new``.
+
+``bench run --replay-calibration RUN_DIR`` (:class:`Replay`) applies the same changes at the same
+simulated times, through the same characteristic setters, so a fast run reproduces a live-tuned
+one from its folder.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from bench.config import ConfigError
+
+GROUP = "calibration"
+
+
+def write_mdf_group(path: Path | str, log: list[dict], names: list[str]) -> None:
+    """Append the ``calibration`` channel group to an MDF4 file (rewritten in place)."""
+    if not log:
+        return
+    from asammdf import MDF, Signal
+
+    path = Path(path)
+    t = np.array([e["t_s"] for e in log], dtype=float)
+    index = np.array([names.index(e["name"]) for e in log], dtype=np.uint16)
+    used = sorted(set(index.tolist()))
+    conv = {f"val_{i}": float(k) for i, k in enumerate(used)}
+    conv.update({f"text_{i}": names[k].encode() for i, k in enumerate(used)})
+    sigs = [Signal(index, t, name="calibration.parameter", conversion=conv, comment="characteristic changed"),
+            Signal(np.array([e["old"] for e in log], dtype=float), t, name="calibration.old", comment="value before"),
+            Signal(np.array([e["new"] for e in log], dtype=float), t, name="calibration.new", comment="value after")]
+    tmp = path.with_suffix(".cal.mf4")
+    with MDF(path) as mdf:
+        mdf.append(sigs, comment=GROUP, acq_name=GROUP)
+        mdf.save(tmp, overwrite=True)
+    tmp.replace(path)
+
+
+def read_mdf_group(path: Path | str) -> list[dict]:
+    """The calibration events of an MDF4 file (``t_s``, ``name``, ``old``, ``new``)."""
+    from asammdf import MDF
+
+    with MDF(path) as mdf:
+        for gi, g in enumerate(mdf.groups):
+            if g.channel_group.acq_name == GROUP or (g.channel_group.comment or "") == GROUP:
+                par = mdf.get("calibration.parameter", group=gi, raw=False)
+                old = mdf.get("calibration.old", group=gi)
+                new = mdf.get("calibration.new", group=gi)
+                return [{"t_s": float(t), "name": (n.decode() if isinstance(n, bytes) else str(n)),
+                         "old": float(o), "new": float(v)}
+                        for t, n, o, v in zip(par.timestamps, par.samples, old.samples, new.samples)]
+    return []
+
+
+def load_run_calibration(run_dir: Path | str) -> list[dict]:
+    """The calibration events a run folder's run.json recorded (ConfigError when it has none)."""
+    p = Path(run_dir) / "run.json"
+    if not p.is_file():
+        raise ConfigError(f"--replay-calibration {run_dir}: no run.json there (a bench run folder is expected)")
+    doc = json.loads(p.read_text())
+    events = doc.get("calibration")
+    if events is None:
+        raise ConfigError(f"--replay-calibration {run_dir}: its run.json has no calibration record (a run with "
+                          "--xcp records one)")
+    return list(events)
+
+
+class Replay:
+    """A loop task at the physics rate applying recorded changes at their times."""
+
+    def __init__(self, bench, events: list[dict], dt_s: float) -> None:
+        from bench.xcp.calibration import by_name
+
+        chars = by_name(bench)
+        for e in events:
+            if e["name"] not in chars:
+                raise ConfigError(f"--replay-calibration: {e['name']!r} is not a characteristic of this bench "
+                                  f"(it has {', '.join(sorted(chars))})")
+            chars[e["name"]].check(e["new"])
+        self.bench, self.chars = bench, chars
+        self.events = sorted(events, key=lambda e: e["t_s"])
+        self.i = 0
+        self.tol = 1e-6 * dt_s
+        self.calibration_log: list[dict] = []
+
+    def on_step(self, t_s: float, values=None) -> None:
+        ev = self.events
+        while self.i < len(ev) and ev[self.i]["t_s"] <= t_s + self.tol:
+            e = ev[self.i]
+            c = self.chars[e["name"]]
+            old = c.get(self.bench)
+            c.set(self.bench, float(e["new"]))
+            self.calibration_log.append({"t_s": float(t_s), "name": e["name"], "old": old, "new": float(e["new"]),
+                                         "how": "replay"})
+            self.i += 1

@@ -1,0 +1,55 @@
+"""The XCP slave of a run: transport + slave + the loop task, and what the run folder keeps.
+
+``XcpServer(bench, spec, dt_s=, log_rate_Hz=)`` opens the transport (``--xcp udp[:PORT]`` or
+``--xcp can`` with the CAN bridge), ``task()`` is the loop task at the physics rate that steps
+the slave (``XcpSlave.on_step``), ``close()`` stops it; ``report()`` goes into run.json (``xcp``),
+``calibration_log`` into run.json (``calibration``) and the MDF4 (bench.xcp.record).
+"""
+
+from __future__ import annotations
+
+from bench.config import ConfigError
+from bench.loop import Task
+from bench.xcp.slave import XcpSlave
+from bench.xcp.transport import CAN_MAX, UDP_MAX_CTO, UDP_MAX_DTO, UdpXcp, parse_spec
+
+
+class XcpServer:
+    def __init__(self, bench, spec: str, *, dt_s: float, log_rate_Hz: float, bridge=None, seed_key=None,
+                 a2l_name: str = "bench") -> None:
+        self.kind, host, port = parse_spec(spec)
+        self.spec = spec
+        if self.kind == "can":
+            if bridge is None:
+                raise ConfigError("--xcp can: needs --can (XCP on CAN travels on the bus the CAN bridge has open)")
+            self.slave = XcpSlave(bench, dt_s=dt_s, log_rate_Hz=log_rate_Hz, max_cto=CAN_MAX, max_dto=CAN_MAX,
+                                  a2l_name=a2l_name, seed_key=seed_key, transport="CAN")
+            from bench.xcp.can import CanXcp
+
+            self.transport = CanXcp(self.slave, bridge)
+        else:
+            self.slave = XcpSlave(bench, dt_s=dt_s, log_rate_Hz=log_rate_Hz, max_cto=UDP_MAX_CTO, max_dto=UDP_MAX_DTO,
+                                  a2l_name=a2l_name, seed_key=seed_key, transport="UDP")
+            self.transport = UdpXcp(self.slave, host, port)
+        self.dt_s = dt_s
+
+    @property
+    def address(self):
+        return getattr(self.transport, "address", None)
+
+    @property
+    def calibration_log(self) -> list[dict]:
+        return self.slave.calibration_log
+
+    def start(self) -> None:
+        self.transport.start()
+
+    def task(self) -> Task:
+        return Task("xcp", self.dt_s, self.slave.on_step)
+
+    def close(self) -> None:
+        self.transport.close()
+
+    def report(self) -> dict:
+        return {"spec": self.spec, **self.transport.stats(), **self.slave.stats(),
+                "events": [{"channel": i, "name": e.name, "period_s": e.period_s} for i, e in enumerate(self.slave.events)]}

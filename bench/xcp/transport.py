@@ -1,0 +1,150 @@
+"""XCP transport layers of the bench's slave: XCP on Ethernet (UDP) and XCP on CAN.
+
+UDP (ASAM XCP on Ethernet): every packet carries a 4-byte header, LEN (WORD, the packet's
+length) and CTR (WORD, the sender's counter); one datagram may hold several packets. The slave
+binds to 127.0.0.1 by default (SPEC 14: loopback unless another address is asked for) and answers,
+and sends its DAQ packets to, the address the last CONNECT came from. MAX_CTO 255, MAX_DTO 1024.
+
+CAN (ASAM XCP on CAN): one packet per frame, the master's commands on one identifier and the
+slave's responses, events and DAQ packets on another (both in the bench's DBC as ``XCP_Master``
+and ``XCP_Slave``); MAX_CTO = MAX_DTO = 8. The frames travel on the bus the CAN bridge
+(``--can``) has open: ``CanXcp.on_frame`` takes the master's frames from the bridge's receive
+path, and the slave's frames go out through the same python-can bus.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import socket
+import struct
+import threading
+
+from bench.config import ConfigError
+
+log = logging.getLogger("bench.xcp")
+
+DEFAULT_UDP_PORT = 5555
+UDP_MAX_CTO = 255
+UDP_MAX_DTO = 1024
+CAN_MAX = 8
+
+
+def parse_spec(spec: str) -> tuple[str, str, int]:
+    """``--xcp udp[:PORT]``, ``udp:HOST:PORT`` or ``can`` -> (kind, host, port)."""
+    parts = spec.split(":")
+    kind = parts[0].strip().lower()
+    if kind == "can":
+        if len(parts) != 1:
+            raise ConfigError(f"--xcp {spec!r}: 'can' takes no options (the CAN ids are in the DBC)")
+        return "can", "", 0
+    if kind != "udp" or len(parts) > 3:
+        raise ConfigError(f"--xcp {spec!r}: use udp[:PORT], udp:HOST:PORT or can")
+    host, port = "127.0.0.1", DEFAULT_UDP_PORT
+    if len(parts) == 2:
+        port = parts[1]
+    elif len(parts) == 3:
+        host, port = parts[1] or host, parts[2]
+    try:
+        port = int(port)
+    except ValueError:
+        raise ConfigError(f"--xcp {spec!r}: port {port!r} is not a number (1..65535, 0: any free port)") from None
+    if not 0 <= port <= 65535:
+        raise ConfigError(f"--xcp {spec!r}: port {port} outside 0..65535")
+    return "udp", host, port
+
+
+class UdpXcp:
+    """The slave on a UDP socket, served by a daemon thread."""
+
+    def __init__(self, slave, host: str = "127.0.0.1", port: int = DEFAULT_UDP_PORT) -> None:
+        self.slave = slave
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port))
+        except OSError as e:
+            self.sock.close()
+            raise ConfigError(f"--xcp udp:{host}:{port}: cannot bind ({e.strerror or e}); choose another port") from None
+        self.sock.settimeout(0.1)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
+        self.address = self.sock.getsockname()
+        self.peer = None
+        self.ctr = 0
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="xcp-udp", daemon=True)
+        self.datagrams_in = 0
+        self.bad_frames = 0
+        slave.send_dto = self.send_packets
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _frame(self, packet: bytes) -> bytes:
+        self.ctr = (self.ctr + 1) & 0xFFFF
+        return struct.pack("<HH", len(packet), self.ctr) + packet
+
+    def send_packets(self, packets: list[bytes], peer=None) -> int:
+        """Send packets to the master (several per datagram up to MAX_DTO); returns how many were lost."""
+        peer = peer or self.peer
+        if peer is None:
+            return len(packets)
+        lost = 0
+        with self._send_lock:
+            buf, n = bytearray(), 0
+            for p in packets:
+                f = self._frame(p)
+                if buf and len(buf) + len(f) > UDP_MAX_DTO + 4:
+                    lost += self._sendto(bytes(buf), peer, n)
+                    buf, n = bytearray(), 0
+                buf += f
+                n += 1
+            if buf:
+                lost += self._sendto(bytes(buf), peer, n)
+        return lost
+
+    def _sendto(self, data: bytes, peer, n: int) -> int:
+        try:
+            self.sock.sendto(data, peer)
+            return 0
+        except OSError as e:
+            if e.errno not in (errno.ENOBUFS, errno.EAGAIN, errno.ECONNREFUSED, errno.EWOULDBLOCK):
+                log.warning("XCP UDP send: %s", e)
+            return n
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, peer = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                continue
+            self.datagrams_in += 1
+            off = 0
+            while off + 4 <= len(data):
+                length, _ctr = struct.unpack_from("<HH", data, off)
+                packet = data[off + 4:off + 4 + length]
+                off += 4 + length
+                if length == 0 or len(packet) < length:
+                    self.bad_frames += 1
+                    break
+                if packet[0] == 0xFF:  # CONNECT: this master gets the answers and the DAQ packets
+                    self.peer = peer
+                out = self.slave.handle(packet)
+                if out:
+                    self.send_packets(out, peer)
+            if off != len(data):
+                self.bad_frames += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(1.0)
+        self.sock.close()
+
+    def stats(self) -> dict:
+        return {"transport": "udp", "address": f"{self.address[0]}:{self.address[1]}", "datagrams_in": self.datagrams_in,
+                "bad_frames": self.bad_frames}
