@@ -180,8 +180,31 @@ def run_experiment(
     params = dataclasses.replace(params, daq=dataclasses.replace(params.daq, rate_Hz=rate))
     bench = Bench(params) if parts is None else Bench(params, parts)  # bad configuration fails here
     bench.check_step(dt_s)  # a step too large for the fastest time constant fails here
+    xcp_server = replay = None
+    if xcp is not None:  # (bad --xcp options fail here, before anything is written)
+        from bench.xcp.server import XcpServer
+        from bench.xcp.transport import parse_spec
+
+        if parse_spec(xcp)[0] == "can":
+            if can_config is None:
+                raise ConfigError("--xcp can: needs --can (XCP on CAN travels on the bus the CAN bridge has open)")
+        else:  # the UDP port is bound now: a port in use is an error before the run folder exists
+            xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, seed_key=xcp_seed_key)
+    elif xcp_seed_key is not None:
+        raise ConfigError("--xcp-key: needs --xcp (it locks the XCP slave's calibration)")
+    if replay_calibration is not None:
+        from bench.xcp.record import Replay, load_run_calibration
+
+        events = (replay_calibration if isinstance(replay_calibration, list)
+                  else load_run_calibration(replay_calibration))
+        replay = Replay(bench, events, dt_s)
     if write_files:
-        check_out(out, overwrite)
+        try:
+            check_out(out, overwrite)
+        except BaseException:
+            if xcp_server is not None:
+                xcp_server.close()
+            raise
         if not params.daq.files:
             warnings.warn("daq.files is empty: this run writes no measurement file (only run.json)",
                           UserWarning, stacklevel=2)
@@ -199,18 +222,13 @@ def run_experiment(
         from bench.can.bridge import CanBridge
 
         bridge = CanBridge(can_config, blf_path=run_dir / "can.blf" if run_dir is not None else None)
-    xcp_server = replay = None
-    if xcp is not None:
+    if xcp_server is None and xcp is not None:  # on the CAN bridge's bus
         from bench.xcp.server import XcpServer
 
         xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, bridge=bridge, seed_key=xcp_seed_key)
+    if xcp is not None:
         cfg["run"]["xcp"] = xcp
-    if replay_calibration is not None:
-        from bench.xcp.record import Replay, load_run_calibration
-
-        events = (replay_calibration if isinstance(replay_calibration, list)
-                  else load_run_calibration(replay_calibration))
-        replay = Replay(bench, events, dt_s)
+    if replay is not None:
         cfg["run"]["replay_calibration"] = (str(replay_calibration) if not isinstance(replay_calibration, list)
                                             else "events")
 

@@ -187,3 +187,53 @@ def test_pyxcp_connects_reads_speed_and_identifies_the_a2l(live):
             x.shortUpload(8, 0x0700_0000)  # nothing there: ERR_ACCESS_DENIED
         x.disconnect()
     assert server.slave.errors["ACCESS_DENIED"] >= 1
+
+
+# ------------------------------------------------------------------ the A2L
+def test_a2l_parses_with_pya2ldb_and_matches_the_slave(tmp_path, slave):
+    pya2l = pytest.importorskip("pya2l")
+    from pya2l import model
+    from pya2l.api.validate import Validator
+
+    from bench.cli.__main__ import main
+
+    path = tmp_path / "bench.a2l"
+    assert main(["xcp", "a2l", "sine_load", "-o", str(path)]) == 0
+    s = pya2l.import_a2l(str(path), in_memory=True, progress_bar=False, loglevel="ERROR")
+    errors = [d for d in Validator(s)() if d.type.name == "ERROR"]
+    assert not errors
+    meas = {m.name: m for m in s.query(model.Measurement).all()}
+    chars = {c.name: c for c in s.query(model.Characteristic).all()}
+    from bench.xcp.memory import measurement_names
+
+    assert set(meas) == set(measurement_names())
+    assert set(chars) == {c.name for c in slave.chars}
+    m = meas["engine.speed_rpm"]
+    assert (m.datatype, m.ecu_address.address, m.lowerLimit, m.upperLimit) == (
+        "FLOAT64_IEEE", measurement_address("engine.speed_rpm"), 0.0, 10000.0)
+    _, a = _char(slave, "engine.wall_wetting.tau_s")
+    c = chars["engine.wall_wetting.tau_s"]
+    assert (c.type, c.address, c.upperLimit, c.deposit) == ("VALUE", a, 60.0, "RL_FLOAT64")
+    assert 0.0 < c.lowerLimit < 1e-300  # (0, 60]: the open lower end as the next double
+    units = {cm.name: cm.unit for cm in s.query(model.CompuMethod).all()}
+    assert units[m.conversion] == "rpm" and units[c.conversion] == "s"
+    text = path.read_text(encoding="latin-1")
+    assert text.count("/begin EVENT ") == len(slave.events) == 3
+    assert "XCP_ON_UDP_IP" in text and "0x0104 5555 ADDRESS \"127.0.0.1\"" in text
+    # the EPK of the A2L is what the slave holds at ADDR_EPK
+    from bench.xcp.memory import EPK_ADDRESS, epk
+
+    assert f'EPK "{epk()}"' in text
+    r = one(slave, Cmd.SHORT_UPLOAD, len(epk()), 0, 0, *struct.pack("<I", EPK_ADDRESS))
+    assert r[1:].decode() == epk()
+
+
+def test_a2l_of_a_tes_experiment_has_the_tes_characteristics(tmp_path):
+    from bench.xcp.a2l import generate
+
+    text = generate(load_params("tes_rising"))
+    for name in ("tes.hysteresis_kPa", "tes.open_duration_s", "signal_generator.amplitude",
+                 "signal_generator.frequency_Hz", "faults.misfire.switch", "brake.kp_per_rpm",
+                 "engine.ecu.lambda_control.jump"):
+        assert f"/begin CHARACTERISTIC {name} " in text
+    assert "/begin CHARACTERISTIC tes." not in generate(load_params("sine_load"))

@@ -25,6 +25,7 @@ SUBCOMMANDS = {
     "wiring": "bench.cli.wiring",
     "sweep": "bench.cli.sweep",
     "map": "bench.cli.map",
+    "xcp": "bench.cli.xcp",
 }
 
 

@@ -27,6 +27,14 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="publish CAN frames and accept commands: INTERFACE:CHANNEL[,KEY=VALUE] (socketcan:vcan0, "
                         "pcan:PCAN_USBBUS1, vector:0, virtual:bench), udp_multicast[:GROUP[:PORT]][@IFACE] (loopback "
                         "only unless @IFACE); without a value python-can's own configuration")
+    p.add_argument("--xcp", default=None, metavar="udp[:PORT]|can",
+                   help="XCP slave for measurement and calibration (pyxcp, CANape, INCA): udp[:PORT] on 127.0.0.1 "
+                        "(default port 5555), udp:HOST:PORT, or can on the --can bus; A2L from 'bench xcp a2l'")
+    p.add_argument("--xcp-key", default=None, metavar="MODULE:OBJECT|hmac:SECRET",
+                   help="lock calibration behind seed & key (GET_SEED/UNLOCK): a plug-in object with "
+                        "key(resource, seed) -> bytes, or hmac:SECRET for the shipped HMAC-SHA256 algorithm")
+    p.add_argument("--replay-calibration", default=None, metavar="RUN_DIR",
+                   help="apply the calibration changes recorded in RUN_DIR's run.json at their simulated times")
     p.add_argument("--rerun", default="off", metavar="save|off|URL",
                    help="Rerun recording: save (run.rrd in the run folder), a viewer URL, or off (default)")
     p.add_argument("--can-bitrate", type=int, default=None, metavar="BIT/S",
@@ -63,6 +71,19 @@ def _f(v: float, fmt: str = ".3f") -> str:
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
 
 
+def _seed_key(spec: str | None):
+    if spec is None:
+        return None
+    from bench.xcp.seedkey import load_plugin
+
+    return load_plugin(spec)
+
+
+def _announce_xcp(server) -> None:
+    where = f"udp {server.address[0]}:{server.address[1]}" if server.kind == "udp" else "CAN (ids in the DBC)"
+    print(f"bench run: XCP slave on {where}", file=sys.stderr, flush=True)
+
+
 def main(args: argparse.Namespace) -> int:
     from bench.params import load_params
     from bench.runner import run_experiment
@@ -72,7 +93,9 @@ def main(args: argparse.Namespace) -> int:
     res = run_experiment(params, out=args.out, logs_root=args.logs, speed=args.speed, dt_s=args.dt,
                          rate_Hz=args.rate, duration_s=args.duration, can=args.can, rerun=args.rerun,
                          can_bitrate=args.can_bitrate, overwrite=args.overwrite, status=not args.quiet,
-                         rt_priority=args.rt_priority, cpu=args.cpu, lock_memory=args.lock_memory)
+                         rt_priority=args.rt_priority, cpu=args.cpu, lock_memory=args.lock_memory,
+                         xcp=args.xcp, xcp_seed_key=_seed_key(args.xcp_key), replay_calibration=args.replay_calibration,
+                         on_xcp=None if args.quiet else _announce_xcp)
     if args.quiet:
         return 0 if res.loop.outcome == "completed" else (130 if res.loop.outcome == "interrupted" else 1)
     s, loop = res.summary, res.loop

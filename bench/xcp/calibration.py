@@ -142,10 +142,13 @@ def _siggen(key: str, unit: str, description: str, params_cls) -> Characteristic
                    lambda bench, v: bench.siggen.update(**{name: float(v)}))
 
 
-def characteristics(bench) -> list[Characteristic]:
-    """The calibratable parameters of ``bench`` (a ``bench.dyno.Bench``), in a fixed order (their
-    calibration addresses follow it)."""
+def characteristics(source) -> list[Characteristic]:
+    """The calibratable parameters of a bench (a ``bench.dyno.Bench``, or the ``BenchParams`` it is
+    built from), in a fixed order (their calibration addresses follow it): the same list for every
+    bench of a build and experiment kind."""
     from bench.params import BenchParams
+
+    tes = source.is_tes if hasattr(source, "is_tes") else source.experiment.kind == "tes"
 
     P = BenchParams
     out = [
@@ -165,7 +168,7 @@ def characteristics(bench) -> list[Characteristic]:
         _siggen("signal_generator.frequency_Hz", "Hz", "signal generator frequency", P),
         _siggen("signal_generator.offset", "deg", "signal generator offset (throttle)", P),
     ]
-    if bench.tes is not None:
+    if tes:
         out += [
             _ranged(P, "tes.hysteresis_kPa", "kPa", "TES trigger re-arm band about the learned level",
                     lambda b: float(b.trigger.constants.hysteresis_kPa),

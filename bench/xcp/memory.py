@@ -10,7 +10,8 @@ matches every bench of that build with the same experiment kind.
 * ``CALIBRATION_BASE``: segment 0, one 8-byte slot per characteristic (FLOAT64_IEEE, or UBYTE in
   the slot's first byte for a switch), two pages: 0 the working page (RAM, writable), 1 the
   reference page (the run's start values, read-only).
-* ``INFO_BASE``: read-only text the slave points the MTA at (GET_ID, event channel names).
+* ``INFO_BASE``: read-only text the slave points the MTA at (GET_ID, event channel names);
+  ``EPK_ADDRESS``: the build's EPK text, which the A2L's EPK names (a tool checks the two agree).
 """
 
 from __future__ import annotations
@@ -25,7 +26,16 @@ from bench import signals as catalogue
 MEASUREMENT_BASE = 0x0001_0000
 CALIBRATION_BASE = 0x0008_0000
 INFO_BASE = 0x000F_0000
+EPK_ADDRESS = INFO_BASE + 0x8000  # the build's EPK text (the A2L's EPK / ADDR_EPK)
 SLOT = 8
+
+
+def epk() -> str:
+    """The build identification the A2L and the slave share: version and compiled-sources key."""
+    from bench import __version__
+    from bench._jit import KEY
+
+    return f"bench {__version__} {KEY}"
 
 
 def measurement_names() -> tuple[str, ...]:

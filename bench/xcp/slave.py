@@ -39,7 +39,7 @@ import numpy as np
 
 from bench.xcp import memory
 from bench.xcp.calibration import Characteristic, OutOfRange, characteristics
-from bench.xcp.memory import (CALIBRATION_BASE, INFO_BASE, SLOT, MeasurementImage, Region, pack_value,
+from bench.xcp.memory import (CALIBRATION_BASE, EPK_ADDRESS, INFO_BASE, SLOT, MeasurementImage, Region, pack_value,
                               unpack_value)
 from bench.xcp.protocol import (PID_ERR, TS_UNIT_1US, Cmd, Err, Resource, XcpError, err, need, res, time_cycle,
                                 u16, u32)
@@ -117,6 +117,7 @@ class XcpSlave:
         self.send_dto: Callable[[list[bytes]], int] | None = None  # set by the transport; returns packets lost
         self.connected = False
         self.mta = 0
+        self._epk = memory.epk().encode("ascii")
         self.info = b""  # what the MTA points at in INFO_BASE (GET_ID, event names)
         self.protected = Resource.CAL_PAG if seed_key is not None else 0
         self._seed: tuple[int, bytes] | None = None
@@ -326,6 +327,9 @@ class XcpSlave:
         if self.cal_region.holds(address, n):
             off = address - CALIBRATION_BASE
             return bytes(self.pages[self.xcp_page][off:off + n])
+        if EPK_ADDRESS <= address and address + n <= EPK_ADDRESS + len(self._epk):
+            off = address - EPK_ADDRESS
+            return self._epk[off:off + n]
         if INFO_BASE <= address and address + n <= INFO_BASE + len(self.info):
             off = address - INFO_BASE
             return self.info[off:off + n]
