@@ -156,15 +156,10 @@ def live():
     th.join(30)
 
 
-def master(port: int):
-    from pyxcp.config import create_application_from_config
-    from pyxcp.master import Master
+def master(port: int, **kw):
+    from bench.xcp.pyxcp_master import udp_master
 
-    # pyxcp's error handler retries or exits on an ERR packet; the tests want the ERR itself
-    app = create_application_from_config({"Transport": {"Eth": {"host": "127.0.0.1", "port": port,
-                                                                "protocol": "UDP"}},
-                                          "General": {"disable_error_handling": True}})
-    return Master("eth", config=app)
+    return udp_master(port, **kw)  # pyxcp's error handler off: the tests want each ERR itself
 
 
 def test_pyxcp_connects_reads_speed_and_identifies_the_a2l(live):
@@ -237,3 +232,99 @@ def test_a2l_of_a_tes_experiment_has_the_tes_characteristics(tmp_path):
                  "engine.ecu.lambda_control.jump"):
         assert f"/begin CHARACTERISTIC {name} " in text
     assert "/begin CHARACTERISTIC tes." not in generate(load_params("sine_load"))
+
+
+# ------------------------------------------------------------------ DAQ with pyxcp
+DAQ_SIGNALS = ("engine.speed_rpm", "engine.torque_Nm", "engine.map_kPa", "engine.air_flow_gps",
+               "engine.throttle_air_flow_gps", "engine.fuel_injected_gps", "engine.fuel_cylinder_gps",
+               "engine.film_mass_mg", "engine.lambda", "ecu.lambda_sensor", "ecu.fuel_correction", "exhaust.co_pct",
+               "exhaust.co2_pct", "exhaust.hc_ppm", "exhaust.nox_ppm", "exhaust.o2_pct", "throttle.setpoint_deg",
+               "throttle.angle_deg", "brake.torque_Nm", "lambda_meter.lambda")
+
+
+def test_daq_20_signals_on_the_physics_event_loses_no_odt(live):
+    import time
+
+    from bench.xcp.pyxcp_master import DaqCollector, lost_by_timestamps, start_daq
+
+    server = live["server"]
+    policy = DaqCollector()
+    with master(server.address[1], policy=policy) as x:
+        x.connect()
+        info = x.getDaqProcessorInfo()
+        assert info.daqProperties.daqConfigType == "DYNAMIC" and info.maxEventChannel == 3
+        res_info = x.getDaqResolutionInfo()
+        assert res_info.timestampMode.size == "S4" and res_info.timestampTicks == 1
+        ev = x.getDaqEventInfo(0)
+        assert (ev.eventChannelTimeCycle, ev.eventChannelTimeUnit) == (1, "EVENT_CHANNEL_TIME_UNIT_1MS")
+        c0 = x.getDaqClock()
+        start_daq(x, DAQ_SIGNALS, event=0)  # ALLOC_DAQ/ODT/ODT_ENTRY, SET_DAQ_PTR, WRITE_DAQ x 20, mode, start
+        assert x.getStatus().sessionStatus.daqRunning
+        time.sleep(2.0)
+        x.startStopSynch(0)
+        c1 = x.getDaqClock()
+        time.sleep(0.2)  # the last packets in flight
+        x.disconnect()
+    frames = list(policy.frames)
+    n = len(DAQ_SIGNALS)
+    assert len(frames) > 500
+    assert all(len(f) == 1 + 4 + 8 * n and f[0] == 0 for f in frames)
+    ts = [struct.unpack_from("<I", f, 1)[0] for f in frames]
+    steps = [(b - a) % 2**32 for a, b in zip(ts, ts[1:])]
+    assert set(steps) == {1000}, "a lost (or repeated) ODT: the 1 kHz time stamps must advance by 1000 us"
+    assert lost_by_timestamps(ts, 1000) == 0
+    assert c0.timestamp < ts[0] and ts[-1] <= c1.timestamp
+    values = [struct.unpack_from(f"<{n}d", f, 5) for f in frames]
+    speed = [v[0] for v in values]
+    assert 1900 < min(speed) and max(speed) < 2100
+    assert server.slave.odts_lost == 0
+
+
+def test_daq_event_channels_are_the_loop_task_rates_with_prescaler(slave):
+    sent: list[bytes] = []
+    slave.send_dto = lambda packets: (sent.extend(packets), 0)[1]
+    assert [(e.name, e.every) for e in slave.events] == [("physics_1kHz", 1), ("task_100Hz", 10), ("log_20Hz", 50)]
+    a = measurement_address("engine.speed_rpm")
+    for cmd in ([Cmd.FREE_DAQ], [Cmd.ALLOC_DAQ, 0, 2, 0], [Cmd.ALLOC_ODT, 0, 0, 0, 1], [Cmd.ALLOC_ODT, 0, 1, 0, 2],
+                [Cmd.ALLOC_ODT_ENTRY, 0, 0, 0, 0, 1], [Cmd.ALLOC_ODT_ENTRY, 0, 1, 0, 0, 1],
+                [Cmd.ALLOC_ODT_ENTRY, 0, 1, 0, 1, 1],
+                [Cmd.SET_DAQ_PTR, 0, 0, 0, 0, 0], [Cmd.WRITE_DAQ, 0xFF, 8, 0, *struct.pack("<I", a)],
+                [Cmd.SET_DAQ_PTR, 0, 1, 0, 0, 0], [Cmd.WRITE_DAQ, 0xFF, 8, 0, *struct.pack("<I", a)],
+                [Cmd.SET_DAQ_PTR, 0, 1, 0, 1, 0], [Cmd.WRITE_DAQ, 0xFF, 4, 0, *struct.pack("<I", a + 4)],
+                [Cmd.SET_DAQ_LIST_MODE, 0x10, 0, 0, 2, 0, 1, 0],  # list 0: 20 Hz, time stamps
+                [Cmd.SET_DAQ_LIST_MODE, 0x00, 1, 0, 1, 0, 2, 0]):  # list 1: 100 Hz, prescaler 2, no time stamp
+        assert one(slave, *cmd) == b"\xff", cmd
+    assert one(slave, Cmd.START_STOP_DAQ_LIST, 2, 0, 0) == bytes([0xFF, 0])  # first PID 0
+    assert one(slave, Cmd.START_STOP_DAQ_LIST, 2, 1, 0) == bytes([0xFF, 1])  # list 1: PIDs 1, 2
+    assert one(slave, Cmd.SET_DAQ_LIST_MODE, 0x10, 0, 0, 9, 0, 1, 0) == bytes([0xFE, Err.OUT_OF_RANGE])  # event 9
+    assert one(slave, Cmd.START_STOP_SYNCH, 1) == b"\xff"
+    assert one(slave, Cmd.SET_DAQ_LIST_MODE, 0x10, 0, 0, 1, 0, 1, 0) == bytes([0xFE, Err.DAQ_ACTIVE])
+    for k in range(1, 101):
+        slave.on_step(k * 1e-3)
+    stamped = [p for p in sent if p[0] == 0]
+    assert [struct.unpack_from("<I", p, 1)[0] for p in stamped] == [50_000, 100_000]  # us of simulated time
+    assert [p[0] for p in sent if p[0] != 0] == [1, 2] * 5  # every second 100 Hz event, both ODTs
+    assert all(len(p) == 1 + 8 for p in sent if p[0] == 1) and all(len(p) == 1 + 4 for p in sent if p[0] == 2)
+    speed = struct.unpack_from("<d", next(p for p in sent if p[0] == 0), 5)[0]
+    assert speed == pytest.approx(slave.bench.last["engine.speed_rpm"])
+    assert one(slave, Cmd.START_STOP_SYNCH, 0) == b"\xff"
+    n = len(sent)
+    slave.on_step(0.2)
+    assert len(sent) == n
+
+
+def test_daq_configuration_errors(slave):
+    a = measurement_address("engine.speed_rpm")
+    for cmd in ([Cmd.ALLOC_DAQ, 0, 1, 0], [Cmd.ALLOC_ODT, 0, 0, 0, 1], [Cmd.ALLOC_ODT_ENTRY, 0, 0, 0, 0, 200]):
+        assert one(slave, *cmd) == b"\xff"
+    assert one(slave, Cmd.ALLOC_DAQ, 0, 1, 0) == bytes([0xFE, Err.SEQUENCE])  # again without FREE_DAQ
+    assert one(slave, Cmd.START_STOP_DAQ_LIST, 1, 0, 0) == bytes([0xFE, Err.DAQ_CONFIG])  # no event, entries unset
+    assert one(slave, Cmd.SET_DAQ_PTR, 0, 0, 0, 0, 0) == b"\xff"
+    assert one(slave, Cmd.WRITE_DAQ, 0xFF, 9, 0, *struct.pack("<I", a)) == bytes([0xFE, Err.OUT_OF_RANGE])
+    assert one(slave, Cmd.WRITE_DAQ, 0x03, 1, 0, *struct.pack("<I", a)) == bytes([0xFE, Err.OUT_OF_RANGE])  # bits
+    for _ in range(127):  # 127 x 8 = 1016 bytes fill the ODT of MAX_DTO 1024 (PID, time stamp)
+        assert one(slave, Cmd.WRITE_DAQ, 0xFF, 8, 0, *struct.pack("<I", a)) == b"\xff"
+    assert one(slave, Cmd.WRITE_DAQ, 0xFF, 8, 0, *struct.pack("<I", a)) == bytes([0xFE, Err.DAQ_CONFIG])
+    assert one(slave, Cmd.ALLOC_DAQ, 0, 1, 0) == bytes([0xFE, Err.SEQUENCE])
+    assert one(slave, Cmd.FREE_DAQ) == b"\xff"
+    assert one(slave, Cmd.ALLOC_DAQ, 0, 0x00, 0x10) == bytes([0xFE, Err.MEMORY_OVERFLOW])  # 4096 lists

@@ -149,8 +149,9 @@ class XcpSlave:
                 return
             packets: list[bytes] = []
             ts = u32(round(self.t_s * 1e6))
+            k = round(self.t_s / self.dt_s)  # the step count at the end of this step (the loop's tasks are due so)
             for e, ev in enumerate(self.events):
-                if self.steps % ev.every:
+                if k % ev.every:
                     continue
                 for d in self.daq:
                     if d.running and d.event == e:
