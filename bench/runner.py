@@ -193,10 +193,13 @@ def run_experiment(
     elif xcp_seed_key is not None:
         raise ConfigError("--xcp-key: needs --xcp (it locks the XCP slave's calibration)")
     if replay_calibration is not None:
-        from bench.xcp.record import Replay, load_run_calibration
+        from bench.xcp.record import Replay, check_same_configuration, load_run_calibration
 
-        events = (replay_calibration if isinstance(replay_calibration, list)
-                  else load_run_calibration(replay_calibration))
+        if isinstance(replay_calibration, list):
+            events = replay_calibration
+        else:
+            events, recorded = load_run_calibration(replay_calibration)
+            check_same_configuration(recorded, config.to_dict(params), dt_s, str(replay_calibration))
         replay = Replay(bench, events, dt_s)
     if write_files:
         try:

@@ -14,14 +14,13 @@ import argparse
 import os
 import platform
 import sys
-import threading
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.params import load_params  # noqa: E402
-from bench.runner import run_experiment  # noqa: E402
+from bench.xcp.server import BackgroundRun  # noqa: E402
 from bench.xcp.pyxcp_master import DaqCollector, lost_by_timestamps, start_daq, udp_master  # noqa: E402
 
 SIGNALS = ("engine.speed_rpm", "engine.torque_Nm", "engine.map_kPa", "engine.air_flow_gps",
@@ -32,19 +31,9 @@ SIGNALS = ("engine.speed_rpm", "engine.torque_Nm", "engine.map_kPa", "engine.air
 
 
 def one_run(seconds: float, daq: bool) -> dict:
-    params = load_params("sine_load")
-    ready, box = threading.Event(), {}
-
-    def on_xcp(server):
-        box["server"] = server
-        ready.set()
-
-    th = threading.Thread(target=lambda: box.setdefault("res", run_experiment(
-        params, speed="realtime", duration_s=seconds + 1.0, xcp="udp:0", on_xcp=on_xcp, write_files=False)))
-    th.start()
-    ready.wait(120)
+    run = BackgroundRun(load_params("sine_load"), speed="realtime", duration_s=seconds + 1.0, write_files=False)
     collector = DaqCollector()
-    with udp_master(box["server"].address[1], policy=collector) as x:
+    with udp_master(run.port, policy=collector) as x:
         x.connect()
         t0 = time.perf_counter()
         if daq:
@@ -55,11 +44,10 @@ def one_run(seconds: float, daq: bool) -> dict:
         wall = time.perf_counter() - t0
         time.sleep(0.2)
         x.disconnect()
-    th.join()
-    res = box["res"]
+    res = run.join()
     stamps = [t for t, _ in collector.decode(len(SIGNALS))]
     return {"odts": len(stamps), "odts_per_s": len(stamps) / wall, "lost": lost_by_timestamps(stamps, 1000),
-            "slave_lost": box["server"].slave.odts_lost, "p50": res.loop.jitter_p50_us, "p99": res.loop.jitter_p99_us,
+            "slave_lost": run.server.slave.odts_lost, "p50": res.loop.jitter_p50_us, "p99": res.loop.jitter_p99_us,
             "max": res.loop.jitter_max_us, "overruns": res.loop.overruns, "steps": res.loop.steps}
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import struct
-import threading
 
 import pytest
 
@@ -132,28 +131,13 @@ def test_xcp_access_on_the_reference_page_is_read_only(slave):
 @pytest.fixture(scope="module")
 def live():
     """A sine_load bench paced at 2x real time with the slave on a free loopback port."""
-    from bench.runner import run_experiment
+    from bench.xcp.server import BackgroundRun
 
-    params = load_params("sine_load", ["experiment.frequency_Hz=1.0"])
-    ready, stop, box = threading.Event(), threading.Event(), {}
-
-    def on_xcp(server):
-        box["server"] = server
-        ready.set()
-
-    def run():
-        try:
-            box["result"] = run_experiment(params, speed="2", duration_s=600.0, xcp="udp:0", on_xcp=on_xcp,
-                                           stop_event=stop, write_files=False)
-        finally:
-            ready.set()
-
-    th = threading.Thread(target=run, daemon=True)
-    th.start()
-    assert ready.wait(120) and "server" in box, "the run did not start"
-    yield box
-    stop.set()
-    th.join(30)
+    run = BackgroundRun(load_params("sine_load", ["experiment.frequency_Hz=1.0"]), speed="2", duration_s=600.0,
+                        write_files=False)
+    yield {"server": run.server}
+    run.stop()
+    run.join()
 
 
 def master(port: int, **kw):

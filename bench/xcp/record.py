@@ -17,6 +17,7 @@ one from its folder.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -64,8 +65,9 @@ def read_mdf_group(path: Path | str) -> list[dict]:
     return []
 
 
-def load_run_calibration(run_dir: Path | str) -> list[dict]:
-    """The calibration events a run folder's run.json recorded (ConfigError when it has none)."""
+def load_run_calibration(run_dir: Path | str) -> tuple[list[dict], dict]:
+    """The calibration events a run folder's run.json recorded and the configuration they were made
+    in (ConfigError when it has none)."""
     p = Path(run_dir) / "run.json"
     if not p.is_file():
         raise ConfigError(f"--replay-calibration {run_dir}: no run.json there (a bench run folder is expected)")
@@ -74,7 +76,33 @@ def load_run_calibration(run_dir: Path | str) -> list[dict]:
     if events is None:
         raise ConfigError(f"--replay-calibration {run_dir}: its run.json has no calibration record (a run with "
                           "--xcp records one)")
-    return list(events)
+    return list(events), dict(doc.get("configuration") or {})
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    """Dotted keys -> values as run.json holds them (a non-finite float is its text there)."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = repr(v) if isinstance(v, float) and not math.isfinite(v) else v
+    return out
+
+
+def check_same_configuration(recorded: dict, now: dict, dt_s: float, source: str) -> None:
+    """ConfigError naming the keys where this run's parameters (or step) differ from the recorded
+    run's: the recorded changes would not reproduce it."""
+    a = _flat({k: v for k, v in recorded.items() if k != "run"})
+    b = _flat({k: v for k, v in now.items() if k != "run"})
+    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    rec_dt = (recorded.get("run") or {}).get("dt_s")
+    if rec_dt is not None and rec_dt != dt_s:
+        diff.insert(0, f"--dt ({rec_dt:g} s recorded)")
+    if diff:
+        raise ConfigError(f"--replay-calibration {source}: this run's configuration differs from the recorded run's "
+                          f"at {', '.join(diff[:6])}{' ...' if len(diff) > 6 else ''}; run the same experiment with "
+                          "the same --set/--params/--dt as the recorded run (its run.json has them)")
 
 
 class Replay:

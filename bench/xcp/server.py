@@ -53,3 +53,51 @@ class XcpServer:
     def report(self) -> dict:
         return {"spec": self.spec, **self.transport.stats(), **self.slave.stats(),
                 "events": [{"channel": i, "name": e.name, "period_s": e.period_s} for i, e in enumerate(self.slave.events)]}
+
+
+class BackgroundRun:
+    """``bench.runner.run_experiment`` on a thread with an XCP slave (scripts, tests, examples):
+    ``server`` once it listens, ``stop()``, ``join()`` -> the RunResult."""
+
+    def __init__(self, params, *, xcp: str = "udp:0", timeout_s: float = 120.0, **run_kwargs) -> None:
+        import threading
+
+        from bench.runner import run_experiment
+
+        self.server: XcpServer | None = None
+        self.result = None
+        self.error: BaseException | None = None
+        self._ready = threading.Event()
+        self._stop = run_kwargs.pop("stop_event", None) or threading.Event()
+
+        def on_xcp(server) -> None:
+            self.server = server
+            self._ready.set()
+
+        def run() -> None:
+            try:
+                self.result = run_experiment(params, xcp=xcp, on_xcp=on_xcp, stop_event=self._stop, **run_kwargs)
+            except BaseException as e:  # noqa: BLE001 - handed to the caller by join()
+                self.error = e
+            finally:
+                self._ready.set()
+
+        self._thread = threading.Thread(target=run, name="bench-run", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout_s) or self.server is None:
+            self.stop()
+            self.join()
+            raise RuntimeError(f"the run did not start its XCP slave within {timeout_s:g} s")
+
+    @property
+    def port(self) -> int:
+        return self.server.address[1]
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def join(self, timeout_s: float | None = 120.0):
+        self._thread.join(timeout_s)
+        if self.error is not None:
+            raise self.error
+        return self.result

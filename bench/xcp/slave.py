@@ -232,6 +232,10 @@ class XcpSlave:
                 log.warning("XCP %s: %s: %s", name, type(e).__name__, e)
                 return [err(Err.GENERIC)]
 
+    def characteristic_address(self, name: str) -> int:
+        """The calibration address of a characteristic (as the A2L gives it)."""
+        return CALIBRATION_BASE + SLOT * [c.name for c in self.chars].index(name)
+
     def stats(self) -> dict:
         return {"commands": dict(self.counts), "errors": dict(self.errors), "odts_sent": self.odts_sent,
                 "odts_lost": self.odts_lost, "ignored_disconnected": self.ignored_disconnected,
