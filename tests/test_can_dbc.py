@@ -8,7 +8,8 @@ import math
 import cantools
 import pytest
 
-from bench.can.dbc import COMMAND_FRAMES, COMMAND_IDS, DBC_PATH, STATUS_FRAMES, STATUS_IDS, dbc_text, load_dbc
+from bench.can.dbc import (COMMAND_FRAMES, COMMAND_IDS, DBC_PATH, STATUS_FRAMES, STATUS_IDS, XCP_IDS, dbc_text,
+                           load_dbc)
 from bench.can.frames import encode_status
 from bench.signals import BY_NAME, SIGNALS
 
@@ -21,7 +22,8 @@ def test_shipped_dbc_equals_generator_output():
 
 def test_shipped_dbc_loads_with_cantools_strict():
     db = cantools.database.load_file(str(DBC_PATH), strict=True)
-    assert {m.name for m in db.messages} == {f.name for f in STATUS_FRAMES + COMMAND_FRAMES}
+    assert {m.name for m in db.messages} == {f.name for f in STATUS_FRAMES + COMMAND_FRAMES} | {"XCP_Master",
+                                                                                               "XCP_Slave"}
 
 
 @pytest.mark.parametrize("msg", DB.messages, ids=lambda m: m.name)
@@ -40,8 +42,10 @@ def test_every_frame_round_trips_at_its_limits(msg, where):
 def test_classic_standard_frames_on_their_id_ranges():
     for m in DB.messages:
         assert not m.is_extended_frame and m.frame_id < 0x800 and m.length == 8 and not m.is_fd
-    assert {m.frame_id for m in DB.messages if m.senders == ["client"]} <= set(COMMAND_IDS)
-    assert {m.frame_id for m in DB.messages if m.senders == ["bench"]} <= set(STATUS_IDS)
+    xcp = set(XCP_IDS)  # XCP on CAN: its own two ids
+    assert {m.frame_id for m in DB.messages if m.senders == ["client"]} - xcp <= set(COMMAND_IDS)
+    assert {m.frame_id for m in DB.messages if m.senders == ["bench"]} - xcp <= set(STATUS_IDS)
+    assert not xcp & (set(COMMAND_IDS) | set(STATUS_IDS))
 
 
 def test_command_frames_carry_the_e2e_header_a_data_id_and_a_cycle_time():

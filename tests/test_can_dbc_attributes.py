@@ -96,9 +96,12 @@ def test_vector_attributes():
     assert defs["GenMsgSendType"].choices[0] == "Cyclic" and "NoMsgSendType" in defs["GenMsgSendType"].choices
     assert defs["GenMsgILSupport"].default_value == "Yes"
     for m in DB.messages:
+        if m.name in ("XCP_Master", "XCP_Slave"):  # XCP on CAN: event-driven, no cycle time
+            assert m.send_type == "NoMsgSendType" and not m.cycle_time, m.name
+            continue
         assert m.send_type == "Cyclic", m.name
         assert m.cycle_time and m.cycle_time > 0, m.name  # status and command frames
-    assert {m.name: m.cycle_time for m in DB.messages if m.senders == ["client"]} == {
+    assert {m.name: m.cycle_time for m in DB.messages if m.senders == ["client"] and m.cycle_time} == {
         "cmd_throttle": 20, "cmd_brake": 50, "cmd_signal_generator": 100, "cmd_valve": 100, "cmd_run_control": 100,
         "cmd_fault": 100}
 

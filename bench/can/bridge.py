@@ -15,7 +15,9 @@ every frame sent and received. The loop calls
   the commands to apply, plus ``SafeState`` once when the watchdog trips.
 
 RX rules (``handle``): frames with a status id (0x200..0x21F: another bench's, or our own
-echoed by a stock python-can bus) are ignored; every other frame gets one verdict from the
+echoed by a stock python-can bus) or an XCP id nobody serves are ignored; frames of an id with a
+route (``route(frame_id, fn)``: the XCP slave's command frames, ``--xcp can``) go to it on the RX
+thread and are counted as ``rx_routed``; every other frame gets one verdict from the
 E2E receiver (:func:`bench.can.commands.decode_command`): accepted, synchronised, unconfirmed
 (a changed brake or signal-generator command waiting for its repetition), or rejected by
 reason. Of the accepted ones, ``KeepAlive`` frames (run action ``none``, brake mode ``hold``)
@@ -32,7 +34,7 @@ Every received datagram is counted (``stats()``; exact totals, also in ``run.jso
 ``health``)::
 
     datagrams = own_echo + undecodable + fd_dropped + delivered   (udp_multicast bus)
-    delivered = rx_dropped (full RX queue) + polled + rx_pending
+    delivered = rx_dropped (full RX queue) + polled + rx_pending + rx_routed
     polled    = rx_ignored + accepted + synchronised + unconfirmed + sum(rejected by reason)
 
 plus ``rx_dropped_kernel`` (datagrams the kernel dropped before the bus saw them, udp_multicast
@@ -73,7 +75,7 @@ from bench.can.commands import (
     Watchdog,
     decode_command,
 )
-from bench.can.dbc import STATUS_IDS, load_dbc
+from bench.can.dbc import STATUS_IDS, XCP_IDS, load_dbc
 from bench.can.frames import encode_status
 from bench.can.interfaces import CanConfig, enlarge_receive_buffer, open_bus, parse_spec
 from bench.can.ratelimit import RateLimitedLog
@@ -87,8 +89,15 @@ class _Rx(can.Listener):
         self.dropped = 0
         self.errors = 0
         self.warnings = warnings
+        self.routes: dict[int, Any] = {}  # standard id -> handler on this thread (XCP on CAN: bench.xcp.can)
+        self.routed = 0
 
     def on_message_received(self, msg: can.Message) -> None:
+        fn = self.routes.get(msg.arbitration_id) if not msg.is_extended_id else None
+        if fn is not None:
+            self.routed += 1
+            fn(msg)
+            return
         try:
             self.queue.put_nowait(msg)
         except queue.Full:
@@ -223,6 +232,27 @@ class CanBridge:
         p = self._health_period_us
         return since is None or round(t_s * 1e6) // p > round(since * 1e6) // p
 
+    def route(self, frame_id: int, fn) -> None:
+        """Hand received frames of standard id ``frame_id`` to ``fn(msg)`` on the RX thread, not to
+        the command path (XCP on CAN)."""
+        self._rx.routes[frame_id] = fn
+
+    def send_frame(self, msg: can.Message, t_s: float) -> bool:
+        """Send one frame that is not a status frame (XCP on CAN), logged in the BLF at ``t_s``;
+        False when the bus refused it (counted in ``tx_errors``)."""
+        if self.bus is None:
+            return False
+        msg.timestamp = self.epoch_s + t_s
+        msg.is_rx = False
+        try:
+            self.bus.send(msg)
+        except (can.CanError, OSError) as exc:
+            self.tx_errors += 1
+            self.warnings.warn("send_error", "CAN send failed (%d so far): %s", self.tx_errors, exc)
+            return False
+        self._log(msg)
+        return True
+
     # ------------------------------------------------------------------ RX
     def poll(self, t_s: float) -> list[Command | SafeState]:
         """Validate what arrived since the last poll; returns the commands to apply, in order."""
@@ -255,7 +285,7 @@ class CanBridge:
     def handle(self, msg: can.Message, t_s: float) -> list[Command]:
         """One received frame at simulated time ``t_s``: its verdict counted, the commands to
         apply returned (none, one, or a changed request). What ``poll`` does per frame."""
-        if not msg.is_extended_id and msg.arbitration_id in STATUS_IDS:
+        if not msg.is_extended_id and (msg.arbitration_id in STATUS_IDS or msg.arbitration_id in XCP_IDS):
             self.rx_ignored += 1
             return []
         msg.timestamp = self.epoch_s + t_s
@@ -331,6 +361,7 @@ class CanBridge:
             "rx_dropped_kernel": b.get("kernel_drops", 0),
             "rx_pending": self.rx_pending,
             "rx_ignored": self.rx_ignored,
+            "rx_routed": self._rx.routed,
             "accepted": self.state.accepted,
             "synchronised": self.state.synchronised,
             "unconfirmed": self.state.unconfirmed,

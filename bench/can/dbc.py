@@ -74,6 +74,9 @@ from bench.signals import BY_NAME
 DBC_PATH = Path(__file__).with_name("bench.dbc")
 COMMAND_IDS = range(0x100, 0x120)
 STATUS_IDS = range(0x200, 0x220)
+# XCP on CAN (bench run --xcp can, bench.xcp.can): one XCP packet per frame, not E2E protected
+XCP_MASTER_ID, XCP_SLAVE_ID = 0x7F0, 0x7F1
+XCP_IDS = (XCP_MASTER_ID, XCP_SLAVE_ID)
 BENCH_NODE, CLIENT_NODE = "bench", "client"
 E2E_HEADER_BITS = 20  # crc16 + alive_counter
 CRC_COMMENT = (
@@ -373,6 +376,25 @@ def _signals(frame: Frame) -> list[Signal]:
     return out
 
 
+def _xcp_messages() -> list[Message]:
+    """XCP_Master (client -> bench: commands) and XCP_Slave (bench -> client: responses, events,
+    DAQ packets): event-driven, one 64-bit raw signal each carrying the XCP packet."""
+    out = []
+    for frame_id, name, sender, what in ((XCP_MASTER_ID, "XCP_Master", CLIENT_NODE, "XCP commands (CTO) to the bench"),
+                                         (XCP_SLAVE_ID, "XCP_Slave", BENCH_NODE,
+                                          "XCP responses, events and DAQ packets from the bench")):
+        receiver = BENCH_NODE if sender == CLIENT_NODE else CLIENT_NODE
+        sig = Signal(f"{name.lower()}_packet", start=0, length=64, byte_order="little_endian", is_signed=False,
+                     conversion=BaseConversion.factory(scale=1, offset=0, is_float=False), minimum=0,
+                     maximum=2**64 - 1, comment="the XCP packet, PID/command code in the first byte",
+                     raw_initial=0, receivers=[receiver])
+        attrs = OrderedDict([("GenMsgSendType", _attr("GenMsgSendType", _MSG_SEND_TYPES.index("NoMsgSendType")))])
+        out.append(Message(frame_id, name, 8, [sig], comment=f"{what} (ASAM XCP on CAN, MAX_CTO = MAX_DTO = 8; "
+                                                                  "bench run --xcp can)",
+                           senders=[sender], dbc_specifics=DbcSpecifics(attributes=attrs)))
+    return out
+
+
 def build_database() -> Database:
     ids = [fr.frame_id for fr in FRAMES]
     assert len(set(ids)) == len(ids), "duplicate frame id"
@@ -390,6 +412,7 @@ def build_database() -> Database:
             attrs["E2E_DataID"] = _attr("E2E_DataID", fr.data_id)
         msgs.append(Message(fr.frame_id, fr.name, 8, _signals(fr), comment=comment, cycle_time=fr.cycle_ms,
                             senders=[fr.sender], send_type="Cyclic", dbc_specifics=DbcSpecifics(attributes=attrs)))
+    msgs += _xcp_messages()
     db_attrs = OrderedDict([("BusType", _attr("BusType", "CAN")), ("DBName", _attr("DBName", "bench"))])
     return Database(msgs, nodes=[Node(BENCH_NODE, "the TES bench emulator"), Node(CLIENT_NODE, "test-cell client")],
                     version="bench 3", dbc_specifics=DbcSpecifics(attributes=db_attrs,

@@ -21,6 +21,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     a.add_argument("--dt", type=float, default=1e-3, help="physics step of the run (the fastest event channel)")
     a.add_argument("--rate", type=float, default=None, help="logging rate of the run in Hz (an event channel)")
     a.add_argument("--port", type=int, default=None, help="UDP port of the run's --xcp udp:PORT (default 5555)")
+    a.add_argument("--float32", action="store_true",
+                   help="measurements as FLOAT32_IEEE copies (XCP on CAN: a float64 does not fit a CAN ODT)")
     a.add_argument("-o", "--output", default=None, metavar="FILE.a2l", help="write here instead of stdout")
     return p
 
@@ -39,7 +41,7 @@ def main(args: argparse.Namespace) -> int:
     if not (0 < args.dt <= 0.05) or not (0 < rate <= 1.0 / args.dt * (1 + 1e-9)):
         raise ConfigError(f"--dt {args.dt!r} / --rate {rate!r}: as for bench run (0 < dt <= 0.05 s, rate up to 1/dt)")
     text = generate(params, dt_s=args.dt, log_rate_Hz=rate,
-                    udp_port=args.port if args.port is not None else DEFAULT_UDP_PORT)
+                    udp_port=args.port if args.port is not None else DEFAULT_UDP_PORT, float32=args.float32)
     if args.output:
         with open(args.output, "w", encoding="latin-1") as fh:
             fh.write(text)

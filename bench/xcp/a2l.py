@@ -2,8 +2,9 @@
 
 What it holds, all from the build (addresses as ``bench.xcp.memory`` lays them out):
 
-* a MEASUREMENT per catalogue signal that is a number (FLOAT64_IEEE at its ECU_ADDRESS, the
-  catalogue's unit and range, read-only), with the DAQ event channels it may be measured on;
+* a MEASUREMENT per catalogue signal that is a number (FLOAT64_IEEE at its ECU_ADDRESS, or with
+  ``float32`` its FLOAT32_IEEE copy; the catalogue's unit and range, read-only), with the DAQ event
+  channels it may be measured on;
 * a CHARACTERISTIC (VALUE) per calibratable parameter (``bench.xcp.calibration``) with its declared
   range as limits (a fault switch is a UBYTE with a verbal table);
 * COMPU_METHODs (one identity RAT_FUNC per unit; TAB_VERB for the switches), RECORD_LAYOUTs;
@@ -101,8 +102,10 @@ def if_data_xcp(events, *, udp_port: int, can: tuple[int, int] | None, max_cto: 
 
 
 def generate(params, *, dt_s: float = 1e-3, udp_port: int = DEFAULT_UDP_PORT, log_rate_Hz: float | None = None,
-             name: str = "bench") -> str:
-    """The A2L text for benches built from ``params`` (a ``BenchParams``)."""
+             name: str = "bench", float32: bool = False) -> str:
+    """The A2L text for benches built from ``params`` (a ``BenchParams``); ``float32``: the
+    measurements as their FLOAT32_IEEE copies (for XCP on CAN, whose ODTs hold 7 data bytes)."""
+    mtype, msize = ("FLOAT32_IEEE", 4) if float32 else ("FLOAT64_IEEE", SLOT)
     rate = float(log_rate_Hz if log_rate_Hz is not None else params.daq.rate_Hz)
     events = default_events(dt_s, rate)
     chars = characteristics(params)
@@ -131,7 +134,8 @@ def generate(params, *, dt_s: float = 1e-3, udp_port: int = DEFAULT_UDP_PORT, lo
         "        /end IF_DATA",
         "      /end MEMORY_SEGMENT",
         f"      /begin MEMORY_SEGMENT Measurements {_q('catalogue signals after the last physics step')} "
-        f"VARIABLES RAM INTERN 0x{measurement_address(names[0], names):X} 0x{SLOT * len(names):X} -1 -1 -1 -1 -1",
+        f"VARIABLES RAM INTERN 0x{measurement_address(names[0], names, float32=float32):X} "
+        f"0x{msize * len(names):X} -1 -1 -1 -1 -1",
         "      /end MEMORY_SEGMENT",
         "    /end MOD_PAR",
         "    /begin MOD_COMMON " + _q("Intel byte order"),
@@ -157,9 +161,9 @@ def generate(params, *, dt_s: float = 1e-3, udp_port: int = DEFAULT_UDP_PORT, lo
     event_list = " ".join(f"EVENT 0x{i:X}" for i in range(len(events)))
     for n in names:
         s = by[n]
-        out += [f"    /begin MEASUREMENT {n} {_q(s.description)} FLOAT64_IEEE {_cm_name(s.unit)} 0 0 "
+        out += [f"    /begin MEASUREMENT {n} {_q(s.description)} {mtype} {_cm_name(s.unit)} 0 0 "
                 f"{_num(s.minimum)} {_num(s.maximum)}",
-                f"      ECU_ADDRESS 0x{measurement_address(n, names):X}",
+                f"      ECU_ADDRESS 0x{measurement_address(n, names, float32=float32):X}",
                 f"      PHYS_UNIT {_q(s.unit)}",
                 "      /begin IF_DATA XCP",
                 f"        /begin DAQ_EVENT VARIABLE /begin AVAILABLE_EVENT_LIST {event_list} /end AVAILABLE_EVENT_LIST "

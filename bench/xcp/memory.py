@@ -7,6 +7,9 @@ matches every bench of that build with the same experiment kind.
 * ``MEASUREMENT_BASE``: one float64 (8 bytes, Intel) per non-bundle catalogue signal, in catalogue
   order (``bench.signals.SIGNALS``); read-only. The values are those after the last completed
   physics step; a signal this bench does not have reads NaN.
+* ``MEASUREMENT32_BASE``: the same values as FLOAT32_IEEE (4 bytes each, same order), for
+  transports whose packets cannot carry a float64 in one ODT entry (XCP on CAN: 7 data bytes);
+  ``bench xcp a2l --float32`` describes the measurements there.
 * ``CALIBRATION_BASE``: segment 0, one 8-byte slot per characteristic (FLOAT64_IEEE, or UBYTE in
   the slot's first byte for a switch), two pages: 0 the working page (RAM, writable), 1 the
   reference page (the run's start values, read-only).
@@ -24,6 +27,7 @@ import numpy as np
 from bench import signals as catalogue
 
 MEASUREMENT_BASE = 0x0001_0000
+MEASUREMENT32_BASE = 0x0004_0000
 CALIBRATION_BASE = 0x0008_0000
 INFO_BASE = 0x000F_0000
 EPK_ADDRESS = INFO_BASE + 0x8000  # the build's EPK text (the A2L's EPK / ADDR_EPK)
@@ -43,8 +47,10 @@ def measurement_names() -> tuple[str, ...]:
     return tuple(s.name for s in catalogue.SIGNALS if not s.bundle)
 
 
-def measurement_address(name: str, names: tuple[str, ...] | None = None) -> int:
-    return MEASUREMENT_BASE + SLOT * (names or measurement_names()).index(name)
+def measurement_address(name: str, names: tuple[str, ...] | None = None, *, float32: bool = False) -> int:
+    """Where a signal's float64 value (or, ``float32``, its FLOAT32_IEEE copy) is."""
+    i = (names or measurement_names()).index(name)
+    return MEASUREMENT32_BASE + 4 * i if float32 else MEASUREMENT_BASE + SLOT * i
 
 
 @dataclass(frozen=True)
@@ -69,31 +75,46 @@ def unpack_value(kind: str, b: bytes) -> float:
 
 
 class MeasurementImage:
-    """The measured values after the last completed step, as the bytes UPLOAD and DAQ read."""
+    """The measured values after the last completed step, as the bytes UPLOAD and DAQ read: the
+    float64 values at MEASUREMENT_BASE and their float32 copies at MEASUREMENT32_BASE, one buffer
+    (``bytes``; ``offset(address, n)`` is where an address range lies in it)."""
 
     def __init__(self, bench) -> None:
         self.names = measurement_names()
-        self.values = np.full(len(self.names), np.nan)
-        self.bytes = self.values.view(np.uint8)
+        n = len(self.names)
+        self.bytes = np.zeros(12 * n, dtype=np.uint8)
+        self.values = self.bytes[:8 * n].view(np.float64)
+        self.values32 = self.bytes[8 * n:].view(np.float32)
+        self.values[:] = np.nan
         bus = list(bench._bus_names)
-        pairs = [(i, bus.index(n)) for i, n in enumerate(self.names) if n in bus]
+        pairs = [(i, bus.index(name)) for i, name in enumerate(self.names) if name in bus]
         self._img_idx = np.array([p[0] for p in pairs], dtype=np.intp)
         self._bus_idx = np.array([p[1] for p in pairs], dtype=np.intp)
         self._bus = bench._bus
         self._jitter = self.names.index("loop.jitter_us") if "loop.jitter_us" in self.names else -1
         self._overruns = self.names.index("loop.overruns") if "loop.overruns" in self.names else -1
-        self.region = Region(MEASUREMENT_BASE, SLOT * len(self.names))
+        self.region = Region(MEASUREMENT_BASE, SLOT * n)
+        self.region32 = Region(MEASUREMENT32_BASE, 4 * n)
         self.update()
 
     def update(self, values=None) -> None:
         """Copy the bus (and the loop's own signals from ``values``) into the image."""
-        self.values[self._img_idx] = self._bus[self._bus_idx]
+        v = self.values
+        v[self._img_idx] = self._bus[self._bus_idx]
         if values is not None:
             if self._jitter >= 0:
-                self.values[self._jitter] = values.get("loop.jitter_us", np.nan)
+                v[self._jitter] = values.get("loop.jitter_us", np.nan)
             if self._overruns >= 0:
-                self.values[self._overruns] = values.get("loop.overruns", np.nan)
+                v[self._overruns] = values.get("loop.overruns", np.nan)
+        self.values32[:] = v
+
+    def offset(self, address: int, n: int) -> int | None:
+        if self.region.holds(address, n):
+            return address - MEASUREMENT_BASE
+        if self.region32.holds(address, n):
+            return self.region.size + address - MEASUREMENT32_BASE
+        return None
 
     def read(self, address: int, n: int) -> bytes:
-        off = address - MEASUREMENT_BASE
+        off = self.offset(address, n)
         return self.bytes[off:off + n].tobytes()

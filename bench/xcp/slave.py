@@ -126,6 +126,7 @@ class XcpSlave:
         self._ptr: tuple[int, int, int] | None = None
         self._entries = 0
         self._pending: list[tuple[str, float, str]] = []  # calibration changes for the loop to apply
+        self._staged: dict[int, tuple[bytearray, set]] = {}  # characteristics written in part (slot -> bytes)
         self.calibration_log: list[dict] = []
         self.t_s = 0.0
         self.steps = 0
@@ -255,6 +256,7 @@ class XcpSlave:
 
     def _cmd_disconnect(self, p: bytes) -> bytes:
         self._stop_all()
+        self._staged = {}
         self.connected = False
         self._seed = None
         return res()
@@ -327,7 +329,7 @@ class XcpSlave:
         return res()
 
     def _read(self, address: int, n: int) -> bytes:
-        if self.image.region.holds(address, n):
+        if self.image.offset(address, n) is not None:
             return self.image.read(address, n)
         if self.cal_region.holds(address, n):
             off = address - CALIBRATION_BASE
@@ -362,27 +364,40 @@ class XcpSlave:
         return res(data)
 
     def _write(self, address: int, data: bytes, how: str) -> None:
-        """A calibration write: every characteristic it touches range-checked first."""
+        """A calibration write. A characteristic is checked and takes its new value once all of its
+        bytes are written (8 for a FLOAT64, 1 for a UBYTE switch), also across several DOWNLOADs (on
+        CAN a DOWNLOAD carries at most 6 bytes); until then its bytes wait, staged."""
         if self.protected & Resource.CAL_PAG:
             raise XcpError(Err.ACCESS_LOCKED, "calibration is locked (GET_SEED/UNLOCK)")
         n = len(data)
         if not self.cal_region.holds(address, n):
-            if self.image.region.holds(address, n) or INFO_BASE <= address < INFO_BASE + 0x10000:
+            if self.image.offset(address, n) is not None or INFO_BASE <= address < INFO_BASE + 0x10000:
                 raise XcpError(Err.WRITE_PROTECTED, f"0x{address:08X}: read-only memory")
             raise XcpError(Err.ACCESS_DENIED, f"0x{address:08X}+{n}: no memory there")
         if self.xcp_page != 0:
             raise XcpError(Err.WRITE_PROTECTED, "the XCP access is on the reference page (read-only)")
         off = address - CALIBRATION_BASE
-        page = bytearray(self.pages[0])
-        page[off:off + n] = data
-        changes = []
-        for i in range(off // SLOT, (off + n - 1) // SLOT + 1):
+        staged = {i: (bytearray(b), set(w)) for i, (b, w) in self._staged.items()}
+        for j, byte in enumerate(data):
+            i, k = divmod(off + j, SLOT)
+            buf, written = staged.setdefault(i, (bytearray(self.pages[0][i * SLOT:(i + 1) * SLOT]), set()))
+            buf[k] = byte
+            written.add(k)
+        done = []
+        for i, (buf, written) in staged.items():
             c = self.chars[i]
-            v = c.check(unpack_value(c.kind, page[i * SLOT:(i + 1) * SLOT]))  # OutOfRange -> ERR_OUT_OF_RANGE
-            changes.append((c.name, v, how))
-        self.pages[0][off:off + n] = data
-        if self.ecu_page == 0:
-            self._pending.extend(changes)
+            if written >= set(range(1 if c.kind == "u1" else SLOT)):
+                try:
+                    done.append((i, c, c.check(unpack_value(c.kind, buf))))
+                except OutOfRange:  # ERR_OUT_OF_RANGE, nothing of this write kept
+                    self._staged.pop(i, None)
+                    raise
+        for i, c, v in done:  # every completed one in range: written, applied at the end of this step
+            self.pages[0][i * SLOT:(i + 1) * SLOT] = pack_value(c.kind, v)
+            del staged[i]
+            if self.ecu_page == 0:
+                self._pending.append((c.name, v, how))
+        self._staged = staged
 
     def _cmd_download(self, p: bytes) -> bytes:
         need(p, 2)
@@ -553,7 +568,7 @@ class XcpSlave:
         if k >= len(d.odts[j]):
             raise XcpError(Err.OUT_OF_RANGE, "past the last entry of the ODT")
         self._read(address, size)  # ERR_ACCESS_DENIED where there is nothing to read
-        room = self.max_dto - 1 - (4 if j == 0 else 0)
+        room = self.max_dto - 1  # (ODT 0 of a time-stamped list is checked at the start: 4 bytes less)
         used = sum(n for _, n in d.odts[j][:k]) + sum(n for _, n in d.odts[j][k + 1:])
         if used + size > room:
             raise XcpError(Err.DAQ_CONFIG, f"ODT {j} would hold {used + size} bytes (at most {room})")
@@ -585,9 +600,13 @@ class XcpSlave:
         for j, odt in enumerate(d.odts):
             if not odt or any(n == 0 for _, n in odt):
                 raise XcpError(Err.DAQ_CONFIG, f"ODT {j} has entries not written")
-            if all(self.image.region.holds(a, n) for a, n in odt):
-                base = memory.MEASUREMENT_BASE
-                d.gather[j] = np.concatenate([np.arange(a - base, a - base + n) for a, n in odt]).astype(np.intp)
+            size = sum(n for _, n in odt) + 1 + (4 if j == 0 and d.mode & DAQ_TIMESTAMP else 0)
+            if size > self.max_dto:
+                raise XcpError(Err.DAQ_CONFIG, f"ODT {j} needs {size} bytes with its PID and time stamp "
+                                               f"(MAX_DTO {self.max_dto})")
+            offsets = [self.image.offset(a, n) for a, n in odt]
+            if all(o is not None for o in offsets):
+                d.gather[j] = np.concatenate([np.arange(o, o + n) for o, (_, n) in zip(offsets, odt)]).astype(np.intp)
             else:
                 d.gather[j] = None
 
