@@ -197,3 +197,17 @@ def characteristics(source) -> list[Characteristic]:
 
 def by_name(bench) -> dict[str, Characteristic]:
     return {c.name: c for c in characteristics(bench)}
+
+
+def characteristic_address(name: str, source) -> int:
+    """The calibration address of ``name`` for benches of ``source`` (a Bench or its BenchParams),
+    as the slave and the A2L lay them out."""
+    from bench.xcp.memory import CALIBRATION_BASE, SLOT
+
+    names = [c.name for c in characteristics(source)]
+    if name not in names:
+        import difflib
+
+        raise ConfigError(f"{name}: not a characteristic of this bench; nearest: "
+                          f"{', '.join(difflib.get_close_matches(name, names, n=5)) or 'none'}")
+    return CALIBRATION_BASE + SLOT * names.index(name)

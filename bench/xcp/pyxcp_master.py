@@ -22,13 +22,17 @@ from bench.xcp.memory import measurement_address
 def udp_master(port: int, host: str = "127.0.0.1", *, policy=None, error_handling: bool = False, seed_key=None):
     """A pyxcp ``Master`` for XCP on UDP (not connected yet). ``error_handling=False``: an ERR
     packet raises ``pyxcp.types.XcpResponseError`` at once instead of pyxcp's retry/exit handler;
-    ``seed_key``: the callable ``(resource, seed) -> key`` for ``cond_unlock``."""
+    ``seed_key``: a bench.xcp.seedkey plug-in (or a callable ``(resource, seed) -> key``) for
+    ``cond_unlock``."""
     from pyxcp.config import create_application_from_config
     from pyxcp.master import Master
 
     general = {"disable_error_handling": not error_handling}
     if seed_key is not None:
-        general["seed_n_key_function"] = seed_key
+        def seed_n_key(resource: int, seed: bytes) -> bytes:
+            return bytes(seed_key.key(resource, seed) if hasattr(seed_key, "key") else seed_key(resource, seed))
+
+        general["seed_n_key_function"] = seed_n_key
     app = create_application_from_config({"Transport": {"Eth": {"host": host, "port": port, "protocol": "UDP"}},
                                           "General": general})
     x = Master("eth", config=app)

@@ -31,6 +31,7 @@ class HmacSha256Key:
 
     def __init__(self, secret: bytes | str) -> None:
         self.secret = secret.encode() if isinstance(secret, str) else bytes(secret)
+        self.__name__ = "hmac_sha256_key"  # (pyxcp logs its seed-and-key function's name)
         if not self.secret:
             raise ConfigError("--xcp-key hmac:SECRET: the secret is empty")
 
@@ -44,6 +45,7 @@ class HmacSha256Key:
 class _FunctionKey:
     def __init__(self, fn) -> None:
         self.fn = fn
+        self.__name__ = getattr(fn, "__name__", "key")
 
     def key(self, resource: int, seed: bytes) -> bytes:
         return bytes(self.fn(resource, seed))
