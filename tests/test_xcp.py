@@ -312,3 +312,22 @@ def test_daq_configuration_errors(slave):
     assert one(slave, Cmd.ALLOC_DAQ, 0, 1, 0) == bytes([0xFE, Err.SEQUENCE])
     assert one(slave, Cmd.FREE_DAQ) == b"\xff"
     assert one(slave, Cmd.ALLOC_DAQ, 0, 0x00, 0x10) == bytes([0xFE, Err.MEMORY_OVERFLOW])  # 4096 lists
+
+
+@pytest.mark.parametrize("experiment", ["sine_load", "tes_rising"])
+def test_every_characteristic_reaches_the_step_and_reads_back(experiment):
+    """Each setter writes into the records the compiled step reads (the next steps run on them)."""
+    from bench.xcp.calibration import characteristics
+
+    b = Bench(load_params(experiment))
+    chars = characteristics(b)
+    assert ("tes.open_duration_s" in [c.name for c in chars]) == (experiment == "tes_rising")
+    for c in chars:
+        hi = min(c.upper, max(c.lower, 0.0) + 1.0)
+        v = 2.0 if c.kind == "u1" else (max(c.lower, 0.0) + hi) / 2 if c.name != "signal_generator.frequency_Hz" else 1.0
+        c.set(b, c.check(v))
+        assert c.get(b) == pytest.approx(v), c.name
+    assert float(b.engine.constants.film.tau_s) == b.engine.params.wall_wetting.tau_s
+    assert float(b.brake.constants.kp_per_rpm) == b.brake.params.kp_per_rpm
+    b.advance(0, 50, 1e-3)  # the bench steps on the new values
+    assert b.parts["faults"].active()  # forced on (2) by their switches

@@ -128,6 +128,7 @@ class XcpSlave:
         self._pending: list[tuple[str, float, str]] = []  # calibration changes for the loop to apply
         self._staged: dict[int, tuple[bytearray, set]] = {}  # characteristics written in part (slot -> bytes)
         self.calibration_log: list[dict] = []
+        self.apply_errors: list[str] = []  # changes a part refused (none expected: values are range-checked)
         self.t_s = 0.0
         self.steps = 0
         self.counts: Counter = Counter()  # commands by name
@@ -181,22 +182,15 @@ class XcpSlave:
             old = c.get(self.bench)
             if old == value:
                 continue
-            c.set(self.bench, value)
+            try:
+                c.set(self.bench, value)
+            except Exception as e:  # noqa: BLE001 - a part refusing a value must not stop the run
+                self.apply_errors.append(f"t = {self.t_s:.4f} s {name} = {value!r}: {type(e).__name__}: {e}")
+                log.warning("calibration %s = %r not applied: %s", name, value, e)
+                continue
             self.calibration_log.append({"t_s": self.t_s, "name": name, "old": old, "new": value, "how": how})
             log.info("calibration %s: %r -> %r at t = %.4f s (%s)", name, old, value, self.t_s, how)
         self._pending.clear()
-
-    def apply_now(self, name: str, value: float, how: str = "replay") -> None:
-        """Queue a change by name (a replayed calibration); checked like a DOWNLOAD."""
-        c = next((c for c in self.chars if c.name == name), None)
-        if c is None:
-            raise OutOfRange(f"{name}: not a characteristic of this bench")
-        v = c.check(value)
-        with self.lock:
-            i = self.chars.index(c)
-            self.pages[0][i * SLOT:(i + 1) * SLOT] = pack_value(c.kind, v)
-            if self.ecu_page == 0:
-                self._pending.append((name, v, how))
 
     # ------------------------------------------------------------------ command side
     def handle(self, cto: bytes) -> list[bytes]:
@@ -240,7 +234,7 @@ class XcpSlave:
     def stats(self) -> dict:
         return {"commands": dict(self.counts), "errors": dict(self.errors), "odts_sent": self.odts_sent,
                 "odts_lost": self.odts_lost, "ignored_disconnected": self.ignored_disconnected,
-                "calibrations": len(self.calibration_log)}
+                "calibrations": len(self.calibration_log), "apply_errors": list(self.apply_errors)}
 
     # ---- standard commands
     def _cmd_connect(self, p: bytes) -> bytes:
