@@ -331,3 +331,43 @@ def test_every_characteristic_reaches_the_step_and_reads_back(experiment):
     assert float(b.brake.constants.kp_per_rpm) == b.brake.params.kp_per_rpm
     b.advance(0, 50, 1e-3)  # the bench steps on the new values
     assert b.parts["faults"].active()  # forced on (2) by their switches
+
+
+def test_pyxcps_own_daq_lists_run_on_the_slave(live):
+    """pyxcp's high-level DAQ (DaqList + DaqOnlinePolicy: GET_DAQ_PROCESSOR_INFO etc., its own ODT
+    packing) against the slave, on the 100 Hz event."""
+    import time
+
+    from pyxcp.daq_stim import DaqList, DaqOnlinePolicy
+
+    class Keep(DaqOnlinePolicy):
+        def __init__(self, lists):
+            super().__init__(lists)
+            self.rows = []
+
+        def initialize(self):
+            pass
+
+        def finalize(self):
+            pass
+
+        def on_daq_list(self, daq_list, timestamp0, timestamp1, measurements):
+            self.rows.append((timestamp1, measurements))
+
+    names = ["engine.speed_rpm", "engine.map_kPa", "engine.lambda", "brake.torque_Nm", "throttle.angle_deg"]
+    lists = [DaqList(name="task_100Hz", event_num=1, stim=False, enable_timestamps=True,
+                     measurements=[(n, measurement_address(n), 0, "F64") for n in names], priority=0, prescaler=1)]
+    policy = Keep(lists)
+    with master(live["server"].address[1], policy=policy) as x:
+        x.connect()
+        policy.setup()
+        policy.start()
+        time.sleep(0.6)
+        policy.stop()
+        x.disconnect()
+    rows = list(policy.rows)
+    assert len(rows) > 20
+    stamps = [t for t, _ in rows]
+    assert {b - a for a, b in zip(stamps, stamps[1:])} == {10_000_000}  # ns: the 100 Hz event, none lost
+    assert all(len(m) == len(names) for _, m in rows)
+    assert any(1900 < v < 2100 for v in rows[-1][1])  # the speed is among them

@@ -35,10 +35,7 @@ def udp_master(port: int, host: str = "127.0.0.1", *, policy=None, error_handlin
         general["seed_n_key_function"] = seed_n_key
     app = create_application_from_config({"Transport": {"Eth": {"host": host, "port": port, "protocol": "UDP"}},
                                           "General": general})
-    x = Master("eth", config=app)
-    if policy is not None:
-        x.transport.policy = policy
-    return x
+    return Master("eth", config=app, policy=policy)  # (the policy learns its master: pyxcp's DAQ lists)
 
 
 def DaqCollector():  # noqa: N802 - a class made on first use (pyxcp is imported only then)
