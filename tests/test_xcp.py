@@ -342,7 +342,12 @@ def test_pyxcps_own_daq_lists_run_on_the_slave(live):
 
     class Keep(DaqOnlinePolicy):
         def __init__(self, lists):
-            super().__init__(lists)
+            import logging
+
+            # a logger of its own: without one pyxcp builds its application from sys.argv (pytest's
+            # options make that exit); pyxcp 0.29 then leaves pid_off unset (it is off on UDP)
+            super().__init__(lists, logger=logging.getLogger("pyxcp.daq"))
+            self.pid_off = False
             self.rows = []
 
         def initialize(self):
