@@ -156,6 +156,9 @@ def test_pyxcp_connects_reads_speed_and_identifies_the_a2l(live):
         assert x.getCommModeInfo().xcpDriverVersionNumber == 0x10
         assert x.identifier(1) == "bench"
         assert "sine_load" in x.identifier(0)
+        a2l = x.identifier(4)  # the A2L itself, uploaded (what bench xcp a2l writes for this run)
+        assert a2l.startswith("ASAP2_VERSION 1 71") and f"0x0104 {server.address[1]} ADDRESS" in a2l
+        assert a2l.count("/begin MEASUREMENT ") == len(server.slave.image.names)
         speed = struct.unpack("<d", x.shortUpload(8, measurement_address("engine.speed_rpm")))[0]
         assert 1900.0 < speed < 2100.0
         x.setMta(measurement_address("engine.map_kPa"))

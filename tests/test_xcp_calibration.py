@@ -100,9 +100,13 @@ def test_lambda_swing_follows_tau(tuned, tmp_path):
     live = [_swing(t, lam, a, b) for a, b in win]
     model = [_swing(*ref[1.0], *win[0]), _swing(*ref[TAU_LOW], *win[1]), _swing(*ref[1.0], *win[2])]
     assert live[1] < 0.7 * live[0]  # a faster film: a smaller lambda excursion under the load cycle
-    for got, want in zip(live, model):
-        assert got == pytest.approx(want, rel=0.05)
-    assert live[2] == pytest.approx(live[0], rel=0.05)  # the reference page restored the swing
+    assert live[0] == pytest.approx(model[0], rel=1e-9)  # before any change: the model's run itself
+    assert live[1] == pytest.approx(model[1], rel=0.05)
+    # back at tau 1 s the film refills and the lambda controller re-centres over several seconds:
+    # whatever the load cycle's phase at the switch, the swing is within 5 % of the model's by then
+    # (simulated for switch times over one cycle), checked with 8 %
+    assert live[2] == pytest.approx(model[2], rel=0.08)
+    assert live[2] == pytest.approx(live[0], rel=0.08)  # the reference page restored the swing
 
 
 def test_calibration_group_in_the_mdf4_and_replay_reproduces_the_run(tuned, tmp_path):

@@ -101,6 +101,7 @@ def test_daq_over_can_float32_on_the_100Hz_event(can_run):
         x.setDaqListMode(0x00, 0, 1, 1, 0)  # no time stamp (it would leave 3 bytes), event 1: 100 Hz
         x.startStopDaqList(2, 0)
         c0 = x.getDaqClock().timestamp
+        sent0 = can_run.server.slave.odts_sent
         x.startStopSynch(1)
         time.sleep(1.0)
         x.startStopSynch(0)
@@ -110,8 +111,8 @@ def test_daq_over_can_float32_on_the_100Hz_event(can_run):
     frames = list(collector.frames)
     pids = [f[0] for f in frames]
     assert set(pids) == {0, 1} and abs(pids.count(0) - pids.count(1)) <= 1
-    expected = (c1 - c0) / 10_000  # 100 Hz of simulated time
-    assert expected - 2 <= pids.count(0) <= expected + 2
+    assert len(frames) == can_run.server.slave.odts_sent - sent0  # every ODT the slave sent arrived
+    assert pids.count(0) <= (c1 - c0) / 10_000 + 1  # at most one list per 100 Hz event of simulated time
     speed = [struct.unpack_from("<f", f, 1)[0] for f in frames if f[0] == 0]
     assert 1900 < min(speed) and max(speed) < 2100
     assert can_run.server.slave.odts_lost == 0

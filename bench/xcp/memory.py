@@ -13,7 +13,8 @@ matches every bench of that build with the same experiment kind.
 * ``CALIBRATION_BASE``: segment 0, one 8-byte slot per characteristic (FLOAT64_IEEE, or UBYTE in
   the slot's first byte for a switch), two pages: 0 the working page (RAM, writable), 1 the
   reference page (the run's start values, read-only).
-* ``INFO_BASE``: read-only text the slave points the MTA at (GET_ID, event channel names);
+* ``INFO_BASE``: read-only text the slave points the MTA at (GET_ID: also the A2L itself, type 4;
+  event channel names);
   ``EPK_ADDRESS``: the build's EPK text, which the A2L's EPK names (a tool checks the two agree).
 """
 
@@ -29,8 +30,9 @@ from bench import signals as catalogue
 MEASUREMENT_BASE = 0x0001_0000
 MEASUREMENT32_BASE = 0x0004_0000
 CALIBRATION_BASE = 0x0008_0000
-INFO_BASE = 0x000F_0000
-EPK_ADDRESS = INFO_BASE + 0x8000  # the build's EPK text (the A2L's EPK / ADDR_EPK)
+EPK_ADDRESS = 0x000E_0000  # the build's EPK text (the A2L's EPK / ADDR_EPK)
+INFO_BASE = 0x0010_0000  # up to 1 MiB of text (the A2L itself for GET_ID type 4)
+INFO_SIZE = 0x0010_0000
 SLOT = 8
 
 

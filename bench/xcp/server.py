@@ -33,6 +33,14 @@ class XcpServer:
             self.transport = UdpXcp(self.slave, host, port)
         self.dt_s = dt_s
 
+        def a2l() -> str:  # what `bench xcp a2l` writes for this run (GET_ID type 4)
+            from bench.xcp.a2l import generate
+
+            port = self.address[1] if self.kind == "udp" else 5555
+            return generate(bench.p, dt_s=dt_s, log_rate_Hz=log_rate_Hz, udp_port=port, float32=self.kind == "can")
+
+        self.slave.a2l = a2l
+
     @property
     def address(self):
         return getattr(self.transport, "address", None)

@@ -39,8 +39,8 @@ import numpy as np
 
 from bench.xcp import memory
 from bench.xcp.calibration import Characteristic, OutOfRange, characteristics
-from bench.xcp.memory import (CALIBRATION_BASE, EPK_ADDRESS, INFO_BASE, SLOT, MeasurementImage, Region, pack_value,
-                              unpack_value)
+from bench.xcp.memory import (CALIBRATION_BASE, EPK_ADDRESS, INFO_BASE, INFO_SIZE, SLOT, MeasurementImage, Region,
+                              pack_value, unpack_value)
 from bench.xcp.protocol import (PID_ERR, TS_UNIT_1US, Cmd, Err, Resource, XcpError, err, need, res, time_cycle,
                                 u16, u32)
 
@@ -115,6 +115,7 @@ class XcpSlave:
         self.seed_key = seed_key
         self.lock = threading.RLock()
         self.send_dto: Callable[[list[bytes]], int] | None = None  # set by the transport; returns packets lost
+        self.a2l: Callable[[], str] | None = None  # the A2L text for GET_ID type 4 (set by XcpServer)
         self.connected = False
         self.mta = 0
         self._epk = memory.epk().encode("ascii")
@@ -272,6 +273,9 @@ class XcpSlave:
         texts = {0: f"bench {__version__} {self.bench.p.experiment.name} XCP on {self.transport_name}",
                  1: self.a2l_name, 2: f"{self.a2l_name}.a2l"}
         text = texts.get(p[1])
+        if p[1] == 4 and self.a2l is not None:  # the A2L file itself, uploaded through the MTA
+            self._point_mta(self.a2l().encode("latin-1"))
+            return res(0, u16(0), u32(len(self.info)))
         if text is None:
             return res(0, u16(0), u32(0))  # a type the slave does not have: length 0
         self._point_mta(text.encode("ascii"))
@@ -365,7 +369,8 @@ class XcpSlave:
             raise XcpError(Err.ACCESS_LOCKED, "calibration is locked (GET_SEED/UNLOCK)")
         n = len(data)
         if not self.cal_region.holds(address, n):
-            if self.image.offset(address, n) is not None or INFO_BASE <= address < INFO_BASE + 0x10000:
+            if (self.image.offset(address, n) is not None or INFO_BASE <= address < INFO_BASE + INFO_SIZE
+                    or EPK_ADDRESS <= address < EPK_ADDRESS + len(self._epk)):
                 raise XcpError(Err.WRITE_PROTECTED, f"0x{address:08X}: read-only memory")
             raise XcpError(Err.ACCESS_DENIED, f"0x{address:08X}+{n}: no memory there")
         if self.xcp_page != 0:
