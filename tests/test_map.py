@@ -173,3 +173,44 @@ def test_cli_writes_the_files_and_resumes(tmp_path, capsys):
     # another grid into the same folder with --resume: refused
     assert bench_main(["map", "--speeds-rpm", "2000", "--throttles-deg", "16", "20", "30", *opts, "--resume"]) == 2
     assert "different mapping" in capsys.readouterr().err
+
+
+def test_two_jobs_give_the_rows_of_one_job(tmp_path, capsys):
+    """The points are independent (each from the bench's steady start), so where they run does
+    not change a digit of results.csv or map.csv."""
+    files = {}
+    for jobs in ("1", "2"):
+        out = tmp_path / f"j{jobs}"
+        assert bench_main(["map", "--speeds-rpm", "2000", "3000", "--throttles-deg", "16", "20", "25", "--out", str(out),
+                           "--jobs", jobs, "--settle-window-s", "1", "--average-s", "1", "--no-plot", "--quiet"]) == 0
+        files[jobs] = [(out / name).read_text() for name in (mp.RESULTS_CSV, "map.csv")]
+    capsys.readouterr()
+    assert files["1"] == files["2"]
+    assert "exhaust_temperature_C" in files["1"][1].splitlines()[[not ln.startswith("#") for ln in
+                                                                   files["1"][1].splitlines()].index(True)]
+
+
+def test_sigterm_keeps_the_finished_points_and_resume_completes_the_map(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "m"
+    args = [sys.executable, "-m", "bench.cli.__main__", "map", "--speeds-rpm", "1500", "2000", "2500", "3000", "--throttles-deg",
+            "14", "18", "22", "--jobs", "1", "--settle-window-s", "1", "--average-s", "1", "--no-plot", "--out", str(out)]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rows = out / "rows.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and not (rows.is_file() and rows.read_text().count("\n") >= 2):
+        time.sleep(0.02)
+    assert proc.poll() is None, "the mapping ended before the signal"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    kept = [ln for ln in rows.read_text().splitlines() if ln.strip()]
+    assert 2 <= len(kept) < 12 and "--resume" in err
+    res = subprocess.run([*args, "--resume", "--quiet"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "12 of 12 points completed" in res.stdout
+    assert rows.read_text().splitlines()[:len(kept)] == kept  # the kept points were not run again

@@ -80,10 +80,18 @@ def main(args: argparse.Namespace) -> int:
     task = mp.MapTask(load=load, overrides=overrides, settle=settle, dt_s=args.dt, friction=args.friction)
     points = mp.plan_points(task, speeds, levels)  # (a bad --set is an error here, not a row per point)
     out = Path(args.out) if args.out else Path("logs") / f"map-{time.strftime('%Y%m%d-%H%M%S')}"
-    progress = not args.quiet and sys.stderr.isatty()
+    progress = not args.quiet  # a bar on a terminal, a plain line every 10 s in a log
     t0 = time.perf_counter()
-    res = mp.map_experiment(task, points, out, jobs=args.jobs, scheduler=args.scheduler, resume=args.resume,
-                            progress=progress, plot=not args.no_plot)
+    from bench.cli.sweep import stop_signals
+    from bench.sweep import SweepInterrupted
+
+    try:
+        with stop_signals():  # SIGTERM/SIGHUP stop the mapping as Ctrl-C does: finished points are kept
+            res = mp.map_experiment(task, points, out, jobs=args.jobs, scheduler=args.scheduler,
+                                    resume=args.resume, progress=progress, plot=not args.no_plot)
+    except SweepInterrupted as e:
+        print(f"bench map: {e.hint(out)}", file=sys.stderr)
+        return 130
     rows = res["rows"]
     wall = time.perf_counter() - t0
     key = mp.LOADS[load]

@@ -31,8 +31,10 @@ an ideal dyno, ``speed_control = "ideal"``, which has no brake or load cell: the
 ``air_flow_gps`` (``engine.air_flow_gps``, into the cylinders), ``fuel_flow_gps`` (the injected
 fuel, ``engine.fuel_injected_gps``), ``lambda`` (the bench's lambda meter) and ``engine_lambda``
 (the charge's), ``map_kPa``, the engine-out dry emissions ``co_pct hc_ppm nox_ppm co2_pct o2_pct
-h2_pct``. Exhaust temperature: the model has none (``engine.lambda_path.exhaust_temperature_K`` is
-a fixed gas temperature for the pipe's transport delay, not a modelled output), so no column.
+h2_pct``, the exhaust temperatures ``exhaust_temperature_C`` (at the port: the model's map term
+with its lambda correction, ``exhaust.port_temperature_C``; the map CSV's column) and
+``cat_inlet_temperature_C`` (after the manifold's and pipe's walls; results only: the walls' heat
+capacity makes it the slowest signal, so it is not part of the settle criterion).
 Optional ``friction_Nm`` (``friction = "motoring"``): the motoring torque at the same speed and
 throttle, measured with every cycle misfiring (``faults.misfire`` fraction 1: ignition off) on a
 dyno that can motor (``speed_control = "ideal"``) -- Heywood's motoring method; without it the map
@@ -69,12 +71,14 @@ SIGNALS = {
     "co2_pct": "exhaust.co2_pct",
     "o2_pct": "exhaust.o2_pct",
     "h2_pct": "exhaust.h2_pct",
+    "exhaust_temperature_C": "exhaust.port_temperature_C",
+    "cat_inlet_temperature_C": "exhaust.cat_inlet_temperature_C",
     "speed_rpm_measured": "engine.speed_rpm",
     "throttle_angle_deg": "throttle.angle_deg",
 }
 # the map CSV's columns (bench.engine.stationary_map), in the shipped map's order
 MAP_COLUMNS = ("speed_rpm", "torque_Nm", "map_kPa", "air_flow_gps", "fuel_flow_gps", "co_pct", "hc_ppm", "nox_ppm",
-               "o2_pct", "co2_pct")
+               "o2_pct", "co2_pct", "exhaust_temperature_C")
 
 
 class NotSettled(RuntimeError):
