@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import math
 import tomllib
 import typing
@@ -26,12 +27,18 @@ class ConfigError(ValueError):
     """A configuration problem; the message names the source, the key and what is allowed."""
 
 
+@functools.cache  # a class's hints do not change; get_type_hints evaluates every annotation (~2 ms a tree)
 def _hints(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 
 
 def all_keys(cls: type, prefix: str = "") -> list[str]:
     """Every dotted leaf key of a dataclass tree."""
+    return list(_all_keys(cls, prefix))
+
+
+@functools.cache  # (built once per class and prefix: a sweep builds parameters for every point)
+def _all_keys(cls: type, prefix: str) -> tuple[str, ...]:
     keys: list[str] = []
     hints = _hints(cls)
     for f in dataclasses.fields(cls):
@@ -40,7 +47,7 @@ def all_keys(cls: type, prefix: str = "") -> list[str]:
             keys.extend(all_keys(t, f"{prefix}{f.name}."))
         else:
             keys.append(f"{prefix}{f.name}")
-    return keys
+    return tuple(keys)
 
 
 def nearest(key: str, candidates: list[str], n: int = 5) -> list[str]:
