@@ -13,7 +13,7 @@ import time
 
 from bench.params import load_params
 from bench.xcp.calibration import characteristic_address
-from bench.xcp.pyxcp_master import DaqCollector, start_daq, udp_master
+from bench.xcp.pyxcp_master import DaqCollector, start_daq, udp_master, wait_for_slave
 from bench.xcp.server import BackgroundRun
 
 ap = argparse.ArgumentParser()
@@ -23,6 +23,7 @@ params = load_params("sine_load", ["experiment.frequency_Hz=1"])
 run = None if port else BackgroundRun(params, speed="realtime", duration_s=60.0, write_files=False)
 tau = characteristic_address("engine.wall_wetting.tau_s", params)
 daq = DaqCollector()
+wait_for_slave(port or run.port)  # a bench started just before may still be compiling
 with udp_master(port or run.port, policy=daq, error_handling=True) as x:
     x.connect()
     start_daq(x, ["engine.lambda"], event=2)  # event 2: the 20 Hz logging task

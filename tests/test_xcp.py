@@ -171,6 +171,30 @@ def test_pyxcp_connects_reads_speed_and_identifies_the_a2l(live):
     assert server.slave.errors["ACCESS_DENIED"] >= 1
 
 
+def test_wait_for_slave_connects_then_leaves_the_session_free(live):
+    """What examples/xcp_tune.py does before pyxcp: a running slave answers at once, and after the
+    probe's DISCONNECT a master connects as usual."""
+    from bench.xcp.pyxcp_master import wait_for_slave
+
+    server = live["server"]
+    assert wait_for_slave(server.address[1], timeout_s=10.0) < 5.0
+    with master(server.address[1]) as x:
+        assert x.connect().maxCto == 255
+        x.disconnect()
+
+
+def test_wait_for_slave_names_the_address_when_nobody_answers():
+    import socket
+
+    from bench.xcp.pyxcp_master import wait_for_slave
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a bound port that never answers
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        with pytest.raises(TimeoutError, match=f"udp 127.0.0.1:{port}"):
+            wait_for_slave(port, timeout_s=1.0)
+
+
 # ------------------------------------------------------------------ the A2L
 def test_a2l_parses_with_pya2ldb_and_matches_the_slave(tmp_path, slave):
     pya2l = pytest.importorskip("pya2l")

@@ -19,6 +19,37 @@ import struct
 from bench.xcp.memory import measurement_address
 
 
+def wait_for_slave(port: int, host: str = "127.0.0.1", timeout_s: float = 120.0) -> float:
+    """Wait until a bench's XCP slave answers CONNECT on UDP (a bench started just before may
+    still be compiling); then DISCONNECT, so a master connects to a fresh session. Returns the
+    seconds waited; TimeoutError naming the address after ``timeout_s``."""
+    import socket
+    import struct
+    import time
+
+    t0 = time.monotonic()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.settimeout(0.5)
+        ctr = 0
+        while True:
+            ctr += 1
+            sock.sendto(struct.pack("<HHBB", 2, ctr & 0xFFFF, 0xFF, 0x00), (host, port))  # XCP on UDP: LEN, CTR, CONNECT
+            try:
+                data = sock.recv(1024)
+                if len(data) >= 5 and data[4] == 0xFF:  # a positive response
+                    sock.sendto(struct.pack("<HHB", 1, (ctr + 1) & 0xFFFF, 0xFE), (host, port))  # DISCONNECT
+                    try:
+                        sock.recv(1024)
+                    except OSError:
+                        pass
+                    return time.monotonic() - t0
+            except OSError:  # timeout, or nothing listening yet (ICMP port unreachable)
+                time.sleep(0.2)
+            if time.monotonic() - t0 > timeout_s:
+                raise TimeoutError(f"no XCP slave answered CONNECT on udp {host}:{port} within {timeout_s:g} s "
+                                   "(is a bench running with --xcp udp:PORT?)")
+
+
 def udp_master(port: int, host: str = "127.0.0.1", *, policy=None, error_handling: bool = False, seed_key=None):
     """A pyxcp ``Master`` for XCP on UDP (not connected yet). ``error_handling=False``: an ERR
     packet raises ``pyxcp.types.XcpResponseError`` at once instead of pyxcp's retry/exit handler;
