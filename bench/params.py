@@ -27,6 +27,7 @@ from bench.instruments.lambda_meter import LambdaMeterParams
 from bench.instruments.torque_calc import TorqueCalcParams
 from bench.servo import ServoParams, SignalGeneratorParams
 from bench.tes_valve import AnalyzerParams, TesParams
+from bench.hybrid.params import CycleParams, HybridParams, VehicleParams  # issue 16
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,11 @@ class BenchParams:
     faults: FaultParams = FaultParams()
     exhaust_temperature: ExhaustTemperatureParams = ExhaustTemperatureParams()
     catalyst: CatalystParams = CatalystParams()
+    # ---- issue 16: hybrid drive cycles (experiment kind 'cycle', SPEC 22)
+    hybrid: HybridParams = HybridParams()
+    vehicle: VehicleParams = VehicleParams()
+    cycle: CycleParams = CycleParams()
+    # ---- end issue 16
     seed: int = field(default=1, metadata=rng(0, 2**31 - 1))
 
     @property
@@ -62,6 +68,7 @@ _KIND_FIELDS = {
     "stationary": {"torque_Nm", "throttle_deg", "torque_pi", "torque_pi_kp_deg_per_Nm", "torque_pi_ki_deg_per_Nm_s"},
     "tes": {"stationary_reference_s"},
 }
+_KIND_FIELDS["cycle"] = set()  # issue 16: the cycle reads [hybrid], [vehicle], [cycle] instead
 _KIND_SPECIFIC = set().union(*_KIND_FIELDS.values())
 # what the brake's speed controller reads (moot when an ideal dyno holds the speed)
 _BRAKE_CONTROL = ("mode", "speed_setpoint_rpm", "torque_setpoint_Nm", "excitation_setpoint", "kp_per_rpm",
@@ -101,6 +108,9 @@ def unused_settings(p: BenchParams) -> dict[str, str]:
             if f.name != "enabled":
                 out[f"catalyst.ecu_trim.{f.name}"] = ("catalyst.ecu_trim.enabled = false: the ECU has no post-catalyst "
                                                       "trim (set it true)")
+    if exp.kind != "cycle":  # issue 16
+        for t in ("hybrid", "vehicle", "cycle"):
+            out[t] = f"experiment.kind = {exp.kind!r} drives no vehicle ({t}.* is read by kind 'cycle')"
     if exp.speed_control == "ideal":
         for f in _BRAKE_CONTROL:
             out[f"brake.{f}"] = ("experiment.speed_control = 'ideal' holds the speed at experiment.speed_rpm: the "
@@ -184,4 +194,11 @@ def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
         explicit.update({k: "--set" for k in _dotted(over)})
     p = config.build(BenchParams, data, source)
     check_explicit(p, explicit)
+    # ---- issue 16: a drive cycle lasts as long as its trace (unless duration_s is given)
+    if p.experiment.kind == "cycle" and "duration_s" not in data.get("experiment", {}):
+        from bench.hybrid.cycle import load_cycle
+
+        p = dataclasses.replace(p, experiment=dataclasses.replace(
+            p.experiment, duration_s=load_cycle(p.cycle).duration_s + p.cycle.end_hold_s))
+    # ---- end issue 16
     return p

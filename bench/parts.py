@@ -25,6 +25,16 @@ def _trim(params) -> bool:
     return params.catalyst.ecu_trim.enabled
 
 
+# ---- issue 16: the hybrid drive cycle (SPEC 22) replaces the brake and the throttle command
+def _cycle(params) -> bool:
+    return params.experiment.kind == "cycle"
+
+
+def _not_cycle(params) -> bool:
+    return params.experiment.kind != "cycle"
+# ---- end issue 16
+
+
 @dataclass(frozen=True)
 class Part:
     name: str
@@ -39,9 +49,12 @@ class Part:
 PARTS: tuple[Part, ...] = (
     Part("faults", "bench.faults.schedule:FaultSchedule"),
     Part("signal_generator", "bench.servo.signal_generator:SignalGenerator"),
-    Part("throttle_command", "bench.control.throttle_command:ThrottleCommand"),
+    Part("hybrid", "bench.hybrid.model:HybridVehicle", when=_cycle),  # issue 16
+    Part("throttle_command", "bench.control.throttle_command:ThrottleCommand", when=_not_cycle),
+    Part("throttle_command", "bench.hybrid.bench_parts:CycleThrottleCommand", when=_cycle),  # issue 16
     Part("servo", "bench.servo.servo:ThrottleServo"),
-    Part("brake", "bench.brake.model:EddyCurrentBrake"),
+    Part("brake", "bench.brake.model:EddyCurrentBrake", when=_not_cycle),
+    Part("brake", "bench.hybrid.bench_parts:CycleBrake", when=_cycle),  # issue 16
     Part("engine", "bench.engine.model:SIEngine"),
     Part("lambda_meter", "bench.instruments.lambda_meter:BroadbandLambdaMeter"),
     Part("torque_calc", "bench.instruments.torque_calc:EngineTorqueCalc"),

@@ -10,6 +10,9 @@ Kinds:
   (``ramp_s`` = 0) or a ramp of ``ramp_s`` seconds (thesis 5.6, app. E Figs. 8-11).
 * ``sine_load`` -- torque demand ``torque_Nm`` + ``amplitude_Nm`` sin(2 pi ``frequency_Hz`` t).
 * ``stationary`` -- hold ``speed_rpm`` and ``torque_Nm`` (or a fixed ``throttle_deg`` >= 0).
+* ``cycle`` -- a hybrid vehicle on a drive cycle (SPEC 22, ``bench.hybrid``): the dyno holds the
+  ICE speed and the throttle follows the ICE torque that the hybrid's power distribution asks for
+  (``[hybrid]``, ``[vehicle]``, ``[cycle]``); ``duration_s`` defaults to the cycle's length.
 * ``tes`` -- the TES loop (thesis 6.5): brake at constant speed, throttle from the signal generator
   (``[signal_generator]``), sampling valve on the ``[tes] edge``.
 
@@ -32,7 +35,7 @@ SHIPPED_DIR = Path(__file__).parent
 class ExperimentParams:
     name: str = "custom"
     description: str = ""
-    kind: Literal["torque_step", "sine_load", "stationary", "tes"] = "stationary"
+    kind: Literal["torque_step", "sine_load", "stationary", "tes", "cycle"] = "stationary"
     speed_rpm: float = field(default=2000.0, metadata=rng(400.0, 7000.0))
     duration_s: float = field(default=10.0, metadata=rng(gt=0.0, hi=86400.0))
     torque_Nm: float = field(default=75.0, metadata=rng(-50.0, 400.0))
