@@ -55,7 +55,10 @@ class _Stats:
         self.bench = bench
 
     def as_dict(self) -> dict[str, Any]:
-        return self.bench.summary
+        d = self.bench.summary
+        if "hybrid" in self.bench.parts:  # issue 16: the drive cycle's figures
+            d = {**d, "cycle": self.bench.parts["hybrid"].report()}
+        return d
 
 
 def stationary_reference(params: BenchParams, dt_s: float) -> dict[str, float]:
@@ -249,6 +252,13 @@ def run_experiment(
 
             sinks.append(RerunSink(rerun, run_dir / "run.rrd" if rerun == "save" else None))
     sinks.extend(extra_sinks)
+    cycle_samples = None  # issue 16: the drive cycle's PNG from the logged samples
+    if run_dir is not None and "hybrid" in bench.parts:
+        from bench.hybrid.report import PLOT_SIGNALS
+        from bench.sweep.grid import SampleCollector
+
+        cycle_samples = SampleCollector(PLOT_SIGNALS)
+        sinks.append(cycle_samples)
     stop = stop_event or threading.Event()
     # fast mode waits for a sink (nothing dropped, memory bounded); real time never does. A
     # sink's write error (full disk) sets `stop`: the run ends "failed" (below)
@@ -397,6 +407,15 @@ def run_experiment(
                 write_mdf_group(run_dir / "measurement.mf4", calibration, [c.name for c in characteristics(bench)])
             except Exception as exc:  # noqa: BLE001 - run.json still holds the record
                 sink_stats.setdefault("xcp", {})["mdf_error"] = f"{type(exc).__name__}: {exc}"
+        if cycle_samples is not None:  # issue 16
+            from bench.hybrid.report import plot_cycle
+
+            try:
+                t_c, cols_c = cycle_samples.arrays()
+                if len(t_c):
+                    plot_cycle(run_dir / "cycle.png", t_c, cols_c, bench.parts["hybrid"].report())
+            except Exception as exc:  # noqa: BLE001 - the run stays described without its plot
+                sink_stats["cycle_plot"] = {"error": f"{type(exc).__name__}: {exc}"}
         if run_dir is not None:
             write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
                            outcome=outcome, reason=reason,

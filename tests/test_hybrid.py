@@ -194,3 +194,27 @@ def test_eq2_filter_and_tau_zero_is_a_direct_drive(cycle_csv, parallel):
     # with the filter the ICE power is smoother than without
     _, rep5, t5, c5 = parallel
     assert np.std(np.diff(c5["hybrid.ice_power_demand_W"])) < 0.5 * np.std(np.diff(c["hybrid.ice_power_demand_W"]))
+
+
+# ------------------------------------------------------------------ bench run cycle
+def test_bench_run_cycle_writes_figures_and_plot(cycle_csv, tmp_path, capsys):
+    import json
+
+    from bench.cli.__main__ import main
+
+    out = tmp_path / "run"
+    code = main(["run", "cycle", "--set", f"cycle.csv={cycle_csv}", "--set", "hybrid.tau_ice_s=2",
+                 "--set", "catalyst.enabled=true", "--out", str(out)])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "l/100 km" in text and "tailpipe CO" in text and "SOC 0.700 ->" in text
+    run = json.loads((out / "run.json").read_text())
+    cyc = run["summary"]["cycle"]
+    assert cyc["emissions_at"] == "tailpipe" and cyc["tau_ice_s"] == 2.0
+    assert cyc["fuel_g"] > 0 and cyc["co_g_per_km"] >= 0 and cyc["soc_end"] > 0
+    assert (out / "cycle.png").stat().st_size > 10_000
+    # a bad cycle file: exit 2, the message names the file and the schema
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,v\n0,0\n1,1\n")
+    assert main(["run", "cycle", "--set", f"cycle.csv={bad}", "--out", str(tmp_path / "r2")]) == 2
+    assert "speed_kmh" in capsys.readouterr().err

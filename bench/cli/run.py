@@ -119,6 +119,10 @@ def main(args: argparse.Namespace) -> int:
         print("  catalyst over the run: conversion CO {}, HC {}, NOx {}; tailpipe CO {} mg/s, HC {} mg/s (C1), NOx {} mg/s "
               "(as NO)".format(*(_f(r[f"{g}_run_conversion"], ".4f") for g in ("co", "hc", "nox")),
                                *(_f(r[f"tailpipe_{g}_mgps"], ".2f") for g in ("co", "hc", "nox"))))
+    if res.bench is not None and "hybrid" in res.bench.parts:  # issue 16: the drive cycle's figures
+        from bench.hybrid.report import format_cycle
+
+        print(format_cycle(res.bench.parts["hybrid"].report()))
     if res.bag is not None:
         from bench.tes_valve.report import format_report
 
