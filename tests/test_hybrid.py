@@ -21,7 +21,7 @@ from bench.sweep.grid import SampleCollector
 SIGS = ("engine.torque_Nm", "engine.speed_rpm", "engine.fuel_injected_gps", "vehicle.speed_kmh",
         "cycle.speed_ref_kmh", "hybrid.ice_power_request_W", "hybrid.ice_power_demand_W", "hybrid.ice_power_W",
         "hybrid.soc", "hybrid.tractive_power_W", "brake.speed_setpoint_rpm", "hybrid.ice_speed_setpoint_rpm",
-        "hybrid.ice_torque_demand_Nm")
+        "hybrid.ice_torque_demand_Nm", "engine.lambda", "hybrid.battery_throughput_kWh")
 HAVE_DATA = (default_data_dir() / NAMED["WLTC"]).is_file()
 
 
@@ -218,3 +218,29 @@ def test_bench_run_cycle_writes_figures_and_plot(cycle_csv, tmp_path, capsys):
     bad.write_text("t,v\n0,0\n1,1\n")
     assert main(["run", "cycle", "--set", f"cycle.csv={bad}", "--out", str(tmp_path / "r2")]) == 2
     assert "speed_kmh" in capsys.readouterr().err
+
+
+def test_tau_ice_study_trends(cycle_csv):
+    """The study app. F motivates: a longer tau_ice moves the ICE less, so the lambda excursions
+    shrink, and the battery buffers more (its throughput rises)."""
+    out = {tau: run(cycle_csv, f"hybrid.tau_ice_s={tau}") for tau in (0, 5)}
+    lam = {tau: np.sqrt(np.mean((c["engine.lambda"][t > 1.0] - 1.0) ** 2)) for tau, (_, _, t, c) in out.items()}
+    thr = {tau: rep["battery_throughput_kWh"] for tau, (_, rep, _, _) in out.items()}
+    assert lam[5] < 0.8 * lam[0]
+    assert thr[5] > 1.1 * thr[0]
+
+
+def test_sweep_grid_reaches_the_cycle_figures(cycle_csv, tmp_path):
+    """bench sweep grid cycle ...: the cycle's figures are metrics as SIGNAL:final."""
+    from bench.cli.__main__ import main
+
+    out = tmp_path / "sweep"
+    code = main(["sweep", "grid", "cycle", "hybrid.topology=series,parallel", "--set", f"cycle.csv={cycle_csv}",
+                 "--metric", "hybrid.fuel_soc_corrected_l_per_100km:final", "hybrid.nox_g_per_km:final",
+                 "--jobs", "1", "--out", str(out), "--quiet"])
+    assert code == 0
+    import csv
+
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert [r["hybrid.topology"] for r in rows] == ["series", "parallel"]
+    assert all(float(r["hybrid.fuel_soc_corrected_l_per_100km:final"]) > 0 for r in rows)
