@@ -32,8 +32,11 @@ def _close(a: float, b: float, rel: float, abs_: float) -> bool:
     return abs(a - b) <= abs_ + rel * max(abs(a), abs(b))
 
 
+CYCLE_ONLY = {"hybrid"}  # issue 16: the drive cycle's own part (tests/test_hybrid.py drives it alone)
+
+
 def test_the_tes_bench_holds_every_registered_part():
-    assert set(NAMES) == {p.name for p in PARTS}
+    assert set(NAMES) == {p.name for p in PARTS} - CYCLE_ONLY
 
 
 def _step_slack(sig: str, dt_s: float) -> float:

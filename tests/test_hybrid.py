@@ -244,3 +244,45 @@ def test_sweep_grid_reaches_the_cycle_figures(cycle_csv, tmp_path):
     rows = list(csv.DictReader((out / "sweep.csv").open()))
     assert [r["hybrid.topology"] for r in rows] == ["series", "parallel"]
     assert all(float(r["hybrid.fuel_soc_corrected_l_per_100km:final"]) > 0 for r in rows)
+
+
+# ------------------------------------------------------------------ the part alone (as tests/test_components.py)
+def _alone(cycle_csv, dt_s, t_end_s, python=False):
+    """The part ``hybrid`` stepped alone with its inputs held (ICE at 1800 rpm, 30 Nm, 1.2 g/s)."""
+    from bench._jit import py
+    from bench.dyno import Bench
+    from bench.hybrid.model import hybrid_step
+
+    b = Bench(load_params("cycle", [f"cycle.csv={cycle_csv}", "hybrid.topology=series"]))
+    part = b.parts["hybrid"]
+    gas = b.inputs_of("hybrid")["gas"]
+    data = [getattr(part, d) for d in part.data]
+    for k in range(int(round(t_end_s / dt_s))):
+        if python:  # the plain-Python step function on the same records
+            py(hybrid_step)(k * dt_s, dt_s, *data, 1800.0, 30.0, 1.2, gas)
+        else:  # the compiled step (Component.call_step)
+            part.call_step(k * dt_s, dt_s, 1800.0, 30.0, 1.2, gas)
+    return part.values(), b
+
+
+def test_every_registered_part_is_in_a_tes_or_a_cycle_bench(cycle_csv):
+    from bench.dyno import Bench
+    from bench.parts import PARTS
+
+    cat = ["catalyst.enabled=true", "catalyst.ecu_trim.enabled=true"]
+    tes = Bench(load_params("tes_rising", cat))
+    cyc = Bench(load_params("cycle", [f"cycle.csv={cycle_csv}", *cat]))
+    assert set(tes.parts) | set(cyc.parts) == {p.name for p in PARTS}
+    assert type(cyc.parts["brake"]).__name__ == "CycleBrake"
+    assert type(tes.parts["brake"]).__name__ == "EddyCurrentBrake"
+
+
+def test_the_part_alone_1ms_vs_10ms_and_compiled_vs_python(cycle_csv):
+    a, _ = _alone(cycle_csv, 1e-3, 30.0)
+    b, _ = _alone(cycle_csv, 1e-2, 30.0)
+    for sig in ("vehicle.speed_kmh", "vehicle.distance_km", "hybrid.soc", "hybrid.ice_power_demand_W", "hybrid.fuel_g"):
+        assert a[sig] == pytest.approx(b[sig], rel=0.01, abs=1e-6), sig
+    c, _ = _alone(cycle_csv, 1e-2, 8.0)
+    d, _ = _alone(cycle_csv, 1e-2, 8.0, python=True)
+    for sig, v in c.items():
+        assert v == pytest.approx(d[sig], rel=1e-12, abs=1e-12), sig
