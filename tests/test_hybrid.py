@@ -286,3 +286,22 @@ def test_the_part_alone_1ms_vs_10ms_and_compiled_vs_python(cycle_csv):
     d, _ = _alone(cycle_csv, 1e-2, 8.0, python=True)
     for sig, v in c.items():
         assert v == pytest.approx(d[sig], rel=1e-12, abs=1e-12), sig
+
+
+@pytest.mark.skipif(not HAVE_DATA, reason="../shared/data/drive_cycles is not here")
+def test_a_wltc_run_meets_the_checks():
+    """The README's WLTC run (fast mode, series, tau_ice 5 s): distance, driver band, energy book."""
+    p = load_params("cycle", ["cycle.name=WLTC", "hybrid.tau_ice_s=5"])
+    res = run_experiment(p, write_files=False, rate_Hz=1.0)
+    assert res.outcome == "completed", res.reason
+    r = res.summary["cycle"]
+    assert r["distance_km"] == pytest.approx(r["cycle_distance_km"], rel=0.005)
+    assert r["trace_out_of_band_s"] == 0.0 and r["trace_max_abs_kmh_where_able"] < 2.0
+    assert abs(r["energy_J"]["residual_fraction"]) < 0.01
+    assert 4.0 < r["fuel_soc_corrected_l_per_100km"] < 10.0 and abs(r["soc_end"] - r["soc_start"]) < 0.05
+
+
+def test_a_run_cut_short_reports_no_figures_per_distance(cycle_csv):
+    p = load_params("cycle", [f"cycle.csv={cycle_csv}"])
+    r = run_experiment(p, write_files=False, duration_s=2.0).summary["cycle"]
+    assert r["distance_km"] < 0.1 and math.isnan(r["fuel_l_per_100km"]) and r["fuel_g"] > 0

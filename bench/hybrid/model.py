@@ -433,15 +433,17 @@ class HybridVehicle(Component):
         soc_end = float(s.soc)
         d_km = float(s.distance_m) / 1e3
         supply = float(s.e_ice_J + s.e_battery_J)
+        per_km = d_km >= MIN_REPORT_KM  # (figures per distance of a run cut short mean nothing)
+        na = math.nan
         return {
             "cycle": self.cycle.name, "cycle_source": self.cycle.source, "topology": self.hybrid.topology,
             "tau_ice_s": self.hybrid.tau_ice_s, "soc_gain_W": self.hybrid.soc_gain_W,
             "distance_km": d_km, "cycle_distance_km": self.cycle.distance_m / 1e3,
-            "fuel_g": float(y.fuel_g), "fuel_l_per_100km": float(y.fuel_l_per_100km),
+            "fuel_g": float(y.fuel_g), "fuel_l_per_100km": float(y.fuel_l_per_100km) if per_km else na,
             "fuel_soc_corrected_g": float(y.fuel_corrected_g),
-            "fuel_soc_corrected_l_per_100km": float(y.fuel_corrected_l_per_100km),
-            "co_g_per_km": float(y.co_g_per_km), "hc_g_per_km": float(y.hc_g_per_km),
-            "nox_g_per_km": float(y.nox_g_per_km), "co_g": float(s.co_g), "hc_g": float(s.hc_g),
+            "fuel_soc_corrected_l_per_100km": float(y.fuel_corrected_l_per_100km) if per_km else na,
+            "co_g_per_km": float(y.co_g_per_km) if per_km else na, "hc_g_per_km": float(y.hc_g_per_km) if per_km else na,
+            "nox_g_per_km": float(y.nox_g_per_km) if per_km else na, "co_g": float(s.co_g), "hc_g": float(s.hc_g),
             "nox_g": float(s.nox_g), "emissions_at": "tailpipe" if self._tailpipe() else "engine-out",
             "soc_start": float(s.soc0), "soc_end": soc_end,
             "battery_throughput_kWh": float(s.throughput_J) / 3.6e6,
@@ -462,4 +464,5 @@ class HybridVehicle(Component):
         return any(i.signal == "tailpipe.gas" for i in self.inputs)
 
 
+MIN_REPORT_KM = 0.1  # the report's per-distance figures need this much distance (else NaN)
 CHARGE_PATH_EFFICIENCY = 0.90  # E: ICE shaft -> battery terminals (generator or machine, converter)

@@ -25,9 +25,10 @@ def format_cycle(r: Mapping) -> str:
         f"  cycle {r['cycle']} ({r['topology']}, tau_ice {r['tau_ice_s']:g} s): {r['distance_km']:.3f} km of "
         f"{r['cycle_distance_km']:.3f} km; trace RMS {_f(r['trace_rms_kmh'], '.2f')} km/h, outside +-2 km/h where the "
         f"car could follow {r['trace_out_of_band_s']:.1f} s",
-        f"  fuel {r['fuel_g']:.1f} g = {r['fuel_l_per_100km']:.2f} l/100 km; SOC {r['soc_start']:.3f} -> "
+        f"  fuel {r['fuel_g']:.1f} g = {_f(r['fuel_l_per_100km'], '.2f')} l/100 km; SOC {r['soc_start']:.3f} -> "
         f"{r['soc_end']:.3f}; SOC-corrected {r['fuel_soc_corrected_g']:.1f} g = "
-        f"{r['fuel_soc_corrected_l_per_100km']:.2f} l/100 km; battery throughput {r['battery_throughput_kWh']:.3f} kWh",
+        f"{_f(r['fuel_soc_corrected_l_per_100km'], '.2f')} l/100 km; battery throughput "
+        f"{r['battery_throughput_kWh']:.3f} kWh",
         f"  {r['emissions_at']} CO {_f(r['co_g_per_km'])} g/km, HC {_f(r['hc_g_per_km'])} g/km, NOx (as NO2) "
         f"{_f(r['nox_g_per_km'])} g/km; mean ICE efficiency {_f(r['ice_efficiency_mean'], '.3f')}; energy book residual "
         f"{_f(e['residual_fraction'], '.1e')}",
@@ -62,7 +63,8 @@ def plot_cycle(path: Path | str, t: np.ndarray, cols: Mapping[str, np.ndarray], 
         if a.get_legend_handles_labels()[0]:
             a.legend(loc="upper right", fontsize=8)
     fig.suptitle(f"{r['cycle']}: {r['topology']} hybrid, tau_ice = {r['tau_ice_s']:g} s; fuel "
-                 f"{r['fuel_l_per_100km']:.2f} l/100 km (SOC-corrected {r['fuel_soc_corrected_l_per_100km']:.2f})")
+                 f"{_f(r['fuel_l_per_100km'], '.2f')} l/100 km (SOC-corrected "
+                 f"{_f(r['fuel_soc_corrected_l_per_100km'], '.2f')})")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
