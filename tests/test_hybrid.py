@@ -244,6 +244,14 @@ def test_sweep_grid_reaches_the_cycle_figures(cycle_csv, tmp_path):
     rows = list(csv.DictReader((out / "sweep.csv").open()))
     assert [r["hybrid.topology"] for r in rows] == ["series", "parallel"]
     assert all(float(r["hybrid.fuel_soc_corrected_l_per_100km:final"]) > 0 for r in rows)
+    # without --metric: the cycle's figures (the command as typed)
+    out2 = tmp_path / "sweep2"
+    assert main(["sweep", "grid", "cycle", "hybrid.tau_ice_s=0,5", "--set", f"cycle.csv={cycle_csv}", "--jobs", "1",
+                 "--out", str(out2), "--quiet"]) == 0
+    from bench.hybrid.report import SWEEP_METRICS
+
+    row = next(csv.DictReader((out2 / "sweep.csv").open()))
+    assert set(SWEEP_METRICS) <= set(row) and float(row["hybrid.battery_throughput_kWh:final"]) > 0
 
 
 # ------------------------------------------------------------------ the part alone (as tests/test_components.py)

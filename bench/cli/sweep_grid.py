@@ -84,6 +84,10 @@ def main(args: argparse.Namespace) -> int:
     probe, first = g.first_valid(task0, points)  # (a point whose values are out of range is a failed row)
     metrics = (tuple(g.parse_metric(m) for m in args.metric) if args.metric
                else g.default_metrics(first.experiment.kind == "tes"))
+    if not args.metric and first.experiment.kind == "cycle":  # issue 16: a drive cycle's default metrics
+        from bench.hybrid.report import SWEEP_METRICS
+
+        metrics = tuple(g.parse_metric(m) for m in SWEEP_METRICS)
     if len({m.name for m in metrics}) != len(metrics):
         raise ConfigError("--metric: a metric is given twice")
     task = g.GridTask(args.experiment, metrics, tuple(args.set), tuple(args.params), args.dt, args.duration_s,

@@ -13,6 +13,12 @@ PLOT_SIGNALS = ("cycle.speed_ref_kmh", "vehicle.speed_kmh", "hybrid.ice_power_re
                 "hybrid.ice_power_W", "engine.lambda", "hybrid.co_g", "hybrid.hc_g", "hybrid.nox_g", "hybrid.soc",
                 "engine.speed_rpm")
 
+# what `bench sweep grid cycle ...` tabulates without --metric (the cycle's figures as SIGNAL:final)
+SWEEP_METRICS = ("hybrid.fuel_l_per_100km:final", "hybrid.fuel_soc_corrected_l_per_100km:final",
+                 "hybrid.co_g_per_km:final", "hybrid.hc_g_per_km:final", "hybrid.nox_g_per_km:final",
+                 "hybrid.battery_throughput_kWh:final", "hybrid.soc:final", "lambda_rms_dev", "lambda_min",
+                 "lambda_max", "driver.trace_rms_kmh:final", "stalled")
+
 
 def _f(v, fmt=".3g") -> str:
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
