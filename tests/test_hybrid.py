@@ -103,9 +103,15 @@ def test_named_cycles_as_published():
     assert load_params("cycle", ["cycle.name=US06"]).experiment.duration_s == 600.0
 
 
-def test_hybrid_keys_are_moot_outside_a_cycle():
+def test_hybrid_keys_are_moot_outside_a_cycle(cycle_csv):
+    from bench.dyno import Bench
+
     with pytest.raises(ConfigError, match="drives no vehicle"):
         load_params("stationary", ["hybrid.tau_ice_s=2"])
+    # ... and a cycle runs the brake in speed control at the hybrid's speed
+    for bad in ("experiment.speed_control=ideal", "brake.mode=torque", "brake.speed_setpoint_rpm=1200"):
+        with pytest.raises(ConfigError, match="hybrid"):
+            Bench(load_params("cycle", [f"cycle.csv={cycle_csv}", bad]))
 
 
 # ------------------------------------------------------------------ the line

@@ -37,6 +37,15 @@ class CycleBrake(EddyCurrentBrake):
 
     @classmethod
     def build(cls, params, ctx) -> "CycleBrake":
+        from bench.config import ConfigError
+
+        if params.experiment.speed_control != "brake" or params.brake.mode != "speed":
+            raise ConfigError(f"experiment.speed_control = {params.experiment.speed_control!r}, brake.mode = "
+                              f"{params.brake.mode!r}: a drive cycle runs the brake in speed control (speed_control = "
+                              "'brake', brake.mode = 'speed'): the dyno holds the ICE speed the hybrid asks for")
+        if params.brake.speed_setpoint_rpm is not None:
+            raise ConfigError(f"brake.speed_setpoint_rpm = {params.brake.speed_setpoint_rpm:g}: in a drive cycle the "
+                              "hybrid sets the brake's speed (hybrid.ice_speed_setpoint_rpm); remove it")
         return cls(params.brake, rng=ctx.rng(cls.noise_stream))
 
     def step(self, t_s: float, dt_s: float, speed_rpm: float, engine_torque_Nm: float = math.nan,
