@@ -25,6 +25,15 @@ def _trim(params) -> bool:
     return params.catalyst.ecu_trim.enabled
 
 
+# --- issue 15: the engine type (engine.kind, SPEC 21)
+def _si(params) -> bool:
+    return params.engine.kind == "si"
+
+
+def _diesel(params) -> bool:
+    return params.engine.kind == "diesel"
+
+
 @dataclass(frozen=True)
 class Part:
     name: str
@@ -42,10 +51,11 @@ PARTS: tuple[Part, ...] = (
     Part("throttle_command", "bench.control.throttle_command:ThrottleCommand"),
     Part("servo", "bench.servo.servo:ThrottleServo"),
     Part("brake", "bench.brake.model:EddyCurrentBrake"),
-    Part("engine", "bench.engine.model:SIEngine"),
+    Part("engine", "bench.engine.model:SIEngine", when=_si),
+    Part("engine", "bench.engine_ci.model:DieselEngine", when=_diesel),  # issue 15
     Part("lambda_meter", "bench.instruments.lambda_meter:BroadbandLambdaMeter"),
     Part("torque_calc", "bench.instruments.torque_calc:EngineTorqueCalc"),
-    Part("exhaust_temperature", "bench.catalyst.exhaust_temperature:ExhaustTemperature"),
+    Part("exhaust_temperature", "bench.catalyst.exhaust_temperature:ExhaustTemperature", when=_si),
     Part("catalyst", "bench.catalyst.twc:Catalyst", when=_catalyst),
     Part("post_cat_trim", "bench.catalyst.trim:PostCatTrim", when=_trim),
     Part("transport", "bench.tes_valve.transport:ExhaustTransport", when=_tes),

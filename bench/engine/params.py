@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from bench.config import ConfigError, rng
+from bench.engine_ci.params import DieselParams
 
 R_AIR = 287.05  # J/(kg K), gas constant of dry air
 KAPPA_AIR = 1.4  # ratio of specific heats of air (thesis 5.1)
@@ -197,6 +198,9 @@ class EngineParams:
     torque: TorqueParams = TorqueParams()
     emissions: EmissionParams = EmissionParams()
     crank: CrankParams = CrankParams()
+    # --- issue 15: the engine type (SPEC 21); the Diesel's own parameters (ambient and crank shared)
+    kind: Literal["si", "diesel"] = "si"
+    diesel: DieselParams = DieselParams()
 
     def __post_init__(self) -> None:
         p = self.pumping

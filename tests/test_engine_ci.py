@@ -1,0 +1,184 @@
+"""The Diesel engine of thesis chapter 4 (issue 15, SPEC 21): mass balances of the manifolds, the
+turbo's power balance at steady state, rated torque and power at full load, and the behaviour the
+text describes for Figs. 4.11-4.13 on the shipped experiments."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench.config import ConfigError
+from bench.engine.protocol import Engine
+from bench.engine_ci import emissions
+from bench.engine_ci.maps import (COMPRESSOR_COLUMNS, estimate_compressor_map, estimate_turbine_map,
+                                  load_compressor_map, load_turbine_map, write_compressor_map, write_turbine_map)
+from bench.engine_ci.model import DieselEngine
+
+
+@pytest.fixture(scope="module")
+def engine():
+    return DieselEngine()
+
+
+def _run(name, extra=()):
+    from bench.dyno import Bench
+    from bench.params import load_params
+
+    p = load_params(name, list(extra))
+    b = Bench(p)
+    dt = 1e-3
+    rows = []
+    for i in range(int(round(p.experiment.duration_s / dt))):
+        v = b.step(i * dt, dt)
+        if i % 10 == 0:
+            rows.append((i * dt + dt, v))
+    keys = ("engine.torque_Nm", "engine.lambda", "exhaust.port_temperature_C", "turbo.speed_rad_s", "engine.map_kPa",
+            "ecu.smoke_limited", "ecu.torque_request_Nm", "exhaust.pm_mg_m3", "egr.valve_position")
+    t = np.array([r[0] for r in rows])
+    return p, t, {k: np.array([r[1][k] for r in rows]) for k in keys}
+
+
+@pytest.fixture(scope="module")
+def step_run():
+    return _run("diesel_step")
+
+
+@pytest.fixture(scope="module")
+def heavy_run():
+    return _run("diesel_heavy_step")
+
+
+@pytest.fixture(scope="module")
+def ramp_run():
+    return _run("diesel_ramp")
+
+
+def test_it_is_an_engine_of_the_protocol(engine):
+    assert isinstance(engine, Engine)
+    assert engine.throttle_for_torque(150.0, 2000.0) == pytest.approx(7.0 + 83.0 * 0.5)
+
+
+@pytest.mark.parametrize("pedal,speed", [(30.0, 1500.0), (60.0, 2000.0), (90.0, 3000.0)])
+def test_steady_state_mass_balances_and_turbo_power_balance(engine, pedal, speed):
+    engine.reset(speed, throttle_deg=pedal)
+    for i in range(5):  # a few steps at the steady state: nothing moves
+        engine.step(i * 1e-3, 1e-3, pedal, speed_rpm=speed)
+    y = engine.y
+    # inlet side (eq. 4.1 and the intercooler's balance): compressor flow = fresh air into the cylinders
+    assert y.compressor_flow_gps == pytest.approx(y.air_flow_gps, rel=1e-4)
+    # exhaust manifold: cylinders' air + EGR + fuel in = turbine (+ wastegate) + EGR out, i.e. the tail
+    # flow is air + fuel
+    assert engine.port.mass_flow_kgps * 1e3 == pytest.approx(y.air_flow_gps + y.fuel_injected_gps, rel=1e-4)
+    # EGR_1 (eq. 4.13) of the charge equals the EGR flow's share of the cylinder flow
+    m_cyl = y.air_flow_gps / (1.0 - y.egr_rate)
+    assert y.egr_flow_gps == pytest.approx(m_cyl - y.air_flow_gps, rel=1e-3, abs=1e-3)
+    # eq. 4.12 at steady state: turbine power = compressor power + bearing loss
+    assert y.turbine_power_kW == pytest.approx(y.compressor_power_kW + y.bearing_power_kW, rel=1e-4)
+    assert y.turbine_power_kW > 0.1
+
+
+@pytest.mark.parametrize("speed,torque", [(1900.0, 300.0), (2500.0, 300.0), (4000.0, 239.0)])
+def test_rated_torque_and_power_are_met_at_full_load(engine, speed, torque):
+    """Shipped engine: 300 Nm from 1900 to 2500 rpm, 100 kW at 4000 rpm, without smoke limiting."""
+    sp = engine.steady_point(90.0, speed)
+    assert sp.torque_Nm == pytest.approx(torque, rel=1e-3)
+    assert sp.lambda_ > engine.params.torque.smoke_limit_lambda
+    if speed == 4000.0:
+        assert sp.power_kW == pytest.approx(100.0, abs=0.5)
+
+
+def test_egr_is_high_at_low_load_and_off_at_full_load(engine):
+    assert engine.steady_point(20.0, 1500.0).egr_rate > 0.15
+    assert engine.steady_point(90.0, 2000.0).egr_rate == 0.0
+
+
+def test_step_exhaust_temperature_falls_while_lambda_rises_as_the_turbine_spools(step_run):
+    p, t, v = step_run
+    after = (t > p.experiment.step_time_s + 0.3) & (t < p.experiment.step_time_s + 3.0)
+    lam, tex, wtc = v["engine.lambda"][after], v["exhaust.port_temperature_C"][after], v["turbo.speed_rad_s"][after]
+    assert wtc[-1] > wtc[0] + 1000.0  # the turbine picks up speed
+    assert lam[-1] > lam[0] + 0.1  # lambda rises ...
+    assert tex[-1] < tex[0] - 20.0  # ... and the exhaust temperature falls (Fig. 4.11)
+    assert v["engine.torque_Nm"][-1] == pytest.approx(180.0, abs=2.0)
+    assert v["ecu.smoke_limited"].max() == 0.0  # the moderate step needs no limiter
+
+
+def test_heavy_step_holds_lambda_at_the_smoke_limit(heavy_run):
+    p, t, v = heavy_run
+    floor = p.engine.diesel.torque.smoke_limit_lambda
+    lam = v["engine.lambda"]
+    assert v["ecu.smoke_limited"].sum() > 20  # the limiter acts for a while (Fig. 4.12) ...
+    assert np.nanmin(lam) >= floor - 1e-9  # ... and lambda never goes below its floor
+    limited = v["ecu.smoke_limited"] > 0
+    assert np.all(v["engine.torque_Nm"][limited] < v["ecu.torque_request_Nm"][limited])  # the torque lags
+    assert v["engine.torque_Nm"][-1] == pytest.approx(270.0, abs=3.0)  # until the turbo has spooled
+    assert v["exhaust.pm_mg_m3"][limited].max() > 2.0 * v["exhaust.pm_mg_m3"][-1]
+
+
+def test_ramp_never_reaches_the_smoke_limit(ramp_run):
+    p, t, v = ramp_run
+    assert v["ecu.smoke_limited"].max() == 0.0
+    assert np.nanmin(v["engine.lambda"]) > p.engine.diesel.torque.smoke_limit_lambda + 0.05
+    assert v["engine.torque_Nm"][-1] == pytest.approx(270.0, abs=3.0)
+
+
+def test_turbo_time_constant_is_of_the_order_of_a_second(heavy_run):
+    """The turbo shaft and boost settle after the heavy step with a time constant of about a second
+    (passenger-car turbo lag; the thesis's Fig. 4.12 shows the limiter acting for about that long)."""
+    p, t, v = heavy_run
+    w = v["turbo.speed_rad_s"]
+    t0 = p.experiment.step_time_s
+    w0, w1 = w[np.searchsorted(t, t0) - 1], w[-1]
+    tau = t[np.argmax(w >= w0 + (1.0 - math.exp(-1.0)) * (w1 - w0))] - t0
+    assert 0.3 < tau < 3.0
+    b = v["engine.map_kPa"]
+    tau_b = t[np.argmax(b >= b[0] + (1.0 - math.exp(-1.0)) * (b[-1] - b[0]))] - t0
+    assert 0.3 < tau_b < 3.0
+
+
+def test_emission_index_trends():
+    # CO (Fig. 4.7): up below lambda 1.5 and up at high lambda, more so with EGR
+    assert emissions.ei_co(1.2, 0.0) > emissions.ei_co(1.8, 0.0) < emissions.ei_co(4.0, 0.0)
+    assert emissions.ei_co(4.0, 0.3) > emissions.ei_co(4.0, 0.0)
+    # NOx (Fig. 4.8): down with EGR
+    assert emissions.ei_nox(2.0, 0.3) < 0.5 * emissions.ei_nox(2.0, 0.0)
+    # HC (Fig. 4.9): up at high lambda and EGR
+    assert emissions.ei_hc(4.0, 0.0) > emissions.ei_hc(1.5, 0.0)
+    assert emissions.ei_hc(4.0, 0.3) > emissions.ei_hc(4.0, 0.0)
+    # PM (Fig. 4.10): up at low lambda and high EGR
+    assert emissions.ei_pm(1.2, 0.0) > emissions.ei_pm(2.0, 0.0)
+    assert emissions.ei_pm(2.0, 0.4) > emissions.ei_pm(2.0, 0.0)
+
+
+def test_the_port_gas_is_a_lean_burnt_gas(engine):
+    engine.reset(2000.0, throttle_deg=50.0)
+    g = engine.port_gas()
+    total = g.x_co + g.x_co2 + g.x_hc + g.x_nox + g.x_o2 + g.x_h2 + g.x_h2o + g.x_n2
+    assert total == pytest.approx(1.0, abs=1e-12)
+    assert g.x_o2 > 0.05 and g.x_co2 > 0.03 and g.x_h2 == 0.0
+
+
+def test_user_maps_round_trip_and_bad_maps_are_named(tmp_path):
+    cm, tm = estimate_compressor_map(), estimate_turbine_map()
+    write_compressor_map(cm, tmp_path / "c.csv")
+    write_turbine_map(tm, tmp_path / "t.csv")
+    c2, t2 = load_compressor_map(tmp_path / "c.csv"), load_turbine_map(tmp_path / "t.csv")
+    assert np.allclose(c2.ratio, cm.ratio, atol=1e-6) and np.allclose(t2.flow_parameter, tm.flow_parameter, atol=1e-8)
+    bad = tmp_path / "bad.csv"
+    bad.write_text(",".join(COMPRESSOR_COLUMNS[:3]) + "\n1,2,3\n")
+    with pytest.raises(ConfigError, match="compressor_map_csv.*efficiency"):
+        load_compressor_map(bad)
+
+
+def test_the_diesel_is_selected_by_engine_kind_and_refuses_the_twc():
+    from bench.dyno import Bench
+    from bench.params import load_params
+
+    b = Bench(load_params("step_up", ["engine.kind=diesel"]))
+    assert type(b.engine).__name__ == "DieselEngine"
+    with pytest.raises(ConfigError, match="catalyst.enabled"):
+        Bench(load_params("step_up", ["engine.kind=diesel", "catalyst.enabled=true"]))
+    with pytest.raises(ConfigError):
+        load_params("step_up", ["engine.kind=wankel"])
