@@ -182,3 +182,32 @@ def test_the_diesel_is_selected_by_engine_kind_and_refuses_the_twc():
         Bench(load_params("step_up", ["engine.kind=diesel", "catalyst.enabled=true"]))
     with pytest.raises(ConfigError):
         load_params("step_up", ["engine.kind=wankel"])
+
+
+def test_its_can_frames_carry_boost_turbo_speed_egr_and_lambda(engine):
+    """bench_diesel_air / bench_diesel_exhaust (DBC) decode to the engine's values; the SI engine's
+    signals alone send neither frame."""
+    from bench.can.frames import decode_status, encode_status
+
+    engine.reset(2000.0, throttle_deg=60.0)
+    values = {**engine.values(), "brake.torque_Nm": 100.0}
+    msgs = {m.arbitration_id: m for m in encode_status(values, 0.0)}
+    assert 0x20D in msgs and 0x20E in msgs and 0x202 in msgs
+    air = decode_status(msgs[0x20D])
+    assert air["engine_boost_kPa"] == pytest.approx(engine.y.map_kPa, abs=0.01)
+    assert air["turbo_speed_rad_s"] == pytest.approx(engine.y.turbo_speed_rad_s, abs=1.0)
+    assert air["egr_valve_position"] == pytest.approx(engine.y.egr_position, abs=0.004)
+    assert decode_status(msgs[0x202])["engine_lambda"] == pytest.approx(engine.y.lambda_, abs=0.001)
+    ex = decode_status(msgs[0x20E])
+    assert ex["exhaust_port_temperature_C"] == pytest.approx(engine.y.exhaust_temperature_C, abs=0.1)
+    si = {"engine.speed_rpm": 2000.0, "engine.torque_Nm": 50.0, "engine.lambda": 1.0}
+    assert not {0x20D, 0x20E} & {m.arbitration_id for m in encode_status(si, 0.0)}
+
+
+def test_the_review_and_rerun_layout_has_a_diesel_panel_only_for_the_diesel(engine):
+    from bench.review import present_panels
+
+    titles = [t for t, _ in present_panels(list(engine.signals.values()))]
+    assert "Diesel turbo, EGR and smoke limiter" in titles
+    assert "Diesel turbo, EGR and smoke limiter" not in [t for t, _ in present_panels(
+        ["engine.speed_rpm", "engine.torque_Nm", "engine.map_kPa", "engine.lambda"])]

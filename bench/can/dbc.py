@@ -248,6 +248,17 @@ STATUS_FRAMES: tuple[Frame, ...] = (
         _count("can.tx_errors", 8, "status frames the bus refused to send"),
         F("fault.active", 4),
     ), "bench health: frames sent, left out under the can_silence fault and refused; faults active", 100),
+    # --- issue 15: the Diesel (engine.kind = "diesel"; absent signals: the frames are not sent with the SI engine).
+    # Its lambda is engine.lambda in bench_fuel.
+    Frame("bench_diesel_air", 0x20D, (
+        F("engine.boost_kPa", 16, 0.01), F("turbo.speed_rad_s", 16, 1.0),
+        F("egr.valve_position", 8, 0.004), F("egr.rate", 8, 0.004),
+        F("ecu.smoke_limited", 1, choices=((0, "free"), (1, "limited"))),
+    ), "Diesel: boost pressure, turbo shaft speed, EGR valve position and rate, smoke limiter", 20),
+    Frame("bench_diesel_exhaust", 0x20E, (
+        F("engine.exhaust_manifold_kPa", 16, 0.01), F("exhaust.port_temperature_C", 16, 0.1, -50.0, 1400.0),
+        F("exhaust.pm_mg_m3", 16, 0.2), F("ecu.torque_request_Nm", 16, 0.02),
+    ), "Diesel: exhaust manifold pressure, exhaust temperature (eq. 4.15), particulates, torque request", 20),
 )
 
 _C = dict(unit="")

@@ -79,7 +79,7 @@ CONSTANTS = np.dtype([
 ])
 
 OUTPUTS = np.dtype([
-    ("speed_rpm", "f8"), ("torque_Nm", "f8"), ("map_kPa", "f8"), ("air_flow_gps", "f8"),
+    ("speed_rpm", "f8"), ("torque_Nm", "f8"), ("map_kPa", "f8"), ("boost_kPa", "f8"), ("air_flow_gps", "f8"),
     ("fuel_injected_gps", "f8"), ("lambda_", "f8"), ("stalled", "f8"), ("efficiency", "f8"),
     ("co_pct", "f8"), ("co2_pct", "f8"), ("hc_ppm", "f8"), ("nox_ppm", "f8"), ("o2_pct", "f8"), ("h2_pct", "f8"),
     ("lambda_at_sensor", "f8"), ("transport_delay_s", "f8"), ("cycle_delay_s", "f8"), ("torque_lambda1_Nm", "f8"),
@@ -344,6 +344,7 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
     y.speed_rpm = omega_new * 30.0 / math.pi
     y.torque_Nm = torque
     y.map_kPa = s.m_im_kg * R_GAS * s.t_im_K / k.v_im_m3 * 1e-3
+    y.boost_kPa = y.map_kPa  # (the same pressure on a CAN range that carries a boosted engine's)
     y.air_flow_gps = m_air * 1e3
     y.fuel_injected_gps = fuel * 1e3
     y.lambda_ = lam if not stalled else math.nan

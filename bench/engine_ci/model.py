@@ -98,7 +98,7 @@ class DieselEngine(Component):
     State, Outputs = core.STATE, core.OUTPUTS
     signals = {
         "speed_rpm": "engine.speed_rpm", "torque_Nm": "engine.torque_Nm", "map_kPa": "engine.map_kPa",
-        "air_flow_gps": "engine.air_flow_gps", "fuel_injected_gps": "engine.fuel_injected_gps",
+        "boost_kPa": "engine.boost_kPa", "air_flow_gps": "engine.air_flow_gps", "fuel_injected_gps": "engine.fuel_injected_gps",
         "lambda_": "engine.lambda", "stalled": "engine.stalled", "efficiency": "engine.efficiency",
         "co_pct": "exhaust.co_pct", "co2_pct": "exhaust.co2_pct", "hc_ppm": "exhaust.hc_ppm",
         "nox_ppm": "exhaust.nox_ppm", "o2_pct": "exhaust.o2_pct", "h2_pct": "exhaust.h2_pct",

@@ -40,6 +40,14 @@ PANELS: tuple[tuple[str, tuple[tuple[str, tuple[str, ...]], ...]], ...] = (
                                     "catalyst.oxygen_storage_fill")),
         ("post-catalyst sensor", ("ecu.post_cat_sensor_V",)),
     )),
+    # --- issue 15: the Diesel (engine.kind = "diesel"; absent from an SI log, so left out there)
+    ("Diesel turbo, EGR and smoke limiter", (
+        ("torque request", ("ecu.torque_request_Nm", "ecu.full_load_torque_Nm")),
+        ("turbo speed", ("turbo.speed_rad_s",)),
+        ("boost and exhaust pressure", ("engine.boost_kPa", "engine.exhaust_manifold_kPa", "intercooler.pressure_kPa")),
+        ("EGR and smoke limiter", ("egr.rate", "egr.setpoint", "egr.valve_position", "ecu.smoke_limited")),
+        ("particulates", ("exhaust.pm_mg_m3",)),
+    )),
 )
 # fmt: on
 
