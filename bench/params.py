@@ -105,6 +105,19 @@ def unused_settings(p: BenchParams) -> dict[str, str]:
         for f in _BRAKE_CONTROL:
             out[f"brake.{f}"] = ("experiment.speed_control = 'ideal' holds the speed at experiment.speed_rpm: the "
                                  "brake's controller is not used (speed_control = 'brake' uses it)")
+    # --- issue 15: the engine type (SPEC 21) makes the other engine's parameters moot
+    if p.engine.kind == "diesel":
+        for f in dataclasses.fields(p.engine):
+            if f.name not in ("kind", "diesel", "ambient", "crank"):
+                out[f"engine.{f.name}"] = ("engine.kind = 'diesel' does not use the SI engine's parameters (the "
+                                           "Diesel's are engine.diesel.*)")
+        out["exhaust_temperature"] = ("engine.kind = 'diesel' has its own exhaust temperature (eq. 4.15, "
+                                      "engine.diesel.exhaust.*)")
+        for name in ("intake_leak", "misfire", "injector_scale", "stuck_injector", "air_meter_drift",
+                     "lambda_sensor_offset", "lambda_sensor_slow", "lambda_sensor_stuck", "map_sensor_offset"):
+            out[f"faults.{name}"] = "engine.kind = 'diesel': the engine faults of SPEC 18 act on the SI engine only"
+    else:
+        out["engine.diesel"] = "engine.kind = 'si' does not use the Diesel's parameters (engine.kind = 'diesel' does)"
     return out
 
 

@@ -84,7 +84,7 @@ def test_rated_torque_and_power_are_met_at_full_load(engine, speed, torque):
     """Shipped engine: 300 Nm from 1900 to 2500 rpm, 100 kW at 4000 rpm, without smoke limiting."""
     sp = engine.steady_point(90.0, speed)
     assert sp.torque_Nm == pytest.approx(torque, rel=1e-3)
-    assert sp.lambda_ > engine.params.torque.smoke_limit_lambda
+    assert sp.lambda_ > engine.diesel.torque.smoke_limit_lambda
     if speed == 4000.0:
         assert sp.power_kW == pytest.approx(100.0, abs=0.5)
 
@@ -211,3 +211,35 @@ def test_the_review_and_rerun_layout_has_a_diesel_panel_only_for_the_diesel(engi
     assert "Diesel turbo, EGR and smoke limiter" in titles
     assert "Diesel turbo, EGR and smoke limiter" not in [t for t, _ in present_panels(
         ["engine.speed_rpm", "engine.torque_Nm", "engine.map_kPa", "engine.lambda"])]
+
+
+def test_xcp_calibrates_the_diesel_smoke_limit_and_its_a2l_lists_it():
+    """XCP (SPEC 23) on a Diesel bench: its own characteristics; a write takes effect at the next step."""
+    from bench.dyno import Bench
+    from bench.params import load_params
+    from bench.xcp.calibration import by_name
+
+    b = Bench(load_params("diesel_heavy_step"))
+    chars = by_name(b)
+    assert "engine.wall_wetting.tau_s" not in chars
+    c = chars["engine.diesel.torque.smoke_limit_lambda"]
+    assert c.get(b) == pytest.approx(1.2)
+    c.set(b, c.check(1.35))
+    assert c.get(b) == pytest.approx(1.35)
+    lam = []
+    for i in range(2500):
+        v = b.step(i * 1e-3, 1e-3)
+        lam.append(v["engine.lambda"])
+    assert min(lam) == pytest.approx(1.35, abs=1e-6)  # the limiter holds the new floor
+    si = by_name(Bench(load_params("step_up")))
+    assert "engine.wall_wetting.tau_s" in si and "engine.diesel.egr.kp" not in si
+
+
+@pytest.mark.parametrize("experiment,key", [("diesel_step", "engine.wall_wetting.tau_s=0.5"),
+                                            ("diesel_step", "faults.misfire.enabled=true"),
+                                            ("step_up", "engine.diesel.egr.kp=1.0")])
+def test_the_other_engines_parameters_are_moot_and_named(experiment, key):
+    from bench.params import load_params
+
+    with pytest.raises(ConfigError, match="engine.kind"):
+        load_params(experiment, [key])

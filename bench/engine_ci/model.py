@@ -33,7 +33,9 @@ SETTLE_MAX_S = 40.0
 PEDAL_MIN_DEG, PEDAL_MAX_DEG = 7.0, 90.0
 
 
-def make_constants(ep, dp: DieselParams, inertia_kgm2: float):
+def make_constants(ep, dp: DieselParams, inertia_kgm2: float, compressor_top_speed_rad_s: float):
+    """The step's constants (a CONSTANTS record); ``compressor_top_speed_rad_s``: the compressor
+    map's top corrected speed line (the overspeed wastegate opens at 97 % of it, real speed)."""
     a, tc, egr, q, x = dp.air_path, dp.turbo, dp.egr, dp.torque, dp.exhaust
     k = record(core.CONSTANTS)
     k.p_amb_Pa, k.t_amb_K = ep.ambient.pressure_kPa * 1e3, ep.ambient.temperature_K
@@ -65,6 +67,7 @@ def make_constants(ep, dp: DieselParams, inertia_kgm2: float):
     k.crank.stall_omega = ep.crank.stall_speed_rpm * math.pi / 30.0
     k.crank.inertia_kgm2 = inertia_kgm2
     k.crank.max_omega = ep.crank.max_speed_rpm * math.pi / 30.0
+    k.w_tc_max = 0.97 * compressor_top_speed_rad_s * math.sqrt(k.t_amb_K / k.t_norm_K)
     return k
 
 
@@ -134,17 +137,15 @@ class DieselEngine(Component):
         """``params``: the bench's EngineParams (``.diesel`` and the shared ambient and crank)."""
         from bench.engine.params import EngineParams
 
-        self.engine_params = params or EngineParams(kind="diesel")
-        self.params = dp = self.engine_params.diesel
+        self.params = params or EngineParams(kind="diesel")  # the whole engine table, as SIEngine.params
+        self.diesel = dp = self.params.diesel  # engine.diesel.*
         j = dp.geometry.inertia_kgm2 if inertia_kgm2 is None else inertia_kgm2
-        self.constants = make_constants(self.engine_params, dp, j)
         cm = load_compressor_map(dp.turbo.compressor_map_csv or None)
+        self.constants = make_constants(self.params, dp, j, float(cm.speed[-1]))
         tm = load_turbine_map(dp.turbo.turbine_map_csv or None)
         self.comp_speed, self.comp_flow = cm.speed, cm.flow
         self.comp_ratio, self.comp_eff = np.ascontiguousarray(cm.ratio), np.ascontiguousarray(cm.efficiency)
         self.turb_ratio, self.turb_phi, self.turb_eff = tm.ratio, tm.flow_parameter, tm.efficiency
-        self.constants.w_tc_max = 0.97 * float(cm.speed[-1]) * math.sqrt(self.constants.t_amb_K /
-                                                                           self.constants.t_norm_K)
         a = dp.air_path
         self.eta_v_omega = np.asarray(a.eta_v_speed_rpm, dtype=float) * math.pi / 30.0
         self.eta_v_bmep = np.asarray(a.eta_v_bmep_bar, dtype=float) * 1e5
@@ -178,6 +179,14 @@ class DieselEngine(Component):
                 self.full_load_omega, self.full_load_Nm, self.tq_air, self.tq_omega, self.tq, self.cycle_coords,
                 self.cycle_rows, self.cycle_hdr, self.exhaust_coords, self.exhaust_lambda, self.exhaust_hdr,
                 self.charge, self.port, self.y)
+
+    def rebuild_constants(self, params) -> None:
+        """New engine parameters (XCP calibration): the constants record rebuilt and copied into
+        the one the compiled loop holds (the maps and tables stay)."""
+        copy_into(self.constants, make_constants(params, params.diesel, float(self.constants.crank.inertia_kgm2),
+                                                 float(self.comp_speed[-1])))
+        self.params, self.diesel = params, params.diesel
+        self._steady.clear()
 
     def full_load_torque_Nm(self, speed_rpm: float) -> float:
         """The ECU's full-load torque (engine.diesel.torque.full_load_*)."""
@@ -229,7 +238,7 @@ class DieselEngine(Component):
             if torque_Nm is None:
                 raise ValueError("reset needs throttle_deg or torque_Nm")
             throttle_deg = self.throttle_for_torque(torque_Nm, speed_rpm)
-        ep = self.engine_params
+        ep = self.params
         if not speed_rpm > ep.crank.stall_speed_rpm:
             raise ConfigError(f"engine speed {speed_rpm} rpm is at or below the stall speed "
                               f"{ep.crank.stall_speed_rpm} rpm (engine.crank.stall_speed_rpm)")
@@ -331,7 +340,7 @@ class DieselEngine(Component):
         if not s.stalled:
             return
         s.stalled = 0
-        s.omega_rad_s = max(s.omega_rad_s, self.engine_params.crank.start_speed_rpm * math.pi / 30.0)
+        s.omega_rad_s = max(s.omega_rad_s, self.params.crank.start_speed_rpm * math.pi / 30.0)
         self.y.stalled = 0.0
         self.y.speed_rpm = s.omega_rad_s * 30.0 / math.pi
 
@@ -340,3 +349,33 @@ class DieselEngine(Component):
 
     def port_gas(self) -> PortGas:
         return from_record(self.port)
+
+
+# the Diesel's calibratable parameters (XCP, SPEC 23): key, unit, description
+XCP_CHARACTERISTICS = (
+    ("engine.diesel.torque.smoke_limit_lambda", "-", "smoke limiter: lowest lambda the fuel is capped at (Fig. 4.12)"),
+    ("engine.diesel.egr.kp", "-", "EGR controller proportional gain (valve position per EGR_1 error)"),
+    ("engine.diesel.egr.ki_per_s", "1/s", "EGR controller integral gain"),
+    ("engine.diesel.egr.max_rate", "-", "EGR_1 set point at idle (Fig. 4.4 landscape)"),
+    ("engine.diesel.egr.transient_hold_s", "s", "EGR shut-off time after a load step"),
+    ("engine.diesel.turbo.wastegate_boost_kPa", "kPa", "boost pressure where the wastegate starts to open"),
+)
+
+
+def xcp_characteristics(params_cls) -> list:
+    """The Diesel's XCP characteristics (bench.xcp.calibration.Characteristic), each read from the
+    engine's parameters and written by rebuilding its constants (:meth:`DieselEngine.rebuild_constants`)."""
+    from bench.xcp.calibration import _get, _ranged, _replace
+
+    out = []
+    for key, unit, text in XCP_CHARACTERISTICS:
+        path = key.split(".")[1:]
+
+        def get(bench, path=path) -> float:
+            return float(_get(bench.engine.params, path))
+
+        def set_(bench, value: float, path=path) -> None:
+            bench.engine.rebuild_constants(_replace(bench.engine.params, path, float(value)))
+
+        out.append(_ranged(params_cls, key, unit, text, get, set_))
+    return out
