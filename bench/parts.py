@@ -35,6 +35,15 @@ def _not_cycle(params) -> bool:
 # ---- end issue 16
 
 
+# --- issue 15: the engine type (engine.kind, SPEC 21)
+def _si(params) -> bool:
+    return params.engine.kind == "si"
+
+
+def _diesel(params) -> bool:
+    return params.engine.kind == "diesel"
+
+
 @dataclass(frozen=True)
 class Part:
     name: str
@@ -55,10 +64,11 @@ PARTS: tuple[Part, ...] = (
     Part("servo", "bench.servo.servo:ThrottleServo"),
     Part("brake", "bench.brake.model:EddyCurrentBrake", when=_not_cycle),
     Part("brake", "bench.hybrid.bench_parts:CycleBrake", when=_cycle),  # issue 16
-    Part("engine", "bench.engine.model:SIEngine"),
+    Part("engine", "bench.engine.model:SIEngine", when=_si),
+    Part("engine", "bench.engine_ci.model:DieselEngine", when=_diesel),  # issue 15
     Part("lambda_meter", "bench.instruments.lambda_meter:BroadbandLambdaMeter"),
     Part("torque_calc", "bench.instruments.torque_calc:EngineTorqueCalc"),
-    Part("exhaust_temperature", "bench.catalyst.exhaust_temperature:ExhaustTemperature"),
+    Part("exhaust_temperature", "bench.catalyst.exhaust_temperature:ExhaustTemperature", when=_si),
     Part("catalyst", "bench.catalyst.twc:Catalyst", when=_catalyst),
     Part("post_cat_trim", "bench.catalyst.trim:PostCatTrim", when=_trim),
     Part("transport", "bench.tes_valve.transport:ExhaustTransport", when=_tes),
