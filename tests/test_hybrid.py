@@ -112,6 +112,9 @@ def test_hybrid_keys_are_moot_outside_a_cycle(cycle_csv):
     for bad in ("experiment.speed_control=ideal", "brake.mode=torque", "brake.speed_setpoint_rpm=1200"):
         with pytest.raises(ConfigError, match="hybrid"):
             Bench(load_params("cycle", [f"cycle.csv={cycle_csv}", bad]))
+    # ... and the SI engine: the line comes from its stationary map (the Diesel has none)
+    with pytest.raises(ConfigError, match="engine.kind = 'diesel'.*SI engine only"):
+        Bench(load_params("cycle", [f"cycle.csv={cycle_csv}", "engine.kind=diesel"]))
 
 
 # ------------------------------------------------------------------ the line

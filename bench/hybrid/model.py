@@ -42,6 +42,7 @@ import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
+from bench.config import ConfigError
 from bench.gas import CO, HC, NOX
 from bench.numerics.interp import interp_w
 
@@ -385,6 +386,10 @@ class HybridVehicle(Component):
         from bench.hybrid.line import best_efficiency_line
 
         h = params.hybrid
+        if params.engine.kind != "si":
+            raise ConfigError(f"engine.kind = {params.engine.kind!r}: the drive cycle (experiment kind 'cycle') runs "
+                              "the SI engine only (its best-efficiency line comes from the SI engine's stationary "
+                              "map); set engine.kind = 'si'")
         engine = ctx.part("engine")
         line = best_efficiency_line(engine, h.ice_min_speed_rpm, h.ice_max_speed_rpm, h.ice_max_power_W)
         return cls(h, params.vehicle, load_cycle(params.cycle), line, params.engine.fuel.lhv_MJ_per_kg,
