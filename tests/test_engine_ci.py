@@ -243,3 +243,19 @@ def test_the_other_engines_parameters_are_moot_and_named(experiment, key):
 
     with pytest.raises(ConfigError, match="engine.kind"):
         load_params(experiment, [key])
+
+
+def test_the_tes_valve_bag_and_analyser_work_unchanged_on_the_diesel(tmp_path):
+    """diesel_tes_rising: the TES loop's valve opens on the boost crossing its mean, the bag fills
+    with its 8 openings, and the rising-load bag is richer than the stationary point at the loop's
+    mean (fuel rises at once, the air lags the turbo: lower O2, more CO2), still lean (a Diesel)."""
+    import json
+
+    from bench.cli.__main__ import main
+
+    assert main(["run", "diesel_tes_rising", "--out", str(tmp_path / "run")]) == 0
+    bag = json.loads((tmp_path / "run" / "bag.json").read_text())
+    assert len(bag["openings"]) == 8
+    tr, st = bag["transient"], bag["stationary"]
+    assert tr["o2_pct"] < st["o2_pct"] and tr["co2_pct"] > st["co2_pct"]
+    assert tr["o2_pct"] > 2.0  # lean: a Diesel bag holds oxygen
