@@ -25,7 +25,8 @@ from bench.engine.params import KAPPA_AIR, R_AIR, EngineParams
 from bench.engine.stationary_map import SHIPPED_MAP, AirMap, build_air_map, load_map
 from bench.engine.torque import lambda_torque_factor, misfire_share  # noqa: F401  (lambda_torque_factor re-exported for callers)
 from bench.memo import Memo
-from bench.gas import GAS, PortGas, from_record, new_gas
+from bench.engine.protocol import EngineReadings
+from bench.gas import GAS, new_gas
 from bench.numerics.delay import delay_fill, new_header
 from bench.numerics.interp import grid_point, grid_value, interp_w
 
@@ -137,7 +138,7 @@ class SteadyPoint:
     torque_Nm: float  # at lambda = 1
 
 
-class SIEngine(Component):
+class SIEngine(EngineReadings, Component):
     """The SAAB B234 mean-value engine (SPEC 3); implements ``bench.engine.protocol.Engine``."""
 
     State, Outputs = core.STATE, core.OUTPUTS
@@ -378,46 +379,7 @@ class SIEngine(Component):
         self.call_step(t_s, dt_s, throttle_deg, load_torque_Nm, math.nan if speed_rpm is None else speed_rpm,
                        self.healthy if faults is None else faults)
 
-    # ------------------------------------------------------------ outputs
-    @property
-    def speed_rpm(self) -> float:
-        return float(self.state.omega_rad_s * 30.0 / math.pi)
-
-    @property
-    def throttle_deg(self) -> float:
-        """The plate angle of the last step (or of the reset)."""
-        return float(self.state.throttle_deg)
-
-    @property
-    def torque_Nm(self) -> float:
-        return float(self.y.torque_Nm)
-
-    @property
-    def map_kPa(self) -> float:
-        return float(self.y.map_kPa)
-
-    @property
-    def stalled(self) -> bool:
-        return bool(self.state.stalled)
-
-    def restart(self) -> None:
-        """Start a stalled engine: the starter cranks it and it runs up to
-        ``engine.crank.start_speed_rpm`` (E) from the state it stopped in (the manifold, the film
-        and the ECU as they are); the dyno then loads it as before. A running engine is left alone."""
-        s = self.state
-        if not s.stalled:
-            return
-        s.stalled = 0
-        s.omega_rad_s = max(s.omega_rad_s, self._omega(self.params.crank.start_speed_rpm))
-        self.y.stalled = 0.0
-        self.y.speed_rpm = s.omega_rad_s * 30.0 / math.pi
-
-    def outputs(self) -> dict[str, float]:
-        return self.values()
-
-    def port_gas(self) -> PortGas:
-        """The gas leaving the exhaust port now (input of the TES exhaust transport and the analyser)."""
-        return from_record(self.port)
+    # ------------------------------------------------------------ outputs: bench.engine.protocol.EngineReadings
 
     @property
     def lambda_at_sensor(self) -> float:

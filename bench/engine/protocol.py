@@ -18,9 +18,10 @@ An engine is a bench part (``bench.component.Component``) that
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, runtime_checkable
 
-from bench.gas import PortGas
+from bench.gas import PortGas, from_record
 
 
 @runtime_checkable
@@ -37,3 +38,49 @@ class Engine(Protocol):
 
     @property
     def speed_rpm(self) -> float: ...
+
+
+class EngineReadings:
+    """What every engine reads out the same way from its records (one copy for the SI engine and
+    the Diesel): ``state.omega_rad_s``, ``state.throttle_deg``, ``state.stalled``, the outputs
+    ``y.torque_Nm``, ``y.map_kPa``, the port gas record ``port`` and ``params.crank``."""
+
+    @property
+    def speed_rpm(self) -> float:
+        return float(self.state.omega_rad_s * 30.0 / math.pi)
+
+    @property
+    def throttle_deg(self) -> float:
+        """The plate (SI) or pedal (Diesel) angle of the last step (or of the reset)."""
+        return float(self.state.throttle_deg)
+
+    @property
+    def torque_Nm(self) -> float:
+        return float(self.y.torque_Nm)
+
+    @property
+    def map_kPa(self) -> float:
+        return float(self.y.map_kPa)
+
+    @property
+    def stalled(self) -> bool:
+        return bool(self.state.stalled)
+
+    def restart(self) -> None:
+        """Start a stalled engine: the starter cranks it and it runs up to
+        ``engine.crank.start_speed_rpm`` (E) from the state it stopped in (the manifold, the film
+        and the ECU as they are); the dyno then loads it as before. A running engine is left alone."""
+        s = self.state
+        if not s.stalled:
+            return
+        s.stalled = 0
+        s.omega_rad_s = max(s.omega_rad_s, self.params.crank.start_speed_rpm * math.pi / 30.0)
+        self.y.stalled = 0.0
+        self.y.speed_rpm = s.omega_rad_s * 30.0 / math.pi
+
+    def outputs(self) -> dict[str, float]:
+        return self.values()
+
+    def port_gas(self) -> PortGas:
+        """The gas leaving the exhaust port now (input of the TES exhaust transport and the analyser)."""
+        return from_record(self.port)

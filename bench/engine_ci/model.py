@@ -23,7 +23,8 @@ from bench.config import ConfigError
 from bench.engine_ci import core
 from bench.engine_ci.maps import load_compressor_map, load_turbine_map
 from bench.engine_ci.params import DieselParams
-from bench.gas import GAS, PortGas, from_record, new_gas
+from bench.engine.protocol import EngineReadings
+from bench.gas import GAS, new_gas
 from bench.numerics.delay import delay_fill, new_header
 
 CYCLE_ROWS = 8192
@@ -95,7 +96,7 @@ class DieselSteadyPoint:
     power_kW: float
 
 
-class DieselEngine(Component):
+class DieselEngine(EngineReadings, Component):
     """The chapter 4 Diesel (module docstring); implements ``bench.engine.protocol.Engine``."""
 
     State, Outputs = core.STATE, core.OUTPUTS
@@ -309,46 +310,10 @@ class DieselEngine(Component):
         if ev:
             self.on_event(ev, t_s, dt_s)
 
-    # ------------------------------------------------------------ outputs
-    @property
-    def speed_rpm(self) -> float:
-        return float(self.state.omega_rad_s * 30.0 / math.pi)
-
-    @property
-    def throttle_deg(self) -> float:
-        return float(self.state.throttle_deg)
-
-    @property
-    def torque_Nm(self) -> float:
-        return float(self.y.torque_Nm)
-
-    @property
-    def map_kPa(self) -> float:
-        return float(self.y.map_kPa)
-
-    @property
-    def stalled(self) -> bool:
-        return bool(self.state.stalled)
-
+    # ------------------------------------------------------------ outputs: bench.engine.protocol.EngineReadings
     @property
     def lambda_at_sensor(self) -> float:
         return float(self.y.lambda_at_sensor)
-
-    def restart(self) -> None:
-        """Start a stalled engine: the starter runs it up to ``engine.crank.start_speed_rpm``."""
-        s = self.state
-        if not s.stalled:
-            return
-        s.stalled = 0
-        s.omega_rad_s = max(s.omega_rad_s, self.params.crank.start_speed_rpm * math.pi / 30.0)
-        self.y.stalled = 0.0
-        self.y.speed_rpm = s.omega_rad_s * 30.0 / math.pi
-
-    def outputs(self) -> dict[str, float]:
-        return self.values()
-
-    def port_gas(self) -> PortGas:
-        return from_record(self.port)
 
 
 # the Diesel's calibratable parameters (XCP, SPEC 23): key, unit, description
