@@ -97,9 +97,10 @@ def check_run_options(params: BenchParams, *, speed, dt_s: float, rate_Hz: float
         raise ConfigError(f"--duration {duration!r}: must be > 0 s and at most {limit:g} s (experiment.duration_s "
                           "has the same limit)")
     RealTimeLoop._parse_speed(speed)
-    from bench.rerun_sink import parse_mode
+    if rerun != "off":  # (bench.rerun_sink imports rerun: ~0.35 s a run without Rerun need not pay)
+        from bench.rerun_sink import parse_mode
 
-    parse_mode(rerun)
+        parse_mode(rerun)
     can_config = None
     if can is not None:
         from bench.can.interfaces import open_check

@@ -51,10 +51,14 @@ def dry_composition(gas: PortGas) -> dict[str, float]:
 
 
 def stage_tau_s(t90_s: float, order: int) -> float:
-    """Time constant of each of ``order`` equal first-order stages with overall T90 = ``t90_s``."""
+    """Time constant of each of ``order`` equal first-order stages with overall T90 = ``t90_s``:
+    the step response of n equal stages is the regularised gamma function P(n, t / tau), so
+    T90 = tau * P^-1(n, 0.9); one stage: 1 - exp(-t / tau) = 0.9, T90 = tau ln 10."""
+    if order == 1:
+        return t90_s / math.log(10.0)  # (no scipy import, ~0.1 s, for the default single stage)
     from scipy.special import gammaincinv  # (scipy.special: imported where used)
 
-    return t90_s / float(gammaincinv(order, 0.9))  # order 1: T90 / ln 10
+    return t90_s / float(gammaincinv(order, 0.9))
 
 
 State = np.dtype([
