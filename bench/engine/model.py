@@ -25,14 +25,12 @@ from bench.engine.params import KAPPA_AIR, R_AIR, EngineParams
 from bench.engine.stationary_map import SHIPPED_MAP, AirMap, build_air_map, load_map
 from bench.engine.torque import lambda_torque_factor, misfire_share  # noqa: F401  (lambda_torque_factor re-exported for callers)
 from bench.memo import Memo
-from bench.engine.protocol import EngineReadings
-from bench.gas import GAS, new_gas
-from bench.numerics.delay import delay_fill, new_header
+from bench.engine.protocol import CYCLE_ROWS, EXHAUST_ROWS, EngineReadings  # noqa: F401  (re-exported)
+from bench.gas import new_gas
+from bench.numerics.delay import delay_fill
 from bench.numerics.interp import grid_point, grid_value, interp_w
 
 LAMBDA_MAX = 10.0  # reported lambda when there is (almost) no fuel
-CYCLE_ROWS = 8192  # ring rows of the engine-cycle line (4 pi / 4000 apart: 6.5 cycles)
-EXHAUST_ROWS = 8192  # ring rows of the plug-flow line (V / 2000 apart: 4 volumes)
 
 _cache: dict[tuple, AirMap] = {}
 
@@ -179,13 +177,7 @@ class SIEngine(EngineReadings, Component):
         self._c_dt = math.nan
         self.state = record(core.STATE)
         self.y = record(core.OUTPUTS)
-        self.charge, self.port = new_gas(), new_gas()
-        self.cycle_coords = np.zeros(CYCLE_ROWS)
-        self.cycle_rows = np.zeros(CYCLE_ROWS, GAS).view(np.recarray)
-        self.cycle_hdr = new_header()
-        self.exhaust_coords = np.zeros(EXHAUST_ROWS)
-        self.exhaust_lambda = np.zeros(EXHAUST_ROWS)
-        self.exhaust_hdr = new_header()
+        self._new_gas_lines()
         self.healthy = core.healthy_faults()  # the faults record of Python steps without a fault part
         self.reset(2000.0, throttle_deg=20.0)
 

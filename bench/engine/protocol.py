@@ -21,7 +21,13 @@ from __future__ import annotations
 import math
 from typing import Protocol, runtime_checkable
 
-from bench.gas import PortGas, from_record
+import numpy as np
+
+from bench.gas import GAS, PortGas, from_record, new_gas
+from bench.numerics.delay import new_header
+
+CYCLE_ROWS = 8192  # ring rows of the engine-cycle line (4 pi / 4000 apart: 6.5 cycles)
+EXHAUST_ROWS = 8192  # ring rows of the plug-flow line (V / 2000 apart: 4 volumes)
 
 
 @runtime_checkable
@@ -44,6 +50,17 @@ class EngineReadings:
     """What every engine reads out the same way from its records (one copy for the SI engine and
     the Diesel): ``state.omega_rad_s``, ``state.throttle_deg``, ``state.stalled``, the outputs
     ``y.torque_Nm``, ``y.map_kPa``, the port gas record ``port`` and ``params.crank``."""
+
+    def _new_gas_lines(self) -> None:
+        """The charge and port gas records and the two delay lines both engines keep: the engine
+        cycle (intake to exhaust port, in crank angle) and the plug flow to the lambda sensor."""
+        self.charge, self.port = new_gas(), new_gas()
+        self.cycle_coords = np.zeros(CYCLE_ROWS)
+        self.cycle_rows = np.zeros(CYCLE_ROWS, GAS).view(np.recarray)
+        self.cycle_hdr = new_header()
+        self.exhaust_coords = np.zeros(EXHAUST_ROWS)
+        self.exhaust_lambda = np.zeros(EXHAUST_ROWS)
+        self.exhaust_hdr = new_header()
 
     @property
     def speed_rpm(self) -> float:

@@ -23,12 +23,9 @@ from bench.config import ConfigError
 from bench.engine_ci import core
 from bench.engine_ci.maps import load_compressor_map, load_turbine_map
 from bench.engine_ci.params import DieselParams
-from bench.engine.protocol import EngineReadings
-from bench.gas import GAS, new_gas
-from bench.numerics.delay import delay_fill, new_header
+from bench.engine.protocol import CYCLE_ROWS, EXHAUST_ROWS, EngineReadings  # noqa: F401  (re-exported)
+from bench.numerics.delay import delay_fill
 
-CYCLE_ROWS = 8192
-EXHAUST_ROWS = 8192
 SETTLE_DT_S = 1e-3
 SETTLE_MAX_S = 40.0
 PEDAL_MIN_DEG, PEDAL_MAX_DEG = 7.0, 90.0
@@ -155,13 +152,7 @@ class DieselEngine(EngineReadings, Component):
         self.full_load_Nm = np.asarray(dp.torque.full_load_torque_Nm, dtype=float)
         self.tq_air, self.tq_omega, self.tq = torque_table(dp)
         self.state, self.y = record(core.STATE), record(core.OUTPUTS)
-        self.charge, self.port = new_gas(), new_gas()
-        self.cycle_coords = np.zeros(CYCLE_ROWS)
-        self.cycle_rows = np.zeros(CYCLE_ROWS, GAS).view(np.recarray)
-        self.cycle_hdr = new_header()
-        self.exhaust_coords = np.zeros(EXHAUST_ROWS)
-        self.exhaust_lambda = np.zeros(EXHAUST_ROWS)
-        self.exhaust_hdr = new_header()
+        self._new_gas_lines()
         self._steady: dict[tuple[float, float], tuple] = {}
         self.reset(1500.0, throttle_deg=PEDAL_MIN_DEG)
 
