@@ -154,21 +154,22 @@ def characteristics(source) -> list[Characteristic]:
     # issue 15: a Diesel bench (engine.kind = "diesel") has the Diesel's engine characteristics
     params = source.p if hasattr(source, "p") else source
     diesel = params.engine.kind == "diesel"
-    out = [
-        _engine("engine.wall_wetting.x", "-", "wall-wetting fraction X at p_ref (eq. 5.12)", P),
-        _engine("engine.wall_wetting.tau_s", "s", "wall-wetting film time constant tau at p_ref, n_ref (eq. 5.12)", P),
-        _engine("engine.wall_wetting.x_per_kPa", "1/kPa", "slope of X over manifold pressure", P),
-        _engine("engine.wall_wetting.tau_map_exponent", "-", "tau ~ (p/p_ref)^a: exponent a", P),
-        _engine("engine.wall_wetting.tau_speed_exponent", "-", "tau ~ (n_ref/n)^b: exponent b", P),
-        _engine("engine.ecu.lambda_control.ramp_per_s", "1/s", "lambda controller ramp rate (app. E)", P),
-        _engine("engine.ecu.lambda_control.jump", "-", "lambda controller jump at a sensor switch (app. E)", P),
-        _engine("engine.ecu.lambda_control.limit", "-", "lambda controller correction limit", P),
-        _engine("engine.lambda_path.sensor_tau_s", "s", "switching lambda sensor time constant (eq. 5.19)", P),
-    ]
     if diesel:
         from bench.engine_ci.model import xcp_characteristics
 
         out = xcp_characteristics(P)
+    else:
+        out = [
+            _engine("engine.wall_wetting.x", "-", "wall-wetting fraction X at p_ref (eq. 5.12)", P),
+            _engine("engine.wall_wetting.tau_s", "s", "wall-wetting film time constant tau at p_ref, n_ref (eq. 5.12)", P),
+            _engine("engine.wall_wetting.x_per_kPa", "1/kPa", "slope of X over manifold pressure", P),
+            _engine("engine.wall_wetting.tau_map_exponent", "-", "tau ~ (p/p_ref)^a: exponent a", P),
+            _engine("engine.wall_wetting.tau_speed_exponent", "-", "tau ~ (n_ref/n)^b: exponent b", P),
+            _engine("engine.ecu.lambda_control.ramp_per_s", "1/s", "lambda controller ramp rate (app. E)", P),
+            _engine("engine.ecu.lambda_control.jump", "-", "lambda controller jump at a sensor switch (app. E)", P),
+            _engine("engine.ecu.lambda_control.limit", "-", "lambda controller correction limit", P),
+            _engine("engine.lambda_path.sensor_tau_s", "s", "switching lambda sensor time constant (eq. 5.19)", P),
+        ]
     out += [
         _brake("brake.kp_per_rpm", "1/rpm", "brake speed controller proportional gain", P),
         _brake("brake.ki_per_rpm_s", "1/(rpm s)", "brake speed controller integral gain", P),
