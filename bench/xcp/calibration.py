@@ -161,7 +161,8 @@ def characteristics(source) -> list[Characteristic]:
     else:
         out = [
             _engine("engine.wall_wetting.x", "-", "wall-wetting fraction X at p_ref (eq. 5.12)", P),
-            _engine("engine.wall_wetting.tau_s", "s", "wall-wetting film time constant tau at p_ref, n_ref (eq. 5.12)", P),
+            _engine("engine.wall_wetting.tau_s", "s",
+                    "wall-wetting film time constant tau at p_ref, n_ref (eq. 5.12)", P),
             _engine("engine.wall_wetting.x_per_kPa", "1/kPa", "slope of X over manifold pressure", P),
             _engine("engine.wall_wetting.tau_map_exponent", "-", "tau ~ (p/p_ref)^a: exponent a", P),
             _engine("engine.wall_wetting.tau_speed_exponent", "-", "tau ~ (n_ref/n)^b: exponent b", P),
