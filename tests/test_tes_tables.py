@@ -136,3 +136,37 @@ def test_the_enrichment_is_the_megasquirt_estimate():
     assert p.tau_s == pytest.approx(np.mean([e.tau_s for e in events]), abs=0.005)
     assert p.max_fraction == pytest.approx(max(e.peak_fraction for e in events), abs=0.005)
     assert load_params("table_6_2").engine.ecu.accel_enrichment == p
+
+
+# README "The thesis's TES tables", "One enrichment for both tables?": the enrichment gain trades the
+# two tables' CO against each other, because the switching lambda controller balances lean time
+# against rich time: enrichment that makes the rising half richer leans the whole loop.
+GAINS = (0.0019, 0.01, 0.02)  # the measured gain, and 5x and 10x it
+
+
+@pytest.fixture(scope="module")
+def gain_sweep() -> dict[tuple[str, float], dict]:
+    key = "engine.ecu.accel_enrichment.gain_per_kPa_per_s"
+    return {(name, g): run_experiment(load_params(name, [f"{key}={g}"]), write_files=False).bag
+            for name in ("table_6_1", "table_6_2") for g in (*GAINS, 0.015)}
+
+
+def test_enrichment_makes_the_rising_bag_richer_and_the_falling_bag_leaner(gain_sweep):
+    rising = [gain_sweep["table_6_1", g]["transient"]["co_pct"] for g in GAINS]
+    falling = [gain_sweep["table_6_2", g]["transient"]["co_pct"] for g in GAINS]
+    assert rising[0] < rising[1] < rising[2], rising
+    assert falling[0] > falling[1] > falling[2], falling
+
+
+def test_no_single_enrichment_puts_both_tables_co_within_1_5(gain_sweep):
+    within = {(name, g): 1 / FACTOR <= _check(gain_sweep[name, g], table, "co_pct")[1] <= FACTOR
+              for name, table in (("table_6_1", TABLE_6_1), ("table_6_2", TABLE_6_2)) for g in GAINS}
+    assert [within["table_6_1", g] for g in GAINS] == [False, False, True]
+    assert [within["table_6_2", g] for g in GAINS] == [True, False, False]
+
+
+def test_an_enrichment_of_8x_the_measured_one_turns_all_eight_directions_right(gain_sweep):
+    for name, table in (("table_6_1", TABLE_6_1), ("table_6_2", TABLE_6_2)):
+        for gas in table:
+            right, _ = _check(gain_sweep[name, 0.015], table, gas)
+            assert right, f"{name} {gas}"
