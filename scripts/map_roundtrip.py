@@ -8,8 +8,9 @@ stationary map's own grid (its speeds x its MAP levels), then run the bench with
            and each cell's centre (mean speed and throttle of its corners) (goal: 2 %);
 * table    (a diagnostic, no goal) the produced map's rows against the engine map's CSV rows at the
            same speed and MAP: this includes how far the engine itself departs from its own CSV
-           (the loader resamples each speed onto a 48-point air axis, ~3.4 g/s apart for the shipped
-           map, so at low speed and light load the engine makes up to ~0.45 Nm more than its CSV).
+           (the loader resamples each speed onto an even air axis of {n_air} points,
+           bench.engine.stationary_map.N_AIR: ~0.15 g/s apart for the shipped map, which brings
+           every map point within 0.2 % of the CSV).
 
 Torque errors are relative to max(|reference|, 10 Nm) (near 0 Nm a ratio means nothing), air-flow
 errors to the reference. Goal: <= 1 % at the grid points, <= 2 % between them.
@@ -39,8 +40,12 @@ from bench.sweep import mapping as mp  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    from bench.engine.stationary_map import N_AIR
+
+    ap = argparse.ArgumentParser(description=__doc__.format(n_air=N_AIR),
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="logs/map-roundtrip")
+    ap.add_argument("--overwrite", action="store_true", help="--out holds an earlier mapping: clear it first")
     ap.add_argument("--speeds-rpm", nargs="*", type=float, default=None, help="default: the engine map's speeds")
     ap.add_argument("--maps-kPa", nargs="*", type=float, default=None, help="default: the engine map's MAP levels")
     ap.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
@@ -59,17 +64,18 @@ def main(argv: list[str] | None = None) -> int:
           f"{os.cpu_count()} cores, python {platform.python_version()}")
     print(f"mapping {len(speeds)} speeds x {len(levels)} MAP levels; {task.settle.describe()}")
     t0 = time.perf_counter()
-    res = mp.map_experiment(task, mp.plan_points(task, speeds, levels), a.out, jobs=a.jobs)
+    res = mp.map_experiment(task, mp.plan_points(task, speeds, levels), a.out, jobs=a.jobs,
+                            overwrite=a.overwrite)
     t1 = time.perf_counter()
     rows = res["rows"]
     failed = [r for r in rows if r["outcome"] != "completed"]
     print(f"mapped in {t1 - t0:.1f} s: {len(rows) - len(failed)} completed, {len(failed)} failed")
     reasons: dict[str, int] = {}
-    for r in failed:
-        why = str(r["reason"]).split(":")[0] + ": " + (
-            "needs motoring" if "motored" in str(r["reason"]) else
-            "below the closed throttle" if "below what the closed" in str(r["reason"]) else
-            "above the open throttle" if "above what the open" in str(r["reason"]) else str(r["reason"])[:80])
+    for r in failed:  # (a reason is "ExceptionType: text": the type once, then the gist)
+        kind, _, text = str(r["reason"]).partition(": ")
+        why = kind + ": " + ("needs motoring" if "motored" in text else
+                             "below the closed throttle" if "below what the closed" in text else
+                             "above the open throttle" if "above what the open" in text else text[:80])
         reasons[why] = reasons.get(why, 0) + 1
     for why, n in sorted(reasons.items()):
         print(f"  failed: {n} x {why}")

@@ -207,7 +207,7 @@ def test_sigterm_keeps_the_finished_points_and_resume_completes_the_map(tmp_path
     assert proc.poll() is None, "the mapping ended before the signal"
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    assert proc.returncode == 143, err  # 128 + SIGTERM (SPEC 15/17)
     kept = [ln for ln in rows.read_text().splitlines() if ln.strip()]
     assert 2 <= len(kept) < 12 and "--resume" in err
     res = subprocess.run([*args, "--resume", "--quiet"], capture_output=True, text=True, timeout=300)

@@ -275,7 +275,7 @@ def test_sigterm_stops_a_sweep_in_this_process_like_ctrl_c(tmp_path):
     _wait_for_rows(proc, out, 1)
     proc.terminate()
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    assert proc.returncode == 143, err  # 128 + SIGTERM (SPEC 15/17)
     kept = RowStore(out).load()
     assert 1 <= len(kept) < n and all(r["outcome"] == "completed" for r in kept)  # the point in flight is no row
     assert f"{len(kept)} of {n} points finished" in err

@@ -108,42 +108,41 @@ def test_statistics_known_answers():
 
 def test_grid_sweep_through_the_cli(tmp_path, capsys):
     out = tmp_path / "grid"
-    # tau_s = -1 is outside its range (> 0): that point is a failed row; the others run
-    rc = main(["sweep", "grid", "step_up", "engine.wall_wetting.tau_s=0.5,-1,1", "experiment.torque_to_Nm=120,180",
-               "--duration-s", "1.5", "--set", "experiment.step_time_s=0.5", "--metric", "lambda_max",
-               "--metric", "engine.lambda:mean@0.5:1.5", "--metric", "torque_final_Nm", "--jobs", "1", "--quiet",
-               "--keep-runs", "--out", str(out)])
+    args = ["sweep", "grid", "step_up", "engine.wall_wetting.tau_s=0.5,1", "experiment.torque_to_Nm=120,180",
+            "--duration-s", "1.5", "--set", "experiment.step_time_s=0.5", "--metric", "lambda_max",
+            "--metric", "engine.lambda:mean@0.5:1.5", "--metric", "torque_final_Nm", "--jobs", "1", "--quiet",
+            "--keep-runs", "--out", str(out)]
+    # tau_s = -1 is outside its range (> 0): refused before any point runs, nothing written
+    assert main([*args[:3], "engine.wall_wetting.tau_s=0.5,-1,1", *args[4:]]) == 2
+    assert "axis engine.wall_wetting.tau_s: -1.0 is outside the allowed range (0, 60]" in capsys.readouterr().err
+    assert not out.exists()
+    rc = main(args)
     assert rc == 0
     text = capsys.readouterr().out
-    assert "6 points (grid), 4 completed, 2 failed" in text
+    assert "4 points (grid), 4 completed, 0 failed" in text
     table = pq.read_table(out / "sweep.parquet")
-    assert table.num_rows == 3 * 2
+    assert table.num_rows == 2 * 2
     assert table.column_names == ["point", "engine.wall_wetting.tau_s", "experiment.torque_to_Nm", "lambda_max",
                                   "engine.lambda:mean@0.5:1.5", "torque_final_Nm", "outcome", "reason"]
     rows = table.to_pylist()
-    assert [r["outcome"] for r in rows] == ["completed", "completed", "failed", "failed", "completed", "completed"]
-    bad = rows[2]
-    assert bad["engine.wall_wetting.tau_s"] == -1.0 and bad["lambda_max"] is None
-    assert "engine.wall_wetting.tau_s" in bad["reason"] and "outside the allowed range" in bad["reason"]
-    ok = [r for r in rows if r["outcome"] == "completed"]
-    assert all(r["reason"] is None and 1.0 < r["lambda_max"] < 1.6 for r in ok)
+    assert [r["outcome"] for r in rows] == ["completed"] * 4
+    assert all(r["reason"] is None and 1.0 < r["lambda_max"] < 1.6 for r in rows)
     assert rows[1]["torque_final_Nm"] == pytest.approx(180, abs=15) and rows[0]["torque_final_Nm"] < 150
     with open(out / "sweep.csv", newline="") as fh:
         csv_rows = list(csv.DictReader(fh))
-    assert len(csv_rows) == 6 and list(csv_rows[0]) == table.column_names
-    assert [float(r["lambda_max"]) for r in csv_rows if r["lambda_max"]] == [r["lambda_max"] for r in ok]
-    assert csv_rows[2]["lambda_max"] == "" and csv_rows[2]["outcome"] == "failed"
+    assert len(csv_rows) == 4 and list(csv_rows[0]) == table.column_names
+    assert [float(r["lambda_max"]) for r in csv_rows] == [r["lambda_max"] for r in rows]
     meta = json.loads((out / "sweep.json").read_text())
     assert meta["asked"]["experiment"] == "step_up" and meta["asked"]["design"] == "grid"
     assert meta["asked"]["metrics"] == ["lambda_max", "engine.lambda:mean@0.5:1.5", "torque_final_Nm"]
-    assert meta["jobs"] == 1 and meta["complete"] is True and meta["failed"] == 2 and meta["code_version"]
+    assert meta["jobs"] == 1 and meta["complete"] is True and meta["failed"] == 0 and meta["code_version"]
     assert sorted(p.name for p in out.glob("*.png")) == ["engine.lambda_mean_0.5_1.5.png", "lambda_max.png",
                                                         "torque_final_Nm.png"]
     runs = sorted(p.name for p in (out / "runs").iterdir())
-    assert runs == ["point-00000", "point-00001", "point-00004", "point-00005"]
+    assert runs == ["point-00000", "point-00001", "point-00002", "point-00003"]
     assert json.loads((out / "runs" / "point-00001" / "run.json").read_text())["outcome"] == "completed"
     # the same folder again without --resume is refused; with it nothing runs again
-    assert main(["sweep", "grid", "step_up", "engine.wall_wetting.tau_s=0.5,-1,1", "--out", str(out), "--quiet"]) == 2
+    assert main(["sweep", "grid", "step_up", "engine.wall_wetting.tau_s=0.5,1", "--out", str(out), "--quiet"]) == 2
     assert "--resume" in capsys.readouterr().err
 
 

@@ -79,36 +79,42 @@ def main(args: argparse.Namespace) -> int:
                                                                   mp.engine_speed_range(overrides)[3]]
     task = mp.MapTask(load=load, overrides=overrides, settle=settle, dt_s=args.dt, friction=args.friction)
     points = mp.plan_points(task, speeds, levels)  # (a bad --set is an error here, not a row per point)
+    if args.resume and not args.out:
+        raise ConfigError("--resume: needs --out DIR, the folder of the interrupted mapping")
     out = Path(args.out) if args.out else Path("logs") / f"map-{time.strftime('%Y%m%d-%H%M%S')}"
     progress = not args.quiet  # a bar on a terminal, a plain line every 10 s in a log
     t0 = time.perf_counter()
     from bench.cli.sweep import stop_signals
     from bench.sweep import SweepInterrupted
 
-    try:
-        with stop_signals():  # SIGTERM/SIGHUP stop the mapping as Ctrl-C does: finished points are kept
-            res = mp.map_experiment(task, points, out, jobs=args.jobs, scheduler=args.scheduler,
-                                    resume=args.resume, progress=progress, plot=not args.no_plot)
-    except SweepInterrupted as e:
-        print(f"bench map: {e.hint(out)}", file=sys.stderr)
-        return 130
+    with stop_signals() as stopped:  # SIGTERM/SIGHUP stop the mapping as Ctrl-C does: finished points are kept
+        try:
+            res = mp.map_experiment(task, points, out, jobs=args.jobs, scheduler=args.scheduler, resume=args.resume,
+                                    overwrite=args.overwrite, progress=progress, plot=not args.no_plot)
+        except SweepInterrupted as e:
+            print(f"bench map: {e.hint(out)}", file=sys.stderr)
+            return stopped.exit_code(130)
+        except KeyboardInterrupt:  # (before the first point or after the last: nothing to resume)
+            print("bench map: interrupted", file=sys.stderr)
+            return stopped.exit_code(130)
     rows = res["rows"]
     wall = time.perf_counter() - t0
     key = mp.LOADS[load]
     ok = [r for r in rows if r["outcome"] == "completed"]
     print(f"bench map: {len(ok)} of {len(rows)} points completed in {wall:.1f} s ({settle.describe()})")
-    print(f"{'speed_rpm':>9} {key:>12} {'throttle':>9} {'torque_Nm':>10} {'air_gps':>9} {'fuel_gps':>9} "
+    target = key if load == "throttle" else f"target_{key}"  # (the measured torque and MAP have their own columns)
+    print(f"{'speed_rpm':>9} {target:>16} {'throttle':>9} {'torque_Nm':>10} {'air_gps':>9} {'fuel_gps':>9} "
           f"{'lambda':>7} {'MAP_kPa':>8} {'NOx_ppm':>8} {'settle_s':>8}  outcome")
     th_key = "throttle_set_deg" if load == "throttle" else "throttle_deg"
     for r in rows:
         if r["outcome"] == "completed":
             tq = r.get("measured_torque_Nm", r.get("torque_Nm"))
             mk = r.get("measured_map_kPa", r.get("map_kPa"))
-            print(f"{r['speed_rpm']:9.0f} {r[key]:12.4g} {r[th_key]:9.3f} {tq:10.3f} {r['air_flow_gps']:9.3f} "
+            print(f"{r['speed_rpm']:9.0f} {r[key]:16.4g} {r[th_key]:9.3f} {tq:10.3f} {r['air_flow_gps']:9.3f} "
                   f"{r['fuel_flow_gps']:9.4f} {r['lambda']:7.4f} {mk:8.2f} {r['nox_ppm']:8.0f} "
                   f"{r['settle_time_s']:8.1f}  completed")
         else:
-            print(f"{r['speed_rpm']:9.0f} {r[key]:12.4g} {'':9} {'':10} {'':9} {'':9} {'':7} {'':8} {'':8} {'':8}  "
+            print(f"{r['speed_rpm']:9.0f} {r[key]:16.4g} {'':9} {'':10} {'':9} {'':9} {'':7} {'':8} {'':8} {'':8}  "
                   f"failed: {r['reason']}")
     for n in res["notes"]:
         print(f"note: {n}")

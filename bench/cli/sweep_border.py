@@ -163,7 +163,7 @@ def open_workers(task: Any, jobs: int | None, scheduler: str | None) -> Any:
 def main(args: argparse.Namespace) -> int:
     from bench.sweep import Point
     from bench.sweep import border
-    from bench.sweep.store import RowStore
+    from bench.sweep.store import RowStore, open_folder
 
     freqs = parse_freqs(args.freq_Hz)
     border.check_request([float(x) for x in args.tau_s], freqs, float(args.tol_Hz))
@@ -176,22 +176,18 @@ def main(args: argparse.Namespace) -> int:
 
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     out = Path(args.out) if args.out else Path("logs") / f"sweep-border-{stamp}"
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a folder")
+    if args.resume and not args.out:
+        raise ConfigError("--resume: needs --out DIR, the folder of the interrupted sweep")
     request = _request(args, freqs, params_files)
-    store = RowStore(out)
     req_path = out / "sweep.json"
-    done: dict[int, dict[str, Any]] = {}
-    if args.resume:
-        if req_path.is_file():
-            old = json.loads(req_path.read_text(encoding="utf-8")).get("request", {})
-            if not _same_request(old, request):
-                raise ConfigError(f"--resume: {out} holds a different border sweep ({req_path}); give the same "
-                                  "options, or another --out")
-        done = {int(r["point"]): r for r in store.load()}
-    else:
-        store.clear()
-    out.mkdir(parents=True, exist_ok=True)
+    if args.resume and req_path.is_file():
+        old = json.loads(req_path.read_text(encoding="utf-8")).get("request", {})
+        if not _same_request(old, request):
+            raise ConfigError(f"--resume: {out} holds a different border sweep ({req_path}); give the same "
+                              "options, or another --out")
+    open_folder(out, kind="border sweep", marker=req_path.name, resume=args.resume, overwrite=args.overwrite)
+    store = RowStore(out)
+    done: dict[int, dict[str, Any]] = {int(r["point"]): r for r in store.load()}
     req_path.write_text(json.dumps({"request": request, "results": None}, indent=2), encoding="utf-8")
 
     def run(points: Sequence[Point]) -> list[dict[str, Any]]:
@@ -211,6 +207,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         with open_workers(task, args.jobs, args.scheduler) as runner:
             results, rows = border.find_borders(run, [float(x) for x in args.tau_s], freqs, float(args.tol_Hz))
+    except ConfigError:  # e.g. no Dask scheduler answered: nothing ran, so nothing is left behind
+        store.discard_unstarted(req_path)
+        raise
     except KeyboardInterrupt:
         kept = len(store.load())
         print(f"bench sweep border: interrupted; {kept} finished point(s) kept in {store.path}; the same command "

@@ -56,7 +56,7 @@ def main(args: argparse.Namespace) -> int:
     from bench.sweep import SweepInterrupted, run_points
     from bench.sweep import grid as g
     from bench.sweep.execute import check_scheduler, code_version, resolve_jobs
-    from bench.sweep.store import RowStore
+    from bench.sweep.store import RowStore, open_folder
 
     # everything is checked before any point runs. (Axes written after --metric A B land in the
     # metrics: a metric never holds "=", an axis always does.)
@@ -64,6 +64,8 @@ def main(args: argparse.Namespace) -> int:
         args.axes = [*args.axes, *(m for m in args.metric if "=" in m)]
         args.metric = [m for m in args.metric if "=" not in m] or None
     axes = [g.parse_axis(a) for a in args.axes]
+    g.check_axes(axes)
+    g.check_axis_values(axes, args.set)
     if args.samples is not None:
         points = g.lhs_points(axes, args.samples, args.seed)
         design = "lhs"
@@ -78,8 +80,6 @@ def main(args: argparse.Namespace) -> int:
     if args.resume and args.out is None:
         raise ConfigError("--resume: needs --out DIR, the folder of the interrupted sweep")
     out = Path(args.out) if args.out is not None else Path("logs") / f"sweep-grid-{_stamp()}"
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a folder")
     task0 = g.GridTask(args.experiment, (), tuple(args.set), tuple(args.params), args.dt, args.duration_s, args.rate)
     probe, first = g.first_valid(task0, points)  # (a point whose values are out of range is a failed row)
     metrics = (tuple(g.parse_metric(m) for m in args.metric) if args.metric
@@ -100,23 +100,17 @@ def main(args: argparse.Namespace) -> int:
     asked = g.asked(args.experiment, axes, metrics, design=design, samples=args.samples,
                     seed=args.seed if design == "lhs" else None, sets=args.set, params_files=args.params,
                     dt_s=args.dt, duration_s=args.duration_s, rate_Hz=args.rate, keep_runs=args.keep_runs)
-    store = RowStore(out)
     meta_path = out / "sweep.json"
-    if args.resume:
-        if meta_path.is_file():
-            before = json.loads(meta_path.read_text(encoding="utf-8")).get("asked") or {}
-            # (keep_runs only decides which folders are kept: not part of the question)
-            diff = sorted(k for k in set(before) | set(asked) if k != "keep_runs" and before.get(k) != asked.get(k))
-            if before and diff:
-                raise ConfigError(f"--resume: {out} holds a sweep asked otherwise ({', '.join(diff)} differ); "
-                                  "resume with the same command, or use another --out")
-        done = store.load()
-    else:
-        if out.is_dir() and any(out.iterdir()):
-            raise ConfigError(f"--out {out}: the folder exists and is not empty; --resume to go on with the sweep "
-                              "there, or choose another folder")
-        done = []
-    out.mkdir(parents=True, exist_ok=True)
+    if args.resume and meta_path.is_file():
+        before = json.loads(meta_path.read_text(encoding="utf-8")).get("asked") or {}
+        # (keep_runs only decides which folders are kept: not part of the question)
+        diff = sorted(k for k in set(before) | set(asked) if k != "keep_runs" and before.get(k) != asked.get(k))
+        if diff:
+            raise ConfigError(f"--resume: {out} holds a sweep asked otherwise ({', '.join(diff)} differ); "
+                              "resume with the same command, or use another --out")
+    open_folder(out, kind="grid sweep", marker=meta_path.name, resume=args.resume, overwrite=args.overwrite)
+    store = RowStore(out)
+    done = store.load()
     started = datetime.now(timezone.utc).isoformat()
     meta = {"asked": asked, "command": " ".join(["bench", *sys.argv[1:]]),
             "bench_version": __version__, "code_version": code_version(), "jobs": jobs,
@@ -136,10 +130,7 @@ def main(args: argparse.Namespace) -> int:
         rows = run_points(task, points, jobs=jobs, scheduler=args.scheduler, done=done, on_row=store.append,
                           progress=not args.quiet, label="grid")
     except ConfigError:  # e.g. no Dask scheduler answered: nothing ran, so nothing is left behind
-        if not args.resume and not store.path.exists():
-            meta_path.unlink(missing_ok=True)
-            if not any(out.iterdir()):
-                out.rmdir()
+        store.discard_unstarted(meta_path)
         raise
     except SweepInterrupted as e:
         g.write_tables(out, e.rows, cols)
@@ -169,8 +160,9 @@ def _print_table(rows, axes, metrics, limit: int = 40) -> None:
     table = [["point", *shown, "outcome"]] + [[str(r["point"]), *(fmt(r.get(c)) for c in shown), r["outcome"]]
                                               for r in rows[:limit]]
     widths = [max(len(row[i]) for row in table) for i in range(len(table[0]))]
-    for row in table:
-        print("  ".join(c.rjust(w) for c, w in zip(row, widths)))
+    for row, r in zip(table, [None, *rows[:limit]]):
+        why = f": {r.get('reason')}" if r is not None and r["outcome"] != "completed" else ""
+        print("  ".join(c.rjust(w) for c, w in zip(row, widths)) + why)
     if len(rows) > limit:
         print(f"  ... {len(rows) - limit} more rows in sweep.csv")
     if len(metrics) > len(shown) - len(axes):

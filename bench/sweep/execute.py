@@ -102,6 +102,50 @@ def check_scheduler(address: str) -> str:
     return text
 
 
+def probe_scheduler(address: str, timeout_s: float) -> None:
+    """A ConfigError, within ``timeout_s``, unless something that speaks Dask's protocol listens at
+    ``address``: the port must accept a connection and (tcp://) send the first frame of a Dask
+    handshake, an 8-byte length that a handshake could have, as a Dask scheduler does at once. (A
+    Dask client given another service reads its bytes as a length and tries to allocate exabytes.)"""
+    import socket
+    import struct
+
+    scheme, _, rest = check_scheduler(address).partition("://")
+    host, _, port = rest.rpartition(":")
+    host = host.strip("[]")
+    start = (f"'dask scheduler' (it listens on port 8786) and its workers with 'dask worker {address} --nworkers N "
+             "--nthreads 1'")
+    try:
+        sock = socket.create_connection((host, int(port)), timeout=timeout_s)
+    except OSError as e:
+        why = "connection refused: nothing listens there" if isinstance(e, ConnectionRefusedError) else (
+            f"no answer within {timeout_s:g} s" if isinstance(e, TimeoutError) else f"{e.strerror or e}")
+        raise ConfigError(f"--scheduler {address}: no Dask scheduler answered ({why}); start one with {start}") from None
+    with sock:
+        if scheme != "tcp":  # (tls, ws: the handshake is wrapped; the client checks it)
+            return
+        head, said = b"", f"said nothing within {timeout_s:g} s"
+        try:
+            while len(head) < 8:
+                chunk = sock.recv(8 - len(head))
+                if not chunk:
+                    said = "closed the connection"
+                    break
+                head += chunk
+        except OSError:  # (the timeout)
+            pass
+    if len(head) < 8:
+        raise ConfigError(f"--scheduler {address}: the service listening there is not a Dask scheduler (it {said}, "
+                          f"without the Dask handshake); give the address of a Dask scheduler, or start one with "
+                          f"{start}")
+    (n,) = struct.unpack("<Q", head)
+    if not 0 < n < 1 << 24:
+        shown = head.decode("ascii", "replace").encode("unicode_escape").decode("ascii")
+        raise ConfigError(f"--scheduler {address}: the service listening there is not a Dask scheduler (it "
+                          f"answered {shown!r}, not a Dask handshake); give the address of a Dask scheduler, or "
+                          f"start one with {start}")
+
+
 def code_version() -> str:
     """What the rows depend on besides the task: a hash of bench's sources and the versions of
     Python, numpy, numba and scipy (the Dask workers' must equal this process's)."""
@@ -537,9 +581,10 @@ class DaskRunner(Runner):
         self.task = task
         self.blob = pickle.dumps(task)
         self.token = hashlib.sha256(self.blob).hexdigest()[:16] + uuid.uuid4().hex[:8]
+        probe_scheduler(self.address, self.CONNECT_S)
         try:
             self.client = distributed.Client(self.address, timeout=self.CONNECT_S, set_as_default=False)
-        except (OSError, TimeoutError) as e:
+        except (OSError, TimeoutError, MemoryError) as e:
             raise ConfigError(f"--scheduler {self.address}: no Dask scheduler answered within {self.CONNECT_S:g} s "
                               f"({type(e).__name__}: {e}); start one with 'dask scheduler' and its workers with "
                               f"'dask worker {self.address} --nworkers N --nthreads 1'") from None

@@ -22,6 +22,7 @@ import itertools
 import json
 import math
 import re
+import signal
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -157,6 +158,43 @@ def check_axes(axes: Sequence[Axis]) -> None:
         if a.key in seen:
             raise ConfigError(f"axis {a.key}: given twice")
         seen.add(a.key)
+
+
+def _field(key: str) -> tuple[Any, Mapping[str, Any]]:
+    """The type and the metadata (range) of a parameter's dotted key."""
+    import dataclasses
+
+    from bench import config
+    from bench.params import BenchParams
+
+    cls: Any = BenchParams
+    *tables, leaf = key.split(".")
+    for name in tables:
+        cls = config._hints(cls)[name]
+    f = next(f for f in dataclasses.fields(cls) if f.name == leaf)
+    return config._hints(cls)[leaf], f.metadata
+
+
+def check_axis_values(axes: Sequence[Axis], sets: Sequence[str] = ()) -> None:
+    """Before any point runs: every axis value (a range's ends) is of its parameter's type and in
+    its range (a ConfigError naming the key, the value and what is allowed), and no axis is also
+    held fixed by ``--set`` (the axis would replace it at every point)."""
+    from bench import config
+
+    fixed = {str(o).split("=", 1)[0].strip(): o for o in sets}
+    for a in axes:
+        if a.key in fixed:
+            raise ConfigError(f"axis {a.key} and --set {fixed[a.key]}: both set {a.key}; the axis would replace the "
+                              "--set value at every point. Sweep it (the axis) or hold it fixed (--set), not both")
+        t, meta = _field(a.key)
+        for v in ((a.lo, a.hi) if a.is_range else a.values):
+            where = f"axis {a.key}"
+            try:
+                v = config._coerce(v, t, where)
+            except ConfigError as e:
+                allowed = f" (allowed: {config.describe_range(meta)})" if meta and t in (int, float) else ""
+                raise ConfigError(f"{e}{allowed}") from None
+            config._check_range(v, meta, where)
 
 
 def grid_points(axes: Sequence[Axis]) -> list[Point]:
@@ -360,7 +398,9 @@ class GridTask:
         res = run_experiment(params, out=out, write_files=out is not None, overwrite=True, dt_s=self.dt_s,
                              duration_s=self.duration_s, rate_Hz=self.rate_Hz,
                              extra_sinks=(collector,) if collector is not None else ())
-        if res.outcome == "interrupted":  # Ctrl-C while this process ran the point: stop the sweep
+        if res.outcome == "interrupted":  # Ctrl-C (SIGTERM, SIGHUP) while this process ran the point: stop the sweep
+            if res.exit_code > 128:  # the signal again, to the sweep's own handler (bench.cli.sweep.stop_signals)
+                signal.raise_signal(res.exit_code - 128)
             raise KeyboardInterrupt
         if res.outcome != "completed":
             raise RuntimeError(f"the run {res.outcome}: {res.reason}")

@@ -81,12 +81,24 @@ MAP_COLUMNS = ("speed_rpm", "torque_Nm", "map_kPa", "air_flow_gps", "fuel_flow_g
                "o2_pct", "co2_pct", "exhaust_temperature_C")
 
 
+# the keys the mapping sets itself, per point, and the option that gives their values
+OWN_KEYS = {"experiment.speed_rpm": "--speeds-rpm",
+            "experiment.throttle_deg": "--throttles-deg, or the throttle search of --torques-Nm / --maps-kPa"}
+
+
 class NotSettled(RuntimeError):
     """A point that did not meet the settle criterion within its time."""
 
 
 class Stalled(RuntimeError):
     """The engine stalled at a point."""
+
+
+# Settle's fields -> the ``bench map`` option that sets each and its unit (for the error messages)
+SETTLE_OPTIONS = {"window_s": ("--settle-window-s", " s"), "max_s": ("--settle-max-s", " s"),
+                  "check_s": ("settle check_s", " s"), "average_s": ("--average-s", " s"),
+                  "torque_rel": ("--torque-tol", " (a fraction)"), "torque_abs_Nm": ("--torque-tol-Nm", " Nm"),
+                  "air_rel": ("--air-tol", " (a fraction)"), "lambda_abs": ("--lambda-tol", "")}
 
 
 @dataclass(frozen=True)
@@ -103,13 +115,13 @@ class Settle:
     average_s: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in ("window_s", "max_s", "check_s", "average_s", "torque_rel", "torque_abs_Nm", "air_rel",
-                     "lambda_abs"):
+        for name, (option, unit) in SETTLE_OPTIONS.items():
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"map settle {name}: {v!r}; must be a number > 0")
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"{option} {v!r}: must be a number > 0{unit} (the settle criterion's {name})")
         if self.max_s < self.window_s:
-            raise ConfigError(f"map settle max_s ({self.max_s:g} s) must be at least window_s ({self.window_s:g} s)")
+            raise ConfigError(f"--settle-max-s {self.max_s:g}: must be at least --settle-window-s ({self.window_s:g} s): "
+                              "a point needs one whole window to settle")
 
     def describe(self) -> str:
         return (f"settled when, over the last {self.window_s:g} s (checked every {self.check_s:g} s), the means of "
@@ -137,6 +149,11 @@ class MapTask:
         if self.friction not in ("estimate", "motoring"):
             raise ConfigError(f"map friction {self.friction!r}: 'estimate' (the loader's Barnes-Moss) or 'motoring'")
         self.overrides = tuple(self.overrides)
+        for o in self.overrides:  # (each point sets these itself: a --set of them would be replaced)
+            key = str(o).split("=", 1)[0].strip()
+            if key in OWN_KEYS:
+                raise ConfigError(f"--set {o}: the mapping sets {key} at every point ({OWN_KEYS[key]}), so this "
+                                  "value would be replaced; leave it out")
         self._travel: tuple[float, float] | None = None
 
     # ---------------------------------------------------------------- the bench at one throttle
@@ -523,7 +540,7 @@ def roundtrip(task: MapTask, rows: Sequence[Mapping[str, Any]], produced_csv: st
     ``table``: at each completed grid point of a ``map_kPa`` grid, the produced map's torque and
     air flow against the reference map's row at the same speed and MAP (the reference: the
     engine's map, ``engine.map_csv`` of ``task.overrides``, else the shipped one). A diagnostic:
-    it includes how far the engine departs from its own CSV (the loader's 48-point air axis).
+    it includes how far the engine departs from its own CSV (the loader's air axis of bench.engine.stationary_map.N_AIR points).
     ``grid`` and ``between``: the bench run with ``engine.map_csv=<produced>`` against the bench
     run with the reference map, both held at the same speed and throttle by the same settle
     criterion: at the grid points (the throttles the mapping found or was given) and between
@@ -622,36 +639,39 @@ MAP_CSV, RESULTS_CSV, MAP_PNG, MAP_JSON = "map.csv", "results.csv", "map.png", "
 
 
 def map_experiment(task: MapTask, points: Sequence[Point], out: str | Path, *, jobs: int | None = 1,
-                   scheduler: str | None = None, resume: bool = False, progress: bool = False,
-                   plot: bool = True) -> dict[str, Any]:
+                   scheduler: str | None = None, resume: bool = False, overwrite: bool = False,
+                   progress: bool = False, plot: bool = True) -> dict[str, Any]:
     """Run the mapping over ``points`` and write ``out``/results.csv (every point, every measured
     column, the settle info, the outcome), map.csv (the ``engine.map_csv`` schema; when at least 2
     speeds keep 3 loads), map.png, map.json (what was asked) and rows.jsonl (the finished points,
-    for ``resume``). Returns {"rows", "map_csv" (None when no map could be made), "notes"}."""
+    for ``resume``). ``out`` holding an earlier mapping is an error unless ``resume`` (go on with
+    it) or ``overwrite`` (clear it first; bench.sweep.store.open_folder). Returns {"rows",
+    "map_csv" (None when no map could be made), "notes"}."""
     import json
 
     from bench.engine.stationary_map import MapError
     from bench.params import load_params
     from bench.sweep import run_points
-    from bench.sweep.store import RowStore
+    from bench.sweep.store import RowStore, open_folder
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     asked = {"task": task_json(task), "points": [{"point": p.index, **dict(p.values)} for p in points]}
+    prev = out / MAP_JSON
+    if resume and prev.is_file():
+        old = json.loads(prev.read_text(encoding="utf-8"))
+        if old != json.loads(json.dumps(asked)):
+            raise ConfigError(f"--resume: {out} holds a different mapping (its {MAP_JSON} asks for another grid or "
+                              "settings); use another --out or the same options")
+    open_folder(out, kind="mapping", marker=MAP_JSON, resume=resume, overwrite=overwrite)
     store = RowStore(out)
-    if resume:
-        prev = out / MAP_JSON
-        if prev.is_file():
-            old = json.loads(prev.read_text(encoding="utf-8"))
-            if old != json.loads(json.dumps(asked)):
-                raise ConfigError(f"--resume: {out} holds a different mapping (its {MAP_JSON} asks for another grid or "
-                                  "settings); use another --out or the same options")
-        done = store.load()
-    else:
-        store.clear()
-        done = []
-    (out / MAP_JSON).write_text(json.dumps(asked, indent=1), encoding="utf-8")
-    rows = run_points(task, points, jobs=jobs, scheduler=scheduler, done=done, on_row=store.append, progress=progress)
+    done = store.load()
+    prev.write_text(json.dumps(asked, indent=1), encoding="utf-8")
+    try:
+        rows = run_points(task, points, jobs=jobs, scheduler=scheduler, done=done, on_row=store.append,
+                          progress=progress)
+    except ConfigError:  # e.g. no Dask scheduler answered: nothing ran, so nothing is left behind
+        store.discard_unstarted(prev)
+        raise
     p = load_params("stationary", list(task.overrides))
     s_lo, s_hi, ref_path, _ = engine_speed_range(task.overrides)
     head = [f"bench map: the engine-mapping experiment over speed x {LOADS[task.load]} ({len(points)} points; "
