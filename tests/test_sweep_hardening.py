@@ -165,6 +165,13 @@ def test_a_grid_axis_and_a_set_of_the_same_key_clash(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_a_grid_seed_without_samples_is_refused(tmp_path, capsys):
+    assert main([*GRID, "--seed", "5", "--out", str(tmp_path / "g")]) == 2
+    assert "--seed 5: only a Latin hypercube (--samples N) is random; a grid does not read it" in \
+        capsys.readouterr().err
+    assert not (tmp_path / "g").exists()
+
+
 @pytest.mark.parametrize("key", ["experiment.speed_rpm=3000", "experiment.throttle_deg=30"])
 def test_a_map_set_of_what_each_point_sets_is_refused(key, tmp_path, capsys):
     assert main([*MAP, "--set", key, "--out", str(tmp_path / "m")]) == 2

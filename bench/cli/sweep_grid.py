@@ -28,7 +28,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "--samples: KEY=lo:hi")
     p.add_argument("--samples", type=int, default=None, metavar="N",
                    help="N points of a Latin hypercube in the axes' ranges instead of the full grid")
-    p.add_argument("--seed", type=int, default=1, help="the Latin hypercube's random seed (default 1)")
+    p.add_argument("--seed", type=int, default=None, help="the Latin hypercube's random seed (default 1; only with "
+                                                          "--samples)")
     p.add_argument("--metric", action="extend", nargs="+", default=None, metavar="NAME",
                    help="metrics per point (--metric A B or --metric A --metric B; default: the summary "
                         "metrics); see below")
@@ -66,7 +67,11 @@ def main(args: argparse.Namespace) -> int:
     axes = [g.parse_axis(a) for a in args.axes]
     g.check_axes(axes)
     g.check_axis_values(axes, args.set)
+    if args.seed is not None and args.samples is None:  # (a setting the sweep never reads is an error)
+        raise ConfigError(f"--seed {args.seed}: only a Latin hypercube (--samples N) is random; a grid does not "
+                          "read it. Give --samples N, or leave out --seed")
     if args.samples is not None:
+        args.seed = 1 if args.seed is None else args.seed
         points = g.lhs_points(axes, args.samples, args.seed)
         design = "lhs"
     else:
