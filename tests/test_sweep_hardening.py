@@ -172,6 +172,28 @@ def test_a_grid_seed_without_samples_is_refused(tmp_path, capsys):
     assert not (tmp_path / "g").exists()
 
 
+def test_what_a_sweep_sets_per_point_is_not_also_taken_from_a_params_file(tmp_path, capsys):
+    params = tmp_path / "p.toml"
+    params.write_text("[engine.wall_wetting]\ntau_s = 0.3\n")
+    assert main([*GRID, "--params", str(params), "--out", str(tmp_path / "g")]) == 2
+    assert f"axis engine.wall_wetting.tau_s and --params {params}: both set engine.wall_wetting.tau_s" in \
+        capsys.readouterr().err
+    assert main([*BORDER, "--params", str(params), "--out", str(tmp_path / "b")]) == 2
+    assert f"--params {params}: sets engine.wall_wetting.tau_s, which a border sweep sets per point; use --tau-s" \
+        in capsys.readouterr().err
+    assert not (tmp_path / "g").exists() and not (tmp_path / "b").exists()
+
+
+def test_failed_border_points_show_their_reasons(tmp_path, capsys):
+    # ignition off (every cycle misfires): the engine stalls, each point is a failed row
+    misfire = ["--set", "faults.misfire.enabled=true", "--set", "faults.misfire.fraction=1.0", "--set",
+               "faults.misfire.start_s=0.0", "--set", "faults.misfire.duration_s=1000000.0"]
+    assert main([*BORDER, *misfire, "--out", str(tmp_path / "b")]) == 0
+    err = capsys.readouterr().err
+    assert "2 point(s) failed (points.csv: outcome, reason):" in err
+    assert "tau 1 s, 0.5 Hz: RuntimeError: the engine stalled at 0.5 Hz" in err, err
+
+
 @pytest.mark.parametrize("key", ["experiment.speed_rpm=3000", "experiment.throttle_deg=30"])
 def test_a_map_set_of_what_each_point_sets_is_refused(key, tmp_path, capsys):
     assert main([*MAP, "--set", key, "--out", str(tmp_path / "m")]) == 2

@@ -231,7 +231,11 @@ def main(args: argparse.Namespace) -> int:
           f"(at most 2K + 1 switches over K = {args.periods} load periods); bisected to {args.tol_Hz:g} Hz")
     print(format_table(results, float(args.tol_Hz)))
     print(f"files: {out / 'border.csv'}, {out / 'points.csv'}, {out / 'border.png'}")
-    failed = sum(1 for r in rows if r.get("outcome") != "completed")
+    failed = [r for r in rows if r.get("outcome") != "completed"]
     if failed:
-        print(f"{failed} point(s) failed: see points.csv (outcome, reason)", file=sys.stderr)
+        print(f"{len(failed)} point(s) failed (points.csv: outcome, reason):", file=sys.stderr)
+        for r in failed[:10]:
+            print(f"  tau {float(r['tau_s']):g} s, {float(r['frequency_Hz']):g} Hz: {r.get('reason')}", file=sys.stderr)
+        if len(failed) > 10:
+            print(f"  ... {len(failed) - 10} more in points.csv", file=sys.stderr)
     return 0

@@ -66,7 +66,7 @@ def main(args: argparse.Namespace) -> int:
         args.metric = [m for m in args.metric if "=" not in m] or None
     axes = [g.parse_axis(a) for a in args.axes]
     g.check_axes(axes)
-    g.check_axis_values(axes, args.set)
+    g.check_axis_values(axes, args.set, args.params)
     if args.seed is not None and args.samples is None:  # (a setting the sweep never reads is an error)
         raise ConfigError(f"--seed {args.seed}: only a Latin hypercube (--samples N) is random; a grid does not "
                           "read it. Give --samples N, or leave out --seed")

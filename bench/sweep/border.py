@@ -167,10 +167,11 @@ class BorderTask:
             raise ConfigError(f"--periods must be at least 2 (load periods counted per point), not {self.periods!r}")
         if not 1 <= int(self.pattern_periods) <= int(self.periods):
             raise ConfigError(f"pattern_periods must be 1 .. --periods ({self.periods}), not {self.pattern_periods!r}")
-        for o in self.overrides:
-            key = str(o).split("=", 1)[0].strip()
+        from bench.sweep.grid import fixed_keys
+
+        for key, where in fixed_keys(self.overrides, self.params_files).items():
             if key in OWN_KEYS:
-                raise ConfigError(f"--set {key}: a border sweep sets it per point; use "
+                raise ConfigError(f"{where}: sets {key}, which a border sweep sets per point; use "
                                   f"{'--tau-s' if key.startswith('engine') else '--freq-Hz'}")
 
     def params(self, tau_s: float, frequency_Hz: float):

@@ -175,17 +175,30 @@ def _field(key: str) -> tuple[Any, Mapping[str, Any]]:
     return config._hints(cls)[leaf], f.metadata
 
 
-def check_axis_values(axes: Sequence[Axis], sets: Sequence[str] = ()) -> None:
+def fixed_keys(sets: Sequence[str] = (), params_files: Sequence[str | Path] = ()) -> dict[str, str]:
+    """The keys a sweep's ``--set`` and ``--params`` files set explicitly -> where (for the error
+    when the sweep itself sets one of them per point: it would replace the value silently)."""
+    from bench import config
+    from bench.params import _dotted
+
+    out = {str(o).split("=", 1)[0].strip(): f"--set {o}" for o in sets}
+    for f in params_files:
+        for k in _dotted(config.load_toml(Path(f))):
+            out.setdefault(k, f"--params {f}")
+    return out
+
+
+def check_axis_values(axes: Sequence[Axis], sets: Sequence[str] = (), params_files: Sequence[str] = ()) -> None:
     """Before any point runs: every axis value (a range's ends) is of its parameter's type and in
     its range (a ConfigError naming the key, the value and what is allowed), and no axis is also
-    held fixed by ``--set`` (the axis would replace it at every point)."""
+    held fixed by ``--set`` or a ``--params`` file (the axis would replace it at every point)."""
     from bench import config
 
-    fixed = {str(o).split("=", 1)[0].strip(): o for o in sets}
+    fixed = fixed_keys(sets, params_files)
     for a in axes:
         if a.key in fixed:
-            raise ConfigError(f"axis {a.key} and --set {fixed[a.key]}: both set {a.key}; the axis would replace the "
-                              "--set value at every point. Sweep it (the axis) or hold it fixed (--set), not both")
+            raise ConfigError(f"axis {a.key} and {fixed[a.key]}: both set {a.key}; the axis would replace that "
+                              "value at every point. Sweep it (the axis) or hold it fixed, not both")
         t, meta = _field(a.key)
         for v in ((a.lo, a.hi) if a.is_range else a.values):
             where = f"axis {a.key}"
