@@ -82,6 +82,10 @@ BLOCK_SEGMENT = 1000  # the same with a block task (its samples do not end a seg
 SWITCH_INTERVAL_S = 1e-4  # GIL switch interval while pacing (see RealTimeLoop.run)
 
 
+# a paced run's speed factor: slower than 1/1000 or faster than 1000x real time is not pacing (use fast)
+SPEED_FACTOR_MIN, SPEED_FACTOR_MAX = 1e-3, 1e3
+
+
 def _exact(x: float) -> Fraction:
     """The decimal value a user wrote (0.001 -> 1/1000), not its binary approximation."""
     return Fraction(repr(float(x)))
@@ -255,8 +259,9 @@ class RealTimeLoop:
             factor = float(speed.rstrip("xX")) if isinstance(speed, str) else float(speed)  # "20", "20x", 20
         except (TypeError, ValueError):
             factor = math.nan
-        if not (math.isfinite(factor) and factor > 0):
-            raise ConfigError(f"speed: {speed!r} is not allowed; use 'fast', 'realtime' or a factor > 0 (e.g. 2.5)")
+        if not (math.isfinite(factor) and SPEED_FACTOR_MIN <= factor <= SPEED_FACTOR_MAX):
+            raise ConfigError(f"speed: {speed!r} is not allowed; use 'fast', 'realtime' or a factor > 0, from "
+                              f"{SPEED_FACTOR_MIN:g} to {SPEED_FACTOR_MAX:g} (e.g. 2.5)")
         return f"{factor:g}x", factor
 
     def run(self) -> LoopResult:

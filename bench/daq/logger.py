@@ -380,7 +380,7 @@ class DaqLogger:
             free = shutil.disk_usage(run.run_dir).free
             if total > free:
                 problems.append(f"the measurement files need about {_mb(total)} for {duration:g} s at {rate:g} Hz, "
-                                f"but {run.run_dir} has {_mb(free)} free")
+                                f"but {run.run_dir} has {_mb(free)} free: the run will fail when the disk is full")
         except OSError:
             pass
         try:
@@ -390,11 +390,12 @@ class DaqLogger:
             if limit != resource.RLIM_INFINITY:
                 for f, n in files:
                     if n > limit:
-                        problems.append(f"{f} needs about {_mb(n)} but the file-size limit (ulimit -f) is {_mb(limit)}")
+                        problems.append(f"{f} needs about {_mb(n)} but the file-size limit (ulimit -f) is "
+                                        f"{_mb(limit)}: the run will fail when the file reaches that limit")
         except (ImportError, OSError, ValueError):
             pass
         for msg in problems:
-            text = f"daq: {msg}: the run will fail when the disk is full"
+            text = f"daq: {msg}"
             self.warnings.append(text)
             warnings.warn(text, ResourceWarning, stacklevel=2)
             print(f"warning: {text}", file=sys.stderr)
