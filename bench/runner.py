@@ -25,8 +25,9 @@ import numpy as np
 from bench import config
 from bench.config import ConfigError
 from bench.daq import DaqLogger, make_run_dir, write_run_json
+from bench.daq.run_folder import RESERVE_NAME, foreign_files, read_run_json, run_status
 from bench.dyno import Bench
-from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, handle_stop_signals
+from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, _steps_per, handle_stop_signals
 from bench.params import BenchParams
 from bench import signals as catalogue
 from bench.sinks import RunInfo, Sink
@@ -42,6 +43,7 @@ class RunResult:
     sink_stats: dict[str, Any] = field(default_factory=dict)
     outcome: str = ""  # the run's (run.json's): the loop's, or "failed" for a sink write error / bag analysis
     reason: str | None = None
+    warnings: list[str] = field(default_factory=list)  # what a reader of the results must know (also in run.json)
     exit_code: int = 0  # for the CLI: 0 completed, 1 failed, 128 + signal number (130 without a signal) interrupted
 
 
@@ -75,6 +77,9 @@ def stationary_reference(params: BenchParams, dt_s: float) -> dict[str, float]:
     return {k: float(np.mean([r[f"analyzer.{k}"] for r in tail])) for k in keys}
 
 
+DT_MIN_S, DT_MAX_S = 1e-6, 0.05  # --dt: the physics step's allowed range
+
+
 def _duration_limit_s() -> float:
     from bench.experiments import ExperimentParams
 
@@ -86,11 +91,21 @@ def check_run_options(params: BenchParams, *, speed, dt_s: float, rate_Hz: float
     """The run's options checked (ConfigError naming the option and what is allowed; a CAN
     interface is opened once and closed); returns the logging rate, the duration and the CAN
     configuration (None without ``can``)."""
-    if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and 0 < dt_s <= 0.05):
-        raise ConfigError(f"--dt {dt_s!r}: must be > 0 and at most 0.05 s (1 ms default, 10 ms as in the thesis)")
+    if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and DT_MIN_S <= dt_s <= DT_MAX_S):
+        raise ConfigError(f"--dt {dt_s!r}: must be at least {DT_MIN_S:g} s and at most {DT_MAX_S:g} s (1 ms default, "
+                          "10 ms as in the thesis)")
     rate = float(rate_Hz if rate_Hz is not None else params.daq.rate_Hz)
+    what = "--rate" if rate_Hz is not None else "daq.rate_Hz"
     if not (math.isfinite(rate) and rate > 0) or rate > 1.0 / dt_s * (1 + 1e-9):
-        raise ConfigError(f"--rate {rate:g} Hz: must be > 0 and at most the physics rate {1 / dt_s:g} Hz")
+        raise ConfigError(f"{what} {rate:g} Hz: must be > 0 and at most the physics rate {1 / dt_s:g} Hz")
+    try:
+        _steps_per(1.0 / rate, dt_s, what)
+    except ConfigError:
+        k = max(1, math.floor(1.0 / (rate * dt_s)))
+        near = " or ".join(f"{1.0 / (n * dt_s):.12g}" for n in (k, k + 1))
+        raise ConfigError(f"{what} {rate:g} Hz: the logging period must be a whole number k of physics steps "
+                          f"(--dt {dt_s:g} s), so the rate must be 1/(k*dt) Hz: {1 / dt_s:.12g}, "
+                          f"{1 / (2 * dt_s):.12g}, {1 / (3 * dt_s):.12g}, ... (nearest: {near})") from None
     duration = float(duration_s if duration_s is not None else params.experiment.duration_s)
     limit = _duration_limit_s()
     if not (math.isfinite(duration) and 0 < duration <= limit):
@@ -112,9 +127,13 @@ def check_run_options(params: BenchParams, *, speed, dt_s: float, rate_Hz: float
 
 
 def check_out(out: Path | str | None, overwrite: bool) -> None:
-    """``--out``: a new or empty folder; an earlier run folder only with ``overwrite`` (cleared then)."""
+    """``--out``: a new or empty folder; an earlier run folder only with ``overwrite``, and only one
+    whose run has ended and that holds nothing but what that run wrote (then cleared)."""
     if out is None:
         return
+    if not str(out).strip():
+        raise ConfigError("--out '': an empty folder name; name the run folder (or leave --out out for "
+                          "logs/<UTC time stamp>-<experiment>/)")
     path = Path(out)
     if path.exists() and not path.is_dir():
         raise ConfigError(f"--out {path}: exists and is not a folder")
@@ -125,10 +144,19 @@ def check_out(out: Path | str | None, overwrite: bool) -> None:
         if not (path / "run.json").is_file():
             raise ConfigError(f"--out {path}: --overwrite only replaces a bench run folder (one with run.json); "
                               "this folder holds other files")
-        import shutil
-
+        status, _ = run_status(path)  # (an unreadable run.json: a ConfigError naming it)
+        doc = read_run_json(path)
+        if status == "running":
+            proc = doc.get("process") if isinstance(doc.get("process"), dict) else {}
+            raise ConfigError(f"--out {path}: --overwrite refused: the run in this folder is still going (pid "
+                              f"{proc.get('pid')} on {proc.get('host')}, last heartbeat {doc.get('heartbeat_utc')}); "
+                              "wait for it to end or stop it, or choose another folder")
+        foreign = foreign_files(path, doc)
+        if foreign:
+            raise ConfigError(f"--out {path}: --overwrite refused: the folder holds files a bench run did not write "
+                              f"({', '.join(foreign)}); move them away or choose another folder (nothing was removed)")
         for child in path.iterdir():
-            shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
+            child.unlink()
     try:
         path.mkdir(parents=True, exist_ok=True)
         probe = path / f".write-test-{os.getpid()}"
@@ -136,6 +164,108 @@ def check_out(out: Path | str | None, overwrite: bool) -> None:
         probe.unlink()
     except OSError as e:
         raise ConfigError(f"--out {path}: cannot create or write the run folder ({e.strerror or e})") from None
+
+
+class _SpeedRange:
+    """Where the engine ran beyond the speed range of its stationary map (SI engine: the map's
+    torque and emissions are extrapolated there): the first logged time outside, and the warning."""
+
+    def __init__(self, bench: Bench) -> None:
+        am = getattr(bench.parts.get("engine"), "air_map", None)
+        self.range_rpm = None if am is None else (float(am.omega_radps[0]) * 30.0 / math.pi,
+                                                  float(am.omega_radps[-1]) * 30.0 / math.pi)
+        self.left_s: float | None = None
+
+    def sample(self, t_s: float, speed_rpm: float) -> None:
+        self.block(np.array([t_s]), np.array([speed_rpm]))
+
+    def block(self, times, speed_rpm) -> None:
+        if self.left_s is None and self.range_rpm is not None and len(times):
+            out = (speed_rpm < self.range_rpm[0]) | (speed_rpm > self.range_rpm[1])
+            if out.any():
+                self.left_s = float(times[int(np.argmax(out))])
+
+    def warning(self, summary: dict[str, Any]) -> str | None:
+        if self.range_rpm is None:
+            return None
+        lo, hi = self.range_rpm
+        n_min, n_max = summary.get("speed_min_rpm"), summary.get("speed_max_rpm")
+        beyond = ([f"down to {n_min:.0f} rpm"] if n_min is not None and n_min < lo else []) + \
+                 ([f"up to {n_max:.0f} rpm"] if n_max is not None and n_max > hi else [])
+        if not beyond:
+            return None
+        when = f"first at t = {self.left_s:.2f} s" if self.left_s is not None else "between two logged samples"
+        return (f"the engine ran outside its stationary map's speed range {lo:.0f}-{hi:.0f} rpm "
+                f"({' and '.join(beyond)}, {when}): torque and emissions there are extrapolated from the map, "
+                "not measured")
+
+
+def _empty_bag_warning(bench: Bench, params: BenchParams) -> str | None:
+    """Why a TES run's bag stayed empty (the valve never opened), so an empty table is not read as a result."""
+    trig = bench.parts.get("trigger")
+    if bench.tes is None or trig is None or trig.fire_times_s:
+        return None
+    h = params.tes.hysteresis_kPa
+    swing = trig.max_kPa - trig.min_kPa
+    seen = f"{trig.min_kPa:.2f}-{trig.max_kPa:.2f} kPa, a swing of {swing:.2f} kPa"
+    if not trig.enabled:
+        why = "the trigger was switched off (CAN valve command) and no manual opening came"
+    elif trig.period_s is None:
+        why = f"the trigger never learned the load cycle's period (manifold pressure {seen})"
+    elif not trig.armed:
+        why = (f"the trigger never armed: the manifold pressure ({seen}) did not swing more than twice "
+               f"tes.hysteresis_kPa ({2 * h:g} kPa)")
+    else:
+        why = (f"the manifold pressure never crossed the trigger level {trig.level_kPa:.2f} kPa on the {trig.edge} "
+               f"edge while armed (pressure {seen}; a longer run may)")
+    return f"the TES bag is empty: the valve never opened: {why}; the bag table holds no sample"
+
+
+class RunFailed(Exception):
+    """The run could not start for a reason of the machine, not of its options (a full disk):
+    ``bench run`` says so and exits 1."""
+
+
+def _make_run_dir(out, experiment: str, logs_root, start: datetime) -> Path:
+    try:
+        return make_run_dir(out, experiment, Path(logs_root), start)
+    except OSError as e:
+        where = Path(out) if out is not None else Path(logs_root)
+        raise ConfigError(f"cannot create the run folder in {where.absolute()}: {e.strerror or e}; run where you "
+                          "may write, or name a folder with --out DIR") from None
+
+
+def _remove_unstarted(run_dir: Path, created: bool) -> None:
+    """A run folder whose run.json could not be written: its reserve (and the folder, if this run made it)."""
+    for name in (RESERVE_NAME, "run.json.tmp"):
+        try:
+            (run_dir / name).unlink()
+        except OSError:
+            pass
+    if created:
+        try:
+            run_dir.rmdir()
+        except OSError:
+            pass
+
+
+def _abandon(exc: BaseException, runners, bridge, xcp_server, realtime) -> None:
+    """Close what a run that failed before its loop had opened."""
+    from bench import rt as rt_opts
+
+    for r in runners:
+        try:
+            r.close("failed")
+        except Exception:  # noqa: BLE001 - the first error is the one to report
+            pass
+    for thing in (bridge, xcp_server):
+        if thing is not None:
+            try:
+                thing.close()
+            except Exception:  # noqa: BLE001
+                pass
+    if realtime is not None:
+        rt_opts.restore(realtime)
 
 
 def run_experiment(
@@ -181,7 +311,10 @@ def run_experiment(
     # every option is checked before anything is written (SPEC 14)
     rate, duration, can_config = check_run_options(params, speed=speed, dt_s=dt_s, rate_Hz=rate_Hz,
                                                    duration_s=duration_s, can=can, rerun=rerun, can_bitrate=can_bitrate)
-    params = dataclasses.replace(params, daq=dataclasses.replace(params.daq, rate_Hz=rate))
+    try:
+        params = dataclasses.replace(params, daq=dataclasses.replace(params.daq, rate_Hz=rate))
+    except ConfigError as e:  # (the DAQ's own checks of its rate)
+        raise ConfigError(f"--rate {rate:g} Hz: {e}" if rate_Hz is not None else str(e)) from None
     bench = Bench(params) if parts is None else Bench(params, parts)  # bad configuration fails here
     bench.check_step(dt_s)  # a step too large for the fastest time constant fails here
     xcp_server = replay = None
@@ -196,151 +329,177 @@ def run_experiment(
             xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, seed_key=xcp_seed_key)
     elif xcp_seed_key is not None:
         raise ConfigError("--xcp-key: needs --xcp (it locks the XCP slave's calibration)")
-    if replay_calibration is not None:
-        from bench.xcp.record import Replay, check_same_configuration, load_run_calibration
+    runners: list[SinkRunner] = []
+    bridge = run_dir = realtime = None
+    running = False  # run.json says "running"
+    out_existed = out is not None and Path(out).exists()
+    try:
+        if replay_calibration is not None:
+            from bench.xcp.record import Replay, check_same_configuration, load_run_calibration
 
-        if isinstance(replay_calibration, list):
-            events = replay_calibration
-        else:
-            events, recorded = load_run_calibration(replay_calibration)
-            check_same_configuration(recorded, config.to_dict(params), dt_s, str(replay_calibration))
-        replay = Replay(bench, events, dt_s)
-    if write_files:
-        try:
+            if isinstance(replay_calibration, list):
+                events = replay_calibration
+            else:
+                try:
+                    run_status(replay_calibration)  # (a run folder with a readable run.json, else a ConfigError)
+                except ConfigError as e:
+                    raise ConfigError(f"--replay-calibration: {e}") from None
+                events, recorded = load_run_calibration(replay_calibration)
+                check_same_configuration(recorded, config.to_dict(params), dt_s, str(replay_calibration))
+            replay = Replay(bench, events, dt_s)
+        if write_files:
             check_out(out, overwrite)
-        except BaseException:
-            if xcp_server is not None:
-                xcp_server.close()
-            raise
-        if not params.daq.files:
-            warnings.warn("daq.files is empty: this run writes no measurement file (only run.json)",
-                          UserWarning, stacklevel=2)
-    start = datetime.now(timezone.utc)
-    run_dir = make_run_dir(out, exp.name, Path(logs_root), start) if write_files else None
-    cfg = config.to_dict(params)
-    cfg["run"] = {"speed": str(speed), "dt_s": dt_s, "rate_Hz": rate, "requested_duration_s": duration,
-                  "duration_from": "--duration" if duration_s is not None else "experiment.duration_s",
-                  "can": can_config.describe() if can_config is not None else None, "rerun": rerun}
-    if run_dir is not None:
-        write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
-                       outcome="running")
-    bridge = None
-    if can_config is not None:
-        from bench.can.bridge import CanBridge
+            if not params.daq.files:
+                warnings.warn("daq.files is empty: this run writes no measurement file (only run.json)",
+                              UserWarning, stacklevel=2)
+        start = datetime.now(timezone.utc)
+        run_dir = _make_run_dir(out, exp.name, logs_root, start) if write_files else None
+        cfg = config.to_dict(params)
+        cfg["run"] = {"speed": str(speed), "dt_s": dt_s, "rate_Hz": rate, "requested_duration_s": duration,
+                      "duration_from": "--duration" if duration_s is not None else "experiment.duration_s",
+                      "can": can_config.describe() if can_config is not None else None, "rerun": rerun}
+        if run_dir is not None:
+            try:
+                write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
+                               outcome="running")
+            except OSError as e:  # (a full disk): nothing of this run is left behind
+                _remove_unstarted(run_dir, created=out is None or not out_existed)
+                raise RunFailed(f"cannot write {run_dir / 'run.json'}: {e.strerror or e}; the run did not start "
+                                "and its folder was removed") from None
+            running = True
+        if can_config is not None:
+            from bench.can.bridge import CanBridge
 
-        bridge = CanBridge(can_config, blf_path=run_dir / "can.blf" if run_dir is not None else None)
-    if xcp_server is None and xcp is not None:  # on the CAN bridge's bus
-        from bench.xcp.server import XcpServer
+            bridge = CanBridge(can_config, blf_path=run_dir / "can.blf" if run_dir is not None else None)
+        if xcp_server is None and xcp is not None:  # on the CAN bridge's bus
+            from bench.xcp.server import XcpServer
 
-        xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, bridge=bridge, seed_key=xcp_seed_key)
-    if xcp is not None:
-        cfg["run"]["xcp"] = xcp
-    if replay is not None:
-        cfg["run"]["replay_calibration"] = (str(replay_calibration) if not isinstance(replay_calibration, list)
-                                            else "events")
+            xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, bridge=bridge, seed_key=xcp_seed_key)
+        if xcp is not None:
+            cfg["run"]["xcp"] = xcp
+        if replay is not None:
+            cfg["run"]["replay_calibration"] = (str(replay_calibration) if not isinstance(replay_calibration, list)
+                                                else "events")
 
-    # the logged signals in catalogue order; the 1 Hz analyser ones appear after its first reading
-    analyzer = tuple(s.name for s in catalogue.SIGNALS if s.name.startswith("analyzer."))
-    channels = tuple(s.name for s in catalogue.SIGNALS if s.logged and s.name in bench.last and s.name not in analyzer
-                     and not s.name.startswith("loop.")) + analyzer + ("loop.jitter_us", "loop.overruns")
-    info = RunInfo(run_dir=run_dir, experiment=exp.name, seed=params.seed, dt_s=dt_s, rate_Hz=rate,
-                   channels=channels, config=cfg, meta={"start_time_utc": start.isoformat()})
-    sinks: list[Sink] = []
-    if run_dir is not None:
-        sinks.append(DaqLogger(params.daq))
-        if rerun != "off":
-            from bench.rerun_sink import RerunSink
+        # the logged signals in catalogue order; the 1 Hz analyser ones appear after its first reading
+        analyzer = tuple(s.name for s in catalogue.SIGNALS if s.name.startswith("analyzer."))
+        channels = tuple(s.name for s in catalogue.SIGNALS if s.logged and s.name in bench.last
+                         and s.name not in analyzer and not s.name.startswith("loop.")
+                         ) + analyzer + ("loop.jitter_us", "loop.overruns")
+        info = RunInfo(run_dir=run_dir, experiment=exp.name, seed=params.seed, dt_s=dt_s, rate_Hz=rate,
+                       channels=channels, config=cfg, meta={"start_time_utc": start.isoformat()})
+        sinks: list[Sink] = []
+        if run_dir is not None:
+            sinks.append(DaqLogger(params.daq))
+            if rerun != "off":
+                from bench.rerun_sink import RerunSink
 
-            sinks.append(RerunSink(rerun, run_dir / "run.rrd" if rerun == "save" else None))
-    sinks.extend(extra_sinks)
-    cycle_samples = None  # issue 16: the drive cycle's PNG from the logged samples
-    if run_dir is not None and "hybrid" in bench.parts:
-        from bench.hybrid.report import PLOT_SIGNALS
-        from bench.sweep.grid import SampleCollector
+                sinks.append(RerunSink(rerun, run_dir / "run.rrd" if rerun == "save" else None))
+        sinks.extend(extra_sinks)
+        cycle_samples = None  # issue 16: the drive cycle's PNG from the logged samples
+        if run_dir is not None and "hybrid" in bench.parts:
+            from bench.hybrid.report import PLOT_SIGNALS
+            from bench.sweep.grid import SampleCollector
 
-        cycle_samples = SampleCollector(PLOT_SIGNALS)
-        sinks.append(cycle_samples)
-    stop = stop_event or threading.Event()
-    # fast mode waits for a sink (nothing dropped, memory bounded); real time never does. A
-    # sink's write error (full disk) sets `stop`: the run ends "failed" (below)
-    fast = str(speed) == "fast"
-    runners = [SinkRunner(s, maxsize=2_000 if fast else 100_000, overflow="block" if fast else "drop",
-                          stop_event=stop) for s in sinks]
-    for r in runners:
-        r.open(info)
-
-    stats = _Stats(bench)
-
-    def log_task(t_s: float, s: dict[str, float]) -> None:
+            cycle_samples = SampleCollector(PLOT_SIGNALS)
+            sinks.append(cycle_samples)
+        stop = stop_event or threading.Event()
+        # fast mode waits for a sink (nothing dropped, memory bounded); real time never does. A
+        # sink's write error (full disk) sets `stop`: the run ends "failed" (below)
+        fast = str(speed) == "fast"
+        runners = [SinkRunner(s, maxsize=2_000 if fast else 100_000, overflow="block" if fast else "drop",
+                              stop_event=stop) for s in sinks]
         for r in runners:
-            r.put(t_s, s)
+            r.open(info)
 
-    def step(t_s: float, dt: float) -> dict[str, float]:
-        if bridge is not None:
-            for cmd in bridge.poll(t_s):
-                bench.apply_command(cmd, t_s)
-        s = bench.step(t_s, dt)
-        if on_step is not None:
-            on_step(t_s, s)
-        return s
+        stats = _Stats(bench)
 
-    def advance(k_start: int, k_end: int, steps_per_s: float, dt: float, record=None) -> dict[str, float]:
-        return bench.advance(k_start, k_end, dt, steps_per_s=steps_per_s, record=record)
+        speed_range = _SpeedRange(bench)
 
-    tasks = [Task("log", 1.0 / rate, log_task)]
-    if bridge is not None:
-        bridge.open()
-        control = bench.control
-
-        def publish(t: float, s: dict[str, float]) -> None:  # (the throttle's source is the CAN status too)
-            bridge.publish(t, {**s, "throttle.source": float(control.state.source)})
-
-        tasks.append(Task("can", dt_s, publish))
-    if xcp_server is not None:
-        tasks.append(xcp_server.task())
-    if replay is not None:
-        tasks.append(Task("replay_calibration", dt_s, replay.on_step))
-    status_line = None
-    if status:
-        from bench.status import StatusLine
-
-        extra = (lambda: {**bridge.health, "can.tx_frames": bridge.tx_frames}) if bridge is not None else None
-        status_line = StatusLine(duration, extra=extra)
-        # at the log rate, at most 10 Hz of simulated time (a multiple of the step)
-        every_s = max(1.0 / rate, dt_s * max(1, round(0.1 / dt_s)))
-        tasks.append(Task("status", every_s, status_line.update))
-    # the initial sample (t = 0, the steady state of the first operating point)
-    first = dict(bench.last)
-    first["loop.jitter_us"] = 0.0
-    first["loop.overruns"] = 0.0
-    log_task(0.0, first)
-    # fast mode without per-step hooks (CAN polling, on_step): the bench runs the steps between
-    # two loop tasks in one call (same values, see Bench.advance)
-    per_step = bridge is not None or on_step is not None or xcp_server is not None or replay is not None
-    block = None
-    if not per_step and str(speed) == "fast":
-        # fast mode: the compiled loop records the logged samples itself, handed over in blocks
-        from bench.dyno import Recorder
-        from bench.loop import BLOCK_SEGMENT, BlockTask
-
-        every = tasks[0]
-        n_every = max(1, round(1.0 / (rate * dt_s)))
-        recorder = Recorder(bench, n_every, BLOCK_SEGMENT // n_every + 1)
-        names = recorder.names
-
-        def log_block(times, rows) -> None:
+        def log_task(t_s: float, s: dict[str, float]) -> None:
+            speed_range.sample(t_s, s.get("engine.speed_rpm", math.nan))
             for r in runners:
-                r.put_block(times, names, rows)
+                r.put(t_s, s)
 
-        tasks = tasks[1:]
-        block = BlockTask(every.name, every.period_s, log_block, recorder)
-    loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop,
-                        advance=None if per_step else advance, block=block)
-    realtime = rt_opts.apply(rt_priority, cpu, lock_memory)
-    if xcp_server is not None:
-        xcp_server.start()
-        if on_xcp is not None:
-            on_xcp(xcp_server)
+        def step(t_s: float, dt: float) -> dict[str, float]:
+            if bridge is not None:
+                for cmd in bridge.poll(t_s):
+                    bench.apply_command(cmd, t_s)
+            s = bench.step(t_s, dt)
+            if on_step is not None:
+                on_step(t_s, s)
+            return s
+
+        def advance(k_start: int, k_end: int, steps_per_s: float, dt: float, record=None) -> dict[str, float]:
+            return bench.advance(k_start, k_end, dt, steps_per_s=steps_per_s, record=record)
+
+        tasks = [Task("log", 1.0 / rate, log_task)]
+        if bridge is not None:
+            bridge.open()
+            control = bench.control
+
+            def publish(t: float, s: dict[str, float]) -> None:  # (the throttle's source is the CAN status too)
+                bridge.publish(t, {**s, "throttle.source": float(control.state.source)})
+
+            tasks.append(Task("can", dt_s, publish))
+        if xcp_server is not None:
+            tasks.append(xcp_server.task())
+        if replay is not None:
+            tasks.append(Task("replay_calibration", dt_s, replay.on_step))
+        status_line = None
+        if status:
+            from bench.status import StatusLine
+
+            extra = (lambda: {**bridge.health, "can.tx_frames": bridge.tx_frames}) if bridge is not None else None
+            status_line = StatusLine(duration, extra=extra)
+            # at the log rate, at most 10 Hz of simulated time (a multiple of the step)
+            every_s = max(1.0 / rate, dt_s * max(1, round(0.1 / dt_s)))
+            tasks.append(Task("status", every_s, status_line.update))
+        # the initial sample (t = 0, the steady state of the first operating point)
+        first = dict(bench.last)
+        first["loop.jitter_us"] = 0.0
+        first["loop.overruns"] = 0.0
+        log_task(0.0, first)
+        # fast mode without per-step hooks (CAN polling, on_step): the bench runs the steps between
+        # two loop tasks in one call (same values, see Bench.advance)
+        per_step = bridge is not None or on_step is not None or xcp_server is not None or replay is not None
+        block = None
+        if not per_step and str(speed) == "fast":
+            # fast mode: the compiled loop records the logged samples itself, handed over in blocks
+            from bench.dyno import Recorder
+            from bench.loop import BLOCK_SEGMENT, BlockTask
+
+            every = tasks[0]
+            n_every = max(1, round(1.0 / (rate * dt_s)))
+            recorder = Recorder(bench, n_every, BLOCK_SEGMENT // n_every + 1)
+            names = recorder.names
+            speed_col = names.index("engine.speed_rpm") if "engine.speed_rpm" in names else None
+
+            def log_block(times, rows) -> None:
+                if speed_col is not None:
+                    speed_range.block(times, rows[:, speed_col])
+                for r in runners:
+                    r.put_block(times, names, rows)
+
+            tasks = tasks[1:]
+            block = BlockTask(every.name, every.period_s, log_block, recorder)
+        loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop,
+                            advance=None if per_step else advance, block=block)
+        realtime = rt_opts.apply(rt_priority, cpu, lock_memory)
+        if xcp_server is not None:
+            xcp_server.start()
+            if on_xcp is not None:
+                on_xcp(xcp_server)
+    except BaseException as exc:  # nothing may stay open, nor run.json say "running"
+        _abandon(exc, runners, bridge, xcp_server, realtime)
+        if running:
+            try:
+                write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
+                               outcome="interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
+                               reason=f"before the loop started: {type(exc).__name__}: {exc}")
+            except OSError:
+                pass  # (the error being raised says what went wrong)
+        raise
     signals = handle_stop_signals(stop)  # SIGINT/SIGTERM/SIGHUP: "interrupted"; kept until run.json is written
     try:
         result = loop.run()
@@ -383,6 +542,8 @@ def run_experiment(
     except Exception as exc:  # the bag analysis failing must still leave the run described
         outcome, reason = "failed", f"bag analysis: {type(exc).__name__}: {exc}"
     finally:
+        run_warnings = [w for w in (speed_range.warning(stats.as_dict()),
+                                    _empty_bag_warning(bench, params) if outcome == "completed" else None) if w]
         sink_stats = {}
         for r in runners:
             r.close(outcome)
@@ -418,15 +579,20 @@ def run_experiment(
             except Exception as exc:  # noqa: BLE001 - the run stays described without its plot
                 sink_stats["cycle_plot"] = {"error": f"{type(exc).__name__}: {exc}"}
         if run_dir is not None:
-            write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
-                           outcome=outcome, reason=reason,
-                           extra={"loop": {**result.as_dict(), "realtime": realtime.as_dict()},
-                                  "summary": stats.as_dict(), "sinks": sink_stats,
-                                  "faults": bench.parts["faults"].report(),
-                                  **({"catalyst": bench.parts["catalyst"].report()} if "catalyst" in bench.parts else {}),
-                                  **({"calibration": calibration} if calibration is not None else {}),
-                                  "sink_status": {k: v for k, v in info.meta.items() if k != "start_time_utc"}})
+            try:
+                write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
+                               outcome=outcome, reason=reason,
+                               extra={"loop": {**result.as_dict(), "realtime": realtime.as_dict()},
+                                      "summary": stats.as_dict(), "sinks": sink_stats,
+                                      "faults": bench.parts["faults"].report(),
+                                      **({"catalyst": bench.parts["catalyst"].report()}
+                                         if "catalyst" in bench.parts else {}),
+                                      **({"calibration": calibration} if calibration is not None else {}),
+                                      "warnings": run_warnings,
+                                      "sink_status": {k: v for k, v in info.meta.items() if k != "start_time_utc"}})
+            except OSError as e:  # (its reserve is gone: the disk filled otherwise): the run's end is unknown
+                outcome, reason = "failed", (f"{reason}; " if reason else "") + f"run.json's end not written: {e}"
         signals.restore()
     code = 0 if outcome == "completed" else 1 if outcome == "failed" else (signals.exit_code or 130)
     return RunResult(run_dir=run_dir, loop=result, bench=bench, summary=stats.as_dict(), bag=bag,
-                     sink_stats=sink_stats, outcome=outcome, reason=reason, exit_code=code)
+                     sink_stats=sink_stats, outcome=outcome, reason=reason, exit_code=code, warnings=run_warnings)

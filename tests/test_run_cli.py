@@ -75,14 +75,19 @@ def _csv_last_time(path) -> float:
     return float(lines[-1].split(",", 1)[0]) if lines else -1.0
 
 
+def _wait_for_row(proc: subprocess.Popen, out, t_s: float) -> None:
+    """Until the run's CSV has a row at ``t_s`` or later (the run is in its loop)."""
+    deadline = time.monotonic() + 60  # guards against a hung test, not a timing check
+    while time.monotonic() < deadline and _csv_last_time(out / "measurement.csv") < t_s:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.1)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_realtime_run_interrupted_leaves_readable_files(tmp_path, sig):
     out = tmp_path / "rt"
     proc = _realtime(out)
-    deadline = time.monotonic() + 60  # guards against a hung test, not a timing check
-    while time.monotonic() < deadline and _csv_last_time(out / "measurement.csv") < 2.0:
-        assert proc.poll() is None, proc.communicate()
-        time.sleep(0.1)
+    _wait_for_row(proc, out, 2.0)
     proc.send_signal(sig)
     printed = proc.communicate(timeout=60)[0].decode()
     # the shell's convention: 128 + the signal's number (130 SIGINT, 143 SIGTERM, 129 SIGHUP)

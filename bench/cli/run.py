@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
+from typing import Any
+
+from bench.config import ConfigError
 
 DEFAULT_EXPERIMENT = "tes_rising"
 
@@ -84,20 +88,64 @@ def _announce_xcp(server) -> None:
     print(f"bench run: XCP slave on {where}", file=sys.stderr, flush=True)
 
 
+# CLI options that set a parameter of the run: the same parameter given also by --set or a
+# parameter file must agree (an explicit value is never silently replaced)
+OPTION_PARAMETERS = {"duration": ("--duration", "experiment.duration_s"), "rate": ("--rate", "daq.rate_Hz")}
+
+
+def check_option_conflicts(args: argparse.Namespace) -> None:
+    """ConfigError when an option and --set / --params give one parameter two different values."""
+    from bench import config
+    from bench.params import parse_overrides
+
+    layers = [(f"--params {f}", config.load_toml(Path(f))) for f in args.params]
+    layers.append(("--set", parse_overrides(args.set)))
+    for attr, (option, key) in OPTION_PARAMETERS.items():
+        value = getattr(args, attr)
+        if value is None:
+            continue
+        for origin, data in layers:
+            node: Any = data
+            for part in key.split("."):
+                node = node.get(part, _ABSENT) if isinstance(node, dict) else _ABSENT
+            if node is not _ABSENT and not (isinstance(node, (int, float)) and float(node) == float(value)):
+                raise ConfigError(f"{option} {value:g} and {origin} {key}={node!r} set the same parameter to different "
+                                  f"values; give it once (or the same value in both)")
+
+
+_ABSENT = object()
+
+
 def main(args: argparse.Namespace) -> int:
     from bench.params import load_params
-    from bench.runner import run_experiment
+    from bench.runner import RunFailed, run_experiment
 
     configure_logging(args.log_level)
     params = load_params(args.experiment, args.set, args.params)
-    res = run_experiment(params, out=args.out, logs_root=args.logs, speed=args.speed, dt_s=args.dt,
-                         rate_Hz=args.rate, duration_s=args.duration, can=args.can, rerun=args.rerun,
-                         can_bitrate=args.can_bitrate, overwrite=args.overwrite, status=not args.quiet,
-                         rt_priority=args.rt_priority, cpu=args.cpu, lock_memory=args.lock_memory,
-                         xcp=args.xcp, xcp_seed_key=_seed_key(args.xcp_key), replay_calibration=args.replay_calibration,
-                         on_xcp=None if args.quiet else _announce_xcp)
-    if args.quiet:
-        return 0 if res.loop.outcome == "completed" else (130 if res.loop.outcome == "interrupted" else 1)
+    check_option_conflicts(args)
+    try:
+        res = run_experiment(params, out=args.out, logs_root=args.logs, speed=args.speed, dt_s=args.dt,
+                             rate_Hz=args.rate, duration_s=args.duration, can=args.can, rerun=args.rerun,
+                             can_bitrate=args.can_bitrate, overwrite=args.overwrite, status=not args.quiet,
+                             rt_priority=args.rt_priority, cpu=args.cpu, lock_memory=args.lock_memory,
+                             xcp=args.xcp, xcp_seed_key=_seed_key(args.xcp_key),
+                             replay_calibration=args.replay_calibration, on_xcp=None if args.quiet else _announce_xcp)
+    except RunFailed as exc:
+        print(f"bench run: error: {exc}", file=sys.stderr)
+        return 1
+    outcome, reason = res.outcome or res.loop.outcome, res.reason if res.outcome else res.loop.reason
+    if not args.quiet:
+        _print_summary(args, params, res, outcome, reason)
+    else:  # --quiet silences the summary, never what a reader of the results must know
+        for w in res.warnings:
+            print(f"bench run: warning: {w}", file=sys.stderr)
+    if outcome == "failed" and reason:
+        print(f"bench run: error: {reason}", file=sys.stderr)
+    # 0 completed, 1 failed, 128 + the signal's number when a signal stopped it (130 SIGINT, 143 SIGTERM, 129 SIGHUP)
+    return res.exit_code
+
+
+def _print_summary(args: argparse.Namespace, params, res, outcome: str, reason: str | None) -> None:
     s, loop = res.summary, res.loop
     exp = params.experiment
     outcome, reason = res.outcome or loop.outcome, res.reason if res.outcome else loop.reason
@@ -128,12 +176,10 @@ def main(args: argparse.Namespace) -> int:
 
         where = "after the catalyst" if params.tes.sample_point == "post_cat" else "before the catalyst"
         print(format_report(res.bag, title=f"TES bag, {exp.name}, sampled {where}"))
+    for w in res.warnings:
+        print(f"  WARNING: {w}")
     if res.run_dir is not None:
         print(f"  run folder: {res.run_dir}")
-    if outcome == "failed" and reason:
-        print(f"bench run: error: {reason}", file=sys.stderr)
-    # 0 completed, 1 failed, 128 + the signal's number when a signal stopped it (130 SIGINT, 143 SIGTERM, 129 SIGHUP)
-    return res.exit_code
 
 
 if __name__ == "__main__":  # pragma: no cover

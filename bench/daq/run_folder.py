@@ -23,6 +23,7 @@ A full disk must not keep the end from being written: while running, a small res
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -166,11 +167,16 @@ def _reserve(run_dir: Path) -> None:
             os.posix_fallocate(fd, 0, RESERVE_BYTES)
         finally:
             os.close(fd)
-    except (OSError, AttributeError):  # no space even for the reserve: the run's own writes will say so
+    except (OSError, AttributeError) as e:
         try:
             os.unlink(path)
         except OSError:
             pass
+        if getattr(e, "errno", None) in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+            # no room to keep the end writable: the run must not start (its end could not be written)
+            raise OSError(e.errno, f"no room for the {RESERVE_BYTES // 1024} KiB that keep run.json's end writable "
+                                   f"({e.strerror})", str(path)) from None
+        # (a file system without fallocate: the run goes on without a reserve)
 
 
 def _release(run_dir: Path) -> None:
@@ -330,6 +336,19 @@ def run_status(run_dir: Path | str, *, now: datetime | None = None,
         who = f"pid {pid} on {host}" if pid else "no process recorded"
         return "killed", f"no heartbeat for more than {stale_s:g} s ({who}); {last}"
     return "running", None
+
+
+# what a bench run writes in its folder besides the measurement files (daq.files) it was configured with
+RUN_FILES = ("run.json", "run.json.tmp", RESERVE_NAME, "bag.json", "bag.json.tmp", "can.blf", "run.rrd", "cycle.png")
+
+
+def foreign_files(run_dir: Path | str, doc: Mapping[str, Any]) -> list[str]:
+    """The names in ``run_dir`` that the run ``doc`` (its run.json) did not write: a user's files."""
+    daq = (doc.get("configuration") or {}).get("daq") if isinstance(doc.get("configuration"), Mapping) else None
+    files = daq.get("files") if isinstance(daq, Mapping) else None
+    ours = set(RUN_FILES) | {str(f) for f in (files if isinstance(files, (list, tuple)) else ())}
+    return sorted(c.name + ("/" if c.is_dir() else "") for c in Path(run_dir).iterdir()
+                  if c.name not in ours or c.is_dir())
 
 
 def read_run_json(run_dir: Path | str) -> dict[str, Any]:
