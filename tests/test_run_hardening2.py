@@ -145,6 +145,16 @@ def test_bad_options_are_clear_errors_before_anything_is_written(tmp_path, capsy
     assert not out.exists()
 
 
+def test_an_option_conflicting_with_a_parameter_file_is_an_error(tmp_path, capsys):
+    params = tmp_path / "p.toml"
+    params.write_text("[experiment]\nduration_s = 0.7\n")
+    out = tmp_path / "never"
+    assert main(STEP + ["--params", str(params), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"--duration 0.5 and --params {params} experiment.duration_s=0.7" in err
+    assert not out.exists()
+
+
 def test_rate_given_twice_with_the_same_value_is_fine(tmp_path):
     out = tmp_path / "run"
     assert main(STEP + ["--rate", "50", "--set", "daq.rate_Hz=50", "--out", str(out)]) == 0

@@ -19,9 +19,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("experiment", nargs="?", default=DEFAULT_EXPERIMENT,
                    help="a shipped experiment's name (see 'bench experiments') or a path to a TOML file")
     p.add_argument("--out", help="run folder (default logs/<UTC time stamp>-<experiment>/)")
-    p.add_argument("--speed", default="fast", help="fast (default, deterministic), realtime, or a factor such as 2.5")
-    p.add_argument("--dt", type=float, default=1e-3, help="physics step in seconds (default 0.001)")
-    p.add_argument("--rate", type=float, default=None, help="logging rate in Hz (default 20, up to the physics rate)")
+    p.add_argument("--speed", default="fast",
+                   help="fast (default, deterministic), realtime, or a factor 0.001..1000 such as 2.5")
+    p.add_argument("--dt", type=float, default=1e-3, help="physics step in seconds, 1e-6..0.05 (default 0.001)")
+    p.add_argument("--rate", type=float, default=None,
+                   help="logging rate in Hz, 1/(k*dt) for a whole k (default 20, up to the physics rate)")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the experiment's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter or experiment field, e.g. engine.wall_wetting.tau_s=0.5")
@@ -44,8 +46,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--can-bitrate", type=int, default=None, metavar="BIT/S",
                    help="bus bit rate for hardware interfaces, 1000..1000000 (e.g. 500000)")
     p.add_argument("--overwrite", action="store_true",
-                   help="--out names an earlier run folder: clear it first (else that is an error)")
-    p.add_argument("--quiet", action="store_true", help="no status line and no summary, only errors")
+                   help="--out names an earlier run folder: replace it (else that is an error); refused while that "
+                        "run is still going or when the folder holds files a bench run did not write")
+    p.add_argument("--quiet", action="store_true",
+                   help="no status line and no summary; errors, warnings and the exit code are as without it")
     p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"),
                    help="level of the bench.* loggers on stderr (default warning)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
