@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
+import json
 import math
 import tomllib
 import typing
@@ -78,7 +79,9 @@ def _coerce(value: Any, t: Any, where: str) -> Any:
     if origin is tuple:
         args = get_args(t)
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
+            example = json.dumps([value]) if isinstance(value, (str, int, float)) else "[a, b]"
+            raise ConfigError(f"{where}: expected a list, got {value!r}; write a list in brackets, e.g. {example} "
+                              f"(on the command line quote it: --set '{where.rsplit(': ', 1)[-1]}={example}')")
         inner = args[0] if args else float
         return tuple(_coerce(v, inner, f"{where}[{i}]") for i, v in enumerate(value))
     if origin is typing.Union or str(origin) == "types.UnionType":
@@ -133,8 +136,10 @@ def describe_range(meta: typing.Mapping[str, Any]) -> str:
     return f"{left}, {hi:g}]"
 
 
-def build(cls: type, data: typing.Mapping[str, Any], source: str = "<config>", prefix: str = "") -> Any:
-    """Build the frozen dataclass ``cls`` from ``data``; unknown keys are errors."""
+def build(cls: type, data: typing.Mapping[str, Any], source: str = "<config>", prefix: str = "",
+          base: Any = None) -> Any:
+    """Build the frozen dataclass ``cls`` from ``data``; unknown keys are errors. The keys ``data``
+    does not give come from ``base`` (an instance of ``cls``), else from the class's defaults."""
     if not isinstance(data, typing.Mapping):
         raise ConfigError(f"{source}: {prefix.rstrip('.') or 'top level'} must be a table, got {data!r}")
     hints = _hints(cls)
@@ -150,11 +155,17 @@ def build(cls: type, data: typing.Mapping[str, Any], source: str = "<config>", p
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         if name not in data:
+            if base is not None:
+                kwargs[name] = getattr(base, name)
             continue
         t = hints[name]
         where = f"{source}: {prefix}{name}"
         if dataclasses.is_dataclass(t):
-            kwargs[name] = build(t, data[name], source, f"{prefix}{name}.")
+            # the keys not given keep the parent's default for this table (e.g. the bench's servo with
+            # its 7 deg stop), not the table class's own: setting one key must not reset the others
+            sub_base = getattr(base, name) if base is not None else (
+                f.default if dataclasses.is_dataclass(f.default) else None)
+            kwargs[name] = build(t, data[name], source, f"{prefix}{name}.", sub_base)
         else:
             v = _coerce(data[name], t, where)
             _check_range(v, f.metadata, where)
