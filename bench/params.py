@@ -78,7 +78,9 @@ _BRAKE_CONTROL = ("mode", "speed_setpoint_rpm", "torque_setpoint_Nm", "excitatio
 
 def unused_settings(p: BenchParams) -> dict[str, str]:
     """Dotted keys (a table's name covers its keys) this configuration never reads, each with the
-    reason: the experiment's kind or its speed control makes them moot."""
+    reason: the experiment's kind, its speed control, the engine type, an option switched off
+    (``enabled``, ``daq.noise``, ...) or a choice (the ECU's air estimate, the hybrid's topology)
+    makes them moot."""
     exp = p.experiment
     out: dict[str, str] = {}
     for f in sorted(_KIND_SPECIFIC - _KIND_FIELDS[exp.kind]):
@@ -100,14 +102,46 @@ def unused_settings(p: BenchParams) -> dict[str, str]:
             out["faults.sample_line_leak"] = (f"experiment.kind = {exp.kind!r} has no bag; faults.sample_line_leak."
                                               "where = 'analyzer' leaks into the analyser's line")
     if not p.catalyst.enabled:  # SPEC 20: the catalyst's parameters without the catalyst
-        for f in dataclasses.fields(p.catalyst):
-            if f.name != "enabled":
-                out[f"catalyst.{f.name}"] = "catalyst.enabled = false: the bench has no catalyst (set it true)"
+        _switched_off(out, "catalyst", p.catalyst, "the bench has no catalyst")
     elif not p.catalyst.ecu_trim.enabled:
-        for f in dataclasses.fields(p.catalyst.ecu_trim):
-            if f.name != "enabled":
-                out[f"catalyst.ecu_trim.{f.name}"] = ("catalyst.ecu_trim.enabled = false: the ECU has no post-catalyst "
-                                                      "trim (set it true)")
+        _switched_off(out, "catalyst.ecu_trim", p.catalyst.ecu_trim, "the ECU has no post-catalyst trim")
+    # the signal generator drives the throttle of a TES run only (a CAN signal-generator command
+    # sets all its settings but the waveform file, which shape 'arbitrary' alone reads)
+    sg = p.signal_generator
+    if exp.kind != "tes":
+        out["signal_generator"] = (f"experiment.kind = {exp.kind!r} does not drive the throttle from the signal "
+                                   "generator (signal_generator.* is read by kind 'tes')")
+    elif sg.shape != "arbitrary":
+        out["signal_generator.csv_path"] = (f"signal_generator.shape = {sg.shape!r} reads no waveform file (shape = "
+                                            "'arbitrary' does)")
+    if exp.kind == "tes" and sg.shape == "constant":
+        out["signal_generator.amplitude"] = ("signal_generator.shape = 'constant' holds the offset (the other shapes "
+                                             "read the amplitude)")
+    # the logger's optional parts (SPEC 8)
+    d = p.daq
+    if d.select != "list":
+        out["daq.channels"] = (f"daq.select = {d.select!r} logs every signal the run has (set daq.select = 'list' to "
+                               "log only daq.channels)")
+    if not d.noise:
+        for f in ("noise_fraction", "noise_std_channels", "noise_std_values", "seed"):
+            out[f"daq.{f}"] = "daq.noise = false: the logger adds no noise (set daq.noise = true)"
+    if not d.quantisation:
+        out["daq.quantisation_bits"] = "daq.quantisation = false: the logger does not quantise (set it true)"
+    # ---- issue 16: the topology's own parts; a CSV trace instead of a named cycle
+    if exp.kind == "cycle":
+        if p.hybrid.topology == "series":
+            for k in ("hybrid.shift_dwell_s", "hybrid.ice_idle_speed_rpm", "hybrid.em_parallel", "vehicle.gear_ratios",
+                      "vehicle.gearbox_efficiency"):
+                out[k] = ("hybrid.topology = 'series' has no gearbox, clutch or parallel machine (the key is read by "
+                          "topology 'parallel')")
+        else:
+            for k in ("hybrid.em1", "hybrid.em2"):
+                out[k] = ("hybrid.topology = 'parallel' drives through the gearbox with hybrid.em_parallel (em1 and em2 "
+                          "are the series hybrid's machines)")
+        if p.cycle.csv:
+            for k in ("cycle.name", "cycle.data_dir"):
+                out[k] = (f"cycle.csv = {p.cycle.csv!r} gives the speed trace (cycle.name and cycle.data_dir pick a "
+                          "named cycle when cycle.csv is empty)")
     if exp.kind != "cycle":  # issue 16
         for t in ("hybrid", "vehicle", "cycle"):
             out[t] = f"experiment.kind = {exp.kind!r} drives no vehicle ({t}.* is read by kind 'cycle')"
@@ -128,7 +162,28 @@ def unused_settings(p: BenchParams) -> dict[str, str]:
             out[f"faults.{name}"] = "engine.kind = 'diesel': the engine faults of SPEC 18 act on the SI engine only"
     else:
         out["engine.diesel"] = "engine.kind = 'si' does not use the Diesel's parameters (engine.kind = 'diesel' does)"
+        ecu = p.engine.ecu
+        if ecu.air_estimate == "hot_wire":
+            out["faults.map_sensor_offset"] = ("engine.ecu.air_estimate = 'hot_wire': the ECU meters the air with the "
+                                               "hot wire and never reads the MAP sensor (speed_density does)")
+        else:
+            why = ("engine.ecu.air_estimate = 'speed_density': the ECU has no air meter (air_estimate = 'hot_wire' "
+                   "reads it)")
+            out["faults.air_meter_drift"] = why
+            out["engine.ecu.hot_wire_tau_s"] = why
+        for name, what in (("lambda_control", "the ECU's lambda loop is open"),
+                           ("accel_enrichment", "the ECU has no acceleration enrichment"),
+                           ("decel_fuel_cut", "the ECU has no deceleration fuel cut-off")):
+            if not getattr(ecu, name).enabled:
+                _switched_off(out, f"engine.ecu.{name}", getattr(ecu, name), what)
     return out
+
+
+def _switched_off(out: dict[str, str], prefix: str, table: Any, what: str) -> None:
+    """The keys of a table whose ``enabled`` is false: moot."""
+    for f in dataclasses.fields(table):
+        if f.name != "enabled":
+            out[f"{prefix}.{f.name}"] = f"{prefix}.enabled = false: {what} (set it true)"
 
 
 def _dotted(data: dict[str, Any], prefix: str = "") -> list[str]:
@@ -147,6 +202,34 @@ def check_explicit(p: BenchParams, explicit: dict[str, str]) -> None:
         if hit is not None:
             raise ConfigError(f"{key} ({origin}): this run never reads it: {moot[hit]}; remove it or change "
                               "the experiment")
+
+
+def check_consistent(p: BenchParams) -> None:
+    """ConfigError for settings each in range that together ask for what the bench cannot do: a
+    fixed throttle or a signal generator's swing outside the servo's travel (the servo would clip
+    it: the set value silently replaced), a periodic throttle signal without a frequency."""
+    exp, servo, sg = p.experiment, p.servo, p.signal_generator
+    travel = (f"the throttle servo's travel [{servo.travel_min_deg:g}, {servo.travel_max_deg:g}] deg "
+              "(servo.travel_min_deg, servo.travel_max_deg; the default closed stop 7 deg is the closed plate)")
+    if exp.kind == "stationary" and exp.throttle_deg >= 0.0 and not (
+            servo.travel_min_deg <= exp.throttle_deg <= servo.travel_max_deg):
+        raise ConfigError(f"experiment.throttle_deg = {exp.throttle_deg:g} deg is outside {travel}; give an angle in "
+                          "that range, or throttle_deg = -1 to set the throttle from experiment.torque_Nm")
+    if exp.kind != "tes":
+        return
+    if sg.frequency_Hz == 0.0 and sg.shape not in ("constant", "arbitrary"):
+        raise ConfigError(f"signal_generator.frequency_Hz = 0 with shape {sg.shape!r}: the throttle would never move; "
+                          "a periodic shape needs a frequency > 0 (0 is for shape 'constant', or 'arbitrary' to play "
+                          "the CSV at its own period)")
+    if sg.shape != "arbitrary":  # (an arbitrary waveform's swing is the CSV's: the servo clips what leaves it)
+        swing = 0.0 if sg.shape == "constant" else sg.amplitude
+        lo, hi = sg.offset - swing, sg.offset + swing
+        if lo < servo.travel_min_deg or hi > servo.travel_max_deg:
+            what = (f"signal_generator.offset = {sg.offset:g} deg" if sg.shape == "constant" else
+                    f"the throttle signal offset +/- amplitude = {sg.offset:g} +/- {sg.amplitude:g} deg spans "
+                    f"[{lo:g}, {hi:g}] deg, which")
+            raise ConfigError(f"{what} leaves {travel}: the servo would clip it; change signal_generator.offset or "
+                              ".amplitude")
 
 
 def all_keys() -> list[str]:
@@ -207,6 +290,7 @@ def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
         explicit.update({k: "--set" for k in _dotted(over)})
     p = config.build(BenchParams, data, source)
     check_explicit(p, explicit)
+    check_consistent(p)
     # ---- issue 16: a drive cycle lasts as long as its trace (unless duration_s is given)
     if p.experiment.kind == "cycle" and "duration_s" not in data.get("experiment", {}):
         from bench.hybrid.cycle import load_cycle

@@ -40,3 +40,114 @@ def test_a_list_key_given_a_word_shows_the_list_syntax():
                                                     "in brackets, e.g. [\"measurement.csv\"] (on the command line "
                                                     "quote it: --set 'daq.files=[\"measurement.csv\"]')")):
         load_params("step_up", ["daq.files=measurement.csv"])
+
+
+MOOT = [
+    # (id, experiment, --set items, words of the message)
+    ("siggen amplitude on a torque step", "step_up", ["signal_generator.amplitude=20"],
+     r"signal_generator.amplitude \(--set\): this run never reads it: experiment.kind = 'torque_step' does not "
+     r"drive the throttle from the signal generator"),
+    ("siggen offset on a sine load", "sine_load", ["signal_generator.offset=30"], r"experiment.kind = 'sine_load'"),
+    ("channels without select = list", "step_up", ['daq.channels=["engine.speed_rpm"]'],
+     r"daq.channels \(--set\): this run never reads it: daq.select = 'all' logs every signal"),
+    ("noise fraction without noise", "step_up", ["daq.noise_fraction=0.5"], r"daq.noise = false"),
+    ("noise seed without noise", "step_up", ["daq.seed=3"], r"daq.seed .*daq.noise = false"),
+    ("quantisation bits without quantisation", "step_up", ["daq.quantisation_bits=4"], r"daq.quantisation = false"),
+    ("waveform file with shape sine", "tes_rising", ["signal_generator.csv_path=wave.csv"],
+     r"signal_generator.shape = 'sine' reads no waveform file"),
+    ("amplitude with shape constant", "tes_rising", ["signal_generator.shape=constant", "signal_generator.amplitude=3"],
+     r"shape = 'constant' holds the offset"),
+    ("air meter drift with speed density", "step_up", ["faults.air_meter_drift.enabled=true"],
+     r"faults.air_meter_drift.enabled \(--set\).*air_estimate = 'speed_density': the ECU has no air meter"),
+    ("MAP offset with a hot wire", "step_up", ["engine.ecu.air_estimate=hot_wire", "faults.map_sensor_offset.enabled=true"],
+     r"faults.map_sensor_offset.enabled .*air_estimate = 'hot_wire'.*never reads the MAP sensor"),
+    ("hot-wire lag with speed density", "step_up", ["engine.ecu.hot_wire_tau_s=0.05"], r"speed_density"),
+    ("SI fault on the Diesel", "diesel_step", ["faults.air_meter_drift.enabled=true"], r"engine.kind = 'diesel'"),
+    ("lambda gains with the loop open", "step_up", ["engine.ecu.lambda_control.enabled=false",
+                                                   "engine.ecu.lambda_control.jump=0.1"],
+     r"engine.ecu.lambda_control.jump .*lambda_control.enabled = false: the ECU's lambda loop is open"),
+    ("enrichment gain without enrichment", "step_up", ["engine.ecu.accel_enrichment.gain_per_kPa_per_s=0.01"],
+     r"accel_enrichment.enabled = false"),
+    ("fuel cut speed without fuel cut", "step_up", ["engine.ecu.decel_fuel_cut.min_speed_rpm=1800"],
+     r"decel_fuel_cut.enabled = false"),
+    ("shift dwell on a series hybrid", "cycle", ["hybrid.shift_dwell_s=30"],
+     r"hybrid.shift_dwell_s \(--set\).*hybrid.topology = 'series' has no gearbox"),
+    ("gearbox efficiency on a series hybrid", "cycle", ["vehicle.gearbox_efficiency=0.6"], r"topology = 'series'"),
+    ("series machine on a parallel hybrid", "cycle", ["hybrid.topology=parallel", "hybrid.em1.max_power_W=1e4"],
+     r"hybrid.em1.max_power_W .*topology = 'parallel'"),
+    ("cycle name beside a CSV", "cycle", ["cycle.name=US06", "cycle.csv={csv}"],
+     r"cycle.name \(--set\): this run never reads it: cycle.csv = .* gives the speed trace"),
+]
+
+
+@pytest.mark.parametrize("case", MOOT, ids=[c[0] for c in MOOT])
+def test_a_setting_the_run_never_reads_is_an_error(case, tmp_path):
+    _id, experiment, sets, words = case
+    csv = tmp_path / "my.csv"
+    csv.write_text(CYCLE_CSV)
+    with pytest.raises(ConfigError, match=words):
+        load_params(experiment, [s.format(csv=csv) for s in sets])
+
+
+READ = [
+    # the same keys where the run reads them: accepted
+    ("step_up", ["daq.select=list", 'daq.channels=["engine.speed_rpm"]']),
+    ("step_up", ["daq.noise=true", "daq.noise_fraction=0.5", "daq.seed=3"]),
+    ("step_up", ["daq.quantisation=true", "daq.quantisation_bits=4"]),
+    ("tes_rising", ["signal_generator.amplitude=3", "signal_generator.offset=16"]),
+    ("tes_rising", ["signal_generator.shape=arbitrary", "signal_generator.csv_path=wave.csv"]),
+    ("tes_rising", ["signal_generator.shape=constant", "signal_generator.frequency_Hz=0"]),
+    ("step_up", ["engine.ecu.air_estimate=hot_wire", "faults.air_meter_drift.enabled=true",
+                 "engine.ecu.hot_wire_tau_s=0.05"]),
+    ("step_up", ["faults.map_sensor_offset.enabled=true"]),
+    ("step_up", ["engine.ecu.accel_enrichment.enabled=true", "engine.ecu.accel_enrichment.gain_per_kPa_per_s=0.01"]),
+    ("cycle", ["hybrid.topology=parallel", "hybrid.shift_dwell_s=30", "vehicle.gearbox_efficiency=0.9"]),
+    ("cycle", ["hybrid.em1.max_power_W=1e4"]),
+    ("cycle", ["cycle.csv={csv}"]),  # the shipped file's cycle.name is not the user's: no error
+]
+
+
+@pytest.mark.parametrize("experiment, sets", READ)
+def test_the_same_settings_where_the_run_reads_them_are_accepted(experiment, sets, tmp_path):
+    csv = tmp_path / "my.csv"
+    csv.write_text(CYCLE_CSV)
+    load_params(experiment, [s.format(csv=csv) for s in sets])
+
+
+def test_every_shipped_experiment_still_loads():
+    for name in shipped():
+        load_params(name)
+
+
+NONSENSE = [
+    ("step after the end", "step_up", ["experiment.step_time_s=5", "experiment.duration_s=0.5"],
+     r"experiment.step_time_s = 5 s is not before the end of the run \(experiment.duration_s = 0.5 s\): the torque "
+     r"step never happens"),
+    ("periodic signal at 0 Hz", "tes_rising", ["signal_generator.frequency_Hz=0"],
+     r"signal_generator.frequency_Hz = 0 with shape 'sine': the throttle would never move"),
+    ("throttle below the servo's travel, ideal dyno", "stationary",
+     ["experiment.throttle_deg=3", "experiment.speed_control=ideal"],
+     r"experiment.throttle_deg = 3 deg is outside the throttle servo's travel \[7, 90\] deg"),
+    ("throttle below the servo's travel", "stationary", ["experiment.throttle_deg=3"],
+     r"experiment.throttle_deg = 3 deg is outside .*\[7, 90\]"),
+    ("throttle beyond a shortened travel", "stationary", ["servo.travel_max_deg=60", "experiment.throttle_deg=70"],
+     r"throttle_deg = 70 deg is outside the throttle servo's travel \[7, 60\]"),
+    ("signal swing below the closed stop", "tes_rising", ["signal_generator.offset=9"],
+     r"offset \+/- amplitude = 9 \+/- 4 deg spans \[5, 13\] deg, which leaves the throttle servo's travel \[7, 90\]"),
+]
+
+
+@pytest.mark.parametrize("case", NONSENSE, ids=[c[0] for c in NONSENSE])
+def test_settings_that_ask_for_the_impossible_are_errors(case):
+    _id, experiment, sets, words = case
+    with pytest.raises(ConfigError, match=words):
+        load_params(experiment, sets)
+
+
+def test_the_fixed_throttle_error_reaches_the_cli_before_any_run(tmp_path, capsys):
+    logs = tmp_path / "logs"
+    rc = main(["run", "stationary", "--set", "experiment.throttle_deg=3", "--set", "experiment.speed_control=ideal",
+               "--logs", str(logs)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err and "throttle_deg = 3 deg is outside" in err, err
+    assert not logs.exists() or not any(logs.iterdir())

@@ -51,6 +51,12 @@ class ExperimentParams:
     torque_pi_ki_deg_per_Nm_s: float = field(default=0.2, metadata=rng(0.0, 100.0))  # E
     stationary_reference_s: float = field(default=20.0, metadata=rng(gt=0.0, hi=3600.0))  # TES reference hold
 
+    def __post_init__(self) -> None:
+        if self.kind == "torque_step" and self.step_time_s >= self.duration_s:
+            raise ConfigError(f"experiment.step_time_s = {self.step_time_s:g} s is not before the end of the run "
+                              f"(experiment.duration_s = {self.duration_s:g} s): the torque step never happens; give "
+                              "a step time below the duration")
+
     def torque_demand_Nm(self, t_s: float) -> float:
         """The torque demand at ``t_s`` (bench.experiments.demand: the function the bench's
         compiled loop calls too)."""
