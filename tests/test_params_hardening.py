@@ -151,3 +151,28 @@ def test_the_fixed_throttle_error_reaches_the_cli_before_any_run(tmp_path, capsy
     err = capsys.readouterr().err
     assert rc == 2 and "Traceback" not in err and "throttle_deg = 3 deg is outside" in err, err
     assert not logs.exists() or not any(logs.iterdir())
+
+
+# ------------------------------------------------------------------ cycle CSV: range and line numbers
+def test_a_cycle_faster_than_any_vehicle_is_refused_naming_the_range(tmp_path):
+    f = tmp_path / "fast.csv"
+    f.write_text("time_s,speed_kmh\n0,0\n10,1e9\n20,0\n")
+    with pytest.raises(ConfigError, match=r"line 3: speed 1e\+09 speed_kmh at 10 s is above 400 km/h: the allowed "
+                                          r"range of a vehicle's speed is 0..400 km/h"):
+        load_csv(f)
+    f.write_text("time_s,speed_mph\n0,0\n10,-3\n")
+    with pytest.raises(ConfigError, match=r"line 3: speed -3 speed_mph at 10 s is negative"):
+        load_csv(f)
+
+
+def test_cycle_csv_errors_name_the_file_line(tmp_path):
+    f = tmp_path / "c.csv"
+    f.write_text("# a comment\ntime_s,speed_kmh\n0,0\n2,5\n\n2,6\n")
+    with pytest.raises(ConfigError, match=r"line 6: times must rise strictly \(2 s after 2 s\)"):
+        load_csv(f)
+    f.write_text("time_s,speed_kmh\n# c\n0,0\n1,x\n")
+    with pytest.raises(ConfigError, match=r"line 4: \['1', 'x'\] is not two numbers"):
+        load_csv(f)
+    f.write_text("time_s,speed_kmh\n1,0\n2,0\n")
+    with pytest.raises(ConfigError, match=r"line 2: the first time is 1 s"):
+        load_csv(f)

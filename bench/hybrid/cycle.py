@@ -4,7 +4,8 @@ Schema of a cycle CSV (``cycle.csv=PATH``; UTF-8, an optional BOM, ``#`` lines a
 a header row and two numeric columns, time then speed. The time column is ``time_s`` (or the
 EPA schedule's ``Test Time, secs``); the speed column names its unit: ``speed_kmh``,
 ``speed_mps`` or ``speed_mph`` (or the EPA's ``Target Speed, mph``). Times start at 0, rise
-strictly; speeds are >= 0. The bench interpolates linearly between the rows.
+strictly; speeds are 0..400 km/h (``MAX_SPEED_KMH``). The bench interpolates linearly between
+the rows; an error names the file's line.
 
 Named cycles (``cycle.name``) are read at run time from the shared data folder
 (``../shared/data/drive_cycles/`` beside the checkout, or ``$BENCH_DRIVE_CYCLES``, or
@@ -24,6 +25,7 @@ import numpy as np
 from bench.config import ConfigError
 
 MPH_TO_MPS = 0.44704
+MAX_SPEED_KMH = 400.0  # the allowed range of a trace's speeds is 0..this (faster than any car's top speed)
 NAMED: dict[str, str] = {
     "WLTC": "wltp_pkg_class3_b.csv", "WLTC3B": "wltp_pkg_class3_b.csv", "WLTC3A": "wltp_pkg_class3_a.csv",
     "WLTC2": "wltp_pkg_class2.csv", "WLTC1": "wltp_pkg_class1.csv", "NEDC": "wltp_pkg_nedc.csv",
@@ -72,33 +74,42 @@ def load_csv(path: str | Path, name: str | None = None) -> Cycle:
         raise ConfigError(f"cycle.csv: {path}: is a directory; a cycle is a CSV file") from None
     except UnicodeDecodeError as exc:
         raise ConfigError(f"cycle.csv: {path}: not UTF-8 text (byte {exc.start})") from None
-    rows = [r for r in csv.reader(line for line in text.splitlines() if line.strip() and not line.startswith("#"))]
+    # (file line number, fields) of each row that is not blank or a comment: messages name the line
+    rows = [(n, next(csv.reader([line]))) for n, line in enumerate(text.splitlines(), start=1)
+            if line.strip() and not line.startswith("#")]
     if len(rows) < 3:
         raise ConfigError(f"cycle.csv: {path}: needs a header row and at least two rows of time, speed")
-    header = [h.strip().lower() for h in rows[0]]
+    head_line, head = rows[0]
+    header = [h.strip().lower() for h in head]
     if len(header) < 2 or header[0] not in TIME_COLUMNS or header[1] not in SPEED_COLUMNS:
-        raise ConfigError(f"cycle.csv: {path}: header {rows[0]!r}; expected time_s then one of speed_kmh, speed_mps, "
-                          "speed_mph (or the EPA's \"Test Time, secs\",\"Target Speed, mph\")")
+        raise ConfigError(f"cycle.csv: {path}: line {head_line}: header {head!r}; expected time_s then one of "
+                          "speed_kmh, speed_mps, speed_mph (or the EPA's \"Test Time, secs\",\"Target Speed, mph\")")
     scale = SPEED_COLUMNS[header[1]]
-    t, v = [], []
-    for i, r in enumerate(rows[1:], start=2):
+    t, v, lines = [], [], []
+    for n, r in rows[1:]:
         try:
             t.append(float(r[0]))
             v.append(float(r[1]) * scale)
         except (ValueError, IndexError):
-            raise ConfigError(f"cycle.csv: {path}: data row {i}: {r!r} is not two numbers (time, speed)") from None
+            raise ConfigError(f"cycle.csv: {path}: line {n}: {r!r} is not two numbers (time, speed)") from None
+        lines.append(n)
     ta, va = np.array(t), np.array(v)
-    if not (np.all(np.isfinite(ta)) and np.all(np.isfinite(va))):
-        raise ConfigError(f"cycle.csv: {path}: times and speeds must be finite numbers")
+    bad = np.nonzero(~(np.isfinite(ta) & np.isfinite(va)))[0]
+    if len(bad):
+        raise ConfigError(f"cycle.csv: {path}: line {lines[bad[0]]}: times and speeds must be finite numbers")
     if ta[0] != 0.0:
-        raise ConfigError(f"cycle.csv: {path}: the first time is {ta[0]:g} s; a cycle starts at 0 s")
+        raise ConfigError(f"cycle.csv: {path}: line {lines[0]}: the first time is {ta[0]:g} s; a cycle starts at 0 s")
     bad = np.nonzero(np.diff(ta) <= 0.0)[0]
     if len(bad):
-        raise ConfigError(f"cycle.csv: {path}: times must rise strictly (data row {bad[0] + 3}: {ta[bad[0] + 1]:g} s "
+        raise ConfigError(f"cycle.csv: {path}: line {lines[bad[0] + 1]}: times must rise strictly ({ta[bad[0] + 1]:g} s "
                           f"after {ta[bad[0]]:g} s)")
-    if np.any(va < 0.0):
-        k = int(np.argmax(va < 0.0))
-        raise ConfigError(f"cycle.csv: {path}: speed {va[k] / scale:g} at {ta[k]:g} s is negative")
+    bad = np.nonzero((va < 0.0) | (va > MAX_SPEED_KMH / 3.6))[0]
+    if len(bad):
+        k = int(bad[0])
+        why = "negative" if va[k] < 0.0 else f"above {MAX_SPEED_KMH:g} km/h"
+        raise ConfigError(f"cycle.csv: {path}: line {lines[k]}: speed {va[k] / scale:g} {header[1]} at {ta[k]:g} s "
+                          f"is {why}: the allowed range of a vehicle's speed is 0..{MAX_SPEED_KMH:g} km/h "
+                          "(bench.hybrid.cycle.MAX_SPEED_KMH)")
     return Cycle(name or path.stem, str(path), ta, va)
 
 
