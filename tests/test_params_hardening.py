@@ -176,3 +176,27 @@ def test_cycle_csv_errors_name_the_file_line(tmp_path):
     f.write_text("time_s,speed_kmh\n1,0\n2,0\n")
     with pytest.raises(ConfigError, match=r"line 2: the first time is 1 s"):
         load_csv(f)
+
+
+# ------------------------------------------------------------------ messages
+def test_an_unknown_signal_says_what_signals_there_are():
+    with pytest.raises(ConfigError, match=r"daq.channels: unknown signal 'bogus.sig'; no signal is near it; a signal "
+                                          r"is PART.QUANTITY with PART one of .*engine.*`bench wiring EXPERIMENT`"):
+        load_params("step_up", ["daq.select=list", 'daq.channels=["bogus.sig"]'])
+    with pytest.raises(ConfigError, match=r"daq.noise_std_channels: unknown signal 'nope'"):
+        load_params("step_up", ["daq.noise=true", 'daq.noise_std_channels=["nope"]', "daq.noise_std_values=[1.0]"])
+
+
+def test_an_experiment_file_name_that_cannot_name_a_folder_says_what_to_do(tmp_path, capsys):
+    exp = tmp_path / "my test.toml"
+    shutil.copy(shipped()["step_up"], exp)
+    logs = tmp_path / "logs"
+    rc = main(["run", str(exp), "--duration", "0.2", "--logs", str(logs)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err, err
+    assert "experiment name 'my test' cannot name a run folder" in err and "--out DIR" in err, err
+    assert "--set experiment.name=NAME" in err, err
+    rc = main(["run", str(exp), "--duration", "0.2", "--set", "experiment.name=my_test", "--logs", str(logs)])
+    assert rc == 0, capsys.readouterr().err
+    (run,) = logs.iterdir()
+    assert run.name.endswith("-my_test") and json.loads((run / "run.json").read_text())["outcome"] == "completed"

@@ -136,12 +136,10 @@ class LoggerParams:
     flush_s: float = field(default=0.5, metadata=rng(gt=0.0, hi=1.0))  # wall time between file flushes
 
     def __post_init__(self) -> None:
-        for name in self.channels + self.noise_std_channels:
-            if name not in BY_NAME:
-                import difflib
-
-                near = difflib.get_close_matches(name, BY_NAME, n=3)
-                raise ConfigError(f"daq.channels: unknown signal {name!r}; nearest: {', '.join(near) or 'none'}")
+        for key, names in (("channels", self.channels), ("noise_std_channels", self.noise_std_channels)):
+            for name in names:
+                if name not in BY_NAME:
+                    raise ConfigError(f"daq.{key}: unknown signal {name!r}; {_near_signals(name)}")
         if len(self.noise_std_channels) != len(self.noise_std_values):
             raise ConfigError("daq.noise_std_channels and daq.noise_std_values must have the same length")
         if any(v < 0 for v in self.noise_std_values):
@@ -155,6 +153,22 @@ class LoggerParams:
             if "/" in f or "\\" in f or f.startswith("."):
                 raise ConfigError(f"daq.files: {f!r} must be a plain file name inside the run folder")
             writer_for(f)  # suffix check
+
+
+def _near_signals(name: str) -> str:
+    """The signals nearest an unknown name, else those of its part, else the parts there are."""
+    import difflib
+
+    near = difflib.get_close_matches(name, BY_NAME, n=3)
+    if near:
+        return f"nearest: {', '.join(near)}"
+    part = name.split(".", 1)[0]
+    same = [n for n in BY_NAME if n.split(".", 1)[0] == part]
+    if same:
+        return f"the signals of {part!r}: {', '.join(same)}"
+    parts = sorted({n.split(".", 1)[0] for n in BY_NAME})
+    return (f"no signal is near it; a signal is PART.QUANTITY with PART one of {', '.join(parts)} (e.g. "
+            "engine.speed_rpm); `bench wiring EXPERIMENT` lists every signal a run has")
 
 
 def _channel(name: str) -> Channel:

@@ -53,7 +53,9 @@ def check_experiment_name(experiment: str) -> str:
     if not isinstance(experiment, str) or not _NAME.fullmatch(experiment) or ".." in experiment:
         raise ConfigError(
             f"experiment name {experiment!r} cannot name a run folder: use letters, digits and _ - . + "
-            "(not starting with '.', no '..', no slashes, at most 64 characters)"
+            "(not starting with '.', no '..', no slashes, at most 64 characters); the name comes from "
+            "experiment.name, else the experiment file's name: name the run folder with --out DIR, or give the "
+            "experiment a name (name = ... in its [experiment] table, or --set experiment.name=NAME)"
         )
     return experiment
 
