@@ -200,3 +200,24 @@ def test_an_experiment_file_name_that_cannot_name_a_folder_says_what_to_do(tmp_p
     assert rc == 0, capsys.readouterr().err
     (run,) = logs.iterdir()
     assert run.name.endswith("-my_test") and json.loads((run / "run.json").read_text())["outcome"] == "completed"
+
+
+# ------------------------------------------------------------------ --can
+def test_an_option_the_can_bus_would_drop_is_an_error(tmp_path, capsys):
+    with pytest.raises(ConfigError, match=r"virtual takes no option bogus \(its options: receive_own_messages"):
+        parse_spec("virtual:x,bogus=1")
+    with pytest.raises(ConfigError, match=r"socketcan takes no option bogus"):
+        parse_spec("socketcan:vcan0,bogus=1")
+    assert parse_spec("virtual:x,receive_own_messages=true").options == {"receive_own_messages": True}
+    rc = main(["run", "step_up", "--duration", "0.2", "--can", "virtual:x,bogus=1", "--logs", str(tmp_path / "l")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "virtual takes no option bogus" in err and "Traceback" not in err, err
+
+
+def test_udp_multicast_at_an_interface_without_a_group_uses_the_default_group():
+    conf = parse_spec("udp_multicast@lo")
+    assert (conf.interface, conf.channel, conf.network_interface) == ("udp_multicast", "239.74.163.2", "lo")
+    assert parse_spec("udp_multicast@lo,hop_limit=2").options == {"port": 43113, "hop_limit": 2}
+    assert open_check("udp_multicast@lo").network_interface == "lo"  # a real bus on the loopback interface
+    with pytest.raises(ConfigError, match="unknown interface 'virtual@x'"):
+        parse_spec("virtual@x")

@@ -155,6 +155,27 @@ def _options(spec: str, text: str) -> dict[str, Any]:
     return out
 
 
+def _check_options(spec: str, interface: str, options: dict[str, Any]) -> None:
+    """An option the interface's python-can bus does not take is an error (its ``**kwargs`` would
+    drop it silently). For the interfaces whose bus reads no other keyword (virtual, socketcan);
+    the others read driver options from ``**kwargs``, so their buses check them when opened."""
+    import inspect
+
+    from can.interfaces import BACKENDS
+
+    module, cls = BACKENDS[interface]
+    try:
+        bus = getattr(__import__(module, fromlist=[cls]), cls)
+    except (ImportError, AttributeError):  # not on this platform: opening it says why
+        return
+    takes = [n for n, prm in inspect.signature(bus.__init__).parameters.items()
+             if n not in ("self", "channel", "can_filters", "protocol")
+             and prm.kind not in (prm.VAR_KEYWORD, prm.VAR_POSITIONAL)]
+    unknown = sorted(set(options) - set(takes))
+    if unknown:
+        raise _bad(spec, f"{interface} takes no option {', '.join(unknown)} (its options: {', '.join(takes)})")
+
+
 def _multicast(spec: str, rest: str, options: dict[str, Any], bitrate: int | None, source: str) -> CanConfig:
     rest, at, iface = rest.partition("@")
     if at and not re.fullmatch(r"[A-Za-z0-9_.:%-]{1,64}", iface):
@@ -202,17 +223,21 @@ def parse_spec(spec: object, bitrate: object = None) -> CanConfig:
         return _from_python_can(rate)
     head, _, opts = spec.partition(",")
     kind, _, rest = head.partition(":")
+    if kind.startswith("udp_multicast@"):  # udp_multicast@IFACE: the default group on that interface
+        kind, rest = "udp_multicast", kind[len("udp_multicast"):]
     options = _options(spec, opts)
     if kind == "virtual":
         channel = rest or DEFAULT_VIRTUAL_CHANNEL
         if not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", channel):
             raise _bad(spec, f"virtual channel {channel!r} must be 1-64 letters, digits, '_', '.', '-'")
+        _check_options(spec, "virtual", options)
         return CanConfig(spec, "virtual", channel, options, rate)
     if kind == "udp_multicast":
         return _multicast(spec, rest, options, rate, "--can")
     if kind == "socketcan":
         if not re.fullmatch(r"[A-Za-z0-9_.-]{1,15}", rest or ""):
             raise _bad(spec, "socketcan needs a network interface name, e.g. socketcan:vcan0")
+        _check_options(spec, "socketcan", options)
         return CanConfig(spec, "socketcan", rest, options, rate)
     valid = _valid_interfaces()
     if kind not in valid:
