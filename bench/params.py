@@ -145,6 +145,10 @@ def unused_settings(p: BenchParams) -> dict[str, str]:
     if exp.kind != "cycle":  # issue 16
         for t in ("hybrid", "vehicle", "cycle"):
             out[t] = f"experiment.kind = {exp.kind!r} drives no vehicle ({t}.* is read by kind 'cycle')"
+    for mode, key in (("torque", "torque_setpoint_Nm"), ("excitation", "excitation_setpoint")):
+        if p.brake.mode != mode:  # (a CAN brake command brings its own set point with its mode)
+            out[f"brake.{key}"] = (f"brake.mode = {p.brake.mode!r} does not hold a {mode} set point (brake.mode = "
+                                   f"{mode!r} reads it)")
     if exp.speed_control == "ideal":
         for f in _BRAKE_CONTROL:
             out[f"brake.{f}"] = ("experiment.speed_control = 'ideal' holds the speed at experiment.speed_rpm: the "

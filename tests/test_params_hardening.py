@@ -70,6 +70,8 @@ MOOT = [
      r"accel_enrichment.enabled = false"),
     ("fuel cut speed without fuel cut", "step_up", ["engine.ecu.decel_fuel_cut.min_speed_rpm=1800"],
      r"decel_fuel_cut.enabled = false"),
+    ("torque set point in speed mode", "step_up", ["brake.torque_setpoint_Nm=50"],
+     r"brake.torque_setpoint_Nm \(--set\).*brake.mode = 'speed' does not hold a torque set point"),
     ("shift dwell on a series hybrid", "cycle", ["hybrid.shift_dwell_s=30"],
      r"hybrid.shift_dwell_s \(--set\).*hybrid.topology = 'series' has no gearbox"),
     ("gearbox efficiency on a series hybrid", "cycle", ["vehicle.gearbox_efficiency=0.6"], r"topology = 'series'"),
@@ -103,6 +105,7 @@ READ = [
     ("step_up", ["engine.ecu.accel_enrichment.enabled=true", "engine.ecu.accel_enrichment.gain_per_kPa_per_s=0.01"]),
     ("cycle", ["hybrid.topology=parallel", "hybrid.shift_dwell_s=30", "vehicle.gearbox_efficiency=0.9"]),
     ("cycle", ["hybrid.em1.max_power_W=1e4"]),
+    ("stationary", ["brake.mode=torque", "brake.torque_setpoint_Nm=50"]),
     ("cycle", ["cycle.csv={csv}"]),  # the shipped file's cycle.name is not the user's: no error
 ]
 
