@@ -126,6 +126,9 @@ NONSENSE = [
     ("step after the end", "step_up", ["experiment.step_time_s=5", "experiment.duration_s=0.5"],
      r"experiment.step_time_s = 5 s is not before the end of the run \(experiment.duration_s = 0.5 s\): the torque "
      r"step never happens"),
+    ("ramp past the end", "ramp_2s", ["experiment.ramp_s=9"],
+     r"experiment.step_time_s \+ ramp_s = 2 \+ 9 s ends after the run \(experiment.duration_s = 10 s\): the ramp "
+     r"never reaches torque_to_Nm"),
     ("periodic signal at 0 Hz", "tes_rising", ["signal_generator.frequency_Hz=0"],
      r"signal_generator.frequency_Hz = 0 with shape 'sine': the throttle would never move"),
     ("throttle below the servo's travel, ideal dyno", "stationary",

@@ -52,10 +52,16 @@ class ExperimentParams:
     stationary_reference_s: float = field(default=20.0, metadata=rng(gt=0.0, hi=3600.0))  # TES reference hold
 
     def __post_init__(self) -> None:
-        if self.kind == "torque_step" and self.step_time_s >= self.duration_s:
+        if self.kind != "torque_step":
+            return
+        if self.step_time_s >= self.duration_s:
             raise ConfigError(f"experiment.step_time_s = {self.step_time_s:g} s is not before the end of the run "
                               f"(experiment.duration_s = {self.duration_s:g} s): the torque step never happens; give "
                               "a step time below the duration")
+        if self.step_time_s + self.ramp_s > self.duration_s:
+            raise ConfigError(f"experiment.step_time_s + ramp_s = {self.step_time_s:g} + {self.ramp_s:g} s ends after "
+                              f"the run (experiment.duration_s = {self.duration_s:g} s): the ramp never reaches "
+                              "torque_to_Nm; shorten the ramp or lengthen the run")
 
     def torque_demand_Nm(self, t_s: float) -> float:
         """The torque demand at ``t_s`` (bench.experiments.demand: the function the bench's
