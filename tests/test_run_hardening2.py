@@ -130,8 +130,8 @@ def test_a_full_disk_at_the_start_fails_cleanly(small_tmpfs, capsys, left_kib):
     (["--out", ""], "--out '': an empty folder name"),
     (["--rate", "0.5"], "--rate 0.5 Hz: daq.rate_Hz=0.5 must be a whole multiple of analyzer_rate_Hz=1"),
     (["--speed", "1e-300"], "speed: '1e-300' is not allowed; .* from 0.001 to 1000"),
-    (["--duration", "0.7", "--set", "experiment.duration_s=0.5"],
-     "--duration 0.7 and --set experiment.duration_s=0.5 set the same parameter"),
+    (["--duration", "0.7", "--set", "experiment.duration_s=5"],  # (5 s: step_up's step at 2 s is in the run)
+     "--duration 0.7 and --set experiment.duration_s=5 set the same parameter"),
     (["--rate", "10", "--set", "daq.rate_Hz=50"], "--rate 10 and --set daq.rate_Hz=50 set the same parameter"),
 ])
 def test_bad_options_are_clear_errors_before_anything_is_written(tmp_path, capsys, args, words):
@@ -147,11 +147,11 @@ def test_bad_options_are_clear_errors_before_anything_is_written(tmp_path, capsy
 
 def test_an_option_conflicting_with_a_parameter_file_is_an_error(tmp_path, capsys):
     params = tmp_path / "p.toml"
-    params.write_text("[experiment]\nduration_s = 0.7\n")
+    params.write_text("[experiment]\nduration_s = 7.0\n")  # (after step_up's step at 2 s)
     out = tmp_path / "never"
     assert main(STEP + ["--params", str(params), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert f"--duration 0.5 and --params {params} experiment.duration_s=0.7" in err
+    assert f"--duration 0.5 and --params {params} experiment.duration_s=7" in err
     assert not out.exists()
 
 
