@@ -183,10 +183,12 @@ def test_overwrite_replaces_an_earlier_run_folder(tmp_path, capsys):
     assert json.loads((out / "run.json").read_text())["experiment"] == "step_up"
 
 
-def test_an_empty_file_list_warns(tmp_path, capsys):
-    with pytest.warns(UserWarning, match="daq.files is empty: this run writes no measurement file"):
-        rc = main(["run", "step_up", "--duration", "0.2", "--set", "daq.files=[]", "--out", str(tmp_path / "r")])
+def test_an_empty_file_list_warns_in_one_line(tmp_path, capsys):
+    rc = main(["run", "step_up", "--duration", "3", "--set", "daq.files=[]", "--out", str(tmp_path / "r")])
     assert rc == 0
+    err = capsys.readouterr().err
+    assert "bench run: warning: daq.files is empty: this run writes no measurement file" in err
+    assert "UserWarning" not in err and "run_experiment(" not in err  # not Python's form with the source line
 
 
 def test_a_runaway_stops_the_run_as_failed_naming_signal_time_and_cause(tmp_path, capsys):

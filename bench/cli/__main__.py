@@ -9,6 +9,7 @@ import importlib
 import importlib.util
 import os
 import sys
+import warnings
 
 from bench.config import ConfigError
 
@@ -46,6 +47,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warning(command: str):
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        print(f"bench {command}: warning: {message}", file=sys.stderr if file is None else file)
+    return show
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -53,7 +60,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args._main(args) or 0)
+        with warnings.catch_warnings():
+            # a warning is one line for the user, as an error is (not Python's file:line and source)
+            warnings.showwarning = _one_line_warning(args.command)
+            return int(args._main(args) or 0)
     except ConfigError as exc:
         print(f"bench {args.command}: error: {exc}", file=sys.stderr)
         return 2
