@@ -403,3 +403,31 @@ def test_pyxcps_own_daq_lists_run_on_the_slave(live):
     assert {b - a for a, b in zip(stamps, stamps[1:])} == {10_000_000}  # ns: the 100 Hz event, none lost
     assert all(len(m) == len(names) for _, m in rows)
     assert any(1900 < v < 2100 for v in rows[-1][1])  # the speed is among them
+
+
+@pytest.mark.parametrize("experiment, overrides, absent", [
+    ("diesel_step", [], ["faults.misfire.switch", "faults.intake_leak.switch", "faults.lambda_sensor_stuck.switch",
+                         "faults.map_sensor_offset.switch", "faults.valve_sticking.switch"]),
+    ("tes_rising", ["experiment.speed_control=ideal"], ["brake.kp_per_rpm", "brake.ki_per_rpm_s"]),
+    ("sine_load", [], ["signal_generator.amplitude", "faults.valve_sticking.switch", "tes.open_duration_s"]),
+])
+def test_only_characteristics_that_act_on_the_configured_bench_are_offered(experiment, overrides, absent):
+    """A characteristic whose key the run never reads (what --set refuses) is neither in the A2L nor
+    at an address of the slave: the Diesel offers no SI fault, an ideal dyno no brake gains."""
+    from bench.params import check_explicit
+    from bench.xcp.a2l import generate
+
+    params = load_params(experiment, overrides)
+    slave = XcpSlave(Bench(params), dt_s=1e-3, log_rate_Hz=20.0)
+    names = [c.name for c in slave.chars]
+    text = generate(params)
+    for name in absent:
+        assert name not in names
+        assert f"/begin CHARACTERISTIC {name} " not in text
+    for c in slave.chars:  # every one offered is a setting this run reads, and in the A2L at its address
+        check_explicit(params, {c.name.removesuffix(".switch"): "test"})
+        assert f"/begin CHARACTERISTIC {c.name} " in text
+    slave.on_step(0.0)
+    assert slave.handle(bytes([Cmd.CONNECT, 0]))[0][0] == 0xFF
+    past = CALIBRATION_BASE + SLOT * len(names)  # beyond the last characteristic: refused
+    assert one(slave, Cmd.SHORT_DOWNLOAD, 1, 0, 0, *struct.pack("<I", past), 2)[0] == 0xFE

@@ -11,8 +11,14 @@ any model. A value outside the declared range is refused (:class:`OutOfRange`), 
 Which parameters (``characteristics(bench)``): the wall-wetting X and tau laws, the ECU's lambda
 controller (ramp, jump, limit) and switching-sensor tau, the brake's speed-controller gains, the TES
 trigger hysteresis, hold-off and valve open duration (TES runs; the trigger *level* is learned from
-the load cycle, not a parameter), the signal generator's amplitude, frequency and offset, and one
-switch per fault (0 schedule, 1 forced off, 2 forced on).
+the load cycle, not a parameter), the signal generator's amplitude, frequency and offset (TES runs: only there does it drive the
+throttle), and one switch per fault (0 schedule, 1 forced off, 2 forced on).
+
+Only what acts on the configured bench is offered: a characteristic whose key the run never reads
+(``bench.params.unused_settings``: the Diesel's SI faults, the brake controller's gains under
+``experiment.speed_control = 'ideal'``, the sampling valve's fault without a valve, ...) is left
+out of the list, so the A2L does not name it and the slave has no address for it -- the same
+settings ``--set`` refuses.
 """
 
 from __future__ import annotations
@@ -145,8 +151,8 @@ def _siggen(key: str, unit: str, description: str, params_cls) -> Characteristic
 def characteristics(source) -> list[Characteristic]:
     """The calibratable parameters of a bench (a ``bench.dyno.Bench``, or the ``BenchParams`` it is
     built from), in a fixed order (their calibration addresses follow it): the same list for every
-    bench of a build and experiment kind."""
-    from bench.params import BenchParams
+    bench of a build and configuration, less the characteristics the configuration never reads."""
+    from bench.params import BenchParams, check_explicit
 
     tes = source.is_tes if hasattr(source, "is_tes") else source.experiment.kind == "tes"
 
@@ -175,12 +181,12 @@ def characteristics(source) -> list[Characteristic]:
         _brake("brake.kp_per_rpm", "1/rpm", "brake speed controller proportional gain", P),
         _brake("brake.ki_per_rpm_s", "1/(rpm s)", "brake speed controller integral gain", P),
         _brake("brake.kd_s_per_rpm", "s/rpm", "brake speed controller derivative gain", P),
-        _siggen("signal_generator.amplitude", "deg", "signal generator amplitude (throttle)", P),
-        _siggen("signal_generator.frequency_Hz", "Hz", "signal generator frequency", P),
-        _siggen("signal_generator.offset", "deg", "signal generator offset (throttle)", P),
     ]
-    if tes:
+    if tes:  # (another kind's throttle follows the experiment, not the signal generator)
         out += [
+            _siggen("signal_generator.amplitude", "deg", "signal generator amplitude (throttle)", P),
+            _siggen("signal_generator.frequency_Hz", "Hz", "signal generator frequency", P),
+            _siggen("signal_generator.offset", "deg", "signal generator offset (throttle)", P),
             _ranged(P, "tes.hysteresis_kPa", "kPa", "TES trigger re-arm band about the learned level",
                     lambda b: float(b.trigger.constants.hysteresis_kPa),
                     lambda b, v: setattr(b.trigger.constants, "hysteresis_kPa", float(v))),
@@ -203,7 +209,15 @@ def characteristics(source) -> list[Characteristic]:
 
         out.append(Characteristic(f"faults.{name}.switch", "-", 0.0, 2.0,
                                   f"fault {name}: 0 its schedule, 1 forced off, 2 forced on", get, set_, kind="u1"))
-    return out
+
+    def read(c: Characteristic) -> bool:  # the run reads its key (a fault switch: the fault's table)
+        try:
+            check_explicit(params, {c.name.removesuffix(".switch") if c.kind == "u1" else c.name: "XCP"})
+        except ConfigError:
+            return False
+        return True
+
+    return [c for c in out if read(c)]
 
 
 def by_name(bench) -> dict[str, Characteristic]:
