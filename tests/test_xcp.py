@@ -431,3 +431,26 @@ def test_only_characteristics_that_act_on_the_configured_bench_are_offered(exper
     assert slave.handle(bytes([Cmd.CONNECT, 0]))[0][0] == 0xFF
     past = CALIBRATION_BASE + SLOT * len(names)  # beyond the last characteristic: refused
     assert one(slave, Cmd.SHORT_DOWNLOAD, 1, 0, 0, *struct.pack("<I", past), 2)[0] == 0xFE
+
+
+@pytest.mark.parametrize("options, says", [
+    (["--port", "70000"], "--port 70000: outside 1..65535"),
+    (["--port", "-1"], "--port -1: outside 1..65535"),
+    (["--dt", "0.003"], "--dt 0.003 with --rate 20 Hz (bench run's log task): period 0.05 s is not a whole multiple"),
+    (["--dt", "0.06"], "--dt 0.06: must be > 0 and at most 0.05 s"),
+    (["--rate", "5000"], "--rate 5000 Hz: must be > 0 and at most the physics rate 1000 Hz"),
+    (["-o", "DIR"], "cannot write the A2L there (Is a directory)"),
+    (["-o", "DIR/no/such/folder.a2l"], "cannot write the A2L there (No such file or directory)"),
+])
+def test_a2l_options_checked_as_bench_run_checks_them(options, says, tmp_path, capsys):
+    """bench xcp a2l refuses what bench run --xcp refuses (exit 2, one line, no traceback), and an
+    output path it cannot write."""
+    from bench.cli.__main__ import main
+
+    options = [o.replace("DIR", str(tmp_path)) for o in options]
+    assert main(["xcp", "a2l", "sine_load", *options]) == 2
+    err = capsys.readouterr().err
+    assert says in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+    assert main(["xcp", "a2l", "sine_load", "--dt", "0.004", "--rate", "25", "-o", str(tmp_path / "b.a2l")]) == 0
+    assert "/begin EVENT \"log_25Hz\"" in (tmp_path / "b.a2l").read_text(encoding="latin-1")

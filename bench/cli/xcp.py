@@ -36,15 +36,25 @@ def main(args: argparse.Namespace) -> int:
     from bench.xcp.a2l import generate
     from bench.xcp.transport import DEFAULT_UDP_PORT
 
+    from bench.loop import _steps_per
+    from bench.runner import check_run_options
+
     params = load_params(args.experiment, args.set)
-    rate = args.rate if args.rate is not None else params.daq.rate_Hz
-    if not (0 < args.dt <= 0.05) or not (0 < rate <= 1.0 / args.dt * (1 + 1e-9)):
-        raise ConfigError(f"--dt {args.dt!r} / --rate {rate!r}: as for bench run (0 < dt <= 0.05 s, rate up to 1/dt)")
-    text = generate(params, dt_s=args.dt, log_rate_Hz=rate,
-                    udp_port=args.port if args.port is not None else DEFAULT_UDP_PORT, float32=args.float32)
+    # the run's own checks of --dt and --rate, and its log task's (the A2L's event channels are them)
+    rate, _, _ = check_run_options(params, speed="fast", dt_s=args.dt, rate_Hz=args.rate, duration_s=None,
+                                   can=None, rerun="off")
+    _steps_per(1.0 / rate, args.dt, f"--dt {args.dt!r} with --rate {rate:g} Hz (bench run's log task)")
+    port = args.port if args.port is not None else DEFAULT_UDP_PORT
+    if not 1 <= port <= 65535:  # (bench run --xcp udp:0 picks a free port: one no A2L can name)
+        raise ConfigError(f"--port {port}: outside 1..65535 (the PORT of the run's --xcp udp:PORT)")
+    text = generate(params, dt_s=args.dt, log_rate_Hz=rate, udp_port=port, float32=args.float32)
     if args.output:
-        with open(args.output, "w", encoding="latin-1") as fh:
-            fh.write(text)
+        try:
+            with open(args.output, "w", encoding="latin-1") as fh:
+                fh.write(text)
+        except OSError as e:
+            raise ConfigError(f"-o {args.output}: cannot write the A2L there ({e.strerror or e}); "
+                              "give a file path in a writable folder") from None
     else:
         sys.stdout.write(text)
     return 0
