@@ -299,3 +299,68 @@ def test_report_reference_end_to_end_on_a_shipped_run(tmp_path, capsys):
         assert cells[-1] == ("yes" if 1 / 1.5 <= q <= 1.5 else "no")
         assert ("right" in lines[name]) == ((tr > st) == (t_th > s_th))
     assert (tmp_path / "png" / "tes_loop.png").is_file()
+
+
+def test_cut_off_last_row_is_read_up_to_it_and_said(rising_run, tmp_path, capsys):
+    """SPEC 8: a measurement.csv cut off mid-row (a killed run) stays readable: the complete rows,
+    and a note that the last was cut; a short row inside the file is an error naming its line."""
+    import shutil
+
+    from bench.cli.__main__ import main
+    from bench.tes_valve.report import load_measurement
+
+    src, _ = rising_run
+    d = tmp_path / "cut"
+    shutil.copytree(src, d)
+    whole = (src / "measurement.csv").read_text()
+    n_rows = whole.count("\n") - 1
+    (d / "measurement.csv").write_text(whole[:-9])
+    cols, note = load_measurement(d / "measurement.csv")
+    assert len(cols["time_s"]) == n_rows - 1 and "last row (line" in note and "cut off" in note
+    assert main(["tes", "report", str(d), "--no-plots"]) == 0
+    assert f"the {n_rows - 1} complete rows are used" in capsys.readouterr().out
+    lines = whole.splitlines(keepends=True)
+    lines[5] = lines[5][:20] + "\n"
+    (d / "measurement.csv").write_text("".join(lines))
+    assert main(["tes", "report", str(d), "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert "measurement.csv: line 6 has" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("bag, says", [
+    (b"\xff\xfe{}", "bag.json: not a text JSON file (byte b'\\xff' at offset 0 is not UTF-8)"),
+    (None, "bag.json: is a folder, not the run's bag.json"),
+    (b"[1, 2]", "bag.json: not a bag report (a JSON object"),
+])
+def test_unreadable_bag_json_is_named_not_blamed_on_out(bag, says, rising_run, tmp_path, capsys):
+    import shutil
+
+    from bench.cli.__main__ import main
+
+    d = tmp_path / "run"
+    shutil.copytree(rising_run[0], d)
+    (d / "bag.json").unlink()
+    if bag is None:
+        (d / "bag.json").mkdir()
+    else:
+        (d / "bag.json").write_bytes(bag)
+    assert main(["tes", "report", str(d), "--out", str(tmp_path / "png")]) == 2
+    err = capsys.readouterr().err
+    assert says in err and "--out" not in err and "Traceback" not in err
+    assert not (tmp_path / "png").exists()
+
+
+def test_a_bag_the_valve_never_filled_is_reported_empty(tmp_path, capsys):
+    """A TES run too short for the valve to open: the report says the bag is empty and compares
+    nothing with the thesis (not "direction right for 0 of 4")."""
+    from bench.cli.__main__ import main
+
+    run = tmp_path / "short"
+    assert main(["run", "tes_rising", "--duration", "3", "--out", str(run), "--quiet", "--rerun", "off"]) == 0
+    assert json.loads((run / "bag.json").read_text())["openings"] == []
+    capsys.readouterr()
+    assert main(["tes", "report", str(run), "--no-plots", "--reference", "thesis"]) == 0
+    out = capsys.readouterr().out
+    assert "the bag is empty: the valve never opened in this run (openings: 0)" in out
+    assert "not compared with the thesis's table: the bag is empty" in out
+    assert "direction right" not in out

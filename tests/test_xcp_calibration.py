@@ -127,3 +127,22 @@ def test_calibration_group_in_the_mdf4_and_replay_reproduces_the_run(tuned, tmp_
         np.testing.assert_array_equal(a[name], b[name])
     assert [e["t_s"] for e in json.loads((rep / "run.json").read_text())["calibration"]] == [
         e["t_s"] for e in doc["calibration"]]
+
+
+@pytest.mark.parametrize("text, says", [
+    (b'{"calibration": [', "its run.json is unreadable (JSONDecodeError"),
+    (b"\xff\xfe\x00", "its run.json is unreadable (UnicodeDecodeError"),
+    (b'{"calibration": [{"t_s": "soon", "name": 3}]}', "calibration record is not a list of"),
+    (b'{"calibration": 5}', "calibration record is not a list of"),
+])
+def test_replay_of_a_corrupt_run_json_is_a_clear_error(text, says, tmp_path, capsys):
+    from bench.cli.__main__ import main
+
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    (rec / "run.json").write_bytes(text)
+    assert main(["run", "sine_load", "--quiet", "--out", str(tmp_path / "rep"), "--duration", "1",
+                 "--replay-calibration", str(rec)]) == 2
+    err = capsys.readouterr().err
+    assert f"--replay-calibration {rec}: " in err and says in err and "Traceback" not in err
+    assert not (tmp_path / "rep").exists()

@@ -21,10 +21,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from bench.cli.review import check_out, write_failed
-    from bench.config import ConfigError
     from bench.tes_valve.report import report
 
     if getattr(args, "tes_command", None) != "report":
@@ -33,9 +30,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         text, files = report(args.run_dir, args.out, plots=not args.no_plots,
                              reference=getattr(args, "reference", None))
-    except OSError as exc:
-        if args.out and not Path(args.out).is_dir():
-            raise ConfigError(f"--out {args.out}: cannot create the folder: {exc.strerror or exc}") from None
+    except OSError as exc:  # (the inputs are read and the folder made: writing a plot failed)
         return write_failed("tes", args.out or args.run_dir, exc)
     print(text)
     for f in files:

@@ -133,38 +133,71 @@ def write_bag_json(path: str | Path, sampler: TesSampler, *, transient: Mapping[
 
 
 # --- reading a run folder ----------------------------------------------------------------------
-def load_measurement(path: Path) -> dict[str, np.ndarray]:
+def _read_text(path: Path, what: str) -> str:
+    """A run folder file's text; a missing, unreadable, folder or non-UTF-8 file is a ConfigError."""
     try:
-        with open(path, newline="") as fh:
-            header = next(csv.reader(fh))
+        data = path.read_bytes()
     except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found (a run folder holds measurement.csv)") from None
-    except StopIteration:
-        raise ConfigError(f"{path}: empty file") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not a text CSV file (byte {exc.object[exc.start:exc.start + 1]!r} at offset "
-                          f"{exc.start} is not UTF-8); a run folder's measurement.csv is written by bench run") from None
+        raise ConfigError(f"{path}: file not found (a run folder holds {what})") from None
     except IsADirectoryError:
-        raise ConfigError(f"{path}: is a folder, not the run's measurement.csv") from None
-    if not header or header[0].strip() != "time_s":
+        raise ConfigError(f"{path}: is a folder, not the run's {what}") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    kind = f"not a text {path.suffix[1:].upper()} file"
+    if (nul := data.find(b"\x00")) >= 0:
+        raise ConfigError(f"{path}: {kind} (a NUL byte at offset {nul}); a run folder's {what} is written by bench run")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: {kind} (byte {data[exc.start:exc.start + 1]!r} at offset {exc.start} is not "
+                          f"UTF-8); a run folder's {what} is written by bench run") from None
+
+
+def load_measurement(path: Path) -> tuple[dict[str, np.ndarray], str | None]:
+    """measurement.csv's columns and a note when its last row was cut off (a run killed while it
+    wrote: SPEC 8, the complete rows stay readable); a row cut anywhere else is an error."""
+    text = _read_text(path, "measurement.csv")
+    lines = text.splitlines()
+    if not lines:
+        raise ConfigError(f"{path}: empty file")
+    header = [h.strip() for h in next(csv.reader(lines[:1]))]
+    if not header or header[0] != "time_s":
         raise ConfigError(f"{path}: first column must be 'time_s', got {header[:1]}")
-    data = np.genfromtxt(path, delimiter=",", skip_header=1, dtype=float, ndmin=2)
-    if data.size == 0 or data.shape[1] != len(header):
-        raise ConfigError(f"{path}: expected {len(header)} numeric columns under the header")
-    return {name.strip(): data[:, i] for i, name in enumerate(header)}
+    rows, note = lines[1:], None
+    if rows and (not text.endswith("\n") or rows[-1].count(",") != len(header) - 1):
+        note = (f"{path.name}: its last row (line {len(lines)}) was cut off while it was written; "
+                f"the {len(rows) - 1} complete rows are used")
+        rows.pop()
+    short = next((i for i, r in enumerate(rows) if r.count(",") != len(header) - 1), None)
+    if short is not None:
+        raise ConfigError(f"{path}: line {short + 2} has {rows[short].count(',') + 1} cells, the header "
+                          f"{len(header)}")
+    data = np.genfromtxt(rows, delimiter=",", dtype=float, ndmin=2) if rows else np.empty((0, len(header)))
+    if data.size == 0:
+        raise ConfigError(f"{path}: no complete data rows under the header")
+    return {name: data[:, i] for i, name in enumerate(header)}, note
 
 
 def load_bag(path: Path) -> dict[str, Any]:
     try:
-        bag = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found (a TES run folder holds bag.json)") from None
+        bag = json.loads(_read_text(path, "bag.json"))
     except json.JSONDecodeError as exc:
         raise ConfigError(f"{path}: not valid JSON: {exc}") from None
+    if not isinstance(bag, dict):
+        raise ConfigError(f"{path}: not a bag report (a JSON object, as a TES run writes it)")
     for key in ("edge", "openings", "transient"):
         if key not in bag:
             raise ConfigError(f"{path}: missing key {key!r}")
     return bag
+
+
+def bag_empty(bag: Mapping[str, Any]) -> str | None:
+    """Why the bag holds no gas (None when it holds some): there is no transient column then."""
+    if not bag.get("openings"):
+        return "the valve never opened in this run (openings: 0)"
+    if not (bag.get("bag") or {}).get("dry_mol"):
+        return "the bag holds no gas"
+    return None
 
 
 def _fmt(v: Any, digits: int) -> str:
@@ -201,6 +234,8 @@ def format_report(bag: Mapping[str, Any], title: str = "") -> str:
     lines.append(f"openings: {len(bag['openings'])}; bag {_fmt(b.get('volume_l'), 1)} l dry at standard state "
                  f"({_fmt(100 * b['fill'] if b.get('fill') is not None else None, 0)} % of {_fmt(b.get('capacity_l'), 0)} l)"
                  + ("  ** OVERFILLED **" if b.get("overfill") else ""))
+    if (empty := bag_empty(bag)) is not None:
+        lines.append(f"the bag is empty: {empty}, so there are no transient values")
     if st and all(tr.get(k) is not None and st.get(k) is not None for k in ("co_pct", "o2_pct")):
         if tr["co_pct"] > st["co_pct"] and tr["o2_pct"] > st["o2_pct"]:
             lines.append("note: the bag holds CO and O2 above the stationary values at once: "
@@ -488,10 +523,20 @@ def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool =
             raise ConfigError(f"{run}: the run did not complete ({outcome}" + (f": {reason}" if reason else "")
                               + "), so it has no bag.json to report; the measurement files hold what it logged")
     bag = load_bag(run / "bag.json")
-    cols = load_measurement(run / "measurement.csv")
-    text = format_report(bag)
+    cols, note = load_measurement(run / "measurement.csv")
+    text = format_report(bag) + (f"\nnote: {note}" if note else "")
     if reference is not None:
-        table, rows = compare_with_reference(bag, reference)
-        text += "\n\n" + format_reference(table, rows, bag.get("experiment"))
-    files = plot_run(cols, bag, Path(out_dir) if out_dir else run) if plots else []
-    return text, files
+        if (empty := bag_empty(bag)) is not None:
+            reference_table(bag["edge"], reference)  # (an edge no table matches is still the error it is)
+            text += f"\n\nnot compared with the {reference}'s table: the bag is empty; {empty}"
+        else:
+            table, rows = compare_with_reference(bag, reference)
+            text += "\n\n" + format_reference(table, rows, bag.get("experiment"))
+    if not plots:
+        return text, []
+    out = Path(out_dir) if out_dir else run
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
+    return text, plot_run(cols, bag, out)

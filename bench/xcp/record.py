@@ -16,7 +16,6 @@ one from its folder.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -71,11 +70,24 @@ def load_run_calibration(run_dir: Path | str) -> tuple[list[dict], dict]:
     p = Path(run_dir) / "run.json"
     if not p.is_file():
         raise ConfigError(f"--replay-calibration {run_dir}: no run.json there (a bench run folder is expected)")
-    doc = json.loads(p.read_text())
-    events = doc.get("calibration")
+    from bench.daq.run_folder import read_run_json
+
+    try:
+        doc = read_run_json(run_dir)
+    except (OSError, ValueError) as e:  # (ValueError: not UTF-8, not JSON)
+        raise ConfigError(f"--replay-calibration {run_dir}: its run.json is unreadable ({type(e).__name__}: {e}); "
+                          "a bench run folder's run.json is expected") from None
+    events = doc.get("calibration") if isinstance(doc, dict) else None
     if events is None:
         raise ConfigError(f"--replay-calibration {run_dir}: its run.json has no calibration record (a run with "
                           "--xcp records one)")
+    good = isinstance(events, list) and isinstance(doc.get("configuration") or {}, dict)
+    for e in events if good else ():
+        good = good and isinstance(e, dict) and isinstance(e.get("name"), str) and all(
+            isinstance(e.get(k), (int, float)) and not isinstance(e.get(k), bool) for k in ("t_s", "new"))
+    if not good:
+        raise ConfigError(f"--replay-calibration {run_dir}: its run.json's calibration record is not a list of "
+                          "{t_s, name, old, new} entries, as a run with --xcp writes it")
     return list(events), dict(doc.get("configuration") or {})
 
 
