@@ -18,8 +18,10 @@ import argparse
 import json
 from pathlib import Path
 
-from bench.cli.review import check_out, output_folder, write_failed
+from bench.cli.review import add_overwrite, check_out, output_folder, write_failed
 from bench.review.logs import load_log, safe_name
+
+MARKER = "compare.json"  # what makes a folder a bench compare output (written last)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -29,20 +31,23 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("b", metavar="B", help="run folder, .mf4 or .csv (compared against A)")
     p.add_argument("--map-a", metavar="MAP", help="column map for A (shipped name or TOML path)")
     p.add_argument("--map-b", metavar="MAP", help="column map for B (shipped name or TOML path)")
-    p.add_argument("--out", type=Path, help="output folder (default logs/compare-<A>-vs-<B>/)")
+    p.add_argument("--out", type=Path, help="output folder (default logs/compare-<A>-vs-<B>/); must be new or empty")
+    add_overwrite(p, "compare", MARKER)
     return p
 
 
-def run_compare(a_path: Path, b_path: Path, map_a=None, map_b=None, out: Path | None = None) -> tuple[Path, dict]:
+def run_compare(a_path: Path, b_path: Path, map_a=None, map_b=None, out: Path | None = None,
+                overwrite: bool = False) -> tuple[Path, dict]:
     from bench.rerun_sink import write_rrd
     from bench.review.plots import plot_compare
     from bench.review.summary import compare_logs
 
-    check_out(out)
-    a, b = load_log(a_path, map_a), load_log(b_path, map_b)
+    check_out(out, marker=MARKER, overwrite=overwrite, command="compare")
+    a, b = load_log(a_path, map_a, "--map-a"), load_log(b_path, map_b, "--map-b")
     c = compare_logs(a, b)  # no common signal or time span: an error before anything is written
     out = output_folder(Path(out) if out else
-                        Path("logs") / f"compare-{safe_name(a.name)[:38]}-vs-{safe_name(b.name)[:38]}")
+                        Path("logs") / f"compare-{safe_name(a.name)[:38]}-vs-{safe_name(b.name)[:38]}",
+                        marker=MARKER, overwrite=overwrite, command="compare")
     write_rrd(out / "compare.rrd", {"a": a, "b": b})
     c["files"] = {"rrd": "compare.rrd", "plot": plot_compare(a, b, out).name}
     (out / "compare.json").write_text(json.dumps(c, indent=2) + "\n", encoding="utf-8")
@@ -53,7 +58,7 @@ def main(args: argparse.Namespace) -> int:
     from bench.review.summary import format_compare
 
     try:
-        out, c = run_compare(Path(args.a), Path(args.b), args.map_a, args.map_b, args.out)
+        out, c = run_compare(Path(args.a), Path(args.b), args.map_a, args.map_b, args.out, args.overwrite)
     except OSError as exc:
         return write_failed("compare", args.out, exc)
     print(format_compare(c))

@@ -22,6 +22,8 @@ from pathlib import Path
 from bench.config import ConfigError
 from bench.review.logs import load_log, safe_name
 
+MARKER = "summary.json"  # what makes a folder a bench review output (written last)
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
@@ -30,20 +32,42 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("log", metavar="RUN_DIR|LOG", help="run folder, .mf4 file, or .csv (foreign CSV needs --map)")
     p.add_argument("--map", dest="map", metavar="MAP.toml|NAME",
                    help="column map for a foreign log: shipped name (e.g. megasquirt) or a TOML path")
-    p.add_argument("--out", type=Path, help="output folder (default logs/review-<name>/)")
+    p.add_argument("--out", type=Path, help="output folder (default logs/review-<name>/); must be new or empty")
+    add_overwrite(p, "review", MARKER)
     return p
 
 
-def check_out(out: Path | None, option: str = "--out") -> None:
-    """Refuse, before any work, an output path that is a file."""
-    if out is not None and Path(out).exists() and not Path(out).is_dir():
-        raise ConfigError(f"{option} {out}: exists and is not a folder; give a folder for the output files")
-
-
-def output_folder(out: Path, option: str = "--out") -> Path:
-    """The output folder, created; a place that cannot hold it is a ConfigError."""
+def check_out(out: Path | None, option: str = "--out", *, marker: str | None = None, overwrite: bool = False,
+              command: str = "") -> None:
+    """Refuse, before any work, an output path that is a file; with ``marker`` (the file that makes
+    a folder an earlier output of ``bench COMMAND``), as ``bench run --out`` does: a folder that is
+    not empty unless ``overwrite``, and with it a folder that is not such an output."""
+    if out is None:
+        return
     out = Path(out)
-    check_out(out, option)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{option} {out}: exists and is not a folder; give a folder for the output files")
+    if marker is None or not out.is_dir() or not any(out.iterdir()):
+        return
+    if not overwrite:
+        raise ConfigError(f"{option} {out}: the folder exists and is not empty; choose another folder, or "
+                          f"--overwrite to replace the bench {command} output that is there")
+    if not (out / marker).is_file():
+        raise ConfigError(f"{option} {out}: --overwrite only replaces an earlier bench {command} output (a folder "
+                          f"with {marker}); this folder holds other files")
+
+
+def output_folder(out: Path, option: str = "--out", *, marker: str | None = None, overwrite: bool = False,
+                  command: str = "") -> Path:
+    """The output folder, created (an earlier output there, with ``overwrite``, cleared first: see
+    :func:`check_out`); a place that cannot hold it is a ConfigError."""
+    import shutil
+
+    out = Path(out)
+    check_out(out, option, marker=marker, overwrite=overwrite, command=command)
+    if marker is not None and out.is_dir():  # (not empty only when overwrite and an earlier output)
+        for child in out.iterdir():
+            shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -53,6 +77,12 @@ def output_folder(out: Path, option: str = "--out") -> Path:
     return out
 
 
+def add_overwrite(p: argparse.ArgumentParser, command: str, marker: str) -> None:
+    p.add_argument("--overwrite", action="store_true",
+                   help=f"replace an earlier bench {command} output in the output folder (one with {marker}; "
+                        "as bench run --overwrite, another non-empty folder is refused)")
+
+
 def write_failed(command: str, out: Path | None, exc: OSError) -> int:
     """A file that could not be written (a full disk, a vanished folder): a clear line, exit 1."""
     where = exc.filename or out or ""
@@ -60,14 +90,15 @@ def write_failed(command: str, out: Path | None, exc: OSError) -> int:
     return 1
 
 
-def run_review(log_path: Path, map_arg: str | None, out: Path | None) -> tuple[Path, dict]:
+def run_review(log_path: Path, map_arg: str | None, out: Path | None, overwrite: bool = False) -> tuple[Path, dict]:
     from bench.rerun_sink import write_rrd
     from bench.review.plots import plot_review
     from bench.review.summary import summarize
 
-    check_out(out)
+    check_out(out, marker=MARKER, overwrite=overwrite, command="review")
     log = load_log(log_path, map_arg)
-    out = output_folder(Path(out) if out else Path("logs") / f"review-{safe_name(log.name)}")
+    out = output_folder(Path(out) if out else Path("logs") / f"review-{safe_name(log.name)}", marker=MARKER,
+                        overwrite=overwrite, command="review")
     s = summarize(log)
     events = [(d["t_start_s"], f"{d['kind']} {d['signal']} {d['from']} -> {d['to']} {d['unit']}") for d in s["transients"]]
     write_rrd(out / "review.rrd", log, events={"": events})
@@ -80,7 +111,7 @@ def main(args: argparse.Namespace) -> int:
     from bench.review.summary import format_summary
 
     try:
-        out, s = run_review(Path(args.log), args.map, args.out)
+        out, s = run_review(Path(args.log), args.map, args.out, args.overwrite)
     except OSError as exc:
         return write_failed("review", args.out, exc)
     print(format_summary(s))

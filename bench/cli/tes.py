@@ -13,6 +13,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("run_dir", metavar="RUN_DIR", help="run folder holding measurement.csv and bag.json")
     r.add_argument("--out", metavar="DIR", help="folder for the PNG plots (default: RUN_DIR)")
     r.add_argument("--no-plots", action="store_true", help="print the table only")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace the plots of an earlier report in the plots' folder (refused without it)")
     r.add_argument("--reference", choices=("thesis",),
                    help="set the thesis's table for the run's edge beside it (rising: Table 6.1, falling: 6.2) "
                         "with each transient/stationary ratio, the thesis's, their quotient and whether the "
@@ -21,12 +23,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from bench.cli.review import check_out, write_failed
-    from bench.tes_valve.report import report
+    from bench.config import ConfigError
+    from bench.tes_valve.report import PLOT_FILES, report
 
     if getattr(args, "tes_command", None) != "report":
         raise SystemExit("bench tes: choose a subcommand: report")
     check_out(args.out)
+    folder = Path(args.out or args.run_dir)
+    earlier = [] if args.no_plots or args.overwrite else [f for f in PLOT_FILES if (folder / f).exists()]
+    if earlier:  # (as bench run --out: an earlier output is replaced only when asked)
+        raise ConfigError(f"{'--out' if args.out else 'RUN_DIR'} {folder}: holds the plots of an earlier report "
+                          f"({', '.join(earlier)}); --overwrite replaces them, or give another --out (or --no-plots)")
     try:
         text, files = report(args.run_dir, args.out, plots=not args.no_plots,
                              reference=getattr(args, "reference", None))

@@ -33,7 +33,10 @@ import argparse
 import time
 from pathlib import Path
 
+from bench.cli.review import add_overwrite
 from bench.config import ConfigError
+
+MARKER = "metrics.json"  # what makes a folder a bench validate output (written last)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -63,7 +66,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "is used, validate.KEY (as in a column map's [validate] table), e.g. validate.lambda_min=0.5 "
                         "(repeatable)")
     p.add_argument("--params", action="append", default=[], metavar="FILE.toml", help="bench parameter file (repeatable)")
-    p.add_argument("--out", type=Path, help="output folder (default logs/validate-<name>/)")
+    p.add_argument("--out", type=Path, help="output folder (default logs/validate-<name>/); must be new or empty")
+    add_overwrite(p, "validate", MARKER)
     return p
 
 
@@ -79,7 +83,7 @@ def main(args: argparse.Namespace) -> int:
     from bench.validate.report import write_report
 
     t0 = time.perf_counter()
-    check_out(args.out)
+    check_out(args.out, marker=MARKER, overwrite=args.overwrite, command="validate")
     names = parse_fit_params(args.fit_params, args.wall_wetting) if args.fit else ()
     if not args.fit and (args.fit_params or args.wall_wetting != "constant"):
         raise ConfigError("--fit-params and --wall-wetting choose what --fit identifies; add --fit")
@@ -112,7 +116,8 @@ def main(args: argparse.Namespace) -> int:
     log = load_log(Path(args.log), args.map)
     v = run_validation(log, params, opt, do_fit=args.fit, fit_names=names, train_until_s=args.train_until,
                        default_fit=not args.fit_params)
-    out = output_folder(Path(args.out) if args.out else Path("logs") / f"validate-{safe_name(log.name)}")
+    out = output_folder(Path(args.out) if args.out else Path("logs") / f"validate-{safe_name(log.name)}",
+                        marker=MARKER, overwrite=args.overwrite, command="validate")
     try:
         files = write_report(v, out, extra={"command": {"map": args.map, "fit": args.fit,
                                                         "train_until_s": args.train_until, "set": args.set,

@@ -114,40 +114,41 @@ def shipped_maps() -> list[str]:
     return sorted(p.stem for p in MAPS_DIR.glob("*.toml"))
 
 
-def resolve(map_arg: str | Path) -> Path:
-    """A shipped map's name (``megasquirt``) or a path to a TOML file."""
+def resolve(map_arg: str | Path, option: str = "--map") -> Path:
+    """A shipped map's name (``megasquirt``) or a path to a TOML file (``option``: the command-line
+    option that gave it, for the errors)."""
     p = Path(map_arg)
     if p.suffix == ".toml" or p.exists() or "/" in str(map_arg):
         if p.is_dir():
-            raise ConfigError(f"--map {map_arg}: is a folder; give a column map's .toml file or a shipped map's name "
+            raise ConfigError(f"{option} {map_arg}: is a folder; give a column map's .toml file or a shipped map's name "
                               f"({', '.join(shipped_maps())})")
         if not p.is_file():
-            raise ConfigError(f"--map {map_arg}: file not found")
+            raise ConfigError(f"{option} {map_arg}: file not found")
         return p
     shipped = MAPS_DIR / f"{map_arg}.toml"
     if shipped.is_file():
         return shipped
     near = difflib.get_close_matches(str(map_arg), shipped_maps(), n=3, cutoff=0.3)
     raise ConfigError(
-        f"--map {map_arg}: no shipped map of that name; shipped: {', '.join(shipped_maps())}"
+        f"{option} {map_arg}: no shipped map of that name; shipped: {', '.join(shipped_maps())}"
         + (f" (did you mean {near[0]!r}?)" if near else "")
         + "; or give a path to a .toml file"
     )
 
 
-def load(map_arg: str | Path) -> ColumnMap:
-    path = resolve(map_arg)
+def load(map_arg: str | Path, option: str = "--map") -> ColumnMap:
+    path = resolve(map_arg, option)
     try:
         raw = path.read_bytes()
     except OSError as exc:
-        raise ConfigError(f"--map {path}: cannot read: {exc.strerror or exc}") from None
+        raise ConfigError(f"{option} {path}: cannot read: {exc.strerror or exc}") from None
     try:
         raw.decode("utf-8")
         if b"\x00" in raw:
             raise ValueError("NUL byte")
     except (UnicodeDecodeError, ValueError) as exc:
         at = exc.start if isinstance(exc, UnicodeDecodeError) else raw.index(b"\x00")
-        raise ConfigError(f"--map {path}: not a text TOML file (byte {at} is not UTF-8 text: {raw[at:at + 1]!r}); "
+        raise ConfigError(f"{option} {path}: not a text TOML file (byte {at} is not UTF-8 text: {raw[at:at + 1]!r}); "
                           "a column map is a UTF-8 TOML file (docs/column_map.md)") from None
     return parse(load_toml(path), str(path))
 

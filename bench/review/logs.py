@@ -462,10 +462,11 @@ def apply_map(table: Table, m: cm.ColumnMap, path: Path, name: str, master: bool
     return Log(name, t, chans, {s: BY_NAME[s].unit for s in chans}, source=str(path), rejected=rejected, notes=notes)
 
 
-def _bench_table_to_log(table: Table, path: Path, name: str) -> Log:
+def _bench_table_to_log(table: Table, path: Path, name: str, option: str = "--map") -> Log:
     if "time_s" not in table.columns:
         raise ConfigError(f"{path}: no 'time_s' column, so not a bench measurement; columns: "
-                          f"{', '.join(table.columns)}; give a column map with --map (shipped: {', '.join(cm.shipped_maps())})")
+                          f"{', '.join(table.columns)}; give a column map with {option} (shipped: "
+                          f"{', '.join(cm.shipped_maps())})")
     t, keep, t_why, notes = screen_time(path, table.columns["time_s"], table.columns["time_s"], (), "time_s",
                                         table.text.get("time_s"), table.example.get("time_s"))
     rejected: dict[str, dict[str, int]] = {TIME: t_why} if t_why else {}
@@ -485,8 +486,9 @@ def _bench_table_to_log(table: Table, path: Path, name: str) -> Log:
     return Log(name, t, chans, source=str(path), rejected=rejected, notes=notes)
 
 
-def load_log(path: str | Path, map_arg: str | Path | None = None) -> Log:
-    """A run folder, an MDF4 file or a CSV file (with a column map for foreign names)."""
+def load_log(path: str | Path, map_arg: str | Path | None = None, map_option: str = "--map") -> Log:
+    """A run folder, an MDF4 file or a CSV file (with a column map for foreign names; ``map_option``:
+    the command-line option that gives it, as the errors name it)."""
     path = Path(path)
     status = None
     if path.is_dir():
@@ -506,14 +508,15 @@ def load_log(path: str | Path, map_arg: str | Path | None = None) -> Log:
         name = path.stem
     if not path.is_file():
         raise ConfigError(f"{path}: file not found" if not path.exists() else f"{path}: not a regular file")
-    m = cm.load(map_arg) if map_arg is not None else None
+    m = cm.load(map_arg, map_option) if map_arg is not None else None
     if _is_mdf(path):
         table = read_mdf_table(path)
-        log = apply_map(table, m, path, name, master=True) if m is not None else _bench_table_to_log(table, path, name)
+        log = (apply_map(table, m, path, name, master=True) if m is not None
+               else _bench_table_to_log(table, path, name, map_option))
     elif m is not None:
         log = apply_map(read_csv_table(path, m.file), m, path, name)
     else:
-        log = _bench_table_to_log(read_csv_table(path), path, name)
+        log = _bench_table_to_log(read_csv_table(path), path, name, map_option)
     if status is not None and status[0] != "completed":
         log.notes.insert(0, f"the run did not complete: {status[0]}" + (f" ({status[1]})" if status[1] else "")
                          + "; the log ends where it stopped")

@@ -409,6 +409,9 @@ def format_reference(table: Mapping[str, Any], rows: list[ReferenceRow], experim
     return "\n".join(lines)
 
 
+PLOT_FILES = ("tes_loop.png", "tes_valve.png", "tes_provenance.png")  # Fig. 6.1, Figs 6.2/6.3, provenance
+
+
 def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Path) -> list[Path]:
     """Figs 6.1-6.3 style PNGs: speed-torque loop, valve against torque and MAP, provenance."""
     import matplotlib
@@ -443,7 +446,7 @@ def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Pa
                title="Speed and load change with the TES setup")
         ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8, frameon=False)
         ax.grid(alpha=0.3)
-        files.append(out_dir / "tes_loop.png")
+        files.append(out_dir / PLOT_FILES[0])
         fig.savefig(files[-1], dpi=100, bbox_inches="tight")
         plt.close(fig)
 
@@ -481,7 +484,7 @@ def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Pa
                       frameon=False)
         axes[-1, 0].set_xlabel("time [s]")
         axes[0, 0].set_title(f"Valve opening at {EDGE_WORDS.get(bag['edge'], bag['edge'])}")
-        files.append(out_dir / "tes_valve.png")
+        files.append(out_dir / PLOT_FILES[1])
         fig.savefig(files[-1], dpi=100, bbox_inches="tight")
         plt.close(fig)
 
@@ -500,7 +503,7 @@ def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Pa
                 color="0.3")
         for a in (a1, a2):
             a.grid(alpha=0.3)
-        files.append(out_dir / "tes_provenance.png")
+        files.append(out_dir / PLOT_FILES[2])
         fig.savefig(files[-1], dpi=100, bbox_inches="tight")
         plt.close(fig)
     return files
