@@ -248,3 +248,39 @@ def test_set_validate_options_on_the_command_line_and_the_report_names_them(benc
     md = (out / "metrics.md").read_text()
     assert "- warm-up (first 5 s): " in md and "change with --set validate.warmup_s=..." in md
     assert d["log_values_left_out"] == {}  # the bench's own log has nothing implausible
+
+
+def test_a_rail_is_a_value_the_meter_sits_at_not_the_neighbourhood_of_the_extremes(tmp_path):
+    """A clean bench log (lambda 0.993 .. 1.010, each extreme logged once) has no rail; the same log
+    with its meter railing at a floor (every reading below it logged as it) has one, and only the
+    samples on it are left out; the Megasquirt log's wideband floor (AFR 8.1, 989 samples) is one."""
+    import csv
+
+    from bench.validate.inputs import _rails
+
+    run = tmp_path / "clean"
+    assert bench_main(["run", "sine_load", "--set", "engine.wall_wetting.tau_s=0.5", "--set",
+                       "experiment.frequency_Hz=0.1", "--out", str(run), "--quiet", "--rerun", "off"]) == 0
+    assert bench_main(["validate", str(run), "--out", str(tmp_path / "v_clean")]) == 0
+    excluded = json.loads((tmp_path / "v_clean" / "metrics.json").read_text())["excluded_samples"]
+    assert excluded["lambda on a sensor rail"] == 0
+    rows = list(csv.reader((run / "measurement.csv").open()))
+    col = rows[0].index("lambda_meter.lambda")
+    lam = np.array([float(r[col]) for r in rows[1:]])
+    floor = float(np.sort(lam)[len(lam) // 4])  # a meter railing at its lower quartile
+    for r in rows[1:]:
+        r[col] = repr(max(float(r[col]), floor))
+    railed = tmp_path / "railed"
+    railed.mkdir()
+    with (railed / "measurement.csv").open("w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    assert _rails(np.maximum(lam, floor), 0.005) == (floor, math.inf)
+    assert bench_main(["validate", str(railed / "measurement.csv"), "--out", str(tmp_path / "v_rail"),
+                       "--set", "validate.warmup_s=0"]) == 0
+    excluded = json.loads((tmp_path / "v_rail" / "metrics.json").read_text())["excluded_samples"]
+    assert excluded["lambda on a sensor rail"] == int(np.sum(lam <= floor))
+    if MS_LOG.is_file():
+        log = load_log(MS_LOG, "megasquirt")
+        ms = log.channels["lambda_meter.lambda"]
+        lo, hi = _rails(ms, 0.005)
+        assert lo == pytest.approx(8.1 / 14.7) and hi == math.inf and int(np.sum(ms == lo)) == 989

@@ -185,14 +185,28 @@ def lambda_signal(log: Log) -> str:
     return name
 
 
-def _rails(lam: np.ndarray, frac: float, res: float = 2e-3) -> tuple[float, float]:
-    """(floor, ceiling) the sensor sits on at least ``frac`` of the time, else (-inf, inf)."""
+RAIL_PILE_UP = 3.0  # a rail's value holds at least this many times the samples of the next value inward
+
+
+def _rails(lam: np.ndarray, frac: float) -> tuple[float, float]:
+    """(floor, ceiling) of the values the sensor sits on, else (-inf, inf): the lowest (highest)
+    logged value is a rail when the reading is held there -- that very value repeated in at least
+    ``frac`` of the samples -- and piles up there: a meter at the end of its range collects every
+    sample beyond it, so its value holds at least ``RAIL_PILE_UP`` times the samples of the next
+    value inward, where a clean extremum thins out (a smooth peak's top level in a log of
+    resolution q holds at most 2.4 times its neighbour's). Only the samples at the rail are
+    cut; the neighbourhood of a clean log's extremes is not a rail."""
     fin = lam[np.isfinite(lam)]
     if fin.size == 0 or frac <= 0:
         return -math.inf, math.inf
-    lo, hi = float(fin.min()), float(fin.max())
-    floor = lo + res if np.mean(fin <= lo + res) >= frac else -math.inf
-    ceil = hi - res if np.mean(fin >= hi - res) >= frac else math.inf
+    values, counts = np.unique(fin, return_counts=True)
+
+    def rail(i: int, inward: int) -> bool:
+        n = counts[i]
+        return n >= 2 and n >= frac * fin.size and (values.size == 1 or n >= RAIL_PILE_UP * counts[inward])
+
+    floor = float(values[0]) if rail(0, min(1, values.size - 1)) else -math.inf
+    ceil = float(values[-1]) if rail(-1, max(-2, -values.size)) else math.inf
     return floor, ceil
 
 
@@ -336,8 +350,9 @@ def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
         drop(f"lambda outside [{opt.lambda_min:g}, {opt.lambda_max:g}]", (lam_f < opt.lambda_min) | (lam_f > opt.lambda_max),
              f"--set validate.lambda_min=... / validate.lambda_max=..., or lambda_min / lambda_max in {where}{span}{afr}")
         drop("lambda on a sensor rail", (lam_f <= floor) | (lam_f >= ceil),
-             f"--set validate.rail_fraction=0 to turn the rail check off, or rail_fraction in {where}; a minimum or maximum "
-             f"held in {opt.rail_fraction:g} of the samples or more is a sensor rail")
+             f"--set validate.rail_fraction=0 to turn the rail check off, or rail_fraction in {where}; the lowest or "
+             f"highest logged value, held in {opt.rail_fraction:g} of the samples or more and {RAIL_PILE_UP:g} times as "
+             "often as the next value inward, is a sensor rail")
     # the model's meter saturates where the logging meter does (lambda_meter.lambda_min/max: the
     # instrument that made the log); a logged value beyond that range is one the model cannot read.
     # (The samples whose model reading depends on the saturation at all are left out by the fit:
