@@ -305,3 +305,68 @@ def test_a_post_cat_bag_is_not_compared_with_the_thesis_pre_cat_tables():
     bag = {"edge": "rising", "sample_point": "post_cat", "transient": {}, "stationary": {}}
     with pytest.raises(ConfigError, match="before the catalyst"):
         compare_with_reference(bag)
+
+
+def test_the_storage_monitor_reports_only_clean_steps_after_a_settled_phase(engine):
+    """A value only from a clean step after a settled phase; else None and why (issue: a 0.005 g
+    'measurement' of a 0.6 g storage from the lambda controller's limit cycle, 10.5 g on US06)."""
+    rich, lean = gas_at(engine, 0.97), gas_at(engine, 1.03)
+    # short lean/rich spells (a limit cycle): never settled, nothing measured
+    cat = Catalyst()
+    cat.reset(gas_at(engine, 1.0), 550.0)
+    t = 0.0
+    for _ in range(10):
+        t = run(cat, lean, 550.0, 0.3, 1e-3, t)
+        t = run(cat, rich, 550.0, 0.3, 1e-3, t)
+    r = cat.report()
+    assert r["measured_storage_lean_g"] is None and r["measured_storage_rich_g"] is None and r["measurements"] == 0
+    assert r["not_measured"]["measured_storage_lean_g"].startswith("the inlet never held rich long enough to empty")
+    # settled rich, then a lean spell that turns back before the sensor switches: not a clean step
+    cat.reset(rich, 550.0)
+    t = run(cat, lean, 550.0, 1.0, 1e-3)
+    run(cat, rich, 550.0, 0.5, 1e-3, t)
+    r = cat.report()
+    assert r["measured_storage_lean_g"] is None
+    assert r["not_measured"]["measured_storage_lean_g"].startswith("the inlet turned back before the post-catalyst")
+    # settled rich, a lean step the run ends in before the switch
+    cat.reset(rich, 550.0)
+    run(cat, lean, 550.0, 1.0, 1e-3)
+    assert cat.report()["not_measured"]["measured_storage_lean_g"].startswith("the run ended before")
+    # a storage below its light-off: no step measures it
+    cat.reset(rich, 200.0)
+    t = run(cat, lean, 200.0, 12.0, 1e-3)
+    r = cat.report()
+    assert r["measured_storage_lean_g"] is None
+    assert r["not_measured"]["measured_storage_lean_g"].startswith("the storage was not lit")
+    # the clean steps: measured (test_storage_capacity_from_the_post_cat_sensor_delay: within 5 %)
+    cat.reset(rich, 550.0)
+    t = run(cat, lean, 550.0, 12.0, 1e-3)
+    run(cat, rich, 550.0, 12.0, 1e-3, t)
+    r = cat.report()
+    assert r["measured_storage_lean_g"] == pytest.approx(0.6, rel=0.05) and r["not_measured"] == {
+        "lightoff_s": "a hot start: light-off is measured from a cold start (exhaust_temperature.start = 'cold')"}
+
+
+@pytest.mark.parametrize("experiment, lightoff, storage", [
+    ("cat_lightoff", True, False),  # a cold start under the lambda controller: a light-off, no clean step
+    ("sine_load_cat", False, False),  # a hot start: no light-off to measure
+    ("cat_storage", False, True),  # a hot start with the clean open-loop steps
+])
+def test_bench_run_prints_a_catalyst_value_only_when_it_is_measured(experiment, lightoff, storage, tmp_path, capsys):
+    import json
+    import re
+
+    from bench.cli.__main__ import main
+
+    assert main(["run", experiment, "--out", str(tmp_path / "run"), "--rerun", "off", "--dt", "0.01"]) == 0
+    out = capsys.readouterr().out
+    cat = json.loads((tmp_path / "run" / "run.json").read_text())["catalyst"]
+    assert (re.search(r"light-off \(CO conversion 50 %\) at \d+\.\d s", out) is not None) == lightoff, out
+    assert ("light-off (CO conversion 50 %) not measured: a hot start" in out) != lightoff
+    assert (cat["lightoff_s"] is not None) == lightoff and ("lightoff_s" in cat["not_measured"]) != lightoff
+    for side in ("lean", "rich"):
+        key = f"measured_storage_{side}_g"
+        assert (cat[key] is not None) == storage and (key in cat["not_measured"]) != storage
+        assert (f"{side} step not measured: " in out) != storage
+        if storage:
+            assert cat[key] == pytest.approx(0.6, rel=0.05)

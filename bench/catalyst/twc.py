@@ -40,7 +40,12 @@ elements: (O - z C) / (2 C + H / 2 - z C).
 An OBD-style monitor in the step measures the storage from the delay (what ``cat_storage``
 prints): from the step in which the inlet's oxygen balance turns lean (rich) until the
 post-catalyst sensor switches lean (rich) it integrates the inlet's oxygen excess (deficit),
-in g O2.
+in g O2. A value counts only when it is a measurement: a clean step after a settled phase --
+the inlet held the other side until it had delivered the fresh storage capacity
+(``oxygen_storage_capacity_g``) and the sensor showed the breakthrough, the inlet then kept
+its new side until the sensor switched, and the storage was lit (brick at least
+``t50_storage_C + 3 lightoff_width_K``) throughout; otherwise the report says why not
+(``MONITOR_WHY``). Likewise the light-off time is measured only from a cold start.
 """
 
 from __future__ import annotations
@@ -67,18 +72,30 @@ Constants = np.dtype([
     ("c_brick", "f8"), ("ntu", "f8"), ("effectiveness", "f8"), ("h_loss", "f8"), ("cp", "f8"), ("t_amb_K", "f8"),
     ("v_rich", "f8"), ("v_lean", "f8"), ("s_width", "f8"), ("s_tau_s", "f8"), ("mon_lean_V", "f8"), ("mon_rich_V", "f8"),
     ("pipe_volume_m3", "f8"), ("min_step_m3", "f8"),
+    ("mon_settle_g", "f8"), ("mon_lit_K", "f8"),  # the monitor: a settled phase's delivery; a lit storage
 ])
 State = np.dtype([
     ("theta", "f8"), ("brick_K", "f8"), ("sensor_V", "f8"),
     ("volume_m3", "f8"), ("t_s", "f8"),
-    ("mon_phase", np.int64), ("mon_g", "f8"), ("measured_lean_g", "f8"), ("measured_rich_g", "f8"),
+    ("mon_phase", np.int64), ("measured_lean_g", "f8"), ("measured_rich_g", "f8"),
     ("measured_n", np.int64),
     ("lightoff_s", "f8"), ("start_s", "f8"),
     ("lag_dt_s", "f8"), ("lag", "f8"),
     ("in_mol", "f8", (3,)), ("out_mol", "f8", (3,)),  # CO, HC (C1), NOx into / out of the brick since the reset
     ("run_s", "f8"),  # the sensor's lag coefficient for steps of lag_dt_s
     ("stored_molO", "f8"),  # oxygen atoms in storage (= fill x capacity; for the balance tests)
+    ("mon_side", np.int64), ("side_g", "f8"),  # the inlet's side (1 lean, -1 rich) and its delivery since it turned
+    ("why_lean", np.int64), ("why_rich", np.int64),  # MONITOR_WHY of the last step that was no measurement
+    ("lightoff_armed", np.int64),  # 1 after a cold start until the light-off is found
 ])
+#: why a storage step is no measurement (State.why_lean / why_rich)
+MONITOR_WHY = {
+    0: "the inlet never turned {side} after a settled phase",
+    1: "the inlet never held {other} long enough to {verb} the storage (a settled phase) before it turned {side}",
+    2: "the inlet turned back before the post-catalyst sensor switched {side} (not a clean step)",
+    3: "the storage was not lit during the step (brick below t50_storage_C + 3 x lightoff_width_K)",
+    4: "the run ended before the post-catalyst sensor switched {side}",
+}
 Outputs = np.dtype([
     ("storage_fill", "f8"), ("brick_temperature_C", "f8"), ("co_conversion", "f8"), ("hc_conversion", "f8"),
     ("nox_conversion", "f8"), ("co_pct", "f8"), ("co2_pct", "f8"), ("hc_ppm", "f8"), ("nox_ppm", "f8"),
@@ -281,26 +298,39 @@ def catalyst_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: n
     # OBD-style monitor: storage from the delay between the inlet's turn and the sensor's switch
     ex = o_excess(n_in, k.y, k.z)
     ex_g = 0.5 * ex * M_O2  # kg O2 / s (mol O atoms / s -> O2)
-    if ex > 0.0:
-        if s.mon_phase != 1 and s.sensor_V > k.mon_rich_V:  # the inlet turns lean after a rich spell
-            s.mon_phase = 1
-            s.mon_g = 0.0
+    side = 1 if ex > 0.0 else (-1 if ex < 0.0 else 0)
+    if side != 0 and side != s.mon_side:  # the inlet turns: a step starts when the phase before it settled
+        if s.mon_phase != 0:  # the step before ends without the switch: not a clean step
+            if s.mon_phase == 1:
+                s.why_lean = 2
+            else:
+                s.why_rich = 2
+        breakthrough = s.sensor_V > k.mon_rich_V if side == 1 else s.sensor_V < k.mon_lean_V
+        if s.side_g >= k.mon_settle_g and breakthrough:
+            s.mon_phase = 1 if side == 1 else 2
+        else:
+            s.mon_phase = 0
+            if side == 1:
+                s.why_lean = 1
+            else:
+                s.why_rich = 1
+        s.mon_side = side
+        s.side_g = 0.0
+    s.side_g += abs(ex_g) * 1e3 * dt_s
+    if s.mon_phase != 0 and s.brick_K < k.mon_lit_K:
         if s.mon_phase == 1:
-            s.mon_g += ex_g * 1e3 * dt_s
-            if s.sensor_V < k.mon_lean_V:
-                s.measured_lean_g = s.mon_g
-                s.measured_n += 1
-                s.mon_phase = 0
-    elif ex < 0.0:
-        if s.mon_phase != 2 and s.sensor_V < k.mon_lean_V:  # the inlet turns rich after a lean spell
-            s.mon_phase = 2
-            s.mon_g = 0.0
-        if s.mon_phase == 2:
-            s.mon_g -= ex_g * 1e3 * dt_s
-            if s.sensor_V > k.mon_rich_V:
-                s.measured_rich_g = s.mon_g
-                s.measured_n += 1
-                s.mon_phase = 0
+            s.why_lean = 3
+        else:
+            s.why_rich = 3
+        s.mon_phase = 0
+    if s.mon_phase == 1 and s.sensor_V < k.mon_lean_V:
+        s.measured_lean_g = s.side_g
+        s.measured_n += 1
+        s.mon_phase = 0
+    elif s.mon_phase == 2 and s.sensor_V > k.mon_rich_V:
+        s.measured_rich_g = s.side_g
+        s.measured_n += 1
+        s.mon_phase = 0
     s.in_mol[0] += n_in[CO] * dt_s
     s.in_mol[1] += n_in[HC] * dt_s
     s.in_mol[2] += n_in[NOX] * dt_s
@@ -309,8 +339,9 @@ def catalyst_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: n
     s.out_mol[2] += n_out[NOX] * dt_s
     s.run_s += dt_s
     s.t_s = t_s + dt_s
-    if s.lightoff_s != s.lightoff_s and rx[2] >= 0.5:
+    if s.lightoff_armed == 1 and rx[2] >= 0.5:  # (a cold start's: a warm brick is lit from the start)
         s.lightoff_s = s.t_s - s.start_s
+        s.lightoff_armed = 0
     y.storage_fill = fill1
     y.brick_temperature_C = s.brick_K - KELVIN
     y.co_conversion = rx[2]
@@ -354,7 +385,9 @@ class Catalyst(Component):
             y=fuel_y, z=fuel_z, q_hc_J_per_molC=lhv_J_per_kg * self.m[HC],
             c_brick=p.brick_heat_capacity_J_per_K, ntu=p.brick_ntu, effectiveness=-math.expm1(-p.brick_ntu), h_loss=p.brick_loss_W_per_K, cp=gas_cp_J_per_kgK,
             t_amb_K=ambient_K, v_rich=p.sensor_rich_V, v_lean=p.sensor_lean_V, s_width=p.sensor_width,
-            s_tau_s=p.sensor_tau_s, mon_lean_V=p.monitor_lean_V, mon_rich_V=p.monitor_rich_V, pipe_volume_m3=vol, min_step_m3=vol / resolution)
+            s_tau_s=p.sensor_tau_s, mon_lean_V=p.monitor_lean_V, mon_rich_V=p.monitor_rich_V, pipe_volume_m3=vol,
+            min_step_m3=vol / resolution, mon_settle_g=p.oxygen_storage_capacity_g,
+            mon_lit_K=p.t50_storage_C + KELVIN + 3.0 * p.lightoff_width_K)
         self.cold_start_C = cold_start_C
         n = 2 * resolution + 16
         self.line_v = np.zeros(n)
@@ -417,7 +450,9 @@ class Catalyst(Component):
         self.line_gas[1] = gas
         s.volume_m3 = 0.0
         s.t_s = s.start_s = t_s
-        s.mon_phase, s.mon_g, s.measured_lean_g, s.measured_rich_g, s.measured_n = 0, 0.0, math.nan, math.nan, 0
+        s.mon_phase, s.measured_lean_g, s.measured_rich_g, s.measured_n = 0, math.nan, math.nan, 0
+        s.why_lean = s.why_rich = 0
+        s.mon_side, s.side_g = 0, 0.0  # (set below: the side the start's storage settled on)
         s.lightoff_s = math.nan
         s.in_mol[:] = 0.0
         s.out_mol[:] = 0.0
@@ -442,8 +477,13 @@ class Catalyst(Component):
         a = (self.y.lambda_ - 1.0) / k.s_width
         s.sensor_V = k.v_lean + (k.v_rich - k.v_lean) / (1.0 + math.exp(min(max(a, -50.0), 50.0)))
         self.y.sensor_V = s.sensor_V
-        # a warm start is lit off from the start; a cold start's light-off time is found by the step
-        self.state.lightoff_s = 0.0 if self.cold_start_C is None and s.brick_K >= k.t50_co_K else math.nan
+        # the light-off time is measured from a cold start only (a warm brick is lit from the start)
+        self.state.lightoff_s = math.nan
+        s.lightoff_armed = 1 if self.cold_start_C is not None else 0
+        # the start is a settled phase: a long hold of the gas (warm), the soak's air in a full storage (cold)
+        ex = o_excess(self.n_in, k.y, k.z)
+        s.mon_side = 1 if self.cold_start_C is not None or ex > 0.0 else (-1 if ex < 0.0 else 0)
+        s.side_g = math.inf if s.mon_side != 0 else 0.0
 
     def _probe(self, gas, inlet_temperature_C: float, dt_s: float) -> None:
         """A zero-length step that leaves the state as it is and fills the outputs."""
@@ -468,9 +508,25 @@ class Catalyst(Component):
     def report(self) -> dict:
         """What the run's summary prints: light-off time, the storage measured from the delay."""
         s = self.state
-        return {"oxygen_storage_capacity_g": self.capacity_g, "lightoff_s": float(s.lightoff_s),
-                "measured_storage_lean_g": float(s.measured_lean_g), "measured_storage_rich_g": float(s.measured_rich_g),
-                "measurements": int(s.measured_n), "brick_temperature_C": float(s.brick_K - KELVIN),
+        why: dict[str, str] = {}  # value -> why it was not measured (the value is None then)
+        if not math.isfinite(s.lightoff_s):
+            why["lightoff_s"] = ("a hot start: light-off is measured from a cold start (exhaust_temperature.start = "
+                                 "'cold')" if self.cold_start_C is None else
+                                 "the brick did not reach CO light-off (50 % conversion) in the run")
+        for key, value, code, side, other, verb in (
+                ("measured_storage_lean_g", s.measured_lean_g, s.why_lean, "lean", "rich", "empty"),
+                ("measured_storage_rich_g", s.measured_rich_g, s.why_rich, "rich", "lean", "fill")):
+            if not math.isfinite(value):
+                code = 4 if s.mon_phase == (1 if side == "lean" else 2) else int(code)
+                why[key] = MONITOR_WHY[code].format(side=side, other=other, verb=verb)
+
+        def value(key: str, v: float) -> float | None:
+            return None if key in why else float(v)
+
+        return {"oxygen_storage_capacity_g": self.capacity_g, "lightoff_s": value("lightoff_s", s.lightoff_s),
+                "measured_storage_lean_g": value("measured_storage_lean_g", s.measured_lean_g),
+                "measured_storage_rich_g": value("measured_storage_rich_g", s.measured_rich_g),
+                "not_measured": why, "measurements": int(s.measured_n), "brick_temperature_C": float(s.brick_K - KELVIN),
                 "oxygen_storage_fill": float(s.theta), **self.run_emissions()}
 
     def run_emissions(self) -> dict:

@@ -111,11 +111,16 @@ def main(args: argparse.Namespace) -> int:
     cat = res.bench.parts.get("catalyst") if res.bench is not None else None
     if cat is not None:  # SPEC 20: light-off and the storage the post-cat sensor's delay shows
         r = cat.report()
+
+        def measured(key: str, fmt: str, unit: str) -> str:  # a value, or why there is none
+            return f"not measured: {r['not_measured'][key]}" if r[key] is None else f"{r[key]:{fmt}} {unit}"
+
         print(f"  catalyst: brick {_f(r['brick_temperature_C'], '.0f')} degC, oxygen storage fill "
-              f"{_f(r['oxygen_storage_fill'], '.2f')}; light-off (CO conversion 50 %) at {_f(r['lightoff_s'], '.1f')} s")
+              f"{_f(r['oxygen_storage_fill'], '.2f')}; light-off (CO conversion 50 %) "
+              + ("at " if r["lightoff_s"] is not None else "") + measured("lightoff_s", ".1f", "s"))
         print(f"  catalyst: oxygen storage capacity {r['oxygen_storage_capacity_g']:.3f} g O2 (parameter); measured "
-              f"from the post-cat sensor's delay: lean step {_f(r['measured_storage_lean_g'])} g, rich step "
-              f"{_f(r['measured_storage_rich_g'])} g")
+              f"from the post-cat sensor's delay: lean step {measured('measured_storage_lean_g', '.3f', 'g')}, "
+              f"rich step {measured('measured_storage_rich_g', '.3f', 'g')}")
         print("  catalyst over the run: conversion CO {}, HC {}, NOx {}; tailpipe CO {} mg/s, HC {} mg/s (C1), NOx {} mg/s "
               "(as NO)".format(*(_f(r[f"{g}_run_conversion"], ".4f") for g in ("co", "hc", "nox")),
                                *(_f(r[f"tailpipe_{g}_mgps"], ".2f") for g in ("co", "hc", "nox"))))
