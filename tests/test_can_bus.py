@@ -270,3 +270,31 @@ def test_monitor_cli_decodes_a_bridge_over_udp_multicast(multicast):
     assert "0x200 bench_engine" in out and "0x210 bench_health" in out
     speed = next(line for line in out.splitlines() if "engine_speed_rpm" in line)
     assert speed.split()[1] == "2000" and "rpm" in speed
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129), (signal.SIGINT, 0)])
+def test_monitor_ends_on_a_signal_with_its_table_and_the_signals_exit_code(sig, code):
+    """SPEC 17: SIGTERM 143, SIGHUP 129 (the final table printed); Ctrl-C is how a monitor without
+    --duration is ended: 0."""
+    mon = subprocess.Popen([sys.executable, "-m", "bench.cli", "can", "monitor", "--can", f"virtual:{_channel()}"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=ROOT,
+                           preexec_fn=_sigint_default)
+    assert "listening" in mon.stderr.readline()
+    mon.send_signal(sig)
+    out, err = mon.communicate(timeout=30)
+    assert mon.returncode == code, err
+    assert "(no frames received)" in out and "Traceback" not in err
+
+
+def test_dbc_generator_has_a_real_command_line(tmp_path):
+    """python -m bench.can.dbc --help prints its usage (it wrote a DBC named --help); OUT must be a .dbc."""
+    run = [sys.executable, "-m", "bench.can.dbc"]
+    r = subprocess.run([*run, "--help"], capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=60)
+    assert r.returncode == 0 and "usage: python -m bench.can.dbc" in r.stdout and list(tmp_path.iterdir()) == []
+    for bad, says in ((["--out"], "unrecognized arguments: --out"), (["map.txt"], "a DBC file's name ends in .dbc"),
+                      ([str(tmp_path / "no" / "x.dbc")], "cannot write it (No such file or directory)")):
+        r = subprocess.run([*run, *bad], capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=60)
+        assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert list(tmp_path.iterdir()) == []
+    r = subprocess.run([*run, str(tmp_path / "bench.dbc")], capture_output=True, text=True, env=_env(), timeout=60)
+    assert r.returncode == 0 and (tmp_path / "bench.dbc").read_text() == (ROOT / "bench/can/bench.dbc").read_text()

@@ -446,10 +446,22 @@ def load_dbc(path: Path | str | None = None) -> Database:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Regenerate the shipped DBC: ``python -m bench.can.dbc [OUT]``."""
-    argv = sys.argv[1:] if argv is None else argv
-    out = Path(argv[0]) if argv else DBC_PATH
-    out.write_text(dbc_text(), newline="\n")
+    """Regenerate the shipped DBC: ``python -m bench.can.dbc [OUT]`` (exit 2 on bad input)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m bench.can.dbc",
+                                     description="Write the bench's DBC (the CAN map, generated from the signal "
+                                                 "catalogue and the command table) and print its path.")
+    parser.add_argument("out", nargs="?", type=Path, default=DBC_PATH, metavar="OUT.dbc",
+                        help=f"where to write it (default: the shipped {DBC_PATH.name} in the package)")
+    args = parser.parse_args(argv)  # (--help, an unknown option: argparse's exit 0 / 2)
+    out: Path = args.out
+    if out.suffix.lower() != ".dbc":
+        parser.error(f"OUT {out}: a DBC file's name ends in .dbc")
+    try:
+        out.write_text(dbc_text(), newline="\n")
+    except OSError as exc:
+        parser.error(f"OUT {out}: cannot write it ({exc.strerror or exc})")
     print(out)
     return 0
 

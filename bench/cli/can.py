@@ -6,16 +6,14 @@
   value of each signal, ``n/a`` where the bench sent "not available" (all bits set: it has no
   value, e.g. the lambda of a stalled engine), frame rates, unknown ids, undecodable datagrams
   and kernel drops);
-  headless-safe (no curses), Ctrl-C ends it. ``--can`` takes every form of ``bench run --can``
+  headless-safe (no curses), Ctrl-C ends it (exit 0; SIGTERM 143, SIGHUP 129, with the final table). ``--can`` takes every form of ``bench run --can``
   (``bench.can.interfaces``; udp_multicast on loopback unless ``@IFACE``).
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
-import signal
 import sys
 import threading
 import time
@@ -98,21 +96,6 @@ def _check(duration_s: float | None, refresh_Hz: float) -> None:
         raise ConfigError(f"--refresh-Hz {refresh_Hz!r}: must be 0.1..100 Hz")
 
 
-@contextlib.contextmanager
-def _interruptible():
-    """SIGINT and SIGTERM end the monitor with its final table, also where the shell started it
-    with SIGINT ignored (a background job of a script inherits that)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = {s: signal.signal(s, signal.default_int_handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
 def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: float, out: Any = sys.stdout,
             bitrate: object = None) -> int:
     _check(duration_s, refresh_Hz)
@@ -124,11 +107,16 @@ def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: flo
     clear = "\x1b[H\x1b[2J" if out.isatty() and not once else ""
     t0 = time.monotonic()
     next_print = t0 + period
-    with open_bus(conf) as bus, _interruptible():
+    from bench.loop import install_signal_handlers  # (not at import: every bench command imports this module)
+
+    stop = threading.Event()
+    # SIGINT (Ctrl-C), SIGTERM, SIGHUP end it with its final table, also where the shell started it
+    # with SIGINT ignored (a background job of a script inherits that); bench.loop's handlers
+    with open_bus(conf) as bus, install_signal_handlers(stop) as sig:
         enlarge_receive_buffer(bus)
         print(f"bench can monitor: listening on {can_spec}", file=sys.stderr, flush=True)
         try:
-            while True:
+            while not stop.is_set():
                 now = time.monotonic()
                 if duration_s is not None and now - t0 >= duration_s:
                     break
@@ -147,7 +135,8 @@ def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: flo
         table += (f"\n(bus: {stats['datagrams']} datagrams, {stats['undecodable']} undecodable, "
                   f"{stats['kernel_drops']} dropped by the kernel)")
     print(table, file=out, flush=True)
-    return 0
+    # Ctrl-C is how a monitor without --duration ends (0); SIGTERM 143, SIGHUP 129 (SPEC 17)
+    return 0 if sig.signal in (None, "SIGINT") else int(sig.exit_code)
 
 
 def main(args: argparse.Namespace) -> int:
