@@ -42,3 +42,26 @@ def test_run_json_is_strict_json_with_non_finite_numbers_as_text(tmp_path):
     doc = json.loads(text, parse_constant=lambda c: pytest.fail(f"run.json holds the non-JSON constant {c}"))
     assert doc["configuration"]["faults"]["misfire"]["duration_s"] == "inf"  # (unlimited: to the end)
     assert doc["configuration"]["run"]["duration_s"] == pytest.approx(0.5)
+
+
+def test_review_reads_a_run_whose_last_row_was_cut_off_up_to_it(tmp_path, capsys):
+    """SPEC 8: a measurement.csv cut off mid-row (the run killed while writing) is read up to its
+    last complete row and the summary says the last was cut, also where every cell is there but
+    the last number is cut short (a bench row ends its line); a foreign CSV's complete last line
+    without a line end is kept."""
+    from bench.review.logs import load_log
+
+    run = tmp_path / "run"
+    assert main(["run", "step_up", "--duration", "1", "--out", str(run), "--quiet", "--rerun", "off"]) == 0
+    whole = (run / "measurement.csv").read_text()
+    n = whole.count("\n") - 1
+    for cut in (whole[:-9], whole[:-2]):
+        (run / "measurement.csv").write_text(cut)
+        log = load_log(run)
+        assert len(log) == n - 1 and log.notes[0].startswith("its last row was cut off while it was written")
+    capsys.readouterr()
+    assert main(["review", str(run), "--out", str(tmp_path / "rv")]) == 0
+    assert "note: its last row was cut off while it was written" in capsys.readouterr().out
+    foreign = tmp_path / "f.csv"
+    foreign.write_text(whole.rstrip("\n"))  # no run folder: a complete last line stays
+    assert len(load_log(foreign)) == n

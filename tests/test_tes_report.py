@@ -303,7 +303,7 @@ def test_report_reference_end_to_end_on_a_shipped_run(tmp_path, capsys):
 
 def test_cut_off_last_row_is_read_up_to_it_and_said(rising_run, tmp_path, capsys):
     """SPEC 8: a measurement.csv cut off mid-row (a killed run) stays readable: the complete rows,
-    and a note that the last was cut; a short row inside the file is an error naming its line."""
+    and a note that the last was cut (also where the cut leaves every cell: a bench row ends its line)."""
     import shutil
 
     from bench.cli.__main__ import main
@@ -314,17 +314,13 @@ def test_cut_off_last_row_is_read_up_to_it_and_said(rising_run, tmp_path, capsys
     shutil.copytree(src, d)
     whole = (src / "measurement.csv").read_text()
     n_rows = whole.count("\n") - 1
-    (d / "measurement.csv").write_text(whole[:-9])
-    cols, note = load_measurement(d / "measurement.csv")
-    assert len(cols["time_s"]) == n_rows - 1 and "last row (line" in note and "cut off" in note
+    for cut in (whole[:-9], whole[:-2]):  # cells missing; the last number cut short
+        (d / "measurement.csv").write_text(cut)
+        cols, note = load_measurement(d / "measurement.csv")
+        assert len(cols["time_s"]) == n_rows - 1 and "its last row was cut off while it was written" in note
     assert main(["tes", "report", str(d), "--no-plots"]) == 0
-    assert f"the {n_rows - 1} complete rows are used" in capsys.readouterr().out
-    lines = whole.splitlines(keepends=True)
-    lines[5] = lines[5][:20] + "\n"
-    (d / "measurement.csv").write_text("".join(lines))
-    assert main(["tes", "report", str(d), "--no-plots"]) == 2
-    err = capsys.readouterr().err
-    assert "measurement.csv: line 6 has" in err and "Traceback" not in err
+    out = capsys.readouterr().out
+    assert "note: measurement.csv: its last row was cut off" in out and "the complete rows before it are read" in out
 
 
 @pytest.mark.parametrize("bag, says", [

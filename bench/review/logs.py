@@ -110,6 +110,7 @@ class Table:
     columns: dict[str, np.ndarray]
     text: dict[str, np.ndarray] = field(default_factory=dict)
     example: dict[str, str] = field(default_factory=dict)  # the first text cell of each column with text
+    notes: list[str] = field(default_factory=list)  # what the reader left out (a last row cut off)
 
     def __len__(self) -> int:
         return len(next(iter(self.columns.values()))) if self.columns else 0
@@ -175,9 +176,12 @@ def _unique(names: list[str]) -> list[str]:
     return out
 
 
-def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> Table:
+def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end_lines: bool = False) -> Table:
     """Every column of a delimited text file as float arrays (empty and text cells -> NaN;
     where text stood is kept in ``Table.text``). Rows with every cell empty are dropped.
+    A last line without its line end that has fewer cells than the header -- or any, with
+    ``rows_end_lines`` (a file whose writer ends every row with one: a bench run's) -- was cut off
+    while it was written (SPEC 8): it is left out and ``Table.notes`` says so.
 
     The rows are parsed by ``pandas.read_csv`` (C engine) from the file's bytes; comment lines,
     the header row and the rows after it (``skip_rows_after_header``) are taken off first."""
@@ -228,6 +232,14 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> Table
         nfirst = len(_split_fields(first.decode(enc, errors="replace").rstrip("\r"), opts))
         if ncol < 2 and nfirst > 1:
             raise ConfigError(f"{path}: header has one column {header!r} but rows have {nfirst}; wrong delimiter?")
+    notes: list[str] = []
+    if body and not body.endswith(b"\n"):
+        cut = body.rfind(b"\n") + 1
+        last = body[cut:].decode(enc, errors="replace").rstrip("\r")
+        if last.strip() and (rows_end_lines or len(_split_fields(last, opts)) < ncol):
+            notes.append(f"its last row was cut off while it was written ({len(_split_fields(last, opts))} of {ncol} "
+                         "cells, no line end): left out, the complete rows before it are read")
+            body = body[:cut]
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", pd.errors.DtypeWarning)  # mixed columns are coerced below
@@ -266,7 +278,7 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> Table
     if empty.any():
         cols = {h: v[~empty] for h, v in cols.items()}
         texts = {h: m[~empty] for h, m in texts.items()}
-    return Table(cols, texts, examples)
+    return Table(cols, texts, examples, notes)
 
 
 def _is_mdf(path: Path) -> bool:
@@ -459,7 +471,8 @@ def apply_map(table: Table, m: cm.ColumnMap, path: Path, name: str, master: bool
                                         None if txt is None else txt[keep])
         if why:
             rejected[sig] = why
-    return Log(name, t, chans, {s: BY_NAME[s].unit for s in chans}, source=str(path), rejected=rejected, notes=notes)
+    return Log(name, t, chans, {s: BY_NAME[s].unit for s in chans}, source=str(path), rejected=rejected,
+               notes=table.notes + notes)
 
 
 def _bench_table_to_log(table: Table, path: Path, name: str, option: str = "--map") -> Log:
@@ -483,7 +496,7 @@ def _bench_table_to_log(table: Table, path: Path, name: str, option: str = "--ma
             rejected[k] = why
     if not chans:
         raise ConfigError(f"{path}: no column besides time_s holds a number (columns: {', '.join(table.columns)})")
-    return Log(name, t, chans, source=str(path), rejected=rejected, notes=notes)
+    return Log(name, t, chans, source=str(path), rejected=rejected, notes=table.notes + notes)
 
 
 def load_log(path: str | Path, map_arg: str | Path | None = None, map_option: str = "--map") -> Log:
@@ -514,9 +527,9 @@ def load_log(path: str | Path, map_arg: str | Path | None = None, map_option: st
         log = (apply_map(table, m, path, name, master=True) if m is not None
                else _bench_table_to_log(table, path, name, map_option))
     elif m is not None:
-        log = apply_map(read_csv_table(path, m.file), m, path, name)
+        log = apply_map(read_csv_table(path, m.file, rows_end_lines=status is not None), m, path, name)
     else:
-        log = _bench_table_to_log(read_csv_table(path), path, name, map_option)
+        log = _bench_table_to_log(read_csv_table(path, rows_end_lines=status is not None), path, name, map_option)
     if status is not None and status[0] != "completed":
         log.notes.insert(0, f"the run did not complete: {status[0]}" + (f" ({status[1]})" if status[1] else "")
                          + "; the log ends where it stopped")

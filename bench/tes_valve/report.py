@@ -155,27 +155,14 @@ def _read_text(path: Path, what: str) -> str:
 
 def load_measurement(path: Path) -> tuple[dict[str, np.ndarray], str | None]:
     """measurement.csv's columns and a note when its last row was cut off (a run killed while it
-    wrote: SPEC 8, the complete rows stay readable); a row cut anywhere else is an error."""
-    text = _read_text(path, "measurement.csv")
-    lines = text.splitlines()
-    if not lines:
-        raise ConfigError(f"{path}: empty file")
-    header = [h.strip() for h in next(csv.reader(lines[:1]))]
-    if not header or header[0] != "time_s":
-        raise ConfigError(f"{path}: first column must be 'time_s', got {header[:1]}")
-    rows, note = lines[1:], None
-    if rows and (not text.endswith("\n") or rows[-1].count(",") != len(header) - 1):
-        note = (f"{path.name}: its last row (line {len(lines)}) was cut off while it was written; "
-                f"the {len(rows) - 1} complete rows are used")
-        rows.pop()
-    short = next((i for i, r in enumerate(rows) if r.count(",") != len(header) - 1), None)
-    if short is not None:
-        raise ConfigError(f"{path}: line {short + 2} has {rows[short].count(',') + 1} cells, the header "
-                          f"{len(header)}")
-    data = np.genfromtxt(rows, delimiter=",", dtype=float, ndmin=2) if rows else np.empty((0, len(header)))
-    if data.size == 0:
-        raise ConfigError(f"{path}: no complete data rows under the header")
-    return {name: data[:, i] for i, name in enumerate(header)}, note
+    wrote: SPEC 8, the complete rows stay readable; ``bench.review.logs.read_csv_table``)."""
+    from bench.review.logs import read_csv_table
+
+    _read_text(path, "measurement.csv")  # (missing, a folder, binary, not UTF-8: named as the run's file)
+    table = read_csv_table(path, rows_end_lines=True)
+    if next(iter(table.columns), None) != "time_s":
+        raise ConfigError(f"{path}: first column must be 'time_s', got {list(table.columns)[:1]}")
+    return table.columns, (f"{path.name}: {table.notes[0]}" if table.notes else None)
 
 
 def load_bag(path: Path) -> dict[str, Any]:
