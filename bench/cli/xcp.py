@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 DEFAULT_EXPERIMENT = "tes_rising"
@@ -44,6 +45,7 @@ def main(args: argparse.Namespace) -> int:
     rate, _, _ = check_run_options(params, speed="fast", dt_s=args.dt, rate_Hz=args.rate, duration_s=None,
                                    can=None, rerun="off")
     _steps_per(1.0 / rate, args.dt, f"--dt {args.dt!r} with --rate {rate:g} Hz (bench run's log task)")
+    params = dataclasses.replace(params, daq=dataclasses.replace(params.daq, rate_Hz=rate))  # (as the run: checked)
     port = args.port if args.port is not None else DEFAULT_UDP_PORT
     if not 1 <= port <= 65535:  # (bench run --xcp udp:0 picks a free port: one no A2L can name)
         raise ConfigError(f"--port {port}: outside 1..65535 (the PORT of the run's --xcp udp:PORT)")
