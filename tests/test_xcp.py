@@ -403,3 +403,55 @@ def test_pyxcps_own_daq_lists_run_on_the_slave(live):
     assert {b - a for a, b in zip(stamps, stamps[1:])} == {10_000_000}  # ns: the 100 Hz event, none lost
     assert all(len(m) == len(names) for _, m in rows)
     assert any(1900 < v < 2100 for v in rows[-1][1])  # the speed is among them
+
+
+@pytest.mark.parametrize("experiment, overrides, absent", [
+    ("diesel_step", [], ["faults.misfire.switch", "faults.intake_leak.switch", "faults.lambda_sensor_stuck.switch",
+                         "faults.map_sensor_offset.switch", "faults.valve_sticking.switch"]),
+    ("tes_rising", ["experiment.speed_control=ideal"], ["brake.kp_per_rpm", "brake.ki_per_rpm_s"]),
+    ("sine_load", [], ["signal_generator.amplitude", "faults.valve_sticking.switch", "tes.open_duration_s"]),
+])
+def test_only_characteristics_that_act_on_the_configured_bench_are_offered(experiment, overrides, absent):
+    """A characteristic whose key the run never reads (what --set refuses) is neither in the A2L nor
+    at an address of the slave: the Diesel offers no SI fault, an ideal dyno no brake gains."""
+    from bench.params import check_explicit
+    from bench.xcp.a2l import generate
+
+    params = load_params(experiment, overrides)
+    slave = XcpSlave(Bench(params), dt_s=1e-3, log_rate_Hz=20.0)
+    names = [c.name for c in slave.chars]
+    text = generate(params)
+    for name in absent:
+        assert name not in names
+        assert f"/begin CHARACTERISTIC {name} " not in text
+    for c in slave.chars:  # every one offered is a setting this run reads, and in the A2L at its address
+        check_explicit(params, {c.name.removesuffix(".switch"): "test"})
+        assert f"/begin CHARACTERISTIC {c.name} " in text
+    slave.on_step(0.0)
+    assert slave.handle(bytes([Cmd.CONNECT, 0]))[0][0] == 0xFF
+    past = CALIBRATION_BASE + SLOT * len(names)  # beyond the last characteristic: refused
+    assert one(slave, Cmd.SHORT_DOWNLOAD, 1, 0, 0, *struct.pack("<I", past), 2)[0] == 0xFE
+
+
+@pytest.mark.parametrize("options, says", [
+    (["--port", "70000"], "--port 70000: outside 1..65535"),
+    (["--port", "-1"], "--port -1: outside 1..65535"),
+    (["--dt", "0.003"], "--dt 0.003 with --rate 20 Hz (bench run's log task): period 0.05 s is not a whole multiple"),
+    (["--dt", "0.06"], "--dt 0.06: must be > 0 and at most 0.05 s"),
+    (["--rate", "5000"], "--rate 5000 Hz: must be > 0 and at most the physics rate 1000 Hz"),
+    (["--rate", "2.5"], "daq.rate_Hz=2.5 must be a whole multiple of analyzer_rate_Hz=1"),
+    (["-o", "DIR"], "cannot write the A2L there (Is a directory)"),
+    (["-o", "DIR/no/such/folder.a2l"], "cannot write the A2L there (No such file or directory)"),
+])
+def test_a2l_options_checked_as_bench_run_checks_them(options, says, tmp_path, capsys):
+    """bench xcp a2l refuses what bench run --xcp refuses (exit 2, one line, no traceback), and an
+    output path it cannot write."""
+    from bench.cli.__main__ import main
+
+    options = [o.replace("DIR", str(tmp_path)) for o in options]
+    assert main(["xcp", "a2l", "sine_load", *options]) == 2
+    err = capsys.readouterr().err
+    assert says in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+    assert main(["xcp", "a2l", "sine_load", "--dt", "0.004", "--rate", "25", "-o", str(tmp_path / "b.a2l")]) == 0
+    assert "/begin EVENT \"log_25Hz\"" in (tmp_path / "b.a2l").read_text(encoding="latin-1")

@@ -110,6 +110,7 @@ class Table:
     columns: dict[str, np.ndarray]
     text: dict[str, np.ndarray] = field(default_factory=dict)
     example: dict[str, str] = field(default_factory=dict)  # the first text cell of each column with text
+    notes: list[str] = field(default_factory=list)  # what the reader left out (a last row cut off)
 
     def __len__(self) -> int:
         return len(next(iter(self.columns.values()))) if self.columns else 0
@@ -175,9 +176,12 @@ def _unique(names: list[str]) -> list[str]:
     return out
 
 
-def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> Table:
+def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end_lines: bool = False) -> Table:
     """Every column of a delimited text file as float arrays (empty and text cells -> NaN;
     where text stood is kept in ``Table.text``). Rows with every cell empty are dropped.
+    A last line without its line end that has fewer cells than the header -- or any, with
+    ``rows_end_lines`` (a file whose writer ends every row with one: a bench run's) -- was cut off
+    while it was written (SPEC 8): it is left out and ``Table.notes`` says so.
 
     The rows are parsed by ``pandas.read_csv`` (C engine) from the file's bytes; comment lines,
     the header row and the rows after it (``skip_rows_after_header``) are taken off first."""
@@ -228,6 +232,14 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> Table
         nfirst = len(_split_fields(first.decode(enc, errors="replace").rstrip("\r"), opts))
         if ncol < 2 and nfirst > 1:
             raise ConfigError(f"{path}: header has one column {header!r} but rows have {nfirst}; wrong delimiter?")
+    notes: list[str] = []
+    if body and not body.endswith(b"\n"):
+        cut = body.rfind(b"\n") + 1
+        last = body[cut:].decode(enc, errors="replace").rstrip("\r")
+        if last.strip() and (rows_end_lines or len(_split_fields(last, opts)) < ncol):
+            notes.append(f"its last row was cut off while it was written ({len(_split_fields(last, opts))} of {ncol} "
+                         "cells, no line end): left out, the complete rows before it are read")
+            body = body[:cut]
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", pd.errors.DtypeWarning)  # mixed columns are coerced below
@@ -266,7 +278,7 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> Table
     if empty.any():
         cols = {h: v[~empty] for h, v in cols.items()}
         texts = {h: m[~empty] for h, m in texts.items()}
-    return Table(cols, texts, examples)
+    return Table(cols, texts, examples, notes)
 
 
 def _is_mdf(path: Path) -> bool:
@@ -459,13 +471,15 @@ def apply_map(table: Table, m: cm.ColumnMap, path: Path, name: str, master: bool
                                         None if txt is None else txt[keep])
         if why:
             rejected[sig] = why
-    return Log(name, t, chans, {s: BY_NAME[s].unit for s in chans}, source=str(path), rejected=rejected, notes=notes)
+    return Log(name, t, chans, {s: BY_NAME[s].unit for s in chans}, source=str(path), rejected=rejected,
+               notes=table.notes + notes)
 
 
-def _bench_table_to_log(table: Table, path: Path, name: str) -> Log:
+def _bench_table_to_log(table: Table, path: Path, name: str, option: str = "--map") -> Log:
     if "time_s" not in table.columns:
         raise ConfigError(f"{path}: no 'time_s' column, so not a bench measurement; columns: "
-                          f"{', '.join(table.columns)}; give a column map with --map (shipped: {', '.join(cm.shipped_maps())})")
+                          f"{', '.join(table.columns)}; give a column map with {option} (shipped: "
+                          f"{', '.join(cm.shipped_maps())})")
     t, keep, t_why, notes = screen_time(path, table.columns["time_s"], table.columns["time_s"], (), "time_s",
                                         table.text.get("time_s"), table.example.get("time_s"))
     rejected: dict[str, dict[str, int]] = {TIME: t_why} if t_why else {}
@@ -482,11 +496,12 @@ def _bench_table_to_log(table: Table, path: Path, name: str) -> Log:
             rejected[k] = why
     if not chans:
         raise ConfigError(f"{path}: no column besides time_s holds a number (columns: {', '.join(table.columns)})")
-    return Log(name, t, chans, source=str(path), rejected=rejected, notes=notes)
+    return Log(name, t, chans, source=str(path), rejected=rejected, notes=table.notes + notes)
 
 
-def load_log(path: str | Path, map_arg: str | Path | None = None) -> Log:
-    """A run folder, an MDF4 file or a CSV file (with a column map for foreign names)."""
+def load_log(path: str | Path, map_arg: str | Path | None = None, map_option: str = "--map") -> Log:
+    """A run folder, an MDF4 file or a CSV file (with a column map for foreign names; ``map_option``:
+    the command-line option that gives it, as the errors name it)."""
     path = Path(path)
     status = None
     if path.is_dir():
@@ -506,14 +521,15 @@ def load_log(path: str | Path, map_arg: str | Path | None = None) -> Log:
         name = path.stem
     if not path.is_file():
         raise ConfigError(f"{path}: file not found" if not path.exists() else f"{path}: not a regular file")
-    m = cm.load(map_arg) if map_arg is not None else None
+    m = cm.load(map_arg, map_option) if map_arg is not None else None
     if _is_mdf(path):
         table = read_mdf_table(path)
-        log = apply_map(table, m, path, name, master=True) if m is not None else _bench_table_to_log(table, path, name)
+        log = (apply_map(table, m, path, name, master=True) if m is not None
+               else _bench_table_to_log(table, path, name, map_option))
     elif m is not None:
-        log = apply_map(read_csv_table(path, m.file), m, path, name)
+        log = apply_map(read_csv_table(path, m.file, rows_end_lines=status is not None), m, path, name)
     else:
-        log = _bench_table_to_log(read_csv_table(path), path, name)
+        log = _bench_table_to_log(read_csv_table(path, rows_end_lines=status is not None), path, name, map_option)
     if status is not None and status[0] != "completed":
         log.notes.insert(0, f"the run did not complete: {status[0]}" + (f" ({status[1]})" if status[1] else "")
                          + "; the log ends where it stopped")
