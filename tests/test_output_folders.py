@@ -46,17 +46,20 @@ def test_an_earlier_output_is_replaced_only_with_overwrite(command, run, tmp_pat
     assert [p.name for p in other.iterdir()] == ["notes.txt"]
 
 
-def test_tes_report_does_not_replace_earlier_plots_without_overwrite(tmp_path, capsys):
+def test_tes_report_does_not_replace_another_folders_plots_without_overwrite(tmp_path, capsys):
     run = tmp_path / "tes"
     assert main(["run", "tes_rising", "--duration", "3", "--out", str(run), "--quiet", "--rerun", "off"]) == 0
     assert main(["tes", "report", str(run)]) == 0
-    made = (run / "tes_loop.png").stat().st_mtime_ns
+    assert main(["tes", "report", str(run)]) == 0  # RUN_DIR's own plots, drawn again from its own data
+    plots = tmp_path / "plots"
+    assert main(["tes", "report", str(run), "--out", str(plots)]) == 0
+    made = (plots / "tes_loop.png").stat().st_mtime_ns
     capsys.readouterr()
-    assert main(["tes", "report", str(run)]) == 2
+    assert main(["tes", "report", str(run), "--out", str(plots)]) == 2
     assert "holds the plots of an earlier report (tes_loop.png, tes_valve.png)" in capsys.readouterr().err
-    assert (run / "tes_loop.png").stat().st_mtime_ns == made
-    assert main(["tes", "report", str(run), "--no-plots"]) == 0
-    assert main(["tes", "report", str(run), "--overwrite"]) == 0
+    assert (plots / "tes_loop.png").stat().st_mtime_ns == made
+    assert main(["tes", "report", str(run), "--out", str(plots), "--no-plots"]) == 0
+    assert main(["tes", "report", str(run), "--out", str(plots), "--overwrite"]) == 0
 
 
 def test_compare_names_the_map_option_of_the_log(run, tmp_path, capsys):

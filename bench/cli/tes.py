@@ -14,7 +14,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--out", metavar="DIR", help="folder for the PNG plots (default: RUN_DIR)")
     r.add_argument("--no-plots", action="store_true", help="print the table only")
     r.add_argument("--overwrite", action="store_true",
-                   help="replace the plots of an earlier report in the plots' folder (refused without it)")
+                   help="replace the plots of an earlier report in --out (refused without it; RUN_DIR's own plots are "
+                        "drawn again from its data)")
     r.add_argument("--reference", choices=("thesis",),
                    help="set the thesis's table for the run's edge beside it (rising: Table 6.1, falling: 6.2) "
                         "with each transient/stationary ratio, the thesis's, their quotient and whether the "
@@ -33,8 +34,11 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit("bench tes: choose a subcommand: report")
     check_out(args.out)
     folder = Path(args.out or args.run_dir)
-    earlier = [] if args.no_plots or args.overwrite else [f for f in PLOT_FILES if (folder / f).exists()]
-    if earlier:  # (as bench run --out: an earlier output is replaced only when asked)
+    # the plots in RUN_DIR are drawn from RUN_DIR's own data: drawing them again loses nothing. In
+    # another folder they may be another run's: replaced only when asked (as bench run --out)
+    own = folder.resolve() == Path(args.run_dir).resolve()
+    earlier = [] if args.no_plots or args.overwrite or own else [f for f in PLOT_FILES if (folder / f).exists()]
+    if earlier:
         raise ConfigError(f"{'--out' if args.out else 'RUN_DIR'} {folder}: holds the plots of an earlier report "
                           f"({', '.join(earlier)}); --overwrite replaces them, or give another --out (or --no-plots)")
     try:
