@@ -339,11 +339,7 @@ def run_experiment(
 
             if isinstance(replay_calibration, list):
                 events = replay_calibration
-            else:
-                try:
-                    run_status(replay_calibration)  # (a run folder with a readable run.json, else a ConfigError)
-                except ConfigError as e:
-                    raise ConfigError(f"--replay-calibration: {e}") from None
+            else:  # (a run folder with a readable run.json and its record, else a ConfigError)
                 events, recorded = load_run_calibration(replay_calibration)
                 check_same_configuration(recorded, config.to_dict(params), dt_s, str(replay_calibration))
             replay = Replay(bench, events, dt_s)

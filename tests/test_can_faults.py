@@ -216,6 +216,25 @@ def test_a_fault_command_over_can_switches_the_fault_on_the_bench_and_run_json_s
     assert FaultCommand("misfire", "on") in rig.applied and FaultCommand("misfire", "release") in rig.applied
 
 
+def test_a_fault_command_for_a_fault_that_cannot_act_on_this_bench_is_refused_and_said(rig_factory):
+    """The Diesel has none of the SI engine's faults (SPEC 18; --set and the XCP list refuse them
+    too): a CAN command forcing misfire on is refused, once in run.json's faults and the log,
+    and nothing pretends the fault is active."""
+    rig = rig_factory("engine.kind=diesel")
+    rig.send(KeepAlive("cmd_run_control"))
+    s = rig.run(0.3)
+    torque_before = s["engine.torque_Nm"]
+    rig.send(FaultCommand("misfire", "on"))
+    s = rig.run(1.0)
+    assert FaultCommand("misfire", "on") in rig.applied  # the frame was valid: the bench refused it
+    assert s["fault.misfire_fraction"] == 0.0 and s["fault.active"] == 0.0
+    assert s["engine.torque_Nm"] == pytest.approx(torque_before, rel=0.01)
+    rep = rig.bench.parts["faults"].report()
+    assert rep["switches"] == []
+    assert [(r["fault"], r["by"]) for r in rep["refused"]] == [("misfire", "CAN")]  # a level, said once
+    assert "diesel" in rep["refused"][0]["reason"]
+
+
 def test_a_scheduled_fault_forced_off_by_a_client_comes_back_when_its_watchdog_trips(rig_factory):
     rig = rig_factory("faults.intake_leak.enabled=true", "faults.intake_leak.start_s=0.0")
     rig.send(KeepAlive("cmd_run_control"))

@@ -161,15 +161,7 @@ def test_rate_given_twice_with_the_same_value_is_fine(tmp_path):
     assert _meta(out)["configuration"]["daq"]["rate_Hz"] == 50
 
 
-def test_replay_of_a_corrupt_run_json_is_a_clear_error(tmp_path, capsys):
-    bad = tmp_path / "bad"
-    bad.mkdir()
-    (bad / "run.json").write_text("{bad")
-    out = tmp_path / "never"
-    assert main(STEP + ["--replay-calibration", str(bad), "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert "--replay-calibration" in err and "run.json: unreadable" in err
-    assert not out.exists()
+# (a corrupt --replay-calibration run.json: tests/test_xcp_calibration.py)
 
 
 # ---------------------------------------------------------------- 6, 7. warnings

@@ -10,6 +10,7 @@ kept (time, fault, on/off, by schedule or command) for run.json.
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -18,6 +19,8 @@ from bench._jit import njit
 from bench.component import Component, OperatingPoint, record
 from bench.engine.core import FAULTS as ENGINE_FAULTS
 from bench.faults import FAULT_NAMES, FaultParams, fault_index
+
+log = logging.getLogger(__name__)
 
 N = len(FAULT_NAMES)
 (INTAKE_LEAK, SAMPLE_LINE_LEAK, MISFIRE, INJECTOR_SCALE, STUCK_INJECTOR, AIR_METER_DRIFT, LAMBDA_OFFSET, LAMBDA_SLOW,
@@ -110,8 +113,12 @@ class FaultSchedule(Component):
     events = ("switched",)
     step_function = staticmethod(faults_step)
 
-    def __init__(self, params: FaultParams | None = None, cylinders: int = 4) -> None:
+    def __init__(self, params: FaultParams | None = None, cylinders: int = 4,
+                 inert: dict[str, str] | None = None) -> None:
         self.params = p = params or FaultParams()
+        # faults that cannot act on this bench (name -> why; bench.params.unused_settings, the rule
+        # --set and the XCP list follow): a command forcing one on is refused, not silently idle
+        self.inert = dict(inert or {})
         self.windows = np.zeros(N, Window).view(np.recarray)
         for i, (name, w) in enumerate(p.items()):
             self.windows[i] = (w.start_s, w.end_s, 1 if w.enabled else 0)
@@ -132,7 +139,11 @@ class FaultSchedule(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "FaultSchedule":
-        return cls(params.faults, cylinders=params.engine.geometry.cylinders)
+        from bench.params import unused_settings
+
+        moot = unused_settings(params)
+        inert = {n: moot[k] for n in FAULT_NAMES for k in ("faults", f"faults.{n}") if k in moot}
+        return cls(params.faults, cylinders=params.engine.geometry.cylinders, inert=inert)
 
     def restart(self, t_s: float = 0.0) -> None:
         """No fault forced, none active (the first step switches the scheduled ones on)."""
@@ -140,6 +151,7 @@ class FaultSchedule(Component):
         self.switches.active[:] = 0
         self.switches.since_s[:] = math.nan
         self.log: list[dict] = []  # every switch: t_s, fault, on, by
+        self.refused: list[dict] = []  # commands that forced an inert fault on: fault, by, reason
         self._forced_by: dict[int, str] = {}
         self._write_healthy()
 
@@ -173,6 +185,12 @@ class FaultSchedule(Component):
         """Switch a fault on or off by command from the next step on (``None``: back to its
         schedule)."""
         i = fault_index(name)
+        if on and name in self.inert:
+            if not any(r["fault"] == name and r["by"] == by for r in self.refused):  # (a level: said once)
+                self.refused.append({"fault": name, "by": by, "reason": self.inert[name]})
+                log.warning("fault %s forced on by %s: refused, it cannot act on this bench (%s)", name, by,
+                            self.inert[name])
+            return
         self.switches[i].forced = -1 if on is None else int(bool(on))
         self._forced_by[i] = by
 
@@ -184,4 +202,4 @@ class FaultSchedule(Component):
         from bench.config import to_dict
 
         return {"configured": {n: to_dict(w) for n, w in self.params.configured().items()},
-                "switches": list(self.log)}
+                "switches": list(self.log), "refused": list(self.refused)}
