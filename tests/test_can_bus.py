@@ -166,6 +166,30 @@ def test_bad_interface_is_a_config_error_before_anything_opens():
         CanBridge("nosuchbus:0")
 
 
+def test_no_stock_multicast_frame_is_sent_while_the_group_is_routed_off_lo(tmp_path, monkeypatch):
+    """A host whose multicast follows its default route (eth0 here) would carry a stock python-can
+    bus's frames onto its network: the check says so without sending anything (the route table is
+    what an `ip` on such a host prints)."""
+    import bench.can.interfaces as ifc
+
+    ip = tmp_path / "ip"
+    ip.write_text("#!/bin/sh\n"
+                  'case "$*" in\n'
+                  '  "route get "*) echo "multicast $3 dev eth0 src 192.0.2.2 uid 0" ;;\n'
+                  '  "route show 224.0.0.0/4") echo "224.0.0.0/4 dev eth0 scope link" ;;\n'
+                  "  *) exit 1 ;;\n"
+                  "esac\n")
+    ip.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{tmp_path}:{os.environ['PATH']}")
+
+    def no_send(*a, **k):
+        raise AssertionError("a multicast frame was sent while the group is routed through eth0")
+
+    monkeypatch.setattr(ifc, "multicast_probe", no_send)
+    reason = ifc.ensure_multicast_route(GROUP)
+    assert reason and "routed through eth0" in reason and "not lo" in reason
+
+
 # ------------------------------------------------------------------ between processes (udp_multicast)
 @pytest.fixture(scope="module")
 def multicast():

@@ -328,56 +328,76 @@ def open_check(spec: str | CanConfig | None, bitrate: object = None) -> CanConfi
 
 
 def multicast_probe(group: str = DEFAULT_MULTICAST_GROUP, port: int | None = None, timeout_s: float = 1.0,
-                    stock: bool = False) -> bool:
-    """True when a frame sent on ``udp_multicast`` comes back to a second bus of this process
-    (``stock``: python-can's own UdpMulticastBus, which needs a multicast route; else the
-    bench's loopback bus)."""
+                    stock: bool = False, tx: str | None = None, rx: str | None = None) -> bool:
+    """True when a frame sent on ``udp_multicast`` comes back to a second bus of this process.
+    ``tx`` / ``rx``: "stock" (python-can's own UdpMulticastBus, which needs a multicast route) or
+    "bench" (the bench's loopback bus); both default to "stock" with ``stock`` set, else "bench"."""
     import random
 
     import can
 
     port = port or random.randint(20000, 60000)
 
-    def mk():
-        if stock:
+    def mk(kind: str):
+        if kind == "stock":
             return can.Bus(interface="udp_multicast", channel=group, port=port, ignore_config=True)
         from bench.can.udp import BenchUdpMulticastBus
 
         return BenchUdpMulticastBus(channel=group, port=port)
 
+    default = "stock" if stock else "bench"
     try:
-        with mk() as rx, mk() as tx:
-            tx.send(can.Message(arbitration_id=0x7FF, data=b"probe", is_extended_id=False))
-            return rx.recv(timeout_s) is not None
+        with mk(rx or default) as r, mk(tx or default) as t:
+            t.send(can.Message(arbitration_id=0x7FF, data=b"probe", is_extended_id=False))
+            return r.recv(timeout_s) is not None
     except (OSError, can.CanError):
         return False
 
 
+def _route_dev(ip: str, group: str) -> str | None:
+    """The interface the kernel routes ``group`` through (``ip route get``), None if unknown."""
+    import re
+    import subprocess
+
+    r = subprocess.run([ip, "route", "get", group], capture_output=True, text=True)
+    m = re.search(r"\bdev (\S+)", r.stdout)
+    return m.group(1) if r.returncode == 0 and m else None
+
+
 def ensure_multicast_route(group: str = DEFAULT_MULTICAST_GROUP) -> str | None:
     """Make udp_multicast work on this host for stock python-can tools too (``can.logger``,
-    a client using ``can.Bus``); None when it works, else the reason it cannot.
+    a client using ``can.Bus``) and keep it on this host; None when it works, else the reason.
 
     The bench's own bus needs no route (it picks the loopback interface itself); python-can's
-    joins on the routed interface, so a loopback-only host needs ``ip link set lo multicast on;
-    ip route add 224.0.0.0/4 dev lo`` (SPEC 10); that is tried (root only) when the probe
-    fails and no multicast route exists."""
+    sends and joins on the routed interface, so a stock tool on a host whose multicast follows the
+    default route would put its frames on that network. Nothing stock is sent until the group is
+    routed through ``lo``: when it is not and no multicast route exists, ``ip link set lo
+    multicast on; ip route add 224.0.0.0/4 dev lo`` (SPEC 10) is tried (root only). Then a frame
+    must come back stock to stock, stock to the bench and the bench to stock."""
     import shutil
     import subprocess
 
-    if multicast_probe(group, stock=True):
-        return None
     ip = shutil.which("ip")
     if not ip:
-        return "udp_multicast does not work here and there is no 'ip' tool to add a multicast route"
-    routes = subprocess.run([ip, "route", "show", "224.0.0.0/4"], capture_output=True, text=True).stdout
-    if not routes.strip():
+        return "there is no 'ip' tool to check that udp_multicast to the group stays on lo"
+    dev = _route_dev(ip, group)
+    if dev != "lo":
+        routes = subprocess.run([ip, "route", "show", "224.0.0.0/4"], capture_output=True, text=True).stdout
+        if routes.strip():
+            return (f"multicast to {group} is routed through {dev or 'an unknown interface'} ({routes.strip()}), "
+                    "not lo: a stock python-can bus would send onto that network")
         for cmd in ([ip, "link", "set", "lo", "multicast", "on"], [ip, "route", "add", "224.0.0.0/4", "dev", "lo"]):
             r = subprocess.run(cmd, capture_output=True, text=True)
             if r.returncode != 0:
-                return f"udp_multicast does not work and `{' '.join(cmd[1:])}` failed: {r.stderr.strip()}"
-        if multicast_probe(group, stock=True):
-            return None
-    return f"udp_multicast frames on {group} do not come back on this host (routes: {routes.strip() or 'none'})"
+                return (f"multicast to {group} is routed through {dev or 'an unknown interface'}, not lo, and "
+                        f"`{' '.join(cmd[1:])}` failed: {r.stderr.strip()}")
+        if _route_dev(ip, group) != "lo":
+            return f"multicast to {group} is still not routed through lo after adding the route"
+    pairs = (("stock", "stock"), ("stock", "bench"), ("bench", "stock"))
+    failed = [f"{a} -> {b}" for a, b in pairs if not multicast_probe(group, tx=a, rx=b)]
+    if not failed:
+        return None
+    return f"udp_multicast frames on {group} (routed through lo) do not come back: {', '.join(failed)}"
 
 
 def enlarge_receive_buffer(bus: Any, size_bytes: int = 4 << 20) -> int:
