@@ -436,8 +436,8 @@ def test_only_characteristics_that_act_on_the_configured_bench_are_offered(exper
 @pytest.mark.parametrize("options, says", [
     (["--port", "70000"], "--port 70000: outside 1..65535"),
     (["--port", "-1"], "--port -1: outside 1..65535"),
-    (["--dt", "0.003"], "--dt 0.003 with --rate 20 Hz (bench run's log task): period 0.05 s is not a whole multiple"),
-    (["--dt", "0.06"], "--dt 0.06: must be > 0 and at most 0.05 s"),
+    (["--dt", "0.003"], "the logging period must be a whole number k of physics steps (--dt 0.003 s)"),
+    (["--dt", "0.06"], "--dt 0.06: must be at least 1e-06 s and at most 0.05 s"),
     (["--rate", "5000"], "--rate 5000 Hz: must be > 0 and at most the physics rate 1000 Hz"),
     (["--rate", "2.5"], "daq.rate_Hz=2.5 must be a whole multiple of analyzer_rate_Hz=1"),
     (["-o", "DIR"], "cannot write the A2L there (Is a directory)"),
