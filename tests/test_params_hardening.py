@@ -26,12 +26,14 @@ CYCLE_CSV = "time_s,speed_kmh\n0,0\n10,30\n20,0\n"
 
 
 # ------------------------------------------------------------------ tables and values
-def test_setting_one_key_of_a_table_keeps_the_benchs_defaults_for_its_other_keys():
+def test_setting_one_key_of_a_table_keeps_the_benchs_defaults_for_its_other_keys(tmp_path):
     """The bench's servo stops at the closed plate (7 deg) and the series generator has its own ratings:
     a --set of another key of the table must not put the table class's own defaults back."""
     servo = load_params("stationary", ["servo.rate_limit_deg_per_s=300"]).servo
     assert servo == dataclasses.replace(BenchParams().servo, rate_limit_deg_per_s=300.0) and servo.travel_min_deg == 7
-    em2 = load_params("cycle", ["hybrid.em2.max_power_W=9e4"]).hybrid.em2
+    csv = tmp_path / "my.csv"
+    csv.write_text(CYCLE_CSV)
+    em2 = load_params("cycle", ["hybrid.em2.max_power_W=9e4", f"cycle.csv={csv}"]).hybrid.em2
     assert em2 == dataclasses.replace(HybridParams().em2, max_power_W=9e4) and em2.gear_ratio == 1.0
 
 
@@ -103,8 +105,10 @@ READ = [
                  "engine.ecu.hot_wire_tau_s=0.05"]),
     ("step_up", ["faults.map_sensor_offset.enabled=true"]),
     ("step_up", ["engine.ecu.accel_enrichment.enabled=true", "engine.ecu.accel_enrichment.gain_per_kPa_per_s=0.01"]),
-    ("cycle", ["hybrid.topology=parallel", "hybrid.shift_dwell_s=30", "vehicle.gearbox_efficiency=0.9"]),
-    ("cycle", ["hybrid.em1.max_power_W=1e4"]),
+    # (a CSV trace: the named cycles' data may be absent; the trace does not change what is read)
+    ("cycle", ["hybrid.topology=parallel", "hybrid.shift_dwell_s=30", "vehicle.gearbox_efficiency=0.9",
+               "cycle.csv={csv}"]),
+    ("cycle", ["hybrid.em1.max_power_W=1e4", "cycle.csv={csv}"]),
     ("stationary", ["brake.mode=torque", "brake.torque_setpoint_Nm=50"]),
     ("cycle", ["cycle.csv={csv}"]),  # the shipped file's cycle.name is not the user's: no error
 ]
@@ -117,9 +121,12 @@ def test_the_same_settings_where_the_run_reads_them_are_accepted(experiment, set
     load_params(experiment, [s.format(csv=csv) for s in sets])
 
 
-def test_every_shipped_experiment_still_loads():
-    for name in shipped():
-        load_params(name)
+def test_every_shipped_experiment_still_loads(tmp_path):
+    csv = tmp_path / "my.csv"
+    csv.write_text(CYCLE_CSV)
+    have_cycles = (Path(__file__).resolve().parents[2] / "shared" / "data" / "drive_cycles").is_dir()
+    for name in shipped():  # (the named drive cycles are read from ../shared when it is there)
+        load_params(name, [] if name != "cycle" or have_cycles else [f"cycle.csv={csv}"])
 
 
 NONSENSE = [

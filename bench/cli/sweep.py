@@ -60,6 +60,8 @@ def stop_signals():
     """SIGTERM and SIGHUP stop a sweep as Ctrl-C does (KeyboardInterrupt: every finished point is
     kept, ``--resume`` runs the rest); yields a :class:`StopState` that says which signal it was.
     The handlers before are restored after. (Main thread only.)"""
+    from bench.sweep.execute import STOP_REQUESTED
+
     state = StopState()
     if threading.current_thread() is not threading.main_thread():
         yield state
@@ -67,14 +69,17 @@ def stop_signals():
 
     def stop(signum, frame):
         state.signum = int(signum)
+        STOP_REQUESTED.set()  # (for when the exception below is dropped: see STOP_REQUESTED)
         raise KeyboardInterrupt
 
+    STOP_REQUESTED.clear()
     old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         yield state
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        STOP_REQUESTED.clear()
 
 
 def main(args: argparse.Namespace) -> int:

@@ -68,6 +68,17 @@ def start_method() -> str:
 
 
 PRELOAD = ("bench.sweep.execute", "bench.runner", "bench.dyno", "bench.params")
+# set by the command's signal handler (bench.cli.sweep.stop_signals) beside the KeyboardInterrupt it
+# raises: that exception can land where Python drops it (a fork handler, a finalizer), so the
+# runners also look at this between rows and every wait (<= 0.5 s), and stop as Ctrl-C stops them
+STOP_REQUESTED = threading.Event()
+STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+
+
+def check_stop() -> None:
+    """KeyboardInterrupt when a stop was asked for (:data:`STOP_REQUESTED`)."""
+    if STOP_REQUESTED.is_set():
+        raise KeyboardInterrupt
 SHUTDOWN_S = 5.0  # a worker asked to stop is killed after this long
 CLUSTER_HINT = "pip install -e '.[cluster]'"
 
@@ -303,6 +314,7 @@ class Runner:
             if on_row is not None:
                 on_row(row)
             bar.add(row)
+            check_stop()
 
         already = len(finished)
         try:
@@ -353,6 +365,7 @@ def _worker_main(conn, blob: bytes) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for sig in (signal.SIGTERM, signal.SIGHUP):  # (a fork has the parent's handlers)
         signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)  # (and the mask _start held them with)
     try:
         task = pickle.loads(blob)
         task.setup()
@@ -426,8 +439,14 @@ class LocalRunner(Runner):
 
     def _start(self, n: int) -> None:
         ctx = self._context()
-        while len(self.workers) < n:
-            self.workers.append(_Worker(ctx, self.blob))
+        # a stop signal waits until the workers are started: its KeyboardInterrupt raised inside a
+        # fork's at-fork handlers would be dropped ("Exception ignored") and the sweep go on
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        try:
+            while len(self.workers) < n:
+                self.workers.append(_Worker(ctx, self.blob))
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
     def _run(self, todo, record, bar) -> None:
         queue = deque(todo)
@@ -439,6 +458,7 @@ class LocalRunner(Runner):
                     w.conn.send(w.point)
             waitables = [w.conn for w in self.workers] + [w.proc.sentinel for w in self.workers]
             ready = wait(waitables, timeout=0.5)
+            check_stop()
             for w in list(self.workers):
                 if w.conn in ready:
                     try:
