@@ -67,14 +67,22 @@ def run(experiment: str = "tes_rising", overrides: Mapping[str, Any] | None = No
         params_files: Iterable[str | Path] = (), out: str | Path | None = None, **options: Any) -> Run:
     """Run an experiment and return its :class:`Run`; ``options`` are ``run_experiment``'s
     (``speed``, ``dt_s``, ``rate_Hz``, ``duration_s``, ``can``, ``rerun``, ``logs_root``, ...)."""
+    import inspect
+
     from bench.params import load_params
     from bench.runner import run_experiment
 
+    allowed = [n for n, q in inspect.signature(run_experiment).parameters.items()
+               if q.kind is q.KEYWORD_ONLY and n not in ("out", "write_files")]
+    if "write_files" in options:
+        raise ConfigError("bench.run: write_files is not an option of bench.run (its Run is a run folder); use "
+                          "bench.runner.run_experiment(..., write_files=False) for a run without files")
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ConfigError(f"bench.run: unknown option(s) {', '.join(unknown)}; the options are {', '.join(allowed)}")
     sets = [_format_override(k, v) for k, v in (overrides or {}).items()]
     params = load_params(experiment, sets, [str(f) for f in params_files])
     res = run_experiment(params, out=out, **options)
-    if res.run_dir is None:
-        raise ConfigError("bench.run: write_files=False runs have no run folder; use bench.runner.run_experiment")
     return load_run(res.run_dir)
 
 

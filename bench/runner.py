@@ -94,6 +94,9 @@ def check_run_options(params: BenchParams, *, speed, dt_s: float, rate_Hz: float
     if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and DT_MIN_S <= dt_s <= DT_MAX_S):
         raise ConfigError(f"--dt {dt_s!r}: must be at least {DT_MIN_S:g} s and at most {DT_MAX_S:g} s (1 ms default, "
                           "10 ms as in the thesis)")
+    for name, v in (("--rate", rate_Hz), ("--duration", duration_s)):  # (the library passes anything)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise ConfigError(f"{name} {v!r}: a number is expected")
     rate = float(rate_Hz if rate_Hz is not None else params.daq.rate_Hz)
     what = "--rate" if rate_Hz is not None else "daq.rate_Hz"
     if not (math.isfinite(rate) and rate > 0) or rate > 1.0 / dt_s * (1 + 1e-9):

@@ -8,12 +8,14 @@ prints the lean excursion after the torque step (thesis Fig. 5.5: a faster film,
 
 from __future__ import annotations
 
+import argparse
 import tempfile
 
 import bench
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         for tau in (1.0, 0.5):
             run = bench.run("step_up", overrides={"engine.wall_wetting.tau_s": tau}, out=f"{tmp}/tau{tau}")

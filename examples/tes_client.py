@@ -65,8 +65,11 @@ def parse_fault(text: str) -> tuple[str, float, float]:
     return parts[0], start, start + duration
 
 
-def _fmt(v: object) -> str:
-    return "n/a" if isinstance(v, float) and v != v else str(v)  # NaN: not available
+def _fmt(v: object, digits: int = 1) -> str:
+    """A decoded value as the client prints it: rounded; NaN (all bits set) "n/a"; "?" not seen yet."""
+    if isinstance(v, float):
+        return "n/a" if v != v else f"{v:.{digits}f}"
+    return str(v)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -156,12 +159,15 @@ def main(argv: list[str] | None = None) -> int:
                         bus.send(sender.message(valve))  # keep-alive: unchanged configuration
                     due += a.period_s
                 if now >= next_print:
-                    print(f"t={now - t0:6.2f} s  speed={seen.get('engine_speed_rpm', '?')} rpm  "
-                          f"MAP={seen.get('engine_map_kPa', '?')} kPa  "
-                          f"throttle={seen.get('throttle_angle_deg', '?')}/{seen.get('throttle_setpoint_deg', '?')} deg  "
-                          f"valve={seen.get('valve_command', '?')} pos={seen.get('valve_position', '?')} "
-                          f"openings={seen.get('valve_openings', '?')}  lambda={_fmt(seen.get('engine_lambda', '?'))}  "
-                          f"watchdog={seen.get('can_watchdog_state', '?')} owner={seen.get('can_control_owner', '?')}",
+                    g = seen.get
+                    valve = (f"valve={_fmt(g('valve_command', '?'), 0)} pos={_fmt(g('valve_position', '?'), 2)} "
+                             f"openings={_fmt(g('valve_openings', '?'), 0)}  " if "valve_position" in seen
+                             else "valve: none (not a TES run)  " if seen else "")
+                    print(f"t={now - t0:6.2f} s  speed={_fmt(g('engine_speed_rpm', '?'))} rpm  "
+                          f"MAP={_fmt(g('engine_map_kPa', '?'))} kPa  "
+                          f"throttle={_fmt(g('throttle_angle_deg', '?'))}/{_fmt(g('throttle_setpoint_deg', '?'))} deg  "
+                          f"{valve}lambda={_fmt(g('engine_lambda', '?'), 3)}  "
+                          f"watchdog={_fmt(g('can_watchdog_state', '?'), 0)} owner={_fmt(g('can_control_owner', '?'), 0)}",
                           flush=True)
                     next_print += 0.5
                 drain(bus, max(0.0, min(due, next_print) - time.monotonic()))

@@ -27,8 +27,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("key", help="KEY=v1,v2,... (a --set key and its values), or 'default'")
     ap.add_argument("--out", default=None, help="folder for the sweeps (default: a temporary one)")
     ns, rest = ap.parse_known_args(argv)
-    from bench.cli.__main__ import main as bench_main
-
     if ns.key == "default":
         key, values = None, [None]
     else:
@@ -36,7 +34,15 @@ def main(argv: list[str] | None = None) -> int:
         values = [v.strip() for v in text.split(",") if v.strip()]
         if not key or not values:
             ap.error("give KEY=v1,v2,...")
-    root = Path(ns.out) if ns.out else Path(tempfile.mkdtemp(prefix="border-sens-"))
+    if ns.out is None:  # a temporary folder, removed at the end
+        with tempfile.TemporaryDirectory(prefix="border-sens-") as tmp:
+            return _sweeps(key, values, Path(tmp), rest, keep=False)
+    return _sweeps(key, values, Path(ns.out), rest, keep=True)
+
+
+def _sweeps(key, values, root: Path, rest: list[str], keep: bool) -> int:
+    from bench.cli.__main__ import main as bench_main
+
     print(f"# border frequency over {key or 'the shipped parameters'}; bench sweep border {' '.join(rest)}")
     print(f"# machine: {platform.node()} {platform.machine()} python {platform.python_version()}")
     print(f"{'value':>10}  {'tau_s':>5}  {'border_Hz':>9}  {'bracket_Hz':>17}  {'ratio':>5}  {'s':>5}  note")
@@ -60,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
                 ra = f"{float(r['ratio']):.2f}" if r["ratio"] else "-"
                 print(f"{v or 'shipped'!s:>10}  {float(r['tau_s']):>5g}  {b:>9}  {br:>17}  {ra:>5}  {dt:>5.1f}  "
                       f"{r['note']}")
-    print(f"# sweeps in {root}")
+    print(f"# sweeps in {root}" if keep else "# (the sweep folders were temporary; --out DIR keeps them)")
     return 0
 
 

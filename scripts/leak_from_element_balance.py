@@ -67,7 +67,10 @@ def solve(co_pct: float, o2_pct: float, comp=None) -> tuple[float, float]:
     return lam_for(f), f
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args(argv)
     comp = diluted_model()
     ref = comp(1.0, 0.0)
     print(f"model gas at lambda 1 (the TES loop's mean point, {SPEED_RPM:g} rpm, throttle {THROTTLE_DEG} deg): "
