@@ -306,3 +306,38 @@ def test_the_chemistry_fitted_at_the_map_points_gives_their_co_and_hc():
         chem.dry_fractions(prod, dry)
         assert 100 * dry[chem.CO] == pytest.approx(m.co_pct[k], rel=0.01, abs=0.005)
         assert 1e6 * dry[chem.HC] / 3.0 == pytest.approx(m.hc_ppm[k], rel=0.02, abs=5.0)  # C1 -> ppm C3
+
+
+# ---------------------------------------------------------------- the settled start with ECU errors
+@pytest.mark.parametrize("eta_v_error, fuel_scale, closed, air_estimate", [
+    (1.1, 1.0, True, "speed_density"), (1.0, 1.1, True, "speed_density"), (0.9, 1.0, True, "speed_density"),
+    (1.0, 1.1, True, "hot_wire"), (1.0, 1.5, True, "speed_density"),  # the last: the correction at its limit
+    (1.1, 1.0, False, "speed_density"), (1.0, 1.1, False, "speed_density"), (1.0, 0.9, False, "hot_wire"),
+])
+def test_a_run_with_ecu_errors_starts_settled(eta_v_error, fuel_scale, closed, air_estimate):
+    # SPEC 3: the run starts in the state it settles to, the controller settled too: over the first
+    # second lambda and the correction hold (on average over the switching loop's cycle) the values
+    # of the settled run (an unsettled start moved from lambda 0.935 to 0.97 in 0.6 s)
+    p = EngineParams()
+    cl = dataclasses.replace(p.ecu.lambda_control, enabled=closed)
+    p = dataclasses.replace(p, ecu=dataclasses.replace(p.ecu, eta_v_error=eta_v_error, fuel_scale=fuel_scale,
+                                                      lambda_control=cl, air_estimate=air_estimate))
+    e = SIEngine(p)
+    e.reset(2000.0, throttle_deg=20.0)
+    dt, n = 1e-3, 3000
+    lam, corr = np.empty(n), np.empty(n)
+    for k in range(n):
+        e.step(k * dt, dt, 20.0, speed_rpm=2000.0)
+        lam[k], corr[k] = e.y.lambda_, e.y.fuel_correction
+    first, settled = slice(0, 1000), slice(2000, 3000)
+    err = (eta_v_error if air_estimate == "speed_density" else 1.0) * fuel_scale  # fuel / stoichiometric
+    limit = p.ecu.lambda_control.limit
+    want_corr = min(max(1.0 / err - 1.0, -limit), limit) if closed else 0.0
+    want_lam = 1.0 / (err * (1.0 + want_corr))
+    for part in (first, settled):
+        assert lam[part].mean() == pytest.approx(want_lam, abs=3e-3)
+        assert corr[part].mean() == pytest.approx(want_corr, abs=4e-3)
+    assert lam[first].mean() == pytest.approx(lam[settled].mean(), abs=3e-3)
+    assert corr[first].mean() == pytest.approx(corr[settled].mean(), abs=3e-3)
+    if not closed or abs(1.0 / err - 1.0) > limit:  # no switching: nothing moves at all
+        assert np.ptp(lam) < 1e-9 and np.ptp(corr) < 1e-12

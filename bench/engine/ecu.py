@@ -4,15 +4,21 @@
   exact discretisation) or speed density at the port (the port flow x ``eta_v_error``, the ECU's
   own eta_v table being off by that factor);
 * deceleration fuel cut-off with hysteresis on speed: on when the throttle is closed (at or
-  below ``fuel_cut_throttle_deg``) above ``fuel_cut_min_omega``, off again when it opens or the
-  speed falls below ``fuel_cut_resume_omega``;
-* acceleration enrichment on the MAP rise rate: ``gain x dp/dt``, limited to ``max``, decaying
-  with ``tau`` (exact);
+  below ``fuel_cut_throttle_deg``) above ``fuel_cut_min_rad_s``, off again when it opens or the
+  speed falls below ``fuel_cut_resume_rad_s``;
+* acceleration enrichment on the MAP rise rate: ``gain x dp/dt`` (gain in 1 / (Pa/s) = s/Pa),
+  limited to ``max``, decaying with ``tau`` (exact);
 * fuel command (eq. 5.14): air / AFs x (1 + closed-loop correction) x (1 + enrichment) x
   ``fuel_scale``; none while cut or stalled;
 * switching lambda sensor (eq. 5.19, first order, exact) and the switching controller of
   appendix E's pseudo code: ramp the correction toward the other side, jump at each switch,
-  limit its amplitude.
+  limit its amplitude. Two departures from the pseudo code, on purpose: it lowers the fuel while
+  lambda > 1, which would drive a lean engine leaner (a sign slip: the loop must be negative
+  feedback), so here a lean sensor *raises* the fuel; and it adds its correction to the fuel, while
+  here the correction is a fraction that multiplies the command, x (1 + correction), so the same
+  ramp, jump and limit act alike at every load;
+* the settled state (:func:`settle`): the loop's correction where it gives lambda = 1 (clipped to
+  its limit), the sensor at the lambda that results.
 
 Constants: an :data:`ECU` record; per step size an :data:`ECU_COEFFS` record; state: an
 :data:`ECU_STATE` record (part of the engine's state; ``bench validate`` keeps its own).
@@ -25,6 +31,7 @@ import math
 import numpy as np
 
 from bench._jit import njit
+from bench.engine.exhaust import charge_lambda
 
 ECU = np.dtype([
     ("afs", "f8"),  # stoichiometric air/fuel ratio the ECU meters for
@@ -36,9 +43,10 @@ ECU = np.dtype([
     ("ramp_per_s", "f8"), ("jump", "f8"), ("limit", "f8"),  # switching controller (app. E)
     ("sensor_tau_s", "f8"), ("switch_lambda", "f8"),  # switching sensor (eq. 5.19)
     ("enrichment", np.int64),  # acceleration enrichment on
-    ("enrichment_gain_per_Pa_s", "f8"), ("enrichment_tau_s", "f8"), ("enrichment_max", "f8"),
+    ("enrichment_gain_s_per_Pa", "f8"),  # enrichment fraction per (Pa/s) of MAP rise
+    ("enrichment_tau_s", "f8"), ("enrichment_max", "f8"),
     ("fuel_cut", np.int64),  # deceleration fuel cut-off on
-    ("fuel_cut_throttle_deg", "f8"), ("fuel_cut_min_omega", "f8"), ("fuel_cut_resume_omega", "f8"),
+    ("fuel_cut_throttle_deg", "f8"), ("fuel_cut_min_rad_s", "f8"), ("fuel_cut_resume_rad_s", "f8"),
 ])
 ECU_COEFFS = np.dtype([
     ("hot_wire_lag", "f8"),  # 1 - exp(-dt / tau_hot_wire)
@@ -80,9 +88,9 @@ def fuel_cut(st, e, throttle_deg: float, omega: float) -> bool:
     cut = st.fuel_cut != 0
     if e.fuel_cut != 0:
         closed = throttle_deg <= e.fuel_cut_throttle_deg
-        if not cut and closed and omega > e.fuel_cut_min_omega:
+        if not cut and closed and omega > e.fuel_cut_min_rad_s:
             cut = True
-        elif cut and (not closed or omega < e.fuel_cut_resume_omega):
+        elif cut and (not closed or omega < e.fuel_cut_resume_rad_s):
             cut = False
     else:
         cut = False
@@ -95,7 +103,7 @@ def enrichment(st, e, c, p: float, p_old: float, dt: float) -> None:
     """Acceleration enrichment on the MAP rise rate (its state advances)."""
     if e.enrichment != 0:
         dpdt = (p - p_old) / dt
-        target = min(e.enrichment_gain_per_Pa_s * max(dpdt, 0.0), e.enrichment_max)
+        target = min(e.enrichment_gain_s_per_Pa * max(dpdt, 0.0), e.enrichment_max)
         v = st.enrichment
         v = max(target, v * c.enrichment_decay)
         st.enrichment = v
@@ -105,7 +113,8 @@ def enrichment(st, e, c, p: float, p_old: float, dt: float) -> None:
 
 @njit(cache=True, inline="always")
 def injection_kgps(st, e, air_est: float, cut: bool, stalled: bool) -> float:
-    """The fuel command (eq. 5.14): air / AFs with the closed-loop correction and the enrichment."""
+    """The fuel command (eq. 5.14): air / AFs with the closed-loop correction and the enrichment.
+    The correction multiplies the command (appendix E's pseudo code adds it: see the module)."""
     if cut or stalled:
         return 0.0
     m_inj = air_est / e.afs * (1.0 + st.fuel_correction) * (1.0 + st.enrichment) * e.fuel_scale
@@ -121,6 +130,8 @@ def lambda_control(st, e, c, lambda_at_sensor: float, dt: float, active: bool) -
     sens += (lambda_at_sensor - sens) * c.sensor_lag
     st.sensor_lambda = sens
     lean = sens > e.switch_lambda
+    # lean raises the correction, i.e. the fuel (appendix E's pseudo code lowers the fuel when
+    # lambda > 1: a sign slip, see the module)
     corr = st.fuel_correction
     if e.closed_loop != 0 and active:
         was_lean = st.lean != 0
@@ -130,3 +141,26 @@ def lambda_control(st, e, c, lambda_at_sensor: float, dt: float, active: bool) -
         corr = min(max(corr, -e.limit), e.limit)
     st.fuel_correction = corr
     st.lean = 1 if lean else 0
+
+
+@njit(cache=True)
+def settle(st, e, c, air_kgps: float, lambda_max: float) -> float:
+    """Put the ECU state ``st`` in the steady state at the true port air flow ``air_kgps`` (= the
+    throttle flow): the air estimate that its meter gives there, no enrichment, no cut-off, the
+    closed-loop correction where it gives lambda = 1 (clipped to its limit; open loop none) and
+    the switching sensor at the lambda that results; returns the fuel command (eq. 5.14, kg/s)."""
+    st.hot_wire_kgps = air_kgps
+    st.enrichment = 0.0
+    st.fuel_cut = 0
+    st.fuel_correction = 0.0
+    air_est = air_estimate_kgps(st, e, c, air_kgps, air_kgps)
+    if e.closed_loop != 0:
+        m0 = injection_kgps(st, e, air_est, False, False)  # the command without a correction
+        # 1 + correction = the stoichiometric fuel / the command without it (= the lambda without it)
+        corr = air_kgps / e.afs / m0 - 1.0 if m0 > 0.0 else e.limit
+        st.fuel_correction = min(max(corr, -e.limit), e.limit)
+    m_inj = injection_kgps(st, e, air_est, False, False)
+    lam = charge_lambda(air_kgps, m_inj, e.afs, lambda_max)
+    st.sensor_lambda = lam
+    st.lean = 1 if lam > e.switch_lambda else 0
+    return m_inj

@@ -19,7 +19,7 @@ import numpy as np
 from bench import _jit
 from bench.component import Component, Input, NumericalFault, OperatingPoint, copy_into, record, zero
 from bench.config import ConfigError
-from bench.engine import air_path, chemistry as chem, core, exhaust
+from bench.engine import air_path, chemistry as chem, core, ecu, exhaust
 from bench.engine.fuel_film import film_steady_kg
 from bench.engine.params import KAPPA_AIR, R_AIR, EngineParams
 from bench.engine.stationary_map import SHIPPED_MAP, AirMap, build_air_map, load_map
@@ -97,10 +97,10 @@ def make_constants(p: EngineParams, afs: float, inertia_kgm2: float):
     e.eta_v_error, e.fuel_scale = ecu.eta_v_error, ecu.fuel_scale
     e.closed_loop, e.ramp_per_s, e.jump, e.limit = int(cl.enabled), cl.ramp_per_s, cl.jump, cl.limit
     e.sensor_tau_s, e.switch_lambda = lp.sensor_tau_s, lp.sensor_switch_lambda
-    e.enrichment, e.enrichment_gain_per_Pa_s = int(ae.enabled), ae.gain_per_kPa_per_s * 1e-3
+    e.enrichment, e.enrichment_gain_s_per_Pa = int(ae.enabled), ae.gain_per_kPa_per_s * 1e-3
     e.enrichment_tau_s, e.enrichment_max = ae.tau_s, ae.max_fraction
     e.fuel_cut, e.fuel_cut_throttle_deg = int(dfco.enabled), dfco.throttle_max_deg
-    e.fuel_cut_min_omega, e.fuel_cut_resume_omega = dfco.min_speed_rpm * math.pi / 30.0, dfco.resume_speed_rpm * math.pi / 30.0
+    e.fuel_cut_min_rad_s, e.fuel_cut_resume_rad_s = dfco.min_speed_rpm * math.pi / 30.0, dfco.resume_speed_rpm * math.pi / 30.0
     q = k.torque
     q.rich_peak_lambda, q.rich_peak_gain, q.lean_gain = tq.rich_peak_lambda, tq.rich_peak_gain, tq.lean_efficiency_gain
     q.misfire_lambda, q.misfire_width = tq.misfire_lambda, tq.misfire_width
@@ -291,7 +291,9 @@ class SIEngine(EngineReadings, Component):
     # ------------------------------------------------------------ state
     def reset(self, speed_rpm: float, throttle_deg: float | None = None, torque_Nm: float | None = None) -> None:
         """Put the engine in the steady state of an operating point: manifold balanced, film
-        X m_inj tau, lambda = 1 everywhere in the delay lines, controller centred."""
+        X m_inj tau of the ECU's settled command, the delay lines filled with the lambda it gives
+        (1 with the loop closed unless its correction is at its limit; the errors' lambda open
+        loop), the controller settled (``bench.engine.ecu.settle``)."""
         if throttle_deg is None:
             if torque_Nm is None:
                 raise ValueError("reset needs throttle_deg or torque_Nm")
@@ -303,16 +305,15 @@ class SIEngine(EngineReadings, Component):
         w = self._omega(speed_rpm)
         p = self.steady_map_Pa(throttle_deg, speed_rpm)
         air = air_path.pumping_flow_kgps(w, p, self._wot(w), k.air)
-        m_inj = air / k.ecu.afs * k.ecu.fuel_scale
         s = self.state
         zero(s)
+        # the ECU settled (its correction where it gives lambda 1, else the lambda its errors give)
+        m_inj = ecu.settle(s.ecu, k.ecu, self.coeffs.ecu, air, k.exhaust.lambda_max)
+        lam = float(s.ecu.sensor_lambda)
         s.manifold_pressure_Pa = p
         s.film_mass_kg = film_steady_kg(m_inj, p, w, k.film)
-        s.ecu.sensor_lambda = 1.0 / k.ecu.fuel_scale
         s.omega_rad_s = w
-        s.ecu.hot_wire_kgps = air
         s.throttle_deg = throttle_deg
-        lam = air / (k.ecu.afs * m_inj)
         ch = self.charge
         _exhaust_state(lam, air, w, 1.0, k, self.tables, ch)
         ch.mass_flow_kgps = air + m_inj
