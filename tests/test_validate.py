@@ -76,6 +76,27 @@ def test_without_film_and_delays_the_model_is_the_quasi_stationary_baseline():
     np.testing.assert_allclose(tr.lambda_meter[1:], quasi_stationary(air, fuel, 1.0, AFS)[1:], rtol=1e-3)
 
 
+@pytest.mark.parametrize("closed", [True, False])
+def test_the_model_ecu_starts_settled_with_its_errors(closed):
+    # sample 0 is the settled state (bench.engine.ecu.settle, as the engine's reset): with the loop
+    # closed the correction that gives lambda 1, open loop the lambda its errors give; the first
+    # second holds the state the path settles to (on average over the switching loop's cycle)
+    from bench.validate.model import EcuModel
+
+    t, om, p = _grid(4.0, 0.001)
+    air = np.full(t.size, 0.01)
+    ecu = EcuModel(afs=AFS, eta_v_error=1.1, closed_loop=closed)
+    tr = simulate(t, om, p, air, None, PathParams(fuel_scale=1.05), 0.01, AFS, ecu=ecu)
+    lam = tr.lambda_cylinder
+    first, settled = lam[t < 1.0].mean(), lam[t > 3.0].mean()
+    want = 1.0 if closed else 1.0 / (1.1 * 1.05)
+    assert first == pytest.approx(want, abs=3e-3) and settled == pytest.approx(want, abs=3e-3)
+    # the map-only baseline is the same open-loop ECU (its metering, eq. 5.14, and eq. 5.15)
+    assert quasi_stationary(air, None, 1.05, AFS, eta_v_error=1.1)[0] == pytest.approx(1.0 / (1.1 * 1.05), rel=1e-12)
+    if not closed:
+        assert np.ptp(lam) < 1e-9
+
+
 # ------------------------------------------------------------------ a log the bench writes itself
 @pytest.fixture(scope="module")
 def bench_log(tmp_path_factory):

@@ -100,10 +100,17 @@ def eta_v(wot: float, p_man: float, a) -> float:
 
 
 @njit(cache=True)
-def pumping_flow_kgps(omega: float, p_man: float, wot: float, a) -> float:
-    """m_dot = rho eta_v V_d omega / (4 pi) (eq. 5.4-5.5, 5.7), ``wot`` the WOT eta_v at ``omega``."""
+def charge_flow_kgps(omega: float, p_man: float, eta: float, a) -> float:
+    """m_dot = rho eta_v V_d omega / (4 pi), rho = p / (R T) (eq. 5.4-5.5) at the volumetric
+    efficiency ``eta`` (the engine's, :func:`eta_v`, or an ECU's logged VE)."""
     rho = p_man / a.rt_man
-    return rho * eta_v(wot, p_man, a) * a.v_d_m3 * omega / (4.0 * math.pi)
+    return rho * eta * a.v_d_m3 * omega / (4.0 * math.pi)
+
+
+@njit(cache=True)
+def pumping_flow_kgps(omega: float, p_man: float, wot: float, a) -> float:
+    """The engine's pumping flow (eq. 5.4-5.5, 5.7), ``wot`` the WOT eta_v at ``omega``."""
+    return charge_flow_kgps(omega, p_man, eta_v(wot, p_man, a), a)
 
 
 @njit(cache=True, inline="always")

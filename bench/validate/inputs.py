@@ -140,10 +140,14 @@ class Inputs:
 
 
 @njit(cache=True)
-def _speed_density(omega, p_Pa, a, tb, out):
-    """The engine's pumping flow (eq. 5.4-5.5, 5.7) at the logged speed and MAP."""
+def _speed_density(omega, p_Pa, a, tb, ve, out):
+    """The engine's pumping flow (eq. 5.4-5.5, 5.7) at the logged speed and MAP; with a logged VE
+    (``ve`` as long as ``omega``; else empty) the same law at eta_v = VE."""
     for k in range(omega.shape[0]):
-        out[k] = air_path.pumping_flow_kgps(omega[k], p_Pa[k], interp_w(tb.eta_omega, tb.eta_wot, omega[k]), a)
+        if ve.shape[0] > 0:
+            out[k] = air_path.charge_flow_kgps(omega[k], p_Pa[k], ve[k], a)
+        else:
+            out[k] = air_path.pumping_flow_kgps(omega[k], p_Pa[k], interp_w(tb.eta_omega, tb.eta_wot, omega[k]), a)
 
 
 @njit(cache=True)
@@ -263,16 +267,14 @@ def prepare(log: Log, params: BenchParams, opt: ValidateOptions) -> Inputs:
     if air == "speed_density":
         map_log = _fill(t, ch["engine.map_kPa"], "engine.map_kPa", log)
         air_log = np.empty(len(t))
-        _speed_density(omega_log, map_log * 1e3, a, tb, air_log)
-        eta_desc = ""
+        ve, eta_desc = np.zeros(0), ""
         if opt.eta_v == "logged":
             if "ecu.ve_pct" not in ch:
                 raise ConfigError(f"{src}: eta_v = 'logged' needs channel ecu.ve_pct (the ECU's VE in use); "
                                   "map the log's VE column to it, or use eta_v = 'model'")
             ve = _fill(t, ch["ecu.ve_pct"], "ecu.ve_pct", log) * 1e-2
-            # eq. 5.4-5.5 with eta_v = VE: m = rho VE V_d omega / (4 pi), rho = p / (R T)
-            air_log = map_log * 1e3 / a.rt_man * ve * a.v_d_m3 * omega_log / (4.0 * math.pi)
             eta_desc = ", eta_v = ecu.ve_pct"
+        _speed_density(omega_log, map_log * 1e3, a, tb, np.ascontiguousarray(ve, float), air_log)
         if "engine.manifold_temperature_K" in ch:  # rho = p / (R T) with the logged charge temperature
             tman = _fill(t, ch["engine.manifold_temperature_K"], "engine.manifold_temperature_K", log)
             air_log *= a.t_man_K / np.clip(tman, 200.0, 500.0)

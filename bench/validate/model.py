@@ -8,7 +8,7 @@ by the log's measured inputs:
 
 * wall wetting, ``bench.engine.fuel_film.film_step`` (eq. 5.12-5.13, exact for inputs held over a
   step), X and tau depending on MAP and speed as the engine's;
-* in-cylinder lambda = m_air / (AFs m_fc) (eq. 5.15);
+* in-cylinder lambda = m_air / (AFs m_fc) (eq. 5.15, ``bench.engine.exhaust.charge_lambda``);
 * the engine-cycle delay on the crank angle, ``bench.engine.lambda_path.cycle_delay`` (eq. 5.16);
 * the transport to the sensor, ``delay_model``: ``"plug_flow"`` (``lambda_path.plug_flow``,
   eq. 5.17-5.18; the exhaust density is held constant, an approximation: it moves with the molar
@@ -32,9 +32,11 @@ step where a held input gives the exact response to one varying linearly over it
 tau >> dt, the end for tau << dt). So the step shifts no delay (main shifted all by -1.5 steps:
 tests/test_validate_unbiased.py).
 
-When the log has no injected fuel, fuel is the ECU's (``bench.engine.ecu``): the air estimate
-(speed density: ``eta_v_error`` x the port air) / AFs x fuel scale x (1 + closed-loop correction),
-with the switching sensor and controller of appendix E on the lambda at the sensor position.
+When the log has no injected fuel, fuel is the ECU's (``bench.engine.ecu``: ``air_estimate_kgps``,
+``injection_kgps``): the air estimate (speed density: ``eta_v_error`` x the port air) / AFs x fuel
+scale x (1 + closed-loop correction), with the switching sensor and controller of appendix E on the
+lambda at the sensor position; sample 0 is the ECU's settled state (``ecu.settle``: with the loop
+closed the correction that gives lambda 1).
 
 Step k of the grid runs from t[k-1] to t[k] with the inputs of sample k held over it (a logged row
 is the state after the step that ends at its time, with that step's inputs, as the bench logs);
@@ -113,6 +115,14 @@ class EcuModel:
     switch_lambda: float = 1.0
 
 
+def _ecu_record(afs: float, ec: EcuModel):
+    """The engine's ECU record for the model ECU (speed density, no enrichment, no cut-off)."""
+    return record(ecu_m.ECU, afs=afs, hot_wire=0, hot_wire_tau_s=1.0, eta_v_error=ec.eta_v_error, fuel_scale=1.0,
+                  closed_loop=1 if ec.closed_loop else 0, ramp_per_s=ec.ramp_per_s, jump=ec.jump, limit=ec.limit,
+                  sensor_tau_s=ec.switch_tau_s, switch_lambda=ec.switch_lambda, enrichment=0, enrichment_tau_s=1.0,
+                  fuel_cut=0)
+
+
 @njit(cache=True, _nrt=False)
 def _simulate(t, omega, p_kPa, m_air, m_inj, use_ecu, fuel_scale, fs_slope, p_ref_kPa, afs, film, film_c, e, e_c,
               est, pipe, constant_delay, dead_time_s, sensor_tau_s, clip_output, meter_min, meter_max, cyc_c,
@@ -130,9 +140,12 @@ def _simulate(t, omega, p_kPa, m_air, m_inj, use_ecu, fuel_scale, fs_slope, p_re
     for k in range(n):
         p_Pa = p_kPa[k] * 1e3
         fs = fuel_scale * max(1.0 + fs_slope * (p_kPa[k] - p_ref_kPa), 0.05)
-        if k == 0:  # the settled state of the first sample
-            fi = m_air[0] * e.eta_v_error / afs * fs if use_ecu else m_inj[0] * fs
-            fi = max(fi, 0.0)
+        if k == 0:  # the settled state of the first sample (the ECU's: bench.engine.ecu.settle)
+            if use_ecu:
+                e.fuel_scale = fs
+                fi = ecu_m.settle(est, e, e_c, m_air[0], LAMBDA_MAX)
+            else:
+                fi = max(m_inj[0] * fs, 0.0)
             film_kg = fuel_film.film_steady_kg(fi, p_Pa, omega[0], film)
             fc = fi
         else:
@@ -168,8 +181,6 @@ def _simulate(t, omega, p_kPa, m_air, m_inj, use_ecu, fuel_scale, fs_slope, p_re
             dl_v[1] = lam
             gas_copy(port, charge)
             flow_prev = port.mass_flow_kgps
-            est.sensor_lambda = lam
-            est.lean = 1 if lam > e.switch_lambda else 0
             r0 = min(max(lam, meter_min), meter_max)
             ms.reading = lam if clip_output else r0
             ms.held = ms.reading
@@ -242,10 +253,7 @@ def simulate(t_s: np.ndarray, omega_radps: np.ndarray, map_kPa: np.ndarray, air_
     film = record(fuel_film.FILM, x=pp.x, x_per_Pa=pp.x_per_kPa * 1e-3, p_ref_Pa=pp.p_ref_kPa * 1e3, tau_s=pp.tau_s,
                   speed_ref_rpm=pp.speed_ref_rpm, tau_map_exponent=pp.tau_map_exponent,
                   tau_speed_exponent=pp.tau_speed_exponent)
-    e = record(ecu_m.ECU, afs=afs, hot_wire=0, hot_wire_tau_s=1.0, eta_v_error=ec.eta_v_error, fuel_scale=1.0,
-               closed_loop=1 if ec.closed_loop else 0, ramp_per_s=ec.ramp_per_s, jump=ec.jump, limit=ec.limit,
-               sensor_tau_s=ec.switch_tau_s, switch_lambda=ec.switch_lambda, enrichment=0, enrichment_tau_s=1.0,
-               fuel_cut=0)
+    e = _ecu_record(afs, ec)
     if pp.delay_model not in DELAY_MODELS:
         raise ValueError(f"delay_model {pp.delay_model!r}: allowed: {', '.join(DELAY_MODELS)}")
     if pp.meter_clips not in METER_CLIPS:
@@ -273,15 +281,27 @@ def simulate(t_s: np.ndarray, omega_radps: np.ndarray, map_kPa: np.ndarray, air_
     return Trace(t, out[0], out[1], out[2], out[3], out[4], out[5])
 
 
+@njit(cache=True)
+def _quasi_stationary(air, fuel, use_ecu, fuel_scale, afs, e, c, st, out):
+    for k in range(air.shape[0]):
+        if use_ecu:  # the open-loop ECU's settled command (eq. 5.14)
+            e.fuel_scale = fuel_scale[k]
+            fi = ecu_m.settle(st, e, c, air[k], LAMBDA_MAX)
+        else:
+            fi = fuel[k] * fuel_scale[k]
+        out[k] = charge_lambda(air[k], fi, afs, LAMBDA_MAX)  # eq. 5.15
+
+
 def quasi_stationary(air_kgps: np.ndarray, fuel_kgps: np.ndarray | None, fuel_scale, afs: float,
                      eta_v_error: float = 1.0) -> np.ndarray:
-    """The map-only baseline: lambda = m_air / (AFs m_fuel) with no film, no delays, no sensor.
-    ``fuel_scale``: a number or an array per sample."""
-    air = np.asarray(air_kgps, float)
-    if fuel_kgps is None:
-        fuel = air * eta_v_error / afs * fuel_scale
-    else:
-        fuel = np.asarray(fuel_kgps, float) * fuel_scale
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lam = np.where(fuel * afs * LAMBDA_MAX > air, air / (afs * fuel), LAMBDA_MAX)
-    return lam
+    """The map-only baseline: lambda = m_air / (AFs m_fuel) (eq. 5.15, the engine's
+    ``charge_lambda``) with no film, no delays, no sensor; without logged fuel the fuel is the
+    open-loop ECU's (``bench.engine.ecu``). ``fuel_scale``: a number or an array per sample."""
+    air = np.ascontiguousarray(air_kgps, float)
+    fuel = np.zeros(air.shape) if fuel_kgps is None else np.ascontiguousarray(fuel_kgps, float)
+    fs = np.ascontiguousarray(np.broadcast_to(np.asarray(fuel_scale, float), air.shape))
+    e = _ecu_record(afs, EcuModel(afs=afs, eta_v_error=eta_v_error))
+    out = np.empty(air.shape)
+    _quasi_stationary(air, fuel, fuel_kgps is None, fs, afs, e, record(ecu_m.ECU_COEFFS), record(ecu_m.ECU_STATE),
+                      out)
+    return out
