@@ -70,9 +70,8 @@ def test_lambda_meter_is_its_own_filter_not_the_ecu_sensor():
 
 # ---- eq. 6.1: M_ICE = M_brake + J dω/dt ----
 
-def coupled_run(calc: EngineTorqueCalc, brake: EddyCurrentBrake, m_engine, t_end_s, dt=1e-3, n0=2000.0):
-    """Engine of known torque on the brake, J dω/dt = M_e - M_b with J = 0.30 kg m^2."""
-    J = 0.30
+def coupled_run(calc: EngineTorqueCalc, brake: EddyCurrentBrake, m_engine, t_end_s, dt=1e-3, n0=2000.0, J=0.30):
+    """Engine of known torque on the brake, J dω/dt = M_e - M_b (J in kg m^2)."""
     n = n0
     brake.reset(n, m_engine(0.0))
     calc.reset(n, m_engine(0.0))
@@ -132,3 +131,27 @@ def test_eq61_uses_its_inertia():
     for k in range(2000):
         calc.step(k * dt, dt, 3000.0 + wdot * (k + 1) * dt * RPM, 0.0)
     assert calc.engine_torque_Nm == pytest.approx(0.30 * wdot, rel=1e-3)  # ZOH staircase ripple only
+
+
+def test_eq61_inertia_is_the_benchs_own_unless_set():
+    # a bench with a heavier brake: eq. 6.1 uses the bench's J (engine + brake, the engine part's)
+    from bench.dyno import build_parts
+    from bench.params import load_params
+
+    params = load_params(overrides=["brake.inertia_kgm2=0.45"])
+    calc = next(p for p in build_parts(params) if isinstance(p, EngineTorqueCalc))
+    assert calc.inertia_kgm2 == pytest.approx(params.inertia_kgm2) == pytest.approx(0.60)
+    # ... so the estimate stays unbiased in a torque step on that bench (a soft speed loop lets the
+    # speed move); a fixed 0.30 would miss half the inertia torque
+    soft = dict(kp_per_rpm=5e-4, ki_per_rpm_s=5e-4, kd_s_per_rpm=0.0, feedforward="off")
+    step = lambda t: 100.0 if t < 0.5 else 160.0  # noqa: E731
+    for j, bias in ((calc.inertia_kgm2, False), (0.30, True)):
+        c = EngineTorqueCalc(TorqueCalcParams(inertia_kgm2=None), bench_inertia_kgm2=j)
+        t, n, me, cell, mc, jw = coupled_run(c, EddyCurrentBrake(BrakeParams(**soft)), step, 3.0, J=0.60)
+        keep = (t > 0.8) & (t < 2.0)  # after the filters' delay, while the speed still moves
+        assert np.sqrt(np.mean(jw[keep] ** 2)) > 5.0
+        # the part of the inertia torque eq. 6.1 misses: the least-squares gain of (M_calc - M_e) on J dw/dt
+        err = float(np.dot(mc[keep] - me[keep], jw[keep]) / np.dot(jw[keep], jw[keep]))
+        assert (err < -0.3) if bias else (abs(err) < 0.1), (j, err)
+    # a set value is the lab's own estimate and is kept
+    assert EngineTorqueCalc(TorqueCalcParams(inertia_kgm2=0.25), bench_inertia_kgm2=0.60).inertia_kgm2 == 0.25

@@ -30,7 +30,9 @@ RPM_TO_RAD_S = math.pi / 30.0
 
 @dataclass(frozen=True)
 class TorqueCalcParams:
-    inertia_kgm2: float = field(default=0.30, metadata=rng(gt=0.0))  # E: engine + brake (SPEC 16)
+    # J of eq. 6.1. None: the bench's own rotating inertia on the crank (engine + brake: the engine
+    # part's, read where the part is built); a number: the lab's own estimate of it (it may be off)
+    inertia_kgm2: float | None = field(default=None, metadata=rng(gt=0.0, hi=100.0))
     derivative_cutoff_Hz: float = field(default=5.0, metadata=rng(gt=0.0, hi=500.0))  # E: estimate
     derivative_damping: float = field(default=0.7071, metadata=rng(gt=0.0, hi=5.0))  # Butterworth
     speed_resolution_rpm: float = field(default=0.0, metadata=rng(0.0, 100.0))  # E: 0 = unquantised
@@ -81,12 +83,23 @@ class EngineTorqueCalc(Component):
     noise_stream = 1
     step_function = staticmethod(torque_calc_step)
 
-    def __init__(self, params: TorqueCalcParams | None = None, rng: np.random.Generator | None = None) -> None:
-        """``rng`` drives the speed-measurement noise; ``None`` gives none."""
+    def __init__(self, params: TorqueCalcParams | None = None, rng: np.random.Generator | None = None,
+                 bench_inertia_kgm2: float | None = None) -> None:
+        """``rng`` drives the speed-measurement noise; ``None`` gives none. ``bench_inertia_kgm2``:
+        the bench's rotating inertia, J of eq. 6.1 unless ``params.inertia_kgm2`` sets the lab's
+        own (None: the default bench's, ``BenchParams().inertia_kgm2``)."""
         self.params = p = params or TorqueCalcParams()
         self.rng = rng
         self.noisy = rng is not None and p.speed_noise_rpm > 0.0
-        self.constants = record(Constants, inertia_kgm2=p.inertia_kgm2, speed_resolution_rpm=p.speed_resolution_rpm,
+        j = p.inertia_kgm2
+        if j is None:
+            if bench_inertia_kgm2 is None:
+                from bench.params import BenchParams  # (bench.params imports this module)
+
+                bench_inertia_kgm2 = BenchParams().inertia_kgm2
+            j = bench_inertia_kgm2
+        self.inertia_kgm2 = float(j)
+        self.constants = record(Constants, inertia_kgm2=self.inertia_kgm2, speed_resolution_rpm=p.speed_resolution_rpm,
                                 speed_noise_rpm=p.speed_noise_rpm, noisy=1 if self.noisy else 0)
         self.state = record(State)
         self.coeffs = record(ZOH2)
@@ -96,7 +109,9 @@ class EngineTorqueCalc(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "EngineTorqueCalc":
-        return cls(params.torque_calc, rng=ctx.rng(cls.noise_stream))
+        # the bench's J: the engine part's crank inertia (engine + brake, whichever engine)
+        return cls(params.torque_calc, rng=ctx.rng(cls.noise_stream),
+                   bench_inertia_kgm2=float(ctx.part("engine").constants.crank.inertia_kgm2))
 
     def measured_speed_rpm(self, speed_rpm: float) -> float:
         """The speed as the lab's counter would read it: noise, then quantisation."""
