@@ -172,7 +172,11 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     port.made_s = t_s  # (when the gas now at the port left the cylinder)
     port.density_kgpm3 = rho_exh
 
-    # plug flow port -> sensor on the exhaust volume (eq. 5.17-5.18)
+    # plug flow port -> sensor on the exhaust volume (eq. 5.17-5.18). Eq. 5.18's rho is the inlet-
+    # manifold density (the thesis's V is a fitted, effective volume); here V is the pipe's own
+    # volume and what fills it is exhaust gas, so rho is the exhaust's, p M / (R T) at the pipe's
+    # pressure and a fixed temperature (engine.lambda_path.exhaust_temperature_K, 900 K): the
+    # engine's step has no pipe-gas temperature, so the delay follows the flow and the composition
     s.exhaust_volume_m3, lam_s = lambda_path.plug_flow(exhaust_coords, exhaust_lambda, exhaust_hdr,
                                                        s.exhaust_volume_m3, m_port / rho_exh, dt_s, port.lambda_,
                                                        ex.volume_to_sensor_m3)

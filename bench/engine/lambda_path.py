@@ -6,7 +6,11 @@
 * plug flow to the sensor (eq. 5.17-5.18): a parcel reaches the sensor when the exhaust volume
   that left the port since equals the volume ``V`` between them, t = V rho / m_dot at constant
   flow -- a delay line on the cumulative exhaust volume (a true variable delay: a parcel keeps
-  its lambda until it arrives).
+  its lambda until it arrives). Eq. 5.18 defines rho as the inlet-manifold density (its V a fitted,
+  effective volume); here V is the pipe's own volume, filled with exhaust gas, so the engine uses
+  the exhaust density at the pipe (``exhaust.density_kgpm3``: its pressure and molar mass and a
+  fixed temperature, ``engine.lambda_path.exhaust_temperature_K`` = 900 K, the step having no
+  pipe-gas temperature).
 
 Both are ``bench.numerics.delay`` lines; the first-order sensor that follows is the ECU's
 (``bench.engine.ecu.lambda_control``) or the broadband meter's (``bench.instruments``).
