@@ -55,8 +55,10 @@ class BenchParams:
 
     @property
     def inertia_kgm2(self) -> float:
-        """Total rotating inertia on the crank: engine + brake (SPEC 16: 0.30 kg m2)."""
-        return self.engine.geometry.inertia_kgm2 + self.brake.inertia_kgm2
+        """Total rotating inertia on the crank: the configured engine's + the brake's (SPEC 16: 0.30 kg m2
+        with the SI engine)."""
+        engine = self.engine.diesel.geometry if self.engine.kind == "diesel" else self.engine.geometry
+        return engine.inertia_kgm2 + self.brake.inertia_kgm2
 
 
 # the experiment fields each kind reads (the rest of the kind-specific fields are moot)

@@ -155,3 +155,17 @@ def test_eq61_inertia_is_the_benchs_own_unless_set():
         assert (err < -0.3) if bias else (abs(err) < 0.1), (j, err)
     # a set value is the lab's own estimate and is kept
     assert EngineTorqueCalc(TorqueCalcParams(inertia_kgm2=0.25), bench_inertia_kgm2=0.60).inertia_kgm2 == 0.25
+
+
+@pytest.mark.parametrize("experiment", ["step_up", "diesel_step"])
+def test_the_benchs_inertia_is_its_engines_plus_the_brakes(experiment):
+    """eq. 6.1 and the dyno read one inertia: the configured engine's (SI or Diesel) + the brake's."""
+    from bench.dyno import Bench
+    from bench.params import load_params
+
+    p = load_params(experiment)
+    engine = p.engine.diesel.geometry if p.engine.kind == "diesel" else p.engine.geometry
+    b = Bench(p)
+    assert b.inertia_kgm2 == pytest.approx(engine.inertia_kgm2 + p.brake.inertia_kgm2)
+    if p.engine.kind == "diesel":
+        assert float(b.parts["engine"].constants.crank.inertia_kgm2) == pytest.approx(b.inertia_kgm2)
