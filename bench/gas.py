@@ -133,15 +133,59 @@ def gas_lerp(out, rows: np.ndarray, where) -> None:
         gas_copy(out, rows[a])
 
 
+#: the analyser's unit of each species' dry mole fraction (Species order): % for CO, CO2, H2, O2
+#: and N2, ppm for NOx, ppm C3 (propane equivalent: the C1 count / 3, as an FID is calibrated) for
+#: HC; water has no dry reading
+DRY_UNIT_FACTOR = (100.0, 100.0, 100.0, 0.0, 100.0, 100.0, 1e6 / 3.0, 1e6)
+
+R_J_PER_MOLK = 8.314462618  # molar gas constant (CODATA 2018, exact)
+# molar masses, kg/mol (IUPAC standard atomic weights)
+M_C_KGPMOL, M_H_KGPMOL, M_O_KGPMOL = 12.011e-3, 1.008e-3, 15.999e-3
+M_O2_KGPMOL = 31.998e-3
+# Air is O2 + 3.773 "atmospheric nitrogen": N2 with the argon and other trace gases of air lumped
+# in, M = 28.16 g/mol (Heywood, Internal Combustion Engine Fundamentals, 1988, sec. 3.2). The
+# element balance's N2 species is this atmospheric nitrogen.
+N2_PER_O2 = 3.773
+M_N2_ATM_KGPMOL = 28.16e-3
+M_AIR_KGPMOL = (M_O2_KGPMOL + N2_PER_O2 * M_N2_ATM_KGPMOL) / (1.0 + N2_PER_O2)  # 28.96 g/mol
+M_NO_KGPMOL = 30.006e-3
+
+
+@njit(cache=True, inline="always")
+def hc_molar_mass_kgpmol(y: float, z: float) -> float:
+    """Molar mass of HC on the C1 basis, CH_y O_z per carbon atom (the fuel's)."""
+    return M_C_KGPMOL + y * M_H_KGPMOL + z * M_O_KGPMOL
+
+
+#: molar masses in Species order, kg/mol; HC (0 here) is the fuel's: :func:`molar_mass_kgpmol`
+MOLAR_MASS_KGPMOL = (28.010e-3, 44.009e-3, 2.016e-3, 18.015e-3, M_O2_KGPMOL, M_N2_ATM_KGPMOL, 0.0, M_NO_KGPMOL)
+
+
+@njit(cache=True, inline="always")
+def molar_mass_kgpmol(i: int, y: float, z: float) -> float:
+    """Molar mass of species ``i`` (HC per C atom as the fuel CH_y O_z, NOx as NO)."""
+    return hc_molar_mass_kgpmol(y, z) if i == HC else MOLAR_MASS_KGPMOL[i]
+
+
+def molar_masses_kgpmol(y: float, z: float) -> np.ndarray:
+    """:func:`molar_mass_kgpmol` of every species, Species order."""
+    return np.array([molar_mass_kgpmol(i, y, z) for i in range(N_SPECIES)])
+
+
+@njit(cache=True, inline="always")
+def dry_reading(x: np.ndarray, i: int) -> float:
+    """The analyser's dry reading of species ``i`` (``DRY_UNIT_FACTOR``) from wet fractions ``x``:
+    x_dry = x_wet / (1 - x_H2O), the sample conditioning removes the water."""
+    return DRY_UNIT_FACTOR[i] * (x[i] / (1.0 - x[H2O]))
+
+
 @njit(cache=True, inline="always")
 def dry_pct_ppm(x: np.ndarray, out: np.ndarray) -> None:
-    """The analyser's dry readings from wet fractions ``x`` (Species order) into ``out``: CO, CO2
-    and O2 in %, HC in ppm C3 (propane equivalent: the C1 count / 3), NOx in ppm, in the order of
-    ``bench.instruments.analyzer.GASES``. x_dry = x_wet / (1 - x_H2O): the sample conditioning
-    removes the water."""
-    dry = 1.0 - x[H2O]
-    out[0] = 100.0 * (x[CO] / dry)
-    out[1] = 100.0 * (x[CO2] / dry)
-    out[2] = 1e6 * (x[HC] / dry) / 3.0
-    out[3] = 1e6 * (x[NOX] / dry)
-    out[4] = 100.0 * (x[O2] / dry)
+    """The analyser's dry readings (:func:`dry_reading`) from wet fractions ``x`` (Species order)
+    into ``out``: CO, CO2 and O2 in %, HC in ppm C3, NOx in ppm, in the order of
+    ``bench.instruments.analyzer.GASES``."""
+    out[0] = dry_reading(x, CO)
+    out[1] = dry_reading(x, CO2)
+    out[2] = dry_reading(x, HC)
+    out[3] = dry_reading(x, NOX)
+    out[4] = dry_reading(x, O2)

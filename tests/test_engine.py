@@ -182,6 +182,39 @@ def test_element_balance_and_water_gas_shift():
     assert p[chem.O2] == 0.0
 
 
+@pytest.mark.parametrize("sigma", [0.15, 0.3, 0.6])
+@pytest.mark.parametrize("lam", [0.6, 0.7])
+def test_element_balance_closes_with_a_wide_spread_far_rich(lam, sigma):
+    """Parcels of a wide spread richer than the rich limit are left out of the quadrature, not
+    clipped to it (clipping made oxygen: 2.4 % at lambda 0.6, sigma 0.15): O, C, H close."""
+    y, z = 1.87, 0.05
+    a_s = chem.stoich_o2(y, z)
+    p = np.zeros(chem.N_SPECIES)
+    for slip, hc_frac, misfire in ((0.0, 0.0, 0.0), (0.02, 0.05, 0.1)):
+        chem.products(lam, sigma, slip, hc_frac, misfire, y, z, p)
+        assert np.all(p >= 0.0)
+        carbon = p[chem.CO] + p[chem.CO2] + p[chem.HC]
+        hydrogen = 2 * p[chem.H2] + 2 * p[chem.H2O] + y * p[chem.HC]
+        oxygen = p[chem.CO] + 2 * p[chem.CO2] + p[chem.H2O] + 2 * p[chem.O2] + z * p[chem.HC]
+        assert carbon == pytest.approx(1.0, rel=1e-12)
+        assert hydrogen == pytest.approx(y, rel=1e-12)
+        assert oxygen == pytest.approx(2 * lam * a_s + z, rel=1e-12)  # the air's O and the fuel's
+        assert p[chem.N2] == pytest.approx(lam * a_s * chem.N2_PER_O2, rel=1e-12)
+
+
+def test_stoichiometric_air_fuel_ratio_and_air_molar_mass():
+    """Heywood's air, O2 + 3.773 atmospheric N2 (28.16 g/mol, sec. 3.2): AFs = 14.60 for CH1.87
+    (SPEC 16), and the molar mass of the same air is 28.96 g/mol."""
+    from bench.gas import M_AIR_KGPMOL
+
+    assert chem.afr_stoich(1.87, 0.0) == pytest.approx(14.60, abs=0.005)
+    assert M_AIR_KGPMOL == pytest.approx(28.96e-3, abs=0.005e-3)
+    # the AFs is the air of the same composition: a_s (1 + 3.773) M_air / M_fuel
+    a_s = chem.stoich_o2(1.87, 0.0)
+    m_fuel = 12.011e-3 + 1.87 * 1.008e-3
+    assert chem.afr_stoich(1.87, 0.0) == pytest.approx(a_s * (1 + chem.N2_PER_O2) * M_AIR_KGPMOL / m_fuel, rel=1e-12)
+
+
 def test_stationary_emissions_at_2000rpm_part_load_in_thesis_ranges():
     """Engine-out at lambda = 1, 2000 rpm part load, averaged over the closed-loop ripple,
     inside the stationary columns of thesis Tables 6.1/6.2."""

@@ -1,17 +1,21 @@
 """Engine-out exhaust composition from lambda by element balance (SPEC 3, Emissions).
 
-Fuel CH_y O_z burns with air (O2 + 3.773 N2). Per mole of fuel carbon the
+Fuel CH_y O_z burns with air, O2 + 3.773 N2 with N2 Heywood's "atmospheric nitrogen" (N2 and
+the argon of air, 28.16 g/mol; Heywood, Internal Combustion Engine Fundamentals, 1988, sec. 3.2):
+AFs = 14.60 for CH1.87. Per mole of fuel carbon the
 stoichiometric O2 demand is ``a_s = 1 + y/4 - z/2`` (Heywood, eq. 3.5).
 
 * lean parcel (lambda >= 1): CO2 = 1, H2O = y/2, O2 = (lambda - 1) a_s
 * rich parcel: the O2 deficit leaves CO + H2 = 2 a_s (1 - lambda), split by the
-  water-gas shift equilibrium K = [CO2][H2] / ([CO][H2O]) = 3.5 (frozen near
+  water-gas shift equilibrium K = [CO][H2O] / ([CO2][H2]) = 3.5 (frozen near
   1700 K; Heywood section 4.9.2), a quadratic in CO.
 
 A real engine at lambda = 1 shows CO and O2 at once, because cylinders and cycles
 do not all burn at the mean lambda. That spread is modelled as a normal
 distribution of parcel lambda (std ``sigma``) integrated with 7-point
-Gauss-Hermite quadrature, plus a fraction ``slip`` of the air that passes the
+Gauss-Hermite quadrature (parcels richer than ``LAMBDA_RICH_LIMIT`` are left out together
+with their mirror node and the weights renormalised over the rest: the quadrature stays
+symmetric, so its mean lambda, and with it the oxygen, stays exact), plus a fraction ``slip`` of the air that passes the
 cylinder unburnt (valve-overlap scavenging and leaks: the thesis's own
 explanation of O2 in Table 6.1; zero in the shipped model). The spread and the
 unburnt share are fitted per map point so that CO and HC at lambda = 1 equal the
@@ -32,12 +36,14 @@ import numpy as np
 
 from bench._jit import njit
 
-K_WGS = 3.5  # water-gas shift equilibrium constant (Heywood 4.9.2)
-N2_PER_O2 = 3.773  # molar N2/O2 of air
-M_O2 = 31.998e-3
-M_N2 = 28.014e-3
-M_AIR = 28.96e-3  # kg/mol
-M_C, M_H, M_O = 12.011e-3, 1.008e-3, 15.999e-3
+from bench.gas import M_AIR_KGPMOL, M_N2_ATM_KGPMOL, M_O2_KGPMOL, N2_PER_O2, hc_molar_mass_kgpmol  # noqa: E402
+
+K_WGS = 3.5  # water-gas shift equilibrium constant [CO][H2O] / ([CO2][H2]) (Heywood 4.9.2)
+# the rich limit of a burning parcel, lambda (E: an estimate, the rich end of SI combustion).
+# The element balance itself holds down to lambda = (1 - z) / (2 a_s) (0.34 for CH1.87: all the
+# oxygen in CO, no H2O); the spread's tail is cut here, well above that. Parcels richer than
+# this are left out of the quadrature (burned_gas).
+LAMBDA_RICH_LIMIT = 0.55
 
 # 7-point Gauss-Hermite (probabilists' normalisation: weights sum to 1, nodes in std units)
 _GH_NODES = np.array([-3.7504397, -2.3667594, -1.1544054, 0.0, 1.1544054, 2.3667594, 3.7504397])
@@ -46,7 +52,7 @@ _GH_WEIGHTS = _GH_WEIGHTS / _GH_WEIGHTS.sum()  # exactly 1, so the quadrature ke
 
 # the product vectors are in the bench's one species order (bench.gas.Species), NOx left out
 # (a trace from the map, not part of the element balance)
-from bench.gas import CO, CO2, H2, H2O, HC, N2, O2  # noqa: E402
+from bench.gas import CO, CO2, DRY_UNIT_FACTOR, H2, H2O, HC, N2, O2  # noqa: E402
 from bench.gas import N_BURNED as N_SPECIES  # noqa: E402
 
 
@@ -59,7 +65,7 @@ def stoich_o2(y: float, z: float) -> float:
 def afr_stoich(y: float, z: float) -> float:
     """Stoichiometric air/fuel mass ratio of CH_yO_z (about 14.6 for y = 1.87, z = 0)."""
     a = stoich_o2(y, z)
-    return a * (M_O2 + N2_PER_O2 * M_N2) / (M_C + y * M_H + z * M_O)
+    return a * (M_O2_KGPMOL + N2_PER_O2 * M_N2_ATM_KGPMOL) / hc_molar_mass_kgpmol(y, z)
 
 
 @njit(cache=True)
@@ -112,10 +118,18 @@ def burned_gas(lam: float, sigma: float, slip: float, hc_frac: float, misfire: f
         return 0.0, 0.0, 0.0, 0.0, o2, n2, hc
     lam_b = lam * (1.0 - slip) / (1.0 - hc_frac)
     # burned products of the parcels, summed with the Gauss-Hermite weights
+    # a parcel richer than LAMBDA_RICH_LIMIT leaves out itself and its mirror node (the centre
+    # stays); the weights of the rest are renormalised: symmetric, so sum w lam_k = lam_b exactly
+    w_sum = 0.0
+    for k in range(7):
+        if k == 3 or lam_b * (1.0 - sigma * abs(_GH_NODES[k])) >= LAMBDA_RICH_LIMIT:
+            w_sum += _GH_WEIGHTS[k]
     b_co = b_co2 = b_h2 = b_h2o = b_o2 = 0.0
     for k in range(7):
-        lam_k = max(lam_b * (1.0 + sigma * _GH_NODES[k]), 0.55)  # below this CO + H2 exceeds what the fuel can carry
-        w = _GH_WEIGHTS[k]
+        if k != 3 and lam_b * (1.0 - sigma * abs(_GH_NODES[k])) < LAMBDA_RICH_LIMIT:
+            continue
+        lam_k = lam_b * (1.0 + sigma * _GH_NODES[k])
+        w = _GH_WEIGHTS[k] / w_sum
         if lam_k >= 1.0:  # lean parcel: CO2, H2O and the O2 left over
             b_co2 += w
             b_h2o += w * y / 2.0
@@ -165,14 +179,8 @@ def composition(lam: float, sigma: float = 0.0, slip: float = 0.0, hc_frac: floa
     products(lam, sigma, slip, hc_frac, misfire, y, z, p)
     d = np.zeros(N_SPECIES)
     dry_fractions(p, d)
-    return {
-        "co_pct": 100 * d[CO],
-        "co2_pct": 100 * d[CO2],
-        "h2_pct": 100 * d[H2],
-        "o2_pct": 100 * d[O2],
-        "n2_pct": 100 * d[N2],
-        "hc_ppm": 1e6 * d[HC] / 3.0,  # ppm C3 (propane equivalent, as an FID analyser reports)
-    }
+    names = {CO: "co_pct", CO2: "co2_pct", H2: "h2_pct", O2: "o2_pct", N2: "n2_pct", HC: "hc_ppm"}
+    return {name: DRY_UNIT_FACTOR[i] * d[i] for i, name in names.items()}
 
 
 @njit(cache=True, inline="always")
@@ -188,6 +196,6 @@ def dilute_with_air(g, fraction: float) -> None:
     g.x[O2] += fraction / (1.0 + N2_PER_O2)
     g.x[N2] += fraction * N2_PER_O2 / (1.0 + N2_PER_O2)
     m_old = g.molar_mass_kgpmol
-    g.molar_mass_kgpmol = keep * m_old + fraction * M_AIR
+    g.molar_mass_kgpmol = keep * m_old + fraction * M_AIR_KGPMOL
     if m_old > 0.0:
         g.density_kgpm3 *= g.molar_mass_kgpmol / m_old

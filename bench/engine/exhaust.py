@@ -21,7 +21,7 @@ import numpy as np
 
 from bench._jit import njit
 from bench.engine import chemistry as chem
-from bench.gas import CO, CO2, H2, H2O, HC, NOX, O2
+from bench.gas import CO, CO2, H2, H2O, HC, N2, NOX, O2, R_J_PER_MOLK, dry_reading, molar_mass_kgpmol
 
 EXHAUST = np.dtype([
     ("fuel_y", "f8"), ("fuel_z", "f8"),  # CH_y O_z
@@ -33,8 +33,9 @@ EXHAUST = np.dtype([
     ("volume_to_sensor_m3", "f8"),  # port -> lambda sensor (eq. 5.17)
 ])
 
-_MOLAR_KG = (28.010e-3, 44.009e-3, 2.016e-3, 18.015e-3, 31.998e-3, 28.014e-3, 13.9e-3)  # chem.products order
-R_J_PER_MOLK = 8.314462618
+# the lean HC dip (hc_factor): deepest at lambda = 1 + HC_DIP_CENTRE, gone from 1 + 2 x HC_DIP_CENTRE
+# (E: the shape of Heywood 1988 ch. 11, HC lowest slightly lean of stoichiometric)
+HC_DIP_CENTRE = 0.15
 
 
 @njit(cache=True)
@@ -67,9 +68,9 @@ def hc_factor(lam: float, x) -> float:
     if lam < 1.0:
         return 1.0 + x.hc_rich_slope * (1.0 - lam)
     d = lam - 1.0
-    if d >= 0.3:
+    if d >= 2.0 * HC_DIP_CENTRE:
         return 1.0
-    return 1.0 - x.hc_lean_dip * (1.0 - ((d - 0.15) / 0.15) ** 2)
+    return 1.0 - x.hc_lean_dip * (1.0 - ((d - HC_DIP_CENTRE) / HC_DIP_CENTRE) ** 2)
 
 
 @njit(cache=True)
@@ -80,49 +81,39 @@ def burned(lam: float, mis: float, sigma: float, hc_map: float, x):
     return chem.burned_gas(min(lam, x.lambda_max), sigma, 0.0, min(hcf, 0.9), mis, x.fuel_y, x.fuel_z)
 
 
-@njit(cache=True)
-def fractions(gas):
-    """Wet mole fractions of ``gas`` (moles per mole C), its dry share and its molar mass."""
-    tot = 0.0
-    for i in range(chem.N_SPECIES):
-        tot += gas[i]
-    wet = (gas[0] / tot, gas[1] / tot, gas[2] / tot, gas[3] / tot, gas[4] / tot, gas[5] / tot, gas[6] / tot)
-    mm = 0.0
-    for i in range(chem.N_SPECIES):
-        mm += wet[i] * _MOLAR_KG[i]
-    return wet, 1.0 - gas[chem.H2O] / tot, mm
-
-
 @njit(cache=True, inline="always")
 def charge_gas(lam: float, mis: float, sigma: float, hc_map: float, nox_map_ppm: float, x, out) -> None:
     """The gas of a charge at ``lam`` into the GAS record ``out``: lambda, wet fractions (NOx the
     map's dry ppm corrected for lambda, as a wet fraction) and molar mass."""
     gas = burned(lam, mis, sigma, hc_map, x)
-    wet, dry_frac, mm = fractions(gas)
-    nox = nox_map_ppm * nox_factor(lam, mis, x)
-    out.lambda_ = lam
+    tot = 0.0
     for i in range(chem.N_SPECIES):
-        out.x[i] = wet[i]
-    out.x[NOX] = nox * 1e-6 * dry_frac  # wet NOx fraction (trace)
+        tot += gas[i]
+    out.lambda_ = lam
+    out.x[CO] = gas[CO] / tot
+    out.x[CO2] = gas[CO2] / tot
+    out.x[H2] = gas[H2] / tot
+    out.x[H2O] = gas[H2O] / tot
+    out.x[O2] = gas[O2] / tot
+    out.x[N2] = gas[N2] / tot
+    out.x[HC] = gas[HC] / tot
+    mm = 0.0
+    for i in range(chem.N_SPECIES):
+        mm += out.x[i] * molar_mass_kgpmol(i, x.fuel_y, x.fuel_z)
+    out.x[NOX] = nox_map_ppm * nox_factor(lam, mis, x) * 1e-6 * (1.0 - out.x[H2O])  # wet NOx fraction (trace)
     out.molar_mass_kgpmol = mm
 
 
 @njit(cache=True, inline="always")
-def dry_fraction(x: np.ndarray, i: int) -> float:
-    """Dry mole fraction of species ``i`` from wet fractions ``x``: x_i / (1 - x_H2O)."""
-    return x[i] / (1.0 - x[H2O])
-
-
-@njit(cache=True, inline="always")
 def dry_readings(x: np.ndarray, y) -> None:
-    """The dry exhaust values of wet fractions ``x`` into ``y``: CO, CO2, O2, H2 in %, HC in ppm C3
-    (propane equivalent: the C1 count / 3, as an FID reads), NOx in ppm."""
-    y.co_pct = 100.0 * dry_fraction(x, CO)
-    y.co2_pct = 100.0 * dry_fraction(x, CO2)
-    y.hc_ppm = 1e6 * dry_fraction(x, HC) / 3.0
-    y.nox_ppm = 1e6 * dry_fraction(x, NOX)
-    y.o2_pct = 100.0 * dry_fraction(x, O2)
-    y.h2_pct = 100.0 * dry_fraction(x, H2)
+    """The dry exhaust values of wet fractions ``x`` into ``y`` (``bench.gas.dry_reading``): CO,
+    CO2, O2, H2 in %, HC in ppm C3, NOx in ppm."""
+    y.co_pct = dry_reading(x, CO)
+    y.co2_pct = dry_reading(x, CO2)
+    y.hc_ppm = dry_reading(x, HC)
+    y.nox_ppm = dry_reading(x, NOX)
+    y.o2_pct = dry_reading(x, O2)
+    y.h2_pct = dry_reading(x, H2)
 
 
 @njit(cache=True)
