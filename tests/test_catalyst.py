@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from bench.catalyst.params import CatalystParams
-from bench.catalyst.twc import Catalyst, book_nox, elements, twc_react
+from bench.catalyst.twc import REACTION, Catalyst, book_nox, elements, twc_react
+from bench.component import record
 from bench.config import ConfigError
 from bench.engine.model import SIEngine
 from bench.engine.stationary_map import SHIPPED_MAP
@@ -29,7 +30,7 @@ def engine():
 def gas_at(engine, lam: float):
     """The engine-out gas of a charge at ``lam`` at 2000 rpm part load, as a GAS record."""
     g = engine.exhaust_state(lam, AIR_KGPS, OMEGA, 1.0)
-    g.mass_flow_kgps = AIR_KGPS * (1 + 1 / (14.57 * lam))
+    g.mass_flow_kgps = AIR_KGPS * (1 + 1 / (engine.afs * lam))
     g.density_kgpm3 = 0.45
     return g
 
@@ -52,7 +53,7 @@ def test_element_balances_close(engine, lam, dt):
     k = Catalyst().constants
     n_in = flows(gas_at(engine, lam))
     book_nox(n_in)
-    out, rx = np.zeros(N_SPECIES), np.zeros(6)
+    out, rx = np.zeros(N_SPECIES), record(REACTION)
     for fill in (0.0, 0.3, 0.9, 1.0):
         for t_C in (150.0, 260.0, 600.0):
             fill1 = twc_react(n_in, fill, t_C + 273.15, dt, k, out, rx)

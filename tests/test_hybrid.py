@@ -182,6 +182,11 @@ def test_the_bench_runs_the_ice_in_the_loop(series):
     err = np.abs(c["engine.torque_Nm"] - c["hybrid.ice_torque_demand_Nm"])[sel]
     assert np.mean(err) < 0.05 * np.mean(c["hybrid.ice_torque_demand_Nm"][sel]) + 2.0
     assert rep["fuel_g"] > 0 and rep["co_g_per_km"] > 0 and rep["nox_g_per_km"] > 0
+    # HC grams per mole of C1 are the engine's fuel's, CH_y O_z (not a second fixed value)
+    from bench.gas import hc_molar_mass_kgpmol
+
+    fuel = res.bench.parts["engine"].params.fuel
+    assert res.bench.parts["hybrid"].constants.m_hc_kgpmol == hc_molar_mass_kgpmol(fuel.h_to_c, fuel.o_to_c)
 
 
 def test_eq2_filter_and_tau_zero_is_a_direct_drive(cycle_csv, parallel):

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from bench.tes_valve import Bag, ExhaustTransport, PortGas, TesParams, TesSampler
-from bench.tes_valve.bag import R_JpmolK
+from bench.gas import R_J_PER_MOLK, dry_pct_ppm, to_record
+from bench.instruments.analyzer import GASES
 
 Y_FUEL = 1.87  # CH1.87 (SPEC 16)
 M_KGPMOL = {"co": 0.02801, "co2": 0.04401, "hc": 0.01388, "nox": 0.03001, "o2": 0.032, "h2": 0.002016,
@@ -30,7 +31,7 @@ def make_gas(lambda_: float, made_s: float = 0.0, mass_flow_gps: float = 30.0, T
     x["hc"], x["nox"] = 1000e-6, 2000e-6
     x["n2"] -= x["hc"] + x["nox"]
     M = sum(x[k] * M_KGPMOL[k] for k in x)
-    rho = 101325.0 * M / (R_JpmolK * T_K)
+    rho = 101325.0 * M / (R_J_PER_MOLK * T_K)
     return PortGas(made_s=made_s, lambda_=lambda_, mass_flow_kgps=mass_flow_gps * 1e-3, density_kgpm3=rho,
                    molar_mass_kgpmol=M, **{f"x_{k}": v for k, v in x.items()})
 
@@ -84,6 +85,10 @@ def test_dry_composition_volume_and_overfill():
     assert c["o2_pct"] == pytest.approx(100 * dry_pct(gas, "o2"))
     assert c["hc_ppm"] == pytest.approx(1e6 * dry_pct(gas, "hc") / 3.0)  # ppm C3 from the C1 carbon count
     assert sum(bag.dry_fractions().values()) == pytest.approx(1.0)
+    # the bag reads its gas as the analyser reads the same gas wet (one dry %/ppm-C3 conversion)
+    reading = np.zeros(5)
+    dry_pct_ppm(to_record(gas).x, reading)
+    assert [c[g] for g in GASES] == pytest.approx(reading.tolist(), rel=1e-12)
     assert bag.outputs()["bag.overfill"] == 1.0 and bag.outputs()["bag.fill"] == pytest.approx(1.1207, rel=1e-3)
 
 

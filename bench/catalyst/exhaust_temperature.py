@@ -49,9 +49,9 @@ State = np.dtype([
     ("port_K", "f8"), ("cat_inlet_K", "f8"),
 ])
 Constants = np.dtype([
-    ("rich_slope_K", "f8"), ("lean_slope_K", "f8"), ("cp", "f8"), ("t_amb_K", "f8"),
-    ("c_man", "f8"), ("ntu_man", "f8"), ("h_man", "f8"),
-    ("c_pipe", "f8"), ("ntu_pipe", "f8"), ("h_pipe", "f8"),
+    ("rich_slope_K", "f8"), ("lean_slope_K", "f8"), ("cp_J_per_kgK", "f8"), ("t_amb_K", "f8"),
+    ("c_man_J_per_K", "f8"), ("ntu_man", "f8"), ("h_man_W_per_K", "f8"),
+    ("c_pipe_J_per_K", "f8"), ("ntu_pipe", "f8"), ("h_pipe_W_per_K", "f8"),
     ("m_ref_kgps", "f8"),
 ])
 Outputs = np.dtype([("port_temperature_C", "f8"), ("cat_inlet_temperature_C", "f8")])
@@ -90,13 +90,13 @@ def exp_neg(x: float) -> float:
 
 @njit(cache=True, inline="always")
 def wall_step(t_wall_K: float, t_in_K: float, m_kgps: float, dt_s: float, c_J_per_K: float, ntu_ref: float,
-              h_W_per_K: float, flow_factor: float, cp: float, t_amb_K: float):
+              h_W_per_K: float, flow_factor: float, cp_J_per_kgK: float, t_amb_K: float):
     """One exact step of a lumped wall passed by the gas (module docstring); ``flow_factor`` is
     (m / m_ref)^-0.2; returns the wall and the gas leaving it, both at the end of the step."""
     if m_kgps > 1e-9:
         ntu = ntu_ref * flow_factor
         keep = math.exp(-ntu)
-        g = m_kgps * cp * (1.0 - keep)
+        g = m_kgps * cp_J_per_kgK * (1.0 - keep)
     else:
         keep = 0.0
         g = 0.0
@@ -108,13 +108,13 @@ def wall_step(t_wall_K: float, t_in_K: float, m_kgps: float, dt_s: float, c_J_pe
 
 
 @njit(cache=True, inline="always")
-def wall_steady(t_in_K: float, m_kgps: float, ntu_ref: float, h_W_per_K: float, m_ref_kgps: float, cp: float,
+def wall_steady(t_in_K: float, m_kgps: float, ntu_ref: float, h_W_per_K: float, m_ref_kgps: float, cp_J_per_kgK: float,
                 t_amb_K: float):
     """The steady wall and outlet of :func:`wall_step`."""
     if m_kgps > 1e-9:
         ntu = ntu_ref * (m_kgps / m_ref_kgps) ** -0.2
         keep = math.exp(-ntu)
-        g = m_kgps * cp * (1.0 - keep)
+        g = m_kgps * cp_J_per_kgK * (1.0 - keep)
     else:
         keep, g = 0.0, 0.0
     if g + h_W_per_K <= 0.0:
@@ -131,9 +131,10 @@ def exhaust_temperature_step(t_s: float, dt_s: float, s, k, air_axis: np.ndarray
     t_port = port_temperature_K(grid_value(t_map_K, ia, wa, iw, ww), gas.lambda_, k) if m > 1e-9 else k.t_amb_K
     s.port_K = t_port
     ff = (m / k.m_ref_kgps) ** -0.2 if m > 1e-9 else 0.0
-    s.manifold_wall_K, t1 = wall_step(s.manifold_wall_K, t_port, m, dt_s, k.c_man, k.ntu_man, k.h_man, ff, k.cp,
-                                      k.t_amb_K)
-    s.pipe_wall_K, t2 = wall_step(s.pipe_wall_K, t1, m, dt_s, k.c_pipe, k.ntu_pipe, k.h_pipe, ff, k.cp, k.t_amb_K)
+    s.manifold_wall_K, t1 = wall_step(s.manifold_wall_K, t_port, m, dt_s, k.c_man_J_per_K, k.ntu_man, k.h_man_W_per_K,
+                                      ff, k.cp_J_per_kgK, k.t_amb_K)
+    s.pipe_wall_K, t2 = wall_step(s.pipe_wall_K, t1, m, dt_s, k.c_pipe_J_per_K, k.ntu_pipe, k.h_pipe_W_per_K, ff,
+                                  k.cp_J_per_kgK, k.t_amb_K)
     s.cat_inlet_K = t2
     y.port_temperature_C = t_port - 273.15
     y.cat_inlet_temperature_C = t2 - 273.15
@@ -174,10 +175,10 @@ class ExhaustTemperature(Component):
 
         self.params = p = params or ExhaustTemperatureParams()
         self.constants = record(
-            Constants, rich_slope_K=p.rich_slope_K, lean_slope_K=p.lean_slope_K, cp=p.gas_cp_J_per_kgK,
-            t_amb_K=ambient_K, c_man=p.manifold_heat_capacity_J_per_K, ntu_man=p.manifold_ntu_ref,
-            h_man=p.manifold_loss_W_per_K, c_pipe=p.pipe_heat_capacity_J_per_K, ntu_pipe=p.pipe_ntu_ref,
-            h_pipe=p.pipe_loss_W_per_K, m_ref_kgps=p.reference_flow_gps * 1e-3)
+            Constants, rich_slope_K=p.rich_slope_K, lean_slope_K=p.lean_slope_K, cp_J_per_kgK=p.gas_cp_J_per_kgK,
+            t_amb_K=ambient_K, c_man_J_per_K=p.manifold_heat_capacity_J_per_K, ntu_man=p.manifold_ntu_ref,
+            h_man_W_per_K=p.manifold_loss_W_per_K, c_pipe_J_per_K=p.pipe_heat_capacity_J_per_K, ntu_pipe=p.pipe_ntu_ref,
+            h_pipe_W_per_K=p.pipe_loss_W_per_K, m_ref_kgps=p.reference_flow_gps * 1e-3)
         self.air_axis = np.ascontiguousarray(air_axis, dtype=float)
         self.omega_axis = np.ascontiguousarray(omega_axis, dtype=float)
         self.t_map_K = np.ascontiguousarray(t_map_K, dtype=float)
@@ -207,8 +208,8 @@ class ExhaustTemperature(Component):
         m = float(gas.mass_flow_kgps)
         t_port = float(port_temperature_K(grid_value(self.t_map_K, ia, wa, iw, ww), float(gas.lambda_), k)) \
             if m > 1e-9 else float(k.t_amb_K)
-        w1, t1 = wall_steady(t_port, m, k.ntu_man, k.h_man, k.m_ref_kgps, k.cp, k.t_amb_K)
-        w2, t2 = wall_steady(t1, m, k.ntu_pipe, k.h_pipe, k.m_ref_kgps, k.cp, k.t_amb_K)
+        w1, t1 = wall_steady(t_port, m, k.ntu_man, k.h_man_W_per_K, k.m_ref_kgps, k.cp_J_per_kgK, k.t_amb_K)
+        w2, t2 = wall_steady(t1, m, k.ntu_pipe, k.h_pipe_W_per_K, k.m_ref_kgps, k.cp_J_per_kgK, k.t_amb_K)
         if p.start == "cold":
             w1 = w2 = p.cold_temperature_C + KELVIN
             t1 = w1 + (t_port - w1) * math.exp(-k.ntu_man * (max(m, 1e-9) / k.m_ref_kgps) ** -0.2)

@@ -77,8 +77,8 @@ class CatalystParams:
     brick_ntu: float = field(default=5.0, metadata=rng(gt=0.0, hi=100.0))  # E: monolith channels: gas leaves near brick T
     brick_loss_W_per_K: float = field(default=1.5, metadata=rng(0.0, 1000.0))  # E: insulated can -> ambient
     # switching post-catalyst sensor (zirconia, Nernst): rich ~0.8 V, lean ~0.1 V
-    sensor_rich_V: float = field(default=0.85, metadata=rng(0.0, 1.2))
-    sensor_lean_V: float = field(default=0.08, metadata=rng(0.0, 1.2))
+    sensor_rich_V: float = field(default=0.85, metadata=rng(0.0, 1.2))  # E
+    sensor_lean_V: float = field(default=0.08, metadata=rng(0.0, 1.2))  # E
     sensor_width: float = field(default=0.002, metadata=rng(gt=0.0, hi=0.1))  # E: lambda width of the switch
     sensor_tau_s: float = field(default=0.1, metadata=rng(gt=0.0, hi=10.0))  # E: as the pre-cat sensor (SPEC 16)
     # the storage monitor's thresholds: the sensor reads lean below monitor_lean_V, rich above

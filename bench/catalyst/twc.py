@@ -57,11 +57,11 @@ import numpy as np
 from bench._jit import njit
 from bench.catalyst.exhaust_temperature import exp_neg
 from bench.component import Component, Input, OperatingPoint, record
-from bench.gas import CO, CO2, GAS, H2, H2O, HC, N2, NOX, O2, N_SPECIES, from_record, gas_copy, gas_lerp, new_gas, to_record
+from bench.gas import (CO, CO2, GAS, H2, H2O, HC, M_O2_KGPMOL as M_O2, N2, NOX, O2, N_SPECIES, dry_reading, from_record, gas_copy,
+                       gas_lerp, molar_masses_kgpmol, new_gas, to_record)
 from bench.numerics.delay import delay_fill, delay_locate, delay_push, new_header
 
 KELVIN = 273.15
-M_O2 = 31.998e-3
 Q_CO_J_PER_MOL = 283.0e3  # CO + 1/2 O2 -> CO2 (lower heating values, Heywood 1988 app. D)
 Q_H2_J_PER_MOL = 241.8e3  # H2 + 1/2 O2 -> H2O (gas)
 
@@ -69,8 +69,8 @@ Constants = np.dtype([
     ("cap_molO", "f8"), ("da_store", "f8"), ("da_nox", "f8"), ("eta_max", "f8"),
     ("t50_co_K", "f8"), ("t50_h2_K", "f8"), ("t50_hc_K", "f8"), ("t50_nox_K", "f8"), ("t50_st_K", "f8"),
     ("width_K", "f8"), ("y", "f8"), ("z", "f8"), ("q_hc_J_per_molC", "f8"),
-    ("c_brick", "f8"), ("ntu", "f8"), ("effectiveness", "f8"), ("h_loss", "f8"), ("cp", "f8"), ("t_amb_K", "f8"),
-    ("v_rich", "f8"), ("v_lean", "f8"), ("s_width", "f8"), ("s_tau_s", "f8"), ("mon_lean_V", "f8"), ("mon_rich_V", "f8"),
+    ("c_brick_J_per_K", "f8"), ("ntu", "f8"), ("effectiveness", "f8"), ("h_loss_W_per_K", "f8"), ("cp_J_per_kgK", "f8"),
+    ("t_amb_K", "f8"), ("v_rich_V", "f8"), ("v_lean_V", "f8"), ("s_width", "f8"), ("s_tau_s", "f8"), ("mon_lean_V", "f8"), ("mon_rich_V", "f8"),
     ("pipe_volume_m3", "f8"), ("min_step_m3", "f8"),
     ("mon_settle_g", "f8"), ("mon_lit_K", "f8"),  # the monitor: a settled phase's delivery; a lit storage
 ])
@@ -81,7 +81,9 @@ State = np.dtype([
     ("measured_n", np.int64),
     ("lightoff_s", "f8"), ("start_s", "f8"),
     ("lag_dt_s", "f8"), ("lag", "f8"),
-    ("in_mol", "f8", (3,)), ("out_mol", "f8", (3,)),  # CO, HC (C1), NOx into / out of the brick since the reset
+    # moles into / out of the brick since the reset (HC on the C1 basis)
+    ("co_in_mol", "f8"), ("hc_in_mol", "f8"), ("nox_in_mol", "f8"),
+    ("co_out_mol", "f8"), ("hc_out_mol", "f8"), ("nox_out_mol", "f8"),
     ("run_s", "f8"),  # the sensor's lag coefficient for steps of lag_dt_s
     ("stored_molO", "f8"),  # oxygen atoms in storage (= fill x capacity; for the balance tests)
     ("mon_side", np.int64), ("side_g", "f8"),  # the inlet's side (1 lean, -1 rich) and its delivery since it turned
@@ -102,14 +104,13 @@ Outputs = np.dtype([
     ("o2_pct", "f8"), ("h2_pct", "f8"), ("lambda_", "f8"), ("sensor_V", "f8"),
     ("inlet_o2_excess_gps", "f8"),
 ])
-# molar masses in Species order (HC per C atom: set from the fuel; NOx as NO)
-_M_BASE = (28.010e-3, 44.009e-3, 2.016e-3, 18.015e-3, 31.998e-3, 28.014e-3, 0.0, 30.006e-3)
-
-
-def molar_masses(y: float, z: float) -> np.ndarray:
-    m = np.array(_M_BASE)
-    m[HC] = 12.011e-3 + 1.008e-3 * y + 15.999e-3 * z
-    return m
+#: what one twc_react step did (its ``rx`` record)
+REACTION = np.dtype([
+    ("stored_molO_ps", "f8"),  # O atoms into (+) / out of (-) the storage
+    ("heat_W", "f8"),  # reaction heat
+    ("co_conversion", "f8"), ("hc_conversion", "f8"), ("nox_conversion", "f8"),
+    ("o_surplus_molO_ps", "f8"),  # the O surplus E before storage (its sign: d(theta)/dt)
+])
 
 
 @njit(cache=True, inline="always")
@@ -141,8 +142,8 @@ def storage_exact(u0: float, rate_per_s: float, da: float, dt_s: float) -> float
 def twc_react(n_in: np.ndarray, fill0: float, t_K: float, dt_s: float, k, n_out: np.ndarray, rx: np.ndarray) -> float:
     """One step of the lumped catalyst for inlet molar flows ``n_in`` (mol/s, Species order) held
     over ``dt_s`` at brick temperature ``t_K``: the outlet flows (averages over the step) into
-    ``n_out``; ``rx``: [O atoms stored (+) / released (-) per s, reaction heat W, CO, HC, NOx
-    conversion, the O surplus E before storage]; returns the fill at the end of the step."""
+    ``n_out``; what the step did into the REACTION record ``rx``; returns the fill at the end of
+    the step."""
     e_co = _sig(t_K, k.t50_co_K, k.width_K, k.eta_max)
     e_h2 = _sig(t_K, k.t50_h2_K, k.width_K, k.eta_max)
     e_hc = _sig(t_K, k.t50_hc_K, k.width_K, k.eta_max)
@@ -181,12 +182,12 @@ def twc_react(n_in: np.ndarray, fill0: float, t_K: float, dt_s: float, k, n_out:
     n_out[NOX] = n_in[NOX] - r_no
     n_out[N2] = n_in[N2] + 0.5 * r_no
     n_out[O2] = o2_out
-    rx[0] = stored
-    rx[5] = e
-    rx[1] = f * (d_co * Q_CO_J_PER_MOL + d_h2 * Q_H2_J_PER_MOL + d_hc * k.q_hc_J_per_molC)
-    rx[2] = f * d_co / n_in[CO] if n_in[CO] > 0.0 else math.nan
-    rx[3] = f * d_hc / n_in[HC] if n_in[HC] > 0.0 else math.nan
-    rx[4] = r_no / n_in[NOX] if n_in[NOX] > 0.0 else math.nan
+    rx.stored_molO_ps = stored
+    rx.o_surplus_molO_ps = e
+    rx.heat_W = f * (d_co * Q_CO_J_PER_MOL + d_h2 * Q_H2_J_PER_MOL + d_hc * k.q_hc_J_per_molC)
+    rx.co_conversion = f * d_co / n_in[CO] if n_in[CO] > 0.0 else math.nan
+    rx.hc_conversion = f * d_hc / n_in[HC] if n_in[HC] > 0.0 else math.nan
+    rx.nox_conversion = r_no / n_in[NOX] if n_in[NOX] > 0.0 else math.nan
     return fill1
 
 
@@ -253,13 +254,13 @@ def catalyst_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: n
     # brick: exact first order with the inlet temperature and the reaction heat held
     t_in = inlet_temperature_C + KELVIN
     mdot = inlet.mass_flow_kgps
-    g = mdot * k.cp * k.effectiveness if mdot > 0.0 else 0.0
-    gh = g + k.h_loss
+    g = mdot * k.cp_J_per_kgK * k.effectiveness if mdot > 0.0 else 0.0
+    gh = g + k.h_loss_W_per_K
     if gh > 0.0:
-        t_eq = (g * t_in + rx[1] + k.h_loss * k.t_amb_K) / gh
-        s.brick_K = t_eq + (t0 - t_eq) * exp_neg(gh * dt_s / k.c_brick)
+        t_eq = (g * t_in + rx.heat_W + k.h_loss_W_per_K * k.t_amb_K) / gh
+        s.brick_K = t_eq + (t0 - t_eq) * exp_neg(gh * dt_s / k.c_brick_J_per_K)
     else:
-        s.brick_K = t0 + rx[1] * dt_s / k.c_brick
+        s.brick_K = t0 + rx.heat_W * dt_s / k.c_brick_J_per_K
     # the outlet gas (the tailpipe), its dry readings and lambda
     tot = 0.0
     mass = 0.0
@@ -275,22 +276,21 @@ def catalyst_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: n
     out.mass_flow_kgps = mass
     lam = lambda_of(n_out, k.y, k.z) if tot > 0.0 else 10.0
     out.lambda_ = lam
-    dry = 1.0 - out.x[H2O]
-    y.co_pct = 100.0 * out.x[CO] / dry
-    y.co2_pct = 100.0 * out.x[CO2] / dry
-    y.hc_ppm = 1e6 * out.x[HC] / dry / 3.0
-    y.nox_ppm = 1e6 * out.x[NOX] / dry
-    y.o2_pct = 100.0 * out.x[O2] / dry
-    y.h2_pct = 100.0 * out.x[H2] / dry
+    y.co_pct = dry_reading(out.x, CO)
+    y.co2_pct = dry_reading(out.x, CO2)
+    y.hc_ppm = dry_reading(out.x, HC)
+    y.nox_ppm = dry_reading(out.x, NOX)
+    y.o2_pct = dry_reading(out.x, O2)
+    y.h2_pct = dry_reading(out.x, H2)
     y.lambda_ = lam
     # post-catalyst switching sensor
     a = (lam - 1.0) / k.s_width
     if a > 40.0:
-        v_target = k.v_lean
+        v_target = k.v_lean_V
     elif a < -40.0:
-        v_target = k.v_rich
+        v_target = k.v_rich_V
     else:
-        v_target = k.v_lean + (k.v_rich - k.v_lean) / (1.0 + math.exp(a))
+        v_target = k.v_lean_V + (k.v_rich_V - k.v_lean_V) / (1.0 + math.exp(a))
     if dt_s != s.lag_dt_s:  # first order, exact for the input held; coefficient kept per step size
         s.lag_dt_s = dt_s
         s.lag = -math.expm1(-dt_s / k.s_tau_s)
@@ -331,22 +331,22 @@ def catalyst_step(t_s: float, dt_s: float, s, k, line_v: np.ndarray, line_gas: n
         s.measured_rich_g = s.side_g
         s.measured_n += 1
         s.mon_phase = 0
-    s.in_mol[0] += n_in[CO] * dt_s
-    s.in_mol[1] += n_in[HC] * dt_s
-    s.in_mol[2] += n_in[NOX] * dt_s
-    s.out_mol[0] += n_out[CO] * dt_s
-    s.out_mol[1] += n_out[HC] * dt_s
-    s.out_mol[2] += n_out[NOX] * dt_s
+    s.co_in_mol += n_in[CO] * dt_s
+    s.hc_in_mol += n_in[HC] * dt_s
+    s.nox_in_mol += n_in[NOX] * dt_s
+    s.co_out_mol += n_out[CO] * dt_s
+    s.hc_out_mol += n_out[HC] * dt_s
+    s.nox_out_mol += n_out[NOX] * dt_s
     s.run_s += dt_s
     s.t_s = t_s + dt_s
-    if s.lightoff_armed == 1 and rx[2] >= 0.5:  # (a cold start's: a warm brick is lit from the start)
+    if s.lightoff_armed == 1 and rx.co_conversion >= 0.5:  # (a cold start's: a warm brick is lit from the start)
         s.lightoff_s = s.t_s - s.start_s
         s.lightoff_armed = 0
     y.storage_fill = fill1
     y.brick_temperature_C = s.brick_K - KELVIN
-    y.co_conversion = rx[2]
-    y.hc_conversion = rx[3]
-    y.nox_conversion = rx[4]
+    y.co_conversion = rx.co_conversion
+    y.hc_conversion = rx.hc_conversion
+    y.nox_conversion = rx.nox_conversion
     y.sensor_V = s.sensor_V
     y.inlet_o2_excess_gps = ex_g * 1e3
     return 0
@@ -375,7 +375,7 @@ class Catalyst(Component):
         from bench.catalyst.params import CatalystParams
 
         self.params = p = params or CatalystParams()
-        self.m = molar_masses(fuel_y, fuel_z)
+        self.m = molar_masses_kgpmol(fuel_y, fuel_z)
         vol = p.volume_to_catalyst_l * 1e-3
         self.constants = record(
             Constants, cap_molO=2.0 * p.oxygen_storage_capacity_g * p.ageing_capacity_scale * 1e-3 / M_O2,
@@ -383,8 +383,9 @@ class Catalyst(Component):
             t50_co_K=p.t50_co_C + KELVIN, t50_h2_K=p.t50_h2_C + KELVIN, t50_hc_K=p.t50_hc_C + KELVIN,
             t50_nox_K=p.t50_nox_C + KELVIN, t50_st_K=p.t50_storage_C + KELVIN, width_K=p.lightoff_width_K,
             y=fuel_y, z=fuel_z, q_hc_J_per_molC=lhv_J_per_kg * self.m[HC],
-            c_brick=p.brick_heat_capacity_J_per_K, ntu=p.brick_ntu, effectiveness=-math.expm1(-p.brick_ntu), h_loss=p.brick_loss_W_per_K, cp=gas_cp_J_per_kgK,
-            t_amb_K=ambient_K, v_rich=p.sensor_rich_V, v_lean=p.sensor_lean_V, s_width=p.sensor_width,
+            c_brick_J_per_K=p.brick_heat_capacity_J_per_K, ntu=p.brick_ntu, effectiveness=-math.expm1(-p.brick_ntu),
+            h_loss_W_per_K=p.brick_loss_W_per_K, cp_J_per_kgK=gas_cp_J_per_kgK,
+            t_amb_K=ambient_K, v_rich_V=p.sensor_rich_V, v_lean_V=p.sensor_lean_V, s_width=p.sensor_width,
             s_tau_s=p.sensor_tau_s, mon_lean_V=p.monitor_lean_V, mon_rich_V=p.monitor_rich_V, pipe_volume_m3=vol,
             min_step_m3=vol / resolution, mon_settle_g=p.oxygen_storage_capacity_g,
             mon_lit_K=p.t50_storage_C + KELVIN + 3.0 * p.lightoff_width_K)
@@ -394,7 +395,7 @@ class Catalyst(Component):
         self.line_gas = np.zeros(n, GAS).view(np.recarray)
         self.line_hdr = new_header()
         self.inlet, self.out = new_gas(), new_gas()
-        self.n_in, self.n_out, self.rx = np.zeros(N_SPECIES), np.zeros(N_SPECIES), np.zeros(6)
+        self.n_in, self.n_out, self.rx = np.zeros(N_SPECIES), np.zeros(N_SPECIES), record(REACTION)
         self.state, self.y = record(State), record(Outputs)
         self.state.lightoff_s = math.nan
 
@@ -418,11 +419,11 @@ class Catalyst(Component):
         k = self.constants
         n = np.array(gas.x, dtype=float) * (float(gas.mass_flow_kgps) / float(gas.molar_mass_kgpmol))
         book_nox(n)
-        out, rx = np.zeros(N_SPECIES), np.zeros(6)
+        out, rx = np.zeros(N_SPECIES), record(REACTION)
 
         def rate(th: float) -> float:
             twc_react(n, th, brick_K, 1e-3, k, out, rx)
-            return float(rx[5])  # the sign of d(theta)/dt
+            return float(rx.o_surplus_molO_ps)  # the sign of d(theta)/dt
 
         if rate(1.0 - 1e-15) >= 0.0 and rate(1.0) >= 0.0 and o_excess(n, k.y, k.z) > 0.0:
             return 1.0
@@ -454,8 +455,8 @@ class Catalyst(Component):
         s.why_lean = s.why_rich = 0
         s.mon_side, s.side_g = 0, 0.0  # (set below: the side the start's storage settled on)
         s.lightoff_s = math.nan
-        s.in_mol[:] = 0.0
-        s.out_mol[:] = 0.0
+        for gas_name in ("co", "hc", "nox"):
+            s[f"{gas_name}_in_mol"] = s[f"{gas_name}_out_mol"] = 0.0
         s.run_s = 0.0
         if self.cold_start_C is not None:
             s.theta = 1.0
@@ -466,8 +467,9 @@ class Catalyst(Component):
                 s.theta = self.steady_fill(gas, s.brick_K)
                 self._probe(gas, inlet_temperature_C, 1e-3)
                 mdot = float(gas.mass_flow_kgps)
-                g = mdot * k.cp * k.effectiveness
-                t_new = (g * (inlet_temperature_C + KELVIN) + self.rx[1] + k.h_loss * k.t_amb_K) / (g + k.h_loss)
+                g = mdot * k.cp_J_per_kgK * k.effectiveness
+                t_new = ((g * (inlet_temperature_C + KELVIN) + self.rx.heat_W + k.h_loss_W_per_K * k.t_amb_K)
+                         / (g + k.h_loss_W_per_K))
                 if abs(t_new - s.brick_K) < 1e-9:
                     break
                 s.brick_K = t_new
@@ -475,7 +477,7 @@ class Catalyst(Component):
         s.sensor_V = math.nan
         self._probe(gas, inlet_temperature_C, 1e-6)  # outputs consistent with the state; sensor settled
         a = (self.y.lambda_ - 1.0) / k.s_width
-        s.sensor_V = k.v_lean + (k.v_rich - k.v_lean) / (1.0 + math.exp(min(max(a, -50.0), 50.0)))
+        s.sensor_V = k.v_lean_V + (k.v_rich_V - k.v_lean_V) / (1.0 + math.exp(min(max(a, -50.0), 50.0)))
         self.y.sensor_V = s.sensor_V
         # the light-off time is measured from a cold start only (a warm brick is lit from the start)
         self.state.lightoff_s = math.nan
@@ -534,8 +536,8 @@ class Catalyst(Component):
         mean engine-out and tailpipe mass flows in mg/s (the cleaning effect a sweep compares)."""
         s, out = self.state, {}
         t = float(s.run_s)
-        for i, (gas, m) in enumerate((("co", self.m[CO]), ("hc", self.m[HC]), ("nox", self.m[NOX]))):
-            a, b = float(s.in_mol[i]), float(s.out_mol[i])
+        for gas, m in (("co", self.m[CO]), ("hc", self.m[HC]), ("nox", self.m[NOX])):
+            a, b = float(s[f"{gas}_in_mol"]), float(s[f"{gas}_out_mol"])
             out[f"{gas}_run_conversion"] = 1.0 - b / a if a > 0.0 else math.nan
             out[f"engine_out_{gas}_mgps"] = a * m * 1e6 / t if t > 0.0 else math.nan
             out[f"tailpipe_{gas}_mgps"] = b * m * 1e6 / t if t > 0.0 else math.nan
@@ -545,4 +547,4 @@ class Catalyst(Component):
         return from_record(self.out)
 
 
-__all__ = ["Catalyst", "book_nox", "catalyst_step", "elements", "lambda_of", "molar_masses", "o_excess", "storage_exact", "twc_react"]
+__all__ = ["Catalyst", "book_nox", "catalyst_step", "elements", "lambda_of", "o_excess", "storage_exact", "twc_react"]

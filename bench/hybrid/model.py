@@ -43,12 +43,13 @@ import numpy as np
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
 from bench.config import ConfigError
-from bench.gas import CO, HC, NOX
+from bench.gas import CO, HC, MOLAR_MASS_KGPMOL, NOX, hc_molar_mass_kgpmol
 from bench.numerics.interp import interp_w
 
 RPM = math.pi / 30.0
 SERIES, PARALLEL = 0, 1
-M_CO, M_HC, M_NOX = 28.010e-3, 13.85e-3, 46.006e-3  # kg/mol: HC as CH1.85 per C1, NOx as NO2
+M_CO = MOLAR_MASS_KGPMOL[CO]
+M_NOX_AS_NO2 = 46.006e-3  # kg/mol: NOx mass is reported as NO2 (the emission-test convention)
 
 State = np.dtype([
     ("v_mps", "f8"), ("distance_m", "f8"), ("driver_integral_N", "f8"), ("limited", "f8"),
@@ -71,6 +72,7 @@ Constants = np.dtype([
     ("m1_P", "f8"), ("m1_T", "f8"), ("m1_w", "f8"), ("m1_fix", "f8"), ("m1_iron", "f8"), ("m1_cu", "f8"), ("m1_gr", "f8"),
     ("m2_P", "f8"), ("m2_T", "f8"), ("m2_w", "f8"), ("m2_fix", "f8"), ("m2_iron", "f8"), ("m2_cu", "f8"),
     ("lhv_J_per_kg", "f8"), ("eta_charge_path", "f8"), ("end_s", "f8"),
+    ("m_hc_kgpmol", "f8"),  # HC per C1, the fuel's CH_y O_z
 ])
 Outputs = np.dtype([
     ("speed_ref_kmh", "f8"), ("speed_kmh", "f8"), ("distance_km", "f8"), ("trace_error_kmh", "f8"),
@@ -271,8 +273,8 @@ def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max,
     if gas.molar_mass_kgpmol > 0.0:
         mol = gas.mass_flow_kgps / gas.molar_mass_kgpmol * dt_s * 1e3  # g per kg
         s.co_g += mol * gas.x[CO] * M_CO
-        s.hc_g += mol * gas.x[HC] * M_HC
-        s.nox_g += mol * gas.x[NOX] * M_NOX
+        s.hc_g += mol * gas.x[HC] * k.m_hc_kgpmol
+        s.nox_g += mol * gas.x[NOX] * M_NOX_AS_NO2
     # ---- trace
     e_kmh = (v_new - v_ref) * 3.6
     s.time_s += dt_s
@@ -339,7 +341,8 @@ class HybridVehicle(Component):
             "tmax_speed_rpm", "tmax_Nm", "gears", "y")
     step_function = staticmethod(hybrid_step)
 
-    def __init__(self, hybrid, vehicle, cycle, line, lhv_MJ_per_kg: float, tailpipe: bool = False) -> None:
+    def __init__(self, hybrid, vehicle, cycle, line, lhv_MJ_per_kg: float, fuel_y: float, fuel_z: float,
+                 tailpipe: bool = False) -> None:
         from bench.config import ConfigError
 
         if hybrid.ice_min_speed_rpm >= hybrid.ice_max_speed_rpm:
@@ -369,7 +372,7 @@ class HybridVehicle(Component):
             m2_P=m2.max_power_W, m2_T=m2.max_torque_Nm, m2_w=m2.max_speed_rpm * RPM, m2_fix=m2.loss_fixed,
             m2_iron=m2.loss_iron, m2_cu=m2.loss_copper,
             lhv_J_per_kg=lhv_MJ_per_kg * 1e6, eta_charge_path=CHARGE_PATH_EFFICIENCY * b.efficiency,
-            end_s=cycle.duration_s)
+            end_s=cycle.duration_s, m_hc_kgpmol=hc_molar_mass_kgpmol(fuel_y, fuel_z))
         self.cycle_time_s = np.ascontiguousarray(cycle.time_s, dtype=float)
         self.cycle_speed_mps = np.ascontiguousarray(cycle.speed_mps, dtype=float)
         self.line_power_W = np.ascontiguousarray(line.power_W, dtype=float)
@@ -392,7 +395,8 @@ class HybridVehicle(Component):
                               "map); set engine.kind = 'si'")
         engine = ctx.part("engine")
         line = best_efficiency_line(engine, h.ice_min_speed_rpm, h.ice_max_speed_rpm, h.ice_max_power_W)
-        return cls(h, params.vehicle, load_cycle(params.cycle), line, params.engine.fuel.lhv_MJ_per_kg,
+        f = params.engine.fuel
+        return cls(h, params.vehicle, load_cycle(params.cycle), line, f.lhv_MJ_per_kg, f.h_to_c, f.o_to_c,
                    tailpipe=params.catalyst.enabled)
 
     # ---- the first operating point

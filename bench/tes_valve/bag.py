@@ -28,25 +28,19 @@ import numpy as np
 
 from bench._jit import njit, py
 from bench.component import Component, Input, OperatingPoint, record, zero
-from bench.gas import DRY, H2O, N_SPECIES, NAMES, PortGas, to_record
+from bench.gas import DRY, DRY_UNIT_FACTOR, H2O, N_SPECIES, NAMES, R_J_PER_MOLK, PortGas, Species, to_record
 from bench.tes_valve.params import TesParams
 
-R_JpmolK = 8.314462618  # molar gas constant
 DRY_SPECIES: tuple[str, ...] = tuple(NAMES[s] for s in DRY)
 _DRY_AT = np.array([int(s) for s in DRY], dtype=np.int64)
+_READINGS = {"co_pct": Species.CO, "co2_pct": Species.CO2, "hc_ppm": Species.HC, "nox_ppm": Species.NOX,
+             "o2_pct": Species.O2}
 
 
 def dry_pct_ppm(dry_fractions: dict[str, float]) -> dict[str, float]:
-    """Dry mole fractions -> the analyser's units (HC as ppm C3, propane equivalent, like the
-    engine's exhaust.hc_ppm: the carbon count x_hc (C1 basis) divided by 3)."""
-    x = dry_fractions
-    return {
-        "co_pct": 100.0 * x["co"],
-        "co2_pct": 100.0 * x["co2"],
-        "hc_ppm": 1e6 * x["hc"] / 3.0,
-        "nox_ppm": 1e6 * x["nox"],
-        "o2_pct": 100.0 * x["o2"],
-    }
+    """Dry mole fractions -> the analyser's units (``bench.gas.DRY_UNIT_FACTOR``: HC as ppm C3,
+    like the engine's exhaust.hc_ppm)."""
+    return {name: DRY_UNIT_FACTOR[s] * dry_fractions[NAMES[s]] for name, s in _READINGS.items()}
 
 
 State = np.dtype([
@@ -79,7 +73,7 @@ def _outputs(b, k, moles: np.ndarray, y) -> None:
     for i in range(_DRY_AT.shape[0]):
         dry += moles[_DRY_AT[i]]
     b.dry_mol = dry
-    volume = 1e3 * dry * R_JpmolK * k.std_temperature_K / (1e3 * k.std_pressure_kPa)  # ideal gas, standard state
+    volume = 1e3 * dry * R_J_PER_MOLK * k.std_temperature_K / (1e3 * k.std_pressure_kPa)  # ideal gas, standard state
     fill = volume / k.capacity_l
     y.volume_l = volume
     y.fill_fraction = fill
