@@ -57,8 +57,8 @@ import numpy as np
 from bench._jit import njit
 from bench.catalyst.exhaust_temperature import exp_neg
 from bench.component import Component, Input, OperatingPoint, record
-from bench.gas import (CO, CO2, GAS, H2, H2O, HC, M_O2_KGPMOL as M_O2, N2, NOX, O2, N_SPECIES, dry_reading, from_record, gas_copy,
-                       gas_lerp, molar_masses_kgpmol, new_gas, to_record)
+from bench.gas import (CO, CO2, GAS, H2, H2O, HC, M_O2_KGPMOL as M_O2, N2, NOX, O2, N_SPECIES, dry_reading,
+                       from_record, gas_copy, gas_lerp, molar_masses_kgpmol, new_gas, to_record)
 from bench.numerics.delay import delay_fill, delay_locate, delay_push, new_header
 
 KELVIN = 273.15
@@ -70,7 +70,8 @@ Constants = np.dtype([
     ("t50_co_K", "f8"), ("t50_h2_K", "f8"), ("t50_hc_K", "f8"), ("t50_nox_K", "f8"), ("t50_st_K", "f8"),
     ("width_K", "f8"), ("y", "f8"), ("z", "f8"), ("q_hc_J_per_molC", "f8"),
     ("c_brick_J_per_K", "f8"), ("ntu", "f8"), ("effectiveness", "f8"), ("h_loss_W_per_K", "f8"), ("cp_J_per_kgK", "f8"),
-    ("t_amb_K", "f8"), ("v_rich_V", "f8"), ("v_lean_V", "f8"), ("s_width", "f8"), ("s_tau_s", "f8"), ("mon_lean_V", "f8"), ("mon_rich_V", "f8"),
+    ("t_amb_K", "f8"), ("v_rich_V", "f8"), ("v_lean_V", "f8"), ("s_width", "f8"), ("s_tau_s", "f8"),
+    ("mon_lean_V", "f8"), ("mon_rich_V", "f8"),
     ("pipe_volume_m3", "f8"), ("min_step_m3", "f8"),
     ("mon_settle_g", "f8"), ("mon_lit_K", "f8"),  # the monitor: a settled phase's delivery; a lit storage
 ])

@@ -2,8 +2,8 @@
 
 Fuel CH_y O_z burns with air, O2 + 3.773 N2 with N2 Heywood's "atmospheric nitrogen" (N2 and
 the argon of air, 28.16 g/mol; Heywood, Internal Combustion Engine Fundamentals, 1988, sec. 3.2):
-AFs = 14.60 for CH1.87. Per mole of fuel carbon the
-stoichiometric O2 demand is ``a_s = 1 + y/4 - z/2`` (Heywood, eq. 3.5).
+AFs = 14.60 for CH1.87. Per mole of fuel carbon the stoichiometric O2 demand is
+``a_s = 1 + y/4 - z/2`` (Heywood, eq. 3.5).
 
 * lean parcel (lambda >= 1): CO2 = 1, H2O = y/2, O2 = (lambda - 1) a_s
 * rich parcel: the O2 deficit leaves CO + H2 = 2 a_s (1 - lambda), split by the
@@ -15,8 +15,8 @@ do not all burn at the mean lambda. That spread is modelled as a normal
 distribution of parcel lambda (std ``sigma``) integrated with 7-point
 Gauss-Hermite quadrature (parcels richer than ``LAMBDA_RICH_LIMIT`` are left out together
 with their mirror node and the weights renormalised over the rest: the quadrature stays
-symmetric, so its mean lambda, and with it the oxygen, stays exact), plus a fraction ``slip`` of the air that passes the
-cylinder unburnt (valve-overlap scavenging and leaks: the thesis's own
+symmetric, so its mean lambda, and with it the oxygen, stays exact), plus a fraction ``slip``
+of the air that passes the cylinder unburnt (valve-overlap scavenging and leaks: the thesis's own
 explanation of O2 in Table 6.1; zero in the shipped model). The spread and the
 unburnt share are fitted per map point so that CO and HC at lambda = 1 equal the
 stationary table; O2 follows from the balance (see stationary_map.py). HC is
@@ -35,11 +35,11 @@ import math
 import numpy as np
 
 from bench._jit import njit
-
-from bench.gas import M_AIR_KGPMOL, M_N2_ATM_KGPMOL, M_O2_KGPMOL, N2_PER_O2, hc_molar_mass_kgpmol  # noqa: E402
+from bench.gas import M_AIR_KGPMOL, M_N2_ATM_KGPMOL, M_O2_KGPMOL, N2_PER_O2, hc_molar_mass_kgpmol
 
 K_WGS = 3.5  # water-gas shift equilibrium constant [CO][H2O] / ([CO2][H2]) (Heywood 4.9.2)
-# the rich limit of a burning parcel, lambda (E: an estimate, the rich end of SI combustion).
+# the rich limit of a burning parcel, lambda (E: an estimate, the rich end of SI combustion; the
+# same value as the default of engine.torque.misfire_rich_lambda, where whole charges misfire).
 # The element balance itself holds down to lambda = (1 - z) / (2 a_s) (0.34 for CH1.87: all the
 # oxygen in CO, no H2O); the spread's tail is cut here, well above that. Parcels richer than
 # this are left out of the quadrature (burned_gas).
