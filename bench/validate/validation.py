@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.config import ConfigError
+from bench.gas import R_J_PER_MOLK
 from bench.params import BenchParams
 from bench.review.logs import Log
 from bench.validate.fit import FITTABLE, FitResult, baseline_fuel_scale, baseline_lambda, fit, lambda_at_log
@@ -15,7 +16,6 @@ from bench.validate.inputs import Inputs, ValidateOptions, exclusion_text, prepa
 from bench.validate.metrics import agreement, summarize_transients, transients
 from bench.validate.model import EcuModel, PathParams
 
-R_GAS = 8.314462618
 M_EXHAUST = 28.6e-3  # kg/mol, exhaust of gasoline at lambda = 1 (estimate; Heywood ch. 4 gives 28-29 g/mol)
 
 
@@ -23,7 +23,7 @@ def exhaust_density_kgpm3(params: BenchParams) -> float:
     """rho = p M / (R T) of the gas between port and sensor (eq. 5.18), at lambda = 1."""
     e = params.engine
     p = (e.ambient.pressure_kPa + e.lambda_path.exhaust_backpressure_kPa) * 1e3
-    return p * M_EXHAUST / (R_GAS * e.lambda_path.exhaust_temperature_K)
+    return p * M_EXHAUST / (R_J_PER_MOLK * e.lambda_path.exhaust_temperature_K)
 
 
 def path_params(params: BenchParams, inp: Inputs) -> PathParams:
