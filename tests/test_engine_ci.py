@@ -259,3 +259,89 @@ def test_the_tes_valve_bag_and_analyser_work_unchanged_on_the_diesel(tmp_path):
     tr, st = bag["transient"], bag["stationary"]
     assert tr["o2_pct"] < st["o2_pct"] and tr["co2_pct"] > st["co2_pct"]
     assert tr["o2_pct"] > 2.0  # lean: a Diesel bag holds oxygen
+
+
+def _constants(extra):
+    """The step's constants (bench.engine_ci.model.make_constants) of diesel_step with ``extra`` set."""
+    from bench.engine_ci.maps import load_compressor_map
+    from bench.engine_ci.model import make_constants
+    from bench.params import load_params
+
+    p = load_params("diesel_step", list(extra))
+    return p, make_constants(p.engine, p.engine.diesel, 0.3, float(load_compressor_map(None).speed[-1]))
+
+
+def test_the_restrictions_use_the_si_throttle_equation_with_the_diesels_linear_ratio():
+    """The Diesel's restrictions (compressor outlet, intercooler outlet, EGR valve, wastegate) flow
+    by the one throttle equation (bench.engine.air_path.psi, eq. 5.1-5.3) with
+    engine.diesel.air_path.linear_ratio and the exhaust's kappa for the exhaust gas; a set ratio
+    reaches the flow (it was a hard-coded 0.99)."""
+    from bench.engine.air_path import flow_function
+    from bench.engine_ci.core import orifice_kgps
+
+    for lin in (0.995, 0.95):
+        p, k = _constants([f"engine.diesel.air_path.linear_ratio={lin}"])
+        d = p.engine.diesel
+        cd, area, p_up, t_up = d.air_path.discharge_coefficient, 2e-3, 2.0e5, 400.0
+        for rec, kappa in ((k.orifice_air, 1.4), (k.orifice_exh, d.turbo.exhaust_kappa)):
+            for ratio in (0.3, 0.8, 0.94, 0.97, 0.993, 0.999):  # choked, subcritical, both sides of lin
+                want = cd * area * p_up / math.sqrt(287.05 * t_up) * flow_function(ratio, kappa, lin)
+                assert orifice_kgps(area, p_up, t_up, ratio * p_up, rec) == pytest.approx(want, rel=1e-12)
+            assert orifice_kgps(area, p_up, t_up, 1.01 * p_up, rec) == 0.0  # no reverse flow
+def test_the_pedal_requests_its_share_of_full_load(engine):
+    """The ECU's request is linear in the pedal on its 7..90 deg scale; throttle_for_torque inverts it."""
+    for torque in (60.0, 150.0):
+        pedal = engine.throttle_for_torque(torque, 2000.0)
+        engine.reset(2000.0, throttle_deg=pedal)
+        engine.step(0.0, 1e-3, pedal, speed_rpm=2000.0)
+        assert engine.y.torque_request_Nm == pytest.approx(torque, rel=1e-9)
+
+
+def test_the_plug_flow_to_the_sensor_uses_the_exhaust_density_at_the_turbine_outlet(engine):
+    """The transport delay turbine -> sensor is V rho / m with rho = p M / (R T) at the turbine
+    outlet's pressure and temperature (bench.engine.exhaust.density_kgpm3)."""
+    engine.reset(2000.0, throttle_deg=50.0)
+    engine.step(0.0, 1e-3, 50.0, speed_rpm=2000.0)
+    y, k = engine.y, engine.constants
+    rho = k.p_t2_Pa * engine.port.molar_mass_kgpmol / (8.314462618 * (y.turbine_outlet_C + 273.15))
+    m_tail = engine.port.mass_flow_kgps
+    assert y.transport_delay_s == pytest.approx(k.v_sensor_m3 * rho / m_tail, rel=1e-9)
+    assert 0.3 < rho < 1.0  # a hot exhaust at about ambient pressure
+
+
+def test_the_egr_landscape_and_the_overspeed_wastegate_read_their_parameters(engine):
+    from bench.engine_ci.core import egr_setpoint
+    from bench.params import load_params
+
+    # EGR_1's set point is max_rate x its load factor at and below max_rate_speed_rpm, falling
+    # linearly to 0 at zero_speed_rpm
+    w = 1500.0 * math.pi / 30.0
+    for full_rpm in (800.0, 1500.0):
+        p, k = _constants([f"engine.diesel.egr.max_rate_speed_rpm={full_rpm}"])
+        e = p.engine.diesel.egr
+        fw = min(1.0, (e.zero_speed_rpm - 1500.0) / (e.zero_speed_rpm - full_rpm))
+        assert egr_setpoint(0.2, w, k) == pytest.approx(e.max_rate * (1.0 - 0.2 / e.zero_load_fraction) * fw)
+    with pytest.raises(ConfigError, match="max_rate_speed_rpm.*zero_speed_rpm"):
+        load_params("diesel_step", ["engine.diesel.egr.max_rate_speed_rpm=4000"])
+    # the overspeed wastegate opens from overspeed_fraction of the compressor map's top speed line,
+    # fully open overspeed_band_rad_s above: from the rated point's shaft speed, a lower fraction
+    # opens it (less turbine flow at once), a wider band opens it less
+    ep = engine.params
+    engine.reset(4000.0, throttle_deg=90.0)
+    saved = engine._save()
+    top = engine.constants.w_tc_max_rad_s / ep.diesel.turbo.overspeed_fraction
+    flows = []
+    try:
+        for fraction, band in ((0.97, 1000.0), ((engine.state.omega_tc_rad_s - 500.0) / top, 1000.0),
+                               ((engine.state.omega_tc_rad_s - 500.0) / top, 2000.0)):
+            engine._restore(saved)
+            p = load_params("diesel_step", [f"engine.diesel.turbo.overspeed_fraction={fraction}",
+                                            f"engine.diesel.turbo.overspeed_band_rad_s={band}"])
+            engine.rebuild_constants(p.engine)
+            for i in range(20):
+                engine.step(i * 1e-3, 1e-3, 90.0, speed_rpm=4000.0)
+            flows.append(float(engine.y.turbine_flow_gps))
+    finally:
+        engine.rebuild_constants(ep)
+        engine._restore(saved)
+    assert flows[1] < flows[2] < flows[0]

@@ -19,7 +19,8 @@ held_speed_rpm) -> events``. One step:
              turbine flow eq. 4.10 from the map, turbine torque eq. 4.11, compressor torque
              eq. 4.9, shaft eq. 4.12; a wastegate (E, not in the thesis) bypasses the turbine
              above a boost limit
-             and above 97 % of the compressor map's top speed line (overspeed protection)
+             and above engine.diesel.turbo.overspeed_fraction (97 %) of the compressor map's top speed
+             line (overspeed protection)
   EGR        PI control of EGR_1 (eq. 4.13) to the set-point landscape (Fig. 4.4), shut during
              load steps and while the smoke limiter acts (thesis 4.2)
   crank      J dw/dt = M_engine - M_brake (bench.engine.crank)
@@ -37,16 +38,22 @@ import math
 import numpy as np
 
 from bench._jit import njit
-from bench.engine import lambda_path
+from bench.engine import air_path, lambda_path
 from bench.engine.crank import CRANK, crank_step
-from bench.engine.exhaust import dry_readings
+from bench.engine.exhaust import density_kgpm3, dry_readings
+from bench.engine.params import R_AIR
 from bench.engine_ci import emissions
 from bench.gas import N_SPECIES
 from bench.numerics.interp import grid_point, grid_value, interp_w
 
-R_GAS = 287.05  # J/(kg K), air; the exhaust's (lean Diesel) is within 1 %
-CP_AIR, KAPPA_AIR = 1005.0, 1.4
+# R_AIR (J/(kg K)) also for the exhaust gas: a lean Diesel's is within 1 %
+CP_AIR_J_PER_KGK = 1005.0  # dry air near 300 K (physical constant)
 FAULT = 1
+# the load command's scale (model.py docstring): the accelerator pedal on the SI plate's 7..90 deg
+# (7: released, the servo's closed stop servo.travel_min_deg; 90: floored), a share of full load
+PEDAL_MIN_DEG, PEDAL_MAX_DEG = 7.0, 90.0
+# the gas after the turbine, for bench.engine.exhaust.density_kgpm3 (the plug flow to the sensor)
+PIPE = np.dtype([("pressure_Pa", "f8"), ("temperature_K", "f8")])
 
 STATE = np.dtype([
     ("t_s", "f8"), ("omega_rad_s", "f8"), ("stalled", np.int64),
@@ -61,19 +68,26 @@ STATE = np.dtype([
     ("torque_request_Nm", "f8"), ("torque_Nm", "f8"),
     ("crank_angle_rad", "f8"), ("exhaust_volume_m3", "f8"),
     ("throttle_deg", "f8"),
+    ("turbine_outlet", PIPE),
 ])
 
 CONSTANTS = np.dtype([
     ("p_amb_Pa", "f8"), ("t_amb_K", "f8"), ("t_cool_K", "f8"), ("v_d_m3", "f8"),
     ("v_ic_m3", "f8"), ("v_im_m3", "f8"), ("v_em_m3", "f8"), ("eff_ic", "f8"),
-    ("a_comp_m2", "f8"), ("a_ic_m2", "f8"), ("a_egr_m2", "f8"), ("cd", "f8"), ("p_t2_Pa", "f8"),
+    ("a_comp_m2", "f8"), ("a_ic_m2", "f8"), ("a_egr_m2", "f8"), ("p_t2_Pa", "f8"),
     ("substep_s", "f8"),
-    ("j_tc", "f8"), ("c_bearing", "f8"), ("w_tc_min", "f8"), ("cp_exh", "f8"), ("kappa_exh", "f8"),
-    ("t_norm_K", "f8"), ("p_norm_Pa", "f8"), ("a_wg_m2", "f8"), ("p_wg_Pa", "f8"), ("wg_band_Pa", "f8"), ("w_tc_max", "f8"),
-    ("egr_on", np.int64), ("t_egr_K", "f8"), ("egr_max", "f8"), ("egr_zero_load", "f8"), ("egr_zero_omega", "f8"),
-    ("egr_kp", "f8"), ("egr_ki", "f8"), ("egr_rate_Nm_s", "f8"), ("egr_hold_s", "f8"),
+    # the throttle equation's constants (eq. 5.1-5.3, bench.engine.air_path.AIR, its derive()) for
+    # the restrictions passing air (compressor, intercooler outlet) and exhaust gas (EGR valve,
+    # wastegate; its kappa is the turbine's too)
+    ("orifice_air", air_path.AIR), ("orifice_exh", air_path.AIR),
+    ("j_tc_kgm2", "f8"), ("c_bearing_Nm_per_rad_s", "f8"), ("w_tc_min_rad_s", "f8"), ("cp_exh_J_per_kgK", "f8"),
+    ("t_norm_K", "f8"), ("p_norm_Pa", "f8"), ("a_wg_m2", "f8"), ("p_wg_Pa", "f8"), ("wg_band_Pa", "f8"),
+    ("w_tc_max_rad_s", "f8"), ("wg_overspeed_band_rad_s", "f8"),
+    ("egr_on", np.int64), ("t_egr_K", "f8"), ("egr_max", "f8"), ("egr_zero_load", "f8"),
+    ("egr_full_omega_rad_s", "f8"), ("egr_zero_omega_rad_s", "f8"),
+    ("egr_kp", "f8"), ("egr_ki_per_s", "f8"), ("egr_rate_Nm_s", "f8"), ("egr_hold_s", "f8"),
     ("fmep_Pa", "f8"), ("fmep_Pa_per_rad_s", "f8"), ("lambda_smoke", "f8"), ("lambda_max", "f8"),
-    ("lhv", "f8"), ("afs", "f8"), ("y_hc", "f8"),
+    ("lhv_J_per_kg", "f8"), ("afs", "f8"), ("y_hc", "f8"),
     ("t_rise_K", "f8"), ("t_rise_K_per_rad_s", "f8"), ("v_sensor_m3", "f8"),
     ("crank", CRANK),
 ])
@@ -128,22 +142,32 @@ def bilinear(xa: np.ndarray, ya: np.ndarray, t: np.ndarray, x: float, y: float) 
 
 
 @njit(cache=True, inline="always")
-def orifice_kgps(area_m2: float, cd: float, p_up: float, t_up: float, p_down: float, kappa: float) -> float:
-    """Compressible flow through a restriction (the throttle equation, thesis eq. 5.1-5.3), zero
-    for p_down >= p_up; the subcritical branch is replaced by its secant to 0 above a pressure
-    ratio of 0.99 (finite slope at ratio 1, as bench.engine.air_path regularises it)."""
+def orifice_kgps(area_m2: float, p_up: float, t_up: float, p_down: float, a) -> float:
+    """Compressible flow through a restriction at the upstream temperature ``t_up``: the throttle
+    equation (thesis eq. 5.1-5.3, bench.engine.air_path.psi with its regularisation above
+    ``a.lin_ratio``) of the AIR record ``a`` (kappa, C_D, R); zero for p_down >= p_up."""
     if p_up <= p_down or area_m2 <= 0.0:
         return 0.0
-    r = p_down / p_up
-    crit = (2.0 / (kappa + 1.0)) ** (kappa / (kappa - 1.0))
-    lin = 0.99
-    rr = max(r, crit)
-    if rr > lin:
-        rr = lin
-    psi = math.sqrt(2.0 * kappa / (kappa - 1.0) * (rr ** (2.0 / kappa) - rr ** ((kappa + 1.0) / kappa)))
-    if r > lin:
-        psi = psi * (1.0 - r) / (1.0 - lin)
-    return cd * area_m2 * p_up / math.sqrt(R_GAS * t_up) * psi
+    return a.cd * area_m2 * p_up / math.sqrt(a.r_air_J_per_kgK * t_up) * air_path.psi(p_down / p_up, a)
+
+
+@njit(cache=True, inline="always")
+def pumping_kgps(m_im_kg: float, eta_v: float, omega: float, k) -> float:
+    """Gas into the cylinders, eqs. 4.3-4.5: rho_im eta_v V_d omega / (4 pi), rho_im = m_im / V_im
+    (eq. 4.4)."""
+    return m_im_kg / k.v_im_m3 * eta_v * k.v_d_m3 * omega / (4.0 * math.pi)
+
+
+@njit(cache=True, inline="always")
+def air_share(s) -> float:
+    """Fresh air's share of the inlet manifold's gas (eq. 4.1; 1 - EGR_1, eq. 4.13)."""
+    return s.m_im_air_kg / s.m_im_kg if s.m_im_kg > 0.0 else 1.0
+
+
+@njit(cache=True, inline="always")
+def pedal_share(throttle_deg: float) -> float:
+    """The ECU's torque request as a share of full load: linear in the pedal (PEDAL_MIN_DEG..MAX)."""
+    return min(max((throttle_deg - PEDAL_MIN_DEG) / (PEDAL_MAX_DEG - PEDAL_MIN_DEG), 0.0), 1.0)
 
 
 @njit(cache=True)
@@ -156,12 +180,12 @@ def compressor(omega_tc: float, p_ic: float, k, cs, cf, cr, ce):
     th = math.sqrt(t1 / k.t_norm_K)
     n_corr = omega_tc / th
     corr = th / (p1 / k.p_norm_Pa)  # corrected flow per real flow
-    e1 = (KAPPA_AIR - 1.0) / KAPPA_AIR
+    e1 = k.orifice_air.sub_exp  # (kappa - 1) / kappa
     lo, hi = 0.0, cf[cf.shape[0] - 1] / corr
     pr = bilinear(cs, cf, cr, n_corr, 0.0)
     eta = bilinear(cs, cf, ce, n_corr, 0.0)
     t2 = t1 * (1.0 + (pr ** e1 - 1.0) / eta)
-    if orifice_kgps(k.a_comp_m2, k.cd, pr * p1, t2, p_ic, KAPPA_AIR) <= 0.0:
+    if orifice_kgps(k.a_comp_m2, pr * p1, t2, p_ic, k.orifice_air) <= 0.0:
         return 0.0, max(pr, 1e-3), eta, t2
     m = 0.0
     for _ in range(36):
@@ -169,7 +193,7 @@ def compressor(omega_tc: float, p_ic: float, k, cs, cf, cr, ce):
         pr = bilinear(cs, cf, cr, n_corr, m * corr)
         eta = bilinear(cs, cf, ce, n_corr, m * corr)
         t2 = t1 * (1.0 + (max(pr, 1e-3) ** e1 - 1.0) / eta)
-        if orifice_kgps(k.a_comp_m2, k.cd, pr * p1, t2, p_ic, KAPPA_AIR) > m:
+        if orifice_kgps(k.a_comp_m2, pr * p1, t2, p_ic, k.orifice_air) > m:
             lo = m
         else:
             hi = m
@@ -190,12 +214,12 @@ def friction_Nm(omega: float, k) -> float:
 
 @njit(cache=True, inline="always")
 def egr_setpoint(load: float, omega: float, k) -> float:
-    """The EGR_1 landscape (Fig. 4.4's shape, E): highest at low speed and load."""
+    """The EGR_1 landscape (Fig. 4.4's shape, E): highest at low speed and load; falling linearly
+    from egr_max at no load to 0 at egr_zero_load, and from 1 at egr_full_omega to 0 at egr_zero_omega."""
     if k.egr_on == 0:
         return 0.0
     fl = max(0.0, 1.0 - load / k.egr_zero_load)
-    w0 = 800.0 * math.pi / 30.0
-    fw = min(1.0, max(0.0, (k.egr_zero_omega - omega) / (k.egr_zero_omega - w0)))
+    fw = min(1.0, max(0.0, (k.egr_zero_omega_rad_s - omega) / (k.egr_zero_omega_rad_s - k.egr_full_omega_rad_s)))
     return k.egr_max * fl * fw
 
 
@@ -209,14 +233,13 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
     # inlet manifold state -> pumping (eqs. 4.2-4.5), eta_v over speed and BMEP (Fig. 4.1)
     bmep = max(4.0 * math.pi * s.torque_Nm / k.v_d_m3, 0.0)
     eta_v = bilinear(ev_w, ev_b, ev, omega, bmep)
-    rho_im = s.m_im_kg / k.v_im_m3  # eq. 4.4
-    m_e = rho_im * eta_v * k.v_d_m3 * omega / (4.0 * math.pi)  # eqs. 4.3, 4.5
-    x_air = s.m_im_air_kg / s.m_im_kg if s.m_im_kg > 0.0 else 1.0
+    m_e = pumping_kgps(s.m_im_kg, eta_v, omega, k)  # eqs. 4.3-4.5
+    x_air = air_share(s)
     m_air = m_e * x_air  # fresh air into the cylinders (EGR replaces air, thesis 4.2)
     egr1 = 1.0 - x_air  # eq. 4.13 in the charge
 
     # ECU: torque request, fuel from eq. 4.16 at the measured air, limits
-    pedal = min(max((throttle_deg - 7.0) / 83.0, 0.0), 1.0)
+    pedal = pedal_share(throttle_deg)
     m_full = _lin(fl_w, fl_m, omega)
     m_req = pedal * m_full
     m_f_loss = friction_Nm(omega, k)
@@ -250,7 +273,7 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
         err = sp - egr1
         pos = k.egr_kp * err + s.egr_integral
         if 0.0 < pos < 1.0 or (pos >= 1.0 and err < 0.0) or (pos <= 0.0 and err > 0.0):
-            s.egr_integral += k.egr_ki * err * dt_s
+            s.egr_integral += k.egr_ki_per_s * err * dt_s
         pos = min(max(pos, 0.0), 1.0)
     s.egr_position = pos
     s.torque_request_Nm = m_req
@@ -270,8 +293,8 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
     if n_sub < 1:
         n_sub = 1
     h = dt_s / n_sub
-    e1 = (KAPPA_AIR - 1.0) / KAPPA_AIR
-    et = (k.kappa_exh - 1.0) / k.kappa_exh
+    e1 = k.orifice_air.sub_exp  # (kappa - 1) / kappa of air (compressor) ...
+    et = k.orifice_exh.sub_exp  # ... and of the exhaust gas (turbine)
     sum_me = sum_mair = sum_mc = sum_mt = sum_mturb = sum_egr = 0.0
     p_c = p_t = p_b = 0.0
     pr_c = pr_t = 1.0
@@ -279,30 +302,31 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
     s.t_em_K = t_exh
     t_t2 = t_exh
     for _ in range(n_sub):
-        w_tc = max(s.omega_tc_rad_s, k.w_tc_min)
-        p_ic = s.m_ic_kg * R_GAS * s.t_ic_K / k.v_ic_m3
+        w_tc = max(s.omega_tc_rad_s, k.w_tc_min_rad_s)
+        p_ic = s.m_ic_kg * R_AIR * s.t_ic_K / k.v_ic_m3
         m_c, pr_c, eta_c, t2c = compressor(s.omega_tc_rad_s, p_ic, k, cs, cf, cr, ce)
         t_ic_new = t2c - k.eff_ic * (t2c - k.t_cool_K)
-        p_im = s.m_im_kg * R_GAS * s.t_im_K / k.v_im_m3  # eq. 4.2
-        m_ico = orifice_kgps(k.a_ic_m2, k.cd, p_ic, s.t_ic_K, p_im, KAPPA_AIR)
-        p_em = s.m_em_kg * R_GAS * s.t_em_K / k.v_em_m3
-        m_egr = orifice_kgps(k.a_egr_m2 * pos, k.cd, p_em, s.t_em_K, p_im, k.kappa_exh)
-        me_sub = s.m_im_kg / k.v_im_m3 * eta_v * k.v_d_m3 * omega / (4.0 * math.pi)
-        xa = s.m_im_air_kg / s.m_im_kg if s.m_im_kg > 0.0 else 1.0
+        p_im = s.m_im_kg * R_AIR * s.t_im_K / k.v_im_m3  # eq. 4.2
+        m_ico = orifice_kgps(k.a_ic_m2, p_ic, s.t_ic_K, p_im, k.orifice_air)
+        p_em = s.m_em_kg * R_AIR * s.t_em_K / k.v_em_m3
+        m_egr = orifice_kgps(k.a_egr_m2 * pos, p_em, s.t_em_K, p_im, k.orifice_exh)
+        me_sub = pumping_kgps(s.m_im_kg, eta_v, omega, k)
+        xa = air_share(s)
         # turbine: mass-flow parameter from the map (eq. 4.10), torque eq. 4.11
         pr_t = max(p_em / k.p_t2_Pa, 1.0)
         phi = _lin(tr, tphi, pr_t)
         eta_t = _lin(tr, te, pr_t)
         m_t = phi * (p_em * 1e-3) / math.sqrt(s.t_em_K)
-        wg = min(max((p_im - k.p_wg_Pa) / k.wg_band_Pa, (s.omega_tc_rad_s - k.w_tc_max) / 1000.0, 0.0), 1.0)
-        m_wg = orifice_kgps(k.a_wg_m2 * wg, k.cd, p_em, s.t_em_K, k.p_t2_Pa, k.kappa_exh)
-        dh_t = k.cp_exh * s.t_em_K * (1.0 - pr_t ** (-et)) * eta_t
+        wg = min(max((p_im - k.p_wg_Pa) / k.wg_band_Pa,
+                     (s.omega_tc_rad_s - k.w_tc_max_rad_s) / k.wg_overspeed_band_rad_s, 0.0), 1.0)
+        m_wg = orifice_kgps(k.a_wg_m2 * wg, p_em, s.t_em_K, k.p_t2_Pa, k.orifice_exh)
+        dh_t = k.cp_exh_J_per_kgK * s.t_em_K * (1.0 - pr_t ** (-et)) * eta_t
         m_turb = m_t * dh_t / w_tc
-        dh_c = CP_AIR * k.t_amb_K * (pr_c ** e1 - 1.0) / eta_c
+        dh_c = CP_AIR_J_PER_KGK * k.t_amb_K * (pr_c ** e1 - 1.0) / eta_c
         m_comp = m_c * dh_c / w_tc  # eq. 4.9 (exponent corrected, module docstring)
-        m_bear = k.c_bearing * s.omega_tc_rad_s
+        m_bear = k.c_bearing_Nm_per_rad_s * s.omega_tc_rad_s
         p_t, p_c, p_b = m_t * dh_t, m_c * dh_c, m_bear * s.omega_tc_rad_s
-        t_t2 = s.t_em_K - dh_t / k.cp_exh
+        t_t2 = s.t_em_K - dh_t / k.cp_exh_J_per_kgK
         # mass balances (eq. 4.1 and "in the same way": intercooler, exhaust manifold); shaft eq. 4.12
         m_in_im = m_ico + m_egr
         if s.m_im_kg > 0.0 and m_in_im > 0.0:
@@ -312,7 +336,7 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
         s.m_im_kg += h * (m_in_im - me_sub)
         s.m_im_air_kg += h * (m_ico - me_sub * xa)
         s.m_em_kg += h * (m_port - m_t - m_wg - m_egr)
-        s.omega_tc_rad_s += h * (m_turb - m_comp - m_bear) / k.j_tc
+        s.omega_tc_rad_s += h * (m_turb - m_comp - m_bear) / k.j_tc_kgm2
         if s.omega_tc_rad_s < 0.0:
             s.omega_tc_rad_s = 0.0
         if s.m_im_air_kg > s.m_im_kg:
@@ -325,7 +349,9 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
         sum_egr += m_egr
 
     # plug flow turbine -> lambda sensor (the SI engine's eq. 5.17-5.18 line)
-    rho_exh = (k.p_t2_Pa * port.molar_mass_kgpmol / (8.314462618 * t_t2)) if t_t2 > 0.0 else 1.0
+    pipe = s.turbine_outlet
+    pipe.pressure_Pa, pipe.temperature_K = k.p_t2_Pa, t_t2
+    rho_exh = density_kgpm3(port.molar_mass_kgpmol, pipe) if t_t2 > 0.0 else 1.0
     m_tail = sum_mt / n_sub
     port.made_s = t_s
     port.mass_flow_kgps = m_tail
@@ -343,13 +369,13 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
 
     y.speed_rpm = omega_new * 30.0 / math.pi
     y.torque_Nm = torque
-    y.map_kPa = s.m_im_kg * R_GAS * s.t_im_K / k.v_im_m3 * 1e-3
+    y.map_kPa = s.m_im_kg * R_AIR * s.t_im_K / k.v_im_m3 * 1e-3
     y.boost_kPa = y.map_kPa  # (the same pressure on a CAN range that carries a boosted engine's)
     y.air_flow_gps = m_air * 1e3
     y.fuel_injected_gps = fuel * 1e3
     y.lambda_ = lam if not stalled else math.nan
     y.stalled = 1.0 if stalled else 0.0
-    y.efficiency = torque * omega / (fuel * k.lhv) if fuel > 0.0 else 0.0
+    y.efficiency = torque * omega / (fuel * k.lhv_J_per_kg) if fuel > 0.0 else 0.0
     dry_readings(port.x, y)
     y.lambda_at_sensor = lam_s
     y.transport_delay_s = k.v_sensor_m3 * rho_exh / m_tail if m_tail > 0.0 else np.inf
@@ -359,8 +385,8 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
     y.smoke_limited = 1.0 if smoke else 0.0
     y.full_load_torque_Nm = m_full
     y.intake_temperature_C = s.t_im_K - 273.15
-    y.exhaust_manifold_kPa = s.m_em_kg * R_GAS * s.t_em_K / k.v_em_m3 * 1e-3
-    y.intercooler_kPa = s.m_ic_kg * R_GAS * s.t_ic_K / k.v_ic_m3 * 1e-3
+    y.exhaust_manifold_kPa = s.m_em_kg * R_AIR * s.t_em_K / k.v_em_m3 * 1e-3
+    y.intercooler_kPa = s.m_ic_kg * R_AIR * s.t_ic_K / k.v_ic_m3 * 1e-3
     y.intercooler_temperature_C = s.t_ic_K - 273.15
     y.turbo_speed_rad_s = s.omega_tc_rad_s
     y.compressor_flow_gps = sum_mc / n_sub * 1e3

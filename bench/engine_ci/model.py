@@ -20,7 +20,10 @@ import numpy as np
 
 from bench.component import Component, Input, NumericalFault, OperatingPoint, copy_into, record, zero
 from bench.config import ConfigError
+from bench.engine import air_path
+from bench.engine.params import KAPPA_AIR, R_AIR
 from bench.engine_ci import core
+from bench.engine_ci.core import PEDAL_MAX_DEG, PEDAL_MIN_DEG
 from bench.engine_ci.maps import load_compressor_map, load_turbine_map
 from bench.engine_ci.params import DieselParams
 from bench.engine.protocol import CYCLE_ROWS, EXHAUST_ROWS, EngineReadings  # noqa: F401  (re-exported)
@@ -28,12 +31,12 @@ from bench.numerics.delay import delay_fill
 
 SETTLE_DT_S = 1e-3
 SETTLE_MAX_S = 40.0
-PEDAL_MIN_DEG, PEDAL_MAX_DEG = 7.0, 90.0
 
 
 def make_constants(ep, dp: DieselParams, inertia_kgm2: float, compressor_top_speed_rad_s: float):
     """The step's constants (a CONSTANTS record); ``compressor_top_speed_rad_s``: the compressor
-    map's top corrected speed line (the overspeed wastegate opens at 97 % of it, real speed)."""
+    map's top corrected speed line (the overspeed wastegate opens at engine.diesel.turbo.overspeed_fraction
+    of it, real speed)."""
     a, tc, egr, q, x = dp.air_path, dp.turbo, dp.egr, dp.torque, dp.exhaust
     k = record(core.CONSTANTS)
     k.p_amb_Pa, k.t_amb_K = ep.ambient.pressure_kPa * 1e3, ep.ambient.temperature_K
@@ -43,29 +46,36 @@ def make_constants(ep, dp: DieselParams, inertia_kgm2: float, compressor_top_spe
         a.exhaust_manifold_volume_l * 1e-3
     k.eff_ic = a.intercooler_effectiveness
     k.a_comp_m2, k.a_ic_m2 = a.compressor_restriction_mm2 * 1e-6, a.intercooler_outlet_mm2 * 1e-6
-    k.a_egr_m2, k.cd = egr.valve_area_mm2 * 1e-6, a.discharge_coefficient
+    k.a_egr_m2 = egr.valve_area_mm2 * 1e-6
+    for rec, kappa in ((k.orifice_air, KAPPA_AIR), (k.orifice_exh, tc.exhaust_kappa)):
+        rec.kappa, rec.cd, rec.lin_ratio, rec.r_air_J_per_kgK = kappa, a.discharge_coefficient, a.linear_ratio, R_AIR
+        rec.t_amb_K = rec.t_man_K = k.t_amb_K
+        air_path.derive(rec)
     k.p_t2_Pa = (ep.ambient.pressure_kPa + a.turbine_outlet_backpressure_kPa) * 1e3
     k.substep_s = a.cycle_substep_s
-    k.j_tc, k.c_bearing, k.w_tc_min = tc.inertia_kgm2, tc.bearing_loss_Nm_per_rad_s, tc.min_speed_rad_s
-    k.cp_exh, k.kappa_exh = tc.exhaust_cp_J_per_kgK, tc.exhaust_kappa
+    k.j_tc_kgm2, k.c_bearing_Nm_per_rad_s, k.w_tc_min_rad_s = tc.inertia_kgm2, tc.bearing_loss_Nm_per_rad_s, \
+        tc.min_speed_rad_s
+    k.cp_exh_J_per_kgK = tc.exhaust_cp_J_per_kgK
     k.a_wg_m2, k.p_wg_Pa, k.wg_band_Pa = tc.wastegate_area_mm2 * 1e-6, tc.wastegate_boost_kPa * 1e3, \
         tc.wastegate_band_kPa * 1e3
     k.t_norm_K, k.p_norm_Pa = tc.normalization_temperature_K, tc.normalization_pressure_kPa * 1e3
     k.egr_on, k.t_egr_K, k.egr_max = int(egr.enabled), egr.cooled_temperature_K, egr.max_rate
-    k.egr_zero_load, k.egr_zero_omega = egr.zero_load_fraction, egr.zero_speed_rpm * math.pi / 30.0
-    k.egr_kp, k.egr_ki, k.egr_rate_Nm_s, k.egr_hold_s = egr.kp, egr.ki_per_s, egr.transient_rate_Nm_per_s, \
+    k.egr_zero_load, k.egr_zero_omega_rad_s = egr.zero_load_fraction, egr.zero_speed_rpm * math.pi / 30.0
+    k.egr_full_omega_rad_s = egr.max_rate_speed_rpm * math.pi / 30.0
+    k.egr_kp, k.egr_ki_per_s, k.egr_rate_Nm_s, k.egr_hold_s = egr.kp, egr.ki_per_s, egr.transient_rate_Nm_per_s, \
         egr.transient_hold_s
     k.fmep_Pa = q.fmep_bar * 1e5
     k.fmep_Pa_per_rad_s = q.fmep_bar_per_1000rpm * 1e5 / (1000.0 * math.pi / 30.0)
     k.lambda_smoke, k.lambda_max = q.smoke_limit_lambda, q.lambda_max
-    k.lhv, k.afs, k.y_hc = q.lhv_MJ_per_kg * 1e6, q.stoich_afr, q.h_to_c
+    k.lhv_J_per_kg, k.afs, k.y_hc = q.lhv_MJ_per_kg * 1e6, q.stoich_afr, q.h_to_c
     k.t_rise_K = x.rise_K
     k.t_rise_K_per_rad_s = x.rise_K_per_1000rpm / (1000.0 * math.pi / 30.0)
     k.v_sensor_m3 = x.volume_to_sensor_l * 1e-3
     k.crank.stall_omega = ep.crank.stall_speed_rpm * math.pi / 30.0
     k.crank.inertia_kgm2 = inertia_kgm2
     k.crank.max_omega = ep.crank.max_speed_rpm * math.pi / 30.0
-    k.w_tc_max = 0.97 * compressor_top_speed_rad_s * math.sqrt(k.t_amb_K / k.t_norm_K)
+    k.w_tc_max_rad_s = tc.overspeed_fraction * compressor_top_speed_rad_s * math.sqrt(k.t_amb_K / k.t_norm_K)
+    k.wg_overspeed_band_rad_s = tc.overspeed_band_rad_s
     return k
 
 
@@ -244,12 +254,11 @@ class DieselEngine(EngineReadings, Component):
         s.omega_rad_s = speed_rpm * math.pi / 30.0
         s.t_ic_K = s.t_im_K = k.t_amb_K
         s.t_em_K = 700.0
-        s.m_ic_kg = k.p_amb_Pa * 1.05 * k.v_ic_m3 / (core.R_GAS * k.t_amb_K)
-        s.m_im_kg = s.m_im_air_kg = k.p_amb_Pa * k.v_im_m3 / (core.R_GAS * k.t_amb_K)
-        s.m_em_kg = k.p_amb_Pa * 1.1 * k.v_em_m3 / (core.R_GAS * 700.0)
+        s.m_ic_kg = k.p_amb_Pa * 1.05 * k.v_ic_m3 / (R_AIR * k.t_amb_K)
+        s.m_im_kg = s.m_im_air_kg = k.p_amb_Pa * k.v_im_m3 / (R_AIR * k.t_amb_K)
+        s.m_em_kg = k.p_amb_Pa * 1.1 * k.v_em_m3 / (R_AIR * 700.0)
         s.omega_tc_rad_s = 6000.0
-        s.torque_request_Nm = (throttle_deg - PEDAL_MIN_DEG) / (PEDAL_MAX_DEG - PEDAL_MIN_DEG) * \
-            self.full_load_torque_Nm(speed_rpm)
+        s.torque_request_Nm = core.pedal_share(throttle_deg) * self.full_load_torque_Nm(speed_rpm)
         s.egr_hold_until_s = -1.0
         ch = self.charge
         core.emissions.charge_gas(3.0, 0.0, k.y_hc, ch)

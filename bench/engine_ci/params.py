@@ -40,6 +40,10 @@ class DieselAirPathParams:
     exhaust_manifold_volume_l: float = field(default=1.2, metadata=rng(gt=0.0, hi=100.0))  # E
     turbine_outlet_backpressure_kPa: float = field(default=5.0, metadata=rng(0.0, 100.0))  # E: pipe + silencer
     discharge_coefficient: float = field(default=0.9, metadata=rng(gt=0.0, hi=1.0))  # E
+    # the restrictions' (throttle equation 5.1-5.3) regularisation: above this pressure ratio the
+    # subcritical branch is replaced by its secant to 0 (a finite slope at ratio 1); the SI
+    # throttle's value and range (engine.throttle.linear_ratio, Hendricks & Sorenson 1990)
+    linear_ratio: float = field(default=0.995, metadata=rng(0.9, 0.9999))
     # E: eta_v over speed and BMEP (Fig. 4.1's shape: highest at mid speed, falling with BMEP at
     # low speed as the exhaust back-pressure of the turbine rises); rows: speed, columns: BMEP
     eta_v_speed_rpm: tuple[float, ...] = field(default=(800.0, 1500.0, 2500.0, 3500.0, 4500.0),
@@ -71,6 +75,10 @@ class TurboParams:
     wastegate_boost_kPa: float = field(default=235.0, metadata=rng(100.0, 1000.0))  # absolute, inlet manifold
     wastegate_band_kPa: float = field(default=15.0, metadata=rng(gt=0.0, hi=500.0))
     normalization_pressure_kPa: float = field(default=100.0, metadata=rng(50.0, 200.0))  # P_norm of eq. 4.7
+    # E: overspeed protection: the wastegate also opens from this share of the compressor map's
+    # top corrected speed line (real speed at ambient) and is fully open overspeed_band_rad_s above
+    overspeed_fraction: float = field(default=0.97, metadata=rng(0.5, 1.0))
+    overspeed_band_rad_s: float = field(default=1000.0, metadata=rng(gt=0.0, hi=1e5))
 
 
 @dataclass(frozen=True)
@@ -83,6 +91,9 @@ class EgrParams:
     max_rate: float = field(default=0.35, metadata=rng(0.0, 0.8))  # EGR_1 (eq. 4.13) at idle
     zero_load_fraction: float = field(default=0.7, metadata=rng(0.05, 1.0))  # no EGR above this share of full load
     zero_speed_rpm: float = field(default=4000.0, metadata=rng(500.0, 10000.0))  # none above this speed
+    # E: the set point is max_rate x its load factor at and below this speed (idle; the shipped
+    # eta_v and full-load tables start here), falling linearly to 0 at zero_speed_rpm
+    max_rate_speed_rpm: float = field(default=800.0, metadata=rng(0.0, 10000.0))
     kp: float = field(default=2.0, metadata=rng(0.0, 100.0))  # E: valve position per EGR_1 error
     ki_per_s: float = field(default=20.0, metadata=rng(0.0, 1000.0))  # E
     # during load steps EGR is shut off (thesis 4.2): a torque-request rise faster than this
@@ -133,7 +144,11 @@ class DieselParams:
     def __post_init__(self) -> None:
         from bench.config import ConfigError
 
-        a, q = self.air_path, self.torque
+        a, q, egr = self.air_path, self.torque, self.egr
+        if not egr.max_rate_speed_rpm < egr.zero_speed_rpm:
+            raise ConfigError(f"engine.diesel.egr.max_rate_speed_rpm = {egr.max_rate_speed_rpm:g} rpm must be below "
+                              f"engine.diesel.egr.zero_speed_rpm = {egr.zero_speed_rpm:g} rpm (the EGR set point falls "
+                              "from max_rate at the first to 0 at the second)")
         if len(a.eta_v) != len(a.eta_v_speed_rpm) * len(a.eta_v_bmep_bar):
             raise ConfigError(f"engine.diesel.air_path.eta_v has {len(a.eta_v)} values; it must have "
                               f"len(eta_v_speed_rpm) x len(eta_v_bmep_bar) = "
