@@ -345,3 +345,26 @@ def test_the_egr_landscape_and_the_overspeed_wastegate_read_their_parameters(eng
         engine.rebuild_constants(ep)
         engine._restore(saved)
     assert flows[1] < flows[2] < flows[0]
+
+
+@pytest.mark.parametrize("lam,egr", [(1.2, 0.0), (2.0, 0.3), (5.0, 0.1)])
+def test_the_diesel_gas_keeps_the_element_balance_of_fuel_and_air(lam, egr):
+    """emissions.charge_gas: the exhaust of CH_y burnt in air (O2 + N2_PER_O2 N2 of
+    bench.engine.chemistry) at lambda holds the fuel's H/C, the air's N/O, and the O of lambda x the
+    stoichiometric O2 per carbon, with CO and HC taken out of the burnt products (the unburnt HC
+    keeps its hydrogen: no water is made of it); NOx is a trace outside the balance."""
+    from bench.component import record
+    from bench.engine.chemistry import N2_PER_O2, stoich_o2
+    from bench.gas import CO, CO2, GAS, H2O, HC, N2, O2
+
+    y_hc = 1.85
+    g = record(GAS)
+    emissions.charge_gas(lam, egr, y_hc, g)
+    x = g.x
+    c = x[CO2] + x[CO] + x[HC]
+    h = 2.0 * x[H2O] + y_hc * x[HC]
+    o = 2.0 * x[CO2] + x[H2O] + 2.0 * x[O2] + x[CO]
+    assert x[CO] > 0.0 and x[HC] > 0.0
+    assert h / c == pytest.approx(y_hc, rel=1e-12)
+    assert 2.0 * x[N2] / o == pytest.approx(N2_PER_O2, rel=1e-12)
+    assert o / c == pytest.approx(2.0 * stoich_o2(y_hc, 0.0) * lam, rel=1e-12)

@@ -28,10 +28,12 @@ from __future__ import annotations
 import math
 
 from bench._jit import njit
+from bench.engine.chemistry import M_C, M_H, M_N2, M_O, M_O2, N2_PER_O2, stoich_o2
 from bench.gas import CO, CO2, H2, H2O, HC, N2, NOX, O2
 
-M_CO, M_NO2, M_C = 28.01e-3, 46.01e-3, 12.011e-3  # kg/mol (NOx as NO2, EU convention)
-M_H = 1.008e-3
+# kg/mol, from the element masses of bench.engine.chemistry (the SI engine's element balance)
+M_CO, M_CO2, M_H2O = M_C + M_O, M_C + M_O2, 2.0 * M_H + M_O
+M_NO, M_NO2 = 0.5 * M_N2 + M_O, 0.5 * M_N2 + M_O2  # the EI of NOx counts it as NO2 (EU convention)
 
 
 @njit(cache=True, inline="always")
@@ -68,16 +70,15 @@ def charge_gas(lam: float, egr: float, y_hc: float, out) -> float:
     lm = max(lam, 1.0)
     m_fuel_c1 = M_C + y_hc * M_H  # kg per mol C1
     per_kg = 1.0 / m_fuel_c1  # mol C per kg fuel
-    a = 1.0 + y_hc / 4.0
-    n_co2 = per_kg
-    n_h2o = per_kg * y_hc / 2.0
+    a = stoich_o2(y_hc, 0.0)  # O2 per C1 of CH_y
     n_o2 = per_kg * (lm - 1.0) * a
-    n_n2 = per_kg * 3.773 * lm * a
+    n_n2 = per_kg * N2_PER_O2 * lm * a
     n_co = ei_co(lam, egr) * 1e-3 / M_CO
     n_hc = ei_hc(lam, egr) * 1e-3 / m_fuel_c1
     n_nox = ei_nox(lam, egr) * 1e-3 / M_NO2
-    n_co2 = max(n_co2 - n_co - n_hc, 0.0)
-    n_o2 = n_o2 + 0.5 * n_co + n_hc * a  # their unused oxygen stays
+    n_co2 = max(per_kg - n_co - n_hc, 0.0)
+    n_h2o = (per_kg - n_hc) * y_hc / 2.0  # the unburnt HC keeps its hydrogen ...
+    n_o2 = n_o2 + 0.5 * n_co + n_hc * a  # ... and CO and HC their unused oxygen
     total = n_co2 + n_h2o + n_o2 + n_n2 + n_co + n_hc + n_nox
     for i in range(out.x.shape[0]):
         out.x[i] = 0.0
@@ -89,8 +90,8 @@ def charge_gas(lam: float, egr: float, y_hc: float, out) -> float:
     out.x[HC] = n_hc / total
     out.x[NOX] = n_nox / total
     out.x[H2] = 0.0
-    mm = (n_co2 * 44.01e-3 + n_h2o * 18.015e-3 + n_o2 * 32.0e-3 + n_n2 * 28.013e-3 + n_co * M_CO
-          + n_hc * m_fuel_c1 + n_nox * 30.01e-3) / total
+    mm = (n_co2 * M_CO2 + n_h2o * M_H2O + n_o2 * M_O2 + n_n2 * M_N2 + n_co * M_CO
+          + n_hc * m_fuel_c1 + n_nox * M_NO) / total  # (the gas carries NOx as NO)
     out.molar_mass_kgpmol = mm
     out.lambda_ = lam
     return total
