@@ -252,6 +252,8 @@ class DieselEngine(EngineReadings, Component):
         s = self.state
         zero(s)
         s.omega_rad_s = speed_rpm * math.pi / 30.0
+        # the settling's start: a plausible state near ambient (boost 5 %, exhaust 10 % above it at
+        # 700 K, the shaft at 6000 rad/s, a lean charge); the steady state found does not depend on it
         s.t_ic_K = s.t_im_K = k.t_amb_K
         s.t_em_K = 700.0
         s.m_ic_kg = k.p_amb_Pa * 1.05 * k.v_ic_m3 / (R_AIR * k.t_amb_K)
