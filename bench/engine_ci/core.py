@@ -152,6 +152,12 @@ def orifice_kgps(area_m2: float, p_up: float, t_up: float, p_down: float, a) -> 
 
 
 @njit(cache=True, inline="always")
+def gas_pressure_Pa(m_kg: float, t_K: float, v_m3: float) -> float:
+    """A volume's pressure from its gas mass and temperature, p = m R T / V (eq. 4.2)."""
+    return m_kg * R_AIR * t_K / v_m3
+
+
+@njit(cache=True, inline="always")
 def pumping_kgps(m_im_kg: float, eta_v: float, omega: float, k) -> float:
     """Gas into the cylinders, eqs. 4.3-4.5: rho_im eta_v V_d omega / (4 pi), rho_im = m_im / V_im
     (eq. 4.4)."""
@@ -303,12 +309,12 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
     t_t2 = t_exh
     for _ in range(n_sub):
         w_tc = max(s.omega_tc_rad_s, k.w_tc_min_rad_s)
-        p_ic = s.m_ic_kg * R_AIR * s.t_ic_K / k.v_ic_m3
+        p_ic = gas_pressure_Pa(s.m_ic_kg, s.t_ic_K, k.v_ic_m3)
         m_c, pr_c, eta_c, t2c = compressor(s.omega_tc_rad_s, p_ic, k, cs, cf, cr, ce)
         t_ic_new = t2c - k.eff_ic * (t2c - k.t_cool_K)
-        p_im = s.m_im_kg * R_AIR * s.t_im_K / k.v_im_m3  # eq. 4.2
+        p_im = gas_pressure_Pa(s.m_im_kg, s.t_im_K, k.v_im_m3)
         m_ico = orifice_kgps(k.a_ic_m2, p_ic, s.t_ic_K, p_im, k.orifice_air)
-        p_em = s.m_em_kg * R_AIR * s.t_em_K / k.v_em_m3
+        p_em = gas_pressure_Pa(s.m_em_kg, s.t_em_K, k.v_em_m3)
         m_egr = orifice_kgps(k.a_egr_m2 * pos, p_em, s.t_em_K, p_im, k.orifice_exh)
         me_sub = pumping_kgps(s.m_im_kg, eta_v, omega, k)
         xa = air_share(s)
@@ -369,7 +375,7 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
 
     y.speed_rpm = omega_new * 30.0 / math.pi
     y.torque_Nm = torque
-    y.map_kPa = s.m_im_kg * R_AIR * s.t_im_K / k.v_im_m3 * 1e-3
+    y.map_kPa = gas_pressure_Pa(s.m_im_kg, s.t_im_K, k.v_im_m3) * 1e-3
     y.boost_kPa = y.map_kPa  # (the same pressure on a CAN range that carries a boosted engine's)
     y.air_flow_gps = m_air * 1e3
     y.fuel_injected_gps = fuel * 1e3
@@ -385,8 +391,8 @@ def diesel_step(t_s: float, dt_s: float, s, k, cs, cf, cr, ce, tr, tphi, te, ev_
     y.smoke_limited = 1.0 if smoke else 0.0
     y.full_load_torque_Nm = m_full
     y.intake_temperature_C = s.t_im_K - 273.15
-    y.exhaust_manifold_kPa = s.m_em_kg * R_AIR * s.t_em_K / k.v_em_m3 * 1e-3
-    y.intercooler_kPa = s.m_ic_kg * R_AIR * s.t_ic_K / k.v_ic_m3 * 1e-3
+    y.exhaust_manifold_kPa = gas_pressure_Pa(s.m_em_kg, s.t_em_K, k.v_em_m3) * 1e-3
+    y.intercooler_kPa = gas_pressure_Pa(s.m_ic_kg, s.t_ic_K, k.v_ic_m3) * 1e-3
     y.intercooler_temperature_C = s.t_ic_K - 273.15
     y.turbo_speed_rad_s = s.omega_tc_rad_s
     y.compressor_flow_gps = sum_mc / n_sub * 1e3
