@@ -166,6 +166,10 @@ def unused_settings(p: BenchParams) -> dict[str, str]:
         for name in ("intake_leak", "misfire", "injector_scale", "stuck_injector", "air_meter_drift",
                      "lambda_sensor_offset", "lambda_sensor_slow", "lambda_sensor_stuck", "map_sensor_offset"):
             out[f"faults.{name}"] = "engine.kind = 'diesel': the engine faults of SPEC 18 act on the SI engine only"
+        for f in dataclasses.fields(p.engine.diesel):  # a switched-off part of the Diesel (EGR, ...)
+            table = getattr(p.engine.diesel, f.name)
+            if dataclasses.is_dataclass(table) and getattr(table, "enabled", True) is False:
+                _switched_off(out, f"engine.diesel.{f.name}", table, f"the Diesel's {f.name} is switched off")
     else:
         out["engine.diesel"] = "engine.kind = 'si' does not use the Diesel's parameters (engine.kind = 'diesel' does)"
         ecu = p.engine.ecu

@@ -28,12 +28,19 @@ from __future__ import annotations
 import math
 
 from bench._jit import njit
-from bench.engine.chemistry import M_C, M_H, M_N2, M_O, M_O2, N2_PER_O2, stoich_o2
+from bench.engine.chemistry import stoich_o2
+from bench.gas import M_C_KGPMOL as M_C
+from bench.gas import M_H_KGPMOL as M_H
+from bench.gas import M_N2_ATM_KGPMOL as M_N2  # (atmospheric nitrogen, Heywood 3.2: the 3.773 of air)
+from bench.gas import M_NO_KGPMOL as M_NO
+from bench.gas import M_O2_KGPMOL as M_O2
+from bench.gas import M_O_KGPMOL as M_O
+from bench.gas import N2_PER_O2
 from bench.gas import CO, CO2, H2, H2O, HC, N2, NOX, O2
 
 # kg/mol, from the element masses of bench.engine.chemistry (the SI engine's element balance)
 M_CO, M_CO2, M_H2O = M_C + M_O, M_C + M_O2, 2.0 * M_H + M_O
-M_NO, M_NO2 = 0.5 * M_N2 + M_O, 0.5 * M_N2 + M_O2  # the EI of NOx counts it as NO2 (EU convention)
+M_NO2 = M_NO + M_O  # the EI of NOx counts it as NO2 (EU convention)
 
 
 @njit(cache=True, inline="always")
