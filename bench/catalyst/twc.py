@@ -68,7 +68,9 @@ Q_H2_J_PER_MOL = 241.8e3  # H2 + 1/2 O2 -> H2O (gas)
 Constants = np.dtype([
     ("cap_molO", "f8"), ("da_store", "f8"), ("da_nox", "f8"), ("eta_max", "f8"),
     ("t50_co_K", "f8"), ("t50_h2_K", "f8"), ("t50_hc_K", "f8"), ("t50_nox_K", "f8"), ("t50_st_K", "f8"),
-    ("width_K", "f8"), ("y", "f8"), ("z", "f8"), ("q_hc_J_per_molC", "f8"),
+    ("width_K", "f8"), ("per_width_K", "f8"),
+    ("t50_K", "f8", (5,)), ("lightoff_ratio", "f8", (5, 5)),  # LIGHTOFF_PATHS' T50; exp((T50_j - T50_i) / dT) at [i, j]
+    ("y", "f8"), ("z", "f8"), ("q_hc_J_per_molC", "f8"),
     ("c_brick_J_per_K", "f8"), ("ntu", "f8"), ("effectiveness", "f8"), ("h_loss_W_per_K", "f8"), ("cp_J_per_kgK", "f8"),
     ("t_amb_K", "f8"), ("v_rich_V", "f8"), ("v_lean_V", "f8"), ("s_width", "f8"), ("s_tau_s", "f8"),
     ("mon_lean_V", "f8"), ("mon_rich_V", "f8"),
@@ -114,14 +116,39 @@ REACTION = np.dtype([
 ])
 
 
+#: the light-off paths (Constants.t50_K, lightoff_ratio): CO, H2, HC, NO reduction, storage
+LIGHTOFF_PATHS = ("co", "h2", "hc", "nox", "st")
+#: the logistic's exponent range worth an exp: eta_max to the last bit below, 0 above
+_A_LIT, _A_COLD = -40.0, 50.0
+
+
 @njit(cache=True, inline="always")
-def _sig(t_K: float, t50_K: float, width_K: float, eta_max: float) -> float:
-    a = (t50_K - t_K) / width_K
-    if a > 50.0:
+def _sig(a: float, exp_a: float, eta_max: float) -> float:
+    """The light-off curve at exponent ``a = (T50 - T) / dT``, ``exp_a = exp(a)`` used only inside
+    the exponent range."""
+    if a > _A_COLD:
         return 0.0
-    if a < -40.0:  # exp(a) < 5e-18: eta_max to the last bit (a warm brick needs no exp)
+    if a < _A_LIT:  # exp(a) < 5e-18: eta_max to the last bit (a warm brick needs no exp)
         return eta_max
-    return eta_max / (1.0 + math.exp(a))
+    return eta_max / (1.0 + exp_a)
+
+
+@njit(cache=True, inline="always")
+def lightoff(t_K: float, k):
+    """eta of the paths CO, H2, HC, NO and the storage's share at brick temperature ``t_K``. The
+    curves share dT, so exp((T50_j - T) / dT) = exp((T50_i - T) / dT) exp((T50_j - T50_i) / dT):
+    one exp (of a path inside its exponent range) and the ratios of the Constants serve all five."""
+    t50 = k.t50_K
+    r = k.per_width_K
+    a = ((t50[0] - t_K) * r, (t50[1] - t_K) * r, (t50[2] - t_K) * r, (t50[3] - t_K) * r, (t50[4] - t_K) * r)
+    ref = 0
+    while ref < 4 and not _A_LIT <= a[ref] <= _A_COLD:
+        ref += 1
+    e_ref = math.exp(min(max(a[ref], _A_LIT), _A_COLD))  # (clipped: unused when no path is in the range)
+    ratio = k.lightoff_ratio[ref]
+    eta = k.eta_max
+    return (_sig(a[0], e_ref * ratio[0], eta), _sig(a[1], e_ref * ratio[1], eta), _sig(a[2], e_ref * ratio[2], eta),
+            _sig(a[3], e_ref * ratio[3], eta), _sig(a[4], e_ref * ratio[4], 1.0))
 
 
 @njit(cache=True, inline="always")
@@ -145,11 +172,8 @@ def twc_react(n_in: np.ndarray, fill0: float, t_K: float, dt_s: float, k, n_out:
     over ``dt_s`` at brick temperature ``t_K``: the outlet flows (averages over the step) into
     ``n_out``; what the step did into the REACTION record ``rx``; returns the fill at the end of
     the step."""
-    e_co = _sig(t_K, k.t50_co_K, k.width_K, k.eta_max)
-    e_h2 = _sig(t_K, k.t50_h2_K, k.width_K, k.eta_max)
-    e_hc = _sig(t_K, k.t50_hc_K, k.width_K, k.eta_max)
-    e_no = _sig(t_K, k.t50_nox_K, k.width_K, k.eta_max)
-    da = k.da_store * _sig(t_K, k.t50_st_K, k.width_K, 1.0)
+    e_co, e_h2, e_hc, e_no, share_st = lightoff(t_K, k)
+    da = k.da_store * share_st
     a_hc = 2.0 + 0.5 * k.y - k.z
     u0 = 1.0 - fill0
     x_no = k.da_nox * u0
@@ -390,6 +414,11 @@ class Catalyst(Component):
             s_tau_s=p.sensor_tau_s, mon_lean_V=p.monitor_lean_V, mon_rich_V=p.monitor_rich_V, pipe_volume_m3=vol,
             min_step_m3=vol / resolution, mon_settle_g=p.oxygen_storage_capacity_g,
             mon_lit_K=p.t50_storage_C + KELVIN + 3.0 * p.lightoff_width_K)
+        k = self.constants  # the light-off curves' shared exp (lightoff)
+        k.per_width_K = 1.0 / k.width_K
+        k.t50_K[:] = [k[f"t50_{path}_K"] for path in LIGHTOFF_PATHS]
+        d = (k.t50_K[None, :] - k.t50_K[:, None]) * k.per_width_K  # (clipped: used only for |d| <= 90)
+        k.lightoff_ratio[:] = np.exp(np.clip(d, -700.0, 700.0))
         self.cold_start_C = cold_start_C
         n = 2 * resolution + 16
         self.line_v = np.zeros(n)
