@@ -166,7 +166,7 @@ def storage_exact(u0: float, rate_per_s: float, da: float, dt_s: float) -> float
     return math.log1p(math.expm1(x) * decay) / da
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # (inlined into the step: no call with its arrays per step)
 def twc_react(n_in: np.ndarray, fill0: float, t_K: float, dt_s: float, k, n_out: np.ndarray, rx: np.ndarray) -> float:
     """One step of the lumped catalyst for inlet molar flows ``n_in`` (mol/s, Species order) held
     over ``dt_s`` at brick temperature ``t_K``: the outlet flows (averages over the step) into
