@@ -180,7 +180,10 @@ class _SpeedRange:
         self.left_s: float | None = None
 
     def sample(self, t_s: float, speed_rpm: float) -> None:
-        self.block(np.array([t_s]), np.array([speed_rpm]))
+        """One logged row (the per-step path): a comparison, no arrays."""
+        if self.left_s is None and self.range_rpm is not None and not (
+                self.range_rpm[0] <= speed_rpm <= self.range_rpm[1]) and speed_rpm == speed_rpm:
+            self.left_s = float(t_s)
 
     def block(self, times, speed_rpm) -> None:
         if self.left_s is None and self.range_rpm is not None and len(times):
