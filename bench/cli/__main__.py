@@ -8,6 +8,7 @@ import atexit
 import importlib
 import importlib.util
 import os
+import re
 import sys
 import warnings
 
@@ -44,7 +45,29 @@ def build_parser() -> argparse.ArgumentParser:
         mod = importlib.import_module(modname)
         p = mod.add_parser(sub)
         p.set_defaults(_main=mod.main)
+    _plain_descriptions(parser)
     return parser
+
+
+_REST_ROLE = re.compile(r":[a-z]+:`~?([^`]+)`")  # :class:`Run`, :func:`~bench.x.f`
+_REST_LITERAL = re.compile(r"``([^`]+)``")
+
+
+def plain_text(text: str) -> str:
+    """A module docstring as terminal text: reST literals and roles lose their markup
+    (``bench can dbc`` -> bench can dbc, :class:`Run` -> Run)."""
+    return _REST_LITERAL.sub(r"\1", _REST_ROLE.sub(lambda m: m.group(1).rsplit(".", 1)[-1], text))
+
+
+def _plain_descriptions(parser: argparse.ArgumentParser) -> None:
+    """``--help`` shows the subcommands' docstrings without reST markup, in every sub-parser."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                for attr in ("description", "epilog"):
+                    if getattr(sub, attr):
+                        setattr(sub, attr, plain_text(getattr(sub, attr)))
+                _plain_descriptions(sub)
 
 
 def _one_line_warning(command: str):
