@@ -152,24 +152,18 @@ def _allowed(t: Any, meta: typing.Mapping[str, Any]) -> str:
     return ""
 
 
-@dataclasses.dataclass
-class _Comments:
+def _field_comments(klass: type) -> dict[str, str]:
     """The trailing comments of a dataclass's field lines (``x: float = 1.0  # E: an estimate``)."""
-
-    by_field: dict[str, str]
-
-    @classmethod
-    def of(cls, klass: type) -> "_Comments":
-        try:
-            source = inspect.getsource(klass)
-        except (OSError, TypeError):
-            return cls({})
-        found: dict[str, str] = {}
-        for line in source.splitlines():
-            m = re.match(r"\s+([a-zA-Z_][a-zA-Z0-9_]*)\s*:[^#]*#\s*(.*)$", line)
-            if m:
-                found[m.group(1)] = m.group(2).strip()
-        return cls(found)
+    try:
+        source = inspect.getsource(klass)
+    except (OSError, TypeError):
+        return {}
+    found: dict[str, str] = {}
+    for line in source.splitlines():
+        m = re.match(r"\s+([a-zA-Z_][a-zA-Z0-9_]*)\s*:[^#]*#\s*(.*)$", line)
+        if m:
+            found[m.group(1)] = m.group(2).strip()
+    return found
 
 
 def _source_of(comment: str) -> str:
@@ -185,7 +179,7 @@ def _source_of(comment: str) -> str:
 def _walk(cls: type, obj: Any, prefix: str) -> list[dict[str, str]]:
     rows = []
     hints = typing.get_type_hints(cls)
-    comments = _Comments.of(cls)
+    comments = _field_comments(cls)
     for f in dataclasses.fields(cls):
         t = hints[f.name]
         value = getattr(obj, f.name)
@@ -201,7 +195,7 @@ def _walk(cls: type, obj: Any, prefix: str) -> list[dict[str, str]]:
         elif default == "":
             default = '""'
         rows.append({"key": key, "type": _type_name(t), "unit": unit_of(key), "range": _allowed(t, f.metadata),
-                     "default": str(default), "source": _source_of(comments.by_field.get(f.name, ""))})
+                     "default": str(default), "source": _source_of(comments.get(f.name, ""))})
     return rows
 
 
