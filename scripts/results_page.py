@@ -17,10 +17,8 @@ import argparse
 import contextlib
 import csv
 import datetime as dt
-import io
 import json
 import math
-import os
 import shlex
 import subprocess
 import sys
@@ -128,7 +126,16 @@ def evaluate(statement: dict[str, Any], runs: dict[str, RunOutputs]) -> float:
         names["t"] = main.col("time_s")
     if statement.get("also"):
         names["other"] = runs[statement["also"]]
-    return float(eval(statement["value"], {"__builtins__": {}}, names))  # the expressions of statements.toml
+    return float(eval(statement["value"], names))  # the expressions of statements.toml (this repository's file)
+
+
+def _finished(out: Path) -> bool:
+    if (out / "border.csv").exists():
+        return True
+    try:
+        return json.loads((out / "run.json").read_text()).get("outcome") == "completed"
+    except (OSError, ValueError):
+        return False
 
 
 def measure(data: dict[str, Any], ids: list[str] | None = None, workdir: Path | None = None) -> dict[str, float]:
@@ -143,8 +150,9 @@ def measure(data: dict[str, Any], ids: list[str] | None = None, workdir: Path | 
         runs = {}
         for name in needed:
             out = base / name
-            print(f"  {command_line(data['runs'][name]['argv'])}", file=sys.stderr, flush=True)
-            run_bench(list(data["runs"][name]["argv"]), out)
+            if not (workdir and _finished(out)):  # a kept --workdir: reuse its finished runs
+                print(f"  {command_line(data['runs'][name]['argv'])}", file=sys.stderr, flush=True)
+                run_bench(list(data["runs"][name]["argv"]), out)
             runs[name] = RunOutputs(out)
         return {s["id"]: evaluate(s, runs) for s in chosen}
 
@@ -197,7 +205,7 @@ def render(data: dict[str, Any], measured: dict[str, Any]) -> str:
              f"**{counts['direction'][0]} of {counts['direction'][1]}**; values within 1.5× of the thesis "
              f"**{counts['1.5'][0]} of {counts['1.5'][1]}**, within 10 % **{counts['10'][0]} of {counts['10'][1]}**.",
              "",
-             "| source | statement | thesis | bench | bench / thesis | value | direction | command |",
+             "| source | statement | thesis | bench | bench / thesis | agreement | direction | command |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append("| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |")
@@ -235,12 +243,13 @@ def _bench_version() -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--measure", nargs="*", metavar="ID", help="run the commands (of these statements; all when none)")
+    ap.add_argument("--workdir", type=Path, help="keep the runs here (a later --measure reuses the finished ones)")
     ap.add_argument("--check", action="store_true", help="exit 1 when docs/results.md is not what the data gives")
     args = ap.parse_args(argv)
     data = load_statements()
     measured = json.loads(MEASURED.read_text()) if MEASURED.exists() else {"values": {}}
     if args.measure is not None:
-        fresh = measure(data, args.measure or None)
+        fresh = measure(data, args.measure or None, args.workdir)
         measured["values"] = {**measured.get("values", {}), **fresh}
         measured["measured_utc"] = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         measured["bench_version"] = _bench_version()
