@@ -268,7 +268,7 @@ def can_page() -> str:
            "the end-to-end protection described on the [CAN page](../can.md).\n"]
     out.append(_table(("id", "frame", "bytes", "cycle [ms]", "sender", "what"),
                       ((f"0x{m.frame_id:03X}", f"`{m.name}`", m.length, m.cycle_time or "", ", ".join(m.senders),
-                        _text(m.comment or "")) for m in sorted(db.messages, key=lambda m: m.frame_id))))
+                        _text((m.comment or "").split(". ")[0])) for m in sorted(db.messages, key=lambda m: m.frame_id))))
     for m in sorted(db.messages, key=lambda m: m.frame_id):
         out.append(f"## 0x{m.frame_id:03X} `{m.name}`\n")
         if m.comment:
