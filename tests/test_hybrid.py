@@ -1,8 +1,8 @@
-"""Hybrid drive cycles (issue 16, SPEC 22): cycle files, the best-efficiency line, the energy book
+"""Hybrid drive cycles (SPEC 22): cycle files, the best-efficiency line, the energy book
 closed over a cycle, eq. 2 at tau_ice = 0, distance and the driver's band, the bench in the loop.
 
-The runs use a 60 s synthetic cycle written here (no cycle data ship with the project); the named
-cycles of ../shared/data/drive_cycles are checked where that folder exists, else skipped."""
+The runs use a 60 s synthetic cycle written here; the shipped named cycles are checked against
+their regulations in tests/test_drive_cycles.py."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from bench.config import ConfigError
-from bench.hybrid.cycle import NAMED, default_data_dir, load_csv, load_cycle
+from bench.hybrid.cycle import load_csv, load_cycle
 from bench.hybrid.params import CycleParams
 from bench.params import load_params
 from bench.runner import run_experiment
@@ -22,7 +22,6 @@ SIGS = ("engine.torque_Nm", "engine.speed_rpm", "engine.fuel_injected_gps", "veh
         "cycle.speed_ref_kmh", "hybrid.ice_power_request_W", "hybrid.ice_power_demand_W", "hybrid.ice_power_W",
         "hybrid.soc", "hybrid.tractive_power_W", "brake.speed_setpoint_rpm", "hybrid.ice_speed_setpoint_rpm",
         "hybrid.ice_torque_demand_Nm", "engine.lambda", "hybrid.battery_throughput_kWh")
-HAVE_DATA = (default_data_dir() / NAMED["WLTC"]).is_file()
 
 
 def synthetic(path):
@@ -93,7 +92,6 @@ def test_cycle_csv_schema_and_errors(tmp_path):
         load_cycle(CycleParams(name="NOPE"))
 
 
-@pytest.mark.skipif(not HAVE_DATA, reason="../shared/data/drive_cycles is not here")
 def test_named_cycles_as_published():
     # WLTC class 3b: 1800 s, 23.27 km; US06: 600 s, 12.9 km (app. F: 12.8 km, 130 km/h)
     w, u = load_cycle(CycleParams(name="WLTC")), load_cycle(CycleParams(name="US06"))
@@ -310,7 +308,6 @@ def test_the_part_alone_1ms_vs_10ms_and_compiled_vs_python(cycle_csv):
         assert v == pytest.approx(d[sig], rel=1e-12, abs=1e-12), sig
 
 
-@pytest.mark.skipif(not HAVE_DATA, reason="../shared/data/drive_cycles is not here")
 def test_a_wltc_run_meets_the_checks():
     """The README's WLTC run (fast mode, series, tau_ice 5 s): distance, driver band, energy book."""
     p = load_params("cycle", ["cycle.name=WLTC", "hybrid.tau_ice_s=5"])

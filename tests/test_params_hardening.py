@@ -127,9 +127,8 @@ def test_the_same_settings_where_the_run_reads_them_are_accepted(experiment, set
 def test_every_shipped_experiment_still_loads(tmp_path):
     csv = tmp_path / "my.csv"
     csv.write_text(CYCLE_CSV)
-    have_cycles = (Path(__file__).resolve().parents[2] / "shared" / "data" / "drive_cycles").is_dir()
-    for name in shipped():  # (the named drive cycles are read from ../shared when it is there)
-        load_params(name, [] if name != "cycle" or have_cycles else [f"cycle.csv={csv}"])
+    for name in shipped():  # (the named drive cycles ship with the package)
+        load_params(name, [])
 
 
 NONSENSE = [

@@ -7,10 +7,10 @@ EPA schedule's ``Test Time, secs``); the speed column names its unit: ``speed_km
 strictly; speeds are 0..400 km/h (``MAX_SPEED_KMH``). The bench interpolates linearly between
 the rows; an error names the file's line.
 
-Named cycles (``cycle.name``) are read at run time from the shared data folder
-(``../shared/data/drive_cycles/`` beside the checkout, or ``$BENCH_DRIVE_CYCLES``, or
-``cycle.data_dir``); nothing of that data ships with the project (its README gives the sources and
-licences). WLTC is the class 3b cycle of the wltp package's export.
+Named cycles (``cycle.name``) ship with the package (``bench/hybrid/data/cycles/``; its
+SOURCES.md names the regulation each table comes from): the EPA dynamometer schedules FTP-75,
+UDDS, US06, HWFET and the UNECE WLTC classes 1, 2, 3a, 3b and the NEDC. ``cycle.data_dir`` (or
+``$BENCH_DRIVE_CYCLES``) reads the same file names from another folder instead. WLTC is class 3b.
 """
 
 from __future__ import annotations
@@ -27,11 +27,12 @@ from bench.config import ConfigError
 MPH_TO_MPS = 0.44704
 MAX_SPEED_KMH = 400.0  # the allowed range of a trace's speeds is 0..this (faster than any car's top speed)
 NAMED: dict[str, str] = {
-    "WLTC": "wltp_pkg_class3_b.csv", "WLTC3B": "wltp_pkg_class3_b.csv", "WLTC3A": "wltp_pkg_class3_a.csv",
-    "WLTC2": "wltp_pkg_class2.csv", "WLTC1": "wltp_pkg_class1.csv", "NEDC": "wltp_pkg_nedc.csv",
-    "FTP75": "epa_ftp.csv", "FTP-75": "epa_ftp.csv", "US06": "epa_us06.csv", "UDDS": "epa_udds.csv",
+    "WLTC": "wltc_class3b.csv", "WLTC3B": "wltc_class3b.csv", "WLTC3A": "wltc_class3a.csv",
+    "WLTC2": "wltc_class2.csv", "WLTC1": "wltc_class1.csv", "NEDC": "nedc.csv",
+    "FTP75": "epa_ftp75.csv", "FTP-75": "epa_ftp75.csv", "US06": "epa_us06.csv", "UDDS": "epa_udds.csv",
     "HWFET": "epa_hwfet.csv",
 }
+SHIPPED_DIR = Path(__file__).resolve().parent / "data" / "cycles"  # the package's own copies
 TIME_COLUMNS = ("time_s", "test time, secs")
 SPEED_COLUMNS = {"speed_kmh": 1 / 3.6, "speed_mps": 1.0, "speed_mph": MPH_TO_MPS, "target speed, mph": MPH_TO_MPS}
 
@@ -53,15 +54,9 @@ class Cycle:
 
 
 def default_data_dir() -> Path:
+    """Where named cycles are read: ``$BENCH_DRIVE_CYCLES`` when set, else the shipped tables."""
     env = os.environ.get("BENCH_DRIVE_CYCLES")
-    if env:
-        return Path(env)
-    root = Path(__file__).resolve().parents[2]  # the checkout
-    for base in (root, *root.parents):
-        cand = base / "shared" / "data" / "drive_cycles"
-        if cand.is_dir():
-            return cand
-    return root.parent / "shared" / "data" / "drive_cycles"
+    return Path(env) if env else SHIPPED_DIR
 
 
 def load_csv(path: str | Path, name: str | None = None) -> Cycle:
@@ -124,7 +119,7 @@ def load_cycle(cp) -> Cycle:
     folder = Path(cp.data_dir) if cp.data_dir else default_data_dir()
     path = folder / NAMED[key]
     if not path.is_file():
-        raise ConfigError(f"cycle.name = {cp.name!r}: {path} not found; the drive-cycle data live in "
-                          "../shared/data/drive_cycles (set $BENCH_DRIVE_CYCLES or cycle.data_dir to their folder, or "
-                          "give cycle.csv=PATH)")
+        raise ConfigError(f"cycle.name = {cp.name!r}: {path} not found; a named cycle is read from "
+                          f"cycle.data_dir / $BENCH_DRIVE_CYCLES when set (files {', '.join(sorted(set(NAMED.values())))}),"
+                          f" else from the shipped tables in {SHIPPED_DIR} (or give cycle.csv=PATH)")
     return load_csv(path, name=cp.name)

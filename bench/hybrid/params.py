@@ -90,5 +90,5 @@ class CycleParams:
 
     name: str = "WLTC"
     csv: str = ""  # a CSV of the documented schema (bench.hybrid.cycle); overrides name
-    data_dir: str = ""  # "": $BENCH_DRIVE_CYCLES, else ../shared/data/drive_cycles beside the checkout
+    data_dir: str = ""  # "": $BENCH_DRIVE_CYCLES, else the shipped tables (bench/hybrid/data/cycles)
     end_hold_s: float = field(default=0.0, metadata=rng(0.0, 3600.0))  # standstill after the trace's end
