@@ -16,9 +16,12 @@ is written.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
+
+import numpy as np
 
 from bench.config import ConfigError
 
@@ -51,7 +54,44 @@ class Run:
         return pd.read_csv(path, index_col="time_s")
 
 
+def _plain(value: Any) -> Any:
+    """A numpy scalar (``np.float32(0.5)``, ``np.int64(20)``, ``np.bool_``) as the Python number it holds."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _flat_overrides(overrides: Any) -> dict[str, Any]:
+    """``overrides`` as dotted keys: a mapping of ``--set`` keys to values, where a mapping value is a
+    table (``{"engine": {"wall_wetting": {"tau_s": 0.5}}}`` is ``engine.wall_wetting.tau_s``)."""
+    if overrides is None:
+        return {}
+    if not isinstance(overrides, Mapping):
+        raise ConfigError(f"bench.run: overrides must be a mapping of --set keys to values, e.g. "
+                          f"{{'engine.wall_wetting.tau_s': 0.5}}; got {type(overrides).__name__} {overrides!r:.80}")
+    out: dict[str, Any] = {}
+
+    def walk(prefix: str, table: Mapping) -> None:
+        for k, v in table.items():
+            if not isinstance(k, str) or not k:
+                raise ConfigError(f"bench.run: overrides: key {k!r} is not a --set key (a non-empty string)")
+            key = f"{prefix}.{k}" if prefix else k
+            if isinstance(v, Mapping):
+                walk(key, v)
+            else:
+                out[key] = _plain(v)
+
+    walk("", overrides)
+    return out
+
+
+def _path_arg(what: str, value: Any) -> Path:
+    if not isinstance(value, (str, os.PathLike)):
+        raise ConfigError(f"bench.run: {what} must be a path (str or pathlib.Path); got {type(value).__name__} "
+                          f"{value!r:.80}")
+    return Path(value)
+
+
 def _format_override(key: str, value: Any) -> str:
+    value = _plain(value)
     if isinstance(value, bool):
         text = "true" if value else "false"
     elif isinstance(value, str):
@@ -72,6 +112,16 @@ def run(experiment: str = "tes_rising", overrides: Mapping[str, Any] | None = No
     from bench.params import load_params
     from bench.runner import run_experiment
 
+    if not isinstance(experiment, (str, os.PathLike)):
+        raise ConfigError(f"bench.run: experiment must be a shipped experiment's name or a TOML file's path; got "
+                          f"{type(experiment).__name__} {experiment!r:.80}")
+    if isinstance(params_files, (str, os.PathLike)):  # one file, not the characters of its name
+        params_files = [params_files]
+    params_files = [_path_arg("params_files entry", f) for f in params_files]
+    if out is not None:
+        out = _path_arg("out", out)
+    options = {k: _plain(v) for k, v in options.items()}
+    flat = _flat_overrides(overrides)
     allowed = [n for n, q in inspect.signature(run_experiment).parameters.items()
                if q.kind is q.KEYWORD_ONLY and n not in ("out", "write_files")]
     if "write_files" in options:
@@ -80,8 +130,8 @@ def run(experiment: str = "tes_rising", overrides: Mapping[str, Any] | None = No
     unknown = sorted(set(options) - set(allowed))
     if unknown:
         raise ConfigError(f"bench.run: unknown option(s) {', '.join(unknown)}; the options are {', '.join(allowed)}")
-    sets = [_format_override(k, v) for k, v in (overrides or {}).items()]
-    params = load_params(experiment, sets, [str(f) for f in params_files])
+    sets = [_format_override(k, v) for k, v in flat.items()]
+    params = load_params(str(experiment), sets, [str(f) for f in params_files])
     res = run_experiment(params, out=out, **options)
     return load_run(res.run_dir)
 
@@ -89,6 +139,9 @@ def run(experiment: str = "tes_rising", overrides: Mapping[str, Any] | None = No
 def load_run(path: str | Path) -> Run:
     """The run in folder ``path`` (a run folder with run.json). A run left ``running`` by a process
     that is gone is reported ``killed``."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ConfigError(f"bench.load_run: path must be a run folder's path (str or pathlib.Path); got "
+                          f"{type(path).__name__} {path!r:.80}")
     path = Path(path)
     meta = path / "run.json"
     if not meta.is_file():

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import errno
 import importlib
 import importlib.util
 import os
@@ -67,6 +68,49 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"bench {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        return _stdout_closed()
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EIO) and _is_stdout_error(exc):
+            return _stdout_full(args.command, exc)
+        raise
+
+
+# a reader that closed the pipe early (``bench wiring | head -1``) ends the command as SIGPIPE
+# ends a Unix tool: quietly, exit 128 + 13
+EXIT_BROKEN_PIPE = 141
+
+
+def _stdout_closed() -> int:
+    """Standard output's reader has gone: no traceback, no second error while exiting."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return EXIT_BROKEN_PIPE
+
+
+def _is_stdout_error(exc: OSError) -> bool:
+    """Whether ``exc`` came from writing standard output (the error of a file the command writes is
+    the command's own business and says its file name)."""
+    return exc.filename is None
+
+
+def _stdout_full(command: str, exc: OSError) -> int:
+    _stdout_closed()
+    print(f"bench {command}: error: cannot write to standard output: {exc.strerror}", file=sys.stderr)
+    return 1
+
+
+def _flush_stdout(rc: int) -> int:
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        return _stdout_closed()
+    except OSError as exc:
+        return _stdout_full(sys.argv[1] if len(sys.argv) > 1 else "", exc)
+    return rc
 
 
 def entry() -> None:
@@ -76,9 +120,11 @@ def entry() -> None:
     interpreter down (finalizing numba's, pandas's and asammdf's modules) would still take about
     0.3 s of a 1.3 s ``bench run`` (benchmarks/startup.py). So the exit handlers run and the
     process ends without that teardown. An exception still takes the normal way out."""
-    rc = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
+    rc = _flush_stdout(main())
+    try:
+        sys.stderr.flush()
+    except OSError:
+        pass
     atexit._run_exitfuncs()  # what a normal exit runs (logging, Rerun's flush, ...)
     os._exit(rc)
 
