@@ -196,10 +196,38 @@ def to_dict(obj: Any) -> dict[str, Any]:
     return conv(obj)
 
 
+# the deepest nesting of tables and arrays a configuration may have (the bench's own keys are at most
+# 5 tables deep, a value at most a list of lists); a deeper file is refused before anything recurses
+MAX_NESTING = 16
+
+
+def _parse_toml(text: str, where: str) -> dict[str, Any]:
+    """``tomllib.loads`` with a bound on nesting (a 5000-deep array would exhaust Python's recursion)."""
+    try:
+        data = tomllib.loads(text)
+    except RecursionError:
+        data = None
+    if data is None or _dict_depth(data) > MAX_NESTING:
+        raise ConfigError(f"{where}: tables, arrays or inline tables nested more than {MAX_NESTING} deep; the "
+                          "bench's keys are at most five tables deep (e.g. engine.ecu.lambda_control.ramp_per_s) "
+                          "and a value is a number, string, boolean or a list of them")
+    return data
+
+
+def _dict_depth(v: Any, depth: int = 0) -> int:
+    if depth > MAX_NESTING:
+        return depth
+    if isinstance(v, dict):
+        return max((_dict_depth(x, depth + 1) for x in v.values()), default=depth + 1)
+    if isinstance(v, list):
+        return max((_dict_depth(x, depth + 1) for x in v), default=depth + 1)
+    return depth
+
+
 def parse_value(text: str) -> Any:
     """A ``--set`` value: TOML syntax (numbers, true/false, [lists], "strings"), else a bare word."""
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        return _parse_toml(f"v = {text}", "--set value")["v"]
     except tomllib.TOMLDecodeError:
         return text
 
@@ -244,7 +272,7 @@ def load_toml(path: Path) -> dict[str, Any]:
     if "\x00" in text:
         raise ConfigError(f"{path}: a binary file (it holds NUL bytes); expected a TOML file")
     try:
-        return tomllib.loads(text)
+        return _parse_toml(text, str(path))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
 

@@ -21,7 +21,7 @@ from bench.catalyst import CatalystParams, ExhaustTemperatureParams
 from bench.config import ConfigError, rng
 from bench.daq import LoggerParams
 from bench.engine.params import EngineParams
-from bench.experiments import ExperimentParams, resolve
+from bench.experiments import ExperimentParams, resolve, shipped
 from bench.faults import FaultParams
 from bench.instruments.lambda_meter import LambdaMeterParams
 from bench.instruments.torque_calc import TorqueCalcParams
@@ -261,6 +261,21 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
     return out
 
 
+def _check_kind_kept(kind: Any, data: dict[str, Any], explicit: dict[str, str], name: str) -> None:
+    """An experiment's kind is chosen by choosing the experiment: a parameter file or ``--set`` that
+    changes it would run another experiment under this one's name (its fields read by no one)."""
+    new = data.get("experiment", {}).get("kind")
+    if "experiment.kind" in explicit and new != kind:
+        others = sorted(n for n, k in _shipped_kinds().items() if k == new)
+        raise ConfigError(f"experiment.kind ({explicit['experiment.kind']}): {name!r} is a {kind!r} experiment; "
+                          f"kind = {new!r} would be another experiment: choose one of that kind instead "
+                          f"({', '.join(others) or 'a TOML file with [experiment] kind = ' + repr(new)})")
+
+
+def _shipped_kinds() -> dict[str, str]:
+    return {n: config.load_toml(path).get("experiment", {}).get("kind", "") for n, path in shipped().items()}
+
+
 def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
                 extra_files: Iterable[Path] = (), base: dict[str, Any] | None = None,
                 base_source: str = "") -> BenchParams:
@@ -298,6 +313,8 @@ def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
         data = config.deep_merge(data, over)
         source += " + --set"
         explicit.update({k: "--set" for k in _dotted(over)})
+    if experiment is not None:
+        _check_kind_kept(exp_data["experiment"]["kind"], data, explicit, name)
     p = config.build(BenchParams, data, source)
     check_explicit(p, explicit)
     check_consistent(p)

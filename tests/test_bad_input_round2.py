@@ -68,3 +68,88 @@ def test_a_full_standard_output_is_one_error_line(tmp_path):
         p = subprocess.run([*BENCH, "experiments"], stdout=full, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     assert p.returncode == 1
     assert p.stderr.strip() == "bench experiments: error: cannot write to standard output: No space left on device"
+
+
+# ---- configuration files and --set: deep nesting, an experiment's kind, demands the engine cannot meet
+
+def _cli(argv, capsys):
+    from bench.cli.__main__ import main
+
+    rc = main(argv)
+    return rc, capsys.readouterr()
+
+
+@pytest.mark.parametrize("text", [
+    "[seed]\nx = " + "[" * 5000 + "]" * 5000 + "\n",            # a 5000-deep array
+    "a = " + "{b = " * 3000 + "1" + "}" * 3000 + "\n",           # 3000-deep inline tables
+    "[" + ".".join(["a"] * 5000) + "]\nx = 1\n",                   # a 5000-deep dotted header
+])
+def test_deeply_nested_toml_is_a_config_error(text, tmp_path, capsys):
+    f = tmp_path / "deep.toml"
+    f.write_text(text)
+    rc, io = _cli(["run", "step_up", "--params", str(f), "--out", str(tmp_path / "r")], capsys)
+    assert rc == 2
+    assert f"{f}: tables, arrays or inline tables nested more than 16 deep" in io.err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("how", ["params", "set"])
+def test_an_experiments_kind_changes_only_by_choosing_another(how, tmp_path, capsys):
+    f = tmp_path / "kind.toml"
+    f.write_text('[experiment]\nkind = "tes"\n')
+    extra = ["--params", str(f)] if how == "params" else ["--set", "experiment.kind=tes"]
+    rc, io = _cli(["run", "step_up", *extra, "--out", str(tmp_path / "r")], capsys)
+    assert rc == 2
+    assert "'step_up' is a 'torque_step' experiment; kind = 'tes' would be another experiment" in io.err
+    assert "tes_rising" in io.err  # the experiments of that kind are named
+    assert not (tmp_path / "r").exists()
+
+
+def test_the_same_kind_set_again_is_accepted():
+    from bench.params import load_params
+
+    assert load_params("step_up", ["experiment.kind=torque_step"]).experiment.kind == "torque_step"
+
+
+def test_a_torque_demand_above_full_load_is_refused(tmp_path, capsys):
+    from bench.engine.model import SIEngine
+    from bench.params import load_params
+
+    p = load_params("step_up", [])
+    wot = SIEngine(p.engine).max_torque_Nm(p.experiment.speed_rpm)  # the steady state at wide-open throttle
+    rc, io = _cli(["run", "step_up", "--set", "experiment.torque_to_Nm=400", "--out", str(tmp_path / "r")], capsys)
+    assert rc == 2
+    assert "the torque demand reaches 400 Nm, but the engine gives at most" in io.err
+    assert f"{wot:.1f} Nm at 2000 rpm" in io.err
+    assert not (tmp_path / "r").exists()
+
+
+# ---- sweeps and maps: bounds on what one request may ask for
+
+@pytest.mark.parametrize("argv, says", [
+    (["map", "--average-s", "1e6"], "--average-s 1e+06: at most 600 s"),
+    (["map", "--settle-max-s", "1e7"], "--settle-max-s 1e+07: at most 3600 s"),
+    (["sweep", "border", "--settle-s", "1e6"], "--settle-s 1e+06: the settling time is 0 .. 600 s"),
+    (["sweep", "border", "--periods", "100000"], "--periods 100000: the load periods counted per point are 2 .. 100"),
+    (["sweep", "border", "--tol-Hz", "1e-12"], "--tol-Hz 1e-12: the bisection tolerance is at least 0.0001 Hz"),
+    (["sweep", "grid", "step_up", "engine.wall_wetting.tau_s=0.1:1:100000", "engine.wall_wetting.x=0.1:0.5:100000"],
+     "the grid 100000 x 100000 has more than 1,000,000 points"),
+    (["sweep", "grid", "step_up", "engine.wall_wetting.tau_s=0.1:1:2", "--samples", "10000000"],
+     "--samples 10000000: at most 1,000,000 points"),
+    (["sweep", "grid", "step_up", "engine.wall_wetting.tau_s=0.5,1", "--metric", "engine.lambda:mean@2.97:2.99",
+      "--duration-s", "3"], "the window 2.97..2.99 s holds no logged sample (the runs log at 20 Hz"),
+])
+def test_sweep_and_map_requests_are_bounded(argv, says, tmp_path, capsys):
+    rc, io = _cli([*argv, "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2, io.err
+    assert says in io.err
+    assert not (tmp_path / "o").exists()
+
+
+def test_tes_report_of_a_run_without_a_bag_says_why(tmp_path, capsys):
+    rc, io = _cli(["run", "step_up", "--duration", "0.2", "--out", str(tmp_path / "r"), "--quiet"], capsys)
+    assert rc == 0
+    rc, io = _cli(["tes", "report", str(tmp_path / "r")], capsys)
+    assert rc == 2
+    assert "a 'torque_step' run (experiment 'step_up') has no sampling valve or bag" in io.err
+    assert "bag.json: file not found" not in io.err

@@ -21,6 +21,7 @@ import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
+from bench.config import ConfigError
 from bench.experiments.demand import demand_record, torque_demand_Nm
 from bench.numerics.interp import interp_np
 
@@ -136,11 +137,30 @@ class ThrottleCommand(Component):
             return
         exp = self.experiment
         lo, hi = exp.torque_range_Nm()
+        self._check_reachable(hi)
         tq = np.linspace(min(lo, 0.0) - 20.0, max(hi, 0.0) + 40.0, 241)
         th = np.array([self._engine.throttle_for_torque(float(t), exp.speed_rpm, flush=False) for t in tq])
         self._engine.flush_memo()
         self.table_torque_Nm, self.table_throttle_deg = tq, th
         self._table_built = True
+
+    # a demand this much above full load is refused: the run would hold wide-open throttle and never
+    # reach it (the tolerance covers the PI trim's and the map's own rounding)
+    REACH_TOLERANCE_NM = 1.0
+
+    def _check_reachable(self, hi_Nm: float) -> None:
+        """ConfigError when the experiment asks for more torque than the engine gives at wide-open
+        throttle at the experiment's speed (the run would clip the demand and report less, silently)."""
+        exp = self.experiment
+        wot_Nm = self._engine.max_torque_Nm(exp.speed_rpm)
+        if hi_Nm <= wot_Nm + self.REACH_TOLERANCE_NM:
+            return
+        keys = {"torque_step": "experiment.torque_Nm / torque_to_Nm",
+                "sine_load": "experiment.torque_Nm + amplitude_Nm"}.get(exp.kind, "experiment.torque_Nm")
+        raise ConfigError(f"{keys}: the torque demand reaches {hi_Nm:g} Nm, but the engine gives at most "
+                          f"{wot_Nm:.1f} Nm at {exp.speed_rpm:g} rpm (wide-open throttle on its stationary map): "
+                          f"the run would hold full throttle and never reach it; ask for at most {wot_Nm:.0f} Nm "
+                          "at this speed")
 
     def throttle_for_torque(self, torque_Nm: float) -> float:
         self.build_table()

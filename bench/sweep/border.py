@@ -53,6 +53,12 @@ THESIS_BORDER_RAD_S = {1.0: 0.5, 0.5: 2.0}
 DEFAULT_FREQS_HZ = (0.02, 0.025, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1, 0.12, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6)
 DEFAULT_TAUS_S = (1.0, 0.5)
 DEFAULT_TOL_HZ = 0.002
+# bounds of a request: the bisection's tolerance (finer than 1e-4 Hz separates load periods that differ
+# by less than a physics step over the counted periods, so the border cannot be located better), the
+# settling time and the periods counted (each point's run is (settle + periods) load periods long)
+MIN_TOL_HZ = 1e-4
+MAX_SETTLE_S = 600.0
+MAX_PERIODS = 100
 
 LIMIT_CYCLE, LOCKED, STUCK = "limit cycle", "locked", "stuck"
 
@@ -159,12 +165,14 @@ class BorderTask:
     def __post_init__(self) -> None:
         if not (self.dt_s > 0.0 and math.isfinite(self.dt_s)):
             raise ConfigError(f"--dt must be a positive number of seconds, not {self.dt_s!r}")
-        if not (self.settle_s >= 0.0 and math.isfinite(self.settle_s)):
-            raise ConfigError(f"--settle-s must be a number of seconds >= 0, not {self.settle_s!r}")
+        if not (0.0 <= self.settle_s <= MAX_SETTLE_S):
+            raise ConfigError(f"--settle-s {self.settle_s:g}: the settling time is 0 .. {MAX_SETTLE_S:g} s of "
+                              "simulated time (the lambda loop settles in seconds; longer would only make each point "
+                              "a long run)")
         if int(self.settle_periods) < 1:
             raise ConfigError(f"settle_periods must be at least 1, not {self.settle_periods!r}")
-        if int(self.periods) < 2:
-            raise ConfigError(f"--periods must be at least 2 (load periods counted per point), not {self.periods!r}")
+        if not 2 <= int(self.periods) <= MAX_PERIODS:
+            raise ConfigError(f"--periods {self.periods!r}: the load periods counted per point are 2 .. {MAX_PERIODS}")
         if not 1 <= int(self.pattern_periods) <= int(self.periods):
             raise ConfigError(f"pattern_periods must be 1 .. --periods ({self.periods}), not {self.pattern_periods!r}")
         from bench.sweep.grid import fixed_keys
@@ -377,8 +385,9 @@ def check_request(taus: Sequence[float], freqs: Sequence[float], tol_Hz: float) 
     for f in freqs:
         if not (math.isfinite(f) and f > 0.0):
             raise ConfigError(f"--freq-Hz {f:g}: a load frequency is > 0 Hz")
-    if not (math.isfinite(tol_Hz) and tol_Hz > 0.0):
-        raise ConfigError(f"--tol-Hz {tol_Hz:g}: the bisection tolerance is > 0 Hz")
+    if not (math.isfinite(tol_Hz) and tol_Hz >= MIN_TOL_HZ):
+        raise ConfigError(f"--tol-Hz {tol_Hz:g}: the bisection tolerance is at least {MIN_TOL_HZ:g} Hz (finer cannot "
+                          "be resolved by runs of whole load periods at the physics step)")
 
 
 def resolve_params_file(name: str) -> Path:

@@ -141,6 +141,8 @@ def parse_axis(text: str, keys: Sequence[str] | None = None) -> Axis:
                 n = 0
             if n < 2:
                 raise ConfigError(f"axis {key}={spec}: n (the number of values) must be a whole number >= 2")
+            if n > MAX_POINTS:
+                raise ConfigError(f"axis {key}={spec}: n = {n:,} values; a sweep has at most {MAX_POINTS:,} points")
         return Axis(key, lo=lo, hi=hi, n=n)
     values = tuple(config.parse_value(v.strip()) for v in spec.split(","))
     if any(isinstance(v, str) and not v for v in values):
@@ -210,9 +212,31 @@ def check_axis_values(axes: Sequence[Axis], sets: Sequence[str] = (), params_fil
             config._check_range(v, meta, where)
 
 
+# the most points one sweep may have: at about 50 points/s on two cores, a day's work; a grid or a
+# hypercube beyond it is refused before any list of points is built (a typo such as n = 100000 on
+# two axes would otherwise exhaust memory)
+MAX_POINTS = 1_000_000
+
+
+def check_size(axes: Sequence[Axis], samples: int | None = None) -> None:
+    """ConfigError when the grid (or the hypercube of ``samples``) has more than MAX_POINTS points."""
+    if samples is not None:
+        if isinstance(samples, int) and not isinstance(samples, bool) and samples > MAX_POINTS:
+            raise ConfigError(f"--samples {samples}: at most {MAX_POINTS:,} points in one sweep")
+        return
+    total = 1
+    for a in axes:
+        total *= a.n if a.is_range else len(a.values)
+        if total > MAX_POINTS:
+            sizes = " x ".join(str(b.n if b.is_range else len(b.values)) for b in axes)
+            raise ConfigError(f"the grid {sizes} has more than {MAX_POINTS:,} points (at most {MAX_POINTS:,} in one "
+                              "sweep): fewer values per axis, or --samples N for a Latin hypercube")
+
+
 def grid_points(axes: Sequence[Axis]) -> list[Point]:
     """Every combination of the axes' values, the first axis varying slowest."""
     check_axes(axes)
+    check_size(axes)
     values = [a.grid_values() for a in axes]
     return [Point(i, dict(zip((a.key for a in axes), combo))) for i, combo in enumerate(itertools.product(*values))]
 
@@ -222,6 +246,7 @@ def lhs_points(axes: Sequence[Axis], samples: int, seed: int) -> list[Point]:
     check_axes(axes)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 2:
         raise ConfigError(f"--samples {samples!r}: must be a whole number >= 2")
+    check_size(axes, samples)
     for a in axes:
         if not a.is_range or a.n is not None:
             raise ConfigError(f"axis {a.key}: with --samples every axis is a range {a.key}=lo:hi (no listed values, "
@@ -485,6 +510,19 @@ def check_task(task: GridTask, first: Point, duration_s: float) -> None:
         if m.t0 is not None and m.t0 >= duration_s:
             raise ConfigError(f"--metric {m.name}: the window starts at {m.t0:g} s, after the run's end "
                               f"({duration_s:g} s)")
+        if m.signal is not None and m.t0 is not None:
+            check_window_has_samples(m, task.rate_Hz or params.daq.rate_Hz, duration_s)
+
+
+def check_window_has_samples(m: "Metric", rate_Hz: float, duration_s: float) -> None:
+    """A signal statistic's window must hold a logged sample (the samples are at k / rate_Hz), else
+    the metric would be blank at every point."""
+    t0 = m.t0 if m.t0 is not None else 0.0
+    t1 = min(m.t1 if m.t1 is not None else duration_s, duration_s)
+    first = math.ceil(t0 * rate_Hz - 1e-9)
+    if first / rate_Hz > t1 + 1e-9:
+        raise ConfigError(f"--metric {m.name}: the window {t0:g}..{t1:g} s holds no logged sample (the runs log at "
+                          f"{rate_Hz:g} Hz: samples every {1 / rate_Hz:g} s); widen the window or raise --rate")
 
 
 def first_valid(task: GridTask, points: Sequence[Point], tries: int = 50):

@@ -101,6 +101,10 @@ SETTLE_OPTIONS = {"window_s": ("--settle-window-s", " s"), "max_s": ("--settle-m
                   "air_rel": ("--air-tol", " (a fraction)"), "lambda_abs": ("--lambda-tol", "")}
 
 
+# the longest windows of a point (simulated seconds): an hour to settle, ten minutes to average over
+MAX_SETTLE = {"window_s": 600.0, "max_s": 3600.0, "check_s": 600.0, "average_s": 600.0}
+
+
 @dataclass(frozen=True)
 class Settle:
     """The settle criterion (module docstring) and the averaging window."""
@@ -119,6 +123,10 @@ class Settle:
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"{option} {v!r}: must be a number > 0{unit} (the settle criterion's {name})")
+        for name, top in MAX_SETTLE.items():
+            if getattr(self, name) > top:
+                raise ConfigError(f"{SETTLE_OPTIONS[name][0]} {getattr(self, name):g}: at most {top:g} s (each point "
+                                  "keeps its samples over these windows in memory and runs that long)")
         if self.max_s < self.window_s:
             raise ConfigError(f"--settle-max-s {self.max_s:g}: must be at least --settle-window-s ({self.window_s:g} s): "
                               "a point needs one whole window to settle")

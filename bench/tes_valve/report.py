@@ -512,6 +512,15 @@ def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool =
         if outcome != "completed":  # the bag is analysed when a run completes
             raise ConfigError(f"{run}: the run did not complete ({outcome}" + (f": {reason}" if reason else "")
                               + "), so it has no bag.json to report; the measurement files hold what it logged")
+        try:
+            info = json.loads((run / "run.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            info = {}
+        kind = (info.get("configuration") or {}).get("experiment", {}).get("kind") if isinstance(info, dict) else None
+        if kind is not None and kind != "tes":
+            raise ConfigError(f"{run}: a {kind!r} run (experiment {info.get('experiment')!r}) has no sampling valve or "
+                              "bag, so there is no bag table to report; bench tes report reads the bag.json of a TES "
+                              "run (kind 'tes', e.g. bench run tes_rising); bench review reads any run folder")
     bag = load_bag(run / "bag.json")
     cols, note = load_measurement(run / "measurement.csv")
     text = format_report(bag) + (f"\nnote: {note}" if note else "")
