@@ -153,3 +153,73 @@ def test_tes_report_of_a_run_without_a_bag_says_why(tmp_path, capsys):
     assert rc == 2
     assert "a 'torque_step' run (experiment 'step_up') has no sampling valve or bag" in io.err
     assert "bag.json: file not found" not in io.err
+
+
+# ---- column maps and engine map CSVs: options validated, with messages that name the cause
+
+LOG = "time_s,rpm,map,lam\n" + "".join(f"{k * 0.05:.2f},{2000 + k},{50 + k % 7},{1 + 0.01 * (k % 5)}\n"
+                                       for k in range(60))
+CH = '[channels."engine.speed_rpm"]\ncolumn = "rpm"\n'
+
+
+@pytest.mark.parametrize("cmap, says", [
+    ('[file]\nencoding = "rot13"\n[time]\ncolumn = "time_s"\n' + CH,
+     "file.encoding: 'rot13' is a codec of bytes or text, not a text encoding"),
+    ('[file]\nencoding = "base64"\n[time]\ncolumn = "time_s"\n' + CH, "'base64' is a codec of bytes or text"),
+    ('[file]\ndelimiter = "\\n"\n[time]\ncolumn = "time_s"\n' + CH, "file.delimiter: '\\n' is a line end"),
+    ('[file]\ndelimiter = \'"\'\n[time]\ncolumn = "time_s"\n' + CH, "is CSV's quote character"),
+    ('[time]\ncolumn = "time_s"\nscale = -1\n' + CH, "time.scale = -1: must be > 0"),
+    ('[time]\ncolumn = "time_s"\nunit = "min"\nscale = 1e300\n' + CH, "time.scale = 1e+300: must be a finite number"),
+    ('[time]\ncolumn = "time_s"\n[[channels]]\ncolumn = "rpm"\n', "[[channels]] is an array of tables"),
+    ('[time]\ncolumn = "time_s"\n' + CH + "scale = 0\n", "channels.engine.speed_rpm.scale = 0"),
+    ('[time]\ncolumn = "time_s"\n' + CH + "[validate]\nbogus = 1\n", "bogus"),
+    ('[file]\nencoding = "utf-16"\n[time]\ncolumn = "time_s"\n' + CH,
+     "the column map says [file] encoding = 'utf-16', but the file has no byte-order mark"),
+])
+def test_column_map_options_are_checked(cmap, says, tmp_path, capsys):
+    (tmp_path / "log.csv").write_text(LOG)
+    (tmp_path / "m.toml").write_text(cmap)
+    rc, io = _cli(["review", str(tmp_path / "log.csv"), "--map", str(tmp_path / "m.toml"),
+                   "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2, io.err
+    assert "Traceback" not in io.err
+    assert says in io.err
+    assert not (tmp_path / "o").exists()
+
+
+def _engine_map_csv(tmp_path) -> tuple[str, list[str]]:
+    from bench.engine.params import EngineParams
+
+    ship = Path(EngineParams().map_csv) if EngineParams().map_csv else None
+    if ship is None or not ship.is_file():
+        from bench.engine import stationary_map
+
+        ship = Path(stationary_map.__file__).parent / "data" / "b234_stationary.csv"
+    lines = [ln for ln in ship.read_text(encoding="utf-8").splitlines() if ln and not ln.startswith("#")]
+    return lines[0], lines[1:]
+
+
+def test_an_excel_map_with_a_bom_and_trailing_commas_loads_as_the_same_map(tmp_path):
+    from bench.engine.stationary_map import load_map
+
+    head, rows = _engine_map_csv(tmp_path)
+    plain = tmp_path / "plain.csv"
+    plain.write_text("\n".join([head, *rows]) + "\n")
+    excel = tmp_path / "excel.csv"
+    excel.write_bytes(b"\xef\xbb\xbf" + ("\r\n".join([head + ",,", *(r + ",," for r in rows)]) + "\r\n").encode())
+    a, b = load_map(plain, 14.6, 2.3e-3), load_map(excel, 14.6, 2.3e-3)
+    assert np.array_equal(a.torque_Nm, b.torque_Nm) and np.array_equal(a.air_flow_gps, b.air_flow_gps)
+
+
+def test_an_engine_map_with_a_duplicated_column_names_it(tmp_path):
+    from bench.config import ConfigError
+    from bench.engine.stationary_map import load_map
+
+    head, rows = _engine_map_csv(tmp_path)
+    cols = head.split(",")
+    k = cols.index("torque_Nm")
+    dup = tmp_path / "dup.csv"
+    dup.write_text("\n".join([",".join(cols + ["torque_Nm"]), *(r + "," + r.split(",")[k] for r in rows)]) + "\n")
+    with pytest.raises(ConfigError, match=r"column 'torque_Nm' appears twice in the header \(columns "
+                                          rf"{k + 1} and {len(cols) + 1}\)"):
+        load_map(dup, 14.6, 2.3e-3)

@@ -106,7 +106,7 @@ def barnes_moss_friction_Nm(speed_rpm, displacement_m3: float):
 def load_map(path: str | Path, afr_stoich: float, displacement_m3: float) -> StationaryMap:
     path = Path(path)
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = path.read_bytes().decode("utf-8-sig")  # (a byte-order mark, as Excel writes, is not a column name)
     except FileNotFoundError:
         raise MapError(f"{path}: stationary map file not found (engine.map_csv)") from None
     except IsADirectoryError:
@@ -121,6 +121,27 @@ def load_map(path: str | Path, afr_stoich: float, displacement_m3: float) -> Sta
     if not rows:
         raise MapError(f"{path}: empty file; expected a header row with columns {', '.join(REQUIRED)}")
     header = [h.strip() for h in rows[0]]
+    # trailing empty columns (a spreadsheet's export of "a,b,c,,"): dropped where every row leaves them empty
+    named = len(header)
+    while named and not header[named - 1]:
+        named -= 1
+    if named < len(header):
+        for i, row in enumerate(rows[1:], start=2):
+            filled = [k for k in range(named, len(row)) if row[k].strip()]
+            if filled:
+                raise MapError(f"{path}: row {i} has a value in column {filled[0] + 1}, which the header does not "
+                               "name (the header ends in empty names: trailing commas?)")
+        header = header[:named]
+        rows = [rows[0][:named]] + [r[:named] if len(r) > named else r for r in rows[1:]]
+    seen: dict[str, int] = {}
+    for k, h in enumerate(header, start=1):
+        if h in seen:
+            raise MapError(f"{path}: column {h!r} appears twice in the header (columns {seen[h]} and {k}); each "
+                           "column is named once")
+        seen[h] = k
+    if "" in seen:
+        raise MapError(f"{path}: column {seen['']} of the header has no name; allowed names: "
+                       f"{', '.join(REQUIRED + OPTIONAL)}")
     missing = [c for c in REQUIRED if c not in header]
     if "air_flow_gps" not in header and "fuel_flow_gps" not in header:
         missing.append("air_flow_gps (or fuel_flow_gps)")

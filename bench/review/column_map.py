@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import codecs
 import difflib
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
@@ -101,13 +102,54 @@ class ColumnMap:
 
 
 @dataclass(frozen=True)
+class InjectorParams:
+    """Injector constant for logs with a pulse width (all estimates unless the log's README says)."""
+
+    flow_gps: float = field(default=0.0, metadata=rng(0.0, 100.0))  # static flow per injector; 0 = not known
+    dead_time_ms: float = field(default=1.0, metadata=rng(0.0, 10.0))  # opening time included in the pulse width
+    injections_per_cycle: float = field(default=1.0, metadata=rng(0.25, 8.0))  # per injector per engine cycle
+    cylinders: int = field(default=0, metadata=rng(0, 16))  # 0 = engine.geometry.cylinders
+
+
+@dataclass(frozen=True)
+class ValidateOptions:
+    """How ``bench validate`` uses a log: a column map's ``[validate]`` table (declared here, with
+    the map's other tables, so ``bench review`` checks it too); the CLI overrides."""
+
+    air: Literal["auto", "speed_density", "throttle", "logged"] = "auto"
+    fuel: Literal["auto", "logged", "pulse_width", "ecu"] = "auto"
+    # speed density's eta_v: the engine model's table, or the ECU's own VE in use (ecu.ve_pct; a
+    # tuned fuel-table number that carries the ECU's calibration, so the map-only prediction is
+    # what the ECU intended and the rest is mistuning plus dynamics)
+    eta_v: Literal["model", "logged"] = "model"
+    lambda_min: float = field(default=0.6, metadata=rng(0.0, 1.0))  # below: sensor floor / too rich to trust
+    lambda_max: float = field(default=1.6, metadata=rng(1.0, 10.0))  # above: misfire / overrun air
+    rail_fraction: float = field(default=0.005, metadata=rng(0.0, 1.0))  # a min/max held this often is a rail
+    warmup_s: float = field(default=2.0, metadata=rng(0.0, 600.0))  # model settles from its first state
+    gap_factor: float = field(default=5.0, metadata=rng(1.5, 1e3))  # a step > factor x median step is a hole
+    holdoff_s: float = field(default=2.0, metadata=rng(0.0, 60.0))  # after holes and fuel cut-off
+    min_speed_rpm: float = field(default=300.0, metadata=rng(0.0, 5000.0))
+    sim_dt_s: float = field(default=0.002, metadata=rng(1e-4, 0.1))  # simulation grid step (at most)
+    meter_clips: Literal["input", "output"] = "input"  # the logging meter's range clips its input (LSU) or its output
+    delay_model: Literal["plug_flow", "constant"] = "plug_flow"  # port -> sensor transport
+    profile: Literal["bounds", "all"] = "bounds"  # profile-likelihood intervals: parameters on a bound, or every one
+    compare_delay_models: bool = True  # also fit the other delay model and report its fit quality
+    injector: InjectorParams = field(default_factory=InjectorParams)
+    parameters: dict = field(default_factory=dict)  # bench parameter tree of the engine that made the log
+
+
+def parse_options(data: dict | None, source: str) -> ValidateOptions:
+    return build(ValidateOptions, data or {}, source, prefix="validate.")
+
+
+@dataclass(frozen=True)
 class _Top:
     name: str = ""
     description: str = ""
     file: FileOptions = field(default_factory=FileOptions)
     time: TimeMap = field(default_factory=TimeMap)
     channels: dict = field(default_factory=dict)  # checked by hand below
-    validate: dict = field(default_factory=dict)  # checked by bench.validate.inputs.parse_options
+    validate: dict = field(default_factory=dict)  # checked by parse_options (ValidateOptions)
 
 
 def shipped_maps() -> list[str]:
@@ -153,24 +195,49 @@ def load(map_arg: str | Path, option: str = "--map") -> ColumnMap:
     return parse(load_toml(path), str(path))
 
 
+# a delimiter may be any one character but these (the line ends, CSV's quote, the decimal mark is
+# checked on its own)
+BAD_DELIMITERS = {"\n": "a line end", "\r": "a line end", '"': "CSV's quote character"}
+MAX_SCALE = 1e12  # |scale| of a time or channel: beyond it any real unit conversion has gone wrong
+
+
+def _check_scale(source: str, where: str, v: float) -> None:
+    if not (math.isfinite(v) and v != 0.0 and abs(v) <= MAX_SCALE):
+        raise ConfigError(f"{source}: {where}.scale = {v:g}: must be a finite number, not 0, at most {MAX_SCALE:g} in "
+                          "size (value = raw * scale + offset)")
+
+
 def parse(data: dict, source: str) -> ColumnMap:
     """Validate a map's TOML data; every problem is a ConfigError naming ``source`` and the key."""
+    if isinstance(data.get("channels"), list):
+        raise ConfigError(f"{source}: [[channels]] is an array of tables; a column map's channels are one table per "
+                          'bench signal: [channels."engine.speed_rpm"] column = "rpm"')
     top = build(_Top, data, source)
-    if top.file.delimiter != "whitespace" and len(top.file.delimiter) != 1:
-        raise ConfigError(f"{source}: file.delimiter: {top.file.delimiter!r}; use one character or 'whitespace'")
-    if top.file.delimiter == top.file.decimal:
+    delim = top.file.delimiter
+    if delim != "whitespace" and len(delim) != 1:
+        raise ConfigError(f"{source}: file.delimiter: {delim!r}; use one character or 'whitespace'")
+    if delim in BAD_DELIMITERS:
+        raise ConfigError(f"{source}: file.delimiter: {delim!r} is {BAD_DELIMITERS[delim]}; use the character between "
+                          "the columns (',', ';', '\\t', ...) or 'whitespace'")
+    if delim == top.file.decimal:
         raise ConfigError(f"{source}: file.decimal {top.file.decimal!r} is also the delimiter; "
                           "a ','-decimal export is ';'- or tab-separated")
     try:
-        codecs.lookup(top.file.encoding)
+        codec = codecs.lookup(top.file.encoding)
     except LookupError:
-        raise ConfigError(f"{source}: file.encoding: {top.file.encoding!r} is not a known text encoding; "
-                          "use e.g. 'utf-8', 'cp1252' or 'latin-1'") from None
+        codec = None
+    if codec is None or not getattr(codec, "_is_text_encoding", True):
+        what = "is not a known text encoding" if codec is None else "is a codec of bytes or text, not a text encoding"
+        raise ConfigError(f"{source}: file.encoding: {top.file.encoding!r} {what}; use e.g. 'utf-8', 'cp1252' or "
+                          "'latin-1'")
+    parse_options(top.validate, source)  # [validate]: what bench validate reads, checked for review too
     t = top.time
     if bool(t.column) == (t.rate_Hz > 0):
         raise ConfigError(f"{source}: [time]: give either column (a time column) or rate_Hz (> 0), not both or none")
-    if t.scale == 0:
-        raise ConfigError(f"{source}: time.scale must not be 0")
+    _check_scale(source, "time", t.scale)
+    if t.scale < 0:
+        raise ConfigError(f"{source}: time.scale = {t.scale:g}: must be > 0 (a negative scale would run the log's "
+                          "time backwards; use offset to shift it)")
     if not isinstance(top.channels, dict) or not top.channels:
         raise ConfigError(f'{source}: [channels] is missing or empty; add e.g. [channels."engine.speed_rpm"] column = "rpm"')
     channels: dict[str, ChannelMap] = {}
@@ -187,6 +254,7 @@ def parse(data: dict, source: str) -> ColumnMap:
         ch = build(ChannelMap, table, source, prefix=f"{where}.")
         if not ch.column:
             raise ConfigError(f"{source}: {where}.column must not be empty")
+        _check_scale(source, where, ch.scale)
         target = BY_NAME[sig].unit
         unit = ch.unit or target
         if unit == AFR:

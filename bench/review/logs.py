@@ -140,6 +140,11 @@ def _check_text(path: Path, data: bytes, encoding: str) -> str:
             what = " (it starts like an MDF file: name it .mf4)" if data[:3] == b"MDF" else ""
             raise ConfigError(f"{path}: not a text file: binary data (a NUL byte at offset {nul}){what}; "
                               "bench reads delimited text logs (CSV) and MDF4 files (.mf4)")
+    elif data[:2] not in (b"\xff\xfe", b"\xfe\xff") and b"\x00" not in data[:1 << 16]:
+        # ASCII text in UTF-16/32 has a NUL in every character; none in 64 KB: the file is not wide
+        raise ConfigError(f"{path}: the column map says [file] encoding = {encoding!r}, but the file has no byte-order "
+                          "mark and no NUL byte in its first 64 KB: it is not UTF-16/32 text (probably UTF-8 or a "
+                          "one-byte encoding such as cp1252; set [file] encoding to that)")
     enc = "utf-8-sig" if codecs_name(encoding) == "utf-8" else encoding
     try:
         return data.decode(enc)

@@ -31,51 +31,12 @@ from bench.engine import air_path
 from bench.engine.model import SIEngine
 from bench.numerics.interp import interp_w
 from bench.params import BenchParams
+from bench.review.column_map import InjectorParams, ValidateOptions, parse_options
 from bench.review.logs import Log
 
 LAMBDA_CHANNELS = ("lambda_meter.lambda", "ecu.lambda_sensor", "engine.lambda")
 AIR_SOURCES = ("auto", "speed_density", "throttle", "logged")
 FUEL_SOURCES = ("auto", "logged", "pulse_width", "ecu")
-
-
-@dataclass(frozen=True)
-class InjectorParams:
-    """Injector constant for logs with a pulse width (all estimates unless the log's README says)."""
-
-    flow_gps: float = field(default=0.0, metadata=rng(0.0, 100.0))  # static flow per injector; 0 = not known
-    dead_time_ms: float = field(default=1.0, metadata=rng(0.0, 10.0))  # opening time included in the pulse width
-    injections_per_cycle: float = field(default=1.0, metadata=rng(0.25, 8.0))  # per injector per engine cycle
-    cylinders: int = field(default=0, metadata=rng(0, 16))  # 0 = engine.geometry.cylinders
-
-
-@dataclass(frozen=True)
-class ValidateOptions:
-    """How a log is used. A column map's ``[validate]`` table sets these; the CLI overrides."""
-
-    air: Literal["auto", "speed_density", "throttle", "logged"] = "auto"
-    fuel: Literal["auto", "logged", "pulse_width", "ecu"] = "auto"
-    # speed density's eta_v: the engine model's table, or the ECU's own VE in use (ecu.ve_pct; a
-    # tuned fuel-table number that carries the ECU's calibration, so the map-only prediction is
-    # what the ECU intended and the rest is mistuning plus dynamics)
-    eta_v: Literal["model", "logged"] = "model"
-    lambda_min: float = field(default=0.6, metadata=rng(0.0, 1.0))  # below: sensor floor / too rich to trust
-    lambda_max: float = field(default=1.6, metadata=rng(1.0, 10.0))  # above: misfire / overrun air
-    rail_fraction: float = field(default=0.005, metadata=rng(0.0, 1.0))  # a min/max held this often is a rail
-    warmup_s: float = field(default=2.0, metadata=rng(0.0, 600.0))  # model settles from its first state
-    gap_factor: float = field(default=5.0, metadata=rng(1.5, 1e3))  # a step > factor x median step is a hole
-    holdoff_s: float = field(default=2.0, metadata=rng(0.0, 60.0))  # after holes and fuel cut-off
-    min_speed_rpm: float = field(default=300.0, metadata=rng(0.0, 5000.0))
-    sim_dt_s: float = field(default=0.002, metadata=rng(1e-4, 0.1))  # simulation grid step (at most)
-    meter_clips: Literal["input", "output"] = "input"  # the logging meter's range clips its input (LSU) or its output
-    delay_model: Literal["plug_flow", "constant"] = "plug_flow"  # port -> sensor transport
-    profile: Literal["bounds", "all"] = "bounds"  # profile-likelihood intervals: parameters on a bound, or every one
-    compare_delay_models: bool = True  # also fit the other delay model and report its fit quality
-    injector: InjectorParams = field(default_factory=InjectorParams)
-    parameters: dict = field(default_factory=dict)  # bench parameter tree of the engine that made the log
-
-
-def parse_options(data: dict | None, source: str) -> ValidateOptions:
-    return build(ValidateOptions, data or {}, source, prefix="validate.")
 
 
 @dataclass
