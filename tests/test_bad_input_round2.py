@@ -223,3 +223,30 @@ def test_an_engine_map_with_a_duplicated_column_names_it(tmp_path):
     with pytest.raises(ConfigError, match=r"column 'torque_Nm' appears twice in the header \(columns "
                                           rf"{k + 1} and {len(cols) + 1}\)"):
         load_map(dup, 14.6, 2.3e-3)
+
+
+# ---- review: a smooth signal at its logged resolution is not a clipped sensor
+
+def _lambda_log(lam: np.ndarray, dt: float = 0.01):
+    from bench.review.logs import Log
+
+    t = np.arange(lam.size) * dt
+    return Log("l", t, {"lambda_meter.lambda": lam, "engine.speed_rpm": np.full(lam.size, 2000.0)})
+
+
+def test_a_clean_sine_at_four_decimals_is_not_called_clipped():
+    from bench.review.summary import lambda_excursions
+
+    t = np.arange(6000) * 0.01  # 60 s at 100 Hz, 0.1 Hz: 6 crests, each ~0.2 s at its 4-decimal peak
+    ex = lambda_excursions(_lambda_log(np.round(1.0 + 0.03 * np.sin(2 * np.pi * 0.1 * t), 4)))
+    assert ex["at_max_s"] < 1.0 and ex["at_min_s"] < 1.0
+
+
+def test_a_sensor_held_at_its_floor_is_still_called_clipped():
+    from bench.review.summary import lambda_excursions
+
+    t = np.arange(6000) * 0.01
+    lam = np.round(1.0 + 0.03 * np.sin(2 * np.pi * 0.1 * t), 4)
+    lam[2000:2300] = 0.65  # 3 s at the wideband's floor (overrun fuel cut-off)
+    ex = lambda_excursions(_lambda_log(lam))
+    assert ex["at_min_s"] == pytest.approx(3.0, abs=0.011)

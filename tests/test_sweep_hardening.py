@@ -225,7 +225,8 @@ def test_a_failed_grid_point_shows_its_reason(tmp_path, capsys):
                  "--out", str(tmp_path / "g")]) == 0
     lines = capsys.readouterr().out.splitlines()
     failed = [ln for ln in lines if "failed:" in ln and ln.lstrip().startswith("1 ")]
-    assert failed and "ConfigError: experiment.torque_Nm (--set): this run never reads it" in failed[0]
+    assert failed and "experiment.torque_Nm (--set): this run never reads it" in failed[0]
+    assert "ConfigError" not in failed[0]  # the user's words, not a Python class name
 
 
 def test_map_table_headers_and_settle_option_errors(tmp_path, capsys):

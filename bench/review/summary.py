@@ -196,6 +196,16 @@ def find_transients(log: Log, opt: SummaryOptions = SummaryOptions()) -> tuple[s
     return src, found
 
 
+def _longest_stay_s(dt: np.ndarray, at: np.ndarray) -> float:
+    """The longest time of consecutive samples where ``at`` holds (each sample lasts its ``dt``)."""
+    if not at.any():
+        return 0.0
+    edges = np.diff(np.concatenate(([0], at.astype(np.int8), [0])))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    c = np.concatenate(([0.0], np.cumsum(dt)))
+    return float(np.max(c[ends] - c[starts]))
+
+
 def lambda_excursions(log: Log, opt: SummaryOptions = SummaryOptions()) -> dict | None:
     lam = lambda_channel(log)
     if lam is None:
@@ -209,10 +219,11 @@ def lambda_excursions(log: Log, opt: SummaryOptions = SummaryOptions()) -> dict 
     out["lean_peak"] = {"lambda": _v(lv[i_lean]), "t_s": _f(t[i_lean])}
     out["rich_peak"] = {"lambda": _v(lv[i_rich]), "t_s": _f(t[i_rich])}
     dt = np.diff(t, append=t[-1])
-    # time spent exactly at the extreme values: a long stay there is a clipped sensor
-    # (e.g. a wideband reading its floor during overrun fuel cut-off), not a real peak
-    out["at_min_s"] = _f(float(dt[lv == lv[i_rich]].sum()))
-    out["at_max_s"] = _f(float(dt[lv == lv[i_lean]].sum()))
+    # the longest unbroken stay at an extreme value: a long one is a clipped sensor (e.g. a wideband
+    # reading its floor during overrun fuel cut-off), not a real peak. (Summed over the log, the short
+    # stays of a smooth signal's crests at its logged resolution would add up to seconds too.)
+    out["at_min_s"] = _f(_longest_stay_s(dt, lv == lv[i_rich]))
+    out["at_max_s"] = _f(_longest_stay_s(dt, lv == lv[i_lean]))
     for side, mask, pick in (("lean", fin & (lv > 1 + opt.lambda_band), np.argmax),
                              ("rich", fin & (lv < 1 - opt.lambda_band), np.argmin)):
         items = []

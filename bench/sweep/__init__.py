@@ -23,6 +23,8 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping, Protocol, Sequence, runtime_checkable
 
+from bench.config import ConfigError
+
 
 @dataclass(frozen=True)
 class Point:
@@ -76,7 +78,9 @@ def run_one(task: PointTask, point: Point) -> dict[str, Any]:
         row.update(metrics)
         row["outcome"], row["reason"] = "completed", None
     except Exception as e:  # noqa: BLE001 - a failed point is a row, not a failed sweep
-        row["outcome"], row["reason"] = "failed", f"{type(e).__name__}: {e}"
+        # a ConfigError is the point's own words for the user (a value the run cannot take); any other
+        # exception names its type, as a fault of the bench, with the traceback kept in the row
+        row["outcome"], row["reason"] = "failed", str(e) if isinstance(e, ConfigError) else f"{type(e).__name__}: {e}"
         row["traceback"] = traceback.format_exc(limit=8)
     return row
 
