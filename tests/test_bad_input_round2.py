@@ -250,3 +250,17 @@ def test_a_sensor_held_at_its_floor_is_still_called_clipped():
     lam[2000:2300] = 0.65  # 3 s at the wideband's floor (overrun fuel cut-off)
     ex = lambda_excursions(_lambda_log(lam))
     assert ex["at_min_s"] == pytest.approx(3.0, abs=0.011)
+
+
+def test_overwrite_clears_a_run_folder_holding_its_own_tes_report(tmp_path, capsys):
+    """``bench tes report RUN`` draws its plots into the run folder; ``--overwrite`` of that folder
+    is a rerun of the same run, and the plots are the run's own, not a user's files."""
+    out = str(tmp_path / "r")
+    rc, io = _cli(["run", "tes_rising", "--duration", "12", "--out", out, "--quiet"], capsys)
+    assert rc == 0, io.err
+    rc, io = _cli(["tes", "report", out], capsys)
+    assert rc == 0, io.err
+    assert (tmp_path / "r" / "tes_loop.png").is_file()
+    rc, io = _cli(["run", "tes_rising", "--duration", "12", "--out", out, "--overwrite", "--quiet"], capsys)
+    assert rc == 0, io.err
+    assert not (tmp_path / "r" / "tes_loop.png").exists()  # cleared with the run it was drawn from

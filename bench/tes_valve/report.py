@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from bench.config import ConfigError
+from bench.daq.run_folder import TES_REPORT_FILES
 from bench.review import signal_label
 from bench.tes_valve.valve import TesSampler
 
@@ -396,7 +397,7 @@ def format_reference(table: Mapping[str, Any], rows: list[ReferenceRow], experim
     return "\n".join(lines)
 
 
-PLOT_FILES = ("tes_loop.png", "tes_valve.png", "tes_provenance.png")  # Fig. 6.1, Figs 6.2/6.3, provenance
+PLOT_FILES = TES_REPORT_FILES  # Fig. 6.1, Figs 6.2/6.3, provenance
 
 
 def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Path) -> list[Path]:
