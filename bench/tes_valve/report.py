@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from bench.config import ConfigError
+from bench.daq.run_folder import TES_REPORT_FILES
 from bench.review import signal_label
 from bench.tes_valve.valve import TesSampler
 
@@ -396,7 +397,7 @@ def format_reference(table: Mapping[str, Any], rows: list[ReferenceRow], experim
     return "\n".join(lines)
 
 
-PLOT_FILES = ("tes_loop.png", "tes_valve.png", "tes_provenance.png")  # Fig. 6.1, Figs 6.2/6.3, provenance
+PLOT_FILES = TES_REPORT_FILES  # Fig. 6.1, Figs 6.2/6.3, provenance
 
 
 def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Path) -> list[Path]:
@@ -512,6 +513,15 @@ def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool =
         if outcome != "completed":  # the bag is analysed when a run completes
             raise ConfigError(f"{run}: the run did not complete ({outcome}" + (f": {reason}" if reason else "")
                               + "), so it has no bag.json to report; the measurement files hold what it logged")
+        try:
+            info = json.loads((run / "run.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            info = {}
+        kind = (info.get("configuration") or {}).get("experiment", {}).get("kind") if isinstance(info, dict) else None
+        if kind is not None and kind != "tes":
+            raise ConfigError(f"{run}: a {kind!r} run (experiment {info.get('experiment')!r}) has no sampling valve or "
+                              "bag, so there is no bag table to report; bench tes report reads the bag.json of a TES "
+                              "run (kind 'tes', e.g. bench run tes_rising); bench review reads any run folder")
     bag = load_bag(run / "bag.json")
     cols, note = load_measurement(run / "measurement.csv")
     text = format_report(bag) + (f"\nnote: {note}" if note else "")
