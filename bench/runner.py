@@ -255,7 +255,7 @@ def _remove_unstarted(run_dir: Path, created: bool) -> None:
             pass
 
 
-def _abandon(exc: BaseException, runners, bridge, xcp_server, realtime) -> None:
+def _abandon(exc: BaseException, runners, bridge, xcp_server, realtime, ak_server=None) -> None:
     """Close what a run that failed before its loop had opened."""
     from bench import rt as rt_opts
 
@@ -264,7 +264,7 @@ def _abandon(exc: BaseException, runners, bridge, xcp_server, realtime) -> None:
             r.close("failed")
         except Exception:  # noqa: BLE001 - the first error is the one to report
             pass
-    for thing in (bridge, xcp_server):
+    for thing in (bridge, xcp_server, ak_server):
         if thing is not None:
             try:
                 thing.close()
@@ -300,6 +300,8 @@ def run_experiment(
     xcp_seed_key=None,
     replay_calibration: Path | str | list | None = None,
     on_xcp: Callable[[Any], None] | None = None,
+    ak: str | None = None,
+    on_ak: Callable[[Any], None] | None = None,
 ) -> RunResult:
     """What ``bench run`` does (module docstring); ``parts``: a registry other than
     ``bench.parts.PARTS`` (a bench with parts of your own); ``overwrite``: an ``out`` folder that
@@ -309,7 +311,9 @@ def run_experiment(
     ``xcp``: an XCP slave (``udp[:PORT]``, ``udp:HOST:PORT``, ``can`` on the ``can`` bus; bench.xcp)
     with ``xcp_seed_key`` (a bench.xcp.seedkey plug-in: calibration locked until UNLOCK) and
     ``on_xcp(server)`` called once it listens; ``replay_calibration``: a run folder (or its
-    calibration events) whose recorded calibration changes are applied at their times."""
+    calibration events) whose recorded calibration changes are applied at their times; ``ak``: the
+    analyser and sampler over AK (``tcp[:PORT]``, ``tcp:HOST:PORT``; bench.ak) with ``on_ak(server)``
+    called once it listens."""
     exp = params.experiment
     from bench import rt as rt_opts
 
@@ -335,6 +339,17 @@ def run_experiment(
             xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, seed_key=xcp_seed_key)
     elif xcp_seed_key is not None:
         raise ConfigError("--xcp-key: needs --xcp (it locks the XCP slave's calibration)")
+    if ak is not None:  # the TCP port is bound now: a port in use is an error before the run folder exists
+        from bench.ak.server import AkServer
+
+        try:
+            ak_server = AkServer(bench, ak, dt_s=dt_s)
+        except BaseException:
+            if xcp_server is not None:
+                xcp_server.close()
+            raise
+    else:
+        ak_server = None
     runners: list[SinkRunner] = []
     bridge = run_dir = realtime = None
     running = False  # run.json says "running"
@@ -379,6 +394,8 @@ def run_experiment(
             xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, bridge=bridge, seed_key=xcp_seed_key)
         if xcp is not None:
             cfg["run"]["xcp"] = xcp
+        if ak is not None:
+            cfg["run"]["ak"] = ak
         if replay is not None:
             cfg["run"]["replay_calibration"] = (str(replay_calibration) if not isinstance(replay_calibration, list)
                                                 else "events")
@@ -446,6 +463,8 @@ def run_experiment(
             tasks.append(Task("can", dt_s, publish))
         if xcp_server is not None:
             tasks.append(xcp_server.task())
+        if ak_server is not None:
+            tasks.append(ak_server.task())
         if replay is not None:
             tasks.append(Task("replay_calibration", dt_s, replay.on_step))
         status_line = None
@@ -464,7 +483,8 @@ def run_experiment(
         log_task(0.0, first)
         # fast mode without per-step hooks (CAN polling, on_step): the bench runs the steps between
         # two loop tasks in one call (same values, see Bench.advance)
-        per_step = bridge is not None or on_step is not None or xcp_server is not None or replay is not None
+        per_step = (bridge is not None or on_step is not None or xcp_server is not None or replay is not None
+                    or ak_server is not None)
         block = None
         if not per_step and str(speed) == "fast":
             # fast mode: the compiled loop records the logged samples itself, handed over in blocks
@@ -492,8 +512,12 @@ def run_experiment(
             xcp_server.start()
             if on_xcp is not None:
                 on_xcp(xcp_server)
+        if ak_server is not None:
+            ak_server.start()
+            if on_ak is not None:
+                on_ak(ak_server)
     except BaseException as exc:  # nothing may stay open, nor run.json say "running"
-        _abandon(exc, runners, bridge, xcp_server, realtime)
+        _abandon(exc, runners, bridge, xcp_server, realtime, ak_server)
         if running:
             try:
                 write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
@@ -558,6 +582,9 @@ def run_experiment(
             xcp_server.close()
             sink_stats["xcp"] = xcp_server.report()
             calibration = xcp_server.calibration_log
+        if ak_server is not None:
+            ak_server.close()
+            sink_stats["ak"] = ak_server.report()
         if replay is not None:
             calibration = (calibration or []) + replay.calibration_log
         if bridge is not None:

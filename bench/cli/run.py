@@ -36,6 +36,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--xcp", default=None, metavar="udp[:PORT]|can",
                    help="XCP slave for measurement and calibration (pyxcp, CANape, INCA): udp[:PORT] on 127.0.0.1 "
                         "(default port 5555), udp:HOST:PORT, or can on the --can bus; A2L from 'bench xcp a2l'")
+    p.add_argument("--ak", default=None, metavar="tcp[:PORT]|tcp:HOST:PORT",
+                   help="the analyser and the TES sampler over AK telegrams (test-bench automation): tcp[:PORT] on "
+                        "127.0.0.1 (default port 7072, 0: any free port), tcp:HOST:PORT on another interface (with a "
+                        "warning); docs/ak.md")
     p.add_argument("--xcp-key", default=None, metavar="MODULE:OBJECT|hmac:SECRET",
                    help="lock calibration behind seed & key (GET_SEED/UNLOCK): a plug-in object with "
                         "key(resource, seed) -> bytes, or hmac:SECRET for the shipped HMAC-SHA256 algorithm")
@@ -87,6 +91,10 @@ def _seed_key(spec: str | None):
     return load_plugin(spec)
 
 
+def _announce_ak(server) -> None:
+    print(f"bench run: AK server on tcp {server.address[0]}:{server.address[1]}", file=sys.stderr, flush=True)
+
+
 def _announce_xcp(server) -> None:
     where = f"udp {server.address[0]}:{server.address[1]}" if server.kind == "udp" else "CAN (ids in the DBC)"
     print(f"bench run: XCP slave on {where}", file=sys.stderr, flush=True)
@@ -133,7 +141,8 @@ def main(args: argparse.Namespace) -> int:
                              can_bitrate=args.can_bitrate, overwrite=args.overwrite, status=not args.quiet,
                              rt_priority=args.rt_priority, cpu=args.cpu, lock_memory=args.lock_memory,
                              xcp=args.xcp, xcp_seed_key=_seed_key(args.xcp_key),
-                             replay_calibration=args.replay_calibration, on_xcp=None if args.quiet else _announce_xcp)
+                             replay_calibration=args.replay_calibration, on_xcp=None if args.quiet else _announce_xcp,
+                             ak=args.ak, on_ak=None if args.quiet else _announce_ak)
     except RunFailed as exc:
         print(f"bench run: error: {exc}", file=sys.stderr)
         return 1
