@@ -70,6 +70,8 @@ nav:
   - Interfaces:
       - CAN: can.md
       - XCP: xcp.md
+      - AK (analyser, sampler): ak.md
+      - CAN client without bench: can-client.md
       - Signals: signals.md
   - Reference:
       - CLI: reference/cli.md
@@ -80,4 +82,5 @@ nav:
       - API: api.md
   - Results: results.md
   - Benchmarks: benchmarks.md
+  - Packaging: packaging.md
   - Architecture: ARCHITECTURE.md

@@ -41,14 +41,20 @@ class Run:
         return sorted(p.name for p in self.run_dir.iterdir())
 
     def to_dataframe(self):
-        """measurement.csv as a pandas DataFrame indexed by ``time_s`` (empty cells are NaN)."""
+        """measurement.csv as a pandas DataFrame indexed by ``time_s`` (empty cells are NaN);
+        ``df.attrs["units"]``: each column's unit (and the index's) from the signal catalogue."""
         import pandas as pd
+
+        from bench import signals as catalogue
 
         path = self.run_dir / "measurement.csv"
         if not path.is_file():
             raise ConfigError(f"{self.run_dir}: no measurement.csv (daq.files of this run: "
                               f"{self.info.get('configuration', {}).get('daq', {}).get('files')})")
-        return pd.read_csv(path, index_col="time_s")
+        df = pd.read_csv(path, index_col="time_s")
+        unit_of = {s.name: s.unit for s in catalogue.SIGNALS}
+        df.attrs["units"] = {"time_s": "s", **{c: unit_of[c] for c in df.columns if c in unit_of}}
+        return df
 
 
 def _format_override(key: str, value: Any) -> str:

@@ -46,7 +46,8 @@ RESERVE_BYTES = 64 * 1024
 RESERVE_NAME = ".run.json.reserve"
 _LOCK = threading.Lock()  # run.json writes: the end and the heartbeats never interleave
 _RUNNING: dict[str, dict[str, Any]] = {}  # run folder -> its running run.json (for heartbeats)
-PACKAGES = ("bench", "numpy", "scipy", "python-can", "cantools", "asammdf", "rerun-sdk")
+DISTRIBUTION = "tes-bench"  # the bench's distribution name (pyproject.toml); the import package is bench
+PACKAGES = ("numpy", "scipy", "python-can", "cantools", "asammdf", "rerun-sdk")
 
 
 def check_experiment_name(experiment: str) -> str:
@@ -97,7 +98,7 @@ def make_run_dir(
 
 def bench_version() -> str:
     try:
-        return metadata.version("bench")
+        return metadata.version(DISTRIBUTION)
     except metadata.PackageNotFoundError:
         import bench
 
@@ -105,13 +106,12 @@ def bench_version() -> str:
 
 
 def package_versions() -> dict[str, str | None]:
-    out: dict[str, str | None] = {}
+    out: dict[str, str | None] = {"bench": bench_version()}
     for dist in PACKAGES:
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
             out[dist] = None
-    out["bench"] = out["bench"] or bench_version()
     out["python"] = platform.python_version()
     return out
 

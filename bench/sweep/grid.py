@@ -31,6 +31,8 @@ import numpy as np
 
 from bench.config import ConfigError
 from bench.sweep import Point, finite_or_none
+from bench.daq.run_folder import bench_version
+from bench.sweep.execute import code_version
 
 # name -> what it is (``bench sweep grid --help`` lists these)
 SUMMARY_METRICS: dict[str, str] = {
@@ -508,8 +510,42 @@ def columns(axes: Sequence[Axis], metrics: Sequence[Metric]) -> list[str]:
     return ["point", *(a.key for a in axes), *(m.name for m in metrics), "outcome", "reason"]
 
 
+# the catalogue signal each summary metric is a figure of (its unit); stalled is a 0/1 flag
+_SUMMARY_SIGNAL = {"lambda": "engine.lambda", "torque": "engine.torque_Nm", "speed": "engine.speed_rpm",
+                   "overruns": "loop.overruns", "bag_volume_l": "bag.volume_l"}
+# the unit a parameter's name ends in (the project names every parameter with its unit)
+_SUFFIX_UNIT = {"s": "s", "ms": "ms", "us": "us", "Hz": "Hz", "deg": "deg", "rpm": "rpm", "Nm": "Nm", "kPa": "kPa",
+                "Pa": "Pa", "K": "K", "l": "l", "pct": "%", "ppm": "ppm", "kg": "kg", "g": "g", "kgm2": "kg m2",
+                "gps": "g/s", "kgps": "kg/s", "W": "W", "kW": "kW", "m": "m", "mm": "mm", "m3": "m3", "V": "V"}
+
+
+def column_units(cols: Sequence[str]) -> dict[str, str]:
+    """The unit of each column whose unit is known: a metric's from the signal catalogue
+    (bench.signals; ``integral``: unit x s), an axis's from the unit its parameter's name ends in."""
+    from bench import signals as catalogue
+
+    unit_of = {s.name: s.unit for s in catalogue.SIGNALS}
+    out = {}
+    for c in cols:
+        if c in SUMMARY_METRICS:
+            sig = _SUMMARY_SIGNAL.get(c) or (f"analyzer.{c[4:]}" if c.startswith("bag_") else
+                                             _SUMMARY_SIGNAL.get(c.split("_")[0]))
+            unit = "-" if c == "stalled" else unit_of.get(sig)
+        elif ":" in c:
+            m = parse_metric(c)
+            unit = unit_of.get(m.signal)
+            unit = f"{unit} s" if unit and m.stat == "integral" else unit
+        else:
+            unit = _SUFFIX_UNIT.get(c.rsplit("_", 1)[-1]) if "_" in c else None
+        if unit:
+            out[c] = unit
+    return out
+
+
 def write_tables(folder: Path, rows: Sequence[Mapping[str, Any]], cols: Sequence[str]) -> dict[str, Path]:
-    """sweep.csv and sweep.parquet (pyarrow), one row per point in point order."""
+    """sweep.csv and sweep.parquet (pyarrow), one row per point in point order; the parquet's
+    schema metadata holds ``units`` (:func:`column_units`, JSON), ``bench_version`` and
+    ``code_version`` (:func:`bench.sweep.execute.code_version`: the sources and library versions)."""
     import csv
 
     import pyarrow as pa
@@ -525,7 +561,8 @@ def write_tables(folder: Path, rows: Sequence[Mapping[str, Any]], cols: Sequence
             arrays[c] = pa.array([None if v is None else str(v) for v in vals], type=pa.string())
         if arrays[c].type == pa.null():
             arrays[c] = pa.array(vals, type=pa.float64() if c not in ("reason", "outcome") else pa.string())
-    pq.write_table(pa.table(arrays), folder / "sweep.parquet")
+    meta = {"units": json.dumps(column_units(cols)), "bench_version": bench_version(), "code_version": code_version()}
+    pq.write_table(pa.table(arrays).replace_schema_metadata(meta), folder / "sweep.parquet")
     with open(folder / "sweep.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
