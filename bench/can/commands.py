@@ -95,7 +95,10 @@ def crc16(data: bytes | bytearray, init: int = CRC16_INIT) -> int:
 
 def command_crc(frame_id: int, data: bytes | bytearray) -> int:
     """E2E CRC of a command frame: over data bytes 2..7, then the id's data ID (low, high byte).
-    KeyError for an id that is not a command id."""
+    KeyError for an id that is not a command id. This is AUTOSAR E2E profile 5's CRC, the same as
+    ``cantools.autosar.end_to_end.compute_profile5_crc(data, data_id)`` (tests/test_can_client.py);
+    kept as the bench's own table-driven code because it is ~9x faster on the receive path
+    (``python benchmarks/crc_profile5.py``)."""
     did = DATA_IDS[frame_id]
     return crc16(bytes(data[2:8]) + bytes((did & 0xFF, did >> 8)))
 
