@@ -72,6 +72,7 @@ nav:
       - XCP: xcp.md
       - AK (analyser, sampler): ak.md
       - CAN client without bench: can-client.md
+      - FMU of the engine: fmu.md
       - Signals: signals.md
   - Reference:
       - CLI: reference/cli.md

@@ -28,6 +28,7 @@ SUBCOMMANDS = {
     "sweep": "bench.cli.sweep",
     "map": "bench.cli.map",
     "xcp": "bench.cli.xcp",
+    "fmu": "bench.cli.fmu",
 }
 
 
