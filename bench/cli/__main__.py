@@ -29,6 +29,7 @@ SUBCOMMANDS = {
     "sweep": "bench.cli.sweep",
     "map": "bench.cli.map",
     "xcp": "bench.cli.xcp",
+    "fmu": "bench.cli.fmu",
 }
 
 
