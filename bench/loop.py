@@ -114,7 +114,7 @@ class Task:
 @dataclass
 class BlockTask:
     """A periodic task fed in blocks: ``fn(times, rows)`` with the rows ``recorder`` (e.g.
-    ``bench.dyno.Recorder``: ``every``, ``capacity``, ``take()``) took at every due step."""
+    ``bench.assembly.Recorder``: ``every``, ``capacity``, ``take()``) took at every due step."""
 
     name: str
     period_s: float

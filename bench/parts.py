@@ -65,10 +65,10 @@ PARTS: tuple[Part, ...] = (
     Part("brake", "bench.brake.model:EddyCurrentBrake", when=_not_cycle),
     Part("brake", "bench.hybrid.bench_parts:CycleBrake", when=_cycle),  # issue 16
     Part("engine", "bench.engine.model:SIEngine", when=_si),
-    Part("engine", "bench.engine_ci.model:DieselEngine", when=_diesel),  # issue 15
+    Part("engine", "bench.engine.diesel.model:DieselEngine", when=_diesel),  # issue 15
     Part("lambda_meter", "bench.instruments.lambda_meter:BroadbandLambdaMeter"),
     Part("torque_calc", "bench.instruments.torque_calc:EngineTorqueCalc"),
-    Part("exhaust_temperature", "bench.catalyst.exhaust_temperature:ExhaustTemperature", when=_si),
+    Part("exhaust_temperature", "bench.engine.exhaust_temperature:ExhaustTemperature", when=_si),
     Part("catalyst", "bench.catalyst.twc:Catalyst", when=_catalyst),
     Part("post_cat_trim", "bench.catalyst.trim:PostCatTrim", when=_trim),
     Part("transport", "bench.tes_valve.transport:ExhaustTransport", when=_tes),
@@ -76,5 +76,5 @@ PARTS: tuple[Part, ...] = (
     Part("valve", "bench.tes_valve.valve:ValveActuator", when=_tes),
     Part("bag", "bench.tes_valve.bag:Bag", when=_tes),
     Part("analyzer", "bench.instruments.analyzer:Analyzer"),
-    Part("summary", "bench.control.summary:RunSummary"),
+    Part("summary", "bench.instruments.summary:RunSummary"),
 )

@@ -26,7 +26,7 @@ from bench import config
 from bench.config import ConfigError
 from bench.daq import DaqLogger, make_run_dir, write_run_json
 from bench.daq.run_folder import RESERVE_NAME, foreign_files, read_run_json, run_status
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, _steps_per, handle_stop_signals
 from bench.params import BenchParams
 from bench import signals as catalogue
@@ -468,7 +468,7 @@ def run_experiment(
         block = None
         if not per_step and str(speed) == "fast":
             # fast mode: the compiled loop records the logged samples itself, handed over in blocks
-            from bench.dyno import Recorder
+            from bench.assembly import Recorder
             from bench.loop import BLOCK_SEGMENT, BlockTask
 
             every = tasks[0]
@@ -528,7 +528,7 @@ def run_experiment(
         outcome, reason = "failed", fatal
     try:
         if bench.tes is not None and outcome == "completed":
-            from bench.tes_valve import write_bag_json
+            from bench.review.tes_report import write_bag_json
 
             transient = bench.analyzer.analyze_bag(bench.tes.bag)
             reference = stationary_reference(params, dt_s)
@@ -538,7 +538,7 @@ def run_experiment(
                 bag = write_bag_json(run_dir / "bag.json", bench.tes, transient=transient, stationary=reference,
                                      extra=extra)
             else:
-                from bench.tes_valve.report import bag_report
+                from bench.review.tes_report import bag_report
 
                 bag = bag_report(bench.tes, transient=transient, stationary=reference, extra=extra)
     except Exception as exc:  # the bag analysis failing must still leave the run described

@@ -159,7 +159,7 @@ SIGNALS: tuple[Signal, ...] = (
     _S("can.rx_unconfirmed", "-", 0.0, 1.0e9, "changed brake / signal-generator commands not applied until repeated"),
     _S("can.rx_undecodable", "-", 0.0, 1.0e9, "received datagrams that are not CAN frames"),
     _S("can.rx_dropped_kernel", "-", 0.0, 1.0e9, "received datagrams the kernel dropped (full socket buffer)"),
-    # --- issue 15: the Diesel engine (SPEC 21; bench.engine_ci), published with engine.kind = "diesel"
+    # --- issue 15: the Diesel engine (SPEC 21; bench.engine.diesel), published with engine.kind = "diesel"
     _S("engine.boost_kPa", "kPa", 0.0, 600.0, "Diesel boost pressure: inlet manifold, absolute (= engine.map_kPa)"),
     _S("ecu.torque_request_Nm", "Nm", 0.0, 1000.0, "Diesel ECU torque request (pedal share of the full-load curve)"),
     _S("ecu.smoke_limited", "-", 0.0, 1.0, "1 while the smoke limiter caps the injected fuel (Fig. 4.12)"),

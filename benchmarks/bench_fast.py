@@ -37,7 +37,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench._jit import JIT  # noqa: E402
-from bench.dyno import Bench  # noqa: E402
+from bench.assembly import Bench  # noqa: E402
 from bench.params import load_params  # noqa: E402
 from bench.runner import run_experiment  # noqa: E402
 

@@ -7,7 +7,7 @@ more than one period after their deadline), sink drops, and the machine.
     python benchmarks/realtime_jitter.py --step-fn noop --duration 10
     python benchmarks/realtime_jitter.py --step-fn bench --config my.toml
 
-``--step-fn bench`` uses ``bench.dyno.Bench`` (``Bench.from_config(...)``, ``bench.step(t_s,
+``--step-fn bench`` uses ``bench.assembly.Bench`` (``Bench.from_config(...)``, ``bench.step(t_s,
 dt_s) -> dict``); see :func:`bench_step`, the one place to adapt when the Bench's API
 settles. ``noop`` measures the loop itself with a trivial step.
 """
@@ -46,7 +46,7 @@ def noop_step() -> tuple[Step, tuple[str, ...]]:
 
 def bench_step(config: str | None) -> tuple[Step, tuple[str, ...]]:
     """HOOK: the lead's Bench (``Bench.from_config`` when it exists, else ``Bench(BenchParams)``)."""
-    from bench.dyno import Bench
+    from bench.assembly import Bench
 
     if hasattr(Bench, "from_config"):
         b = Bench.from_config(config) if config else Bench.from_config()
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     which = args.step_fn
     if which == "auto":
         try:
-            import bench.dyno  # noqa: F401
+            import bench.assembly  # noqa: F401
 
             which = "bench"
         except ImportError:

@@ -81,7 +81,7 @@ def step_cost_us(n: int = 5000) -> tuple[float, float]:
     ODTs sent over a real loopback UDP socket to a receiving socket: (off, on) in us."""
     import socket
 
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
     from bench.xcp.memory import measurement_address
     from bench.xcp.protocol import Cmd

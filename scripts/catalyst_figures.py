@@ -87,7 +87,7 @@ def storage(out: Path, tmp: Path) -> None:
 
 
 def sine(out: Path, frequencies: list[float]) -> None:
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
 
     rows = []

@@ -34,7 +34,7 @@ from bench.component import copy_into, record  # noqa: E402
 
 
 def bench():
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
 
     return Bench(load_params("tes_rising", QUIET))

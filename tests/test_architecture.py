@@ -18,8 +18,8 @@ import pytest
 from bench import _jit, codegen
 from bench.cli.__main__ import main as bench_main
 from bench.component import Component, Input, record
-from bench.dyno import Bench, build_parts
-from bench.engine.protocol import Engine
+from bench.assembly import Bench, build_parts
+from bench.engine.shared.protocol import Engine
 from bench.params import load_params
 from bench.parts import PARTS, Part
 from bench.wiring import WiringError, compile_wiring

@@ -259,7 +259,7 @@ def test_can_params_ranges_via_config():
 def test_valve_command_sets_edge_duration_and_enable_on_a_running_bench():
     """A ValveCommand's trigger set-up is applied at run time, not only its manual open."""
     from bench.can.commands import ValveCommand
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
 
     b = Bench(load_params("tes_rising"))
@@ -291,7 +291,7 @@ def test_valve_command_sets_edge_duration_and_enable_on_a_running_bench():
 def test_safe_state_holds_the_engine_at_idle(load):
     """A client that took control and vanished: the watchdog's SafeState must leave the engine
     idling (throttle at the idle position, brake unloaded by its speed loop), not stalled, within 10 s."""
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
 
     b = Bench(load_params("step_up" if load == "step_up" else "tes_rising"))

@@ -39,7 +39,7 @@ from bench.can.commands import (
 from bench.can.dbc import DBC_PATH, NOT_AVAILABLE, load_dbc
 from bench.cli.can import Monitor
 from bench.config import ConfigError
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.faults import FAULT_NAMES
 from bench.params import load_params
 

@@ -132,8 +132,8 @@ def test_conversion_near_100_percent_at_lambda_1_and_falling_both_sides(engine):
 
 
 def test_the_shipped_map_has_a_temperature_column_and_a_map_without_it_loads(tmp_path):
-    from bench.catalyst.exhaust_temperature import ExhaustTemperature
-    from bench.dyno import Bench
+    from bench.engine.exhaust_temperature import ExhaustTemperature
+    from bench.assembly import Bench
     from bench.params import load_params
 
     text = SHIPPED_MAP.read_text()
@@ -156,7 +156,7 @@ def test_the_shipped_map_has_a_temperature_column_and_a_map_without_it_loads(tmp
 
 def test_cold_walls_warm_up(engine):
     """A cold start: the catalyst-face temperature starts low and rises toward the steady one."""
-    from bench.catalyst.exhaust_temperature import ExhaustTemperature
+    from bench.engine.exhaust_temperature import ExhaustTemperature
     from bench.catalyst.params import ExhaustTemperatureParams
 
     g = gas_at(engine, 1.0)
@@ -177,9 +177,9 @@ def test_cold_walls_warm_up(engine):
 
 
 def test_sample_point_post_cat_needs_the_catalyst_and_names_the_position():
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
-    from bench.tes_valve.report import format_report
+    from bench.review.tes_report import format_report
 
     with pytest.raises(ConfigError, match="catalyst.enabled"):
         Bench(load_params("tes_rising", ["tes.sample_point=post_cat"]))
@@ -195,7 +195,7 @@ def test_sample_point_post_cat_needs_the_catalyst_and_names_the_position():
 
 def test_the_pre_cat_bench_is_unchanged_by_the_catalyst():
     """Switching the catalyst on changes no pre-catalyst signal (the thesis's bench samples before it)."""
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
 
     off = Bench(load_params("step_up"))
@@ -211,7 +211,7 @@ def test_the_pre_cat_bench_is_unchanged_by_the_catalyst():
 def test_the_post_cat_trim_takes_out_a_pre_cat_sensor_offset():
     """A pre-catalyst sensor reading 0.01 lean makes the fast loop run rich and the catalyst lose CO;
     the outer trim on the post-catalyst sensor (off by default) brings the conversion back."""
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.engine.model import SIEngine, TrimmedSIEngine
     from bench.params import load_params
 
@@ -254,7 +254,7 @@ def test_cat_storage_prints_the_storage_it_measures(tmp_path, capsys, dt):
 
 def test_cat_lightoff_lights_off_and_10ms_agrees():
     """The cold start lights off within the experiment, at 1 ms and at the thesis's 10 ms alike."""
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
 
     times = {}
@@ -301,7 +301,7 @@ def test_a_tes_run_sampled_after_the_catalyst_says_so(tmp_path, capsys):
 
 
 def test_a_post_cat_bag_is_not_compared_with_the_thesis_pre_cat_tables():
-    from bench.tes_valve.report import compare_with_reference
+    from bench.review.tes_report import compare_with_reference
 
     bag = {"edge": "rising", "sample_point": "post_cat", "transient": {}, "stationary": {}}
     with pytest.raises(ConfigError, match="before the catalyst"):

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.params import load_params
 
 DT = 1e-3

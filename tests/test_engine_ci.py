@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from bench.config import ConfigError
-from bench.engine.protocol import Engine
-from bench.engine_ci import emissions
-from bench.engine_ci.maps import (COMPRESSOR_COLUMNS, estimate_compressor_map, estimate_turbine_map,
+from bench.engine.shared.protocol import Engine
+from bench.engine.diesel import emissions
+from bench.engine.diesel.maps import (COMPRESSOR_COLUMNS, estimate_compressor_map, estimate_turbine_map,
                                   load_compressor_map, load_turbine_map, write_compressor_map, write_turbine_map)
-from bench.engine_ci.model import DieselEngine
+from bench.engine.diesel.model import DieselEngine
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +23,7 @@ def engine():
 
 
 def _run(name, extra=()):
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
 
     p = load_params(name, list(extra))
@@ -173,7 +173,7 @@ def test_user_maps_round_trip_and_bad_maps_are_named(tmp_path):
 
 
 def test_the_diesel_is_selected_by_engine_kind_and_refuses_the_twc():
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
 
     b = Bench(load_params("step_up", ["engine.kind=diesel"]))
@@ -215,7 +215,7 @@ def test_the_review_and_rerun_layout_has_a_diesel_panel_only_for_the_diesel(engi
 
 def test_xcp_calibrates_the_diesel_smoke_limit_and_its_a2l_lists_it():
     """XCP (SPEC 23) on a Diesel bench: its own characteristics; a write takes effect at the next step."""
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
     from bench.xcp.calibration import by_name
 
@@ -262,9 +262,9 @@ def test_the_tes_valve_bag_and_analyser_work_unchanged_on_the_diesel(tmp_path):
 
 
 def _constants(extra):
-    """The step's constants (bench.engine_ci.model.make_constants) of diesel_step with ``extra`` set."""
-    from bench.engine_ci.maps import load_compressor_map
-    from bench.engine_ci.model import make_constants
+    """The step's constants (bench.engine.diesel.model.make_constants) of diesel_step with ``extra`` set."""
+    from bench.engine.diesel.maps import load_compressor_map
+    from bench.engine.diesel.model import make_constants
     from bench.params import load_params
 
     p = load_params("diesel_step", list(extra))
@@ -277,7 +277,7 @@ def test_the_restrictions_use_the_si_throttle_equation_with_the_diesels_linear_r
     engine.diesel.air_path.linear_ratio and the exhaust's kappa for the exhaust gas; a set ratio
     reaches the flow (it was a hard-coded 0.99)."""
     from bench.engine.air_path import flow_function
-    from bench.engine_ci.core import orifice_kgps
+    from bench.engine.diesel.core import orifice_kgps
 
     for lin in (0.995, 0.95):
         p, k = _constants([f"engine.diesel.air_path.linear_ratio={lin}"])
@@ -310,7 +310,7 @@ def test_the_plug_flow_to_the_sensor_uses_the_exhaust_density_at_the_turbine_out
 
 
 def test_the_egr_landscape_and_the_overspeed_wastegate_read_their_parameters(engine):
-    from bench.engine_ci.core import egr_setpoint
+    from bench.engine.diesel.core import egr_setpoint
     from bench.params import load_params
 
     # EGR_1's set point is max_rate x its load factor at and below max_rate_speed_rpm, falling

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bench.config import ConfigError
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.engine.model import SIEngine
 from bench.engine.params import EngineParams
 from bench.engine.stationary_map import SHIPPED_MAP, MapError, load_map

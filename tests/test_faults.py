@@ -10,7 +10,7 @@ import pytest
 
 from bench.component import record
 from bench.config import ConfigError
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.engine.chemistry import N2_PER_O2
 from bench.gas import GAS, H2O, O2, new_gas
 from bench.params import load_params

@@ -104,7 +104,7 @@ def test_named_cycles_as_published():
 
 
 def test_hybrid_keys_are_moot_outside_a_cycle(cycle_csv):
-    from bench.dyno import Bench
+    from bench.assembly import Bench
 
     with pytest.raises(ConfigError, match="drives no vehicle"):
         load_params("stationary", ["hybrid.tau_ice_s=2"])
@@ -272,7 +272,7 @@ def test_sweep_grid_reaches_the_cycle_figures(cycle_csv, tmp_path):
 def _alone(cycle_csv, dt_s, t_end_s, python=False):
     """The part ``hybrid`` stepped alone with its inputs held (ICE at 1800 rpm, 30 Nm, 1.2 g/s)."""
     from bench._jit import py
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.hybrid.model import hybrid_step
 
     b = Bench(load_params("cycle", [f"cycle.csv={cycle_csv}", "hybrid.topology=series"]))
@@ -288,7 +288,7 @@ def _alone(cycle_csv, dt_s, t_end_s, python=False):
 
 
 def test_every_registered_part_is_in_a_tes_or_a_cycle_bench(cycle_csv):
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.parts import PARTS
 
     cat = ["catalyst.enabled=true", "catalyst.ecu_trim.enabled=true"]

@@ -135,7 +135,7 @@ def test_eq61_uses_its_inertia():
 
 def test_eq61_inertia_is_the_benchs_own_unless_set():
     # a bench with a heavier brake: eq. 6.1 uses the bench's J (engine + brake, the engine part's)
-    from bench.dyno import build_parts
+    from bench.assembly import build_parts
     from bench.params import load_params
 
     params = load_params(overrides=["brake.inertia_kgm2=0.45"])
@@ -160,7 +160,7 @@ def test_eq61_inertia_is_the_benchs_own_unless_set():
 @pytest.mark.parametrize("experiment", ["step_up", "diesel_step"])
 def test_the_benchs_inertia_is_its_engines_plus_the_brakes(experiment):
     """eq. 6.1 and the dyno read one inertia: the configured engine's (SI or Diesel) + the brake's."""
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
 
     p = load_params(experiment)

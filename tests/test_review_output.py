@@ -115,7 +115,7 @@ def test_review_and_compare_plots_use_descriptions_and_keep_legends_off_the_data
 def test_tes_report_plots_use_descriptions_and_keep_legends_off_the_data(tmp_path, figures):
     from test_tes_report import make_run
 
-    from bench.tes_valve.report import report
+    from bench.review.tes_report import report
 
     make_run(tmp_path / "run", cycles=4.0)
     figures.clear()

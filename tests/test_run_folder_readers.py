@@ -29,7 +29,7 @@ def test_review_and_tes_report_say_a_killed_run_is_killed(tmp_path, capsys):
     assert log.notes and log.notes[0].startswith("the run did not complete: killed (the process (pid")
     assert main(["review", str(run), "--out", str(tmp_path / "rev")]) == 0
     assert "the run did not complete: killed" in capsys.readouterr().out
-    from bench.tes_valve.report import report
+    from bench.review.tes_report import report
 
     with pytest.raises(ConfigError, match="did not complete \\(killed.*no bag.json"):
         report(run)

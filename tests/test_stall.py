@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from bench.config import ConfigError
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.engine.chemistry import misfire_fraction
 from bench.engine.params import CrankParams
 from bench.params import load_params

@@ -16,8 +16,9 @@ from test_tes_bag import make_gas
 from bench.cli import tes as tes_cli
 from bench.config import ConfigError
 from bench.instruments.analyzer import GASES, Analyzer, dry_composition
-from bench.tes_valve import AnalyzerParams, TesParams, TesSampler, write_bag_json
-from bench.tes_valve.report import format_report, report
+from bench.review.tes_report import write_bag_json
+from bench.tes_valve import AnalyzerParams, TesParams, TesSampler
+from bench.review.tes_report import format_report, report
 
 T_S = 5.0  # load cycle (0.2 Hz sine on the throttle)
 DT = 5e-3
@@ -185,7 +186,7 @@ def test_report_wording_reads_naturally(rising_run):
 
 
 # --- --reference thesis (issue 12): the run's table beside the thesis's ----------------------------
-from bench.tes_valve.report import compare_with_reference, format_reference  # noqa: E402
+from bench.review.tes_report import compare_with_reference, format_reference  # noqa: E402
 
 # thesis Tables 6.1 (increasing torque) and 6.2 (decreasing load), typed from the thesis, section 6.6
 TABLE_6_1 = {"co_pct": (2.25, 0.4), "hc_ppm": (1200, 1880), "nox_ppm": (2200, 3500), "o2_pct": (2.0, 0.88)}
@@ -307,7 +308,7 @@ def test_cut_off_last_row_is_read_up_to_it_and_said(rising_run, tmp_path, capsys
     import shutil
 
     from bench.cli.__main__ import main
-    from bench.tes_valve.report import load_measurement
+    from bench.review.tes_report import load_measurement
 
     src, _ = rising_run
     d = tmp_path / "cut"

@@ -7,7 +7,7 @@ import struct
 
 import pytest
 
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.params import load_params
 from bench.xcp.memory import CALIBRATION_BASE, SLOT, measurement_address
 from bench.xcp.protocol import Cmd, Err

@@ -7,7 +7,7 @@ import struct
 import pytest
 
 from bench.config import ConfigError
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.params import load_params
 from bench.xcp.protocol import Cmd, Err, Resource
 from bench.xcp.seedkey import HmacSha256Key, load_plugin

@@ -141,7 +141,7 @@ class ValveCommand:
 @dataclass(frozen=True)
 class RunControl:
     """``start``/``stop``/``reset`` (the bag), ``release`` (control back to the local
-    experiment), ``restart`` (start a stalled engine again: :meth:`bench.dyno.Bench.restart_engine`)."""
+    experiment), ``restart`` (start a stalled engine again: :meth:`bench.assembly.Bench.restart_engine`)."""
 
     action: Action
 

@@ -2,7 +2,7 @@
 
 ``# E: estimate`` marks values that neither the thesis nor a cited source gives for this engine;
 each block says where its equations come from (module docstrings of
-``bench.catalyst.exhaust_temperature`` and ``bench.catalyst.twc``).
+``bench.engine.exhaust_temperature`` and ``bench.catalyst.twc``).
 """
 
 from __future__ import annotations

@@ -55,7 +55,7 @@ import math
 import numpy as np
 
 from bench._jit import njit
-from bench.catalyst.exhaust_temperature import exp_neg
+from bench.engine.exhaust_temperature import exp_neg
 from bench.component import Component, Input, OperatingPoint, record
 from bench.gas import (CO, CO2, GAS, H2, H2O, HC, M_O2_KGPMOL as M_O2, N2, NOX, O2, N_SPECIES, dry_reading,
                        from_record, gas_copy, gas_lerp, molar_masses_kgpmol, new_gas, to_record)

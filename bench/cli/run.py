@@ -181,7 +181,7 @@ def _print_summary(args: argparse.Namespace, params, res, outcome: str, reason: 
 
         print(format_cycle(res.bench.parts["hybrid"].report()))
     if res.bag is not None:
-        from bench.tes_valve.report import format_report
+        from bench.review.tes_report import format_report
 
         where = "after the catalyst" if params.tes.sample_point == "post_cat" else "before the catalyst"
         print(format_report(res.bag, title=f"TES bag, {exp.name}, sampled {where}"))

@@ -28,7 +28,7 @@ def main(args: argparse.Namespace) -> int:
 
     from bench.cli.review import check_out, write_failed
     from bench.config import ConfigError
-    from bench.tes_valve.report import PLOT_FILES, report
+    from bench.review.tes_report import PLOT_FILES, report
 
     if getattr(args, "tes_command", None) != "report":
         raise SystemExit("bench tes: choose a subcommand: report")

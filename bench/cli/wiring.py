@@ -24,7 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.dyno import wiring_for
+    from bench.assembly import wiring_for
     from bench.params import load_params
 
     params = load_params(args.experiment, args.set, args.params)

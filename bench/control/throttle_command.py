@@ -21,7 +21,7 @@ import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
-from bench.experiments.demand import demand_record, torque_demand_Nm
+from bench.control.demand import demand_record, torque_demand_Nm
 from bench.numerics.interp import interp_np
 
 

@@ -14,11 +14,11 @@ One step (thesis chapter 5 / appendix E; each line is a sub-model of this packag
   ECU             ecu.py         air estimate, fuel cut, enrichment, fuel command eq. 5.14
   fuel film       fuel_film.py   wall wetting eq. 5.12-5.13 (exact discretisation)
   exhaust gas     exhaust.py     lambda eq. 5.15, element balance, HC/NOx over lambda
-  lambda delays   lambda_path.py engine cycle eq. 5.16 (crank angle), plug flow eq. 5.17-5.18
+  lambda delays   shared/lambda_path.py engine cycle eq. 5.16 (crank angle), plug flow eq. 5.17-5.18
                                  (exhaust volume)
   ECU             ecu.py         switching sensor eq. 5.19, switching controller (app. E)
   torque          torque.py      air map eq. 5.9-5.11, lambda correction eq. 10 (app. E)
-  crank           crank.py       J dw/dt = M_engine - M_brake, stall
+  crank           shared/crank.py J dw/dt = M_engine - M_brake, stall
 
 A numerical fault (a NaN or a negative manifold pressure, air flow, film or speed, or a speed beyond
 ``engine.crank.max_speed_rpm``) is the event ``fault``: the step returns it and the bench stops with
@@ -33,8 +33,9 @@ from typing import NamedTuple
 import numpy as np
 
 from bench._jit import njit
-from bench.engine import air_path, ecu, exhaust, fuel_film, lambda_path
-from bench.engine.crank import CRANK, crank_step
+from bench.engine import air_path, ecu, exhaust, fuel_film
+from bench.engine.shared import lambda_path
+from bench.engine.shared.crank import CRANK, crank_step
 from bench.engine.torque import TORQUE, brake_efficiency, engine_torque_Nm, misfire_share
 from bench.numerics.interp import grid_point, grid_value, interp_w
 

@@ -25,7 +25,7 @@ from bench.engine.params import KAPPA_AIR, R_AIR, EngineParams
 from bench.engine.stationary_map import SHIPPED_MAP, AirMap, build_air_map, load_map
 from bench.engine.torque import lambda_torque_factor, misfire_share  # noqa: F401  (lambda_torque_factor re-exported for callers)
 from bench.memo import Memo
-from bench.engine.protocol import CYCLE_ROWS, EXHAUST_ROWS, EngineReadings  # noqa: F401  (re-exported)
+from bench.engine.shared.protocol import CYCLE_ROWS, EXHAUST_ROWS, EngineReadings  # noqa: F401  (re-exported)
 from bench.gas import new_gas
 from bench.numerics.delay import delay_fill
 from bench.numerics.interp import grid_point, grid_value, interp_w
@@ -137,7 +137,7 @@ class SteadyPoint:
 
 
 class SIEngine(EngineReadings, Component):
-    """The SAAB B234 mean-value engine (SPEC 3); implements ``bench.engine.protocol.Engine``."""
+    """The SAAB B234 mean-value engine (SPEC 3); implements ``bench.engine.shared.protocol.Engine``."""
 
     State, Outputs = core.STATE, core.OUTPUTS
     signals = {
@@ -372,7 +372,7 @@ class SIEngine(EngineReadings, Component):
         self.call_step(t_s, dt_s, throttle_deg, load_torque_Nm, math.nan if speed_rpm is None else speed_rpm,
                        self.healthy if faults is None else faults)
 
-    # ------------------------------------------------------------ outputs: bench.engine.protocol.EngineReadings
+    # ------------------------------------------------------------ outputs: bench.engine.shared.protocol.EngineReadings
 
     @property
     def lambda_at_sensor(self) -> float:

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from bench.config import ConfigError, rng
-from bench.engine_ci.params import DieselParams
+from bench.engine.diesel.params import DieselParams
 
 R_AIR = 287.05  # J/(kg K), gas constant of dry air
 KAPPA_AIR = 1.4  # ratio of specific heats of air (thesis 5.1)

@@ -25,7 +25,7 @@ co2_pct             no        not used: CO2 follows from the element balance
 map_kPa             no        manifold pressure (kept for reference)
 friction_Nm         no        motoring (friction + pumping) torque; else Barnes-Moss estimate
 exhaust_temperature_C no      exhaust port gas temperature at lambda = 1 (degC); else the
-                              estimate of bench.catalyst.exhaust_temperature
+                              estimate of bench.engine.exhaust_temperature
 ==================  ========  ==========================================================
 
 At least 2 speeds with at least 3 loads each; every value finite; at one speed

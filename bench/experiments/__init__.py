@@ -64,9 +64,9 @@ class ExperimentParams:
                               "torque_to_Nm; shorten the ramp or lengthen the run")
 
     def torque_demand_Nm(self, t_s: float) -> float:
-        """The torque demand at ``t_s`` (bench.experiments.demand: the function the bench's
+        """The torque demand at ``t_s`` (bench.control.demand: the function the bench's
         compiled loop calls too)."""
-        from bench.experiments.demand import demand_record, torque_demand_Nm
+        from bench.control.demand import demand_record, torque_demand_Nm
 
         return float(torque_demand_Nm(demand_record(self), float(t_s)))
 

@@ -201,7 +201,7 @@ class BorderTask:
 
     def setup(self) -> None:
         """Compile (or load) the bench's loop once per worker."""
-        from bench.dyno import Bench
+        from bench.assembly import Bench
 
         Bench(self.params(1.0, 0.1))
 
@@ -214,7 +214,7 @@ class BorderTask:
     def simulate(self, tau_s: float, frequency_Hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, Any]:
         """The bench over the settling and the counted periods: times, sensor reading, engine
         lambda over the counted window (every step) and the parameters."""
-        from bench.dyno import Bench, Recorder
+        from bench.assembly import Bench, Recorder
 
         p = self.params(tau_s, frequency_Hz)
         b = Bench(p)

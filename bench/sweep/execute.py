@@ -67,7 +67,7 @@ def start_method() -> str:
     return "fork" if "fork" in METHODS and threading.active_count() == 1 else FALLBACK_METHOD
 
 
-PRELOAD = ("bench.sweep.execute", "bench.runner", "bench.dyno", "bench.params")
+PRELOAD = ("bench.sweep.execute", "bench.runner", "bench.assembly", "bench.params")
 # set by the command's signal handler (bench.cli.sweep.stop_signals) beside the KeyboardInterrupt it
 # raises: that exception can land where Python drops it (a fork handler, a finalizer), so the
 # runners also look at this between rows and every wait (<= 0.5 s), and stop as Ctrl-C stops them

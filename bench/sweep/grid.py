@@ -391,7 +391,7 @@ class GridTask:
     def setup(self) -> None:
         """Import the runner and load the compiled step loop (a bench of the base configuration),
         so the first point pays no more than the others."""
-        from bench.dyno import Bench
+        from bench.assembly import Bench
         import bench.runner  # noqa: F401
 
         try:
@@ -470,7 +470,7 @@ def check_task(task: GridTask, first: Point, duration_s: float) -> None:
     """What can be checked before any point runs: the first point's configuration builds (a key
     that the experiment never reads, a bad --set), the signals asked for are in this
     experiment's run, the bag metrics need a TES experiment, the windows lie in the run."""
-    from bench.dyno import Bench
+    from bench.assembly import Bench
 
     params = task.params(first.values)
     b = Bench(params)

@@ -165,7 +165,7 @@ class MapTask:
 
     def setup(self) -> None:
         """Build one bench (loads the compiled loop and the air map) and note the throttle travel."""
-        from bench.dyno import Bench
+        from bench.assembly import Bench
 
         p = self.params(2000.0, 30.0)
         self._travel = (p.servo.travel_min_deg, p.servo.travel_max_deg)
@@ -181,7 +181,7 @@ class MapTask:
              extra: Sequence[str] = ()) -> dict[str, Any]:
         """Run the bench at a fixed speed set point and throttle until settled (then average):
         the means of :data:`SIGNALS`, their standard deviations (``*_std``), the settle time."""
-        from bench.dyno import Bench, Recorder
+        from bench.assembly import Bench, Recorder
 
         st, dt = self.settle, self.dt_s
         p = self.params(speed_rpm, throttle_deg, extra)

@@ -9,7 +9,7 @@ by the log's measured inputs:
 * wall wetting, ``bench.engine.fuel_film.film_step`` (eq. 5.12-5.13, exact for inputs held over a
   step), X and tau depending on MAP and speed as the engine's;
 * in-cylinder lambda = m_air / (AFs m_fc) (eq. 5.15, ``bench.engine.exhaust.charge_lambda``);
-* the engine-cycle delay on the crank angle, ``bench.engine.lambda_path.cycle_delay`` (eq. 5.16);
+* the engine-cycle delay on the crank angle, ``bench.engine.shared.lambda_path.cycle_delay`` (eq. 5.16);
 * the transport to the sensor, ``delay_model``: ``"plug_flow"`` (``lambda_path.plug_flow``,
   eq. 5.17-5.18; the exhaust density is held constant, an approximation: it moves with the molar
   mass, a few % rich, so the plug flow is parameterised by its delay ``transport_delay_s`` at a
@@ -53,9 +53,10 @@ import numpy as np
 from bench._jit import njit
 from bench.component import record
 from bench.engine import ecu as ecu_m
-from bench.engine import fuel_film, lambda_path
+from bench.engine import fuel_film
+from bench.engine.shared import lambda_path
 from bench.engine.exhaust import charge_lambda
-from bench.engine.lambda_path import EXHAUST_ROWS_PER_VOLUME
+from bench.engine.shared.lambda_path import EXHAUST_ROWS_PER_VOLUME
 from bench.engine.model import CYCLE_ROWS, EXHAUST_ROWS, LAMBDA_MAX
 from bench.gas import GAS, gas_copy, new_gas
 from bench.instruments.lambda_meter import Constants as MeterConstants

@@ -149,7 +149,7 @@ def _siggen(key: str, unit: str, description: str, params_cls) -> Characteristic
 
 
 def characteristics(source) -> list[Characteristic]:
-    """The calibratable parameters of a bench (a ``bench.dyno.Bench``, or the ``BenchParams`` it is
+    """The calibratable parameters of a bench (a ``bench.assembly.Bench``, or the ``BenchParams`` it is
     built from), in a fixed order (their calibration addresses follow it): the same list for every
     bench of a build and configuration, less the characteristics the configuration never reads."""
     from bench.params import BenchParams, check_explicit
@@ -161,7 +161,7 @@ def characteristics(source) -> list[Characteristic]:
     params = source.p if hasattr(source, "p") else source
     diesel = params.engine.kind == "diesel"
     if diesel:
-        from bench.engine_ci.model import xcp_characteristics
+        from bench.engine.diesel.model import xcp_characteristics
 
         out = xcp_characteristics(P)
     else:

@@ -59,8 +59,8 @@ class DieselAirPathParams:
 
 @dataclass(frozen=True)
 class TurboParams:
-    """Turbocharger (eqs. 4.6-4.12). Maps: CSV files in the schema of bench/engine_ci/maps.py;
-    empty: the shipped labelled-estimate maps (bench/engine_ci/data/*.csv)."""
+    """Turbocharger (eqs. 4.6-4.12). Maps: CSV files in the schema of bench/engine/diesel/maps.py;
+    empty: the shipped labelled-estimate maps (bench/engine/diesel/data/*.csv)."""
     compressor_map_csv: str = ""
     turbine_map_csv: str = ""
     inertia_kgm2: float = field(default=4.0e-5, metadata=rng(gt=0.0, hi=1.0))  # E: passenger-car turbo rotor

@@ -9,7 +9,7 @@ full grid (every speed line has the same corrected flows)::
     corrected_speed_rad_s,corrected_flow_kgps,pressure_ratio,efficiency
 
 corrected speed eq. 4.6 (omega / sqrt(T / T_norm)), corrected flow eq. 4.7 in its standard form
-(m sqrt(T / T_norm) / (P_1c / P_norm); bench/engine_ci/core.py says why), total-to-total pressure ratio, isentropic efficiency (0-1).
+(m sqrt(T / T_norm) / (P_1c / P_norm); bench/engine/diesel/core.py says why), total-to-total pressure ratio, isentropic efficiency (0-1).
 On each speed line the pressure ratio must fall with the flow (the operating side right of surge:
 the model solves the flow from the ratio, thesis after eq. 4.8). CE is stored on the same grid
 (over speed and flow rather than ratio and flow: the same surface, a single-valued grid).
@@ -22,9 +22,9 @@ the expansion ratio P_t1 / P_t2 (> 1, increasing), the mass-flow parameter of eq
 (m sqrt(T_exh) / P_exh, P in kPa) and the total-to-static efficiency (thesis: the shaft speed's
 influence is neglected).
 
-**Shipped maps** (``bench/engine_ci/data/``): LABELLED ESTIMATES for a passenger-car turbo of a
+**Shipped maps** (``bench/engine/diesel/data/``): LABELLED ESTIMATES for a passenger-car turbo of a
 2.5 l Diesel, made by :func:`estimate_compressor_map` / :func:`estimate_turbine_map` (rerun
-``python -m bench.engine_ci.maps`` to write them), not measured data. Compressor: the ideal
+``python -m bench.engine.diesel.maps`` to write them), not measured data. Compressor: the ideal
 centrifugal head at zero flow, Pi_0 = (1 + mu U^2 / (cp T_norm))^(kappa/(kappa-1)) with tip speed
 U = omega r (r = 21 mm, slip/work factor mu = 0.55; Watson & Janota, Turbocharging the Internal
 Combustion Engine, 1982, ch. 4), falling parabolically to 1 at a choke flow proportional to speed;
@@ -96,7 +96,7 @@ def estimate_turbine_map() -> TurbineMap:
 def write_compressor_map(m: CompressorMap, path: Path) -> None:
     with open(path, "w") as f:
         f.write("# LABELLED ESTIMATE: compressor map for a 2.5 l passenger-car Diesel's turbo "
-                "(bench/engine_ci/maps.py estimate_compressor_map); not measured data\n")
+                "(bench/engine/diesel/maps.py estimate_compressor_map); not measured data\n")
         f.write(",".join(COMPRESSOR_COLUMNS) + "\n")
         for i, n in enumerate(m.speed):
             for j, q in enumerate(m.flow):
@@ -106,7 +106,7 @@ def write_compressor_map(m: CompressorMap, path: Path) -> None:
 def write_turbine_map(m: TurbineMap, path: Path) -> None:
     with open(path, "w") as f:
         f.write("# LABELLED ESTIMATE: turbine map for a 2.5 l passenger-car Diesel's turbo "
-                "(bench/engine_ci/maps.py estimate_turbine_map); not measured data\n")
+                "(bench/engine/diesel/maps.py estimate_turbine_map); not measured data\n")
         f.write(",".join(TURBINE_COLUMNS) + "\n")
         for r, q, e in zip(m.ratio, m.flow_parameter, m.efficiency):
             f.write(f"{r:.6f},{q:.8f},{e:.6f}\n")

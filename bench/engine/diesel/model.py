@@ -1,13 +1,13 @@
 """DieselEngine: the turbocharged Diesel of thesis chapter 4 as a bench part (SPEC 21).
 
 Selected by ``engine.kind = "diesel"`` (the registry's ``engine`` entry for that kind,
-bench/parts.py). It implements ``bench.engine.protocol.Engine`` as the SI engine does: it reads the
+bench/parts.py). It implements ``bench.engine.shared.protocol.Engine`` as the SI engine does: it reads the
 load command ``throttle.angle_deg`` -- for the Diesel the accelerator pedal, on the same 7..90 deg
 scale as the SI plate (7: released, 90: floored), a share of the full-load torque -- and the dyno's
 ``brake.absorbed_torque_Nm`` / ``brake.held_speed_rpm``, and publishes the engine signals the bench
 reads (speed, torque, lambda, lambda at the sensor, the port gas) plus its own (boost, turbo,
 EGR, exhaust temperatures, emission indices, particulates). The step is
-``bench.engine_ci.core.diesel_step``; steady states are found by running it at a held speed until
+``bench.engine.diesel.core.diesel_step``; steady states are found by running it at a held speed until
 the turbo shaft settles (the gas path has no closed-form steady state: eqs. 4.9-4.12 couple it).
 """
 
@@ -22,11 +22,11 @@ from bench.component import Component, Input, NumericalFault, OperatingPoint, co
 from bench.config import ConfigError
 from bench.engine import air_path
 from bench.engine.params import KAPPA_AIR, R_AIR
-from bench.engine_ci import core
-from bench.engine_ci.core import PEDAL_MAX_DEG, PEDAL_MIN_DEG
-from bench.engine_ci.maps import load_compressor_map, load_turbine_map
-from bench.engine_ci.params import DieselParams
-from bench.engine.protocol import CYCLE_ROWS, EXHAUST_ROWS, EngineReadings  # noqa: F401  (re-exported)
+from bench.engine.diesel import core
+from bench.engine.diesel.core import PEDAL_MAX_DEG, PEDAL_MIN_DEG
+from bench.engine.diesel.maps import load_compressor_map, load_turbine_map
+from bench.engine.diesel.params import DieselParams
+from bench.engine.shared.protocol import CYCLE_ROWS, EXHAUST_ROWS, EngineReadings  # noqa: F401  (re-exported)
 from bench.numerics.delay import delay_fill
 
 SETTLE_DT_S = 1e-3
@@ -104,7 +104,7 @@ class DieselSteadyPoint:
 
 
 class DieselEngine(EngineReadings, Component):
-    """The chapter 4 Diesel (module docstring); implements ``bench.engine.protocol.Engine``."""
+    """The chapter 4 Diesel (module docstring); implements ``bench.engine.shared.protocol.Engine``."""
 
     State, Outputs = core.STATE, core.OUTPUTS
     signals = {
@@ -312,7 +312,7 @@ class DieselEngine(EngineReadings, Component):
         if ev:
             self.on_event(ev, t_s, dt_s)
 
-    # ------------------------------------------------------------ outputs: bench.engine.protocol.EngineReadings
+    # ------------------------------------------------------------ outputs: bench.engine.shared.protocol.EngineReadings
     @property
     def lambda_at_sensor(self) -> float:
         return float(self.y.lambda_at_sensor)

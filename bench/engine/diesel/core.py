@@ -6,9 +6,9 @@ held_speed_rpm) -> events``. One step:
   ECU        pedal -> torque request (share of the full-load curve); fuel from eq. 4.16 solved for
              1/lambda at the measured air; full-load and smoke limits (Fig. 4.12)
   torque     eq. 4.16  M = M(m_air, omega)_{lambda=1} / lambda (table), minus friction (fmep)
-  emissions  section 4.4: EIs at the instantaneous lambda and EGR_1 (bench.engine_ci.emissions)
+  emissions  section 4.4: EIs at the instantaneous lambda and EGR_1 (bench.engine.diesel.emissions)
   cycle      engine-cycle delay to the exhaust manifold (thesis 4.3 item 5; the SI engine's
-             crank-angle delay line, bench.engine.lambda_path.cycle_delay)
+             crank-angle delay line, bench.engine.shared.lambda_path.cycle_delay)
   gas path   sub-steps of ``k.substep_s`` (explicit Euler) of the emptying-and-filling volumes:
              compressor (eqs. 4.6/4.7 corrected speed and flow; the flow from the map's speed line
              and the virtual restriction after it, eq. 4.8's analogy), intercooler volume at the
@@ -23,7 +23,7 @@ held_speed_rpm) -> events``. One step:
              line (overspeed protection)
   EGR        PI control of EGR_1 (eq. 4.13) to the set-point landscape (Fig. 4.4), shut during
              load steps and while the smoke limiter acts (thesis 4.2)
-  crank      J dw/dt = M_engine - M_brake (bench.engine.crank)
+  crank      J dw/dt = M_engine - M_brake (bench.engine.shared.crank)
 
 Eq. 4.9 as printed has the exponent ((kappa-1)/kappa - 1); the compressor's isentropic work is
 cp T (Pi^((kappa-1)/kappa) - 1) (Watson & Janota 1982 eq. 4.6), used here. Eq. 4.9's T_bc is the
@@ -38,11 +38,12 @@ import math
 import numpy as np
 
 from bench._jit import njit
-from bench.engine import air_path, lambda_path
-from bench.engine.crank import CRANK, crank_step
+from bench.engine import air_path
+from bench.engine.shared import lambda_path
+from bench.engine.shared.crank import CRANK, crank_step
 from bench.engine.exhaust import density_kgpm3, dry_readings
 from bench.engine.params import R_AIR
-from bench.engine_ci import emissions
+from bench.engine.diesel import emissions
 from bench.gas import N_SPECIES
 from bench.numerics.interp import grid_point, grid_value, interp_w
 
