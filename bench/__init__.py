@@ -6,7 +6,7 @@ experiment and returns a Run (folder, outcome, summary, ``to_dataframe()``);
 stays cheap.
 """
 
-__version__ = "0.1.0"
+from bench.version import __version__
 
 __all__ = ["run", "load_run", "Run", "__version__"]
 

@@ -24,9 +24,8 @@ from typing import Any
 import numpy as np
 
 from bench import codegen, component
-from bench.codegen import as_argument
 from bench._jit import entry_point
-from bench.component import BuildContext, Component, NumericalFault, OperatingPoint, copy_into, record
+from bench.component import BuildContext, Component, NumericalFault, OperatingPoint, as_argument, copy_into, record
 from bench.config import ConfigError
 from bench.parts import PARTS, Part
 from bench.params import BenchParams
@@ -80,7 +79,7 @@ class Bench:
         self._publishers = [p for p in self.order if type(p).publishes is not Component.publishes]
         self._loop = codegen.compiled_loop(self.wiring)
         self._events = record(codegen.events_dtype(self.wiring))
-        self._events_arg = codegen.as_argument(self._events)
+        self._events_arg = as_argument(self._events)
         self._bus_names, self._bus = self._make_bus()
         self._no_record = Recorder(self, 0, 1)  # the loop's recording arguments when nothing is recorded
         self._zeros = np.zeros(0)

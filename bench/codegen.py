@@ -35,12 +35,14 @@ import os
 import sys
 import textwrap
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bench import _jit
-from bench.component import as_argument  # noqa: F401  (re-exported: the loop's argument convention)
-from bench.wiring import Wiring
+
+if TYPE_CHECKING:  # (annotations only: bench.component imports this module for a part's entry)
+    from bench.wiring import Wiring
 
 
 def _fn_ref(cls) -> tuple[str, str]:

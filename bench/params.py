@@ -17,16 +17,18 @@ from typing import Any, Iterable
 
 from bench import config
 from bench.brake import BrakeParams
-from bench.catalyst import CatalystParams, ExhaustTemperatureParams
+from bench.catalyst import CatalystParams
 from bench.config import ConfigError, rng
 from bench.daq import LoggerParams
+from bench.engine.exhaust_temperature import ExhaustTemperatureParams
 from bench.engine.params import EngineParams
 from bench.experiments import ExperimentParams, resolve
 from bench.faults import FaultParams
+from bench.instruments.analyzer import AnalyzerParams
 from bench.instruments.lambda_meter import LambdaMeterParams
 from bench.instruments.torque_calc import TorqueCalcParams
 from bench.servo import ServoParams, SignalGeneratorParams
-from bench.tes_valve import AnalyzerParams, TesParams
+from bench.tes_valve import TesParams
 from bench.hybrid.params import CycleParams, HybridParams, VehicleParams  # issue 16
 
 

@@ -9,7 +9,8 @@ import pytest
 from test_tes_bag import make_gas
 
 from bench.instruments.analyzer import GASES, Analyzer, dry_composition, stage_tau_s
-from bench.tes_valve import AnalyzerParams, TesParams, TesSampler
+from bench.instruments.analyzer import AnalyzerParams
+from bench.tes_valve import TesParams, TesSampler
 
 QUIET = dict(noise_co_pct=0.0, noise_co2_pct=0.0, noise_hc_ppm=0.0, noise_nox_ppm=0.0, noise_o2_pct=0.0)
 LO = {"co_pct": 0.2, "co2_pct": 14.0, "hc_ppm": 500.0, "nox_ppm": 3000.0, "o2_pct": 0.5}

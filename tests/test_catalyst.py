@@ -157,7 +157,7 @@ def test_the_shipped_map_has_a_temperature_column_and_a_map_without_it_loads(tmp
 def test_cold_walls_warm_up(engine):
     """A cold start: the catalyst-face temperature starts low and rises toward the steady one."""
     from bench.engine.exhaust_temperature import ExhaustTemperature
-    from bench.catalyst.params import ExhaustTemperatureParams
+    from bench.engine.exhaust_temperature import ExhaustTemperatureParams
 
     g = gas_at(engine, 1.0)
     warm = ExhaustTemperature(None, engine.tables.air, engine.tables.omega, np.full(

@@ -207,7 +207,7 @@ def test_a_sample_line_leak_dilutes_with_ambient_air_and_keeps_the_moles_summing
 
 def test_analyzer_faults_read_the_leaked_gas_and_scale_the_reading():
     from bench.instruments.analyzer import GASES, Analyzer
-    from bench.tes_valve.params import AnalyzerParams
+    from bench.instruments.analyzer import AnalyzerParams
 
     quiet = AnalyzerParams(**{f"noise_{g}": 0.0 for g in GASES}, **{f"resolution_{g}": 0.0 for g in GASES})
     g = _exhaust()

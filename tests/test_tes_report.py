@@ -17,7 +17,8 @@ from bench.cli import tes as tes_cli
 from bench.config import ConfigError
 from bench.instruments.analyzer import GASES, Analyzer, dry_composition
 from bench.review.tes_report import write_bag_json
-from bench.tes_valve import AnalyzerParams, TesParams, TesSampler
+from bench.instruments.analyzer import AnalyzerParams
+from bench.tes_valve import TesParams, TesSampler
 from bench.review.tes_report import format_report, report
 
 T_S = 5.0  # load cycle (0.2 Hz sine on the throttle)

@@ -1,5 +1,5 @@
 """Exhaust temperatures and the three-way catalyst (SPEC 20, issue 14)."""
 
-from bench.catalyst.params import CatalystParams, ExhaustTemperatureParams, SamplePoint
+from bench.catalyst.params import CatalystParams, SamplePoint
 
-__all__ = ["CatalystParams", "ExhaustTemperatureParams", "SamplePoint"]
+__all__ = ["CatalystParams", "SamplePoint"]

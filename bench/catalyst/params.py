@@ -1,8 +1,7 @@
-"""Parameters of the exhaust temperatures and the three-way catalyst (SPEC 20).
+"""Parameters of the three-way catalyst and its post-catalyst trim (SPEC 20).
 
 ``# E: estimate`` marks values that neither the thesis nor a cited source gives for this engine;
-each block says where its equations come from (module docstrings of
-``bench.engine.exhaust_temperature`` and ``bench.catalyst.twc``).
+each block says where its equations come from (module docstring of ``bench.catalyst.twc``).
 """
 
 from __future__ import annotations
@@ -13,30 +12,6 @@ from typing import Literal
 from bench.config import rng
 
 SamplePoint = Literal["pre_cat", "post_cat"]
-
-
-@dataclass(frozen=True)
-class ExhaustTemperatureParams:
-    """Port gas temperature (stationary map term) and the walls of manifold and pipe."""
-
-    # the lambda term of the port temperature: peak at lambda = 1, falling both ways (Heywood 1988,
-    # ch. 14: enrichment and leaning both cool the exhaust); slopes are estimates
-    rich_slope_K: float = field(default=500.0, metadata=rng(0.0, 5000.0))  # E: K per unit lambda below 1
-    lean_slope_K: float = field(default=600.0, metadata=rng(0.0, 5000.0))  # E: K per unit lambda above 1
-    gas_cp_J_per_kgK: float = field(default=1150.0, metadata=rng(gt=0.0, hi=3000.0))  # exhaust cp at 600-900 K
-    # manifold port -> Y-coupling: thin-wall cast/sheet manifold (E)
-    manifold_heat_capacity_J_per_K: float = field(default=2500.0, metadata=rng(gt=0.0, hi=1e6))  # E: ~5 kg steel
-    manifold_ntu_ref: float = field(default=0.35, metadata=rng(gt=0.0, hi=20.0))  # E: hA / (m cp) at the reference flow
-    manifold_loss_W_per_K: float = field(default=3.0, metadata=rng(0.0, 1000.0))  # E: wall -> ambient
-    # pipe Y-coupling -> catalyst
-    pipe_heat_capacity_J_per_K: float = field(default=1500.0, metadata=rng(gt=0.0, hi=1e6))  # E: ~3 kg steel
-    pipe_ntu_ref: float = field(default=0.25, metadata=rng(gt=0.0, hi=20.0))  # E
-    pipe_loss_W_per_K: float = field(default=2.0, metadata=rng(0.0, 1000.0))  # E
-    reference_flow_gps: float = field(default=20.0, metadata=rng(gt=0.0, hi=1000.0))  # where the NTUs hold
-    # start: "steady" settles the walls (and the brick) at the first operating point; "cold" starts
-    # them at cold_temperature_C (a cold start)
-    start: Literal["steady", "cold"] = "steady"
-    cold_temperature_C: float = field(default=20.0, metadata=rng(-40.0, 60.0))
 
 
 @dataclass(frozen=True)

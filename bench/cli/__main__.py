@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="bench", description="Engine dyno and TES bench emulator (SAAB B234 after Strandh 2002)."
     )
-    from bench import __version__
+    from bench.version import __version__
 
     parser.add_argument("--version", action="version", version=f"bench {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

@@ -85,7 +85,7 @@ def parse_freqs(items: Sequence[str] | None) -> list[float]:
 
 
 def _request(args: argparse.Namespace, freqs: list[float], params_files: list[str]) -> dict[str, Any]:
-    from bench import __version__
+    from bench.version import __version__
 
     return {"kind": "border", "experiment": args.experiment, "tau_s": [float(x) for x in args.tau_s],
             "freq_Hz": sorted(set(freqs)), "tol_Hz": float(args.tol_Hz), "set": list(args.set),

@@ -53,7 +53,7 @@ def _stamp() -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench import __version__
+    from bench.version import __version__
     from bench.sweep import SweepInterrupted, run_points
     from bench.sweep import grid as g
     from bench.sweep.execute import check_scheduler, code_version, resolve_jobs

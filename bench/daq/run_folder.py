@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from bench.config import ConfigError
+from bench.version import __version__
 
 _NAME = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]{0,63}")
 OUTCOMES = ("running", "completed", "interrupted", "failed")
@@ -99,9 +100,7 @@ def bench_version() -> str:
     try:
         return metadata.version("bench")
     except metadata.PackageNotFoundError:
-        import bench
-
-        return getattr(bench, "__version__", "unknown")
+        return __version__
 
 
 def package_versions() -> dict[str, str | None]:

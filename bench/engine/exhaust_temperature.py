@@ -35,12 +35,39 @@ are unchanged by this part (it only reads the engine).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
+from bench.config import rng
 from bench.numerics.interp import grid_point, grid_value
+
+
+@dataclass(frozen=True)
+class ExhaustTemperatureParams:
+    """Port gas temperature (stationary map term) and the walls of manifold and pipe."""
+
+    # the lambda term of the port temperature: peak at lambda = 1, falling both ways (Heywood 1988,
+    # ch. 14: enrichment and leaning both cool the exhaust); slopes are estimates
+    rich_slope_K: float = field(default=500.0, metadata=rng(0.0, 5000.0))  # E: K per unit lambda below 1
+    lean_slope_K: float = field(default=600.0, metadata=rng(0.0, 5000.0))  # E: K per unit lambda above 1
+    gas_cp_J_per_kgK: float = field(default=1150.0, metadata=rng(gt=0.0, hi=3000.0))  # exhaust cp at 600-900 K
+    # manifold port -> Y-coupling: thin-wall cast/sheet manifold (E)
+    manifold_heat_capacity_J_per_K: float = field(default=2500.0, metadata=rng(gt=0.0, hi=1e6))  # E: ~5 kg steel
+    manifold_ntu_ref: float = field(default=0.35, metadata=rng(gt=0.0, hi=20.0))  # E: hA / (m cp) at the reference flow
+    manifold_loss_W_per_K: float = field(default=3.0, metadata=rng(0.0, 1000.0))  # E: wall -> ambient
+    # pipe Y-coupling -> catalyst
+    pipe_heat_capacity_J_per_K: float = field(default=1500.0, metadata=rng(gt=0.0, hi=1e6))  # E: ~3 kg steel
+    pipe_ntu_ref: float = field(default=0.25, metadata=rng(gt=0.0, hi=20.0))  # E
+    pipe_loss_W_per_K: float = field(default=2.0, metadata=rng(0.0, 1000.0))  # E
+    reference_flow_gps: float = field(default=20.0, metadata=rng(gt=0.0, hi=1000.0))  # where the NTUs hold
+    # start: "steady" settles the walls (and the brick) at the first operating point; "cold" starts
+    # them at cold_temperature_C (a cold start)
+    start: Literal["steady", "cold"] = "steady"
+    cold_temperature_C: float = field(default=20.0, metadata=rng(-40.0, 60.0))
 
 KELVIN = 273.15
 
@@ -171,8 +198,6 @@ class ExhaustTemperature(Component):
 
     def __init__(self, params=None, air_axis=None, omega_axis=None, t_map_K=None, ambient_K: float = 298.15,
                  from_map: bool = False) -> None:
-        from bench.catalyst.params import ExhaustTemperatureParams
-
         self.params = p = params or ExhaustTemperatureParams()
         self.constants = record(
             Constants, rich_slope_K=p.rich_slope_K, lean_slope_K=p.lean_slope_K, cp_J_per_kgK=p.gas_cp_J_per_kgK,
@@ -226,4 +251,4 @@ class ExhaustTemperature(Component):
         self.call_step(t_s, dt_s, rec, air_flow_gps, speed_rpm)
 
 
-__all__ = ["ExhaustTemperature", "exp_neg", "port_temperature_estimate_C", "temperature_table_K", "wall_step"]
+__all__ = ["ExhaustTemperature", "ExhaustTemperatureParams", "exp_neg", "port_temperature_estimate_C", "temperature_table_K", "wall_step"]

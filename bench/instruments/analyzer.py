@@ -22,16 +22,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
+from bench.config import rng
 from bench.engine.chemistry import dilute_with_air
 from bench.gas import Species, dry_pct_ppm, from_record, gas_copy, new_gas, to_record
 from bench.numerics.delay import DelayLine, delay_lerp, delay_locate, delay_push
-from bench.tes_valve.params import AnalyzerParams
+from bench.tes_valve.params import sample_gas_signal
 
 if TYPE_CHECKING:
     from bench.gas import PortGas
@@ -40,6 +42,32 @@ if TYPE_CHECKING:
 GASES: tuple[str, ...] = ("co_pct", "co2_pct", "hc_ppm", "nox_ppm", "o2_pct")  # the measured gases, display order
 MEASURED: tuple[Species, ...] = (Species.CO, Species.CO2, Species.HC, Species.NOX, Species.O2)  # the same
 _T90 = {"co_pct": "t90_co_s", "co2_pct": "t90_co2_s", "hc_ppm": "t90_hc_s", "nox_ppm": "t90_nox_s", "o2_pct": "t90_o2_s"}
+
+
+@dataclass(frozen=True)
+class AnalyzerParams:
+    """Pierburg AMA 2000 style analyser: sample line, per-gas response, 1 Hz serial output."""
+
+    sample_delay_s: float = field(default=3.0, metadata=rng(lo=0.0, hi=60.0))  # E: SPEC 16
+    t90_co_s: float = field(default=2.0, metadata=rng(lo=1.0, hi=30.0))  # E: NDIR
+    t90_co2_s: float = field(default=2.0, metadata=rng(lo=1.0, hi=30.0))  # E: NDIR
+    t90_hc_s: float = field(default=1.5, metadata=rng(lo=1.0, hi=30.0))  # E: FID
+    t90_nox_s: float = field(default=2.0, metadata=rng(lo=1.0, hi=30.0))  # E: CLD
+    t90_o2_s: float = field(default=3.0, metadata=rng(lo=1.0, hi=30.0))  # E: paramagnetic
+    order: int = field(default=1, metadata=rng(lo=1, hi=4))  # equal first-order stages per gas
+    output_rate_Hz: float = field(default=1.0, metadata=rng(gt=0.0, hi=100.0))  # serial line, SPEC 2
+    clock_offset_s: float = field(default=0.0, metadata=rng(lo=0.0, hi=1.0))  # E: first sample after start
+    noise_co_pct: float = field(default=0.01, metadata=rng(lo=0.0, hi=1.0))  # E: 1-sigma
+    noise_co2_pct: float = field(default=0.02, metadata=rng(lo=0.0, hi=1.0))  # E
+    noise_hc_ppm: float = field(default=2.0, metadata=rng(lo=0.0, hi=1000.0))  # E
+    noise_nox_ppm: float = field(default=5.0, metadata=rng(lo=0.0, hi=1000.0))  # E
+    noise_o2_pct: float = field(default=0.02, metadata=rng(lo=0.0, hi=1.0))  # E
+    resolution_co_pct: float = field(default=0.01, metadata=rng(lo=0.0, hi=1.0))  # E: display digit
+    resolution_co2_pct: float = field(default=0.01, metadata=rng(lo=0.0, hi=1.0))  # E
+    resolution_hc_ppm: float = field(default=1.0, metadata=rng(lo=0.0, hi=100.0))  # E
+    resolution_nox_ppm: float = field(default=1.0, metadata=rng(lo=0.0, hi=100.0))  # E
+    resolution_o2_pct: float = field(default=0.01, metadata=rng(lo=0.0, hi=1.0))  # E
+    sample_point: Literal["pre_cat", "post_cat"] = "pre_cat"  # the analyser's probe (SPEC 20)
 
 
 def dry_composition(gas: PortGas) -> dict[str, float]:
@@ -164,8 +192,6 @@ class Analyzer(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "Analyzer":
-        from bench.tes_valve.params import sample_gas_signal
-
         part = cls(params.analyzer, rng=ctx.rng(2))
         sig = sample_gas_signal(params.analyzer.sample_point, params.catalyst.enabled, "analyzer.sample_point")
         if sig != "engine.port_gas":  # post_cat: the probe sits after the catalyst

@@ -47,6 +47,7 @@ from typing import Any, Callable, Mapping, Sequence, TextIO
 
 from bench.config import ConfigError
 from bench.sweep import Point, PointTask, SweepInterrupted, run_one
+from bench.version import __version__
 
 # how worker processes start: a fork of this process while it runs no other thread (the workers
 # start at once, with bench imported and the compiled code this process loaded); else (a thread
@@ -574,9 +575,7 @@ def _pickled(e: BaseException) -> bytes | None:
 
 
 def _dask_probe() -> dict[str, Any]:
-    import bench
-
-    return {"bench": bench.__version__, "code": code_version(), "python": sys.version.split()[0]}
+    return {"bench": __version__, "code": code_version(), "python": sys.version.split()[0]}
 
 
 def _import_distributed():

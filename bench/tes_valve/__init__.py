@@ -2,12 +2,12 @@
 
 from bench.gas import PortGas
 from bench.tes_valve.bag import Bag, dry_pct_ppm
-from bench.tes_valve.params import EDGES, AnalyzerParams, TesParams, validate_tes
+from bench.tes_valve.params import EDGES, TesParams, validate_tes
 from bench.tes_valve.transport import ExhaustTransport
 from bench.tes_valve.trigger import ValveTrigger
 from bench.tes_valve.valve import TesSampler, ValveActuator
 
 __all__ = [
-    "EDGES", "AnalyzerParams", "Bag", "ExhaustTransport", "PortGas", "TesParams", "TesSampler",
+    "EDGES", "Bag", "ExhaustTransport", "PortGas", "TesParams", "TesSampler",
     "ValveActuator", "ValveTrigger", "dry_pct_ppm", "validate_tes",
 ]

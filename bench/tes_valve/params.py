@@ -55,32 +55,6 @@ class TesParams:
         check_edge(self.edge)
 
 
-@dataclass(frozen=True)
-class AnalyzerParams:
-    """Pierburg AMA 2000 style analyser: sample line, per-gas response, 1 Hz serial output."""
-
-    sample_delay_s: float = field(default=3.0, metadata=rng(lo=0.0, hi=60.0))  # E: SPEC 16
-    t90_co_s: float = field(default=2.0, metadata=rng(lo=1.0, hi=30.0))  # E: NDIR
-    t90_co2_s: float = field(default=2.0, metadata=rng(lo=1.0, hi=30.0))  # E: NDIR
-    t90_hc_s: float = field(default=1.5, metadata=rng(lo=1.0, hi=30.0))  # E: FID
-    t90_nox_s: float = field(default=2.0, metadata=rng(lo=1.0, hi=30.0))  # E: CLD
-    t90_o2_s: float = field(default=3.0, metadata=rng(lo=1.0, hi=30.0))  # E: paramagnetic
-    order: int = field(default=1, metadata=rng(lo=1, hi=4))  # equal first-order stages per gas
-    output_rate_Hz: float = field(default=1.0, metadata=rng(gt=0.0, hi=100.0))  # serial line, SPEC 2
-    clock_offset_s: float = field(default=0.0, metadata=rng(lo=0.0, hi=1.0))  # E: first sample after start
-    noise_co_pct: float = field(default=0.01, metadata=rng(lo=0.0, hi=1.0))  # E: 1-sigma
-    noise_co2_pct: float = field(default=0.02, metadata=rng(lo=0.0, hi=1.0))  # E
-    noise_hc_ppm: float = field(default=2.0, metadata=rng(lo=0.0, hi=1000.0))  # E
-    noise_nox_ppm: float = field(default=5.0, metadata=rng(lo=0.0, hi=1000.0))  # E
-    noise_o2_pct: float = field(default=0.02, metadata=rng(lo=0.0, hi=1.0))  # E
-    resolution_co_pct: float = field(default=0.01, metadata=rng(lo=0.0, hi=1.0))  # E: display digit
-    resolution_co2_pct: float = field(default=0.01, metadata=rng(lo=0.0, hi=1.0))  # E
-    resolution_hc_ppm: float = field(default=1.0, metadata=rng(lo=0.0, hi=100.0))  # E
-    resolution_nox_ppm: float = field(default=1.0, metadata=rng(lo=0.0, hi=100.0))  # E
-    resolution_o2_pct: float = field(default=0.01, metadata=rng(lo=0.0, hi=1.0))  # E
-    sample_point: Literal["pre_cat", "post_cat"] = "pre_cat"  # the analyser's probe (SPEC 20)
-
-
 SAMPLE_POINT_TITLE = {"pre_cat": "before the catalyst", "post_cat": "after the catalyst"}
 
 

@@ -28,7 +28,7 @@ import numpy as np
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
 from bench.numerics.ring import new_ring, ring_full, ring_grown, window_push
-from bench.tes_valve.params import EDGES, TesParams, check_edge
+from bench.tes_valve.params import EDGES, TesParams, check_edge, validate_tes
 
 
 class Edge(IntEnum):
@@ -135,6 +135,15 @@ def trigger_step(t_s: float, dt_s: float, s, k, qmax: np.ndarray, qmax_hdr, qmin
     return ev
 
 
+def tes_cycle_period_s(params, ctx) -> float | None:
+    """The TES load cycle: the signal generator's period (None without a frequency), checked
+    against the TES settings (``validate_tes``)."""
+    sg = ctx.part("signal_generator")
+    period = sg.period_s if params.signal_generator.frequency_Hz > 0 else None
+    validate_tes(params.tes, period)
+    return period
+
+
 class ValveTrigger(Component):
     """Decides when to open the valve from the manifold pressure."""
 
@@ -164,8 +173,6 @@ class ValveTrigger(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "ValveTrigger":
-        from bench.tes_valve.valve import tes_cycle_period_s
-
         return cls(params.tes, cycle_period_s=tes_cycle_period_s(params, ctx))
 
     def reset(self, t_s: float = 0.0) -> None:

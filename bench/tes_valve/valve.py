@@ -210,15 +210,6 @@ def _py_open(v, k, t_s: float) -> bool:
     return bool(valve_command_open(v, k, t_s))
 
 
-def tes_cycle_period_s(params, ctx) -> float | None:
-    """The TES load cycle: the signal generator's period (None without a frequency), checked
-    against the TES settings (``validate_tes``)."""
-    sg = ctx.part("signal_generator")
-    period = sg.period_s if params.signal_generator.frequency_Hz > 0 else None
-    validate_tes(params.tes, period)
-    return period
-
-
 class TesSampler:
     """Port -> transport to the valve -> trigger on MAP -> valve -> bag: the four TES parts of a
     bench grouped (or made here for Python callers), with one ``step`` that runs them in order."""

@@ -19,8 +19,8 @@ from __future__ import annotations
 import math
 import re
 
-from bench import __version__
 from bench import signals as catalogue
+from bench.version import __version__
 from bench.xcp.calibration import SWITCH_TEXT, characteristics
 from bench.xcp.memory import (CALIBRATION_BASE, EPK_ADDRESS, SLOT, epk, measurement_address,
                               measurement_names)

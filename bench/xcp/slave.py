@@ -268,7 +268,7 @@ class XcpSlave:
 
     def _cmd_get_id(self, p: bytes) -> bytes:
         need(p, 2)
-        from bench import __version__
+        from bench.version import __version__
 
         texts = {0: f"bench {__version__} {self.bench.p.experiment.name} XCP on {self.transport_name}",
                  1: self.a2l_name, 2: f"{self.a2l_name}.a2l"}
