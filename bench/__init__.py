@@ -13,7 +13,7 @@ __all__ = ["run", "load_run", "Run", "__version__"]
 
 def __getattr__(name: str):
     if name in ("run", "load_run", "Run"):
-        from bench import api
+        from bench import api  # (on first use: ``import bench`` stays cheap, as the docstring says)
 
         return getattr(api, name)
     raise AttributeError(f"module 'bench' has no attribute {name!r}")

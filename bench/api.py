@@ -21,6 +21,9 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from bench.config import ConfigError
+from bench.daq.run_folder import run_status
+from bench.params import load_params
+from bench.runner import run_experiment
 
 
 @dataclass
@@ -69,9 +72,6 @@ def run(experiment: str = "tes_rising", overrides: Mapping[str, Any] | None = No
     (``speed``, ``dt_s``, ``rate_Hz``, ``duration_s``, ``can``, ``rerun``, ``logs_root``, ...)."""
     import inspect
 
-    from bench.params import load_params
-    from bench.runner import run_experiment
-
     allowed = [n for n, q in inspect.signature(run_experiment).parameters.items()
                if q.kind is q.KEYWORD_ONLY and n not in ("out", "write_files")]
     if "write_files" in options:
@@ -99,8 +99,6 @@ def load_run(path: str | Path) -> Run:
         raise ConfigError(f"{meta}: cannot read run.json ({e})") from None
     outcome, reason = info.get("outcome", "unknown"), info.get("reason")
     try:
-        from bench.daq.run_folder import run_status  # (a run left running by a dead process: killed)
-
         outcome, reason = run_status(path)
     except (ImportError, AttributeError):
         pass

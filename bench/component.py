@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar
 
 import numpy as np
+from bench._jit import entry_point
+from bench.codegen import part_entry
 
 
 DATA_VERSION = 0  # counts Component.data_changed calls (a bench's gathered arguments are that old)
@@ -226,9 +228,6 @@ class Component:
         return ev
 
     def _entry_for(self, t_s: float, dt_s: float, inputs: tuple) -> tuple:
-        from bench._jit import entry_point
-        from bench.codegen import part_entry
-
         records = tuple(isinstance(v, np.void) for v in inputs)
         data = tuple(as_argument(v) for v in self.data_values())
         probe = (t_s, dt_s, *data, *(as_argument(v) if r else float(v) for v, r in zip(inputs, records)))

@@ -29,9 +29,7 @@ from bench.instruments.lambda_meter import LambdaMeterParams
 from bench.instruments.torque_calc import TorqueCalcParams
 from bench.servo import ServoParams, SignalGeneratorParams
 from bench.tes_valve import TesParams
-from bench.hybrid.params import CycleParams, HybridParams, VehicleParams  # issue 16
-
-
+from bench.hybrid.params import CycleParams, HybridParams, VehicleParams
 @dataclass(frozen=True)
 class BenchParams:
     experiment: ExperimentParams = ExperimentParams()
@@ -48,11 +46,10 @@ class BenchParams:
     faults: FaultParams = FaultParams()
     exhaust_temperature: ExhaustTemperatureParams = ExhaustTemperatureParams()
     catalyst: CatalystParams = CatalystParams()
-    # ---- issue 16: hybrid drive cycles (experiment kind 'cycle', SPEC 22)
+    # ---- hybrid drive cycles (experiment kind 'cycle', SPEC 22)
     hybrid: HybridParams = HybridParams()
     vehicle: VehicleParams = VehicleParams()
     cycle: CycleParams = CycleParams()
-    # ---- end issue 16
     seed: int = field(default=1, metadata=rng(0, 2**31 - 1))
 
     @property
@@ -72,7 +69,7 @@ _KIND_FIELDS = {
     "stationary": {"torque_Nm", "throttle_deg", "torque_pi", "torque_pi_kp_deg_per_Nm", "torque_pi_ki_deg_per_Nm_s"},
     "tes": {"stationary_reference_s"},
 }
-_KIND_FIELDS["cycle"] = set()  # issue 16: the cycle reads [hybrid], [vehicle], [cycle] instead
+_KIND_FIELDS["cycle"] = set()  # the cycle reads [hybrid], [vehicle], [cycle] instead
 _KIND_SPECIFIC = set().union(*_KIND_FIELDS.values())
 # what the brake's speed controller reads (moot when an ideal dyno holds the speed)
 _BRAKE_CONTROL = ("mode", "speed_setpoint_rpm", "torque_setpoint_Nm", "excitation_setpoint", "kp_per_rpm",
@@ -131,7 +128,7 @@ def unused_settings(p: BenchParams) -> dict[str, str]:
             out[f"daq.{f}"] = "daq.noise = false: the logger adds no noise (set daq.noise = true)"
     if not d.quantisation:
         out["daq.quantisation_bits"] = "daq.quantisation = false: the logger does not quantise (set it true)"
-    # ---- issue 16: the topology's own parts; a CSV trace instead of a named cycle
+    # ---- the topology's own parts; a CSV trace instead of a named cycle
     if exp.kind == "cycle":
         if p.hybrid.topology == "series":
             for k in ("hybrid.shift_dwell_s", "hybrid.ice_idle_speed_rpm", "hybrid.em_parallel", "vehicle.gear_ratios",
@@ -146,7 +143,7 @@ def unused_settings(p: BenchParams) -> dict[str, str]:
             for k in ("cycle.name", "cycle.data_dir"):
                 out[k] = (f"cycle.csv = {p.cycle.csv!r} gives the speed trace (cycle.name and cycle.data_dir pick a "
                           "named cycle when cycle.csv is empty)")
-    if exp.kind != "cycle":  # issue 16
+    if exp.kind != "cycle":
         for t in ("hybrid", "vehicle", "cycle"):
             out[t] = f"experiment.kind = {exp.kind!r} drives no vehicle ({t}.* is read by kind 'cycle')"
     for mode, key in (("torque", "torque_setpoint_Nm"), ("excitation", "excitation_setpoint")):
@@ -157,7 +154,7 @@ def unused_settings(p: BenchParams) -> dict[str, str]:
         for f in _BRAKE_CONTROL:
             out[f"brake.{f}"] = ("experiment.speed_control = 'ideal' holds the speed at experiment.speed_rpm: the "
                                  "brake's controller is not used (speed_control = 'brake' uses it)")
-    # --- issue 15: the engine type (SPEC 21) makes the other engine's parameters moot
+    # ---- the engine type (SPEC 21) makes the other engine's parameters moot
     if p.engine.kind == "diesel":
         for f in dataclasses.fields(p.engine):
             if f.name not in ("kind", "diesel", "ambient", "crank"):
@@ -303,11 +300,10 @@ def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
     p = config.build(BenchParams, data, source)
     check_explicit(p, explicit)
     check_consistent(p)
-    # ---- issue 16: a drive cycle lasts as long as its trace (unless duration_s is given)
+    # ---- a drive cycle lasts as long as its trace (unless duration_s is given)
     if p.experiment.kind == "cycle" and "duration_s" not in data.get("experiment", {}):
         from bench.hybrid.cycle import load_cycle
 
         p = dataclasses.replace(p, experiment=dataclasses.replace(
             p.experiment, duration_s=load_cycle(p.cycle).duration_s + p.cycle.end_hold_s))
-    # ---- end issue 16
     return p

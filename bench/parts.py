@@ -25,17 +25,14 @@ def _trim(params) -> bool:
     return params.catalyst.ecu_trim.enabled
 
 
-# ---- issue 16: the hybrid drive cycle (SPEC 22) replaces the brake and the throttle command
+# ---- the hybrid drive cycle (SPEC 22) replaces the brake and the throttle command
 def _cycle(params) -> bool:
     return params.experiment.kind == "cycle"
 
 
 def _not_cycle(params) -> bool:
     return params.experiment.kind != "cycle"
-# ---- end issue 16
-
-
-# --- issue 15: the engine type (engine.kind, SPEC 21)
+# ---- the engine type (engine.kind, SPEC 21)
 def _si(params) -> bool:
     return params.engine.kind == "si"
 
@@ -58,14 +55,14 @@ class Part:
 PARTS: tuple[Part, ...] = (
     Part("faults", "bench.faults.schedule:FaultSchedule"),
     Part("signal_generator", "bench.servo.signal_generator:SignalGenerator"),
-    Part("hybrid", "bench.hybrid.model:HybridVehicle", when=_cycle),  # issue 16
+    Part("hybrid", "bench.hybrid.model:HybridVehicle", when=_cycle),
     Part("throttle_command", "bench.control.throttle_command:ThrottleCommand", when=_not_cycle),
-    Part("throttle_command", "bench.hybrid.bench_parts:CycleThrottleCommand", when=_cycle),  # issue 16
+    Part("throttle_command", "bench.hybrid.bench_parts:CycleThrottleCommand", when=_cycle),
     Part("servo", "bench.servo.servo:ThrottleServo"),
     Part("brake", "bench.brake.model:EddyCurrentBrake", when=_not_cycle),
-    Part("brake", "bench.hybrid.bench_parts:CycleBrake", when=_cycle),  # issue 16
+    Part("brake", "bench.hybrid.bench_parts:CycleBrake", when=_cycle),
     Part("engine", "bench.engine.model:SIEngine", when=_si),
-    Part("engine", "bench.engine.diesel.model:DieselEngine", when=_diesel),  # issue 15
+    Part("engine", "bench.engine.diesel.model:DieselEngine", when=_diesel),
     Part("lambda_meter", "bench.instruments.lambda_meter:BroadbandLambdaMeter"),
     Part("torque_calc", "bench.instruments.torque_calc:EngineTorqueCalc"),
     Part("exhaust_temperature", "bench.engine.exhaust_temperature:ExhaustTemperature", when=_si),

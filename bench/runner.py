@@ -58,7 +58,7 @@ class _Stats:
 
     def as_dict(self) -> dict[str, Any]:
         d = self.bench.summary
-        if "hybrid" in self.bench.parts:  # issue 16: the drive cycle's figures
+        if "hybrid" in self.bench.parts:  # the drive cycle's figures
             d = {**d, "cycle": self.bench.parts["hybrid"].report()}
         return d
 
@@ -398,7 +398,7 @@ def run_experiment(
 
                 sinks.append(RerunSink(rerun, run_dir / "run.rrd" if rerun == "save" else None))
         sinks.extend(extra_sinks)
-        cycle_samples = None  # issue 16: the drive cycle's PNG from the logged samples
+        cycle_samples = None  # the drive cycle's PNG from the logged samples
         if run_dir is not None and "hybrid" in bench.parts:
             from bench.hybrid.report import PLOT_SIGNALS
             from bench.sweep.grid import SampleCollector
@@ -571,7 +571,7 @@ def run_experiment(
                 write_mdf_group(run_dir / "measurement.mf4", calibration, [c.name for c in characteristics(bench)])
             except Exception as exc:  # noqa: BLE001 - run.json still holds the record
                 sink_stats.setdefault("xcp", {})["mdf_error"] = f"{type(exc).__name__}: {exc}"
-        if cycle_samples is not None:  # issue 16
+        if cycle_samples is not None:
             from bench.hybrid.report import plot_cycle
 
             try:

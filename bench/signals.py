@@ -159,7 +159,7 @@ SIGNALS: tuple[Signal, ...] = (
     _S("can.rx_unconfirmed", "-", 0.0, 1.0e9, "changed brake / signal-generator commands not applied until repeated"),
     _S("can.rx_undecodable", "-", 0.0, 1.0e9, "received datagrams that are not CAN frames"),
     _S("can.rx_dropped_kernel", "-", 0.0, 1.0e9, "received datagrams the kernel dropped (full socket buffer)"),
-    # --- issue 15: the Diesel engine (SPEC 21; bench.engine.diesel), published with engine.kind = "diesel"
+    # ---- the Diesel engine (SPEC 21; bench.engine.diesel), published with engine.kind = "diesel"
     _S("engine.boost_kPa", "kPa", 0.0, 600.0, "Diesel boost pressure: inlet manifold, absolute (= engine.map_kPa)"),
     _S("ecu.torque_request_Nm", "Nm", 0.0, 1000.0, "Diesel ECU torque request (pedal share of the full-load curve)"),
     _S("ecu.smoke_limited", "-", 0.0, 1.0, "1 while the smoke limiter caps the injected fuel (Fig. 4.12)"),
@@ -209,7 +209,7 @@ SIGNALS: tuple[Signal, ...] = (
     _bundle("valve.gas", "exhaust gas at the sampling valve (bench.gas.GAS)"),
     _bundle("tailpipe.gas", "exhaust gas after the catalyst (bench.gas.GAS)"),
     _bundle("fault.engine", "the engine's faults (bench.engine.core.FAULTS)"),
-    # ---- issue 16: hybrid drive cycles (SPEC 22; bench/hybrid), only in benches of kind 'cycle'
+    # ---- hybrid drive cycles (SPEC 22; bench/hybrid), only in benches of kind 'cycle'
     _S("cycle.speed_ref_kmh", "km/h", 0.0, 300.0, "the drive cycle's speed at this time"),
     _S("vehicle.speed_kmh", "km/h", 0.0, 300.0, "vehicle speed"),
     _S("vehicle.distance_km", "km", 0.0, 10000.0, "distance driven"),
@@ -240,7 +240,6 @@ SIGNALS: tuple[Signal, ...] = (
     _S("hybrid.nox_g", "g", 0.0, 1e6, "NOx so far"),
     _S("hybrid.battery_throughput_kWh", "kWh", 0.0, 1e5, "integral of |battery power|"),
     _S("hybrid.energy_residual_J", "J", -1e12, 1e12, "what the cycle's energy book does not close"),
-    # ---- end issue 16
 )
 
 BY_NAME: dict[str, Signal] = {s.name: s for s in SIGNALS}

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 from bench.component import Component, Input
 from bench.config import ConfigError
+from bench.signals import BY_NAME
 
 
 class WiringError(ConfigError):
@@ -79,8 +80,6 @@ class Wiring:
 
 
 def _check_catalogue(parts: list[Component]) -> None:
-    from bench.signals import BY_NAME
-
     for p in parts:
         declared = [("output", sig) for sig in p.signals.values()] + [("bundle", sig) for sig in p.bundles.values()]
         declared += [(f"input {i.name!r}", i.signal) for i in p.inputs]

@@ -17,7 +17,7 @@ The first run of the process pays the numba compile/cache load; a warm-up run co
     .venv/bin/python benchmarks/bench_fast.py [--repeat 3] [--experiments tes_rising step_up] [--bare]
     .venv/bin/python benchmarks/bench_fast.py --catalyst     # also: the step time with and without it
 
-``--catalyst`` (issue 14: the catalyst may add at most 30 % to the whole-bench step time) times
+``--catalyst`` (the catalyst may add at most 30 % to the whole-bench step time) times
 the whole bench's compiled step (``Bench.advance`` over the experiment, no sinks) for each
 experiment with ``catalyst.enabled`` false and true, alternating, and prints both step times
 and the catalyst's share.
@@ -94,7 +94,7 @@ def main() -> int:
     ap.add_argument("--dt", type=float, default=1e-3)
     ap.add_argument("--bare", action="store_true", help="also time Bench.step alone in a Python loop")
     ap.add_argument("--catalyst", action="store_true",
-                    help="only the whole-bench step time with and without the catalyst (issue 14)")
+                    help="only the whole-bench step time with and without the catalyst")
     args = ap.parse_args()
     print(f"machine: {platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()} "
           f"{platform.system()} {platform.release()} python={platform.python_version()} "

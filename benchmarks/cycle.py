@@ -1,4 +1,4 @@
-"""How long a hybrid drive cycle takes on the bench (issue 16): ``bench run cycle`` as a whole
+"""How long a hybrid drive cycle takes on the bench: ``bench run cycle`` as a whole
 process in fast mode (the command a user types: start-up, the bench, 1 kHz physics, the DAQ's
 MDF4 + CSV at the experiment's 10 Hz, run.json, cycle.png), and the loop's own wall time.
 

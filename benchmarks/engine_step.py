@@ -1,4 +1,4 @@
-"""Engine-core steps per second (issue 2 performance figure).
+"""Engine-core steps per second (a performance figure).
 
 Runs the compiled engine step (``bench.engine.core.engine_step``, the one the bench's generated
 loop calls) for N steps at 1 ms in one compiled loop (``core.run_steps``), after a warm-up that

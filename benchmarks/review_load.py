@@ -1,9 +1,9 @@
-"""Loading a foreign CSV log: pandas' C reader against the former cell-by-cell loop (issue 11).
+"""Loading a foreign CSV log: pandas' C reader against the former cell-by-cell loop.
 
 Writes a Megasquirt-style log (the 28 columns of ../shared/data/msqdev_vw16v/rtdata-*.csv,
 50 Hz, --rows rows, default 100,000) into a temporary folder, then times, best of --repeat:
 
-* ``cell loop``: the reader bench used before issue 11 (csv.reader, then float() per cell;
+* ``cell loop``: the reader bench used before pandas' (csv.reader, then float() per cell;
   copied below as it was on main at f53e831), the table only;
 * ``pandas``: ``bench.review.logs.read_csv_table`` (pandas.read_csv, C engine), the table only;
 * ``load_log``: the whole ``bench.review.logs.load_log(path, "megasquirt")`` (read, the column
@@ -40,7 +40,7 @@ COLUMNS = ("localtime,seconds,pulseWidth1,pulseWidth2,rpm,advance,afrtgt1,afrtgt
 
 
 def cell_loop_table(path: Path, opts: cm.FileOptions = cm.FileOptions()) -> dict[str, np.ndarray]:
-    """bench.review.logs.read_csv_table as it was before issue 11 (main f53e831)."""
+    """bench.review.logs.read_csv_table as it was with the cell loop (main f53e831)."""
 
     def _float(cell: str) -> float:
         try:
@@ -115,7 +115,7 @@ def main() -> int:
         t_old = best(lambda: cell_loop_table(path), args.repeat)
         t_new = best(lambda: read_csv_table(path), args.repeat)
         t_log = best(lambda: load_log(path, "megasquirt"), args.repeat)
-    print(f"table, cell loop (before issue 11): {t_old * 1e3:8.1f} ms")
+    print(f"table, cell loop (the former reader): {t_old * 1e3:8.1f} ms")
     print(f"table, pandas.read_csv:             {t_new * 1e3:8.1f} ms   speed-up {t_old / t_new:.1f}x")
     print(f"load_log(..., 'megasquirt') whole:  {t_log * 1e3:8.1f} ms   ({args.rows / t_log / 1e6:.2f} M rows/s)")
     return 0

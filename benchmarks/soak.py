@@ -1,4 +1,4 @@
-"""Long runs keep flat memory (issue 11, SPEC 8, 13): peak RSS over run length, and a real-time soak.
+"""Long runs keep flat memory (SPEC 8, 13): peak RSS over run length, and a real-time soak.
 
 Every run is a fresh ``bench run`` subprocess; its peak RSS comes from ``os.wait4`` (the
 kernel's ``ru_maxrss`` of that child alone), its speed from run.json's loop statistics.

@@ -1,4 +1,4 @@
-"""Start-up cost of the bench as a user feels it: whole ``bench run`` processes (SPEC 13, issue 10).
+"""Start-up cost of the bench as a user feels it: whole ``bench run`` processes (SPEC 13).
 
 Prints, each a separate process against a compile cache in a fresh temporary folder
 (``BENCH_CACHE_DIR`` and ``NUMBA_CACHE_DIR`` point there, so the user's own cache is left alone):

@@ -1,4 +1,4 @@
-"""Sweep throughput (issue 13 item 5, SPEC 13/19): points/s and bench-steps/s of ``bench sweep
+"""Sweep throughput (SPEC 13/19): points/s and bench-steps/s of ``bench sweep
 grid``'s task on 1 job and on all cores, the parallel efficiency, and the per-point overhead
 beyond the simulated steps.
 

@@ -1,4 +1,4 @@
-"""Time of ``bench validate --fit`` on the 195 s Megasquirt log (issue 7 performance figure).
+"""Time of ``bench validate --fit`` on the 195 s Megasquirt log (a performance figure).
 
 Loads ../shared/data/msqdev_vw16v/rtdata-20110624.csv through the shipped ``megasquirt``
 map, then times (after one warm-up call that includes the numba compile): preparing the

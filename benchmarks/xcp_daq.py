@@ -1,4 +1,4 @@
-"""XCP DAQ throughput and the loop jitter it adds (SPEC 23, issue 17).
+"""XCP DAQ throughput and the loop jitter it adds (SPEC 23).
 
 Runs ``sine_load`` in real time without XCP, then with the XCP slave on a loopback UDP port twice: once with pyxcp
 (in a process of its own, as a measurement tool would be) connected but no DAQ, once with one DAQ

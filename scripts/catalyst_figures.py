@@ -1,4 +1,4 @@
-"""The catalyst experiments' figures (issue 14): runs cat_lightoff, cat_storage and sine_load_cat
+"""The catalyst experiments' figures: runs cat_lightoff, cat_storage and sine_load_cat
 (the last over load frequency) and writes one PNG each, printing the figures they show.
 
     python scripts/catalyst_figures.py [--out docs/img] [--frequencies 0.05 0.1 0.2 0.5 1 2]

@@ -1,4 +1,4 @@
-"""The Diesel experiments' figures (issue 15, thesis Figs. 4.11-4.13): runs diesel_step,
+"""The Diesel experiments' figures (thesis Figs. 4.11-4.13): runs diesel_step,
 diesel_heavy_step and diesel_ramp and writes one PNG each with the thesis's five plots (set
 torque, engine torque, lambda, exhaust temperature, turbine speed in rad/s) plus boost and the
 smoke limiter, printing the figures they show.

@@ -1,4 +1,4 @@
-"""The round trip of ``bench map`` (issue 13 item 3, "Done when"): map the bench's engine on its
+"""The round trip of ``bench map`` ("Done when"): map the bench's engine on its
 stationary map's own grid (its speeds x its MAP levels), then run the bench with
 ``--set engine.map_csv=<produced>`` and compare torque and air flow with the engine's map:
 

@@ -1,9 +1,9 @@
-"""Recovery table of ``bench validate --fit`` on logs with KNOWN parameters (issue 12 item 5).
+"""Recovery table of ``bench validate --fit`` on logs with KNOWN parameters.
 
 The logs come from ``tests/validate_generator.py``, an implementation of the lambda path written
 from the thesis's equations and not from the code the fit uses (numpy on a 0.2 ms grid, logged at
 100 Hz or 50 Hz with white noise 0.004 and a 0.001 display resolution). Each scenario is one of the
-biases issue 12 measured (``validate_generator.SCENARIOS``); every scenario is fitted on ``--seeds``
+biases measured on main (``validate_generator.SCENARIOS``); every scenario is fitted on ``--seeds``
 noise/phase seeds, training on the first 80 % of the log. Printed per parameter: the truth, the
 median fitted value and its error, the largest error, the median 1 sigma (Jacobian; "profile" where
 the fit gave a profile-likelihood interval instead), |error| / sigma (median and largest), and in

@@ -1,4 +1,4 @@
-"""The bench is data (issue 10): the wiring is checked by signal name, the step order follows from
+"""The bench is data: the wiring is checked by signal name, the step order follows from
 it, the compiled loop is generated from it and cached by the hash of its sources, and a new part is
 a folder, a registration line and its signals (docs/ARCHITECTURE.md, run here as written)."""
 

@@ -1,4 +1,4 @@
-"""Bad input gets a clear error (issue 11, SPEC 14): a table of cases through the real CLI, each
+"""Bad input gets a clear error (SPEC 14): a table of cases through the real CLI, each
 asserting the exit code, that no Python traceback escapes, the words of the message, and that a
 refused run left nothing behind. Foreign logs and CAN have their own tables (test_review_bad_input,
 test_can_*)."""

@@ -1,4 +1,4 @@
-"""Fast runs log in blocks (issue 11: 1 kHz logging >= 100x real time): the compiled loop records
+"""Fast runs log in blocks (1 kHz logging >= 100x real time): the compiled loop records
 the logged samples itself and the logger gets them as arrays. The files are the same as the
 per-sample path gives (a run with a per-step hook takes that path)."""
 

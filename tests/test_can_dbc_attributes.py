@@ -85,7 +85,7 @@ def test_every_status_value_signal_reserves_all_bits_set_for_not_available():
             assert s.minimum == (s.offset if s.minimum < 0 else 0.0) and s.offset <= 0.0, s.name
             assert f"raw {top:#x} (all bits set): not available" in s.comment, s.name
             assert s.raw_initial == top, s.name  # before the bench has a value: not available
-    assert n == sum(fr.not_available(f) for fr in STATUS_FRAMES for f in fr.fields) == 48  # 40 + the Diesel frames' 8 (issue 15)
+    assert n == sum(fr.not_available(f) for fr in STATUS_FRAMES for f in fr.fields) == 48  # 40 + the Diesel frames' 8
     assert _signal("engine_torque_Nm").offset == -200.0 and _signal("loop_jitter_us").maximum == 65534
 
 

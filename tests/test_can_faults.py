@@ -1,4 +1,4 @@
-"""Faults and the engine's stall on CAN (issue 12): the E2E-protected fault command (cmd_fault),
+"""Faults and the engine's stall on CAN: the E2E-protected fault command (cmd_fault),
 run-control ``restart``, the ``can_silence`` fault (the bench sends nothing, keeps receiving
 and counts what it left out), and NaN on the bus as J1939's "not available" (all bits set),
 never 0. A real Bench, python-can's virtual bus and the loopback udp_multicast bus, the shipped

@@ -1,4 +1,4 @@
-"""Exhaust temperatures and the three-way catalyst (issue 14, SPEC 20): element balances, the
+"""Exhaust temperatures and the three-way catalyst (SPEC 20): element balances, the
 storage measured from the post-catalyst sensor's delay, light-off monotone in the inlet
 temperature, the conversion window at lambda = 1, stability at 1 ms and 10 ms, the map's
 temperature column and the sampling position."""

@@ -1,4 +1,4 @@
-"""The shared checks every part of the bench passes (issue 10), each part driven alone through its
+"""The shared checks every part of the bench passes, each part driven alone through its
 compiled step (tests/component_harness.py):
 
 * settled at an operating point and stepped with its inputs held there, a part holds still;
@@ -32,7 +32,7 @@ def _close(a: float, b: float, rel: float, abs_: float) -> bool:
     return abs(a - b) <= abs_ + rel * max(abs(a), abs(b))
 
 
-CYCLE_ONLY = {"hybrid"}  # issue 16: the drive cycle's own part (tests/test_hybrid.py drives it alone)
+CYCLE_ONLY = {"hybrid"}  # the drive cycle's own part (tests/test_hybrid.py drives it alone)
 
 
 def test_the_tes_bench_holds_every_registered_part():

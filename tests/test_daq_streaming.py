@@ -1,4 +1,4 @@
-"""Streaming measurement files (issue 11): flushed within a second, flat memory, write errors
+"""Streaming measurement files: flushed within a second, flat memory, write errors
 cut back to the last whole state, value-to-text conversions, run.json heartbeat and run_status.
 
 Real files on disk read back with asammdf; real processes for the PID checks.

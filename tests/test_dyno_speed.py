@@ -1,4 +1,4 @@
-"""The dyno holds its speed as an eddy-current dyno in speed control does (issue 12, SPEC 4):
+"""The dyno holds its speed as an eddy-current dyno in speed control does (SPEC 4):
 a torque step moves the speed by a few per cent at most and it settles within 2 s; the TES loop's
 speed stays within 1 %; the brake still cannot motor the engine."""
 

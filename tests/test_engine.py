@@ -1,4 +1,4 @@
-"""Physics checks of the SI engine model (issue 2): closed forms, balances, rated points, thesis behaviour."""
+"""Physics checks of the SI engine model: closed forms, balances, rated points, thesis behaviour."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The Diesel engine of thesis chapter 4 (issue 15, SPEC 21): mass balances of the manifolds, the
+"""The Diesel engine of thesis chapter 4 (SPEC 21): mass balances of the manifolds, the
 turbo's power balance at steady state, rated torque and power at full load, and the behaviour the
 text describes for Figs. 4.11-4.13 on the shipped experiments."""
 
@@ -299,7 +299,7 @@ def test_the_pedal_requests_its_share_of_full_load(engine):
 
 def test_the_plug_flow_to_the_sensor_uses_the_exhaust_density_at_the_turbine_outlet(engine):
     """The transport delay turbine -> sensor is V rho / m with rho = p M / (R T) at the turbine
-    outlet's pressure and temperature (bench.engine.exhaust.density_kgpm3)."""
+    outlet's pressure and temperature (bench.engine.shared.exhaust_gas.density_kgpm3)."""
     engine.reset(2000.0, throttle_deg=50.0)
     engine.step(0.0, 1e-3, 50.0, speed_rpm=2000.0)
     y, k = engine.y, engine.constants

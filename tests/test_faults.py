@@ -1,4 +1,4 @@
-"""Fault injection (issue 12, SPEC 18): each fault switched by its window (or by command), logged
+"""Fault injection (SPEC 18): each fault switched by its window (or by command), logged
 as fault.* signals, and with the effect physics says it has on lambda, the bag or the analyser."""
 
 from __future__ import annotations

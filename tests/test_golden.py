@@ -1,4 +1,4 @@
-"""Equivalence with the golden run folders (issue 10): the architecture may change, results may not.
+"""Equivalence with the golden run folders: the architecture may change, results may not.
 
 ``scripts/golden.py check tests/golden step_up tes_rising_short`` reruns two short experiments
 and compares measurement.csv and bag.json with the files kept in tests/golden (written with

@@ -1,4 +1,4 @@
-"""Hybrid drive cycles (issue 16, SPEC 22): cycle files, the best-efficiency line, the energy book
+"""Hybrid drive cycles (SPEC 22): cycle files, the best-efficiency line, the energy book
 closed over a cycle, eq. 2 at tau_ice = 0, distance and the driver's band, the bench in the loop.
 
 The runs use a 60 s synthetic cycle written here (no cycle data ship with the project); the named

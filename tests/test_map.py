@@ -1,4 +1,4 @@
-"""bench map (issue 13 item 3): the engine-mapping experiment.
+"""bench map: the engine-mapping experiment.
 
 The round trip on a sub-grid of the shipped map's own grid (3 speeds x 3 MAP levels, short settle
 and averaging windows): the produced map loads as engine.map_csv, and the bench with it reproduces

@@ -276,7 +276,7 @@ def test_review_and_compare_cli_on_run_folders(tmp_path, capsys):
         main(["review", str(tmp_path / "nope.csv")])
 
 
-# ---------------------------------------------------------------- implausible values in foreign logs (issue 11)
+# ---------------------------------------------------------------- implausible values in foreign logs
 
 
 CODE = -2147483637  # the invalid-value code many ECU loggers write

@@ -1,5 +1,5 @@
 """Bad logs and log options for ``bench review``, ``compare``, ``validate`` and ``tes report``,
-table-driven through the real CLI (issue 11): each case asserts the exit code, that no Python
+table-driven through the real CLI: each case asserts the exit code, that no Python
 traceback is printed, the words of the message, and that no output folder was left behind."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Output wording of review, compare, validate and the TES report (issue 11): numbers rounded to
+"""Output wording of review, compare, validate and the TES report: numbers rounded to
 the digits that carry information, plot labels from the signal catalogue (description and
 unit, not raw names), legends that do not cover data."""
 

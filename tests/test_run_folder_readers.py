@@ -1,4 +1,4 @@
-"""Readers of a run folder ask run_status (issue 11): a run left "running" by a process that is
+"""Readers of a run folder ask run_status: a run left "running" by a process that is
 gone is reported killed by review and the TES report; run.json is strict JSON."""
 
 from __future__ import annotations

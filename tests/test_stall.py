@@ -1,4 +1,4 @@
-"""A stalled engine is off (issue 12, SPEC 3): no combustion, lambda undefined (NaN, not 0), no
+"""A stalled engine is off (SPEC 3): no combustion, lambda undefined (NaN, not 0), no
 fuel into the cylinders, and it can be started again by command."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""bench sweep border (issue 13 item 1): the switch counting and its classification on signals
+"""bench sweep border: the switch counting and its classification on signals
 with known answers, the scan + bisection on a synthetic classifier with a known border, and the
 real bench: the border frequency rises when the wall-wetting tau falls (thesis app. E), files,
 --resume, bad input."""

@@ -1,4 +1,4 @@
-"""Where a sweep's points run (bench.sweep.execute, issue 13 item 4): the same rows point by
+"""Where a sweep's points run (bench.sweep.execute): the same rows point by
 point in this process, on local worker processes and on Dask (a LocalCluster of processes, and
 once a ``dask scheduler`` + ``dask worker`` started as subprocesses on loopback); a failed point is
 a row; --resume runs only the points not finished; Ctrl-C on a real ``bench sweep grid`` keeps the

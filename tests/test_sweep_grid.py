@@ -1,4 +1,4 @@
-"""``bench sweep grid`` (issue 13 item 2): axes and the grid's shape, the Latin hypercube's
+"""``bench sweep grid``: axes and the grid's shape, the Latin hypercube's
 strata, metric parsing and statistics with known answers, a whole sweep through the CLI (one row
 per point with its outcome, a failing point's row, the files read back with pyarrow and csv, the
 PNGs), bad keys refused before any point runs."""

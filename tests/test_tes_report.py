@@ -167,7 +167,7 @@ def test_missing_files_give_a_clear_error(tmp_path):
 
 
 def test_report_wording_reads_naturally(rising_run):
-    """Issue 11: the title on its own line, the trigger lag without a minus sign, phase 0 named."""
+    """The title on its own line, the trigger lag without a minus sign, phase 0 named."""
     _, bag = rising_run
     text = format_report(bag, title="TES bag, tes_rising")
     lines = text.splitlines()
@@ -186,7 +186,7 @@ def test_report_wording_reads_naturally(rising_run):
     assert "time from the exhaust port to the bag: mean" in text
 
 
-# --- --reference thesis (issue 12): the run's table beside the thesis's ----------------------------
+# --- --reference thesis: the run's table beside the thesis's ----------------------------
 from bench.review.tes_report import compare_with_reference, format_reference  # noqa: E402
 
 # thesis Tables 6.1 (increasing torque) and 6.2 (decreasing load), typed from the thesis, section 6.6

@@ -1,4 +1,4 @@
-"""The shipped experiments table_6_1 / table_6_2 against the thesis's Tables 6.1 / 6.2 (issue 12).
+"""The shipped experiments table_6_1 / table_6_2 against the thesis's Tables 6.1 / 6.2.
 
 The checks are written against the thesis's numbers (typed here from section 6.6): the direction of
 each transient-vs-stationary difference and the transient/stationary ratio within a factor 1.5 of

@@ -252,7 +252,7 @@ def test_megasquirt_fitted_model_beats_the_quasi_stationary_baseline_on_the_held
 
 
 def test_set_validate_options_on_the_command_line_and_the_report_names_them(bench_log, tmp_path, capsys):
-    """Issue 11: --set validate.KEY=VALUE sets how the log is used, as a column map's [validate] does;
+    """--set validate.KEY=VALUE sets how the log is used, as a column map's [validate] does;
     the report says how many samples each rule left out and which option changes it."""
     run_dir, _ = bench_log
     out = tmp_path / "val"

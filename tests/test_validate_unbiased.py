@@ -1,8 +1,8 @@
-"""Issue 12 item 5: ``bench validate --fit`` is unbiased on logs with KNOWN parameters.
+"""``bench validate --fit`` is unbiased on logs with KNOWN parameters.
 
 The logs come from tests/validate_generator.py, an implementation of the lambda path written from
 the equations and not from bench.validate.model (so a recovery cannot happen by construction).
-One test per bias issue 12 measured on main:
+One test per bias measured on main:
 
 (a) the model clipped its meter input at 0.65 while the log's meter read lower (sensor tau -18 %,
     delay +15 % on main): now the fit leaves out every sample whose model reading depends on the

@@ -248,7 +248,7 @@ STATUS_FRAMES: tuple[Frame, ...] = (
         _count("can.tx_errors", 8, "status frames the bus refused to send"),
         F("fault.active", 4),
     ), "bench health: frames sent, left out under the can_silence fault and refused; faults active", 100),
-    # --- issue 15: the Diesel (engine.kind = "diesel"; absent signals: the frames are not sent with the SI engine).
+    # ---- the Diesel (engine.kind = "diesel"; absent signals: the frames are not sent with the SI engine).
     # Its lambda is engine.lambda in bench_fuel.
     Frame("bench_diesel_air", 0x20D, (
         F("engine.boost_kPa", 16, 0.01), F("turbo.speed_rad_s", 16, 1.0),

@@ -123,7 +123,7 @@ class CanConfig:
         import can
 
         if self.interface == "udp_multicast":
-            from bench.can.udp import BenchUdpMulticastBus
+            from bench.can.udp import BenchUdpMulticastBus  # (python-can's UDP bus: not on a run without --can)
 
             kw = {k: v for k, v in self.options.items() if k in ("port", "hop_limit", "fd", "rcvbuf_bytes")}
             return BenchUdpMulticastBus(channel=self.channel, network_interface=self.network_interface, **kw, **extra)
@@ -341,7 +341,7 @@ def multicast_probe(group: str = DEFAULT_MULTICAST_GROUP, port: int | None = Non
     def mk(kind: str):
         if kind == "stock":
             return can.Bus(interface="udp_multicast", channel=group, port=port, ignore_config=True)
-        from bench.can.udp import BenchUdpMulticastBus
+        from bench.can.udp import BenchUdpMulticastBus  # (python-can's UDP bus: not on a run without --can)
 
         return BenchUdpMulticastBus(channel=group, port=port)
 

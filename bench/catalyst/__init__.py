@@ -1,4 +1,4 @@
-"""Exhaust temperatures and the three-way catalyst (SPEC 20, issue 14)."""
+"""Exhaust temperatures and the three-way catalyst (SPEC 20)."""
 
 from bench.catalyst.params import CatalystParams, SamplePoint
 

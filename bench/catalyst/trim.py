@@ -1,4 +1,4 @@
-"""The ECU's outer lambda trim on the post-catalyst sensor (issue 14 item 4; SPEC 20).
+"""The ECU's outer lambda trim on the post-catalyst sensor (SPEC 20).
 
 Production ECUs run two loops: the fast switching loop on the pre-catalyst sensor (here the
 thesis's controller, bench.engine.ecu) and a slow integral loop on the post-catalyst sensor that
@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from bench._jit import njit
+from bench.catalyst.params import PostCatTrimParams
 from bench.component import Component, Input, OperatingPoint, record
 from bench.config import ConfigError
 
@@ -45,8 +46,6 @@ class PostCatTrim(Component):
     step_function = staticmethod(trim_step)
 
     def __init__(self, params=None) -> None:
-        from bench.catalyst.params import PostCatTrimParams
-
         p = params or PostCatTrimParams()
         self.constants = record(Constants, target_V=p.target_V, gain=p.gain_per_V_s, limit=p.limit,
                                 deadband_V=p.deadband_V)

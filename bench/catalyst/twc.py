@@ -1,4 +1,4 @@
-"""A fast three-way catalyst with oxygen storage (SPEC 20, issue 14 item 2; thesis 7.3).
+"""A fast three-way catalyst with oxygen storage (SPEC 20; thesis 7.3).
 
 One lumped brick (Brandt, Wang and Grizzle, "Dynamic modeling of a three-way catalyst for SI
 engine exhaust emission control", IEEE TCST 8(5), 2000; Auckenthaler, "Modelling and control of
@@ -55,10 +55,11 @@ import math
 import numpy as np
 
 from bench._jit import njit
-from bench.engine.exhaust_temperature import exp_neg
 from bench.component import Component, Input, OperatingPoint, record
+from bench.engine.exhaust_temperature import exp_neg
 from bench.gas import (CO, CO2, GAS, H2, H2O, HC, M_O2_KGPMOL as M_O2, N2, NOX, O2, N_SPECIES, dry_reading,
                        from_record, gas_copy, gas_lerp, molar_masses_kgpmol, new_gas, to_record)
+from bench.catalyst.params import CatalystParams
 from bench.numerics.delay import delay_fill, delay_locate, delay_push, new_header
 
 KELVIN = 273.15
@@ -397,8 +398,6 @@ class Catalyst(Component):
     def __init__(self, params=None, fuel_y: float = 1.87, fuel_z: float = 0.0, lhv_J_per_kg: float = 43.0e6,
                  ambient_K: float = 298.15, cold_start_C: float | None = None, resolution: int = 500,
                  gas_cp_J_per_kgK: float = 1150.0) -> None:
-        from bench.catalyst.params import CatalystParams
-
         self.params = p = params or CatalystParams()
         self.m = molar_masses_kgpmol(fuel_y, fuel_z)
         vol = p.volume_to_catalyst_l * 1e-3

@@ -12,6 +12,7 @@ import sys
 import warnings
 
 from bench.config import ConfigError
+from bench.version import __version__
 
 # name -> module; the order is the order of ``bench --help``
 SUBCOMMANDS = {
@@ -30,15 +31,18 @@ SUBCOMMANDS = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``bench`` parser with every subcommand, or with the subcommand ``only`` alone (a command
+    line names one: only its module is imported, so ``bench run`` does not pay for the imports of
+    ``bench sweep`` or ``bench validate``)."""
     parser = argparse.ArgumentParser(
         prog="bench", description="Engine dyno and TES bench emulator (SAAB B234 after Strandh 2002)."
     )
-    from bench.version import __version__
-
     parser.add_argument("--version", action="version", version=f"bench {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, modname in SUBCOMMANDS.items():
+        if only is not None and name != only:
+            continue
         if importlib.util.find_spec(modname) is None:
             continue  # subcommand not built yet
         mod = importlib.import_module(modname)
@@ -54,7 +58,8 @@ def _one_line_warning(command: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv[0] if argv and argv[0] in SUBCOMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "_main", None):
         parser.print_help()

@@ -20,8 +20,11 @@ import time
 from collections import Counter
 from typing import Any
 
+from bench.can.dbc import DBC_PATH, load_dbc
+from bench.can.frames import decode_status
 from bench.can.interfaces import DEFAULT_MULTICAST_GROUP, enlarge_receive_buffer, open_bus, parse_spec
 from bench.config import ConfigError
+from bench.loop import install_signal_handlers
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -47,9 +50,6 @@ class Monitor:
     """Latest decoded values per frame, frame counts and rates."""
 
     def __init__(self, dbc: Any = None):
-        from bench.can.dbc import load_dbc  # cantools: imported where used
-        from bench.can.frames import decode_status
-
         self._decode = decode_status
         self.dbc = dbc if dbc is not None else load_dbc()
         self.latest: dict[int, dict[str, Any]] = {}
@@ -107,7 +107,6 @@ def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: flo
     clear = "\x1b[H\x1b[2J" if out.isatty() and not once else ""
     t0 = time.monotonic()
     next_print = t0 + period
-    from bench.loop import install_signal_handlers  # (not at import: every bench command imports this module)
 
     stop = threading.Event()
     # SIGINT (Ctrl-C), SIGTERM, SIGHUP end it with its final table, also where the shell started it
@@ -141,8 +140,6 @@ def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: flo
 
 def main(args: argparse.Namespace) -> int:
     if args.can_command == "dbc":
-        from bench.can.dbc import DBC_PATH
-
         print(DBC_PATH)
         return 0
     if args.can_command == "monitor":

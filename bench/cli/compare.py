@@ -20,6 +20,7 @@ from pathlib import Path
 
 from bench.cli.review import add_overwrite, check_out, output_folder, write_failed
 from bench.review.logs import load_log, safe_name
+from bench.review.summary import compare_logs, format_compare
 
 MARKER = "compare.json"  # what makes a folder a bench compare output (written last)
 
@@ -38,9 +39,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run_compare(a_path: Path, b_path: Path, map_a=None, map_b=None, out: Path | None = None,
                 overwrite: bool = False) -> tuple[Path, dict]:
+    # (here, not at the top: Rerun and matplotlib load only when a comparison is written, not when
+    # ``bench --help`` builds every subcommand's parser)
     from bench.rerun_sink import write_rrd
     from bench.review.plots import plot_compare
-    from bench.review.summary import compare_logs
 
     check_out(out, marker=MARKER, overwrite=overwrite, command="compare")
     a, b = load_log(a_path, map_a, "--map-a"), load_log(b_path, map_b, "--map-b")
@@ -55,8 +57,6 @@ def run_compare(a_path: Path, b_path: Path, map_a=None, map_b=None, out: Path | 
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.review.summary import format_compare
-
     try:
         out, c = run_compare(Path(args.a), Path(args.b), args.map_a, args.map_b, args.out, args.overwrite)
     except OSError as exc:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from bench.experiments import describe, shipped
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -11,8 +12,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiments import describe, shipped
-
     ships = shipped()
     width = max(len(n) for n in ships)
     for name, path in ships.items():

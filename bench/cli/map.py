@@ -1,4 +1,4 @@
-"""``bench map``: the engine-mapping experiment (issue 13 item 3; MathWorks' SI engine dynamometer
+"""``bench map``: the engine-mapping experiment (MathWorks' SI engine dynamometer
 reference application): stationary points over a speed x load grid, the speed held by the brake,
 the throttle fixed (``--throttles-deg``) or found by a throttle search for a brake torque
 (``--torques-Nm``) or a manifold pressure (``--maps-kPa``); each point settled by a stated criterion
@@ -21,7 +21,9 @@ import sys
 import time
 from pathlib import Path
 
-from bench.cli.sweep import add_execution_options
+from bench.cli.sweep import add_execution_options, stop_signals
+from bench.config import ConfigError
+from bench.sweep import SweepInterrupted, mapping as mp
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -55,9 +57,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.config import ConfigError
-    from bench.sweep import mapping as mp
-
     settle = mp.Settle(window_s=args.settle_window_s, max_s=args.settle_max_s, average_s=args.average_s,
                        torque_rel=args.torque_tol, torque_abs_Nm=args.torque_tol_Nm, air_rel=args.air_tol,
                        lambda_abs=args.lambda_tol)
@@ -84,9 +83,6 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("logs") / f"map-{time.strftime('%Y%m%d-%H%M%S')}"
     progress = not args.quiet  # a bar on a terminal, a plain line every 10 s in a log
     t0 = time.perf_counter()
-    from bench.cli.sweep import stop_signals
-    from bench.sweep import SweepInterrupted
-
     with stop_signals() as stopped:  # SIGTERM/SIGHUP stop the mapping as Ctrl-C does: finished points are kept
         try:
             res = mp.map_experiment(task, points, out, jobs=args.jobs, scheduler=args.scheduler, resume=args.resume,

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from bench.config import ConfigError
 from bench.review.logs import load_log, safe_name
+from bench.review.summary import format_summary, summarize
 
 MARKER = "summary.json"  # what makes a folder a bench review output (written last)
 
@@ -91,9 +92,10 @@ def write_failed(command: str, out: Path | None, exc: OSError) -> int:
 
 
 def run_review(log_path: Path, map_arg: str | None, out: Path | None, overwrite: bool = False) -> tuple[Path, dict]:
+    # (here, not at the top: Rerun and matplotlib load only when a review is written; bench tes and
+    # bench validate import this module for its folder helpers)
     from bench.rerun_sink import write_rrd
     from bench.review.plots import plot_review
-    from bench.review.summary import summarize
 
     check_out(out, marker=MARKER, overwrite=overwrite, command="review")
     log = load_log(log_path, map_arg)
@@ -108,8 +110,6 @@ def run_review(log_path: Path, map_arg: str | None, out: Path | None, overwrite:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.review.summary import format_summary
-
     try:
         out, s = run_review(Path(args.log), args.map, args.out, args.overwrite)
     except OSError as exc:

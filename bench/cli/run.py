@@ -8,7 +8,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from bench import config
 from bench.config import ConfigError
+from bench.hybrid.report import format_cycle
+from bench.params import load_params, parse_overrides
+from bench.review.tes_report import format_report
+from bench.runner import RunFailed, run_experiment
+from bench.xcp.seedkey import load_plugin
 
 DEFAULT_EXPERIMENT = "tes_rising"
 
@@ -82,7 +88,6 @@ def _f(v: float, fmt: str = ".3f") -> str:
 def _seed_key(spec: str | None):
     if spec is None:
         return None
-    from bench.xcp.seedkey import load_plugin
 
     return load_plugin(spec)
 
@@ -99,9 +104,6 @@ OPTION_PARAMETERS = {"duration": ("--duration", "experiment.duration_s"), "rate"
 
 def check_option_conflicts(args: argparse.Namespace) -> None:
     """ConfigError when an option and --set / --params give one parameter two different values."""
-    from bench import config
-    from bench.params import parse_overrides
-
     layers = [(f"--params {f}", config.load_toml(Path(f))) for f in args.params]
     layers.append(("--set", parse_overrides(args.set)))
     for attr, (option, key) in OPTION_PARAMETERS.items():
@@ -121,9 +123,6 @@ _ABSENT = object()
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.params import load_params
-    from bench.runner import RunFailed, run_experiment
-
     configure_logging(args.log_level)
     params = load_params(args.experiment, args.set, args.params)
     check_option_conflicts(args)
@@ -176,13 +175,10 @@ def _print_summary(args: argparse.Namespace, params, res, outcome: str, reason: 
         print("  catalyst over the run: conversion CO {}, HC {}, NOx {}; tailpipe CO {} mg/s, HC {} mg/s (C1), NOx {} mg/s "
               "(as NO)".format(*(_f(r[f"{g}_run_conversion"], ".4f") for g in ("co", "hc", "nox")),
                                *(_f(r[f"tailpipe_{g}_mgps"], ".2f") for g in ("co", "hc", "nox"))))
-    if res.bench is not None and "hybrid" in res.bench.parts:  # issue 16: the drive cycle's figures
-        from bench.hybrid.report import format_cycle
+    if res.bench is not None and "hybrid" in res.bench.parts:  # the drive cycle's figures
 
         print(format_cycle(res.bench.parts["hybrid"].report()))
     if res.bag is not None:
-        from bench.review.tes_report import format_report
-
         where = "after the catalyst" if params.tes.sample_point == "post_cat" else "before the catalyst"
         print(format_report(res.bag, title=f"TES bag, {exp.name}, sampled {where}"))
     for w in res.warnings:

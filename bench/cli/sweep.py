@@ -11,6 +11,8 @@ import importlib.util
 import signal
 import sys
 import threading
+from bench.sweep import SweepInterrupted
+from bench.sweep.execute import STOP_REQUESTED
 
 KINDS = {"border": "bench.cli.sweep_border", "grid": "bench.cli.sweep_grid"}
 
@@ -60,8 +62,6 @@ def stop_signals():
     """SIGTERM and SIGHUP stop a sweep as Ctrl-C does (KeyboardInterrupt: every finished point is
     kept, ``--resume`` runs the rest); yields a :class:`StopState` that says which signal it was.
     The handlers before are restored after. (Main thread only.)"""
-    from bench.sweep.execute import STOP_REQUESTED
-
     state = StopState()
     if threading.current_thread() is not threading.main_thread():
         yield state
@@ -87,7 +87,6 @@ def main(args: argparse.Namespace) -> int:
     if fn is None:
         args._sweep_parser.print_help()
         return 2
-    from bench.sweep import SweepInterrupted
 
     with stop_signals() as stopped:
         try:

@@ -20,6 +20,11 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from bench.config import ConfigError
+import bench.sweep as sweep
+from bench.cli.sweep import add_execution_options
+from bench.sweep import Point, border, run_points
+from bench.sweep.store import RowStore, open_folder
+from bench.version import __version__
 
 POINT_COLUMNS = ("point", "set", "tau_s", "frequency_Hz", "stage", "state", "switches", "switches_per_period",
                  "counts", "lean_fraction", "lambda_min", "lambda_max", "lambda_rms_dev", "settle_periods",
@@ -29,9 +34,6 @@ BORDER_COLUMNS = ("set", "tau_s", "border_Hz", "bracket_lo_Hz", "bracket_hi_Hz",
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from bench.cli.sweep import add_execution_options
-    from bench.sweep import border
-
     p = sub.add_parser("border", help="the border frequency of the lambda control per wall-wetting tau (app. E)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--experiment", default="sine_load", metavar="NAME|FILE.toml",
@@ -58,8 +60,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def parse_freqs(items: Sequence[str] | None) -> list[float]:
-    from bench.sweep import border
-
     if not items:
         return list(border.DEFAULT_FREQS_HZ)
     out: list[float] = []
@@ -85,8 +85,6 @@ def parse_freqs(items: Sequence[str] | None) -> list[float]:
 
 
 def _request(args: argparse.Namespace, freqs: list[float], params_files: list[str]) -> dict[str, Any]:
-    from bench.version import __version__
-
     return {"kind": "border", "experiment": args.experiment, "tau_s": [float(x) for x in args.tau_s],
             "freq_Hz": sorted(set(freqs)), "tol_Hz": float(args.tol_Hz), "set": list(args.set),
             "params": params_files, "dt_s": float(args.dt), "periods": int(args.periods),
@@ -137,8 +135,6 @@ class _RunPoints:
 
     def run(self, points: Sequence[Any], *, done: Sequence[Mapping[str, Any]] = (), on_row: Any = None,
             progress: bool = False, label: str = "sweep") -> list[dict[str, Any]]:
-        from bench.sweep import run_points
-
         return run_points(self.task, points, jobs=self.jobs, scheduler=self.scheduler, done=done, on_row=on_row,
                           progress=progress)
 
@@ -152,8 +148,6 @@ class _RunPoints:
 def open_workers(task: Any, jobs: int | None, scheduler: str | None) -> Any:
     """Workers kept set up across the scan and every bisection round: ``bench.sweep.workers``
     where the build has it, else :class:`_RunPoints` (a context manager with ``run``)."""
-    import bench.sweep as sweep
-
     workers = getattr(sweep, "workers", None)
     if workers is not None:
         return workers(task, jobs=jobs, scheduler=scheduler)
@@ -161,10 +155,6 @@ def open_workers(task: Any, jobs: int | None, scheduler: str | None) -> Any:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.sweep import Point
-    from bench.sweep import border
-    from bench.sweep.store import RowStore, open_folder
-
     freqs = parse_freqs(args.freq_Hz)
     border.check_request([float(x) for x in args.tau_s], freqs, float(args.tol_Hz))
     params_files = [str(border.resolve_params_file(f)) for f in args.params]

@@ -13,13 +13,18 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
+from bench.cli.sweep import add_execution_options
 from bench.config import ConfigError
+from bench.hybrid.report import SWEEP_METRICS
+from bench.runner import check_run_options
+from bench.sweep import SweepInterrupted, grid as g, run_points
+from bench.sweep.execute import check_scheduler, code_version, resolve_jobs
+from bench.sweep.grid import metric_help
+from bench.sweep.store import RowStore, open_folder
+from bench.version import __version__
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from bench.cli.sweep import add_execution_options
-    from bench.sweep.grid import metric_help
-
     p = sub.add_parser("grid", help="an experiment over a parameter grid or Latin hypercube, metrics tabulated",
                        description=__doc__, epilog=metric_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("experiment", help="a shipped experiment's name or a TOML file (as bench run)")
@@ -53,12 +58,6 @@ def _stamp() -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.version import __version__
-    from bench.sweep import SweepInterrupted, run_points
-    from bench.sweep import grid as g
-    from bench.sweep.execute import check_scheduler, code_version, resolve_jobs
-    from bench.sweep.store import RowStore, open_folder
-
     # everything is checked before any point runs. (Axes written after --metric A B land in the
     # metrics: a metric never holds "=", an axis always does.)
     if args.metric:
@@ -89,15 +88,13 @@ def main(args: argparse.Namespace) -> int:
     probe, first = g.first_valid(task0, points)  # (a point whose values are out of range is a failed row)
     metrics = (tuple(g.parse_metric(m) for m in args.metric) if args.metric
                else g.default_metrics(first.experiment.kind == "tes"))
-    if not args.metric and first.experiment.kind == "cycle":  # issue 16: a drive cycle's default metrics
-        from bench.hybrid.report import SWEEP_METRICS
+    if not args.metric and first.experiment.kind == "cycle":  # a drive cycle's default metrics
 
         metrics = tuple(g.parse_metric(m) for m in SWEEP_METRICS)
     if len({m.name for m in metrics}) != len(metrics):
         raise ConfigError("--metric: a metric is given twice")
     task = g.GridTask(args.experiment, metrics, tuple(args.set), tuple(args.params), args.dt, args.duration_s,
                       args.rate, runs_dir=str((out / "runs").resolve()) if args.keep_runs else None)
-    from bench.runner import check_run_options
 
     check_run_options(first, speed="fast", dt_s=args.dt, rate_Hz=args.rate, duration_s=args.duration_s, can=None,
                       rerun="off")

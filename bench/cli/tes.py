@@ -4,6 +4,9 @@ provenance, PNGs; with ``--reference thesis`` the thesis's table for the run's e
 from __future__ import annotations
 
 import argparse
+from bench.cli.review import check_out, write_failed
+from bench.config import ConfigError
+from bench.review.tes_report import PLOT_FILES, report
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -25,10 +28,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def main(args: argparse.Namespace) -> int:
     from pathlib import Path
-
-    from bench.cli.review import check_out, write_failed
-    from bench.config import ConfigError
-    from bench.review.tes_report import PLOT_FILES, report
 
     if getattr(args, "tes_command", None) != "report":
         raise SystemExit("bench tes: choose a subcommand: report")

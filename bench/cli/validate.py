@@ -33,8 +33,13 @@ import argparse
 import time
 from pathlib import Path
 
-from bench.cli.review import add_overwrite
-from bench.config import ConfigError
+from bench.cli.review import add_overwrite, check_out, output_folder, write_failed
+from bench.config import ConfigError, deep_merge, parse_value, set_dotted
+from bench.params import load_params
+from bench.review import column_map as cm
+from bench.review.logs import load_log, safe_name
+from bench.review.summary import format_left_out
+from bench.validate import parse_fit_params, parse_options, run_validation
 
 MARKER = "metrics.json"  # what makes a folder a bench validate output (written last)
 
@@ -74,13 +79,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def main(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from bench.cli.review import check_out, output_folder, write_failed
-    from bench.config import deep_merge
-    from bench.params import load_params
-    from bench.review import column_map as cm
-    from bench.review.logs import load_log, safe_name
-    from bench.validate import parse_fit_params, parse_options, run_validation
-    from bench.validate.report import write_report
+    from bench.validate.report import write_report  # (matplotlib: not when ``bench --help`` builds every parser)
 
     t0 = time.perf_counter()
     check_out(args.out, marker=MARKER, overwrite=args.overwrite, command="validate")
@@ -132,8 +131,6 @@ def main(args: argparse.Namespace) -> int:
 
 def split_sets(items: list[str]) -> tuple[list[str], dict]:
     """``--set`` items: (bench parameter overrides, the ``validate.*`` ones as a [validate] table)."""
-    from bench.config import parse_value, set_dotted
-
     bench_set: list[str] = []
     opt: dict = {}
     for item in items:
@@ -149,8 +146,7 @@ def split_sets(items: list[str]) -> tuple[list[str], dict]:
 
 
 def _summary(v) -> str:
-    from bench.review.summary import format_left_out
-    from bench.validate.report import delay_model_text, param_text
+    from bench.validate.report import delay_model_text, param_text  # (matplotlib, as in main)
 
     inp = v.inputs
     lines = [f"validate {inp.log_name}: air {inp.sources['air']}; fuel {inp.sources['fuel']}"]

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import json
+from bench.assembly import wiring_for
+from bench.params import load_params
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -24,9 +26,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.assembly import wiring_for
-    from bench.params import load_params
-
     params = load_params(args.experiment, args.set, args.params)
     w = wiring_for(params)
     if args.json:

@@ -5,6 +5,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from bench.config import ConfigError
+from bench.loop import _steps_per
+from bench.params import load_params
+from bench.runner import check_run_options
+from bench.xcp.a2l import generate
+from bench.xcp.transport import DEFAULT_UDP_PORT
 
 DEFAULT_EXPERIMENT = "tes_rising"
 
@@ -32,14 +38,6 @@ def main(args: argparse.Namespace) -> int:
     if args.xcp_command != "a2l":
         print("bench xcp: choose an action: a2l", file=sys.stderr)
         return 2
-    from bench.config import ConfigError
-    from bench.params import load_params
-    from bench.xcp.a2l import generate
-    from bench.xcp.transport import DEFAULT_UDP_PORT
-
-    from bench.loop import _steps_per
-    from bench.runner import check_run_options
-
     params = load_params(args.experiment, args.set)
     # the run's own checks of --dt and --rate, and its log task's (the A2L's event channels are them)
     rate, _, _ = check_run_options(params, speed="fast", dt_s=args.dt, rate_Hz=args.rate, duration_s=None,

@@ -48,6 +48,7 @@ from bench.sinks import RunInfo, SinkWriteError
 
 from . import run_folder
 from .writers import Channel, Layout, Writer, utc, writer_for
+from bench.control.throttle_command import SOURCES
 
 # SPEC 8: the lab logger's 20 Hz channels and the analyser's 1 Hz channels
 DEFAULT_CHANNELS: tuple[str, ...] = (
@@ -91,7 +92,6 @@ def value_table(name: str) -> tuple[tuple[int, str], ...]:
     if name in VALUE_TABLES:
         return VALUE_TABLES[name]
     if name in ("throttle.source", "throttle_command.source"):  # who sets the throttle
-        from bench.control.throttle_command import SOURCES
 
         return tuple(enumerate(SOURCES))
     return ()

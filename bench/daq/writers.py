@@ -60,6 +60,7 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 from bench.config import ConfigError
+from bench.daq.run_folder import bench_version
 from bench.numerics import float_repr
 from bench.sinks import SinkWriteError
 
@@ -378,7 +379,6 @@ class Mdf4Writer(_Streaming):
     def _history(when: datetime, text: str):
         from asammdf.blocks.v4_blocks import FileHistory
 
-        from .run_folder import bench_version
 
         fh = FileHistory()
         fh.time_stamp = when

@@ -33,8 +33,9 @@ from typing import NamedTuple
 import numpy as np
 
 from bench._jit import njit
+from bench.component import record
 from bench.engine import air_path, ecu, exhaust, fuel_film
-from bench.engine.shared import lambda_path
+from bench.engine.shared import exhaust_gas, lambda_path
 from bench.engine.shared.crank import CRANK, crank_step
 from bench.engine.torque import TORQUE, brake_efficiency, engine_torque_Nm, misfire_share
 from bench.numerics.interp import grid_point, grid_value, interp_w
@@ -89,8 +90,6 @@ FAULTS = np.dtype([
 
 def healthy_faults():
     """A FAULTS record with no fault (a 1-element-array record, as parts keep them)."""
-    from bench.component import record
-
     return record(FAULTS, lambda_sensor_tau_factor=1.0)
 
 
@@ -169,7 +168,7 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     s.crank_angle_rad = lambda_path.cycle_delay(cycle_coords, cycle_rows, cycle_hdr, s.crank_angle_rad, omega, dt_s,
                                                 charge, port)
     m_port = port.mass_flow_kgps
-    rho_exh = exhaust.density_kgpm3(port.molar_mass_kgpmol, ex)
+    rho_exh = exhaust_gas.density_kgpm3(port.molar_mass_kgpmol, ex)
     port.made_s = t_s  # (when the gas now at the port left the cylinder)
     port.density_kgpm3 = rho_exh
 
@@ -221,7 +220,7 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     y.fuel_correction = st.fuel_correction
     y.air_estimate_gps = air_est * 1000.0
     y.fuel_cut = 1.0 if cut else 0.0
-    exhaust.dry_readings(port.x, y)
+    exhaust_gas.dry_readings(port.x, y)
     y.lambda_at_sensor = lam_s
     y.transport_delay_s = ex.volume_to_sensor_m3 * rho_exh / m_port if m_port > 0.0 else np.inf
     y.cycle_delay_s = 4.0 * math.pi / omega if omega > 0.0 else np.inf

@@ -1,4 +1,4 @@
-"""The exhaust gas a charge makes, and its dry reading (SPEC 3 Emissions; thesis Table 6.1/6.2 units).
+"""The exhaust gas a charge makes (SPEC 3 Emissions; thesis Table 6.1/6.2 units).
 
 CO, CO2, H2, H2O, O2, N2 and HC follow from the element balance of the fuel at the charge's
 lambda (``bench.engine.chemistry``), with the lambda spread ``sigma`` and the unburnt share
@@ -9,8 +9,9 @@ the two sides). These are the shapes of Heywood, Internal Combustion Engine Fund
 chapter 11 (NO and HC over the equivalence ratio); the widths, slope and dip are estimates.
 Misfire passes the misfired share's air and fuel unburnt. NOx is a wet trace added from the map.
 
-:func:`charge_gas` writes a ``bench.gas.GAS`` record (lambda, wet fractions, molar mass);
-:func:`dry_readings` the dry values the engine publishes (``exhaust.*``).
+:func:`charge_gas` writes a ``bench.gas.GAS`` record (lambda, wet fractions, molar mass); the dry
+values the engine publishes (``exhaust.*``) and the gas's density at the pipe are
+``bench.engine.shared.exhaust_gas``'s, as the Diesel's are.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 
 from bench._jit import njit
 from bench.engine import chemistry as chem
-from bench.gas import CO, CO2, H2, H2O, HC, N2, NOX, O2, R_J_PER_MOLK, dry_reading, molar_mass_kgpmol
+from bench.gas import CO, CO2, H2, H2O, HC, N2, NOX, O2, molar_mass_kgpmol
 
 EXHAUST = np.dtype([
     ("fuel_y", "f8"), ("fuel_z", "f8"),  # CH_y O_z
@@ -102,21 +103,3 @@ def charge_gas(lam: float, mis: float, sigma: float, hc_map: float, nox_map_ppm:
         mm += out.x[i] * molar_mass_kgpmol(i, x.fuel_y, x.fuel_z)
     out.x[NOX] = nox_map_ppm * nox_factor(lam, mis, x) * 1e-6 * (1.0 - out.x[H2O])  # wet NOx fraction (trace)
     out.molar_mass_kgpmol = mm
-
-
-@njit(cache=True, inline="always")
-def dry_readings(x: np.ndarray, y) -> None:
-    """The dry exhaust values of wet fractions ``x`` into ``y`` (``bench.gas.dry_reading``): CO,
-    CO2, O2, H2 in %, HC in ppm C3, NOx in ppm."""
-    y.co_pct = dry_reading(x, CO)
-    y.co2_pct = dry_reading(x, CO2)
-    y.hc_ppm = dry_reading(x, HC)
-    y.nox_ppm = dry_reading(x, NOX)
-    y.o2_pct = dry_reading(x, O2)
-    y.h2_pct = dry_reading(x, H2)
-
-
-@njit(cache=True)
-def density_kgpm3(molar_mass_kgpmol: float, x) -> float:
-    """Exhaust density at the pipe, p M / (R T)."""
-    return x.pressure_Pa * molar_mass_kgpmol / (R_J_PER_MOLK * x.temperature_K)

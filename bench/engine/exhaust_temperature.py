@@ -1,4 +1,4 @@
-"""Exhaust gas temperature at the port and at the catalyst face (SPEC 20, issue 14 item 1).
+"""Exhaust gas temperature at the port and at the catalyst face (SPEC 20).
 
 Port temperature, a stationary map term (as the thesis's eq. 4.15, T_exhaust = f(lambda, omega),
 does for the Diesel, here also over load)::
@@ -43,6 +43,10 @@ import numpy as np
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
 from bench.config import rng
+from bench.engine import chemistry as chem
+from bench.engine.params import R_AIR
+from bench.engine.stationary_map import SHIPPED_MAP, load_map
+from bench.gas import to_record
 from bench.numerics.interp import grid_point, grid_value
 
 
@@ -212,10 +216,6 @@ class ExhaustTemperature(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "ExhaustTemperature":
-        from bench.engine import chemistry as chem
-        from bench.engine.params import R_AIR
-        from bench.engine.stationary_map import SHIPPED_MAP, load_map
-
         engine = ctx.part("engine")
         e = params.engine
         vd = e.geometry.displacement_l * 1e-3
@@ -245,8 +245,6 @@ class ExhaustTemperature(Component):
 
     def step(self, t_s: float, dt_s: float, gas, air_flow_gps: float, speed_rpm: float) -> None:
         """One step with the port gas ``gas`` (a GAS record or PortGas)."""
-        from bench.gas import to_record
-
         rec = gas if isinstance(gas, np.void) else to_record(gas)
         self.call_step(t_s, dt_s, rec, air_flow_gps, speed_rpm)
 

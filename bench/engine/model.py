@@ -418,7 +418,7 @@ def engine_step_trimmed(t_s, dt_s, s, k, c, tb, cycle_coords, cycle_rows, cycle_
 
 
 class TrimmedSIEngine(SIEngine):
-    """The engine whose ECU has the outer trim loop on the post-catalyst sensor (issue 14 item 4):
+    """The engine whose ECU has the outer trim loop on the post-catalyst sensor:
     it reads ``ecu.post_cat_trim`` of the step before."""
 
     inputs = SIEngine.inputs + (Input("lambda_trim", "ecu.post_cat_trim", feedthrough=False),)

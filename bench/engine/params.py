@@ -198,7 +198,7 @@ class EngineParams:
     torque: TorqueParams = TorqueParams()
     emissions: EmissionParams = EmissionParams()
     crank: CrankParams = CrankParams()
-    # --- issue 15: the engine type (SPEC 21); the Diesel's own parameters (ambient and crank shared)
+    # ---- the engine type (SPEC 21); the Diesel's own parameters (ambient and crank shared)
     kind: Literal["si", "diesel"] = "si"
     diesel: DieselParams = DieselParams()
 

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Literal
 
 from bench.config import ConfigError, load_toml, rng
+from bench.control.demand import demand_record, torque_demand_Nm
 
 SHIPPED_DIR = Path(__file__).parent
 
@@ -66,8 +67,6 @@ class ExperimentParams:
     def torque_demand_Nm(self, t_s: float) -> float:
         """The torque demand at ``t_s`` (bench.control.demand: the function the bench's
         compiled loop calls too)."""
-        from bench.control.demand import demand_record, torque_demand_Nm
-
         return float(torque_demand_Nm(demand_record(self), float(t_s)))
 
     def torque_range_Nm(self) -> tuple[float, float]:

@@ -17,6 +17,7 @@ import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, OperatingPoint, record
+from bench.config import to_dict
 from bench.engine.core import FAULTS as ENGINE_FAULTS
 from bench.faults import FAULT_NAMES, FaultParams, fault_index
 
@@ -139,7 +140,7 @@ class FaultSchedule(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "FaultSchedule":
-        from bench.params import unused_settings
+        from bench.params import unused_settings  # (inside: bench.params imports this module; goes with unused_settings)
 
         moot = unused_settings(params)
         inert = {n: moot[k] for n in FAULT_NAMES for k in ("faults", f"faults.{n}") if k in moot}
@@ -199,7 +200,5 @@ class FaultSchedule(Component):
 
     def report(self) -> dict:
         """For run.json: the configured faults (with their windows and magnitudes) and every switch."""
-        from bench.config import to_dict
-
         return {"configured": {n: to_dict(w) for n, w in self.params.configured().items()},
                 "switches": list(self.log), "refused": list(self.refused)}

@@ -19,6 +19,7 @@ import numpy as np
 from bench._jit import njit
 from bench.brake.model import EddyCurrentBrake, brake_step
 from bench.component import Input, OperatingPoint
+from bench.config import ConfigError
 from bench.control.throttle_command import EXPERIMENT, ThrottleCommand, setpoint_deg
 
 TABLE_SPEEDS_RPM = np.linspace(700.0, 5600.0, 15)
@@ -37,8 +38,6 @@ class CycleBrake(EddyCurrentBrake):
 
     @classmethod
     def build(cls, params, ctx) -> "CycleBrake":
-        from bench.config import ConfigError
-
         if params.experiment.speed_control != "brake" or params.brake.mode != "speed":
             raise ConfigError(f"experiment.speed_control = {params.experiment.speed_control!r}, brake.mode = "
                               f"{params.brake.mode!r}: a drive cycle runs the brake in speed control (speed_control = "

@@ -44,6 +44,8 @@ from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
 from bench.config import ConfigError
 from bench.gas import CO, HC, MOLAR_MASS_KGPMOL, NOX, hc_molar_mass_kgpmol
+from bench.hybrid.cycle import load_cycle
+from bench.hybrid.line import best_efficiency_line
 from bench.numerics.interp import interp_w
 
 RPM = math.pi / 30.0
@@ -343,8 +345,6 @@ class HybridVehicle(Component):
 
     def __init__(self, hybrid, vehicle, cycle, line, lhv_MJ_per_kg: float, fuel_y: float, fuel_z: float,
                  tailpipe: bool = False) -> None:
-        from bench.config import ConfigError
-
         if hybrid.ice_min_speed_rpm >= hybrid.ice_max_speed_rpm:
             raise ConfigError(f"hybrid.ice_min_speed_rpm ({hybrid.ice_min_speed_rpm:g}) must be below "
                               f"hybrid.ice_max_speed_rpm ({hybrid.ice_max_speed_rpm:g})")
@@ -385,9 +385,6 @@ class HybridVehicle(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "HybridVehicle":
-        from bench.hybrid.cycle import load_cycle
-        from bench.hybrid.line import best_efficiency_line
-
         h = params.hybrid
         if params.engine.kind != "si":
             raise ConfigError(f"engine.kind = {params.engine.kind!r}: the drive cycle (experiment kind 'cycle') runs "

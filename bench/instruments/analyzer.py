@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -31,13 +31,10 @@ from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
 from bench.config import rng
 from bench.engine.chemistry import dilute_with_air
-from bench.gas import Species, dry_pct_ppm, from_record, gas_copy, new_gas, to_record
+from bench.gas import PortGas, Species, dry_pct_ppm, from_record, gas_copy, new_gas, to_record
 from bench.numerics.delay import DelayLine, delay_lerp, delay_locate, delay_push
+from bench.tes_valve.bag import Bag
 from bench.tes_valve.params import sample_gas_signal
-
-if TYPE_CHECKING:
-    from bench.gas import PortGas
-    from bench.tes_valve.bag import Bag
 
 GASES: tuple[str, ...] = ("co_pct", "co2_pct", "hc_ppm", "nox_ppm", "o2_pct")  # the measured gases, display order
 MEASURED: tuple[Species, ...] = (Species.CO, Species.CO2, Species.HC, Species.NOX, Species.O2)  # the same

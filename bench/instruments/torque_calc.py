@@ -94,7 +94,7 @@ class EngineTorqueCalc(Component):
         j = p.inertia_kgm2
         if j is None:
             if bench_inertia_kgm2 is None:
-                from bench.params import BenchParams  # (bench.params imports this module)
+                from bench.params import BenchParams  # (inside: bench.params imports this module; goes with core-settings' fix)
 
                 bench_inertia_kgm2 = BenchParams().inertia_kgm2
             j = bench_inertia_kgm2

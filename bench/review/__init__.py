@@ -7,6 +7,7 @@ and the PNG plots (``bench.review.plots``): each panel is ``(title, views)``, ea
 """
 
 from __future__ import annotations
+from bench.signals import BY_NAME
 
 # fmt: off
 PANELS: tuple[tuple[str, tuple[tuple[str, tuple[str, ...]], ...]], ...] = (
@@ -40,7 +41,7 @@ PANELS: tuple[tuple[str, tuple[tuple[str, tuple[str, ...]], ...]], ...] = (
                                     "catalyst.oxygen_storage_fill")),
         ("post-catalyst sensor", ("ecu.post_cat_sensor_V",)),
     )),
-    # --- issue 15: the Diesel (engine.kind = "diesel"; absent from an SI log, so left out there)
+    # ---- the Diesel (engine.kind = "diesel"; absent from an SI log, so left out there)
     ("Diesel turbo, EGR and smoke limiter", (
         ("torque request", ("ecu.torque_request_Nm", "ecu.full_load_torque_Nm")),
         ("turbo speed", ("turbo.speed_rad_s",)),
@@ -66,8 +67,6 @@ def signal_label(name: str, unit: str | None = None, short: bool = False) -> str
     """A plot label for a signal: the catalogue's description and unit ("crank speed [rpm]"),
     not the raw name; a name the catalogue does not know stays as it is. ``short``: the
     description up to its first comma or parenthesis."""
-    from bench.signals import BY_NAME
-
     sig = BY_NAME.get(name)
     text = name
     if sig is not None:

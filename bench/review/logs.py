@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.config import ConfigError
+from bench.daq.run_folder import run_status
 from bench.review import column_map as cm
 from bench.signals import BY_NAME
 
@@ -507,8 +508,6 @@ def load_log(path: str | Path, map_arg: str | Path | None = None, map_option: st
     if path.is_dir():
         name = path.name
         if (path / "run.json").is_file():
-            from bench.daq.run_folder import run_status
-
             status = run_status(path)  # a run left "running" by a dead process is "killed"
         for fname in ("measurement.csv", "measurement.mf4"):
             if (path / fname).is_file():

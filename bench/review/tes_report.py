@@ -24,7 +24,9 @@ from typing import Any
 import numpy as np
 
 from bench.config import ConfigError
+from bench.daq.run_folder import run_status
 from bench.review import signal_label
+from bench.review.logs import read_csv_table
 from bench.tes_valve.valve import TesSampler
 
 GAS_ROWS = (("co_pct", "CO", "%", 2), ("hc_ppm", "HC", "ppm", 0), ("nox_ppm", "NOx", "ppm", 0),
@@ -156,8 +158,6 @@ def _read_text(path: Path, what: str) -> str:
 def load_measurement(path: Path) -> tuple[dict[str, np.ndarray], str | None]:
     """measurement.csv's columns and a note when its last row was cut off (a run killed while it
     wrote: SPEC 8, the complete rows stay readable; ``bench.review.logs.read_csv_table``)."""
-    from bench.review.logs import read_csv_table
-
     _read_text(path, "measurement.csv")  # (missing, a folder, binary, not UTF-8: named as the run's file)
     table = read_csv_table(path, rows_end_lines=True)
     if next(iter(table.columns), None) != "time_s":
@@ -506,8 +506,6 @@ def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool =
     if not run.is_dir():
         raise ConfigError(f"{run}: not a run folder")
     if (run / "run.json").is_file() and not (run / "bag.json").is_file():
-        from bench.daq.run_folder import run_status
-
         outcome, reason = run_status(run)
         if outcome != "completed":  # the bag is analysed when a run completes
             raise ConfigError(f"{run}: the run did not complete ({outcome}" + (f": {reason}" if reason else "")

@@ -41,8 +41,11 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from bench.assembly import Bench, Recorder
 from bench.config import ConfigError
+from bench.params import load_params
 from bench.sweep import Point, finite_or_none
+from bench.sweep.grid import fixed_keys
 
 # app. E "Finding the border frequency": tau_puddle -> border frequency (stated as 0.5 rad/s "or
 # 0.08 Hz" and 2 rad/s "or 0.31 Hz")
@@ -167,7 +170,6 @@ class BorderTask:
             raise ConfigError(f"--periods must be at least 2 (load periods counted per point), not {self.periods!r}")
         if not 1 <= int(self.pattern_periods) <= int(self.periods):
             raise ConfigError(f"pattern_periods must be 1 .. --periods ({self.periods}), not {self.pattern_periods!r}")
-        from bench.sweep.grid import fixed_keys
 
         for key, where in fixed_keys(self.overrides, self.params_files).items():
             if key in OWN_KEYS:
@@ -175,8 +177,6 @@ class BorderTask:
                                   f"{'--tau-s' if key.startswith('engine') else '--freq-Hz'}")
 
     def params(self, tau_s: float, frequency_Hz: float):
-        from bench.params import load_params
-
         return load_params(self.experiment, [*self.overrides, f"engine.wall_wetting.tau_s={float(tau_s)!r}",
                                              f"experiment.frequency_Hz={float(frequency_Hz)!r}"],
                            [Path(f) for f in self.params_files])
@@ -184,8 +184,6 @@ class BorderTask:
     def check(self, tau_s: float, frequency_Hz: float) -> None:
         """A ConfigError now (not a failed row per point) when the parameters are wrong or the
         experiment is not a sine load."""
-        from bench.params import load_params
-
         kind = load_params(self.experiment, list(self.overrides), [Path(f) for f in self.params_files]).experiment.kind
         if kind != "sine_load":
             raise ConfigError(f"bench sweep border: experiment {self.experiment!r} is kind {kind!r}; "
@@ -201,8 +199,6 @@ class BorderTask:
 
     def setup(self) -> None:
         """Compile (or load) the bench's loop once per worker."""
-        from bench.assembly import Bench
-
         Bench(self.params(1.0, 0.1))
 
     def windows(self, frequency_Hz: float) -> tuple[int, float, float]:
@@ -214,8 +210,6 @@ class BorderTask:
     def simulate(self, tau_s: float, frequency_Hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, Any]:
         """The bench over the settling and the counted periods: times, sensor reading, engine
         lambda over the counted window (every step) and the parameters."""
-        from bench.assembly import Bench, Recorder
-
         p = self.params(tau_s, frequency_Hz)
         b = Bench(p)
         dt = float(self.dt_s)

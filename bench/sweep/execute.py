@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence, TextIO
 
 from bench.config import ConfigError
-from bench.sweep import Point, PointTask, SweepInterrupted, run_one
+from bench.sweep.points import Point, PointTask, SweepInterrupted, run_one
 from bench.version import __version__
 
 # how worker processes start: a fork of this process while it runs no other thread (the workers

@@ -29,7 +29,11 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from bench import config, signals as catalogue
+from bench.assembly import Bench
 from bench.config import ConfigError
+from bench.params import BenchParams, _dotted, all_keys, load_params
+from bench.runner import run_experiment
 from bench.sweep import Point, finite_or_none
 
 # name -> what it is (``bench sweep grid --help`` lists these)
@@ -112,9 +116,6 @@ def _number(text: str, what: str) -> float:
 def parse_axis(text: str, keys: Sequence[str] | None = None) -> Axis:
     """``KEY=v1,v2,...``, ``KEY=lo:hi:n`` or (Latin hypercube) ``KEY=lo:hi``; KEY must be a
     parameter (``keys``: the valid ones; default every key of ``--set``)."""
-    from bench import config
-    from bench.params import all_keys
-
     if "=" not in text:
         raise ConfigError(f"axis {text!r}: expected KEY=v1,v2,... or KEY=lo:hi:n (e.g. "
                           "engine.wall_wetting.tau_s=0.25:1:4)")
@@ -164,9 +165,6 @@ def _field(key: str) -> tuple[Any, Mapping[str, Any]]:
     """The type and the metadata (range) of a parameter's dotted key."""
     import dataclasses
 
-    from bench import config
-    from bench.params import BenchParams
-
     cls: Any = BenchParams
     *tables, leaf = key.split(".")
     for name in tables:
@@ -178,9 +176,6 @@ def _field(key: str) -> tuple[Any, Mapping[str, Any]]:
 def fixed_keys(sets: Sequence[str] = (), params_files: Sequence[str | Path] = ()) -> dict[str, str]:
     """The keys a sweep's ``--set`` and ``--params`` files set explicitly -> where (for the error
     when the sweep itself sets one of them per point: it would replace the value silently)."""
-    from bench import config
-    from bench.params import _dotted
-
     out = {str(o).split("=", 1)[0].strip(): f"--set {o}" for o in sets}
     for f in params_files:
         for k in _dotted(config.load_toml(Path(f))):
@@ -192,8 +187,6 @@ def check_axis_values(axes: Sequence[Axis], sets: Sequence[str] = (), params_fil
     """Before any point runs: every axis value (a range's ends) is of its parameter's type and in
     its range (a ConfigError naming the key, the value and what is allowed), and no axis is also
     held fixed by ``--set`` or a ``--params`` file (the axis would replace it at every point)."""
-    from bench import config
-
     fixed = fixed_keys(sets, params_files)
     for a in axes:
         if a.key in fixed:
@@ -267,9 +260,6 @@ def parse_metric(text: str) -> Metric:
     """A summary metric's name (:data:`SUMMARY_METRICS`) or ``SIGNAL:STAT[@T0:T1]`` (SIGNAL a
     catalogue signal, STAT one of :data:`STATS`; T0 or T1 may be left out: from the start, to
     the end). ConfigError naming what is allowed otherwise."""
-    from bench import config
-    from bench import signals as catalogue
-
     text = text.strip()
     if text in SUMMARY_METRICS:
         return Metric(text)
@@ -383,17 +373,12 @@ class GridTask:
     _ready: bool = field(default=False, repr=False, compare=False)
 
     def params(self, values: Mapping[str, Any]):
-        from bench.params import load_params
-
         return load_params(self.experiment, [*self.sets, *(set_text(k, v) for k, v in values.items())],
                            [Path(f) for f in self.params_files])
 
     def setup(self) -> None:
-        """Import the runner and load the compiled step loop (a bench of the base configuration),
-        so the first point pays no more than the others."""
-        from bench.assembly import Bench
-        import bench.runner  # noqa: F401
-
+        """Load the compiled step loop (a bench of the base configuration), so the first point pays
+        no more than the others."""
         try:
             Bench(self.params({}))
         except ConfigError:
@@ -401,8 +386,6 @@ class GridTask:
         self._ready = True
 
     def run(self, point: Point) -> dict[str, Any]:
-        from bench.runner import run_experiment
-
         params = self.params(point.values)
         signals = [m.signal for m in self.metrics if m.signal] + [s for s in SAMPLED_FOR_SUMMARY
                                                                    if self._needs_samples()]
@@ -470,8 +453,6 @@ def check_task(task: GridTask, first: Point, duration_s: float) -> None:
     """What can be checked before any point runs: the first point's configuration builds (a key
     that the experiment never reads, a bad --set), the signals asked for are in this
     experiment's run, the bag metrics need a TES experiment, the windows lie in the run."""
-    from bench.assembly import Bench
-
     params = task.params(first.values)
     b = Bench(params)
     have = set(b.last) | set(b._bus_names)

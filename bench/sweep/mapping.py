@@ -1,4 +1,4 @@
-"""The engine-mapping experiment (``bench map``; issue 13 item 3): stationary points over a speed x
+"""The engine-mapping experiment (``bench map``): stationary points over a speed x
 load grid, as the engine-dynamometer mapping of MathWorks' SI engine dynamometer reference
 application does, producing a stationary map in the schema ``engine.map_csv`` loads
 (:mod:`bench.engine.stationary_map`).
@@ -51,8 +51,13 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from bench.assembly import Bench, Recorder
 from bench.config import ConfigError
-from bench.sweep import Point
+from bench.engine import chemistry as chem
+from bench.engine.stationary_map import MapError, SHIPPED_MAP, load_map
+from bench.params import load_params
+from bench.sweep import Point, run_points
+from bench.sweep.store import RowStore, open_folder
 
 LOADS = {"throttle": "throttle_deg", "torque": "torque_Nm", "map": "map_kPa"}
 
@@ -158,15 +163,11 @@ class MapTask:
 
     # ---------------------------------------------------------------- the bench at one throttle
     def params(self, speed_rpm: float, throttle_deg: float, extra: Sequence[str] = ()):
-        from bench.params import load_params
-
         return load_params("stationary", [*self.overrides, f"experiment.speed_rpm={float(speed_rpm)!r}",
                                           f"experiment.throttle_deg={float(throttle_deg)!r}", *extra])
 
     def setup(self) -> None:
         """Build one bench (loads the compiled loop and the air map) and note the throttle travel."""
-        from bench.assembly import Bench
-
         p = self.params(2000.0, 30.0)
         self._travel = (p.servo.travel_min_deg, p.servo.travel_max_deg)
         Bench(p)
@@ -181,8 +182,6 @@ class MapTask:
              extra: Sequence[str] = ()) -> dict[str, Any]:
         """Run the bench at a fixed speed set point and throttle until settled (then average):
         the means of :data:`SIGNALS`, their standard deviations (``*_std``), the settle time."""
-        from bench.assembly import Bench, Recorder
-
         st, dt = self.settle, self.dt_s
         p = self.params(speed_rpm, throttle_deg, extra)
         b = Bench(p)
@@ -338,10 +337,6 @@ class MapTask:
 # -------------------------------------------------------------------- the grid
 def engine_map(overrides: Sequence[str] = ()):
     """The engine's stationary map (``engine.map_csv`` of the overrides, else the shipped one) and its path."""
-    from bench.engine import chemistry as chem
-    from bench.engine.stationary_map import SHIPPED_MAP, load_map
-    from bench.params import load_params
-
     p = load_params("stationary", list(overrides)).engine
     path = p.map_csv or str(SHIPPED_MAP)
     return load_map(path, chem.afr_stoich(p.fuel.h_to_c, p.fuel.o_to_c), p.geometry.displacement_l * 1e-3), path
@@ -392,8 +387,6 @@ def plan_points(task: MapTask, speeds_rpm: Sequence[float] | None, loads: Sequen
             raise ConfigError(f"{opt} {bad[0]:g}: outside the throttle's travel {lo:g}-{hi:g} deg "
                               "(servo.travel_min_deg .. servo.travel_max_deg)")
     elif task.load == "map":
-        from bench.params import load_params
-
         amb = load_params("stationary", list(task.overrides)).engine.ambient.pressure_kPa
         vals = check_list(opt, loads, f"manifold pressures in kPa, > 0 and at most the ambient {amb:g}")
         bad = [v for v in vals if not (0.0 < v <= amb)]
@@ -547,8 +540,6 @@ def roundtrip(task: MapTask, rows: Sequence[Mapping[str, Any]], produced_csv: st
     them (each cell's centre: the mean speed and throttle of its four corners; and the middle of
     each edge between two neighbouring points). Torque errors are relative to max(|ref|, 10 Nm),
     air-flow errors to the reference. Returns the points and the max/mean |error| of each."""
-    from bench.engine.stationary_map import SHIPPED_MAP
-
     ref_over = list(task.overrides)
     if reference_csv is None:
         ref_csv = next((o.split("=", 1)[1] for o in ref_over if o.split("=", 1)[0].strip() == "engine.map_csv"), "")
@@ -648,11 +639,6 @@ def map_experiment(task: MapTask, points: Sequence[Point], out: str | Path, *, j
     it) or ``overwrite`` (clear it first; bench.sweep.store.open_folder). Returns {"rows",
     "map_csv" (None when no map could be made), "notes"}."""
     import json
-
-    from bench.engine.stationary_map import MapError
-    from bench.params import load_params
-    from bench.sweep import run_points
-    from bench.sweep.store import RowStore, open_folder
 
     out = Path(out)
     asked = {"task": task_json(task), "points": [{"point": p.index, **dict(p.values)} for p in points]}

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from bench.config import ConfigError
+from bench.runner import check_out
 
 ROWS = "rows.jsonl"
 
@@ -41,8 +42,6 @@ def open_folder(out: Path | str, *, kind: str, marker: str, resume: bool = False
         elif not os.access(path, os.W_OK | os.X_OK):
             raise ConfigError(f"--out {path}: cannot write the {kind}'s folder (permission denied)")
     if not path.is_dir() or not any(path.iterdir()):
-        from bench.runner import check_out
-
         check_out(path, overwrite=False)  # a new or empty folder: made, and checked that it can be written
     return path
 

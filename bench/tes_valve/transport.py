@@ -20,6 +20,7 @@ from bench.component import Component, Input, OperatingPoint, record
 from bench.engine.chemistry import dilute_with_air
 from bench.gas import GAS, PortGas, from_record, gas_copy, gas_lerp, new_gas, to_record
 from bench.numerics.delay import delay_fill, delay_locate, delay_push, new_header
+from bench.tes_valve.params import sample_gas_signal
 
 __all__ = ["ExhaustTransport", "PortGas", "transport_step", "volume_flow_m3ps"]
 
@@ -86,8 +87,6 @@ class ExhaustTransport(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "ExhaustTransport":
-        from bench.tes_valve.params import sample_gas_signal
-
         part = cls(params.tes.volume_to_valve_l)
         sig = sample_gas_signal(params.tes.sample_point, params.catalyst.enabled, "tes.sample_point")
         if sig != "engine.port_gas":  # post_cat: the valve's branch takes the gas after the catalyst

@@ -331,7 +331,7 @@ def plot_overlay(v: Validation, path: Path, n_zoom: int = 4) -> Path:
 
 def write_rrd_overlay(v: Validation, path: Path) -> Path:
     """log/…, model/lambda_meter/lambda and baseline/lambda_meter/lambda on one time line."""
-    from bench.rerun_sink import write_rrd
+    from bench.rerun_sink import write_rrd  # (Rerun: only for the overlay recording, not for the report)
 
     inp = v.inputs
     logged = Log(v.log.name, inp.t_s, {k: a for k, a in v.log.channels.items()})

@@ -24,6 +24,7 @@ from bench.version import __version__
 from bench.xcp.calibration import SWITCH_TEXT, characteristics
 from bench.xcp.memory import (CALIBRATION_BASE, EPK_ADDRESS, SLOT, epk, measurement_address,
                               measurement_names)
+from bench.xcp.can import xcp_ids
 from bench.xcp.protocol import time_cycle
 from bench.xcp.slave import MAX_DAQ, MAX_ODT_ENTRY_SIZE, default_events
 from bench.xcp.transport import CAN_MAX, DEFAULT_UDP_PORT, UDP_MAX_CTO, UDP_MAX_DTO
@@ -54,8 +55,6 @@ def _cm_name(unit: str) -> str:
 
 def can_ids() -> tuple[int, int] | None:
     """(master -> slave, slave -> master) CAN identifiers of XCP in the bench's DBC."""
-    from bench.xcp.can import xcp_ids
-
     return xcp_ids()  # (None: the DBC has no XCP frames)
 
 

@@ -157,7 +157,7 @@ def characteristics(source) -> list[Characteristic]:
     tes = source.is_tes if hasattr(source, "is_tes") else source.experiment.kind == "tes"
 
     P = BenchParams
-    # issue 15: a Diesel bench (engine.kind = "diesel") has the Diesel's engine characteristics
+    # a Diesel bench (engine.kind = "diesel") has the Diesel's engine characteristics
     params = source.p if hasattr(source, "p") else source
     diesel = params.engine.kind == "diesel"
     if diesel:

@@ -17,7 +17,7 @@ SLAVE_MESSAGE = "XCP_Slave"
 @lru_cache(maxsize=1)
 def xcp_ids() -> tuple[int, int] | None:
     """(master -> slave, slave -> master) frame ids from the shipped DBC; None when it has none."""
-    from bench.can.dbc import load_dbc
+    from bench.can.dbc import load_dbc  # (cantools: only XCP on CAN reads the DBC, not bench.xcp.a2l's import)
 
     db = load_dbc()
     try:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench import signals as catalogue
+from bench._jit import KEY
 from bench.version import __version__
 
 MEASUREMENT_BASE = 0x0001_0000
@@ -39,8 +40,6 @@ SLOT = 8
 
 def epk() -> str:
     """The build identification the A2L and the slave share: version and compiled-sources key."""
-    from bench._jit import KEY
-
     return f"bench {__version__} {KEY}"
 
 

@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from bench.config import ConfigError
+from bench.daq.run_folder import read_run_json
+from bench.xcp.calibration import by_name
 
 GROUP = "calibration"
 
@@ -70,7 +72,6 @@ def load_run_calibration(run_dir: Path | str) -> tuple[list[dict], dict]:
     p = Path(run_dir) / "run.json"
     if not p.is_file():
         raise ConfigError(f"--replay-calibration {run_dir}: no run.json there (a bench run folder is expected)")
-    from bench.daq.run_folder import read_run_json
 
     try:
         doc = read_run_json(run_dir)
@@ -121,8 +122,6 @@ class Replay:
     """A loop task at the physics rate applying recorded changes at their times."""
 
     def __init__(self, bench, events: list[dict], dt_s: float) -> None:
-        from bench.xcp.calibration import by_name
-
         chars = by_name(bench)
         for e in events:
             if e["name"] not in chars:

@@ -43,6 +43,7 @@ from bench.xcp.memory import (CALIBRATION_BASE, EPK_ADDRESS, INFO_BASE, INFO_SIZ
                               pack_value, unpack_value)
 from bench.xcp.protocol import (PID_ERR, TS_UNIT_1US, Cmd, Err, Resource, XcpError, err, need, res, time_cycle,
                                 u16, u32)
+from bench.version import __version__
 
 log = logging.getLogger("bench.xcp")
 
@@ -268,7 +269,6 @@ class XcpSlave:
 
     def _cmd_get_id(self, p: bytes) -> bytes:
         need(p, 2)
-        from bench.version import __version__
 
         texts = {0: f"bench {__version__} {self.bench.p.experiment.name} XCP on {self.transport_name}",
                  1: self.a2l_name, 2: f"{self.a2l_name}.a2l"}

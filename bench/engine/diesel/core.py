@@ -39,11 +39,11 @@ import numpy as np
 
 from bench._jit import njit
 from bench.engine import air_path
+from bench.engine.diesel import emissions
+from bench.engine.params import R_AIR
 from bench.engine.shared import lambda_path
 from bench.engine.shared.crank import CRANK, crank_step
-from bench.engine.exhaust import density_kgpm3, dry_readings
-from bench.engine.params import R_AIR
-from bench.engine.diesel import emissions
+from bench.engine.shared.exhaust_gas import density_kgpm3, dry_readings
 from bench.gas import N_SPECIES
 from bench.numerics.interp import grid_point, grid_value, interp_w
 
@@ -53,7 +53,7 @@ FAULT = 1
 # the load command's scale (model.py docstring): the accelerator pedal on the SI plate's 7..90 deg
 # (7: released, the servo's closed stop servo.travel_min_deg; 90: floored), a share of full load
 PEDAL_MIN_DEG, PEDAL_MAX_DEG = 7.0, 90.0
-# the gas after the turbine, for bench.engine.exhaust.density_kgpm3 (the plug flow to the sensor)
+# the gas after the turbine, for bench.engine.shared.exhaust_gas.density_kgpm3 (the plug flow to the sensor)
 PIPE = np.dtype([("pressure_Pa", "f8"), ("temperature_K", "f8")])
 
 STATE = np.dtype([

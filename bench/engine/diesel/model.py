@@ -21,11 +21,11 @@ import numpy as np
 from bench.component import Component, Input, NumericalFault, OperatingPoint, copy_into, record, zero
 from bench.config import ConfigError
 from bench.engine import air_path
-from bench.engine.params import KAPPA_AIR, R_AIR
 from bench.engine.diesel import core
 from bench.engine.diesel.core import PEDAL_MAX_DEG, PEDAL_MIN_DEG
 from bench.engine.diesel.maps import load_compressor_map, load_turbine_map
 from bench.engine.diesel.params import DieselParams
+from bench.engine.params import EngineParams, KAPPA_AIR, R_AIR
 from bench.engine.shared.protocol import CYCLE_ROWS, EXHAUST_ROWS, EngineReadings  # noqa: F401  (re-exported)
 from bench.numerics.delay import delay_fill
 
@@ -143,8 +143,6 @@ class DieselEngine(EngineReadings, Component):
 
     def __init__(self, params=None, inertia_kgm2: float | None = None) -> None:
         """``params``: the bench's EngineParams (``.diesel`` and the shared ambient and crank)."""
-        from bench.engine.params import EngineParams
-
         self.params = params or EngineParams(kind="diesel")  # the whole engine table, as SIEngine.params
         self.diesel = dp = self.params.diesel  # engine.diesel.*
         j = dp.geometry.inertia_kgm2 if inertia_kgm2 is None else inertia_kgm2
@@ -332,6 +330,7 @@ XCP_CHARACTERISTICS = (
 def xcp_characteristics(params_cls) -> list:
     """The Diesel's XCP characteristics (bench.xcp.calibration.Characteristic), each read from the
     engine's parameters and written by rebuilding its constants (:meth:`DieselEngine.rebuild_constants`)."""
+    # (inside: bench.xcp.calibration imports this module; the XCP helpers leave the Diesel with core-settings' rewrite)
     from bench.xcp.calibration import _get, _ranged, _replace
 
     out = []

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from bench.config import rng
+from bench.config import ConfigError, rng
 
 LHV_DIESEL_MJ_PER_KG = 42.8  # lower heating value of Diesel fuel (EN 590 typical)
 AFS_DIESEL = 14.5  # stoichiometric air/fuel ratio of Diesel fuel (CH1.85)
@@ -142,8 +142,6 @@ class DieselParams:
     exhaust: DieselExhaustParams = DieselExhaustParams()
 
     def __post_init__(self) -> None:
-        from bench.config import ConfigError
-
         a, q, egr = self.air_path, self.torque, self.egr
         if not egr.max_rate_speed_rpm < egr.zero_speed_rpm:
             raise ConfigError(f"engine.diesel.egr.max_rate_speed_rpm = {egr.max_rate_speed_rpm:g} rpm must be below "

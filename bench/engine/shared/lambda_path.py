@@ -8,7 +8,7 @@
   flow -- a delay line on the cumulative exhaust volume (a true variable delay: a parcel keeps
   its lambda until it arrives). Eq. 5.18 defines rho as the inlet-manifold density (its V a fitted,
   effective volume); here V is the pipe's own volume, filled with exhaust gas, so the engine uses
-  the exhaust density at the pipe (``exhaust.density_kgpm3``: its pressure and molar mass and a
+  the exhaust density at the pipe (``exhaust_gas.density_kgpm3``: its pressure and molar mass and a
   fixed temperature, ``engine.lambda_path.exhaust_temperature_K`` = 900 K, the step having no
   pipe-gas temperature).
 
