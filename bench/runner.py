@@ -528,7 +528,7 @@ def run_experiment(
         outcome, reason = "failed", fatal
     try:
         if bench.tes is not None and outcome == "completed":
-            from bench.review.tes_report import write_bag_json
+            from bench.daq.bag_json import write_bag_json
 
             transient = bench.analyzer.analyze_bag(bench.tes.bag)
             reference = stationary_reference(params, dt_s)
@@ -538,7 +538,7 @@ def run_experiment(
                 bag = write_bag_json(run_dir / "bag.json", bench.tes, transient=transient, stationary=reference,
                                      extra=extra)
             else:
-                from bench.review.tes_report import bag_report
+                from bench.daq.bag_json import bag_report
 
                 bag = bag_report(bench.tes, transient=transient, stationary=reference, extra=extra)
     except Exception as exc:  # the bag analysis failing must still leave the run described

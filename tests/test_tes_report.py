@@ -16,7 +16,7 @@ from test_tes_bag import make_gas
 from bench.cli import tes as tes_cli
 from bench.config import ConfigError
 from bench.instruments.analyzer import GASES, Analyzer, dry_composition
-from bench.review.tes_report import write_bag_json
+from bench.daq.bag_json import write_bag_json
 from bench.instruments.analyzer import AnalyzerParams
 from bench.tes_valve import TesParams, TesSampler
 from bench.review.tes_report import format_report, report
