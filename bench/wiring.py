@@ -21,9 +21,9 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass
 
+from bench import signals as catalogue  # (BY_NAME read at each call: a test or plug-in may add signals)
 from bench.component import Component, Input
 from bench.config import ConfigError
-from bench.signals import BY_NAME
 
 
 class WiringError(ConfigError):
@@ -84,13 +84,13 @@ def _check_catalogue(parts: list[Component]) -> None:
         declared = [("output", sig) for sig in p.signals.values()] + [("bundle", sig) for sig in p.bundles.values()]
         declared += [(f"input {i.name!r}", i.signal) for i in p.inputs]
         for what, sig in declared:
-            if sig not in BY_NAME:
-                near = difflib.get_close_matches(sig, list(BY_NAME), n=3)
+            if sig not in catalogue.BY_NAME:
+                near = difflib.get_close_matches(sig, list(catalogue.BY_NAME), n=3)
                 raise WiringError(f"bench wiring: part {p.name!r} ({type(p).__name__}) names {what} signal {sig!r}, "
                                   "which is not in the signal catalogue (bench/signals.py)"
                                   + (f"; nearest: {', '.join(near)}" if near else ""))
-            if BY_NAME[sig].bundle != (what == "bundle") and not what.startswith("input"):
-                kind = "a bundle (a record)" if BY_NAME[sig].bundle else "a scalar"
+            if catalogue.BY_NAME[sig].bundle != (what == "bundle") and not what.startswith("input"):
+                kind = "a bundle (a record)" if catalogue.BY_NAME[sig].bundle else "a scalar"
                 raise WiringError(f"bench wiring: part {p.name!r} publishes {sig!r} as {what}, but the catalogue "
                                   f"has it as {kind}")
 

@@ -7,7 +7,7 @@ and the PNG plots (``bench.review.plots``): each panel is ``(title, views)``, ea
 """
 
 from __future__ import annotations
-from bench.signals import BY_NAME
+from bench import signals as catalogue  # (BY_NAME read at each call: a test or plug-in may add signals)
 
 # fmt: off
 PANELS: tuple[tuple[str, tuple[tuple[str, tuple[str, ...]], ...]], ...] = (
@@ -67,7 +67,7 @@ def signal_label(name: str, unit: str | None = None, short: bool = False) -> str
     """A plot label for a signal: the catalogue's description and unit ("crank speed [rpm]"),
     not the raw name; a name the catalogue does not know stays as it is. ``short``: the
     description up to its first comma or parenthesis."""
-    sig = BY_NAME.get(name)
+    sig = catalogue.BY_NAME.get(name)
     text = name
     if sig is not None:
         text = LABELS.get(name) or sig.description.replace(" (foreign logs)", "")
