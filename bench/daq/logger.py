@@ -92,7 +92,6 @@ def value_table(name: str) -> tuple[tuple[int, str], ...]:
     if name in VALUE_TABLES:
         return VALUE_TABLES[name]
     if name in ("throttle.source", "throttle_command.source"):  # who sets the throttle
-
         return tuple(enumerate(SOURCES))
     return ()
 

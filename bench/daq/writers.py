@@ -379,7 +379,6 @@ class Mdf4Writer(_Streaming):
     def _history(when: datetime, text: str):
         from asammdf.blocks.v4_blocks import FileHistory
 
-
         fh = FileHistory()
         fh.time_stamp = when
         fh.comment = (
