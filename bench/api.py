@@ -24,6 +24,9 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from bench.config import ConfigError
+from bench.daq.run_folder import run_status
+from bench.params import load_params
+from bench.runner import run_experiment
 
 
 @dataclass
@@ -115,9 +118,6 @@ def run(experiment: str = "tes_rising", overrides: Mapping[str, Any] | None = No
     (``speed``, ``dt_s``, ``rate_Hz``, ``duration_s``, ``can``, ``rerun``, ``logs_root``, ...)."""
     import inspect
 
-    from bench.params import load_params
-    from bench.runner import run_experiment
-
     if not isinstance(experiment, (str, os.PathLike)):
         raise ConfigError(f"bench.run: experiment must be a shipped experiment's name or a TOML file's path; got "
                           f"{type(experiment).__name__} {experiment!r:.80}")
@@ -158,8 +158,6 @@ def load_run(path: str | Path) -> Run:
         raise ConfigError(f"{meta}: cannot read run.json ({e})") from None
     outcome, reason = info.get("outcome", "unknown"), info.get("reason")
     try:
-        from bench.daq.run_folder import run_status  # (a run left running by a dead process: killed)
-
         outcome, reason = run_status(path)
     except (ImportError, AttributeError):
         pass

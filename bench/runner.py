@@ -26,7 +26,7 @@ from bench import config
 from bench.config import ConfigError
 from bench.daq import DaqLogger, make_run_dir, write_run_json
 from bench.daq.run_folder import RESERVE_NAME, foreign_files, read_run_json, run_status
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, _steps_per, handle_stop_signals
 from bench.params import BenchParams
 from bench import signals as catalogue
@@ -58,7 +58,7 @@ class _Stats:
 
     def as_dict(self) -> dict[str, Any]:
         d = self.bench.summary
-        if "hybrid" in self.bench.parts:  # issue 16: the drive cycle's figures
+        if "hybrid" in self.bench.parts:  # the drive cycle's figures
             d = {**d, "cycle": self.bench.parts["hybrid"].report()}
         return d
 
@@ -415,7 +415,7 @@ def run_experiment(
 
                 sinks.append(RerunSink(rerun, run_dir / "run.rrd" if rerun == "save" else None))
         sinks.extend(extra_sinks)
-        cycle_samples = None  # issue 16: the drive cycle's PNG from the logged samples
+        cycle_samples = None  # the drive cycle's PNG from the logged samples
         if run_dir is not None and "hybrid" in bench.parts:
             from bench.hybrid.report import PLOT_SIGNALS
             from bench.sweep.grid import SampleCollector
@@ -488,7 +488,7 @@ def run_experiment(
         block = None
         if not per_step and str(speed) == "fast":
             # fast mode: the compiled loop records the logged samples itself, handed over in blocks
-            from bench.dyno import Recorder
+            from bench.assembly import Recorder
             from bench.loop import BLOCK_SEGMENT, BlockTask
 
             every = tasks[0]
@@ -552,7 +552,7 @@ def run_experiment(
         outcome, reason = "failed", fatal
     try:
         if bench.tes is not None and outcome == "completed":
-            from bench.tes_valve import write_bag_json
+            from bench.daq.bag_json import write_bag_json
 
             transient = bench.analyzer.analyze_bag(bench.tes.bag)
             reference = stationary_reference(params, dt_s)
@@ -562,7 +562,7 @@ def run_experiment(
                 bag = write_bag_json(run_dir / "bag.json", bench.tes, transient=transient, stationary=reference,
                                      extra=extra)
             else:
-                from bench.tes_valve.report import bag_report
+                from bench.daq.bag_json import bag_report
 
                 bag = bag_report(bench.tes, transient=transient, stationary=reference, extra=extra)
     except Exception as exc:  # the bag analysis failing must still leave the run described
@@ -598,7 +598,7 @@ def run_experiment(
                 write_mdf_group(run_dir / "measurement.mf4", calibration, [c.name for c in characteristics(bench)])
             except Exception as exc:  # noqa: BLE001 - run.json still holds the record
                 sink_stats.setdefault("xcp", {})["mdf_error"] = f"{type(exc).__name__}: {exc}"
-        if cycle_samples is not None:  # issue 16
+        if cycle_samples is not None:
             from bench.hybrid.report import plot_cycle
 
             try:

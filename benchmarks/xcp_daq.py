@@ -1,4 +1,4 @@
-"""XCP DAQ throughput and the loop jitter it adds (SPEC 23, issue 17).
+"""XCP DAQ throughput and the loop jitter it adds (SPEC 23).
 
 Runs ``sine_load`` in real time without XCP, then with the XCP slave on a loopback UDP port twice: once with pyxcp
 (in a process of its own, as a measurement tool would be) connected but no DAQ, once with one DAQ
@@ -81,7 +81,7 @@ def step_cost_us(n: int = 5000) -> tuple[float, float]:
     ODTs sent over a real loopback UDP socket to a receiving socket: (off, on) in us."""
     import socket
 
-    from bench.dyno import Bench
+    from bench.assembly import Bench
     from bench.params import load_params
     from bench.xcp.memory import measurement_address
     from bench.xcp.protocol import Cmd

@@ -1,4 +1,4 @@
-"""Fault injection (issue 12, SPEC 18): each fault switched by its window (or by command), logged
+"""Fault injection (SPEC 18): each fault switched by its window (or by command), logged
 as fault.* signals, and with the effect physics says it has on lambda, the bag or the analyser."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 
 from bench.component import record
 from bench.config import ConfigError
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.engine.chemistry import N2_PER_O2
 from bench.gas import GAS, H2O, O2, new_gas
 from bench.params import load_params
@@ -207,7 +207,7 @@ def test_a_sample_line_leak_dilutes_with_ambient_air_and_keeps_the_moles_summing
 
 def test_analyzer_faults_read_the_leaked_gas_and_scale_the_reading():
     from bench.instruments.analyzer import GASES, Analyzer
-    from bench.tes_valve.params import AnalyzerParams
+    from bench.instruments.analyzer import AnalyzerParams
 
     quiet = AnalyzerParams(**{f"noise_{g}": 0.0 for g in GASES}, **{f"resolution_{g}": 0.0 for g in GASES})
     g = _exhaust()

@@ -1,4 +1,4 @@
-"""Output wording of review, compare, validate and the TES report (issue 11): numbers rounded to
+"""Output wording of review, compare, validate and the TES report: numbers rounded to
 the digits that carry information, plot labels from the signal catalogue (description and
 unit, not raw names), legends that do not cover data."""
 
@@ -115,7 +115,7 @@ def test_review_and_compare_plots_use_descriptions_and_keep_legends_off_the_data
 def test_tes_report_plots_use_descriptions_and_keep_legends_off_the_data(tmp_path, figures):
     from test_tes_report import make_run
 
-    from bench.tes_valve.report import report
+    from bench.review.tes_report import report
 
     make_run(tmp_path / "run", cycles=4.0)
     figures.clear()

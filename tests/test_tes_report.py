@@ -16,8 +16,10 @@ from test_tes_bag import make_gas
 from bench.cli import tes as tes_cli
 from bench.config import ConfigError
 from bench.instruments.analyzer import GASES, Analyzer, dry_composition
-from bench.tes_valve import AnalyzerParams, TesParams, TesSampler, write_bag_json
-from bench.tes_valve.report import format_report, report
+from bench.daq.bag_json import write_bag_json
+from bench.instruments.analyzer import AnalyzerParams
+from bench.tes_valve import TesParams, TesSampler
+from bench.review.tes_report import format_report, report
 
 T_S = 5.0  # load cycle (0.2 Hz sine on the throttle)
 DT = 5e-3
@@ -165,7 +167,7 @@ def test_missing_files_give_a_clear_error(tmp_path):
 
 
 def test_report_wording_reads_naturally(rising_run):
-    """Issue 11: the title on its own line, the trigger lag without a minus sign, phase 0 named."""
+    """The title on its own line, the trigger lag without a minus sign, phase 0 named."""
     _, bag = rising_run
     text = format_report(bag, title="TES bag, tes_rising")
     lines = text.splitlines()
@@ -184,8 +186,8 @@ def test_report_wording_reads_naturally(rising_run):
     assert "time from the exhaust port to the bag: mean" in text
 
 
-# --- --reference thesis (issue 12): the run's table beside the thesis's ----------------------------
-from bench.tes_valve.report import compare_with_reference, format_reference  # noqa: E402
+# --- --reference thesis: the run's table beside the thesis's ----------------------------
+from bench.review.tes_report import compare_with_reference, format_reference  # noqa: E402
 
 # thesis Tables 6.1 (increasing torque) and 6.2 (decreasing load), typed from the thesis, section 6.6
 TABLE_6_1 = {"co_pct": (2.25, 0.4), "hc_ppm": (1200, 1880), "nox_ppm": (2200, 3500), "o2_pct": (2.0, 0.88)}
@@ -307,7 +309,7 @@ def test_cut_off_last_row_is_read_up_to_it_and_said(rising_run, tmp_path, capsys
     import shutil
 
     from bench.cli.__main__ import main
-    from bench.tes_valve.report import load_measurement
+    from bench.review.tes_report import load_measurement
 
     src, _ = rising_run
     d = tmp_path / "cut"

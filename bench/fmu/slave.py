@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
 
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.params import load_params
 
 # the catalogue signals the FMU outputs (FMI names with "." as in the catalogue)

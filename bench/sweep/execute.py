@@ -46,7 +46,8 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence, TextIO
 
 from bench.config import ConfigError
-from bench.sweep import Point, PointTask, SweepInterrupted, run_one
+from bench.sweep.points import Point, PointTask, SweepInterrupted, run_one
+from bench.version import __version__
 
 # how worker processes start: a fork of this process while it runs no other thread (the workers
 # start at once, with bench imported and the compiled code this process loaded); else (a thread
@@ -67,7 +68,7 @@ def start_method() -> str:
     return "fork" if "fork" in METHODS and threading.active_count() == 1 else FALLBACK_METHOD
 
 
-PRELOAD = ("bench.sweep.execute", "bench.runner", "bench.dyno", "bench.params")
+PRELOAD = ("bench.sweep.execute", "bench.runner", "bench.assembly", "bench.params")
 # set by the command's signal handler (bench.cli.sweep.stop_signals) beside the KeyboardInterrupt it
 # raises: that exception can land where Python drops it (a fork handler, a finalizer), so the
 # runners also look at this between rows and every wait (<= 0.5 s), and stop as Ctrl-C stops them
@@ -574,9 +575,7 @@ def _pickled(e: BaseException) -> bytes | None:
 
 
 def _dask_probe() -> dict[str, Any]:
-    import bench
-
-    return {"bench": bench.__version__, "code": code_version(), "python": sys.version.split()[0]}
+    return {"bench": __version__, "code": code_version(), "python": sys.version.split()[0]}
 
 
 def _import_distributed():

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from bench.config import rng
+from bench.config import ConfigError, rng
 
 LHV_DIESEL_MJ_PER_KG = 42.8  # lower heating value of Diesel fuel (EN 590 typical)
 AFS_DIESEL = 14.5  # stoichiometric air/fuel ratio of Diesel fuel (CH1.85)
@@ -59,8 +59,8 @@ class DieselAirPathParams:
 
 @dataclass(frozen=True)
 class TurboParams:
-    """Turbocharger (eqs. 4.6-4.12). Maps: CSV files in the schema of bench/engine_ci/maps.py;
-    empty: the shipped labelled-estimate maps (bench/engine_ci/data/*.csv)."""
+    """Turbocharger (eqs. 4.6-4.12). Maps: CSV files in the schema of bench/engine/diesel/maps.py;
+    empty: the shipped labelled-estimate maps (bench/engine/diesel/data/*.csv)."""
     compressor_map_csv: str = ""
     turbine_map_csv: str = ""
     inertia_kgm2: float = field(default=4.0e-5, metadata=rng(gt=0.0, hi=1.0))  # E: passenger-car turbo rotor
@@ -142,8 +142,6 @@ class DieselParams:
     exhaust: DieselExhaustParams = DieselExhaustParams()
 
     def __post_init__(self) -> None:
-        from bench.config import ConfigError
-
         a, q, egr = self.air_path, self.torque, self.egr
         if not egr.max_rate_speed_rpm < egr.zero_speed_rpm:
             raise ConfigError(f"engine.diesel.egr.max_rate_speed_rpm = {egr.max_rate_speed_rpm:g} rpm must be below "
