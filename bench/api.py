@@ -8,8 +8,8 @@
     again = bench.load_run(run.run_dir)
 
 ``run`` takes what ``bench run`` takes (an experiment name or TOML path, ``--set`` style
-``overrides`` as a mapping, parameter files, and the run options by their ``run_experiment``
-names) and returns a :class:`Run`. Bad input raises ``bench.config.ConfigError`` before anything
+``overrides`` as a mapping, parameter files, and the run options by their library names:
+``bench.run_config.RunConfig.from_options``) and returns a :class:`Run`. Bad input raises ``bench.config.ConfigError`` before anything
 is written.
 """
 
@@ -65,25 +65,29 @@ def _format_override(key: str, value: Any) -> str:
 
 def run(experiment: str = "tes_rising", overrides: Mapping[str, Any] | None = None, *,
         params_files: Iterable[str | Path] = (), out: str | Path | None = None, **options: Any) -> Run:
-    """Run an experiment and return its :class:`Run`; ``options`` are ``run_experiment``'s
-    (``speed``, ``dt_s``, ``rate_Hz``, ``duration_s``, ``can``, ``rerun``, ``logs_root``, ...)."""
-    import inspect
-
+    """Run an experiment and return its :class:`Run`; ``options`` are ``bench run``'s by their
+    library names (``speed``, ``dt_s``, ``rate_Hz``, ``duration_s``, ``can``, ``rerun``,
+    ``logs_root``, ...: ``bench.run_config.RunConfig.from_options``) and ``sinks``,
+    ``stop_event``, ``parts`` of ``bench.runner.run_experiment``."""
     from bench.params import load_params
+    from bench.run_config import OPTION_NAMES, RunConfig
     from bench.runner import run_experiment
 
-    allowed = [n for n, q in inspect.signature(run_experiment).parameters.items()
-               if q.kind is q.KEYWORD_ONLY and n not in ("out", "write_files")]
+    allowed = [n for n in OPTION_NAMES if n not in ("out", "write_files")] + list(RUN_KEYWORDS)
     if "write_files" in options:
         raise ConfigError("bench.run: write_files is not an option of bench.run (its Run is a run folder); use "
-                          "bench.runner.run_experiment(..., write_files=False) for a run without files")
+                          "bench.runner.run_experiment(params, RunConfig(write_files=False)) for a run without files")
     unknown = sorted(set(options) - set(allowed))
     if unknown:
         raise ConfigError(f"bench.run: unknown option(s) {', '.join(unknown)}; the options are {', '.join(allowed)}")
     sets = [_format_override(k, v) for k, v in (overrides or {}).items()]
     params = load_params(experiment, sets, [str(f) for f in params_files])
-    res = run_experiment(params, out=out, **options)
+    keywords = {k: options.pop(k) for k in RUN_KEYWORDS if k in options}
+    res = run_experiment(params, RunConfig.from_options(out=out, **options), **keywords)
     return load_run(res.run_dir)
+
+
+RUN_KEYWORDS = ("extensions", "sinks", "stop_event", "parts")  # bench.run's options that are run_experiment's keywords
 
 
 def load_run(path: str | Path) -> Run:

@@ -43,6 +43,7 @@ import rerun.blueprint as rrb
 from bench.config import ConfigError
 from bench.review import LAMBDA_SIGNALS, LOOP_SPEED, loop_torque, present_panels
 from bench.signals import BY_NAME
+from bench.run_extension import Opened, RunContext, RunExtension
 from bench.sinks import RunInfo
 
 log = logging.getLogger("bench.rerun")
@@ -414,3 +415,19 @@ def rrd_blueprint_views(path: Path) -> dict[str, dict]:
             elif parts[2] == "ViewContents":
                 d["contents"] = list(row.get("ViewContents:query") or [])
     return {d.get("name") or k: {"class": d.get("class"), "contents": d.get("contents", [])} for k, d in views.items()}
+
+
+class RerunRecording(RunExtension):
+    """``--rerun`` as a run extension (bench.run_extension): the mode checked before anything is
+    written; a run writing files streams to run.rrd (``save``) or the viewer."""
+
+    name = "rerun"
+
+    def check(self, run: RunContext) -> None:
+        parse_mode(run.config.rerun)
+
+    def open(self, run: RunContext) -> Opened | None:
+        if run.run_dir is None:
+            return None
+        mode = run.config.rerun
+        return Opened(sinks=[RerunSink(mode, run.run_dir / "run.rrd" if mode == "save" else None)])

@@ -1,11 +1,13 @@
-"""Running an experiment: the Bench in the real-time loop, sinks on their threads, the run folder.
+"""Running an experiment: the Bench in the real-time loop, its extensions, the run folder.
 
-``run_experiment`` is what ``bench run`` does, as a function: build the bench (bad
-configuration fails here, before anything is written), make the run folder, write
-``run.json`` (outcome ``running``), run the loop with the DAQ logger, the Rerun sink and
-the CAN bridge as asked, then (TES) analyse the bag and the stationary reference, and
-rewrite ``run.json`` with the outcome. Ctrl-C / SIGTERM / an exception still close every
-sink, so the files are readable and ``run.json`` says how the run ended.
+``run_experiment(params, config)`` is what ``bench run`` does, as a function: check the run's
+options (``bench.run_config.RunConfig``), build the bench (bad configuration fails here, before
+anything is written), check the run extensions it asks for (``bench.extensions``: the DAQ files,
+CAN, XCP, Rerun, the reports ...), make the run folder, write ``run.json`` (outcome ``running``),
+open the extensions (their loop tasks and sinks), run the loop, close the extensions in the
+reverse order and rewrite ``run.json`` with the outcome and what they reported. Ctrl-C / SIGTERM
+/ an exception still close every sink and extension, so the files are readable and ``run.json``
+says how the run ended. The runner imports no extension's module: the registry names them.
 """
 
 from __future__ import annotations
@@ -14,22 +16,27 @@ import dataclasses
 import math
 import os
 import threading
-import warnings
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Sequence
 
 import numpy as np
 
-from bench import config
-from bench.config import ConfigError
-from bench.daq import DaqLogger, make_run_dir, write_run_json
-from bench.daq.run_folder import RESERVE_NAME, foreign_files, read_run_json, run_status
-from bench.dyno import Bench
-from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, _steps_per, handle_stop_signals
-from bench.params import BenchParams
+from bench import rt as rt_opts
 from bench import signals as catalogue
+from bench.config import ConfigError, to_dict
+from bench.daq import make_run_dir, write_run_json
+from bench.daq.run_folder import RESERVE_NAME, foreign_files, read_run_json, run_status
+from bench.dyno import Bench, Recorder
+from bench.experiments import ExperimentParams
+from bench.extensions import asked
+from bench.loop import BLOCK_SEGMENT, BlockTask, LoopResult, RealTimeLoop, SinkRunner, Task, _steps_per, \
+    handle_stop_signals
+from bench.params import BenchParams
+from bench.run_config import RunConfig
+from bench.run_extension import ExtraSinks, Opened, Report, RunContext, RunExtension
 from bench.sinks import RunInfo, Sink
 
 
@@ -45,52 +52,22 @@ class RunResult:
     reason: str | None = None
     warnings: list[str] = field(default_factory=list)  # what a reader of the results must know (also in run.json)
     exit_code: int = 0  # for the CLI: 0 completed, 1 failed, 128 + signal number (130 without a signal) interrupted
-
-
-class _Stats:
-    """Running summary of a few signals (lambda excursion, torque reached) over the run's steps.
-
-    The bench's step keeps the extremes (``Bench.summary``, since the bench's reset), so they
-    cover every physics step whether the loop runs step by step or in runs of steps."""
-
-    def __init__(self, bench: Bench) -> None:
-        self.bench = bench
-
-    def as_dict(self) -> dict[str, Any]:
-        d = self.bench.summary
-        if "hybrid" in self.bench.parts:  # issue 16: the drive cycle's figures
-            d = {**d, "cycle": self.bench.parts["hybrid"].report()}
-        return d
-
-
-def stationary_reference(params: BenchParams, dt_s: float) -> dict[str, float]:
-    """The TES stationary column: the mean operating point (signal generator offset) held still,
-    read by the continuous analyser once settled (thesis Tables 6.1/6.2)."""
-    exp = dataclasses.replace(params.experiment, kind="stationary", throttle_deg=params.signal_generator.offset,
-                              duration_s=params.experiment.stationary_reference_s)
-    b = Bench(dataclasses.replace(params, experiment=exp))
-    n = int(round(exp.duration_s / dt_s))
-    b.advance(0, n, dt_s)  # step k from t = k * dt_s
-    readings = [r for _, r in b.analyzer.readings()]
-    tail = readings[-5:] if readings else [b.analyzer.outputs()]
-    keys = ("co_pct", "co2_pct", "hc_ppm", "nox_ppm", "o2_pct")
-    return {k: float(np.mean([r[f"analyzer.{k}"] for r in tail])) for k in keys}
+    lines: list[str] = field(default_factory=list)  # what the extensions give `bench run`'s summary to print
+    reports: dict[str, Report] = field(default_factory=dict)  # each extension's report, by name
 
 
 DT_MIN_S, DT_MAX_S = 1e-6, 0.05  # --dt: the physics step's allowed range
 
 
 def _duration_limit_s() -> float:
-    from bench.experiments import ExperimentParams
-
     return float(next(f for f in dataclasses.fields(ExperimentParams) if f.name == "duration_s").metadata["max"])
 
 
-def check_run_options(params: BenchParams, *, speed, dt_s: float, rate_Hz: float | None, duration_s: float | None,
-                      can: str | None, rerun: str, can_bitrate: int | None = None):
-    """The run's options checked (ConfigError naming the option and what is allowed; a CAN
-    interface is opened once and closed); returns the logging rate, the duration and the CAN
-    configuration (None without ``can``)."""
+def check_run_options(params: BenchParams, *, speed, dt_s: float, rate_Hz: float | None,
+                      duration_s: float | None) -> tuple[float, float]:
+    """The run's own options checked (ConfigError naming the option and what is allowed): the
+    step, the logging rate, the duration, the pace; returns the logging rate and the duration.
+    (The extensions check their own options: bench.run_extension.)"""
     if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and DT_MIN_S <= dt_s <= DT_MAX_S):
         raise ConfigError(f"--dt {dt_s!r}: must be at least {DT_MIN_S:g} s and at most {DT_MAX_S:g} s (1 ms default, "
                           "10 ms as in the thesis)")
@@ -115,18 +92,7 @@ def check_run_options(params: BenchParams, *, speed, dt_s: float, rate_Hz: float
         raise ConfigError(f"--duration {duration!r}: must be > 0 s and at most {limit:g} s (experiment.duration_s "
                           "has the same limit)")
     RealTimeLoop._parse_speed(speed)
-    if rerun != "off":  # (bench.rerun_sink imports rerun: ~0.35 s a run without Rerun need not pay)
-        from bench.rerun_sink import parse_mode
-
-        parse_mode(rerun)
-    can_config = None
-    if can is not None:
-        from bench.can.interfaces import open_check
-
-        can_config = open_check(can, can_bitrate)  # bad spec, bit rate or an interface that cannot open
-    elif can_bitrate is not None:
-        raise ConfigError(f"--can-bitrate {can_bitrate}: needs --can (the interface it is the bit rate of)")
-    return rate, duration, can_config
+    return rate, duration
 
 
 def check_out(out: Path | str | None, overwrite: bool) -> None:
@@ -206,27 +172,6 @@ class _SpeedRange:
                 "not measured")
 
 
-def _empty_bag_warning(bench: Bench, params: BenchParams) -> str | None:
-    """Why a TES run's bag stayed empty (the valve never opened), so an empty table is not read as a result."""
-    trig = bench.parts.get("trigger")
-    if bench.tes is None or trig is None or trig.fire_times_s:
-        return None
-    h = params.tes.hysteresis_kPa
-    swing = trig.max_kPa - trig.min_kPa
-    seen = f"{trig.min_kPa:.2f}-{trig.max_kPa:.2f} kPa, a swing of {swing:.2f} kPa"
-    if not trig.enabled:
-        why = "the trigger was switched off (CAN valve command) and no manual opening came"
-    elif trig.period_s is None:
-        why = f"the trigger never learned the load cycle's period (manifold pressure {seen})"
-    elif not trig.armed:
-        why = (f"the trigger never armed: the manifold pressure ({seen}) did not swing more than twice "
-               f"tes.hysteresis_kPa ({2 * h:g} kPa)")
-    else:
-        why = (f"the manifold pressure never crossed the trigger level {trig.level_kPa:.2f} kPa on the {trig.edge} "
-               f"edge while armed (pressure {seen}; a longer run may)")
-    return f"the TES bag is empty: the valve never opened: {why}; the bag table holds no sample"
-
-
 class RunFailed(Exception):
     """The run could not start for a reason of the machine, not of its options (a full disk):
     ``bench run`` says so and exits 1."""
@@ -255,111 +200,70 @@ def _remove_unstarted(run_dir: Path, created: bool) -> None:
             pass
 
 
-def _abandon(exc: BaseException, runners, bridge, xcp_server, realtime) -> None:
-    """Close what a run that failed before its loop had opened."""
-    from bench import rt as rt_opts
-
-    for r in runners:
-        try:
-            r.close("failed")
-        except Exception:  # noqa: BLE001 - the first error is the one to report
-            pass
-    for thing in (bridge, xcp_server):
-        if thing is not None:
-            try:
-                thing.close()
-            except Exception:  # noqa: BLE001
-                pass
-    if realtime is not None:
-        rt_opts.restore(realtime)
+def _close_quietly(close, *args) -> None:
+    """Close what a run that failed before its loop had opened (the first error is the one raised)."""
+    try:
+        close(*args)
+    except Exception:  # noqa: BLE001 - the first error is the one to report
+        pass
 
 
-def run_experiment(
-    params: BenchParams,
-    *,
-    out: Path | str | None = None,
-    logs_root: Path | str = "logs",
-    speed: str | float = "fast",
-    dt_s: float = 1e-3,
-    rate_Hz: float | None = None,
-    duration_s: float | None = None,
-    can: str | None = None,
-    can_bitrate: int | None = None,
-    rerun: str = "off",
-    write_files: bool = True,
-    extra_sinks: tuple[Sink, ...] = (),
-    stop_event: threading.Event | None = None,
-    on_step: Callable[[float, dict[str, float]], None] | None = None,
-    parts: tuple | None = None,
-    overwrite: bool = False,
-    status: bool = False,
-    rt_priority: int | None = None,
-    cpu: int | None = None,
-    lock_memory: bool = False,
-    xcp: str | None = None,
-    xcp_seed_key=None,
-    replay_calibration: Path | str | list | None = None,
-    on_xcp: Callable[[Any], None] | None = None,
-) -> RunResult:
-    """What ``bench run`` does (module docstring); ``parts``: a registry other than
-    ``bench.parts.PARTS`` (a bench with parts of your own); ``overwrite``: an ``out`` folder that
-    holds an earlier run is cleared first (else it is an error); ``status``: a status line on
-    stderr (bench.status); ``rt_priority``, ``cpu``, ``lock_memory``: SCHED_FIFO priority, CPU
-    affinity and mlockall for the loop's thread where permitted (bench.rt; recorded in run.json);
-    ``xcp``: an XCP slave (``udp[:PORT]``, ``udp:HOST:PORT``, ``can`` on the ``can`` bus; bench.xcp)
-    with ``xcp_seed_key`` (a bench.xcp.seedkey plug-in: calibration locked until UNLOCK) and
-    ``on_xcp(server)`` called once it listens; ``replay_calibration``: a run folder (or its
-    calibration events) whose recorded calibration changes are applied at their times."""
+def _merge(into: dict[str, Any], entries: dict[str, Any]) -> None:
+    """An extension's entries into a run.json section (two reports on one entry: both, merged)."""
+    for k, v in entries.items():
+        if isinstance(into.get(k), dict) and isinstance(v, dict):
+            into[k].update(v)
+        else:
+            into[k] = v
+
+
+def run_experiment(params: BenchParams, config: RunConfig | None = None, *, parts: tuple | None = None,
+                   extensions: Sequence[RunExtension] = (), sinks: Sequence[Sink] = (),
+                   stop_event: threading.Event | None = None) -> RunResult:
+    """What ``bench run`` does (module docstring), with the options of ``config`` (default:
+    ``RunConfig()``, a fast run writing a run folder under logs/). ``parts``: a registry other
+    than ``bench.parts.PARTS`` (a bench with parts of your own); ``extensions``: run extensions
+    of the caller (bench.run_extension), composed after the registry's; ``sinks``: more sinks fed
+    with the logged samples; ``stop_event``: set it to end the run early (outcome
+    ``interrupted``)."""
+    if config is None:
+        config = RunConfig()
+    elif not isinstance(config, RunConfig):
+        raise ConfigError(f"run_experiment: config {config!r} is not a bench.run_config.RunConfig "
+                          "(RunConfig.from_options(speed=..., duration_s=...) makes one from bench run's options)")
     exp = params.experiment
-    from bench import rt as rt_opts
-
-    rt_opts.check(rt_priority, cpu)
+    dt_s, out = config.dt_s, config.out
+    rt = config.realtime
+    rt_opts.check(rt.priority, rt.cpu)
     # every option is checked before anything is written (SPEC 14)
-    rate, duration, can_config = check_run_options(params, speed=speed, dt_s=dt_s, rate_Hz=rate_Hz,
-                                                   duration_s=duration_s, can=can, rerun=rerun, can_bitrate=can_bitrate)
+    rate, duration = check_run_options(params, speed=config.speed, dt_s=dt_s, rate_Hz=config.rate_Hz,
+                                       duration_s=config.duration_s)
     try:
         params = dataclasses.replace(params, daq=dataclasses.replace(params.daq, rate_Hz=rate))
     except ConfigError as e:  # (the DAQ's own checks of its rate)
-        raise ConfigError(f"--rate {rate:g} Hz: {e}" if rate_Hz is not None else str(e)) from None
+        raise ConfigError(f"--rate {rate:g} Hz: {e}" if config.rate_Hz is not None else str(e)) from None
     bench = Bench(params) if parts is None else Bench(params, parts)  # bad configuration fails here
     bench.check_step(dt_s)  # a step too large for the fastest time constant fails here
-    xcp_server = replay = None
-    if xcp is not None:  # (bad --xcp options fail here, before anything is written)
-        from bench.xcp.server import XcpServer
-        from bench.xcp.transport import parse_spec
-
-        if parse_spec(xcp)[0] == "can":
-            if can_config is None:
-                raise ConfigError("--xcp can: needs --can (XCP on CAN travels on the bus the CAN bridge has open)")
-        else:  # the UDP port is bound now: a port in use is an error before the run folder exists
-            xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, seed_key=xcp_seed_key)
-    elif xcp_seed_key is not None:
-        raise ConfigError("--xcp-key: needs --xcp (it locks the XCP slave's calibration)")
-    runners: list[SinkRunner] = []
-    bridge = run_dir = realtime = None
+    run = RunContext(params=params, config=config, bench=bench, rate_Hz=rate, duration_s=duration,
+                     run_record=config.run_record(rate, duration), new_bench=Bench)
+    exts: list[RunExtension] = [*asked(config, bench), *extensions, *([ExtraSinks(sinks)] if sinks else [])]
+    abandon = ExitStack()  # what closes the run's pieces if it fails before its loop runs (last first)
+    groups: list[list[SinkRunner]] = []  # each opened extension's sink runners
+    opened: list[tuple[RunExtension, Opened]] = []
+    run_dir = realtime = cfg = start = None
     running = False  # run.json says "running"
     out_existed = out is not None and Path(out).exists()
     try:
-        if replay_calibration is not None:
-            from bench.xcp.record import Replay, check_same_configuration, load_run_calibration
-
-            if isinstance(replay_calibration, list):
-                events = replay_calibration
-            else:  # (a run folder with a readable run.json and its record, else a ConfigError)
-                events, recorded = load_run_calibration(replay_calibration)
-                check_same_configuration(recorded, config.to_dict(params), dt_s, str(replay_calibration))
-            replay = Replay(bench, events, dt_s)
-        if write_files:
-            check_out(out, overwrite)
-            if not params.daq.files:
-                warnings.warn("daq.files is empty: this run writes no measurement file (only run.json)",
-                              UserWarning, stacklevel=2)
+        for ext in exts:  # (bad options of an extension fail here, before anything is written)
+            abandon.callback(_close_quietly, ext.close, run, "failed")  # (a check may hold a resource)
+            ext.check(run)
+            run.extensions[ext.name] = ext
+        if config.write_files:
+            check_out(out, config.overwrite)
         start = datetime.now(timezone.utc)
-        run_dir = _make_run_dir(out, exp.name, logs_root, start) if write_files else None
-        cfg = config.to_dict(params)
-        cfg["run"] = {"speed": str(speed), "dt_s": dt_s, "rate_Hz": rate, "requested_duration_s": duration,
-                      "duration_from": "--duration" if duration_s is not None else "experiment.duration_s",
-                      "can": can_config.describe() if can_config is not None else None, "rerun": rerun}
+        run_dir = _make_run_dir(out, exp.name, config.logs_root, start) if config.write_files else None
+        cfg = to_dict(params)
+        cfg["run"] = run.run_record
         if run_dir is not None:
             try:
                 write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
@@ -369,19 +273,6 @@ def run_experiment(
                 raise RunFailed(f"cannot write {run_dir / 'run.json'}: {e.strerror or e}; the run did not start "
                                 "and its folder was removed") from None
             running = True
-        if can_config is not None:
-            from bench.can.bridge import CanBridge
-
-            bridge = CanBridge(can_config, blf_path=run_dir / "can.blf" if run_dir is not None else None)
-        if xcp_server is None and xcp is not None:  # on the CAN bridge's bus
-            from bench.xcp.server import XcpServer
-
-            xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, bridge=bridge, seed_key=xcp_seed_key)
-        if xcp is not None:
-            cfg["run"]["xcp"] = xcp
-        if replay is not None:
-            cfg["run"]["replay_calibration"] = (str(replay_calibration) if not isinstance(replay_calibration, list)
-                                                else "events")
 
         # the logged signals in catalogue order; the 1 Hz analyser ones appear after its first reading
         analyzer = tuple(s.name for s in catalogue.SIGNALS if s.name.startswith("analyzer."))
@@ -390,31 +281,20 @@ def run_experiment(
                          ) + analyzer + ("loop.jitter_us", "loop.overruns")
         info = RunInfo(run_dir=run_dir, experiment=exp.name, seed=params.seed, dt_s=dt_s, rate_Hz=rate,
                        channels=channels, config=cfg, meta={"start_time_utc": start.isoformat()})
-        sinks: list[Sink] = []
-        if run_dir is not None:
-            sinks.append(DaqLogger(params.daq))
-            if rerun != "off":
-                from bench.rerun_sink import RerunSink
-
-                sinks.append(RerunSink(rerun, run_dir / "run.rrd" if rerun == "save" else None))
-        sinks.extend(extra_sinks)
-        cycle_samples = None  # issue 16: the drive cycle's PNG from the logged samples
-        if run_dir is not None and "hybrid" in bench.parts:
-            from bench.hybrid.report import PLOT_SIGNALS
-            from bench.sweep.grid import SampleCollector
-
-            cycle_samples = SampleCollector(PLOT_SIGNALS)
-            sinks.append(cycle_samples)
+        run.run_dir, run.info = run_dir, info
+        for ext in exts:
+            opened.append((ext, ext.open(run) or Opened()))
         stop = stop_event or threading.Event()
         # fast mode waits for a sink (nothing dropped, memory bounded); real time never does. A
         # sink's write error (full disk) sets `stop`: the run ends "failed" (below)
-        fast = str(speed) == "fast"
-        runners = [SinkRunner(s, maxsize=2_000 if fast else 100_000, overflow="block" if fast else "drop",
-                              stop_event=stop) for s in sinks]
+        fast = str(config.speed) == "fast"
+        for _, o in opened:
+            groups.append([SinkRunner(s, maxsize=2_000 if fast else 100_000, overflow="block" if fast else "drop",
+                                      stop_event=stop) for s in o.sinks])
+        runners = [r for g in groups for r in g]
         for r in runners:
+            abandon.callback(_close_quietly, r.close, "failed")
             r.open(info)
-
-        stats = _Stats(bench)
 
         speed_range = _SpeedRange(bench)
 
@@ -423,54 +303,32 @@ def run_experiment(
             for r in runners:
                 r.put(t_s, s)
 
+        before = tuple(o.before_step for _, o in opened if o.before_step is not None)
+        after = tuple(o.after_step for _, o in opened if o.after_step is not None)
+
         def step(t_s: float, dt: float) -> dict[str, float]:
-            if bridge is not None:
-                for cmd in bridge.poll(t_s):
-                    bench.apply_command(cmd, t_s)
+            for hook in before:
+                hook(t_s)
             s = bench.step(t_s, dt)
-            if on_step is not None:
-                on_step(t_s, s)
+            for hook in after:
+                hook(t_s, s)
             return s
 
         def advance(k_start: int, k_end: int, steps_per_s: float, dt: float, record=None) -> dict[str, float]:
             return bench.advance(k_start, k_end, dt, steps_per_s=steps_per_s, record=record)
 
-        tasks = [Task("log", 1.0 / rate, log_task)]
-        if bridge is not None:
-            bridge.open()
-            control = bench.control
-
-            def publish(t: float, s: dict[str, float]) -> None:  # (the throttle's source is the CAN status too)
-                bridge.publish(t, {**s, "throttle.source": float(control.state.source)})
-
-            tasks.append(Task("can", dt_s, publish))
-        if xcp_server is not None:
-            tasks.append(xcp_server.task())
-        if replay is not None:
-            tasks.append(Task("replay_calibration", dt_s, replay.on_step))
-        status_line = None
-        if status:
-            from bench.status import StatusLine
-
-            extra = (lambda: {**bridge.health, "can.tx_frames": bridge.tx_frames}) if bridge is not None else None
-            status_line = StatusLine(duration, extra=extra)
-            # at the log rate, at most 10 Hz of simulated time (a multiple of the step)
-            every_s = max(1.0 / rate, dt_s * max(1, round(0.1 / dt_s)))
-            tasks.append(Task("status", every_s, status_line.update))
+        tasks = [Task("log", 1.0 / rate, log_task)] + [t for _, o in opened for t in o.tasks]
         # the initial sample (t = 0, the steady state of the first operating point)
         first = dict(bench.last)
         first["loop.jitter_us"] = 0.0
         first["loop.overruns"] = 0.0
         log_task(0.0, first)
-        # fast mode without per-step hooks (CAN polling, on_step): the bench runs the steps between
-        # two loop tasks in one call (same values, see Bench.advance)
-        per_step = bridge is not None or on_step is not None or xcp_server is not None or replay is not None
+        # fast mode without per-step hooks (CAN polling, XCP, on_step): the bench runs the steps
+        # between two loop tasks in one call (same values, see Bench.advance)
+        per_step = bool(before or after) or any(o.per_step for _, o in opened)
         block = None
-        if not per_step and str(speed) == "fast":
+        if not per_step and fast:
             # fast mode: the compiled loop records the logged samples itself, handed over in blocks
-            from bench.dyno import Recorder
-            from bench.loop import BLOCK_SEGMENT, BlockTask
-
             every = tasks[0]
             n_every = max(1, round(1.0 / (rate * dt_s)))
             recorder = Recorder(bench, n_every, BLOCK_SEGMENT // n_every + 1)
@@ -485,15 +343,15 @@ def run_experiment(
 
             tasks = tasks[1:]
             block = BlockTask(every.name, every.period_s, log_block, recorder)
-        loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop,
+        loop = RealTimeLoop(step, dt_s, speed=config.speed, tasks=tasks, duration_s=duration, stop_event=stop,
                             advance=None if per_step else advance, block=block)
-        realtime = rt_opts.apply(rt_priority, cpu, lock_memory)
-        if xcp_server is not None:
-            xcp_server.start()
-            if on_xcp is not None:
-                on_xcp(xcp_server)
+        realtime = rt_opts.apply(rt.priority, rt.cpu, rt.lock_memory)
+        abandon.callback(_close_quietly, rt_opts.restore, realtime)
+        for _, o in opened:
+            if o.start is not None:
+                o.start()
     except BaseException as exc:  # nothing may stay open, nor run.json say "running"
-        _abandon(exc, runners, bridge, xcp_server, realtime)
+        abandon.close()
         if running:
             try:
                 write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
@@ -502,6 +360,7 @@ def run_experiment(
             except OSError:
                 pass  # (the error being raised says what went wrong)
         raise
+    abandon.pop_all()  # the loop runs: from here on the run closes its pieces itself (below)
     signals = handle_stop_signals(stop)  # SIGINT/SIGTERM/SIGHUP: "interrupted"; kept until run.json is written
     try:
         result = loop.run()
@@ -511,90 +370,62 @@ def run_experiment(
     finally:
         signals.hold()  # a repeated signal while the files close is counted, not raised
         rt_opts.restore(realtime)
-        if status_line is not None:
-            status_line.close()
 
     # what the run covered (the configured experiment stays in configuration.experiment)
     cfg["run"]["duration_s"] = result.sim_time_s
     cfg["run"]["duration_note"] = ("simulated seconds this run covered; configuration.experiment.duration_s is the "
                                    "experiment as configured"
-                                   + (f", which --duration {duration:g} s replaced" if duration_s is not None else ""))
-    bag = None
+                                   + (f", which --duration {duration:g} s replaced"
+                                      if config.duration_s is not None else ""))
     outcome, reason = result.outcome, result.reason
     if outcome == "interrupted" and signals.signal:
         reason = signals.reason
     fatal = next((r.fatal for r in runners if r.fatal), None)
     if fatal:
         outcome, reason = "failed", fatal
+    reports: list[tuple[str, Report]] = []
     try:
-        if bench.tes is not None and outcome == "completed":
-            from bench.tes_valve import write_bag_json
-
-            transient = bench.analyzer.analyze_bag(bench.tes.bag)
-            reference = stationary_reference(params, dt_s)
-            extra = {"experiment": exp.name, "stationary_throttle_deg": params.signal_generator.offset,
-                     "speed_rpm": exp.speed_rpm}
-            if run_dir is not None:
-                bag = write_bag_json(run_dir / "bag.json", bench.tes, transient=transient, stationary=reference,
-                                     extra=extra)
-            else:
-                from bench.tes_valve.report import bag_report
-
-                bag = bag_report(bench.tes, transient=transient, stationary=reference, extra=extra)
-    except Exception as exc:  # the bag analysis failing must still leave the run described
-        outcome, reason = "failed", f"bag analysis: {type(exc).__name__}: {exc}"
+        # the extensions close last-opened first, each just after its sinks (they see the outcome so far)
+        for (ext, _), group in reversed(list(zip(opened, groups))):
+            for r in group:
+                r.close(outcome)
+            try:
+                report = ext.close(run, outcome) or Report()
+            except Exception as exc:  # noqa: BLE001 - one extension failing to report must leave the run described
+                report = Report(sinks={ext.name: {"error": f"{type(exc).__name__}: {exc}"}})
+            if report.failed:
+                outcome, reason = "failed", report.failed
+            reports.append((ext.name, report))
     finally:
-        run_warnings = [w for w in (speed_range.warning(stats.as_dict()),
-                                    _empty_bag_warning(bench, params) if outcome == "completed" else None) if w]
-        sink_stats = {}
-        for r in runners:
-            r.close(outcome)
-            sink_stats[r.sink.name] = r.stats()
+        reports.reverse()  # (in the opening order)
+        summary = dict(bench.summary)
+        sink_stats = {r.sink.name: r.stats() for r in runners}
+        extra_json: dict[str, Any] = {}
+        run_warnings = [w for w in (speed_range.warning(summary),) if w]
+        lines: list[str] = []
+        results: dict[str, Any] = {}
+        for _, report in reports:
+            summary.update(report.summary)
+            _merge(sink_stats, report.sinks)
+            _merge(extra_json, report.run_json)
+            run_warnings += report.warnings
+            lines += report.lines
+            results.update(report.results)
         fatal = next((r.fatal for r in runners if r.fatal), None)
         if fatal and outcome != "failed":  # a write error while closing the files
             outcome, reason = "failed", fatal
-        calibration = None
-        if xcp_server is not None:
-            xcp_server.close()
-            sink_stats["xcp"] = xcp_server.report()
-            calibration = xcp_server.calibration_log
-        if replay is not None:
-            calibration = (calibration or []) + replay.calibration_log
-        if bridge is not None:
-            bridge.close()
-            sink_stats["can"] = {**bridge.health, "stats": bridge.stats()}
-        if calibration and run_dir is not None and (run_dir / "measurement.mf4").is_file():
-            from bench.xcp.calibration import characteristics
-            from bench.xcp.record import write_mdf_group
-
-            try:
-                write_mdf_group(run_dir / "measurement.mf4", calibration, [c.name for c in characteristics(bench)])
-            except Exception as exc:  # noqa: BLE001 - run.json still holds the record
-                sink_stats.setdefault("xcp", {})["mdf_error"] = f"{type(exc).__name__}: {exc}"
-        if cycle_samples is not None:  # issue 16
-            from bench.hybrid.report import plot_cycle
-
-            try:
-                t_c, cols_c = cycle_samples.arrays()
-                if len(t_c):
-                    plot_cycle(run_dir / "cycle.png", t_c, cols_c, bench.parts["hybrid"].report())
-            except Exception as exc:  # noqa: BLE001 - the run stays described without its plot
-                sink_stats["cycle_plot"] = {"error": f"{type(exc).__name__}: {exc}"}
         if run_dir is not None:
             try:
                 write_run_json(run_dir, experiment=exp.name, config=cfg, seed=params.seed, start_time_utc=start,
                                outcome=outcome, reason=reason,
                                extra={"loop": {**result.as_dict(), "realtime": realtime.as_dict()},
-                                      "summary": stats.as_dict(), "sinks": sink_stats,
-                                      "faults": bench.parts["faults"].report(),
-                                      **({"catalyst": bench.parts["catalyst"].report()}
-                                         if "catalyst" in bench.parts else {}),
-                                      **({"calibration": calibration} if calibration is not None else {}),
+                                      "summary": summary, "sinks": sink_stats, **extra_json,
                                       "warnings": run_warnings,
                                       "sink_status": {k: v for k, v in info.meta.items() if k != "start_time_utc"}})
             except OSError as e:  # (its reserve is gone: the disk filled otherwise): the run's end is unknown
                 outcome, reason = "failed", (f"{reason}; " if reason else "") + f"run.json's end not written: {e}"
         signals.restore()
     code = 0 if outcome == "completed" else 1 if outcome == "failed" else (signals.exit_code or 130)
-    return RunResult(run_dir=run_dir, loop=result, bench=bench, summary=stats.as_dict(), bag=bag,
-                     sink_stats=sink_stats, outcome=outcome, reason=reason, exit_code=code, warnings=run_warnings)
+    return RunResult(run_dir=run_dir, loop=result, bench=bench, summary=summary, bag=results.get("bag"),
+                     sink_stats=sink_stats, outcome=outcome, reason=reason, exit_code=code, warnings=run_warnings,
+                     lines=lines, reports=dict(reports))

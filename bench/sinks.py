@@ -17,9 +17,12 @@ Other exceptions from a sink are recorded and the run goes on without that sink.
 from __future__ import annotations
 
 import errno as _errno
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Protocol, runtime_checkable
+from typing import Any, Mapping, Protocol, Sequence, runtime_checkable
+
+import numpy as np
 
 # errors of the storage itself: no sink can go on writing after one of these
 STORAGE_ERRNOS = frozenset(
@@ -81,3 +84,43 @@ class Sink(Protocol):
     def write(self, t_s: float, values: Mapping[str, float]) -> None: ...
 
     def close(self, outcome: str) -> None: ...
+
+
+class SampleCollector:
+    """A sink keeping the logged samples of a few signals in memory (with ``write_block``, the
+    compiled loop's blocks); ``arrays()`` -> times, {signal: values} (the sweeps' metrics, the
+    drive cycle's plot)."""
+
+    name = "sweep-samples"
+
+    def __init__(self, signals: Sequence[str]) -> None:
+        self.signals = tuple(dict.fromkeys(signals))
+        self._t: list[np.ndarray] = []
+        self._cols: list[np.ndarray] = []
+
+    def open(self, run) -> None:
+        self._t, self._cols = [], []
+
+    def write(self, t_s: float, values: Mapping[str, float]) -> None:
+        self._t.append(np.array([t_s]))
+        self._cols.append(np.array([[values.get(s, math.nan) for s in self.signals]], dtype=float))
+
+    def write_block(self, times, names, rows) -> None:
+        idx = {n: i for i, n in enumerate(names)}
+        take = [idx.get(s) for s in self.signals]
+        out = np.full((len(times), len(take)), math.nan)
+        for j, i in enumerate(take):
+            if i is not None:
+                out[:, j] = rows[:, i]
+        self._t.append(np.asarray(times, dtype=float))
+        self._cols.append(out)
+
+    def close(self, outcome: str) -> None:
+        pass
+
+    def arrays(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        if not self._t:
+            return np.zeros(0), {s: np.zeros(0) for s in self.signals}
+        t = np.concatenate(self._t)
+        cols = np.concatenate(self._cols)
+        return t, {s: cols[:, j] for j, s in enumerate(self.signals)}

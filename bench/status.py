@@ -4,6 +4,10 @@ overruns, CAN frames received/sent, bag fill.
 On a terminal it is one line rewritten in place about twice a second; otherwise (a log file, a
 pipe, CI) a plain line every ``plain_every_s`` of wall time, so logs stay readable. ``--quiet``
 turns it off. It writes to stderr: stdout keeps the run's summary.
+
+:class:`StatusExtension` is the line as a run extension (bench.run_extension, ``RunConfig.status``):
+a loop task updates it; the other extensions' ``status_values()`` (the CAN bridge's frame
+counts) are shown in it.
 """
 
 from __future__ import annotations
@@ -11,6 +15,9 @@ from __future__ import annotations
 import sys
 import time
 from typing import Callable, Mapping, TextIO
+
+from bench.loop import Task
+from bench.run_extension import Opened, RunContext, RunExtension
 
 
 class StatusLine:
@@ -55,3 +62,26 @@ class StatusLine:
         if self.tty and self.lines:
             self.stream.write("\n")
             self.stream.flush()
+
+
+class StatusExtension(RunExtension):
+    name = "status"
+
+    def __init__(self) -> None:
+        self.line: StatusLine | None = None
+
+    def open(self, run: RunContext) -> Opened:
+        sources = [e for e in run.extensions.values()
+                   if type(e).status_values is not RunExtension.status_values]
+
+        def extra() -> dict[str, float]:
+            return {k: v for e in sources for k, v in e.status_values().items()}
+
+        self.line = StatusLine(run.duration_s, extra=extra if sources else None)
+        # at the log rate, at most 10 Hz of simulated time (a multiple of the step)
+        every_s = max(1.0 / run.rate_Hz, run.dt_s * max(1, round(0.1 / run.dt_s)))
+        return Opened(tasks=[Task("status", every_s, self.line.update)])
+
+    def close(self, run: RunContext, outcome: str) -> None:
+        if self.line is not None:
+            self.line.close()

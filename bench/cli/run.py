@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 from typing import Any
 
 from bench.config import ConfigError
+from bench.run_extension import fmt as _f
 
 DEFAULT_EXPERIMENT = "tes_rising"
 
@@ -75,10 +75,6 @@ def configure_logging(level: str) -> None:
     logging.captureWarnings(False)
 
 
-def _f(v: float, fmt: str = ".3f") -> str:
-    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
-
-
 def _seed_key(spec: str | None):
     if spec is None:
         return None
@@ -122,18 +118,20 @@ _ABSENT = object()
 
 def main(args: argparse.Namespace) -> int:
     from bench.params import load_params
+    from bench.run_config import RunConfig
     from bench.runner import RunFailed, run_experiment
 
     configure_logging(args.log_level)
     params = load_params(args.experiment, args.set, args.params)
     check_option_conflicts(args)
+    config = RunConfig.from_options(
+        out=args.out, logs_root=args.logs, speed=args.speed, dt_s=args.dt, rate_Hz=args.rate,
+        duration_s=args.duration, can=args.can, rerun=args.rerun, can_bitrate=args.can_bitrate,
+        overwrite=args.overwrite, status=not args.quiet, rt_priority=args.rt_priority, cpu=args.cpu,
+        lock_memory=args.lock_memory, xcp=args.xcp, xcp_seed_key=_seed_key(args.xcp_key),
+        replay_calibration=args.replay_calibration, on_xcp=None if args.quiet else _announce_xcp)
     try:
-        res = run_experiment(params, out=args.out, logs_root=args.logs, speed=args.speed, dt_s=args.dt,
-                             rate_Hz=args.rate, duration_s=args.duration, can=args.can, rerun=args.rerun,
-                             can_bitrate=args.can_bitrate, overwrite=args.overwrite, status=not args.quiet,
-                             rt_priority=args.rt_priority, cpu=args.cpu, lock_memory=args.lock_memory,
-                             xcp=args.xcp, xcp_seed_key=_seed_key(args.xcp_key),
-                             replay_calibration=args.replay_calibration, on_xcp=None if args.quiet else _announce_xcp)
+        res = run_experiment(params, config)
     except RunFailed as exc:
         print(f"bench run: error: {exc}", file=sys.stderr)
         return 1
@@ -160,31 +158,8 @@ def _print_summary(args: argparse.Namespace, params, res, outcome: str, reason: 
     print(f"  torque: final {_f(s['torque_final_Nm'], '.1f')} Nm, max {_f(s['torque_max_Nm'], '.1f')} Nm; "
           f"speed {_f(s['speed_min_rpm'], '.0f')}-{_f(s['speed_max_rpm'], '.0f')} rpm"
           + ("; ENGINE STALLED" if s["stalled"] else ""))
-    cat = res.bench.parts.get("catalyst") if res.bench is not None else None
-    if cat is not None:  # SPEC 20: light-off and the storage the post-cat sensor's delay shows
-        r = cat.report()
-
-        def measured(key: str, fmt: str, unit: str) -> str:  # a value, or why there is none
-            return f"not measured: {r['not_measured'][key]}" if r[key] is None else f"{r[key]:{fmt}} {unit}"
-
-        print(f"  catalyst: brick {_f(r['brick_temperature_C'], '.0f')} degC, oxygen storage fill "
-              f"{_f(r['oxygen_storage_fill'], '.2f')}; light-off (CO conversion 50 %) "
-              + ("at " if r["lightoff_s"] is not None else "") + measured("lightoff_s", ".1f", "s"))
-        print(f"  catalyst: oxygen storage capacity {r['oxygen_storage_capacity_g']:.3f} g O2 (parameter); measured "
-              f"from the post-cat sensor's delay: lean step {measured('measured_storage_lean_g', '.3f', 'g')}, "
-              f"rich step {measured('measured_storage_rich_g', '.3f', 'g')}")
-        print("  catalyst over the run: conversion CO {}, HC {}, NOx {}; tailpipe CO {} mg/s, HC {} mg/s (C1), NOx {} mg/s "
-              "(as NO)".format(*(_f(r[f"{g}_run_conversion"], ".4f") for g in ("co", "hc", "nox")),
-                               *(_f(r[f"tailpipe_{g}_mgps"], ".2f") for g in ("co", "hc", "nox"))))
-    if res.bench is not None and "hybrid" in res.bench.parts:  # issue 16: the drive cycle's figures
-        from bench.hybrid.report import format_cycle
-
-        print(format_cycle(res.bench.parts["hybrid"].report()))
-    if res.bag is not None:
-        from bench.tes_valve.report import format_report
-
-        where = "after the catalyst" if params.tes.sample_point == "post_cat" else "before the catalyst"
-        print(format_report(res.bag, title=f"TES bag, {exp.name}, sampled {where}"))
+    for line in res.lines:  # what the run's extensions report (catalyst, drive cycle, TES bag)
+        print(line)
     for w in res.warnings:
         print(f"  WARNING: {w}")
     if res.run_dir is not None:

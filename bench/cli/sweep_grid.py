@@ -99,8 +99,7 @@ def main(args: argparse.Namespace) -> int:
                       args.rate, runs_dir=str((out / "runs").resolve()) if args.keep_runs else None)
     from bench.runner import check_run_options
 
-    check_run_options(first, speed="fast", dt_s=args.dt, rate_Hz=args.rate, duration_s=args.duration_s, can=None,
-                      rerun="off")
+    check_run_options(first, speed="fast", dt_s=args.dt, rate_Hz=args.rate, duration_s=args.duration_s)
     g.check_task(task, probe, g.task_duration_s(task, probe))
     asked = g.asked(args.experiment, axes, metrics, design=design, samples=args.samples,
                     seed=args.seed if design == "lhs" else None, sets=args.set, params_files=args.params,

@@ -42,8 +42,7 @@ def main(args: argparse.Namespace) -> int:
 
     params = load_params(args.experiment, args.set)
     # the run's own checks of --dt and --rate, and its log task's (the A2L's event channels are them)
-    rate, _, _ = check_run_options(params, speed="fast", dt_s=args.dt, rate_Hz=args.rate, duration_s=None,
-                                   can=None, rerun="off")
+    rate, _ = check_run_options(params, speed="fast", dt_s=args.dt, rate_Hz=args.rate, duration_s=None)
     _steps_per(1.0 / rate, args.dt, f"--dt {args.dt!r} with --rate {rate:g} Hz (bench run's log task)")
     params = dataclasses.replace(params, daq=dataclasses.replace(params.daq, rate_Hz=rate))  # (as the run: checked)
     port = args.port if args.port is not None else DEFAULT_UDP_PORT

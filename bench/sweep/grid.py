@@ -11,7 +11,8 @@
   included). Extremes (``lambda_min`` ...) cover every physics step; the RMS deviations,
   ``torque_mean_Nm`` and signal statistics are over the logged samples (``rate_Hz``, default the
   experiment's logging rate, the samples a run folder's measurement holds).
-* Each point is :func:`bench.runner.run_experiment` of the experiment with the point's values as
+* Each point is :func:`bench.runner.run_experiment` (a ``RunConfig`` of the task's step, rate and
+  duration) of the experiment with the point's values as
   ``--set`` overrides (``keep_runs``: its run folder, as ``bench run`` writes it, under
   ``runs/``). A run that does not complete is a ``failed`` row with the run's reason.
 """
@@ -30,6 +31,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from bench.config import ConfigError
+from bench.run_config import RunConfig
+from bench.sinks import SampleCollector
 from bench.sweep import Point, finite_or_none
 
 # name -> what it is (``bench sweep grid --help`` lists these)
@@ -328,45 +331,6 @@ def statistic(stat: str, t: np.ndarray, x: np.ndarray) -> float | None:
     return finite_or_none(float(v))
 
 
-class SampleCollector:
-    """A run sink keeping the logged samples of a few signals (``bench.sinks.Sink`` with
-    ``write_block``); ``arrays()`` -> times, {signal: values}."""
-
-    name = "sweep-samples"
-
-    def __init__(self, signals: Sequence[str]) -> None:
-        self.signals = tuple(dict.fromkeys(signals))
-        self._t: list[np.ndarray] = []
-        self._cols: list[np.ndarray] = []
-
-    def open(self, run) -> None:
-        self._t, self._cols = [], []
-
-    def write(self, t_s: float, values: Mapping[str, float]) -> None:
-        self._t.append(np.array([t_s]))
-        self._cols.append(np.array([[values.get(s, math.nan) for s in self.signals]], dtype=float))
-
-    def write_block(self, times, names, rows) -> None:
-        idx = {n: i for i, n in enumerate(names)}
-        take = [idx.get(s) for s in self.signals]
-        out = np.full((len(times), len(take)), math.nan)
-        for j, i in enumerate(take):
-            if i is not None:
-                out[:, j] = rows[:, i]
-        self._t.append(np.asarray(times, dtype=float))
-        self._cols.append(out)
-
-    def close(self, outcome: str) -> None:
-        pass
-
-    def arrays(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        if not self._t:
-            return np.zeros(0), {s: np.zeros(0) for s in self.signals}
-        t = np.concatenate(self._t)
-        cols = np.concatenate(self._cols)
-        return t, {s: cols[:, j] for j, s in enumerate(self.signals)}
-
-
 # ---------------------------------------------------------------------------------- the task
 @dataclass
 class GridTask:
@@ -408,9 +372,9 @@ class GridTask:
                                                                    if self._needs_samples()]
         collector = SampleCollector(signals) if signals else None
         out = None if self.runs_dir is None else Path(self.runs_dir) / f"point-{point.index:05d}"
-        res = run_experiment(params, out=out, write_files=out is not None, overwrite=True, dt_s=self.dt_s,
-                             duration_s=self.duration_s, rate_Hz=self.rate_Hz,
-                             extra_sinks=(collector,) if collector is not None else ())
+        config = RunConfig(out=out, write_files=out is not None, overwrite=True, dt_s=self.dt_s,
+                           duration_s=self.duration_s, rate_Hz=self.rate_Hz)
+        res = run_experiment(params, config, sinks=(collector,) if collector is not None else ())
         if res.outcome == "interrupted":  # Ctrl-C (SIGTERM, SIGHUP) while this process ran the point: stop the sweep
             if res.exit_code > 128:  # the signal again, to the sweep's own handler (bench.cli.sweep.stop_signals)
                 signal.raise_signal(res.exit_code - 128)

@@ -12,6 +12,10 @@ characteristic, ``old``, ``new``, ``how`` the XCP command) goes
 ``bench run --replay-calibration RUN_DIR`` (:class:`Replay`) applies the same changes at the same
 simulated times, through the same characteristic setters, so a fast run reproduces a live-tuned
 one from its folder.
+
+As run extensions (bench.run_extension): :class:`ReplayCalibration` (``--replay-calibration``)
+and :class:`CalibrationRecord` (a run with ``--xcp`` or a replay: the record in run.json and the
+MDF4).
 """
 
 from __future__ import annotations
@@ -21,7 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
+from bench import config
 from bench.config import ConfigError
+from bench.loop import Task
+from bench.run_extension import Opened, Report, RunContext, RunExtension
+from bench.xcp.calibration import by_name, characteristics
 
 GROUP = "calibration"
 
@@ -121,8 +129,6 @@ class Replay:
     """A loop task at the physics rate applying recorded changes at their times."""
 
     def __init__(self, bench, events: list[dict], dt_s: float) -> None:
-        from bench.xcp.calibration import by_name
-
         chars = by_name(bench)
         for e in events:
             if e["name"] not in chars:
@@ -145,3 +151,57 @@ class Replay:
             self.calibration_log.append({"t_s": float(t_s), "name": e["name"], "old": old, "new": float(e["new"]),
                                          "how": "replay"})
             self.i += 1
+
+
+class ReplayCalibration(RunExtension):
+    """``--replay-calibration RUN_DIR`` (or a list of events): checked before anything is written
+    (the folder's record readable, this run's configuration and step the recorded one's, every
+    characteristic known); a loop task at the physics rate applies the changes (:class:`Replay`)."""
+
+    name = "replay_calibration"
+
+    def __init__(self) -> None:
+        self.replay: Replay | None = None
+
+    def check(self, run: RunContext) -> None:
+        source = run.config.replay_calibration
+        if isinstance(source, list):
+            events = source
+        else:  # (a run folder with a readable run.json and its record, else a ConfigError)
+            events, recorded = load_run_calibration(source)
+            check_same_configuration(recorded, config.to_dict(run.params), run.dt_s, str(source))
+        self.replay = Replay(run.bench, events, run.dt_s)
+
+    def open(self, run: RunContext) -> Opened:
+        source = run.config.replay_calibration
+        run.run_record["replay_calibration"] = str(source) if not isinstance(source, list) else "events"
+        return Opened(tasks=[Task("replay_calibration", run.dt_s, self.replay.on_step)], per_step=True)
+
+    @property
+    def calibration_log(self) -> list[dict]:
+        return self.replay.calibration_log if self.replay is not None else []
+
+
+class CalibrationRecord(RunExtension):
+    """The calibration changes of a run (the XCP slave's, then the replayed ones) in run.json
+    (``calibration``) and, once the DAQ files are closed, as the MDF4 channel group (an error
+    writing it goes to ``sinks.xcp.mdf_error``; run.json still holds the record)."""
+
+    name = "calibration"
+
+    def close(self, run: RunContext, outcome: str) -> Report | None:
+        calibration = None
+        for name in ("xcp", "replay_calibration"):
+            ext = run.extension(name)
+            if ext is not None:
+                calibration = (calibration or []) + ext.calibration_log
+        if calibration is None:
+            return None
+        report = Report(run_json={"calibration": calibration})
+        mf4 = run.run_dir / "measurement.mf4" if run.run_dir is not None else None
+        if calibration and mf4 is not None and mf4.is_file():
+            try:
+                write_mdf_group(mf4, calibration, [c.name for c in characteristics(run.bench)])
+            except Exception as exc:  # noqa: BLE001 - run.json still holds the record
+                report.sinks["xcp"] = {"mdf_error": f"{type(exc).__name__}: {exc}"}
+        return report

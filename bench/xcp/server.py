@@ -4,12 +4,16 @@
 ``--xcp can`` with the CAN bridge), ``task()`` is the loop task at the physics rate that steps
 the slave (``XcpSlave.on_step``), ``close()`` stops it; ``report()`` goes into run.json (``xcp``),
 ``calibration_log`` into run.json (``calibration``) and the MDF4 (bench.xcp.record).
+
+:class:`XcpExtension` is the slave as a run extension (bench.run_extension), asked for by
+``RunConfig.xcp``: a run composes it; it knows nothing of how the run is run.
 """
 
 from __future__ import annotations
 
 from bench.config import ConfigError
 from bench.loop import Task
+from bench.run_extension import Opened, Report, RunContext, RunExtension
 from bench.xcp.slave import XcpSlave
 from bench.xcp.transport import CAN_MAX, UDP_MAX_CTO, UDP_MAX_DTO, UdpXcp, parse_spec
 
@@ -63,49 +67,51 @@ class XcpServer:
                 "events": [{"channel": i, "name": e.name, "period_s": e.period_s} for i, e in enumerate(self.slave.events)]}
 
 
-class BackgroundRun:
-    """``bench.runner.run_experiment`` on a thread with an XCP slave (scripts, tests, examples):
-    ``server`` once it listens, ``stop()``, ``join()`` -> the RunResult."""
+class XcpExtension(RunExtension):
+    """Checked before anything is written: ``--xcp can`` needs ``--can``; ``--xcp udp...`` binds
+    its port now (a port in use is an error before the run folder exists). Open: XCP on CAN on
+    the CAN bridge's bus; the slave's loop task at the physics rate; ``start`` serves and calls
+    ``XcpOptions.on_listen(server)``. Close: the transport closed, its report in run.json
+    (``sinks.xcp``); ``calibration_log`` for the run's calibration record (bench.xcp.record)."""
 
-    def __init__(self, params, *, xcp: str = "udp:0", timeout_s: float = 120.0, **run_kwargs) -> None:
-        import threading
+    name = "xcp"
 
-        from bench.runner import run_experiment
-
+    def __init__(self) -> None:
         self.server: XcpServer | None = None
-        self.result = None
-        self.error: BaseException | None = None
-        self._ready = threading.Event()
-        self._stop = run_kwargs.pop("stop_event", None) or threading.Event()
 
-        def on_xcp(server) -> None:
-            self.server = server
-            self._ready.set()
+    def check(self, run: RunContext) -> None:
+        opts = run.config.xcp
+        if opts.spec is None:
+            raise ConfigError("--xcp-key: needs --xcp (it locks the XCP slave's calibration)")
+        if parse_spec(opts.spec)[0] == "can":
+            if run.config.can is None:
+                raise ConfigError("--xcp can: needs --can (XCP on CAN travels on the bus the CAN bridge has open)")
+        else:  # the UDP port is bound now: a port in use is an error before the run folder exists
+            self.server = XcpServer(run.bench, opts.spec, dt_s=run.dt_s, log_rate_Hz=run.rate_Hz,
+                                    seed_key=opts.seed_key)
 
-        def run() -> None:
-            try:
-                self.result = run_experiment(params, xcp=xcp, on_xcp=on_xcp, stop_event=self._stop, **run_kwargs)
-            except BaseException as e:  # noqa: BLE001 - handed to the caller by join()
-                self.error = e
-            finally:
-                self._ready.set()
+    def open(self, run: RunContext) -> Opened:
+        opts = run.config.xcp
+        if self.server is None:  # on the CAN bridge's bus
+            can = run.extension("can")
+            self.server = XcpServer(run.bench, opts.spec, dt_s=run.dt_s, log_rate_Hz=run.rate_Hz,
+                                    bridge=getattr(can, "bridge", None), seed_key=opts.seed_key)
+        run.run_record["xcp"] = opts.spec
+        server = self.server
 
-        self._thread = threading.Thread(target=run, name="bench-run", daemon=True)
-        self._thread.start()
-        if not self._ready.wait(timeout_s) or self.server is None:
-            self.stop()
-            self.join()
-            raise RuntimeError(f"the run did not start its XCP slave within {timeout_s:g} s")
+        def start() -> None:
+            server.start()
+            if opts.on_listen is not None:
+                opts.on_listen(server)
+
+        return Opened(tasks=[server.task()], per_step=True, start=start)
+
+    def close(self, run: RunContext, outcome: str) -> Report | None:
+        if self.server is None:
+            return None
+        self.server.close()
+        return Report(sinks={"xcp": self.server.report()})
 
     @property
-    def port(self) -> int:
-        return self.server.address[1]
-
-    def stop(self) -> None:
-        self._stop.set()
-
-    def join(self, timeout_s: float | None = 120.0):
-        self._thread.join(timeout_s)
-        if self.error is not None:
-            raise self.error
-        return self.result
+    def calibration_log(self) -> list[dict]:
+        return self.server.calibration_log if self.server is not None else []
