@@ -39,13 +39,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._jit import JIT  # noqa: E402
 from bench.dyno import Bench  # noqa: E402
 from bench.params import load_params  # noqa: E402
+from bench.run_config import RunConfig  # noqa: E402
 from bench.runner import run_experiment  # noqa: E402
 
 
 def run_once(name: str, dt_s: float, root: Path, k: int) -> tuple[int, float, float, float]:
     params = load_params(name, [], [])
     t0 = time.perf_counter()
-    res = run_experiment(params, out=root / f"{name}-{k}", speed="fast", dt_s=dt_s)
+    res = run_experiment(params, RunConfig(out=root / f"{name}-{k}", speed="fast", dt_s=dt_s))
     total = time.perf_counter() - t0
     if res.loop.outcome != "completed":
         raise RuntimeError(f"{name}: {res.loop.outcome} ({res.loop.reason})")

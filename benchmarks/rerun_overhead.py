@@ -71,13 +71,14 @@ def synthetic(n_signals: int, rate_Hz: float, duration_s: float) -> None:
 
 
 def tes_run(duration_s: float, repeat: int = 3) -> None:
-    # bench.runner.run_experiment(params, speed=, duration_s=, write_files=, extra_sinks=) runs the
+    # bench.runner.run_experiment(params, RunConfig(speed=, duration_s=, write_files=), sinks=) runs the
     # experiment in fast mode with extra sinks on their own threads (SinkRunner). With
     # write_files=False no DAQ files are written, so "without" is the bare bench + loop and "with"
     # adds only the Rerun sink (20 Hz logging rate, every signal the run has). A warm-up run of each
     # arm comes first (the compiled loop loads, Rerun starts its threads); then each arm runs
     # ``repeat`` times, alternating, and the median counts.
     from bench.params import load_params
+    from bench.run_config import RunConfig
     from bench.runner import run_experiment
 
     params = load_params("tes_rising")
@@ -89,7 +90,7 @@ def tes_run(duration_s: float, repeat: int = 3) -> None:
                 rrd = Path(tmp) / f"{mode}-{k}.rrd"
                 extra = (RerunSink(mode, rrd),) if mode == "save" else ()
                 t0 = time.perf_counter()
-                res = run_experiment(params, speed="fast", duration_s=duration_s, write_files=False, extra_sinks=extra)
+                res = run_experiment(params, RunConfig(speed="fast", duration_s=duration_s, write_files=False), sinks=extra)
                 if k > 0:  # k = 0: warm-up
                     times[mode].append(time.perf_counter() - t0)
                 sizes[mode] = rrd.stat().st_size if rrd.exists() else 0

@@ -63,14 +63,15 @@ def main() -> int:
     pts = grid_points([parse_axis(f"engine.wall_wetting.tau_s=0.3:1.2:{args.points}")])
 
     # the step time of one long run (warm)
+    from bench.run_config import RunConfig
     from bench.runner import run_experiment
 
     task.setup()
     base = grid.params({})
-    run_experiment(base, write_files=False, duration_s=1.0, dt_s=args.dt)
+    run_experiment(base, RunConfig(write_files=False, duration_s=1.0, dt_s=args.dt))
     n_long = int(round(args.long_s / args.dt))
-    step_s = _best(args.repeat, lambda: run_experiment(base, write_files=False, duration_s=args.long_s,
-                                                        dt_s=args.dt)) / n_long
+    step_s = _best(args.repeat, lambda: run_experiment(base, RunConfig(write_files=False, duration_s=args.long_s,
+                                                                       dt_s=args.dt))) / n_long
     print(f"step time, one run of {args.long_s:g} s simulated ({n_long} steps): {step_s * 1e6:.2f} us/step "
           f"= {1 / step_s:.3g} steps/s")
 

@@ -20,7 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.params import load_params  # noqa: E402
-from bench.xcp.server import BackgroundRun  # noqa: E402
+from bench.background import BackgroundRun  # noqa: E402
 from bench.xcp.pyxcp_master import DaqCollector, lost_by_timestamps, start_daq, udp_master  # noqa: E402
 
 SIGNALS = ("engine.speed_rpm", "engine.torque_Nm", "engine.map_kPa", "engine.air_flow_gps",
@@ -60,7 +60,7 @@ def one_run(seconds: float, daq: bool) -> dict:
     import subprocess
 
     from bench.params import load_params
-    from bench.xcp.server import BackgroundRun
+    from bench.background import BackgroundRun
 
     child = subprocess.Popen([sys.executable, __file__, "--master", "--seconds", str(seconds)] + (["--daq"] if daq else []),
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -138,9 +138,10 @@ def main() -> None:
     print(f"  the slave's task per physics step: {off:.1f} us without DAQ, {on:.1f} us with the 20-signal list "
           "(ODT built and sent on a loopback UDP socket)")
     from bench.params import load_params
+    from bench.run_config import RunConfig
     from bench.runner import run_experiment
 
-    res = run_experiment(load_params("sine_load"), speed="realtime", duration_s=args.seconds + 1.0, write_files=False)
+    res = run_experiment(load_params("sine_load"), RunConfig(speed="realtime", duration_s=args.seconds + 1.0, write_files=False))
     print(f"  no XCP : loop jitter p50 {res.loop.jitter_p50_us:.1f} us, p99 {res.loop.jitter_p99_us:.1f} us, max "
           f"{res.loop.jitter_max_us:.0f} us, overruns {res.loop.overruns} in {res.loop.steps} steps")
     for daq in (False, True):

@@ -14,7 +14,7 @@ import time
 from bench.params import load_params
 from bench.xcp.calibration import characteristic_address
 from bench.xcp.pyxcp_master import DaqCollector, start_daq, udp_master, wait_for_slave
-from bench.xcp.server import BackgroundRun
+from bench.background import BackgroundRun
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--port", type=int, help="UDP port of a bench run --xcp udp (default: start one here)")

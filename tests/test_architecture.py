@@ -185,6 +185,7 @@ def _walkthrough_module(tmp_path: Path):
 
 def test_adding_a_component_is_a_folder_a_registration_line_and_its_signal(tmp_path, monkeypatch):
     from bench import signals
+    from bench.run_config import RunConfig
     from bench.runner import run_experiment
 
     _walkthrough_module(tmp_path)
@@ -200,7 +201,7 @@ def test_adding_a_component_is_a_folder_a_registration_line_and_its_signal(tmp_p
     assert order.index("thermocouple") > order.index("engine")
     t_gas = params.engine.lambda_path.exhaust_temperature_K - 273.15
     assert b.last["exhaust.temperature_C"] == pytest.approx(t_gas, rel=1e-9)  # settled at the gas temperature
-    res = run_experiment(params, out=tmp_path / "run", speed="fast", duration_s=2.0, parts=registry)
+    res = run_experiment(params, RunConfig(out=tmp_path / "run", speed="fast", duration_s=2.0), parts=registry)
     assert res.loop.outcome == "completed"
     header = (tmp_path / "run" / "measurement.csv").read_text().splitlines()[0].split(",")
     assert "exhaust.temperature_C" in header

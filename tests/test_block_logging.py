@@ -13,14 +13,16 @@ from asammdf import MDF
 
 from bench.loop import SinkRunner
 from bench.params import load_params
+from bench.run_config import RunConfig
+from bench.run_extension import StepHook
 from bench.runner import run_experiment
 from bench.sinks import RunInfo
 
 
 def _both(tmp_path, name, sets=(), **kw):
     out = {}
-    for path, hook in (("block", None), ("per_sample", lambda t, s: None)):
-        res = run_experiment(load_params(name, list(sets)), out=tmp_path / path, on_step=hook, **kw)
+    for path, hooks in (("block", ()), ("per_sample", (StepHook(lambda t, s: None),))):
+        res = run_experiment(load_params(name, list(sets)), RunConfig(out=tmp_path / path, **kw), extensions=hooks)
         out[path] = (tmp_path / path, res)
     return out
 

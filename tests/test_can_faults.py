@@ -356,6 +356,7 @@ def multicast():
 
 def test_a_run_with_can_silence_over_udp_multicast_counts_the_frames_left_out_in_run_json(multicast, tmp_path):
     from bench.can.interfaces import enlarge_receive_buffer, open_bus
+    from bench.run_config import RunConfig
     from bench.runner import run_experiment
 
     iface = f"udp_multicast:239.74.163.2:{random.randint(40000, 50000)}"
@@ -375,7 +376,7 @@ def test_a_run_with_can_silence_over_udp_multicast_counts_the_frames_left_out_in
     th = threading.Thread(target=listen, daemon=True)
     th.start()
     try:
-        res = run_experiment(params, out=tmp_path / "run", speed="fast", duration_s=2.0, can=iface)
+        res = run_experiment(params, RunConfig.from_options(out=tmp_path / "run", speed="fast", duration_s=2.0, can=iface))
         while True:  # what is still on its way
             n = len(got)
             th.join(0.3)

@@ -253,9 +253,10 @@ def test_faults_demo_runs_its_faults_in_sequence_and_run_json_lists_every_switch
     import csv
     import json
 
+    from bench.run_config import RunConfig
     from bench.runner import run_experiment
 
-    res = run_experiment(load_params("faults_demo"), out=tmp_path / "run", speed="fast", status=False)
+    res = run_experiment(load_params("faults_demo"), RunConfig(out=tmp_path / "run", speed="fast", status=False))
     assert res.loop.outcome == "completed"
     with open(tmp_path / "run" / "measurement.csv") as fh:
         rows = list(csv.DictReader(fh))

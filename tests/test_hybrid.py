@@ -15,8 +15,9 @@ from bench.config import ConfigError
 from bench.hybrid.cycle import NAMED, default_data_dir, load_csv, load_cycle
 from bench.hybrid.params import CycleParams
 from bench.params import load_params
+from bench.run_config import RunConfig
 from bench.runner import run_experiment
-from bench.sweep.grid import SampleCollector
+from bench.sinks import SampleCollector
 
 SIGS = ("engine.torque_Nm", "engine.speed_rpm", "engine.fuel_injected_gps", "vehicle.speed_kmh",
         "cycle.speed_ref_kmh", "hybrid.ice_power_request_W", "hybrid.ice_power_demand_W", "hybrid.ice_power_W",
@@ -52,7 +53,7 @@ def cycle_csv(tmp_path_factory):
 def run(cycle_csv, *sets, rate_Hz=100.0):
     p = load_params("cycle", [f"cycle.csv={cycle_csv}", *sets])
     col = SampleCollector(SIGS)
-    res = run_experiment(p, write_files=False, rate_Hz=rate_Hz, extra_sinks=(col,))
+    res = run_experiment(p, RunConfig(write_files=False, rate_Hz=rate_Hz), sinks=(col,))
     assert res.outcome == "completed", res.reason
     t, c = col.arrays()
     return res, res.bench.parts["hybrid"].report(), t, c
@@ -314,7 +315,7 @@ def test_the_part_alone_1ms_vs_10ms_and_compiled_vs_python(cycle_csv):
 def test_a_wltc_run_meets_the_checks():
     """The README's WLTC run (fast mode, series, tau_ice 5 s): distance, driver band, energy book."""
     p = load_params("cycle", ["cycle.name=WLTC", "hybrid.tau_ice_s=5"])
-    res = run_experiment(p, write_files=False, rate_Hz=1.0)
+    res = run_experiment(p, RunConfig(write_files=False, rate_Hz=1.0))
     assert res.outcome == "completed", res.reason
     r = res.summary["cycle"]
     assert r["distance_km"] == pytest.approx(r["cycle_distance_km"], rel=0.005)
@@ -325,5 +326,5 @@ def test_a_wltc_run_meets_the_checks():
 
 def test_a_run_cut_short_reports_no_figures_per_distance(cycle_csv):
     p = load_params("cycle", [f"cycle.csv={cycle_csv}"])
-    r = run_experiment(p, write_files=False, duration_s=2.0).summary["cycle"]
+    r = run_experiment(p, RunConfig(write_files=False, duration_s=2.0)).summary["cycle"]
     assert r["distance_km"] < 0.1 and math.isnan(r["fuel_l_per_100km"]) and r["fuel_g"] > 0

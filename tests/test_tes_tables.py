@@ -20,6 +20,7 @@ import pytest
 
 from bench.experiments import shipped
 from bench.params import load_params
+from bench.run_config import RunConfig
 from bench.runner import run_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +45,7 @@ def bags(tmp_path_factory) -> dict[str, dict]:
     out = {}
     for name in ("table_6_1", "table_6_2"):
         d = tmp_path_factory.mktemp(name) / "run"
-        res = run_experiment(load_params(name), out=d)
+        res = run_experiment(load_params(name), RunConfig(out=d))
         assert res.outcome == "completed", res.reason
         out[name] = {"bag": res.bag, "csv": d / "measurement.csv"}
     return out
@@ -83,7 +84,7 @@ def test_the_two_experiments_are_the_same_bench_but_for_the_edge():
 def test_the_stationary_reference_has_no_leak_and_the_bag_has(bags):
     # the leak is in the bag's line only: the stationary column is the plain tes_* one, and the
     # bag's dilution shows as O2 the engine's gas did not have
-    base = run_experiment(load_params("tes_falling"), write_files=False).bag
+    base = run_experiment(load_params("tes_falling"), RunConfig(write_files=False)).bag
     bag = bags["table_6_2"]["bag"]
     assert bag["stationary"] == pytest.approx(base["stationary"], rel=0.01)  # (analyser noise)
     leak = load_params("table_6_2").faults.sample_line_leak
@@ -147,7 +148,7 @@ GAINS = (0.0019, 0.01, 0.02)  # the measured gain, and 5x and 10x it
 @pytest.fixture(scope="module")
 def gain_sweep() -> dict[tuple[str, float], dict]:
     key = "engine.ecu.accel_enrichment.gain_per_kPa_per_s"
-    return {(name, g): run_experiment(load_params(name, [f"{key}={g}"]), write_files=False).bag
+    return {(name, g): run_experiment(load_params(name, [f"{key}={g}"]), RunConfig(write_files=False)).bag
             for name in ("table_6_1", "table_6_2") for g in (*GAINS, 0.015)}
 
 

@@ -14,6 +14,7 @@ from bench.config import ConfigError
 from bench.params import load_params
 from bench.review import column_map as cm
 from bench.review.logs import Log, load_log
+from bench.run_config import RunConfig
 from bench.runner import run_experiment
 from bench.validate import DEFAULT_FIT, MAP_FIT, PathParams, ValidateOptions, parse_options, quasi_stationary, run_validation, simulate
 from bench.validate.validation import exhaust_density_kgpm3
@@ -104,7 +105,7 @@ def bench_log(tmp_path_factory):
             f"lambda_meter.tau_s={TRUTH['sensor_tau_s']}", f"engine.lambda_path.exhaust_volume_l={TRUTH['exhaust_volume_l']}"]
     params = load_params("tes_rising", over)
     out = tmp_path_factory.mktemp("synth") / "run"
-    run_experiment(params, out=out, duration_s=30.0, rate_Hz=100.0)
+    run_experiment(params, RunConfig(out=out, duration_s=30.0, rate_Hz=100.0))
     return out, params
 
 
@@ -134,7 +135,7 @@ def test_fit_recovers_film_parameters_that_depend_on_manifold_pressure(tmp_path)
     """--wall-wetting map: X = X0 + dX/dp (p - p_ref), tau = tau0 (p / p_ref)^a (bench.engine.core.film_params)."""
     over = ["engine.wall_wetting.x=0.25", "engine.wall_wetting.tau_s=0.6", "engine.wall_wetting.x_per_kPa=0.004",
             "engine.wall_wetting.tau_map_exponent=1.0", "lambda_meter.tau_s=0.15", "engine.lambda_path.exhaust_volume_l=4.0"]
-    run_experiment(load_params("tes_rising", over), out=tmp_path / "run", duration_s=30.0, rate_Hz=100.0)
+    run_experiment(load_params("tes_rising", over), RunConfig(out=tmp_path / "run", duration_s=30.0, rate_Hz=100.0))
     log = load_log(tmp_path / "run")
     log.channels["lambda_meter.lambda"] += np.random.default_rng(3).normal(0.0, 0.004, len(log))
     f = run_validation(log, load_params("tes_rising"), ValidateOptions(), do_fit=True, fit_names=MAP_FIT).fit

@@ -131,7 +131,7 @@ def test_xcp_access_on_the_reference_page_is_read_only(slave):
 @pytest.fixture(scope="module")
 def live():
     """A sine_load bench paced at 2x real time with the slave on a free loopback port."""
-    from bench.xcp.server import BackgroundRun
+    from bench.background import BackgroundRun
 
     run = BackgroundRun(load_params("sine_load", ["experiment.frequency_Hz=1.0"]), speed="2", duration_s=600.0,
                         write_files=False)

@@ -36,7 +36,7 @@ def tuned(tmp_path_factory):
     """A run tuned live: tau 1.0 -> 0.1 at PHASE_S, ECU on the reference page at 2 PHASE_S."""
     from bench.xcp.calibration import by_name
     from bench.xcp.pyxcp_master import udp_master
-    from bench.xcp.server import BackgroundRun
+    from bench.background import BackgroundRun
 
     out = tmp_path_factory.mktemp("xcp") / "tuned"
     run = BackgroundRun(load_params("sine_load", SET), out=out, speed="3", duration_s=3 * PHASE_S + 0.5,
@@ -75,6 +75,7 @@ def _read(run_dir):
 
 
 def test_lambda_swing_follows_tau(tuned, tmp_path):
+    from bench.run_config import RunConfig
     from bench.runner import run_experiment
 
     out, res = tuned
@@ -92,7 +93,7 @@ def test_lambda_swing_follows_tau(tuned, tmp_path):
     ref = {}
     for tau in (1.0, TAU_LOW):
         r = run_experiment(load_params("sine_load", SET + [f"engine.wall_wetting.tau_s={tau}"]),
-                           out=tmp_path / f"tau{tau}", duration_s=3 * PHASE_S + 0.5, rate_Hz=100.0)
+                           RunConfig(out=tmp_path / f"tau{tau}", duration_s=3 * PHASE_S + 0.5, rate_Hz=100.0))
         f = _read(r.run_dir)
         ref[tau] = (f["time_s"], f["engine.lambda"])
     # the last two load cycles of each phase (the film has settled to the new tau by then)

@@ -16,7 +16,7 @@ pytest.importorskip("pyxcp")
 
 @pytest.fixture(scope="module")
 def can_run():
-    from bench.xcp.server import BackgroundRun
+    from bench.background import BackgroundRun
 
     run = BackgroundRun(load_params("sine_load"), xcp="can", can="virtual:bench_xcp_test", speed="2",
                         duration_s=600.0, write_files=False)

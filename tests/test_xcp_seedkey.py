@@ -89,7 +89,7 @@ def test_pyxcp_cond_unlock_with_the_plugin(bench):
     from pyxcp.types import XcpResponseError
 
     from bench.xcp.pyxcp_master import udp_master
-    from bench.xcp.server import BackgroundRun
+    from bench.background import BackgroundRun
 
     plugin = HmacSha256Key("s3cret")
     run = BackgroundRun(load_params("sine_load"), speed="realtime", duration_s=600.0, write_files=False,
