@@ -42,8 +42,8 @@ import rerun.blueprint as rrb
 
 from bench.config import ConfigError
 from bench.review import LAMBDA_SIGNALS, LOOP_SPEED, loop_torque, present_panels
-from bench.signals import BY_NAME
 from bench.run_extension import Opened, RunContext, RunExtension
+from bench.signals import BY_NAME
 from bench.sinks import RunInfo
 
 log = logging.getLogger("bench.rerun")

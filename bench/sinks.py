@@ -91,7 +91,7 @@ class SampleCollector:
     compiled loop's blocks); ``arrays()`` -> times, {signal: values} (the sweeps' metrics, the
     drive cycle's plot)."""
 
-    name = "sweep-samples"
+    name = "sweep-samples"  # (its entry in run.json's "sinks", as the sweeps first named it)
 
     def __init__(self, signals: Sequence[str]) -> None:
         self.signals = tuple(dict.fromkeys(signals))
