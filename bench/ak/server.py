@@ -28,6 +28,7 @@ from bench.ak.device import VERDICTS, WORD, AkDevice
 from bench.ak.telegram import UNKNOWN, Deframer, answer, parse
 from bench.config import ConfigError
 from bench.loop import Task
+from bench.run_extension import Opened, Report, RunContext, RunExtension
 
 log = logging.getLogger("bench.ak")
 
@@ -234,3 +235,35 @@ class AkServer:
                 return ("offline" if self._closed else "busy"), answer(
                     req.code, self.device.error_status, WORD["offline" if self._closed else "busy"])
         return p.verdict, p.reply
+
+
+class AkExtension(RunExtension):
+    """The AK server as a run extension. Checked before anything is written: the TCP port is bound
+    now (a port in use is an error before the run folder exists). Open: the server's loop task at
+    the physics rate (answers between steps); ``start`` serves and calls ``AkOptions.on_listen``.
+    Close: the connections closed, the telegram counts in run.json (``sinks.ak``)."""
+
+    name = "ak"
+
+    def __init__(self) -> None:
+        self.server: AkServer | None = None
+
+    def check(self, run: RunContext) -> None:
+        self.server = AkServer(run.bench, run.config.ak.spec, dt_s=run.dt_s)
+
+    def open(self, run: RunContext) -> Opened:
+        opts, server = run.config.ak, self.server
+        run.run_record["ak"] = opts.spec
+
+        def start() -> None:
+            server.start()
+            if opts.on_listen is not None:
+                opts.on_listen(server)
+
+        return Opened(tasks=[server.task()], per_step=True, start=start)
+
+    def close(self, run: RunContext, outcome: str) -> Report | None:
+        if self.server is None:
+            return None
+        self.server.close()
+        return Report(sinks={"ak": self.server.report()})
