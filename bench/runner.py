@@ -25,7 +25,8 @@ import numpy as np
 from bench import config
 from bench.config import ConfigError
 from bench.daq import DaqLogger, make_run_dir, write_run_json
-from bench.daq.run_folder import RESERVE_NAME, foreign_files, read_run_json, run_status
+from bench.daq.run_folder import (RESERVE_NAME, check_out_path, foreign_files, read_run_json, release_dir,
+                                  run_status)
 from bench.dyno import Bench
 from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, _steps_per, handle_stop_signals
 from bench.params import BenchParams
@@ -137,7 +138,7 @@ def check_out(out: Path | str | None, overwrite: bool) -> None:
     if not str(out).strip():
         raise ConfigError("--out '': an empty folder name; name the run folder (or leave --out out for "
                           "logs/<UTC time stamp>-<experiment>/)")
-    path = Path(out)
+    path = check_out_path(out)  # (a name too long, a dangling link, a folder another process holds)
     if path.exists() and not path.is_dir():
         raise ConfigError(f"--out {path}: exists and is not a folder")
     if path.is_dir() and any(path.iterdir()):
@@ -243,6 +244,7 @@ def _make_run_dir(out, experiment: str, logs_root, start: datetime) -> Path:
 
 def _remove_unstarted(run_dir: Path, created: bool) -> None:
     """A run folder whose run.json could not be written: its reserve (and the folder, if this run made it)."""
+    release_dir(run_dir)
     for name in (RESERVE_NAME, "run.json.tmp"):
         try:
             (run_dir / name).unlink()
@@ -501,6 +503,8 @@ def run_experiment(
                                reason=f"before the loop started: {type(exc).__name__}: {exc}")
             except OSError:
                 pass  # (the error being raised says what went wrong)
+        if run_dir is not None:
+            release_dir(run_dir)
         raise
     signals = handle_stop_signals(stop)  # SIGINT/SIGTERM/SIGHUP: "interrupted"; kept until run.json is written
     try:

@@ -97,6 +97,10 @@ def main(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:  # (before the first point or after the last: nothing to resume)
             print("bench map: interrupted", file=sys.stderr)
             return stopped.exit_code(130)
+        except OSError as e:  # a file of the mapping could not be written (a full disk): the finished rows are kept
+            from bench.sweep.store import write_failed
+
+            return write_failed("map", e, out)
     rows = res["rows"]
     wall = time.perf_counter() - t0
     key = mp.LOADS[load]
@@ -119,6 +123,10 @@ def main(args: argparse.Namespace) -> int:
     for n in res["notes"]:
         print(f"note: {n}")
     print(f"results: {out / mp.RESULTS_CSV}")
+    from bench.sweep.store import machine_failures
+
+    if machine_failures("map", rows, out):
+        return 1
     if res["map_csv"] is None:
         print("no map written (see the notes)", file=sys.stderr)
         return 1

@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from bench.config import ConfigError
+from bench.daq.run_folder import check_out_path, claim_dir, release_dir
 from bench.review.logs import load_log, safe_name
 
 MARKER = "summary.json"  # what makes a folder a bench review output (written last)
@@ -44,7 +45,7 @@ def check_out(out: Path | None, option: str = "--out", *, marker: str | None = N
     not empty unless ``overwrite``, and with it a folder that is not such an output."""
     if out is None:
         return
-    out = Path(out)
+    out = check_out_path(out, option)  # (a name too long, a dangling link, a folder another process holds)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{option} {out}: exists and is not a folder; give a folder for the output files")
     if marker is None or not out.is_dir() or not any(out.iterdir()):
@@ -59,21 +60,25 @@ def check_out(out: Path | None, option: str = "--out", *, marker: str | None = N
 
 def output_folder(out: Path, option: str = "--out", *, marker: str | None = None, overwrite: bool = False,
                   command: str = "") -> Path:
-    """The output folder, created (an earlier output there, with ``overwrite``, cleared first: see
-    :func:`check_out`); a place that cannot hold it is a ConfigError."""
+    """The output folder, created and claimed for this process (``bench.daq.run_folder.claim_dir``:
+    another process asking for it meanwhile gets an error); an earlier output there, with
+    ``overwrite``, is cleared first (see :func:`check_out`, checked again once the folder is
+    claimed); a place that cannot hold it is a ConfigError."""
     import shutil
 
     out = Path(out)
     check_out(out, option, marker=marker, overwrite=overwrite, command=command)
-    if marker is not None and out.is_dir():  # (not empty only when overwrite and an earlier output)
-        for child in out.iterdir():
-            shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
+    claim_dir(out, option)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f"{option} {out}: cannot create the folder: {exc.strerror or exc}") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise ConfigError(f"{option} {out}: the folder is not writable")
+        check_out(out, option, marker=marker, overwrite=overwrite, command=command)  # (now that no one else writes)
+        if marker is not None:  # (not empty only when overwrite and an earlier output)
+            for child in out.iterdir():
+                shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise ConfigError(f"{option} {out}: the folder is not writable")
+    except BaseException:
+        release_dir(out)
+        raise
     return out
 
 

@@ -98,3 +98,7 @@ def main(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:  # (before the first point or after the last: nothing to resume)
             print(f"bench sweep {args.sweep_kind}: interrupted", file=sys.stderr)
             return stopped.exit_code(130)
+        except OSError as e:  # a file of the sweep could not be written (a full disk): the finished rows are kept
+            from bench.sweep.store import write_failed
+
+            return write_failed(f"sweep {args.sweep_kind}", e, getattr(args, "out", None))

@@ -163,7 +163,7 @@ def open_workers(task: Any, jobs: int | None, scheduler: str | None) -> Any:
 def main(args: argparse.Namespace) -> int:
     from bench.sweep import Point
     from bench.sweep import border
-    from bench.sweep.store import RowStore, open_folder
+    from bench.sweep.store import RowStore, machine_failures, open_folder
 
     freqs = parse_freqs(args.freq_Hz)
     border.check_request([float(x) for x in args.tau_s], freqs, float(args.tol_Hz))
@@ -238,4 +238,4 @@ def main(args: argparse.Namespace) -> int:
             print(f"  tau {float(r['tau_s']):g} s, {float(r['frequency_Hz']):g} Hz: {r.get('reason')}", file=sys.stderr)
         if len(failed) > 10:
             print(f"  ... {len(failed) - 10} more in points.csv", file=sys.stderr)
-    return 0
+    return machine_failures("sweep border", rows, out)

@@ -57,7 +57,7 @@ def main(args: argparse.Namespace) -> int:
     from bench.sweep import SweepInterrupted, run_points
     from bench.sweep import grid as g
     from bench.sweep.execute import check_scheduler, code_version, resolve_jobs
-    from bench.sweep.store import RowStore, open_folder
+    from bench.sweep.store import RowStore, machine_failures, open_folder
 
     # everything is checked before any point runs. (Axes written after --metric A B land in the
     # metrics: a metric never holds "=", an axis always does.)
@@ -149,7 +149,7 @@ def main(args: argparse.Namespace) -> int:
     _print_table(rows, axes, metrics)
     print(f"bench sweep grid {args.experiment}: {len(rows)} points ({design}), {len(rows) - len(failed)} completed, "
           f"{len(failed)} failed; {files['parquet']}, {files['csv']}, {meta_path}, {len(pngs)} PNG{'' if len(pngs) == 1 else 's'} in {out}")
-    return 0
+    return machine_failures("sweep grid", rows, out)
 
 
 def _print_table(rows, axes, metrics, limit: int = 40) -> None:

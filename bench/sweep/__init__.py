@@ -44,6 +44,14 @@ class PointTask(Protocol):
 
 
 OUTCOMES = ("completed", "failed")
+# a failed row whose cause was the machine, not the point (an OSError: a full disk, a file that
+# could not be written): True in the row, and --resume runs the point again (bench.sweep.store)
+RERUN_KEY = "rerun_on_resume"
+
+
+class PointEnvironmentError(OSError):
+    """A point that could not run for a reason of the machine (its run folder could not be
+    written), not of its coordinates: its row is ``failed`` with ``RERUN_KEY`` true."""
 
 
 class SweepInterrupted(KeyboardInterrupt):
@@ -77,6 +85,8 @@ def run_one(task: PointTask, point: Point) -> dict[str, Any]:
         row["outcome"], row["reason"] = "completed", None
     except Exception as e:  # noqa: BLE001 - a failed point is a row, not a failed sweep
         row["outcome"], row["reason"] = "failed", f"{type(e).__name__}: {e}"
+        if isinstance(e, OSError):
+            row[RERUN_KEY] = True
         row["traceback"] = traceback.format_exc(limit=8)
     return row
 

@@ -391,6 +391,18 @@ def _worker_main(conn, blob: bytes) -> None:
             conn.send(("row", bad))
 
 
+def _received(conn) -> list:
+    """The messages waiting on a worker's pipe; none more once it is closed (the worker died: its
+    process sentinel says how)."""
+    out = []
+    try:
+        while conn.poll():
+            out.append(conn.recv())
+    except (EOFError, OSError):  # the worker's end is closed
+        pass
+    return out
+
+
 def _exit_text(code: int | None) -> str:
     if code is None:
         return "it is gone"
@@ -461,11 +473,9 @@ class LocalRunner(Runner):
             check_stop()
             for w in list(self.workers):
                 if w.conn in ready:
-                    try:
-                        while w.conn.poll():
-                            self._message(w, w.conn.recv(), record)
-                    except (EOFError, OSError):
-                        pass
+                    # (an error of record(), e.g. rows.jsonl on a full disk, is the sweep's: it is raised)
+                    for msg in _received(w.conn):
+                        self._message(w, msg, record)
                 if not w.alive() and (w.proc.sentinel in ready or w.conn in ready):
                     self._dead(w, record, replace=bool(queue))
             bar.update()

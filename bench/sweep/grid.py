@@ -30,7 +30,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from bench.config import ConfigError
-from bench.sweep import Point, finite_or_none
+from bench.sweep import Point, PointEnvironmentError, finite_or_none
 
 # name -> what it is (``bench sweep grid --help`` lists these)
 SUMMARY_METRICS: dict[str, str] = {
@@ -401,21 +401,27 @@ class GridTask:
         self._ready = True
 
     def run(self, point: Point) -> dict[str, Any]:
-        from bench.runner import run_experiment
+        from bench.runner import RunFailed, run_experiment
 
         params = self.params(point.values)
         signals = [m.signal for m in self.metrics if m.signal] + [s for s in SAMPLED_FOR_SUMMARY
                                                                    if self._needs_samples()]
         collector = SampleCollector(signals) if signals else None
         out = None if self.runs_dir is None else Path(self.runs_dir) / f"point-{point.index:05d}"
-        res = run_experiment(params, out=out, write_files=out is not None, overwrite=True, dt_s=self.dt_s,
-                             duration_s=self.duration_s, rate_Hz=self.rate_Hz,
-                             extra_sinks=(collector,) if collector is not None else ())
+        try:
+            res = run_experiment(params, out=out, write_files=out is not None, overwrite=True, dt_s=self.dt_s,
+                                 duration_s=self.duration_s, rate_Hz=self.rate_Hz,
+                                 extra_sinks=(collector,) if collector is not None else ())
+        except RunFailed as e:  # (its run folder could not be written: the machine's fault, not the point's)
+            raise PointEnvironmentError(str(e)) from None
         if res.outcome == "interrupted":  # Ctrl-C (SIGTERM, SIGHUP) while this process ran the point: stop the sweep
             if res.exit_code > 128:  # the signal again, to the sweep's own handler (bench.cli.sweep.stop_signals)
                 signal.raise_signal(res.exit_code - 128)
             raise KeyboardInterrupt
         if res.outcome != "completed":
+            if any(isinstance(st, dict) and st.get("fatal") for st in res.sink_stats.values()):
+                # a measurement file could not be written (a full disk): --resume runs the point again
+                raise PointEnvironmentError(f"the run {res.outcome}: {res.reason}")
             raise RuntimeError(f"the run {res.outcome}: {res.reason}")
         return self.metrics_of(params, res, collector)
 
