@@ -291,6 +291,36 @@ def _is_mdf(path: Path) -> bool:
         return False
 
 
+def mdf_damage(mdf, path: Path | str) -> list[str]:
+    """What of an open MDF4 file (asammdf ``MDF``) could not be read: one note per channel group
+    that holds fewer records than its header counts (``cycles_nr``). asammdf stops reading a data
+    block at the first record it cannot parse (garbage in the file, a record id it does not
+    know), so the rest of the group is silently missing; the note names the file, the group, how
+    many records and how many seconds were readable. (A file a killed run left is whole up to its
+    last flush: the bench's writer counts records only after writing them.)"""
+    notes = []
+    for gi, grp in enumerate(mdf.groups):
+        declared = int(getattr(grp.channel_group, "cycles_nr", 0) or 0)
+        if declared <= 0:
+            continue
+        try:
+            t = np.asarray(mdf.get_master(gi), dtype=float)
+        except Exception as e:  # noqa: BLE001 - asammdf raises many kinds for a damaged block
+            notes.append(f"{path}: damaged MDF4 data: channel group {gi} ({grp.channel_group.acq_name or 'unnamed'}) "
+                         f"cannot be read ({type(e).__name__}: {e}); its {declared} records are missing")
+            continue
+        if len(t) >= declared:
+            continue
+        name = grp.channel_group.acq_name or grp.channel_group.comment or "unnamed"
+        span = f", {t[-1] - t[0]:.2f} s (from {t[0]:.6g} s to {t[-1]:.6g} s)" if len(t) > 1 else ""
+        est = (f"; evenly sampled, the whole group would span about {(t[-1] - t[0]) * (declared - 1) / (len(t) - 1):.2f} "
+               "s (an estimate)" if len(t) > 1 else "")
+        notes.append(f"{path}: damaged MDF4 data: channel group {gi} ({name}) holds {declared} records by its "
+                     f"header but only the first {len(t)} could be read{span}{est}; the rest of its data block is "
+                     "unreadable (garbage in the file?), so this log is incomplete")
+    return notes
+
+
 def read_mdf_table(path: Path) -> Table:
     """Every numeric channel of an MDF4 file on the time base of its longest group (``time_s`` key)."""
     from asammdf import MDF
@@ -307,6 +337,7 @@ def read_mdf_table(path: Path) -> Table:
                 groups.append((gi, names, mdf.get_master(gi)))
         if not groups:
             raise ConfigError(f"{path}: MDF file has no data channels")
+        notes = mdf_damage(mdf, path)  # (review and validate print a log's notes)
         _, _, t = max(groups, key=lambda g: len(g[2]))
         t = np.asarray(t, dtype=float)
         out: dict[str, np.ndarray] = {"time_s": t}
@@ -329,7 +360,7 @@ def read_mdf_table(path: Path) -> Table:
                     out[n] = np.where(idx >= 0, v[np.clip(idx, 0, None)], np.nan) if len(v) else np.full(len(t), np.nan)
         if not len(t):
             raise ConfigError(f"{path}: MDF file holds no samples (channels: {', '.join(list(out)[1:9])})")
-        return Table(out)
+        return Table(out, notes=notes)
     finally:
         mdf.close()
 
