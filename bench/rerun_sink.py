@@ -26,12 +26,14 @@ The SDK's logging path sends no usage analytics and writes nothing to the home f
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
-from array import array
+import os
 import socket
 import time
 import uuid
+from array import array
 from pathlib import Path
 from typing import Mapping
 from urllib.parse import urlparse
@@ -342,6 +344,22 @@ def write_rrd(path: Path, logs, *, recording_id: str | None = None, application_
     (e.g. the transients a review found) under ``<prefix>/events``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # written under a temp name and renamed when whole: a failure (a full disk) leaves no partial .rrd
+    part = path.with_name(path.name + ".partial")
+    try:
+        _write_rrd(part, logs, recording_id, application_id, events)
+        os.replace(part, path)
+    except BaseException as e:
+        part.unlink(missing_ok=True)
+        if isinstance(e, OSError) or not isinstance(e, Exception):
+            raise
+        # (the Rerun SDK's file writer reports a write error as its own exception)
+        raise OSError(errno.EIO, f"the Rerun recording could not be written ({type(e).__name__}: {e}); "
+                                 "nothing was left there", str(path)) from None
+    return path
+
+
+def _write_rrd(path: Path, logs, recording_id, application_id, events) -> None:
     named = logs if isinstance(logs, Mapping) else {"": logs}
     rec = rr.RecordingStream(application_id, recording_id=recording_id or uuid.uuid4().hex)
     rec.save(path)
@@ -372,7 +390,6 @@ def write_rrd(path: Path, logs, *, recording_id: str | None = None, application_
         rec.flush(timeout_sec=30.0)
     finally:
         rec.disconnect()
-    return path
 
 
 def read_rrd(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -350,7 +350,8 @@ def run_experiment(
             else:  # (a run folder with a readable run.json and its record, else a ConfigError)
                 events, recorded = load_run_calibration(replay_calibration)
                 check_same_configuration(recorded, config.to_dict(params), dt_s, str(replay_calibration))
-            replay = Replay(bench, events, dt_s)
+            replay = Replay(bench, events, dt_s, duration_s=duration,
+                            source="events" if isinstance(replay_calibration, list) else str(replay_calibration))
         if write_files:
             check_out(out, overwrite)
             if not params.daq.files:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from pathlib import Path
 
 DEFAULT_EXPERIMENT = "tes_rising"
 
@@ -51,12 +52,13 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--port {port}: outside 1..65535 (the PORT of the run's --xcp udp:PORT)")
     text = generate(params, dt_s=args.dt, log_rate_Hz=rate, udp_port=port, float32=args.float32)
     if args.output:
-        try:
-            with open(args.output, "w", encoding="latin-1") as fh:
-                fh.write(text)
+        from bench.daq.run_folder import atomic_write_text
+
+        try:  # (a temp file renamed when whole: a full disk leaves no partial A2L)
+            atomic_write_text(Path(args.output), text, encoding="latin-1")
         except OSError as e:
-            raise ConfigError(f"-o {args.output}: cannot write the A2L there ({e.strerror or e}); "
-                              "give a file path in a writable folder") from None
+            raise ConfigError(f"-o {args.output}: cannot write the A2L there ({e.strerror or e}); nothing was "
+                              "written; give a file path in a writable folder") from None
     else:
         sys.stdout.write(text)
     return 0

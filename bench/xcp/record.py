@@ -66,7 +66,9 @@ def read_mdf_group(path: Path | str) -> list[dict]:
 
 def load_run_calibration(run_dir: Path | str) -> tuple[list[dict], dict]:
     """The calibration events a run folder's run.json recorded and the configuration they were made
-    in (ConfigError when it has none)."""
+    in (ConfigError when it has none); ``run_dir`` may also name the folder's run.json itself."""
+    if Path(run_dir).name == "run.json" and Path(run_dir).is_file():  # (the folder's run.json named itself)
+        run_dir = Path(run_dir).parent
     p = Path(run_dir) / "run.json"
     if not p.is_file():
         raise ConfigError(f"--replay-calibration {run_dir}: no run.json there (a bench run folder is expected)")
@@ -117,12 +119,33 @@ def check_same_configuration(recorded: dict, now: dict, dt_s: float, source: str
                           "the same --set/--params/--dt as the recorded run (its run.json has them)")
 
 
+def check_in_run(events: list[dict], dt_s: float, duration_s: float, source: str) -> None:
+    """ConfigError naming the entries that this run cannot apply at their time: before its start
+    (``t_s`` < 0, not finite) or after its end (``t_s`` beyond ``duration_s``: a later change the
+    recording made, or a shorter ``--duration`` than the recording's). A replay applies every
+    change at its own time or is refused; it never drops or moves one."""
+    end = duration_s + 1e-6 * dt_s
+    bad = [(i, e) for i, e in enumerate(events) if not 0.0 <= float(e["t_s"]) <= end]
+    if not bad:
+        return
+    shown = ", ".join(f"#{i} {e['name']} at t = {float(e['t_s']):g} s "
+                      + ("(before the start)" if float(e["t_s"]) < 0 else "(after the end)" if float(e["t_s"]) > end
+                         else "(not a time)") for i, e in bad[:6]) + (f" and {len(bad) - 6} more" if len(bad) > 6 else "")
+    late = [float(e["t_s"]) for _, e in bad if float(e["t_s"]) > end and math.isfinite(float(e["t_s"]))]
+    hint = (f"run for at least {max(late):g} s (--duration), or " if late else "") + \
+        "remove those entries from the record (run.json's calibration list)"
+    raise ConfigError(f"--replay-calibration {source}: {len(bad)} of {len(events)} recorded change(s) lie outside this "
+                      f"run (0 .. {duration_s:g} s) and could not be applied at their time: {shown}; {hint}")
+
+
 class Replay:
     """A loop task at the physics rate applying recorded changes at their times."""
 
-    def __init__(self, bench, events: list[dict], dt_s: float) -> None:
+    def __init__(self, bench, events: list[dict], dt_s: float, duration_s: float = math.inf,
+                 source: str = "events") -> None:
         from bench.xcp.calibration import by_name
 
+        check_in_run(events, dt_s, duration_s, source)
         chars = by_name(bench)
         for e in events:
             if e["name"] not in chars:
