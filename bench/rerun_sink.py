@@ -30,10 +30,10 @@ import errno
 import logging
 import math
 import os
+from array import array
 import socket
 import time
 import uuid
-from array import array
 from pathlib import Path
 from typing import Mapping
 from urllib.parse import urlparse

@@ -14,6 +14,10 @@ home folder). ``bench serve`` instead gives the subprocess a private, temporary
 ``XDG_CONFIG_HOME``/``XDG_DATA_HOME`` holding ``{"analytics_enabled": false}``: no analytics
 are sent, no first-run notice is printed and nothing is written to the user's home; the
 folder is removed on exit.
+
+The viewer process dies with ``bench serve`` (``bench.procs.die_with_parent``): a SIGKILLed
+``bench serve`` leaves no viewer holding its ports (only the private folder under the temp
+folder, ``bench-rerun-*``, which nothing reads again).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ import time
 from pathlib import Path
 
 from bench.config import ConfigError
+from bench.procs import die_with_parent
 
 HOST = "127.0.0.1"
 
@@ -84,8 +89,10 @@ class Server:
                "--web-viewer-port", str(web_port), "--hide-welcome-screen"]
         # quiet: the server's log goes to a file in the private folder (read back by stop())
         self._log = open(Path(self._tmp, "server.log"), "w+") if quiet else None
+        me = os.getpid()
+        # the viewer dies with this process, even a SIGKILLed one, and frees its ports (bench.procs)
         self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=self._log,
-                                     stderr=subprocess.STDOUT)
+                                     stderr=subprocess.STDOUT, preexec_fn=lambda: die_with_parent(signal.SIGKILL, me))
         deadline = time.monotonic() + start_timeout_s
         while not (_listening(port) and _listening(web_port)):
             if self.proc.poll() is not None or time.monotonic() > deadline:

@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence, TextIO
 
 from bench.config import ConfigError
+from bench.procs import die_with_parent
 from bench.sweep import Point, PointTask, SweepInterrupted, run_one
 
 # how worker processes start: a fork of this process while it runs no other thread (the workers
@@ -356,8 +357,12 @@ class SerialRunner(Runner):
 
 
 # ---- local worker processes
-def _worker_main(conn, blob: bytes) -> None:
-    """A worker process: set the task up once, then run the points the parent sends (None ends)."""
+def _worker_main(conn, blob: bytes, parent_pid: int | None = None) -> None:
+    """A worker process: set the task up once, then run the points the parent sends (None ends).
+    It dies with its parent (``bench.procs.die_with_parent``: a SIGKILLed sweep leaves no worker;
+    ``parent_pid``: the sweep's process where it is the worker's parent, a fork; under forkserver
+    the parent is the fork server, which ends when the sweep's process does)."""
+    die_with_parent(signal.SIGKILL, parent_pid)
     try:
         os.setpgrp()  # the terminal's Ctrl-C goes to the parent's group only; the parent stops us
     except OSError:  # pragma: no cover
@@ -418,7 +423,8 @@ class _Worker:
     def __init__(self, ctx, blob: bytes) -> None:
         parent, child = ctx.Pipe()
         self.conn = parent
-        self.proc = ctx.Process(target=_worker_main, args=(child, blob), daemon=True, name="bench-sweep-worker")
+        parent = os.getpid() if ctx.get_start_method() == "fork" else None
+        self.proc = ctx.Process(target=_worker_main, args=(child, blob, parent), daemon=True, name="bench-sweep-worker")
         self.proc.start()
         child.close()
         self.ready = False
