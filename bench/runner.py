@@ -23,10 +23,10 @@ from typing import Any, Callable
 import numpy as np
 
 from bench import config
+from bench.claims import check_out_path, release_dir
 from bench.config import ConfigError
 from bench.daq import DaqLogger, make_run_dir, write_run_json
-from bench.daq.run_folder import (RESERVE_NAME, check_out_path, foreign_files, read_run_json, release_dir,
-                                  run_status)
+from bench.daq.run_folder import RESERVE_NAME, foreign_files, read_run_json, run_status
 from bench.dyno import Bench
 from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, _steps_per, handle_stop_signals
 from bench.params import BenchParams

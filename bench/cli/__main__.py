@@ -11,6 +11,7 @@ import os
 import sys
 import warnings
 
+from bench.claims import release_claims
 from bench.config import ConfigError
 
 # name -> module; the order is the order of ``bench --help``
@@ -67,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"bench {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    finally:  # the command's output folders are free for others now
+        release_claims()
 
 
 def entry() -> None:

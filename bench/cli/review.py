@@ -19,8 +19,8 @@ import os
 import sys
 from pathlib import Path
 
+from bench.claims import check_out_path, claim_dir, release_dir
 from bench.config import ConfigError
-from bench.daq.run_folder import check_out_path, claim_dir, release_dir
 from bench.review.logs import load_log, safe_name
 
 MARKER = "summary.json"  # what makes a folder a bench review output (written last)

@@ -12,8 +12,8 @@ import warnings
 from pathlib import Path
 from typing import Any, Mapping
 
+from bench.claims import check_out_path, claim_dir, release_dir
 from bench.config import ConfigError
-from bench.daq.run_folder import check_out_path, claim_dir, release_dir
 from bench.sweep import RERUN_KEY
 
 ROWS = "rows.jsonl"
