@@ -340,7 +340,7 @@ def run_experiment(
     runners: list[SinkRunner] = []
     bridge = run_dir = realtime = None
     running = False  # run.json says "running"
-    out_existed = out is not None and Path(out).exists()
+    out_existed = out is not None and os.path.lexists(out)  # (False for a path no file can have: checked below)
     try:
         if replay_calibration is not None:
             from bench.xcp.record import Replay, check_same_configuration, load_run_calibration
