@@ -209,10 +209,10 @@ def test_a_partial_last_row_is_cut_off_and_said_and_resume_works_twice(tmp_path,
 
 def test_points_that_failed_for_a_full_disk_run_again_on_resume(disk, capsys):
     # --keep-runs: each point writes a run folder (a 64 KiB reserve first), which does not fit; the
-    # rows (one page) do
+    # rows and tables (a page each) do
     out = disk.path / "sweep"
     args = [*_grid(3), "--jobs", "1", "--keep-runs", "--out", str(out)]
-    disk.fill(3)
+    disk.fill(8)
     assert main(args) == 1
     err = capsys.readouterr().err
     assert "3 point(s) failed for a reason of the machine" in err and "--resume" in err
@@ -441,7 +441,9 @@ def test_the_viewer_dies_with_a_sigkilled_bench_serve_and_frees_its_ports():
     proc = subprocess.Popen([*BENCH, "serve", "--port", str(port), "--web-port", str(web)],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
-        assert "Rerun server on 127.0.0.1" in proc.stdout.readline()  # (printed once both ports listen)
+        for _ in range(50):  # (the viewer's own log lines come first; this line once both ports listen)
+            if "Rerun server on 127.0.0.1" in proc.stdout.readline():
+                break
         viewer = _children(proc.pid)
         assert viewer and _listening(port) and _listening(web)
     finally:
