@@ -111,7 +111,7 @@ def claim_dir(path: Path | str, option: str = "--out") -> bool:
         if not path.is_dir():
             raise ConfigError(f"{option} {path}: exists and is not a folder; give a folder for the output") from None
     except OSError as e:
-        raise ConfigError(f"{option} {path}: cannot create the folder ({e.strerror or e})") from None
+        raise ConfigError(f"{option} {path}: cannot create or write the folder ({e.strerror or e})") from None
     key = _key(path)
     with _CLAIMS_LOCK:
         held = _CLAIMS.get(key)

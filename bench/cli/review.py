@@ -68,6 +68,10 @@ def output_folder(out: Path, option: str = "--out", *, marker: str | None = None
 
     out = Path(out)
     check_out(out, option, marker=marker, overwrite=overwrite, command=command)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{option} {out}: cannot create the folder: {exc.strerror or exc}") from None
     claim_dir(out, option)
     try:
         check_out(out, option, marker=marker, overwrite=overwrite, command=command)  # (now that no one else writes)

@@ -403,8 +403,8 @@ def _received(conn) -> list:
     try:
         while conn.poll():
             out.append(conn.recv())
-    except (EOFError, OSError):  # the worker's end is closed
-        pass
+    except (EOFError, OSError):  # the worker's end is closed: what came before it is all there is
+        return out
     return out
 
 
