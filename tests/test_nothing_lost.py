@@ -100,7 +100,7 @@ def test_two_runs_into_one_out_at_once_one_proceeds_the_other_is_refused(tmp_pat
                 f.unlink()
             out.rmdir()
         procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
-        res = [(p.pid, *p.communicate(timeout=180), p.returncode) for p in procs]
+        res = [(p.pid, *p.communicate(timeout=600), p.returncode) for p in procs]
         assert sorted(r[3] for r in res) == [0, 2], res
         winner = next(r for r in res if r[3] == 0)
         loser = next(r for r in res if r[3] == 2)
@@ -296,7 +296,9 @@ def test_a_damaged_mdf4_data_block_is_said(command, recorded, tmp_path, capsys):
     _damage(recorded / "measurement.mf4", bad)
     assert main([command, str(bad), "--out", str(tmp_path / "out")]) == 0
     out = capsys.readouterr().out
-    note = next(line for line in out.splitlines() if "logger 20 Hz" in line)
+    notes = [line for line in out.splitlines() if "logger 20 Hz" in line]
+    assert notes, f"no word of the damage:\n{out}"
+    note = notes[0]
     assert f"{bad}: damaged MDF4 data" in note and "holds 201 records by its header but only the first" in note
     read = int(note.split("only the first ")[1].split()[0])
     assert 10 < read < 201 and "this log is incomplete" in note
@@ -396,7 +398,7 @@ def test_workers_die_with_a_sigkilled_parent(command, method, tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env=dict(os.environ, BENCH_SWEEP_START=method))
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 600  # (a first run compiles the bench first)
         workers: list[int] = []
         while time.monotonic() < deadline and proc.poll() is None:
             workers = _children(proc.pid)
