@@ -104,8 +104,7 @@ def claim_dir(path: Path | str, option: str = "--out") -> bool:
     path = check_out_path(path, option)
     made = False
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.mkdir()
+        path.mkdir(parents=True)  # (exclusive: FileExistsError when the folder is there)
         made = True
     except FileExistsError:
         if not path.is_dir():
