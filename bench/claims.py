@@ -47,8 +47,7 @@ def check_out_path(path: Path | str, option: str = "--out") -> Path:
                           "the folder it points to, remove the link, or give another folder")
     holder = claim_holder(path)
     if holder is not None:
-        raise ConfigError(f"{option} {path}: {holder} holds this folder (it is writing there now); wait for it to "
-                          "end, or choose another folder (nothing was written)")
+        raise _held(option, path, holder)
     return path
 
 
@@ -74,22 +73,38 @@ def claim_holder(path: Path | str) -> str | None:
     with _CLAIMS_LOCK:
         mine = _CLAIMS.get(_key(path))
     if mine is not None:
-        return None if mine[1] is threading.current_thread() or not mine[1].is_alive() else \
-            "another thread of this process"
+        return None if _ours(mine) else "another thread of this process"
     try:
         fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
     except OSError:
         return None
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            pid = _lock_pid(fd)
-            return f"process {pid}" if pid is not None else "another process"
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        return None
+        who = _lock(fd)
+        if who is None:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        return who
     finally:
         os.close(fd)
+
+
+def _ours(held: tuple[int, threading.Thread]) -> bool:
+    """A claim the calling thread may take on: its own, or one of a thread that has ended."""
+    return held[1] is threading.current_thread() or not held[1].is_alive()
+
+
+def _lock(fd: int) -> str | None:
+    """Lock the folder open at ``fd`` (None), or who holds it already ("process 1234")."""
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        pid = _lock_pid(fd)
+        return f"process {pid}" if pid is not None else "another process"
+    return None
+
+
+def _held(option: str, path: Path, who: str) -> ConfigError:
+    return ConfigError(f"{option} {path}: {who} holds this folder (it is writing there now); wait for it to end, "
+                       "or choose another folder (nothing was written)")
 
 
 def _key(path: Path) -> str:
@@ -115,20 +130,15 @@ def claim_dir(path: Path | str, option: str = "--out") -> bool:
     with _CLAIMS_LOCK:
         held = _CLAIMS.get(key)
         if held is not None:
-            if held[1] is threading.current_thread() or not held[1].is_alive():
-                _CLAIMS[key] = (held[0], threading.current_thread())
-                return made
-            raise ConfigError(f"{option} {path}: another thread of this process holds this folder (it is writing "
-                              "there now); choose another folder (nothing was written)")
+            if not _ours(held):
+                raise _held(option, path, "another thread of this process")
+            _CLAIMS[key] = (held[0], threading.current_thread())
+            return made
         fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            pid = _lock_pid(fd)
+        who = _lock(fd)
+        if who is not None:
             os.close(fd)
-            who = f"process {pid}" if pid is not None else "another process"
-            raise ConfigError(f"{option} {path}: {who} holds this folder (it is writing there now); wait for it "
-                              "to end, or choose another folder (nothing was written)") from None
+            raise _held(option, path, who)
         _CLAIMS[key] = (fd, threading.current_thread())
     return made
 

@@ -381,11 +381,16 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _wait_gone(pids: list[int], within_s: float = 15.0) -> list[int]:
+def _survivors(pids: list[int], within_s: float = 15.0) -> list[int]:
+    """The processes of ``pids`` still alive ``within_s`` after their parent was killed (killed
+    now, so a failing test leaves none behind)."""
     deadline = time.monotonic() + within_s
     while time.monotonic() < deadline and any(_alive(p) for p in pids):
         time.sleep(0.05)
-    return [p for p in pids if _alive(p)]
+    left = [p for p in pids if _alive(p)]
+    for p in left:
+        os.kill(p, signal.SIGKILL)
+    return left
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
@@ -411,9 +416,7 @@ def test_workers_die_with_a_sigkilled_parent(command, method, tmp_path):
     finally:
         proc.kill()
         proc.wait()
-    left = _wait_gone(workers)
-    for p in left:
-        os.kill(p, signal.SIGKILL)
+    left = _survivors(workers)
     assert not left, f"workers {left} outlived their SIGKILLed parent"
 
 
@@ -451,8 +454,6 @@ def test_the_viewer_dies_with_a_sigkilled_bench_serve_and_frees_its_ports():
     finally:
         proc.kill()
         proc.wait()
-    left = _wait_gone(viewer)
-    for p in left:
-        os.kill(p, signal.SIGKILL)
+    left = _survivors(viewer)
     assert not left, f"the viewer {left} outlived its SIGKILLed bench serve"
     assert not _listening(port) and not _listening(web)
