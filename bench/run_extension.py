@@ -43,7 +43,7 @@ class RunContext:
 
     params: Any  # the BenchParams of the run (its daq.rate_Hz the run's logging rate)
     config: RunConfig
-    bench: Any  # the built bench.dyno.Bench
+    bench: Any  # the built bench.assembly.Bench
     rate_Hz: float  # the logging rate
     duration_s: float  # the simulated seconds asked for
     run_record: dict[str, Any]  # run.json's configuration.run (an extension may add its entry)

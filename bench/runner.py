@@ -25,6 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from bench import rt as rt_opts
+from bench.claims import check_out_path, release_dir
 from bench import signals as catalogue
 from bench.config import ConfigError, to_dict
 from bench.daq import make_run_dir, write_run_json
@@ -103,7 +104,7 @@ def check_out(out: Path | str | None, overwrite: bool) -> None:
     if not str(out).strip():
         raise ConfigError("--out '': an empty folder name; name the run folder (or leave --out out for "
                           "logs/<UTC time stamp>-<experiment>/)")
-    path = Path(out)
+    path = check_out_path(out)  # (a name too long, a dangling link, a folder another process holds)
     if path.exists() and not path.is_dir():
         raise ConfigError(f"--out {path}: exists and is not a folder")
     if path.is_dir() and any(path.iterdir()):
@@ -188,6 +189,7 @@ def _make_run_dir(out, experiment: str, logs_root, start: datetime) -> Path:
 
 def _remove_unstarted(run_dir: Path, created: bool) -> None:
     """A run folder whose run.json could not be written: its reserve (and the folder, if this run made it)."""
+    release_dir(run_dir)
     for name in (RESERVE_NAME, "run.json.tmp"):
         try:
             (run_dir / name).unlink()
@@ -252,7 +254,7 @@ def run_experiment(params: BenchParams, config: RunConfig | None = None, *, part
     opened: list[tuple[RunExtension, Opened]] = []
     run_dir = realtime = cfg = start = None
     running = False  # run.json says "running"
-    out_existed = out is not None and Path(out).exists()
+    out_existed = out is not None and os.path.lexists(out)  # (False for a path no file can have: checked below)
     try:
         for ext in exts:  # (bad options of an extension fail here, before anything is written)
             abandon.callback(_close_quietly, ext.close, run, "failed")  # (a check may hold a resource)
@@ -359,6 +361,8 @@ def run_experiment(params: BenchParams, config: RunConfig | None = None, *, part
                                reason=f"before the loop started: {type(exc).__name__}: {exc}")
             except OSError:
                 pass  # (the error being raised says what went wrong)
+        if run_dir is not None:
+            release_dir(run_dir)
         raise
     abandon.pop_all()  # the loop runs: from here on the run closes its pieces itself (below)
     signals = handle_stop_signals(stop)  # SIGINT/SIGTERM/SIGHUP: "interrupted"; kept until run.json is written

@@ -13,6 +13,7 @@ import re
 import sys
 import warnings
 
+from bench.claims import release_claims
 from bench.config import ConfigError
 from bench.version import __version__
 
@@ -103,6 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         if exc.errno in (errno.ENOSPC, errno.EIO) and _is_stdout_error(exc):
             return _stdout_full(args.command, exc)
         raise
+    finally:  # the command's output folders are free for others now
+        release_claims()
 
 
 # a reader that closed the pipe early (``bench wiring | head -1``) ends the command as SIGPIPE

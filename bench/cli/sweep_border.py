@@ -23,7 +23,7 @@ from bench.config import ConfigError
 import bench.sweep as sweep
 from bench.cli.sweep import add_execution_options
 from bench.sweep import Point, border, run_points
-from bench.sweep.store import RowStore, open_folder
+from bench.sweep.store import RowStore, machine_failures, open_folder
 from bench.version import __version__
 
 POINT_COLUMNS = ("point", "set", "tau_s", "frequency_Hz", "stage", "state", "switches", "switches_per_period",
@@ -228,4 +228,4 @@ def main(args: argparse.Namespace) -> int:
             print(f"  tau {float(r['tau_s']):g} s, {float(r['frequency_Hz']):g} Hz: {r.get('reason')}", file=sys.stderr)
         if len(failed) > 10:
             print(f"  ... {len(failed) - 10} more in points.csv", file=sys.stderr)
-    return 0
+    return machine_failures("sweep border", rows, out)

@@ -20,7 +20,7 @@ from bench.runner import check_run_options
 from bench.sweep import SweepInterrupted, grid as g, run_points
 from bench.sweep.execute import check_scheduler, code_version, resolve_jobs
 from bench.sweep.grid import metric_help
-from bench.sweep.store import RowStore, open_folder
+from bench.sweep.store import RowStore, machine_failures, open_folder
 from bench.version import __version__
 
 
@@ -145,7 +145,7 @@ def main(args: argparse.Namespace) -> int:
     _print_table(rows, axes, metrics)
     print(f"bench sweep grid {args.experiment}: {len(rows)} points ({design}), {len(rows) - len(failed)} completed, "
           f"{len(failed)} failed; {files['parquet']}, {files['csv']}, {meta_path}, {len(pngs)} PNG{'' if len(pngs) == 1 else 's'} in {out}")
-    return 0
+    return machine_failures("sweep grid", rows, out)
 
 
 def _print_table(rows, axes, metrics, limit: int = 40) -> None:

@@ -19,6 +19,10 @@ belongs to another process, or, for a folder from another host, the heartbeat is
 
 A full disk must not keep the end from being written: while running, a small reserve file
 (``.run.json.reserve``, ``RESERVE_BYTES``) holds space that the final write frees first.
+
+A run folder is claimed (``bench.claims.claim_dir``: exclusive create plus a lock) from its
+creation until its end is written in ``run.json``, so a second run into the same ``--out`` is
+refused before it writes anything.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Mapping
 
+from bench.claims import claim_dir, release_dir
 from bench.config import ConfigError
 from bench.version import __version__
 
@@ -77,10 +82,17 @@ def make_run_dir(
     """Create and return the run folder: ``out`` as given, else ``logs_root/<stamp>-<experiment>``.
 
     A default folder that already exists (two runs in one second) gets ``-2``, ``-3``, ...
+    The folder is claimed (:func:`claim_dir`) until the run's end is written (:func:`write_run_json`);
+    a ``--out`` that another process wrote into since it was checked (an empty folder then) is a
+    ConfigError, so two runs never mix their files.
     """
     if out is not None:
         path = Path(out)
-        path.mkdir(parents=True, exist_ok=True)
+        claim_dir(path)
+        if any(c.name != RESERVE_NAME for c in path.iterdir()):
+            release_dir(path)
+            raise ConfigError(f"--out {path}: another process wrote into this folder while this run was starting; "
+                              "choose another folder (nothing of this run was written)")
         return path
     name = f"{stamp(now_utc or datetime.now(timezone.utc))}-{check_experiment_name(experiment)}"
     root = Path(logs_root)
@@ -91,9 +103,10 @@ def make_run_dir(
             raise ConfigError(f"run folder {path} would leave {root}")
         try:
             path.mkdir()
-            return path
         except FileExistsError:
             continue
+        claim_dir(path)
+        return path
     raise ConfigError(f"{root}: too many run folders named {name}-*")
 
 
@@ -123,10 +136,13 @@ def _iso(t: datetime | str) -> str:
     return t.astimezone(timezone.utc).isoformat().replace("+00:00", "Z")
 
 
-def atomic_write_text(path: Path, text: str) -> None:
+def atomic_write_text(path: Path, text: str, encoding: str = "utf-8") -> None:
+    """Write ``path`` whole or not at all: a temp file beside it, fsync, ``os.replace``; on any
+    error the temp file is removed and ``path`` is as it was."""
+    path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     try:
-        with open(tmp, "w", encoding="utf-8") as fh:
+        with open(tmp, "w", encoding=encoding) as fh:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
@@ -246,7 +262,11 @@ def write_run_json(
         else:
             _RUNNING.pop(key, None)
             _release(run_dir)
-        atomic_write_text(path, _json_text(doc))
+        try:
+            atomic_write_text(path, _json_text(doc))
+        finally:
+            if outcome != "running":
+                release_dir(run_dir)  # (the run's end: the folder is free)
     return path
 
 

@@ -21,9 +21,11 @@ from __future__ import annotations
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from bench.sweep.execute import execute, open_runner
-from bench.sweep.points import OUTCOMES, Point, PointTask, SweepInterrupted, finite_or_none, run_one
+from bench.sweep.points import (OUTCOMES, RERUN_KEY, Point, PointEnvironmentError, PointTask, SweepInterrupted,
+                                finite_or_none, run_one)
 
-__all__ = ["OUTCOMES", "Point", "PointTask", "SweepInterrupted", "finite_or_none", "run_one", "run_points", "workers"]
+__all__ = ["OUTCOMES", "RERUN_KEY", "Point", "PointEnvironmentError", "PointTask", "SweepInterrupted",
+           "finite_or_none", "run_one", "run_points", "workers"]
 
 
 def run_points(task: PointTask, points: Sequence[Point], *, jobs: int | None = 1, scheduler: str | None = None,

@@ -44,7 +44,7 @@ import numpy as np
 from bench.assembly import Bench, Recorder
 from bench.config import ConfigError
 from bench.params import load_params
-from bench.sweep import Point, finite_or_none
+from bench.sweep.points import Point, finite_or_none
 from bench.sweep.grid import fixed_keys
 
 # app. E "Finding the border frequency": tau_puddle -> border frequency (stated as 0.5 rad/s "or

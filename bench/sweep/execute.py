@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence, TextIO
 
 from bench.config import ConfigError
+from bench.procs import die_with_parent
 from bench.sweep.points import Point, PointTask, SweepInterrupted, run_one
 from bench.version import __version__
 
@@ -357,8 +358,12 @@ class SerialRunner(Runner):
 
 
 # ---- local worker processes
-def _worker_main(conn, blob: bytes) -> None:
-    """A worker process: set the task up once, then run the points the parent sends (None ends)."""
+def _worker_main(conn, blob: bytes, parent_pid: int | None = None) -> None:
+    """A worker process: set the task up once, then run the points the parent sends (None ends).
+    It dies with its parent (``bench.procs.die_with_parent``: a SIGKILLed sweep leaves no worker;
+    ``parent_pid``: the sweep's process where it is the worker's parent, a fork; under forkserver
+    the parent is the fork server, which ends when the sweep's process does)."""
+    die_with_parent(signal.SIGKILL, parent_pid)
     try:
         os.setpgrp()  # the terminal's Ctrl-C goes to the parent's group only; the parent stops us
     except OSError:  # pragma: no cover
@@ -392,6 +397,18 @@ def _worker_main(conn, blob: bytes) -> None:
             conn.send(("row", bad))
 
 
+def _received(conn) -> list:
+    """The messages waiting on a worker's pipe; none more once it is closed (the worker died: its
+    process sentinel says how)."""
+    out = []
+    try:
+        while conn.poll():
+            out.append(conn.recv())
+    except (EOFError, OSError):  # the worker's end is closed: what came before it is all there is
+        return out
+    return out
+
+
 def _exit_text(code: int | None) -> str:
     if code is None:
         return "it is gone"
@@ -407,7 +424,8 @@ class _Worker:
     def __init__(self, ctx, blob: bytes) -> None:
         parent, child = ctx.Pipe()
         self.conn = parent
-        self.proc = ctx.Process(target=_worker_main, args=(child, blob), daemon=True, name="bench-sweep-worker")
+        parent = os.getpid() if ctx.get_start_method() == "fork" else None
+        self.proc = ctx.Process(target=_worker_main, args=(child, blob, parent), daemon=True, name="bench-sweep-worker")
         self.proc.start()
         child.close()
         self.ready = False
@@ -462,11 +480,9 @@ class LocalRunner(Runner):
             check_stop()
             for w in list(self.workers):
                 if w.conn in ready:
-                    try:
-                        while w.conn.poll():
-                            self._message(w, w.conn.recv(), record)
-                    except (EOFError, OSError):
-                        pass
+                    # (an error of record(), e.g. rows.jsonl on a full disk, is the sweep's: it is raised)
+                    for msg in _received(w.conn):
+                        self._message(w, msg, record)
                 if not w.alive() and (w.proc.sentinel in ready or w.conn in ready):
                     self._dead(w, record, replace=bool(queue))
             bar.update()

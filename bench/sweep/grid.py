@@ -34,10 +34,10 @@ from bench import config, signals as catalogue
 from bench.assembly import Bench
 from bench.config import ConfigError
 from bench.params import BenchParams, _dotted, all_keys, load_params
-from bench.runner import run_experiment
+from bench.runner import RunFailed, run_experiment
 from bench.run_config import RunConfig
 from bench.sinks import SampleCollector
-from bench.sweep import Point, finite_or_none
+from bench.sweep.points import Point, PointEnvironmentError, finite_or_none
 from bench.daq.run_folder import bench_version
 from bench.sweep.execute import code_version
 
@@ -384,12 +384,18 @@ class GridTask:
         out = None if self.runs_dir is None else Path(self.runs_dir) / f"point-{point.index:05d}"
         config = RunConfig(out=out, write_files=out is not None, overwrite=True, dt_s=self.dt_s,
                            duration_s=self.duration_s, rate_Hz=self.rate_Hz)
-        res = run_experiment(params, config, sinks=(collector,) if collector is not None else ())
+        try:
+            res = run_experiment(params, config, sinks=(collector,) if collector is not None else ())
+        except RunFailed as e:  # (its run folder could not be written: the machine's fault, not the point's)
+            raise PointEnvironmentError(str(e)) from None
         if res.outcome == "interrupted":  # Ctrl-C (SIGTERM, SIGHUP) while this process ran the point: stop the sweep
             if res.exit_code > 128:  # the signal again, to the sweep's own handler (bench.cli.sweep.stop_signals)
                 signal.raise_signal(res.exit_code - 128)
             raise KeyboardInterrupt
         if res.outcome != "completed":
+            if any(isinstance(st, dict) and st.get("fatal") for st in res.sink_stats.values()):
+                # a measurement file could not be written (a full disk): --resume runs the point again
+                raise PointEnvironmentError(f"the run {res.outcome}: {res.reason}")
             raise RuntimeError(f"the run {res.outcome}: {res.reason}")
         return self.metrics_of(params, res, collector)
 

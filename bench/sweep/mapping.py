@@ -56,7 +56,8 @@ from bench.config import ConfigError
 from bench.engine import chemistry as chem
 from bench.engine.stationary_map import MapError, SHIPPED_MAP, load_map
 from bench.params import load_params
-from bench.sweep import Point, run_points
+from bench.sweep.points import Point
+from bench.sweep import run_points
 from bench.sweep.store import RowStore, open_folder
 
 LOADS = {"throttle": "throttle_deg", "torque": "torque_Nm", "map": "map_kPa"}

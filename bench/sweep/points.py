@@ -31,6 +31,14 @@ class PointTask(Protocol):
 
 
 OUTCOMES = ("completed", "failed")
+# a failed row whose cause was the machine, not the point (an OSError: a full disk, a file that
+# could not be written): True in the row, and --resume runs the point again (bench.sweep.store)
+RERUN_KEY = "rerun_on_resume"
+
+
+class PointEnvironmentError(OSError):
+    """A point that could not run for a reason of the machine (its run folder could not be
+    written), not of its coordinates: its row is ``failed`` with ``RERUN_KEY`` true."""
 
 
 class SweepInterrupted(KeyboardInterrupt):
@@ -66,6 +74,8 @@ def run_one(task: PointTask, point: Point) -> dict[str, Any]:
         # a ConfigError is the point's own words for the user (a value the run cannot take); any other
         # exception names its type, as a fault of the bench, with the traceback kept in the row
         row["outcome"], row["reason"] = "failed", str(e) if isinstance(e, ConfigError) else f"{type(e).__name__}: {e}"
+        if isinstance(e, OSError):
+            row[RERUN_KEY] = True
         row["traceback"] = traceback.format_exc(limit=8)
     return row
 
