@@ -8,7 +8,12 @@ Sources:
   stamp and NaN before their first one (the same rule as the run folder's CSV twin);
 * a bench CSV (first column ``time_s``);
 * a foreign CSV (or an MDF4 with foreign names) through a column map
-  (:mod:`bench.review.column_map`, docs/column_map.md).
+  (:mod:`bench.review.column_map`, docs/column_map.md); with no ``--map``, the shipped map
+  whose time column and channels the CSV's header names;
+* an ECU or logger's own format, chosen by content (:mod:`bench.review.formats`: Haltech,
+  ECUMaster, RomRaider, MegaLogViewer MLG/MSL, Link, Emerald, parquet, and CAN bus logs --
+  BLF, ASC, MDF4 bus logging -- decoded with a DBC), through its family's shipped column map
+  (docs/log-formats.md).
 
 CSV files are parsed by pandas' C reader (``pandas.read_csv``); comment lines, the header row,
 a units row and ragged rows are handled as the column map says.
@@ -43,6 +48,7 @@ import numpy as np
 
 from bench.config import ConfigError
 from bench.review import column_map as cm
+from bench.review import formats
 from bench.signals import BY_NAME
 
 #: key of the time base in :attr:`Log.rejected`
@@ -68,6 +74,10 @@ class Log:
     rejected: dict[str, dict[str, int]] = field(default_factory=dict)
     #: remarks on the log for the reader (e.g. a coarse clock)
     notes: list[str] = field(default_factory=list)
+    #: the file's format (a native reader's name, e.g. "Link LLG"; "" for bench files and mapped CSV)
+    format: str = ""
+    #: what the file says about itself (ECU, software, date, ...), and the column map used
+    metadata: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.time_s = np.asarray(self.time_s, dtype=float)
@@ -499,9 +509,11 @@ def _bench_table_to_log(table: Table, path: Path, name: str, option: str = "--ma
     return Log(name, t, chans, source=str(path), rejected=rejected, notes=table.notes + notes)
 
 
-def load_log(path: str | Path, map_arg: str | Path | None = None, map_option: str = "--map") -> Log:
-    """A run folder, an MDF4 file or a CSV file (with a column map for foreign names; ``map_option``:
-    the command-line option that gives it, as the errors name it)."""
+def load_log(path: str | Path, map_arg: str | Path | None = None, map_option: str = "--map",
+             dbc: str | Path | None = None) -> Log:
+    """A run folder, an MDF4 file, a CSV file (with a column map for foreign names; ``map_option``:
+    the command-line option that gives it, as the errors name it) or a log in a format of
+    :mod:`bench.review.formats` (``dbc``: the DBC of a CAN bus log)."""
     path = Path(path)
     status = None
     if path.is_dir():
@@ -521,6 +533,13 @@ def load_log(path: str | Path, map_arg: str | Path | None = None, map_option: st
         name = path.stem
     if not path.is_file():
         raise ConfigError(f"{path}: file not found" if not path.exists() else f"{path}: not a regular file")
+    reader = formats.detect(path, bus=dbc is not None) if status is None else None
+    if reader is not None:
+        return native_log(read_native(reader, path, dbc), path, name, map_arg, map_option)
+    if dbc is not None:
+        raise ConfigError(f"{path}: --dbc decodes CAN bus logs (BLF, ASC, MDF4 bus logging); this file is not one")
+    if map_arg is None and status is None and not _is_mdf(path):
+        map_arg = guess_csv_map(path)
     m = cm.load(map_arg, map_option) if map_arg is not None else None
     if _is_mdf(path):
         table = read_mdf_table(path)
@@ -530,7 +549,164 @@ def load_log(path: str | Path, map_arg: str | Path | None = None, map_option: st
         log = apply_map(read_csv_table(path, m.file, rows_end_lines=status is not None), m, path, name)
     else:
         log = _bench_table_to_log(read_csv_table(path, rows_end_lines=status is not None), path, name, map_option)
+    if m is not None:
+        log.metadata["column map"] = m.name
     if status is not None and status[0] != "completed":
         log.notes.insert(0, f"the run did not complete: {status[0]}" + (f" ({status[1]})" if status[1] else "")
                          + "; the log ends where it stopped")
     return log
+
+
+# ---------------------------------------------------------------- native formats and map choice
+
+
+def read_native(reader: formats.Reader, path: Path, dbc: str | Path | None = None) -> formats.NativeTable:
+    """The table of a native-format file (``dbc`` for bus logs)."""
+    return reader.read(path, dbc=dbc) if "dbc" in reader.options else reader.read(path)
+
+
+#: unit spellings of the logs' own metadata -> the column maps' units (bench.review.column_map)
+UNIT_ALIASES = {
+    "kpa": "kPa", "pa": "Pa", "hpa": "hPa", "mbar": "mbar", "bar": "bar", "psi": "psi",
+    "rpm": "rpm", "ms": "ms", "msec": "ms", "us": "us", "µs": "us", "s": "s", "sec": "s",
+    "%": "%", "deg": "deg", "degrees": "deg", "°": "deg", "k": "K", "lambda": "-", "λ": "-", "-": "-",
+    "afr": "AFR", "g/s": "g/s", "kg/h": "kg/h", "nm": "Nm", "mg": "mg",
+}
+
+
+def file_unit(text: str) -> str | None:
+    """A unit of a log's metadata as a column map writes it, or None when bench does not know it."""
+    return UNIT_ALIASES.get(text.strip().lower())
+
+
+def _fit_map(m: cm.ColumnMap, nt: formats.NativeTable, strict: bool) -> tuple[cm.ColumnMap, list[str]]:
+    """The map restricted to the channels the file has (a family map; ``strict``: a user's map,
+    every column must be there), each channel in the unit the file declares where bench can
+    convert it (the file's metadata wins over the map's)."""
+    from dataclasses import replace
+
+    notes: list[str] = []
+    chans: dict[str, cm.ChannelMap] = {}
+    absent = []
+    for sig, ch in m.channels.items():
+        if ch.column not in nt.columns:
+            if strict:
+                chans[sig] = ch  # apply_map names the missing column
+            else:
+                absent.append(f"{sig} ({ch.column!r})")
+            continue
+        u = file_unit(nt.units.get(ch.column, "") or "")
+        target = BY_NAME[sig].unit
+        if u and u != ch.unit and u != cm.AFR and ch.unit != cm.AFR and ch.offset == 0 \
+                and (u, target) in cm.UNIT_FACTORS:
+            notes.append(f"{ch.column!r}: the file's unit {u} used (the map says {ch.unit})")
+            ch = replace(ch, unit=u)
+        chans[sig] = ch
+    if absent:
+        notes.append(f"map {m.name}: not in this log: {', '.join(absent)}")
+    if not chans:
+        raise ConfigError(f"{m.source}: none of the map's columns is in the log (map columns: "
+                          f"{', '.join(c.column for c in m.channels.values())}; the log's: "
+                          f"{', '.join(list(nt.columns)[:20])}); give a column map with --map")
+    return replace(m, channels=chans), notes
+
+
+#: DBC/parquet spellings of bench signals (dots as underscores, as bench.can.dbc writes them)
+_UNDERSCORED = {s.replace(".", "_"): s for s in BY_NAME}
+
+
+def native_log(nt: formats.NativeTable, path: Path, name: str, map_arg: str | Path | None = None,
+               map_option: str = "--map") -> Log:
+    """A native table as a :class:`Log`: through ``map_arg`` (strict), else the format family's
+    shipped map (its channels the file lacks are left out and noted), else (bus logs, parquet)
+    the channels whose names are bench signals (also spelt with underscores)."""
+    cols = {"time_s": nt.time_s, **{k: v for k, v in nt.columns.items() if k != "time_s"}}
+    map_name = map_arg if map_arg is not None else nt.family_map
+    meta = {"format": nt.format, **nt.metadata}
+    if map_name is None:
+        renamed = {"time_s": nt.time_s}
+        units = {}
+        for k, v in nt.columns.items():
+            b = k if k in BY_NAME else _UNDERSCORED.get(k, k)
+            if b in renamed:
+                continue
+            renamed[b] = v
+            units[b] = nt.units.get(k, "")
+        log = _bench_table_to_log(Table(renamed, notes=list(nt.notes)), path, name, map_option)
+        for k in log.channels:
+            if k not in BY_NAME and units.get(k):
+                log.units[k] = units[k]
+    else:
+        if map_arg is not None:
+            m = cm.load(map_arg, map_option)
+        else:  # of the family's maps, the one that finds the most of its columns
+            names = (map_name,) if isinstance(map_name, str) else map_name
+            maps = [cm.load(n) for n in names]
+            m = max(maps, key=lambda mm: sum(c.column in nt.columns for c in mm.channels.values()))
+        m, notes = _fit_map(m, nt, strict=map_arg is not None)
+        log = apply_map(Table(cols, notes=list(nt.notes) + notes), m, path, name, master=True)
+        meta["column map"] = m.name
+    log.format = nt.format
+    log.metadata = meta
+    return log
+
+
+def guess_csv_map(path: Path) -> str | None:
+    """The shipped map whose time column and at least three channels the CSV's header row names
+    (the one naming the most), or None (then the file must be a bench CSV)."""
+    head = formats.read_head(path, 1 << 14)
+    if b"\x00" in head:
+        return None
+    best, score = None, 2
+    native = {n for r in formats.readers() for n in r.maps}
+    for name in cm.shipped_maps():
+        if name in native:
+            continue
+        try:
+            m = cm.load(name)
+        except ConfigError:
+            continue
+        if m.file.encoding.lower().replace("-", "") not in ("utf8", "ascii", "latin1", "cp1252"):
+            continue
+        lines = head.decode("latin-1").splitlines()
+        lines = [ln for ln in lines if not (m.file.comment and ln.lstrip().startswith(m.file.comment))]
+        if len(lines) <= m.file.header_row:
+            continue
+        header = {h.strip() for h in _split_fields(lines[m.file.header_row], m.file)}
+        if m.time.column and m.time.column not in header:
+            continue
+        n = sum(ch.column in header for ch in m.channels.values())
+        if n > score:
+            best, score = name, n
+    return best
+
+
+def list_channels(path: str | Path, dbc: str | Path | None = None) -> tuple[str, list[tuple[str, str, int, float, float]]]:
+    """(format, [(channel, unit, finite samples, min, max)]) of what the file holds, before any map."""
+    path = Path(path)
+    if path.is_dir():
+        return "bench run folder", _list_log(load_log(path))
+    reader = formats.detect(path, bus=dbc is not None) if path.is_file() else None
+    if reader is None:
+        if _is_mdf(path):
+            t = read_mdf_table(path)
+            return "MDF4", _list_table(t.columns, {}, skip="time_s")
+        t = read_csv_table(path)
+        return "CSV", _list_table(t.columns, {}, skip=None)
+    nt = read_native(reader, path, dbc)
+    return nt.format, _list_table(nt.columns, nt.units, skip=None)
+
+
+def _list_table(cols: dict[str, np.ndarray], units: dict[str, str], skip: str | None) -> list:
+    out = []
+    for k, v in cols.items():
+        if k == skip:
+            continue
+        fin = v[np.isfinite(v)]
+        out.append((k, units.get(k, ""), int(fin.size), float(fin.min()) if fin.size else float("nan"),
+                    float(fin.max()) if fin.size else float("nan")))
+    return out
+
+
+def _list_log(log: Log) -> list:
+    return _list_table(log.channels, log.units, skip=None)
