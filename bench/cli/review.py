@@ -1,7 +1,17 @@
-"""``bench review RUN_DIR|LOG [--map MAP.toml|NAME] [--out DIR]``: a log -> review.rrd, PNGs, summary.
+"""``bench review RUN_DIR|LOG [--map MAP.toml|NAME] [--dbc FILE.dbc] [--list-channels] [--out DIR]``:
+a log -> review.html, review.rrd, PNGs, summary.
 
-Writes into ``--out`` (default ``logs/review-<name>/``): ``review.rrd`` (with the bench
-blueprint and the transients as text events), ``overview.png`` (+ ``speed_torque_loop.png``
+The log is a bench run folder, an MDF4 file, a CSV (a column map's, chosen by its header when
+no --map is given), or an ECU or logger's own format, recognised by its content: Haltech NSP
+CSV, ECUMaster CSV, RomRaider CSV, MegaLogViewer MLG/MSL, Link LLG, Emerald LG1/LG2, parquet,
+and CAN bus logs (BLF, ASC, MDF4 bus logging) decoded with ``--dbc`` (docs/log-formats.md).
+Those formats' channels become bench signals through the format family's shipped column map;
+``--map`` overrides it. ``--list-channels`` prints what the file holds, with units, and writes
+nothing.
+
+Writes into ``--out`` (default ``logs/review-<name>/``): ``review.html`` (one self-contained page:
+interactive plots, the tables, what was left out, the log's metadata), ``review.rrd`` (with the
+bench blueprint and the transients as text events), ``overview.png`` (+ ``speed_torque_loop.png``
 when the log has speed and torque), ``summary.json``; prints the summary.
 
 Values that cannot be readings (text, infinite, a logger's invalid-value code, outside the
@@ -29,12 +39,21 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "review", help="turn a run folder or a foreign log into a Rerun recording, plots and a summary",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("log", metavar="RUN_DIR|LOG", help="run folder, .mf4 file, or .csv (foreign CSV needs --map)")
+    p.add_argument("log", metavar="RUN_DIR|LOG", help="run folder, .mf4, .csv, or an ECU log (docs/log-formats.md)")
     p.add_argument("--map", dest="map", metavar="MAP.toml|NAME",
-                   help="column map for a foreign log: shipped name (e.g. megasquirt) or a TOML path")
+                   help="column map for a foreign log: shipped name (e.g. megasquirt) or a TOML path "
+                        "(default: the format's shipped map, or the one a CSV's header matches)")
+    add_dbc(p)
+    p.add_argument("--list-channels", action="store_true",
+                   help="print the file's channels with their units and ranges, and write nothing")
     p.add_argument("--out", type=Path, help="output folder (default logs/review-<name>/); must be new or empty")
     add_overwrite(p, "review", MARKER)
     return p
+
+
+def add_dbc(p: argparse.ArgumentParser, option: str = "--dbc", what: str = "a CAN bus log") -> None:
+    p.add_argument(option, metavar="FILE.dbc", default=None,
+                   help=f"DBC that decodes {what} (BLF, ASC, or an MDF4 with CAN_DataFrame bus logging)")
 
 
 def check_out(out: Path | None, option: str = "--out", *, marker: str | None = None, overwrite: bool = False,
@@ -90,19 +109,23 @@ def write_failed(command: str, out: Path | None, exc: OSError) -> int:
     return 1
 
 
-def run_review(log_path: Path, map_arg: str | None, out: Path | None, overwrite: bool = False) -> tuple[Path, dict]:
+def run_review(log_path: Path, map_arg: str | None, out: Path | None, overwrite: bool = False,
+               dbc: str | None = None) -> tuple[Path, dict]:
     from bench.rerun_sink import write_rrd
+    from bench.review.html import review_html
     from bench.review.plots import plot_review
     from bench.review.summary import summarize
 
     check_out(out, marker=MARKER, overwrite=overwrite, command="review")
-    log = load_log(log_path, map_arg)
+    log = load_log(log_path, map_arg, dbc=dbc)
     out = output_folder(Path(out) if out else Path("logs") / f"review-{safe_name(log.name)}", marker=MARKER,
                         overwrite=overwrite, command="review")
     s = summarize(log)
     events = [(d["t_start_s"], f"{d['kind']} {d['signal']} {d['from']} -> {d['to']} {d['unit']}") for d in s["transients"]]
     write_rrd(out / "review.rrd", log, events={"": events})
     s["files"] = {"rrd": "review.rrd", "plots": [p.name for p in plot_review(log, out, s["transients"])]}
+    s["format"], s["metadata"] = log.format, log.metadata
+    s["files"]["html"] = review_html(log, s, out / "review.html").name
     (out / "summary.json").write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
     return out, s
 
@@ -110,10 +133,27 @@ def run_review(log_path: Path, map_arg: str | None, out: Path | None, overwrite:
 def main(args: argparse.Namespace) -> int:
     from bench.review.summary import format_summary
 
+    if args.list_channels:
+        print(format_channel_list(Path(args.log), args.dbc))
+        return 0
     try:
-        out, s = run_review(Path(args.log), args.map, args.out, args.overwrite)
+        out, s = run_review(Path(args.log), args.map, args.out, args.overwrite, args.dbc)
     except OSError as exc:
         return write_failed("review", args.out, exc)
     print(format_summary(s))
-    print(f"wrote {out}/: {s['files']['rrd']}, {', '.join(s['files']['plots'])}, summary.json")
+    print(f"wrote {out}/: {s['files']['html']}, {s['files']['rrd']}, {', '.join(s['files']['plots'])}, summary.json")
     return 0
+
+
+def format_channel_list(path: Path, dbc: str | None = None) -> str:
+    """What ``--list-channels`` prints: the format, then one line per channel (name, unit, samples, range)."""
+    from bench.review.logs import list_channels
+    from bench.review.summary import num
+
+    fmt, rows = list_channels(path, dbc)
+    w = max((len(r[0]) for r in rows), default=7)
+    lines = [f"{path}: {fmt}, {len(rows)} channels", f"  {'channel':<{w}}  {'unit':<8} {'samples':>8}  range"]
+    for name, unit, n, lo, hi in rows:
+        rng = f"{num(lo, unit)} .. {num(hi, unit)}" if n else "no values"
+        lines.append(f"  {name:<{w}}  {unit or '-':<8} {n:>8}  {rng}")
+    return "\n".join(lines)

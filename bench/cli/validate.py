@@ -30,10 +30,11 @@ lambda_overlay.png, validate.rrd and, with --fit, fitted.toml (``bench run --par
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
-from bench.cli.review import add_overwrite
+from bench.cli.review import add_dbc, add_overwrite
 from bench.config import ConfigError
 
 MARKER = "metrics.json"  # what makes a folder a bench validate output (written last)
@@ -44,7 +45,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "validate", help="compare the model's lambda with a log's, and fit wall wetting and sensor parameters",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("log", metavar="RUN_DIR|LOG", help="run folder, .mf4, or .csv (a foreign CSV needs --map)")
-    p.add_argument("--map", dest="map", metavar="MAP.toml|NAME", help="column map (shipped name, e.g. megasquirt, or path)")
+    p.add_argument("--map", dest="map", metavar="MAP.toml|NAME",
+                   help="column map (shipped name, e.g. megasquirt, or path; default: the format's shipped map, "
+                        "or the one a CSV's header matches)")
+    add_dbc(p)
     p.add_argument("--fit", action="store_true", help="identify the parameters on the training part")
     p.add_argument("--train-until", type=float, default=None, metavar="SECONDS",
                    help="log time that ends the training part (default: the middle of the log)")
@@ -87,7 +91,10 @@ def main(args: argparse.Namespace) -> int:
     names = parse_fit_params(args.fit_params, args.wall_wetting) if args.fit else ()
     if not args.fit and (args.fit_params or args.wall_wetting != "constant"):
         raise ConfigError("--fit-params and --wall-wetting choose what --fit identifies; add --fit")
-    m = cm.load(args.map) if args.map else None
+    from bench.review.logs import default_map
+
+    map_arg = args.map if args.map else default_map(Path(args.log), args.dbc)
+    m = cm.load(map_arg) if map_arg else None
     opt_source = f"{m.source} [validate]" if m else "<defaults>"
     opt_data = m.validate if m else {}
     parse_options(opt_data, opt_source)  # a bad map is named before any --set
@@ -113,13 +120,17 @@ def main(args: argparse.Namespace) -> int:
             raise ConfigError(f"--params {f}: not a text TOML file (byte {exc.start} is not UTF-8)") from None
     params = load_params(None, bench_set, args.params, base=opt.parameters,
                          base_source=f"{m.source} [validate.parameters]" if m else "")
-    log = load_log(Path(args.log), args.map)
+    progress(f"reading {args.log} ...")
+    log = load_log(Path(args.log), args.map, dbc=args.dbc)
+    progress(f"read {len(log)} rows ({log.format or 'bench/CSV'}{', map ' + map_arg if map_arg else ''}) in "
+             f"{time.perf_counter() - t0:.1f} s; simulating{' and fitting' if args.fit else ''} ...")
     v = run_validation(log, params, opt, do_fit=args.fit, fit_names=names, train_until_s=args.train_until,
                        default_fit=not args.fit_params)
+    progress(f"done in {time.perf_counter() - t0:.1f} s; writing the report ...")
     out = output_folder(Path(args.out) if args.out else Path("logs") / f"validate-{safe_name(log.name)}",
                         marker=MARKER, overwrite=args.overwrite, command="validate")
     try:
-        files = write_report(v, out, extra={"command": {"map": args.map, "fit": args.fit,
+        files = write_report(v, out, extra={"command": {"map": map_arg, "fit": args.fit,
                                                         "train_until_s": args.train_until, "set": args.set,
                                                         "params": args.params},
                                             "seconds": round(time.perf_counter() - t0, 3)})
@@ -128,6 +139,11 @@ def main(args: argparse.Namespace) -> int:
     print(_summary(v))
     print(f"wrote {out}/: {', '.join(files.values())}")
     return 0
+
+
+def progress(text: str) -> None:
+    """A progress line on stderr (stdout keeps the summary)."""
+    print(f"bench validate: {text}", file=sys.stderr, flush=True)
 
 
 def split_sets(items: list[str]) -> tuple[list[str], dict]:

@@ -637,18 +637,35 @@ def native_log(nt: formats.NativeTable, path: Path, name: str, map_arg: str | Pa
             if k not in BY_NAME and units.get(k):
                 log.units[k] = units[k]
     else:
-        if map_arg is not None:
-            m = cm.load(map_arg, map_option)
-        else:  # of the family's maps, the one that finds the most of its columns
-            names = (map_name,) if isinstance(map_name, str) else map_name
-            maps = [cm.load(n) for n in names]
-            m = max(maps, key=lambda mm: sum(c.column in nt.columns for c in mm.channels.values()))
+        m = cm.load(map_arg, map_option) if map_arg is not None else cm.load(best_family_map(nt))
         m, notes = _fit_map(m, nt, strict=map_arg is not None)
         log = apply_map(Table(cols, notes=list(nt.notes) + notes), m, path, name, master=True)
         meta["column map"] = m.name
     log.format = nt.format
     log.metadata = meta
     return log
+
+
+def best_family_map(nt: formats.NativeTable) -> str | None:
+    """Of the format family's shipped maps, the one that finds the most of its columns in the table."""
+    names = (nt.family_map,) if isinstance(nt.family_map, str) else (nt.family_map or ())
+    if len(names) < 2:
+        return names[0] if names else None
+    return max(names, key=lambda n: sum(c.column in nt.columns for c in cm.load(n).channels.values()))
+
+
+def default_map(path: str | Path, dbc: str | Path | None = None) -> str | None:
+    """The column map ``load_log`` uses for ``path`` when no ``--map`` is given (None: a bench file,
+    or a bus log/parquet whose names are bench signals)."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    reader = formats.detect(path, bus=dbc is not None)
+    if reader is not None:
+        if len(reader.maps) < 2:
+            return reader.maps[0] if reader.maps else None
+        return best_family_map(read_native(reader, path, dbc))
+    return None if _is_mdf(path) else guess_csv_map(path)
 
 
 def guess_csv_map(path: Path) -> str | None:
