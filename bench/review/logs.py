@@ -533,7 +533,7 @@ def load_log(path: str | Path, map_arg: str | Path | None = None, map_option: st
         name = path.stem
     if not path.is_file():
         raise ConfigError(f"{path}: file not found" if not path.exists() else f"{path}: not a regular file")
-    reader = formats.detect(path, bus=dbc is not None) if status is None else None
+    reader = (formats.detect(path, bus=dbc is not None) or formats.by_suffix(path)) if status is None else None
     if reader is not None:
         return native_log(read_native(reader, path, dbc), path, name, map_arg, map_option)
     if dbc is not None:
@@ -703,7 +703,7 @@ def list_channels(path: str | Path, dbc: str | Path | None = None) -> tuple[str,
     path = Path(path)
     if path.is_dir():
         return "bench run folder", _list_log(load_log(path))
-    reader = formats.detect(path, bus=dbc is not None) if path.is_file() else None
+    reader = (formats.detect(path, bus=dbc is not None) or formats.by_suffix(path)) if path.is_file() else None
     if reader is None:
         if _is_mdf(path):
             t = read_mdf_table(path)

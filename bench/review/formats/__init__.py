@@ -123,3 +123,14 @@ def detect(path: Path, bus: bool = False) -> Reader | None:
         if r.sniff(path, head):
             return r
     return None
+
+
+#: file suffixes that name a format: a file with one of them that its reader does not recognise is
+#: read by that reader anyway, so the error says what is wrong (a wrong magic, a damaged file)
+SUFFIXES = {".mlg": "mlg", ".llg": "llg", ".lg1": "emerald", ".lg2": "emerald", ".blf": "blf", ".asc": "asc",
+            ".parquet": "parquet", ".msl": "msl"}
+
+
+def by_suffix(path: Path) -> Reader | None:
+    name = SUFFIXES.get(Path(path).suffix.lower())
+    return by_name(name) if name else None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,10 @@ def parse_body(path: Path, fmt: str, body: str, names: list[str], sep: str, deci
         df = pd.read_csv(io.StringIO(body), sep=sep, header=None, decimal=decimal, index_col=False,
                          dtype={i: str for i in text_cols}, skip_blank_lines=True, engine="c", low_memory=False)
     except pd.errors.ParserError as exc:
+        m = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", str(exc))
+        if m:
+            raise fail(path, fmt, f"data row {m.group(2)} has {m.group(3)} cells but the header lists {len(names)} "
+                                  "channels: the channel list disagrees with the rows") from None
         raise fail(path, fmt, f"the rows do not match the channel list ({len(names)} channels): {exc}") from None
     if df.shape[1] > len(names):
         extra = df.iloc[:, len(names):].notna().any(axis=1).to_numpy()
