@@ -106,6 +106,11 @@ def read_blf(path: Path, dbc: str | Path | None = None) -> NativeTable:
         reader = can.BLFReader(str(path))
     except Exception as exc:  # noqa: BLE001
         raise fail(path, "Vector BLF", f"not a readable BLF file: {type(exc).__name__}: {exc}") from None
+    size = Path(path).stat().st_size
+    if reader.file_size and size < reader.file_size:
+        reader.stop()
+        raise fail(path, "Vector BLF", f"truncated: the header says {reader.file_size} bytes "
+                                       f"({reader.object_count} objects), the file has {size}")
     return decode_frames(path, "Vector BLF", reader, dbc)
 
 
