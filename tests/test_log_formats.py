@@ -480,3 +480,14 @@ def test_a_user_map_is_strict_about_its_columns(tmp_path):
     m.write_text('[time]\ncolumn = "t"\n[channels."engine.speed_rpm"]\ncolumn = "Engine RPM"\n')
     with pytest.raises(ConfigError, match="'Engine RPM'.*not in the log"):
         load_log(p, m)
+
+
+# ---------------------------------------------------------------- AiM XRK (libxrk; no sample file here)
+
+
+@pytest.mark.parametrize("data,words", [(b"nothing here", "wrong magic"), (b"<hCNF\x00" + bytes(40), "no channel")])
+def test_xrk_bad_input(tmp_path, capsys, data, words):
+    p = tmp_path / "s.xrk"
+    p.write_bytes(data)
+    rc, _, err = cli(["review", str(p), "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2 and "s.xrk" in err and "AiM XRK" in err and words in err and not (tmp_path / "o").exists()
