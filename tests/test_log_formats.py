@@ -12,11 +12,14 @@ import struct
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 
 from bench.cli.__main__ import main as bench_main
 from bench.config import ConfigError
 from bench.review import formats
+from bench.review.formats.motec import CHAN, HEAD
 from bench.review.logs import load_log
 
 # ../shared beside the repository (BENCH_SHARED names another place, e.g. from a git worktree)
@@ -420,9 +423,6 @@ def test_emerald_bad_input(tmp_path, capsys, case):
 
 
 def test_parquet_bench_names_and_units(tmp_path):
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     t = np.arange(50) * 0.01
     schema = pa.schema([pa.field("time_s", pa.float64()), pa.field("engine_speed_rpm", pa.float64()),
                         pa.field("boost", pa.float64(), metadata={"unit": "bar"})])
@@ -491,3 +491,51 @@ def test_xrk_bad_input(tmp_path, capsys, data, words):
     p.write_bytes(data)
     rc, _, err = cli(["review", str(p), "--out", str(tmp_path / "o")], capsys)
     assert rc == 2 and "s.xrk" in err and "AiM XRK" in err and words in err and not (tmp_path / "o").exists()
+
+
+# ---------------------------------------------------------------- MoTeC LD (synthetic, from the layout)
+
+
+def ld_bytes(channels: list[tuple[str, str, int, int, int, int, int, int, np.ndarray]], n_declared=None) -> bytes:
+    """An .ld file: channels (name, unit, rate Hz, class, size, shift, mul, scale, dec, raw samples)."""
+    meta_at = HEAD.size
+    data_at = meta_at + CHAN.size * len(channels)
+    head = HEAD.pack(0x40, meta_at, data_at, 0, 0, 0, 0, 12345, b"M1", 420, 0, n_declared or len(channels),
+                     b"21/06/2024", b"10:00:00", b"A. Driver", b"Test car", b"Test track", 0, b"sweep")
+    metas, blobs = b"", b""
+    for i, (name, unit, freq, cls, size, shift, mul, scale, dec, raw) in enumerate(channels):
+        nxt = meta_at + CHAN.size * (i + 1) if i + 1 < len(channels) else 0
+        prev = meta_at + CHAN.size * (i - 1) if i else 0
+        dt = {(0x07, 4): "<f4", (0x03, 2): "<i2", (0x05, 4): "<i4"}[(cls, size)]
+        blob = np.asarray(raw).astype(dt).tobytes()
+        metas += CHAN.pack(prev, nxt, data_at + len(blobs), len(raw), 1, cls, size, freq, shift, mul, scale, dec,
+                           name.encode(), name[:8].encode(), unit.encode())
+        blobs += blob
+    return head + metas + blobs
+
+
+def test_motec_ld_synthetic(tmp_path):
+    rpm = np.arange(100) * 10 + 1000
+    p = tmp_path / "run.ld"
+    p.write_bytes(ld_bytes([("Engine Speed", "rpm", 100, 0x05, 4, 0, 1, 1, 0, rpm),
+                            ("Inlet Manifold Pressure", "kPa", 20, 0x03, 2, 0, 1, 1, 1, np.arange(20) + 400),
+                            ("Exhaust Lambda", "LA", 20, 0x07, 4, 0, 1, 1, 0, np.full(20, 0.95))]))
+    nt = formats.detect(p).read(p)
+    assert nt.format == "MoTeC LD" and nt.metadata["venue"] == "Test track" and nt.metadata["device type"] == "M1"
+    log = load_log(p)
+    assert np.allclose(log.channels["engine.speed_rpm"], rpm)  # 100 Hz: the time base
+    assert np.allclose(log.time_s, np.arange(100) / 100)
+    assert np.allclose(log.channels["engine.map_kPa"][::5], (np.arange(20) + 400) / 10)  # dec = 1: raw x 10^-1
+    assert np.allclose(log.channels["lambda_meter.lambda"], 0.95)
+
+
+@pytest.mark.parametrize("case", ["truncated", "wrong marker", "no channels"])
+def test_motec_ld_bad_input(tmp_path, capsys, case):
+    good = ld_bytes([("Engine Speed", "rpm", 100, 0x05, 4, 0, 1, 1, 0, np.arange(100))])
+    data = {"truncated": good[:-50], "wrong marker": b"\x41" + good[1:], "no channels": good[:8] + bytes(4) + good[12:]}[case]
+    p = tmp_path / "bad.ld"
+    p.write_bytes(data)
+    rc, _, err = cli(["review", str(p), "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2 and "bad.ld" in err and "MoTeC LD" in err
+    assert {"truncated": "truncated", "wrong marker": "wrong marker", "no channels": "no channels"}[case] in err
+    assert not (tmp_path / "o").exists()

@@ -569,7 +569,7 @@ def read_native(reader: formats.Reader, path: Path, dbc: str | Path | None = Non
 UNIT_ALIASES = {
     "kpa": "kPa", "pa": "Pa", "hpa": "hPa", "mbar": "mbar", "bar": "bar", "psi": "psi",
     "rpm": "rpm", "ms": "ms", "msec": "ms", "us": "us", "µs": "us", "s": "s", "sec": "s",
-    "%": "%", "deg": "deg", "degrees": "deg", "°": "deg", "k": "K", "lambda": "-", "λ": "-", "-": "-",
+    "%": "%", "deg": "deg", "degrees": "deg", "°": "deg", "k": "K", "lambda": "-", "λ": "-", "la": "-", "-": "-",
     "afr": "AFR", "g/s": "g/s", "kg/h": "kg/h", "nm": "Nm", "mg": "mg",
 }
 

@@ -96,13 +96,14 @@ def readers() -> list[Reader]:
         haltech,
         link,
         mlg,
+        motec,
         msl,
         parquet,
         romraider,
         xrk,
     )
 
-    return [mlg.READER, link.READER, xrk.READER, parquet.READER, buslog.BLF, buslog.ASC, buslog.MF4_BUS, emerald.READER,
+    return [mlg.READER, link.READER, xrk.READER, motec.READER, parquet.READER, buslog.BLF, buslog.ASC, buslog.MF4_BUS, emerald.READER,
             haltech.READER, msl.READER, ecumaster.READER, romraider.READER]
 
 
@@ -129,7 +130,7 @@ def detect(path: Path, bus: bool = False) -> Reader | None:
 #: file suffixes that name a format: a file with one of them that its reader does not recognise is
 #: read by that reader anyway, so the error says what is wrong (a wrong magic, a damaged file)
 SUFFIXES = {".mlg": "mlg", ".llg": "llg", ".lg1": "emerald", ".lg2": "emerald", ".blf": "blf", ".asc": "asc",
-            ".parquet": "parquet", ".msl": "msl", ".xrk": "xrk", ".xrz": "xrk", ".drk": "xrk"}
+            ".parquet": "parquet", ".msl": "msl", ".ld": "motec", ".xrk": "xrk", ".xrz": "xrk", ".drk": "xrk"}
 
 
 def by_suffix(path: Path) -> Reader | None:
