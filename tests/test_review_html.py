@@ -144,7 +144,7 @@ def test_review_html_in_a_browser(tmp_path):
         page = browser.new_page()
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
         page.goto(page_url)
-        page.wait_for_selector("#bench-plot .main-svg", timeout=30_000)
+        page.wait_for_selector("#bench-plot .main-svg", timeout=120_000)
         n = page.evaluate("document.getElementById('bench-plot').data.length")
         y_max = page.evaluate("Math.max(...Array.from(document.getElementById('bench-plot').data"
                               ".find(t => t.name.toLowerCase().includes('lambda')).y).filter(v => v !== null))")

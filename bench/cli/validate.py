@@ -172,6 +172,10 @@ def _summary(v) -> str:
     lines = [f"validate {inp.log_name}: air {inp.sources['air']}; fuel {inp.sources['fuel']}"]
     lines += format_left_out(inp.log_name, v.log.rejected, v.log.notes)
     ex = ", ".join(f"{k}: {n}" for k, n in sorted(inp.excluded.items(), key=lambda x: -x[1]) if n)
+    if inp.sources["fuel"].startswith("model ECU"):
+        lines.append("note: the log has no injector pulse width or fuel flow: the fuel is the model's own ECU metering, "
+                     "so this compares the model's ECU and engine with the logged lambda, not the model's lambda path "
+                     "driven by the logged fuel")
     lines.append(f"samples not compared: {ex or 'none'} (of {len(inp.t_s)}; metrics.md names the option for each rule)")
     lines.append(f"split at {v.split_s:.2f} s: {int(v.train.sum())} training / {int(v.test.sum())} held-out usable samples")
     if v.fit:
