@@ -13,6 +13,14 @@ pandas is imported before the timing (a one-off per process, printed separately)
 machine, the file size and the speed-up of the table read.
 
     python benchmarks/review_load.py [--rows 100000] [--repeat 3]
+
+``--formats`` instead reads one synthetic file per native format (bench.review.formats; written
+by the writers of tests/test_log_formats.py from the format descriptions, --rows rows, about
+50 Hz), each in a fresh process, and prints per format the file size, the rows per second of
+``load_log`` (read + the family map + checks) and the process's peak resident memory (its
+baseline after the imports printed beside it):
+
+    python benchmarks/review_load.py --formats [--rows 200000]
 """
 
 from __future__ import annotations
@@ -90,11 +98,106 @@ def best(fn, repeat: int) -> float:
     return min(times)
 
 
+def write_format(fmt: str, d: Path, n: int) -> Path:
+    """A synthetic ``n``-row log of format ``fmt`` in folder ``d`` (the tests' writers)."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    import test_log_formats as w  # noqa: PLC0415 - the tests' writers, only for this mode
+
+    i = np.arange(n)
+    rpm = (2000 + 1000 * np.sin(i / 500)).astype(int)
+    if fmt == "megasquirt csv":
+        p = d / "ms.csv"
+        write_log(p, n)
+    elif fmt == "haltech":
+        p = d / "h.csv"
+        p.write_text(w.HALTECH + w.haltech_rows(n, start_s=3600.0))
+    elif fmt == "ecumaster":
+        p = d / "e.csv"
+        p.write_text("TIME;engine/rpm;engine/map;sensors/lambda1;sensors/tps1\n" + "".join(
+            f"{k * 0.02:.3f};{r};{40 + k % 50};{0.9 + 0.002 * (k % 100):.3f};{k % 90}\n" for k, r in zip(i, rpm)))
+    elif fmt == "romraider":
+        p = d / "r.csv"
+        p.write_text("Time (msec);PLX Engine Speed (rpm);PLX Manifold Absolute Pressure (bar);PLX O2 - Wideband (Lambda)\n"
+                     + "".join(f"{k * 20};{r};{0.4 + 0.001 * (k % 500):.3f}".replace(".", ",") + ";0,95\n"
+                               for k, r in zip(i, rpm)))
+    elif fmt == "msl":
+        p = d / "l.msl"
+        p.write_text(w.MSL + w.msl_rows(n))
+    elif fmt == "mlg v2":
+        p = d / "l.mlg"
+        p.write_bytes(w.mlg_bytes(2, [(7, "Time", "s", 1.0, 0.0), (2, "RPM", "rpm", 1.0, 0.0), (0, "MAP", "kpa", 1.0, 0.0),
+                                      (2, "Lambda", "", 0.001, 0.0), (2, "PW", "ms", 0.001, 0.0)],
+                                  [[k * 0.02, r, 40 + k % 50, 950, 3000] for k, r in zip(i, rpm)]))
+    elif fmt == "link llg":
+        p = d / "l.llg"
+        t = i * 0.02
+        p.write_bytes(w.llg_bytes([("Engine Speed", "RPM", list(zip(t, rpm))), ("MAP", "Pressure", list(zip(t, 40 + i % 50))),
+                                   ("Lambda 1", "Lambda", list(zip(t, np.full(n, 0.95)))),
+                                   ("Inj Actual PW", "ms", list(zip(t, np.full(n, 3.0))))]))
+    elif fmt == "emerald":
+        p = w.emerald_files(d, [20, 32, 46, 2, 41, 22, 19, 17], np.column_stack(
+            [rpm, np.full(n, 600), np.full(n, 147), np.full(n, 30), np.full(n, 125), np.full(n, 350), np.full(n, 90),
+             np.full(n, 1400)]).tolist())
+    elif fmt == "motec ld":
+        p = d / "l.ld"
+        p.write_bytes(w.ld_bytes([("Engine Speed", "rpm", 50, 0x05, 4, 0, 1, 1, 0, rpm),
+                                  ("Inlet Manifold Pressure", "kPa", 50, 0x03, 2, 0, 1, 1, 1, 400 + i % 500),
+                                  ("Exhaust Lambda", "LA", 50, 0x07, 4, 0, 1, 1, 0, np.full(n, 0.95))]))
+    elif fmt == "parquet":
+        import pyarrow as pa  # noqa: PLC0415
+        import pyarrow.parquet as pq  # noqa: PLC0415
+
+        p = d / "l.parquet"
+        pq.write_table(pa.table({"time_s": i * 0.02, "engine.speed_rpm": rpm.astype(float),
+                                 "engine.map_kPa": 40.0 + i % 50}), p)
+    else:
+        raise ValueError(fmt)
+    return p
+
+
+FORMATS = ("megasquirt csv", "haltech", "ecumaster", "romraider", "msl", "mlg v2", "link llg", "emerald",
+           "motec ld", "parquet")
+# the peak resident memory of the child itself (VmHWM, kB; ru_maxrss would carry the parent's over exec)
+_CHILD = """
+import sys, time
+from bench.review.logs import load_log
+import pandas, asammdf, cantools
+def hwm():
+    return next(int(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM"))
+base = hwm()
+t0 = time.perf_counter(); log = load_log(sys.argv[1]); dt = time.perf_counter() - t0
+print(len(log), dt, base, hwm())
+"""
+
+
+def main_formats(rows: int, only: list[str] | None = None) -> int:
+    import subprocess  # noqa: PLC0415
+
+    print(f"machine: {platform.machine()} cpus={os.cpu_count()} python {platform.python_version()}; {rows} rows per file")
+    print(f"{'format':16s} {'file MB':>8s} {'rows':>9s} {'load s':>8s} {'rows/s':>10s} {'peak MB':>8s} {'(after imports)':>16s}")
+    for fmt in only or FORMATS:
+        with tempfile.TemporaryDirectory() as tmp:
+            p = write_format(fmt, Path(tmp), rows)
+            size = sum(f.stat().st_size for f in Path(tmp).iterdir()) / 1e6
+            r = subprocess.run([sys.executable, "-c", _CHILD, str(p)], capture_output=True, text=True)
+            if r.returncode:
+                print(f"{fmt:16s} failed: {r.stderr.strip().splitlines()[-1]}")
+                continue
+            n, dt, base, peak = r.stdout.split()
+            n, dt = int(n), float(dt)
+            print(f"{fmt:16s} {size:8.1f} {n:9d} {dt:8.2f} {n / dt:10.0f} {int(peak) / 1024:8.0f} {int(base) / 1024:16.0f}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=100_000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--formats", action="store_true", help="rows/s and peak memory per native log format")
+    ap.add_argument("--only", action="append", choices=FORMATS, help="with --formats: just these (repeatable)")
     args = ap.parse_args()
+    if args.formats:
+        return main_formats(args.rows, args.only)
     print(f"machine: {platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()} "
           f"python {platform.python_version()}")
     t0 = time.perf_counter()

@@ -120,13 +120,18 @@ def main(args: argparse.Namespace) -> int:
             raise ConfigError(f"--params {f}: not a text TOML file (byte {exc.start} is not UTF-8)") from None
     params = load_params(None, bench_set, args.params, base=opt.parameters,
                          base_source=f"{m.source} [validate.parameters]" if m else "")
-    progress(f"reading {args.log} ...")
+    long_log = _size(Path(args.log)) > LONG_LOG_BYTES
+    if long_log:
+        progress(f"reading {args.log} ({_size(Path(args.log)) / 1e6:.0f} MB) ...")
     log = load_log(Path(args.log), args.map, dbc=args.dbc)
-    progress(f"read {len(log)} rows ({log.format or 'bench/CSV'}{', map ' + map_arg if map_arg else ''}) in "
-             f"{time.perf_counter() - t0:.1f} s; simulating{' and fitting' if args.fit else ''} ...")
+    long_log = long_log or len(log) > LONG_LOG_ROWS
+    if long_log:
+        progress(f"read {len(log)} rows ({log.format or 'bench/CSV'}{', map ' + str(map_arg) if map_arg else ''}) in "
+                 f"{time.perf_counter() - t0:.1f} s; simulating{' and fitting' if args.fit else ''} ...")
     v = run_validation(log, params, opt, do_fit=args.fit, fit_names=names, train_until_s=args.train_until,
                        default_fit=not args.fit_params)
-    progress(f"done in {time.perf_counter() - t0:.1f} s; writing the report ...")
+    if long_log:
+        progress(f"done in {time.perf_counter() - t0:.1f} s; writing the report ...")
     out = output_folder(Path(args.out) if args.out else Path("logs") / f"validate-{safe_name(log.name)}",
                         marker=MARKER, overwrite=args.overwrite, command="validate")
     try:
@@ -139,6 +144,18 @@ def main(args: argparse.Namespace) -> int:
     print(_summary(v))
     print(f"wrote {out}/: {', '.join(files.values())}")
     return 0
+
+
+#: a log this big (file bytes, or rows) gets progress lines on stderr
+LONG_LOG_BYTES = 20_000_000
+LONG_LOG_ROWS = 100_000
+
+
+def _size(path: Path) -> int:
+    try:
+        return sum(f.stat().st_size for f in path.iterdir()) if path.is_dir() else path.stat().st_size
+    except OSError:
+        return 0
 
 
 def progress(text: str) -> None:

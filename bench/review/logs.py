@@ -186,7 +186,8 @@ def _unique(names: list[str]) -> list[str]:
     return out
 
 
-def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end_lines: bool = False) -> Table:
+def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end_lines: bool = False,
+                   columns: set[str] | None = None) -> Table:
     """Every column of a delimited text file as float arrays (empty and text cells -> NaN;
     where text stood is kept in ``Table.text``). Rows with every cell empty are dropped.
     A last line without its line end that has fewer cells than the header -- or any, with
@@ -194,7 +195,8 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end
     while it was written (SPEC 8): it is left out and ``Table.notes`` says so.
 
     The rows are parsed by ``pandas.read_csv`` (C engine) from the file's bytes; comment lines,
-    the header row and the rows after it (``skip_rows_after_header``) are taken off first."""
+    the header row and the rows after it (``skip_rows_after_header``) are taken off first.
+    ``columns``: parse only these (a column map's; the others are not held in memory)."""
     import warnings
 
     import pandas as pd
@@ -224,7 +226,7 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end
     parts = data.split(b"\n", n_head)
     head = [ln.decode(enc, errors="replace").rstrip("\r") for ln in parts[:n_head]]
     body = parts[n_head] if len(parts) > n_head else b""
-    del parts
+    del parts, data
     c = opts.comment
     if len(head) <= opts.header_row:
         raise ConfigError(f"{path}: no header row {opts.header_row} (the file has {len(head)} lines that are not "
@@ -250,11 +252,12 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end
             notes.append(f"its last row was cut off while it was written ({len(_split_fields(last, opts))} of {ncol} "
                          "cells, no line end): left out, the complete rows before it are read")
             body = body[:cut]
+    use = [i for i, h in enumerate(header) if columns is None or h in columns] or list(range(ncol))
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", pd.errors.DtypeWarning)  # mixed columns are coerced below
             df = pd.read_csv(io.BytesIO(body), sep=r"\s+" if opts.delimiter == "whitespace" else opts.delimiter,
-                             header=None, names=list(range(ncol)), usecols=list(range(ncol)), index_col=False,
+                             header=None, names=list(range(ncol)), usecols=use, index_col=False,
                              decimal=opts.decimal, encoding=enc, skip_blank_lines=True, engine="c")
     except pd.errors.ParserError as exc:
         raise ConfigError(f"{path}: cannot split the rows into columns: {exc}") from None
@@ -266,7 +269,10 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end
     texts: dict[str, np.ndarray] = {}
     examples: dict[str, str] = {}
     empty = np.ones(len(df), bool)
+    del body
     for i, h in enumerate(header):
+        if i not in df.columns:
+            continue
         s = df[i]
         if s.dtype.kind in "fiub":
             v = s.to_numpy(dtype=float, copy=True)
@@ -546,7 +552,8 @@ def load_log(path: str | Path, map_arg: str | Path | None = None, map_option: st
         log = (apply_map(table, m, path, name, master=True) if m is not None
                else _bench_table_to_log(table, path, name, map_option))
     elif m is not None:
-        log = apply_map(read_csv_table(path, m.file, rows_end_lines=status is not None), m, path, name)
+        used = {m.time.column} | {ch.column for ch in m.channels.values()}
+        log = apply_map(read_csv_table(path, m.file, rows_end_lines=status is not None, columns=used), m, path, name)
     else:
         log = _bench_table_to_log(read_csv_table(path, rows_end_lines=status is not None), path, name, map_option)
     if m is not None:
