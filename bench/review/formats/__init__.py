@@ -89,7 +89,7 @@ def hold_last(t: np.ndarray, tc: np.ndarray, vc: np.ndarray) -> np.ndarray:
 
 def readers() -> list[Reader]:
     """Every native reader, in the order they are tried (binary magics before text preambles)."""
-    from bench.review.formats import (  # noqa: PLC0415 - the registry's modules import pandas/cantools; loaded on use
+    from bench.review.formats import (  # noqa: PLC0415 - the readers import this module (NativeTable, Reader): on first use
         buslog,
         ecumaster,
         emerald,
