@@ -30,14 +30,15 @@ lambda_overlay.png, validate.rrd and, with --fit, fitted.toml (``bench run --par
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
-from bench.cli.review import add_overwrite, check_out, output_folder, write_failed
+from bench.cli.review import add_dbc, add_overwrite, check_out, output_folder, write_failed
 from bench.config import ConfigError, deep_merge, parse_value, set_dotted
 from bench.params import load_params
 from bench.review import column_map as cm
-from bench.review.logs import load_log, safe_name
+from bench.review.logs import default_map, load_log, safe_name
 from bench.review.summary import format_left_out
 from bench.validate import parse_fit_params, parse_options, run_validation
 
@@ -49,7 +50,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "validate", help="compare the model's lambda with a log's, and fit wall wetting and sensor parameters",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("log", metavar="RUN_DIR|LOG", help="run folder, .mf4, or .csv (a foreign CSV needs --map)")
-    p.add_argument("--map", dest="map", metavar="MAP.toml|NAME", help="column map (shipped name, e.g. megasquirt, or path)")
+    p.add_argument("--map", dest="map", metavar="MAP.toml|NAME",
+                   help="column map (shipped name, e.g. megasquirt, or path; default: the format's shipped map, "
+                        "or the one a CSV's header matches)")
+    add_dbc(p)
     p.add_argument("--fit", action="store_true", help="identify the parameters on the training part")
     p.add_argument("--train-until", type=float, default=None, metavar="SECONDS",
                    help="log time that ends the training part (default: the middle of the log)")
@@ -86,7 +90,9 @@ def main(args: argparse.Namespace) -> int:
     names = parse_fit_params(args.fit_params, args.wall_wetting) if args.fit else ()
     if not args.fit and (args.fit_params or args.wall_wetting != "constant"):
         raise ConfigError("--fit-params and --wall-wetting choose what --fit identifies; add --fit")
-    m = cm.load(args.map) if args.map else None
+
+    map_arg = args.map if args.map else default_map(Path(args.log), args.dbc)
+    m = cm.load(map_arg) if map_arg else None
     opt_source = f"{m.source} [validate]" if m else "<defaults>"
     opt_data = m.validate if m else {}
     parse_options(opt_data, opt_source)  # a bad map is named before any --set
@@ -112,13 +118,22 @@ def main(args: argparse.Namespace) -> int:
             raise ConfigError(f"--params {f}: not a text TOML file (byte {exc.start} is not UTF-8)") from None
     params = load_params(None, bench_set, args.params, base=opt.parameters,
                          base_source=f"{m.source} [validate.parameters]" if m else "")
-    log = load_log(Path(args.log), args.map)
+    long_log = _size(Path(args.log)) > LONG_LOG_BYTES
+    if long_log:
+        progress(f"reading {args.log} ({_size(Path(args.log)) / 1e6:.0f} MB) ...")
+    log = load_log(Path(args.log), args.map, dbc=args.dbc)
+    long_log = long_log or len(log) > LONG_LOG_ROWS
+    if long_log:
+        progress(f"read {len(log)} rows ({log.format or 'bench/CSV'}{', map ' + str(map_arg) if map_arg else ''}) in "
+                 f"{time.perf_counter() - t0:.1f} s; simulating{' and fitting' if args.fit else ''} ...")
     v = run_validation(log, params, opt, do_fit=args.fit, fit_names=names, train_until_s=args.train_until,
                        default_fit=not args.fit_params)
+    if long_log:
+        progress(f"done in {time.perf_counter() - t0:.1f} s; writing the report ...")
     out = output_folder(Path(args.out) if args.out else Path("logs") / f"validate-{safe_name(log.name)}",
                         marker=MARKER, overwrite=args.overwrite, command="validate")
     try:
-        files = write_report(v, out, extra={"command": {"map": args.map, "fit": args.fit,
+        files = write_report(v, out, extra={"command": {"map": map_arg, "fit": args.fit,
                                                         "train_until_s": args.train_until, "set": args.set,
                                                         "params": args.params},
                                             "seconds": round(time.perf_counter() - t0, 3)})
@@ -127,6 +142,23 @@ def main(args: argparse.Namespace) -> int:
     print(_summary(v))
     print(f"wrote {out}/: {', '.join(files.values())}")
     return 0
+
+
+#: a log this big (file bytes, or rows) gets progress lines on stderr
+LONG_LOG_BYTES = 20_000_000
+LONG_LOG_ROWS = 100_000
+
+
+def _size(path: Path) -> int:
+    try:
+        return sum(f.stat().st_size for f in path.iterdir()) if path.is_dir() else path.stat().st_size
+    except OSError:
+        return 0
+
+
+def progress(text: str) -> None:
+    """A progress line on stderr (stdout keeps the summary)."""
+    print(f"bench validate: {text}", file=sys.stderr, flush=True)
 
 
 def split_sets(items: list[str]) -> tuple[list[str], dict]:
@@ -152,6 +184,10 @@ def _summary(v) -> str:
     lines = [f"validate {inp.log_name}: air {inp.sources['air']}; fuel {inp.sources['fuel']}"]
     lines += format_left_out(inp.log_name, v.log.rejected, v.log.notes)
     ex = ", ".join(f"{k}: {n}" for k, n in sorted(inp.excluded.items(), key=lambda x: -x[1]) if n)
+    if inp.sources["fuel"].startswith("model ECU"):
+        lines.append("note: the log has no injector pulse width or fuel flow: the fuel is the model's own ECU metering, "
+                     "so this compares the model's ECU and engine with the logged lambda, not the model's lambda path "
+                     "driven by the logged fuel")
     lines.append(f"samples not compared: {ex or 'none'} (of {len(inp.t_s)}; metrics.md names the option for each rule)")
     lines.append(f"split at {v.split_s:.2f} s: {int(v.train.sum())} training / {int(v.test.sum())} held-out usable samples")
     if v.fit:
