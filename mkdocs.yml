@@ -59,6 +59,8 @@ nav:
       - Engine mapping: mapping.md
       - Review and validate: validate.md
       - Column maps: column_map.md
+      - Log formats: log-formats.md
+      - Robustness (folders, disks, kills): robustness.md
       - As a library: library.md
   - The model:
       - SI engine (chapter 5): model.md
@@ -84,4 +86,7 @@ nav:
   - Results: results.md
   - Benchmarks: benchmarks.md
   - Packaging: packaging.md
-  - Architecture: ARCHITECTURE.md
+  - Architecture:
+      - Overview: ARCHITECTURE.md
+      - Layers: layers.md
+      - Run extensions: run-extensions.md
