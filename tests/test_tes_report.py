@@ -362,3 +362,15 @@ def test_a_bag_the_valve_never_filled_is_reported_empty(tmp_path, capsys):
     assert "the bag is empty: the valve never opened in this run (openings: 0)" in out
     assert "not compared with the thesis's table: the bag is empty" in out
     assert "direction right" not in out
+
+
+def test_empty_phase_bins_are_one_line_each_run():
+    from bench.review.tes_report import format_report
+
+    hist = [0.25, 0.75] + [0.0] * 17 + [0.0]
+    bag = {"edge": "rising", "transient": {}, "openings": [{"t_s": 1.0}], "bag": {},
+           "provenance": {"phase_histogram": hist}}
+    text = format_report(bag)
+    rows = [ln for ln in text.splitlines() if ln.startswith("  0.") or ln.startswith("  1.")]
+    assert rows[0].startswith("  0.00-0.05  25.0 %") and rows[1].startswith("  0.05-0.10  75.0 %")
+    assert rows[2].startswith("  0.10-1.00   0.0 %") and len(rows) == 3

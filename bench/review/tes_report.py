@@ -133,8 +133,14 @@ def format_report(bag: Mapping[str, Any], title: str = "") -> str:
         lines += [""] + textwrap.wrap("where in the load cycle the bag's gas left the cylinders (share of the bag's "
                                       f"moles per phase bin; {PHASE_ZERO}):", 100)
         nb = len(hist)
-        for i, h in enumerate(hist):
-            lines.append(f"  {i / nb:4.2f}-{(i + 1) / nb:4.2f} {100 * h:5.1f} % " + "#" * round(40 * h))
+        i = 0
+        while i < nb:  # a run of empty bins is one line (the bag's gas is often made in a few of them)
+            j = i + 1
+            if hist[i] == 0:
+                while j < nb and hist[j] == 0:
+                    j += 1
+            lines.append(f"  {i / nb:4.2f}-{j / nb:4.2f} {100 * hist[i]:5.1f} % " + "#" * round(40 * hist[i]))
+            i = j
     lag = prov.get("lag_trigger_to_made_s")
     if lag:  # trigger - made_s: > 0 the gas was made before the trigger
         lines.append(f"the bag's gas left the cylinders {_before_after(lag['mean'])} its opening's trigger on average "
