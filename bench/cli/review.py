@@ -150,7 +150,8 @@ def main(args: argparse.Namespace) -> int:
     except OSError as exc:
         return write_failed("review", args.out, exc)
     print(format_summary(s))
-    print(f"wrote {out}/: {s['files']['html']}, {s['files']['rrd']}, {', '.join(s['files']['plots'])}, summary.json")
+    files = [s["files"]["html"], s["files"]["rrd"], *s["files"]["plots"], "summary.json"]
+    print(f"wrote {out}/: {', '.join(f for f in files if f)}")  # (a file not written is not named)
     return 0
 
 

@@ -91,6 +91,11 @@ def _seed_key(spec: str | None):
     return load_plugin(spec)
 
 
+def _seconds(s: float) -> str:
+    """A wall time to three significant digits (a fast run's 0.004 s is not "0.00 s")."""
+    return f"{s:.2f}" if s >= 1.0 else f"{s:.3g}"
+
+
 def _announce_ak(server) -> None:
     print(f"bench run: AK server on tcp {server.address[0]}:{server.address[1]}", file=sys.stderr, flush=True)
 
@@ -158,7 +163,7 @@ def _print_summary(args: argparse.Namespace, params, res, outcome: str, reason: 
     exp = params.experiment
     outcome, reason = res.outcome or loop.outcome, res.reason if res.outcome else loop.reason
     print(f"bench run {exp.name}: {outcome}" + (f" ({reason})" if reason else ""))
-    print(f"  simulated {loop.sim_time_s:.2f} s in {loop.wall_time_s:.2f} s wall ({loop.speed}), "
+    print(f"  simulated {loop.sim_time_s:.2f} s in {_seconds(loop.wall_time_s)} s wall ({loop.speed}), "
           f"{loop.steps} steps of {args.dt * 1e3:g} ms, overruns {loop.overruns}")
     print(f"  lambda excursion: min {_f(s['lambda_min'])}, max {_f(s['lambda_max'])}")
     print(f"  torque: final {_f(s['torque_final_Nm'], '.1f')} Nm, max {_f(s['torque_max_Nm'], '.1f')} Nm; "

@@ -73,9 +73,10 @@ class Server:
         self.port, self.web_port = port, web_port
         self.url = f"rerun+http://{HOST}:{port}/proxy"
         self.web_url = f"http://{HOST}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{HOST}%3A{port}%2Fproxy"
-        for p in (port, web_port):
+        for what, p in (("--port", port), ("--web-port", web_port)):
             if _listening(p):
-                raise ConfigError(f"bench serve: port {p} on {HOST} is already in use; choose another")
+                raise ConfigError(f"bench serve {what} {p}: port {p} on {HOST} is already in use; choose another with "
+                                  f"{what}")
         self._tmp = tempfile.mkdtemp(prefix="bench-rerun-")
         cfg = Path(self._tmp, "config", "rerun")
         cfg.mkdir(parents=True)
@@ -84,7 +85,9 @@ class Server:
             "analytics_enabled": False, "analytics_id": "bench-analytics-disabled", "metadata": {},
             "config_file_path": str(cfg / "analytics.json"), "data_dir_path": str(data / "rerun" / "analytics"),
         }))
-        env = dict(os.environ, XDG_CONFIG_HOME=str(cfg.parent), XDG_DATA_HOME=str(data))
+        # NO_COLOR: the server's log lines are plain text (no ANSI colour codes in a log file or a pipe)
+        env = dict(os.environ, XDG_CONFIG_HOME=str(cfg.parent), XDG_DATA_HOME=str(data), NO_COLOR="1",
+                   RUST_LOG_STYLE="never")
         cmd = [rerun_cli_path(), "--serve-web", "--bind", HOST, "--port", str(port),
                "--web-viewer-port", str(web_port), "--hide-welcome-screen"]
         # quiet: the server's log goes to a file in the private folder (read back by stop())
