@@ -24,6 +24,14 @@ A part (engine, brake, servo, an instrument, a TES piece, ...) is a subclass of
 and implements :meth:`settle` (the steady state of the operating point), :meth:`prepare`
 (per-step coefficients for a step size) and, where needed, :meth:`on_event` and :meth:`values`.
 
+Settings: the values a part reads are declared in its parameter table (``bench.settings``; the
+registry line names the table, ``bench.parts``). A running part is changed only through its
+declared live settings: :meth:`set_setting` (the part rebuilds what it derives from them, in
+:meth:`apply_settings`), read back with :meth:`get_setting`; nothing outside the part writes its
+fields. A part that puts inertia on the crank says how much (:meth:`crank_inertia_kgm2`), a part
+with explicit dynamics says which step it can take (:meth:`check_step`), and a part with live
+switches outside its table (the fault switches) declares them (:meth:`extra_settings`).
+
 The step function is the only implementation of the part's physics: :meth:`step` here, the
 bench's generated loop (``bench.codegen``), the tests and ``bench validate`` all call it.
 """
@@ -35,6 +43,8 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar
 
 import numpy as np
+
+from bench import settings as _settings
 
 
 DATA_VERSION = 0  # counts Component.data_changed calls (a bench's gathered arguments are that old)
@@ -172,7 +182,49 @@ class Component:
     step_function: ClassVar[Callable[..., int]]
 
     name: str = ""  # the part's name in a bench (set by the bench; the registry's name)
+    table: str = ""  # the parameter table ``self.params`` holds (set by the bench from the registry line)
     noisy: bool = False  # draws its noise (noise_stream) in this configuration
+
+    # ------------------------------------------------------------------ settings
+    @classmethod
+    def crank_inertia_kgm2(cls, params) -> float:
+        """The rotating inertia this part puts on the crank in configuration ``params`` (kg m2)."""
+        return 0.0
+
+    @classmethod
+    def extra_settings(cls) -> list:
+        """Live settings the part declares outside its parameter table (``bench.settings.Setting``)."""
+        return []
+
+    def check_step(self, dt_s: float) -> None:
+        """A ConfigError when ``dt_s`` is too large for the part's explicit dynamics."""
+
+    def _own(self, key: str) -> str | None:
+        t = self.table
+        return key[len(t) + 1:] if t and key.startswith(t + ".") else None
+
+    def get_setting(self, key: str) -> Any:
+        """The value of setting ``key`` the part uses now; KeyError when the part does not read it."""
+        rest = self._own(key)
+        if rest is None:
+            raise KeyError(key)
+        return _settings.get(self.params, rest)
+
+    def set_setting(self, key: str, value: Any, by: str = "") -> bool:
+        """A new value of a declared live setting while running (checked by the caller against the
+        declaration): the part's table is replaced and :meth:`apply_settings` rebuilds what the part
+        derives from it. ``by``: who asks (XCP, CAN). Returns False when the part does not read ``key``."""
+        rest = self._own(key)
+        if rest is None:
+            return False
+        self.params = _settings.replaced(self.params, rest, value)
+        self.apply_settings(key)
+        return True
+
+    def apply_settings(self, key: str) -> None:
+        """Rebuild what the part derives from ``self.params`` after setting ``key`` changed (its
+        constants record, in place: the compiled loop holds it)."""
+        raise NotImplementedError(f"{type(self).__name__} declares no live settings")
 
     # ------------------------------------------------------------------ the protocol
     def settle(self, point: OperatingPoint, inputs: dict[str, Any]) -> None:

@@ -28,17 +28,26 @@ from bench.codegen import as_argument
 from bench._jit import entry_point
 from bench.component import BuildContext, Component, NumericalFault, OperatingPoint, copy_into, record
 from bench.config import ConfigError
-from bench.parts import PARTS, Part
-from bench.params import BenchParams
+from bench.parts import PARTS, Part, active
+from bench.params import BenchParams, declared_settings
+from bench.settings import NOW, Setting, Signal
 from bench.wiring import Wiring, compile_wiring
 
 
 def build_parts(params: BenchParams, registry: tuple[Part, ...] = PARTS) -> list[Component]:
-    """The parts of ``registry`` that ``params`` wants, built, in registry order."""
-    wanted = [p for p in registry if p.when is None or p.when(params)]
-    builders = {p.name: (lambda ctx, p=p: p.cls().build(ctx.params, ctx)) for p in wanted}
+    """The parts of ``registry`` that ``params`` wants, built, in registry order (each told the
+    table its line names, ``Component.table``)."""
+    wanted = active(params, registry)
+    builders = {p.name: (lambda ctx, p=p: _built(p, ctx)) for p in wanted}
     ctx = BuildContext(params, builders)
     return [ctx.part(p.name) for p in wanted]
+
+
+def _built(line: Part, ctx: BuildContext) -> Component:
+    part = line.cls().build(ctx.params, ctx)
+    if not part.table:
+        part.table = next(iter(line.tables), line.reads[0] if line.reads else "")
+    return part
 
 
 def wiring_for(params: BenchParams, registry: tuple[Part, ...] = PARTS) -> Wiring:
@@ -68,6 +77,16 @@ class Recorder:
 MOTORING_TOLERANCE_NM = 0.5  # a first operating point needing less motoring settles a few rpm lower
 
 
+def _resolve(value: Any, t_s: float, last: dict[str, float]) -> Any:
+    if isinstance(value, dict):
+        return {k: _resolve(v, t_s, last) for k, v in value.items()}
+    if value is NOW:
+        return t_s
+    if isinstance(value, Signal):
+        return value.of(last)
+    return value
+
+
 class Bench:
     def __init__(self, params: BenchParams, registry: tuple[Part, ...] = PARTS) -> None:
         self.p = params
@@ -90,6 +109,7 @@ class Bench:
         self._args_val: list = []
         self.is_tes = params.experiment.kind == "tes"
         self.inertia_kgm2 = params.inertia_kgm2
+        self.live = {s.key: s for s in declared_settings(registry) if s.live}  # what may change while running
         self.last: dict[str, float] = {}
         self.reset()
         self._prepare(1e-3)
@@ -174,23 +194,10 @@ class Bench:
         self.last = self._collect()
 
     def check_step(self, dt_s: float) -> None:
-        """A ConfigError when ``dt_s`` is too large for the bench's fastest explicit dynamics: the
-        crank (explicit Euler) closed by the brake's speed loop. With the excitation lag tau, the
-        loop's poles are those of tau J s^2 + J s + k = 0 (k: the brake's torque per rad/s of speed
-        error, kp x 30/pi x the torque limit); explicit Euler is stable for dt < 2 zeta / omega_n,
-        which is J / k; half of that is asked for."""
-        exp, bp = self.p.experiment, self.p.brake
-        if exp.speed_control != "brake" or bp.mode != "speed" or bp.kp_per_rpm <= 0.0:
-            return
-        j = self.inertia_kgm2
-        k = bp.kp_per_rpm * 30.0 / math.pi * bp.torque_limit_Nm
-        limit = 0.5 * j / k
-        if dt_s > limit:
-            raise ConfigError(
-                f"--dt {dt_s:g} s is too large for the crank: with an inertia of {j:g} kg m2 (engine + brake) and "
-                f"the brake's speed loop (brake.kp_per_rpm {bp.kp_per_rpm:g}, torque limit {bp.torque_limit_Nm:g} Nm) "
-                f"the step must be at most {limit:.3g} s; use a smaller --dt, a larger inertia or a smaller "
-                "brake.kp_per_rpm")
+        """A ConfigError when ``dt_s`` is too large for a part's explicit dynamics (each part checks
+        its own: ``Component.check_step``)."""
+        for part in self.order:
+            part.check_step(dt_s)
 
     def restart_engine(self) -> bool:
         """Start the engine again after a stall (the CAN run-control "restart"); False when it was
@@ -226,50 +233,44 @@ class Bench:
         """The inverse stationary map at the experiment speed (the throttle command's table)."""
         return self.control.throttle_for_torque(torque_Nm)
 
-    # ------------------------------------------------------------------ commands (CAN)
-    def apply_command(self, cmd, t_s: float) -> None:
-        """Apply a validated CAN command (bench.can.commands) at simulated time ``t_s``."""
-        from bench.can import commands as cc
+    # ------------------------------------------------------------------ live settings (XCP, CAN)
+    def setting(self, key: str) -> Setting:
+        """The declaration of the live setting ``key``; a ConfigError names the nearest ones."""
+        if key not in self.live:
+            from bench.config import nearest
 
-        c = self.control
-        c.commands = getattr(c, "commands", 0) + 1
-        if isinstance(cmd, cc.ThrottleSetpoint):
-            c.set_can(cmd.angle_deg)
-        elif isinstance(cmd, cc.SignalGeneratorCommand):
-            self.siggen.update(shape=cmd.shape, frequency_Hz=cmd.frequency_Hz, amplitude=cmd.amplitude,
-                               offset=cmd.offset, phase_deg=cmd.phase_deg)
-            c.set_source("signal_generator")
-        elif isinstance(cmd, cc.BrakeCommand):
-            if cmd.mode == "speed":
-                self.brake.set_speed_setpoint(cmd.speed_setpoint_rpm)
-            elif cmd.mode == "torque":
-                self.brake.set_torque_setpoint(cmd.torque_setpoint_Nm)
-            else:
-                self.brake.set_excitation(cmd.excitation)
-            self.brake.set_mode(cmd.mode)
-        elif isinstance(cmd, cc.ValveCommand):
-            if self.tes is not None:  # the trigger set-up applies from this step on, then a manual open
-                self.tes.configure(edge=cmd.edge, open_duration_s=cmd.duration_s, trigger_enabled=cmd.trigger_enabled)
-                if cmd.open_now:
-                    self.tes.manual_open()
-        elif isinstance(cmd, cc.RunControl):
-            if cmd.action == "release":
-                c.set_source("signal_generator" if self.is_tes else "experiment")
-            elif cmd.action == "reset" and self.tes is not None:
-                self.tes.reset_bag()
-            elif cmd.action == "restart":  # a stalled engine starts again (a running one is left alone)
-                self.restart_engine()
-        elif isinstance(cmd, cc.FaultCommand):
-            self.parts["faults"].force(cmd.fault, cmd.on, by="CAN")
-        elif isinstance(cmd, cc.SafeState):
-            # the throttle ramps to idle, the brake holds the speed of the moment (it unloads by
-            # itself as the engine's torque falls), the sampling valve closes
-            c.set_safe(t_s, float(self.last.get("throttle.setpoint_deg", c.y.command_deg)), cmd.throttle_rate_deg_per_s)
-            self.brake.set_speed_setpoint(max(self.engine.speed_rpm, 0.0))
-            self.brake.set_mode("speed")
-            if self.tes is not None:  # no new opening, one in progress cut short
-                self.tes.configure(trigger_enabled=False)
-                self.tes.valve.close(t_s)
+            raise ConfigError(f"{key}: not a live setting of this bench (a setting may change while running only "
+                              f"where its part declares it live); nearest: {', '.join(nearest(key, list(self.live)))}")
+        return self.live[key]
+
+    def write_setting(self, key: str, value: Any, by: str = "", required: bool = True) -> bool:
+        """Set the live setting ``key`` while running (``by``: who asks, for the parts' logs): checked
+        against its declaration, then handed to every part that reads it (``Component.set_setting``);
+        the next step uses it. False when no part of this bench reads it (a ConfigError if
+        ``required``)."""
+        v = self.setting(key).check(value)
+        taken = [p.set_setting(key, v, by=by) for p in self.order]
+        if not any(taken) and required:
+            raise ConfigError(f"{key}: no part of this bench reads it (its part is not in this configuration)")
+        return any(taken)
+
+    def read_setting(self, key: str) -> Any:
+        """The value of the live setting ``key`` that the part reading it uses now."""
+        self.setting(key)
+        for p in self.order:
+            try:
+                return p.get_setting(key)
+            except KeyError:
+                continue
+        raise ConfigError(f"{key}: no part of this bench reads it (its part is not in this configuration)")
+
+    def apply_command(self, cmd, t_s: float) -> None:
+        """Apply a validated CAN command (``bench.can.commands``) at simulated time ``t_s``: the
+        setting writes it decodes to (``cmd.writes()``), in order; ``NOW`` in a value is ``t_s``, a
+        ``Signal`` the signal's value after the last step."""
+        for key, value in cmd.writes():  # (a command to a part this bench lacks changes nothing)
+            self.write_setting(key, _resolve(value, t_s, self.last), by="CAN", required=False)
+        self.last = self._collect()
 
     # ------------------------------------------------------------------ the step
     def step(self, t_s: float, dt_s: float) -> dict[str, float]:

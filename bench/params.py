@@ -1,199 +1,178 @@
-"""The whole parameter tree of the bench (PyBaMM-style: parameters apart from models and experiments).
+"""The whole parameter tree of the bench, assembled from the registry (``bench.parts``).
 
-``load_params(experiment, overrides)`` merges, in this order: the defaults of the frozen
-dataclasses, the experiment file's tables, then ``--set KEY=VALUE`` overrides, and parses
-the result once into a frozen :class:`BenchParams`. Unknown keys are errors that list the
-nearest valid keys. A key set explicitly (``--set`` or a parameter file) that the configuration
-never reads -- the experiment's kind or its speed control makes it moot -- is an error naming
-both the key and what makes it moot (:func:`unused_settings`): nothing set is silently dropped.
+``BenchParams`` has one table per registry table (``bench.parts.TABLES``, and the ``tables`` of
+each part's line: ``engine``, ``diesel``, ``brake``, ...) plus ``seed``; a part's settings are
+declared in its own table type (``bench.settings``), so a new setting needs no edit here.
+``load_params(experiment, overrides)`` merges, in this order: the defaults of the tables, the
+experiment file's tables, then ``--set KEY=VALUE`` overrides, and parses the result once into a
+frozen :class:`BenchParams`. Unknown keys are errors that list the nearest valid keys; a key that
+was renamed names its new key. A key set explicitly (``--set`` or a parameter file) that the
+configuration never reads -- no part it has declares it, or the part's table says the
+configuration makes it moot -- is an error naming both the key and what makes it moot
+(:func:`unused_settings`): nothing set is silently dropped.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
 from bench import config
-from bench.brake import BrakeParams
-from bench.catalyst import CatalystParams, ExhaustTemperatureParams
 from bench.config import ConfigError, rng
-from bench.daq import LoggerParams
-from bench.engine.params import EngineParams
-from bench.experiments import ExperimentParams, resolve
-from bench.faults import FaultParams
-from bench.instruments.lambda_meter import LambdaMeterParams
-from bench.instruments.torque_calc import TorqueCalcParams
-from bench.servo import ServoParams, SignalGeneratorParams
-from bench.tes_valve import AnalyzerParams, TesParams
-from bench.hybrid.params import CycleParams, HybridParams, VehicleParams  # issue 16
+from bench.experiments import resolve
+from bench.parts import PARTS, TABLES, Part, active, crank_inertia_kgm2, load
+from bench.settings import Setting, declared
+
+# keys that were renamed: old prefix -> new prefix (an old key is an error naming the new one)
+RENAMED = {"engine.diesel": "diesel"}
+
+
+def _table_types() -> list[tuple[str, type]]:
+    """(table, type) of every top-level table: the tables no part owns, then the parts' in registry
+    order (a table named by two lines is the first one's)."""
+    out: dict[str, type] = {}
+    for t in TABLES:
+        out[t.name] = load(t.params)
+    for p in PARTS:
+        for name, ref in p.tables.items():
+            if "." not in name:
+                out.setdefault(name, load(ref))
+    return list(out.items())
+
+
+def _default(t: type) -> Any:
+    """A table's default on the bench: its type's ``bench_default()`` where it has one (the
+    servo's closed stop is the engine's closed plate), else its own defaults."""
+    return t.bench_default() if hasattr(t, "bench_default") else t()
 
 
 @dataclass(frozen=True)
-class BenchParams:
-    experiment: ExperimentParams = ExperimentParams()
-    engine: EngineParams = EngineParams()
-    brake: BrakeParams = BrakeParams()
-    # the servo's closed stop is the plate's closed angle of the engine's area law (7 deg)
-    servo: ServoParams = ServoParams(travel_min_deg=7.0)
-    signal_generator: SignalGeneratorParams = SignalGeneratorParams()
-    lambda_meter: LambdaMeterParams = LambdaMeterParams()
-    torque_calc: TorqueCalcParams = TorqueCalcParams()
-    tes: TesParams = TesParams()
-    analyzer: AnalyzerParams = AnalyzerParams()
-    daq: LoggerParams = LoggerParams()
-    faults: FaultParams = FaultParams()
-    exhaust_temperature: ExhaustTemperatureParams = ExhaustTemperatureParams()
-    catalyst: CatalystParams = CatalystParams()
-    # ---- issue 16: hybrid drive cycles (experiment kind 'cycle', SPEC 22)
-    hybrid: HybridParams = HybridParams()
-    vehicle: VehicleParams = VehicleParams()
-    cycle: CycleParams = CycleParams()
-    # ---- end issue 16
-    seed: int = field(default=1, metadata=rng(0, 2**31 - 1))
+class _Bench:
+    """What every assembled BenchParams has besides its tables."""
 
     @property
     def inertia_kgm2(self) -> float:
-        """Total rotating inertia on the crank: the configured engine's + the brake's (SPEC 16: 0.30 kg m2
-        with the SI engine)."""
-        engine = self.engine.diesel.geometry if self.engine.kind == "diesel" else self.engine.geometry
-        return engine.inertia_kgm2 + self.brake.inertia_kgm2
+        """Total rotating inertia on the crank: what the configured parts put there (the engine's and
+        the brake's, ``Component.crank_inertia_kgm2``; SPEC 16: 0.30 kg m2 with the SI engine)."""
+        return crank_inertia_kgm2(self)
+
+    def unused(self) -> dict[str, str]:
+        """The keys this configuration never reads, with the reason (:func:`unused_settings`)."""
+        return unused_settings(self)
 
 
-# the experiment fields each kind reads (the rest of the kind-specific fields are moot)
-_KIND_FIELDS = {
-    "torque_step": {"torque_Nm", "torque_to_Nm", "step_time_s", "ramp_s", "torque_pi", "torque_pi_kp_deg_per_Nm",
-                    "torque_pi_ki_deg_per_Nm_s"},
-    "sine_load": {"torque_Nm", "amplitude_Nm", "frequency_Hz", "torque_pi", "torque_pi_kp_deg_per_Nm",
-                  "torque_pi_ki_deg_per_Nm_s"},
-    "stationary": {"torque_Nm", "throttle_deg", "torque_pi", "torque_pi_kp_deg_per_Nm", "torque_pi_ki_deg_per_Nm_s"},
-    "tes": {"stationary_reference_s"},
-}
-_KIND_FIELDS["cycle"] = set()  # issue 16: the cycle reads [hybrid], [vehicle], [cycle] instead
-_KIND_SPECIFIC = set().union(*_KIND_FIELDS.values())
-# what the brake's speed controller reads (moot when an ideal dyno holds the speed)
-_BRAKE_CONTROL = ("mode", "speed_setpoint_rpm", "torque_setpoint_Nm", "excitation_setpoint", "kp_per_rpm",
-                  "ki_per_rpm_s", "kd_s_per_rpm", "derivative_tau_s", "feedforward", "forcing_tau_s",
-                  "reverse_forcing")
+BenchParams = dataclasses.make_dataclass(
+    "BenchParams",
+    [(name, t, field(default=_default(t))) for name, t in _table_types()]
+    + [("seed", int, field(default=1, metadata=rng(0, 2**31 - 1)))],
+    bases=(_Bench,), frozen=True)
+BenchParams.__module__ = __name__  # (pickled by name: sweeps send parameters to worker processes)
+BenchParams.__doc__ = "The bench's parameter tree: one table per registry table (assembled from bench.parts)."
 
 
-def unused_settings(p: BenchParams) -> dict[str, str]:
-    """Dotted keys (a table's name covers its keys) this configuration never reads, each with the
-    reason: the experiment's kind, its speed control, the engine type, an option switched off
-    (``enabled``, ``daq.noise``, ...) or a choice (the ECU's air estimate, the hybrid's topology)
-    makes them moot."""
-    exp = p.experiment
+# ------------------------------------------------------------------ which keys a configuration reads
+@functools.cache
+def _levels(registry: tuple[Part, ...]) -> tuple[tuple[str, tuple[tuple[Part, bool], ...]], ...]:
+    """Every table or key a line of ``registry`` declares (owner) or reads, with its lines."""
+    out: dict[str, list[tuple[Part, bool]]] = {}
+    for p in registry:
+        for t in p.tables:
+            out.setdefault(t, []).append((p, True))
+        for t in p.reads:
+            out.setdefault(t, []).append((p, False))
+    return tuple((t, tuple(v)) for t, v in out.items())
+
+
+def _under(key: str, table: str) -> bool:
+    return key == table or key.startswith(table + ".")
+
+
+def _unread_by_parts(p, registry: tuple[Part, ...]) -> dict[str, str]:
+    """Leaf key -> why, for the keys no part of this configuration declares or reads: the keys of a
+    table whose owner (the line declaring the most specific table above the key) is not wanted and
+    that no wanted line reads. A part's switch (``When.switch``) is read when the owner above its
+    own table is."""
+    on = {id(line) for line in active(p, registry)}
+    levels = _levels(registry)
     out: dict[str, str] = {}
-    for f in sorted(_KIND_SPECIFIC - _KIND_FIELDS[exp.kind]):
-        users = [k for k, v in _KIND_FIELDS.items() if f in v]
-        out[f"experiment.{f}"] = (f"experiment.kind = {exp.kind!r} does not use it (it is read by "
-                                  f"kind {' | '.join(repr(u) for u in users)})"
-                                  + ("; the signal generator drives the throttle (signal_generator.*)"
-                                     if exp.kind == "tes" else ""))
-    if exp.kind == "stationary" and exp.throttle_deg >= 0.0:
-        for f in ("torque_Nm", "torque_pi", "torque_pi_kp_deg_per_Nm", "torque_pi_ki_deg_per_Nm_s"):
-            out[f"experiment.{f}"] = (f"experiment.throttle_deg = {exp.throttle_deg:g} fixes the throttle "
-                                      "(throttle_deg = -1 sets it from torque_Nm)")
-    if exp.kind != "tes":
-        out["tes"] = f"experiment.kind = {exp.kind!r} has no sampling valve or bag (tes.* is read by kind 'tes')"
-    if exp.kind != "tes":
-        out["faults.valve_sticking"] = (f"experiment.kind = {exp.kind!r} has no sampling valve (the fault is read "
-                                        "by kind 'tes')")
-        if p.faults.sample_line_leak.where == "bag":
-            out["faults.sample_line_leak"] = (f"experiment.kind = {exp.kind!r} has no bag; faults.sample_line_leak."
-                                              "where = 'analyzer' leaks into the analyser's line")
-    if not p.catalyst.enabled:  # SPEC 20: the catalyst's parameters without the catalyst
-        _switched_off(out, "catalyst", p.catalyst, "the bench has no catalyst")
-    elif not p.catalyst.ecu_trim.enabled:
-        _switched_off(out, "catalyst.ecu_trim", p.catalyst.ecu_trim, "the ECU has no post-catalyst trim")
-    # the signal generator drives the throttle of a TES run only (a CAN signal-generator command
-    # sets all its settings but the waveform file, which shape 'arbitrary' alone reads)
-    sg = p.signal_generator
-    if exp.kind != "tes":
-        out["signal_generator"] = (f"experiment.kind = {exp.kind!r} does not drive the throttle from the signal "
-                                   "generator (signal_generator.* is read by kind 'tes')")
-    elif sg.shape != "arbitrary":
-        out["signal_generator.csv_path"] = (f"signal_generator.shape = {sg.shape!r} reads no waveform file (shape = "
-                                            "'arbitrary' does)")
-    if exp.kind == "tes" and sg.shape == "constant":
-        out["signal_generator.amplitude"] = ("signal_generator.shape = 'constant' holds the offset (the other shapes "
-                                             "read the amplitude)")
-    # the logger's optional parts (SPEC 8)
-    d = p.daq
-    if d.select != "list":
-        out["daq.channels"] = (f"daq.select = {d.select!r} logs every signal the run has (set daq.select = 'list' to "
-                               "log only daq.channels)")
-    if not d.noise:
-        for f in ("noise_fraction", "noise_std_channels", "noise_std_values", "seed"):
-            out[f"daq.{f}"] = "daq.noise = false: the logger adds no noise (set daq.noise = true)"
-    if not d.quantisation:
-        out["daq.quantisation_bits"] = "daq.quantisation = false: the logger does not quantise (set it true)"
-    # ---- issue 16: the topology's own parts; a CSV trace instead of a named cycle
-    if exp.kind == "cycle":
-        if p.hybrid.topology == "series":
-            for k in ("hybrid.shift_dwell_s", "hybrid.ice_idle_speed_rpm", "hybrid.em_parallel", "vehicle.gear_ratios",
-                      "vehicle.gearbox_efficiency"):
-                out[k] = ("hybrid.topology = 'series' has no gearbox, clutch or parallel machine (the key is read by "
-                          "topology 'parallel')")
-        else:
-            for k in ("hybrid.em1", "hybrid.em2"):
-                out[k] = ("hybrid.topology = 'parallel' drives through the gearbox with hybrid.em_parallel (em1 and em2 "
-                          "are the series hybrid's machines)")
-        if p.cycle.csv:
-            for k in ("cycle.name", "cycle.data_dir"):
-                out[k] = (f"cycle.csv = {p.cycle.csv!r} gives the speed trace (cycle.name and cycle.data_dir pick a "
-                          "named cycle when cycle.csv is empty)")
-    if exp.kind != "cycle":  # issue 16
-        for t in ("hybrid", "vehicle", "cycle"):
-            out[t] = f"experiment.kind = {exp.kind!r} drives no vehicle ({t}.* is read by kind 'cycle')"
-    for mode, key in (("torque", "torque_setpoint_Nm"), ("excitation", "excitation_setpoint")):
-        if p.brake.mode != mode:  # (a CAN brake command brings its own set point with its mode)
-            out[f"brake.{key}"] = (f"brake.mode = {p.brake.mode!r} does not hold a {mode} set point (brake.mode = "
-                                   f"{mode!r} reads it)")
-    if exp.speed_control == "ideal":
-        for f in _BRAKE_CONTROL:
-            out[f"brake.{f}"] = ("experiment.speed_control = 'ideal' holds the speed at experiment.speed_rpm: the "
-                                 "brake's controller is not used (speed_control = 'brake' uses it)")
-    # --- issue 15: the engine type (SPEC 21) makes the other engine's parameters moot
-    if p.engine.kind == "diesel":
-        for f in dataclasses.fields(p.engine):
-            if f.name not in ("kind", "diesel", "ambient", "crank"):
-                out[f"engine.{f.name}"] = ("engine.kind = 'diesel' does not use the SI engine's parameters (the "
-                                           "Diesel's are engine.diesel.*)")
-        out["exhaust_temperature"] = ("engine.kind = 'diesel' has its own exhaust temperature (eq. 4.15, "
-                                      "engine.diesel.exhaust.*)")
-        for name in ("intake_leak", "misfire", "injector_scale", "stuck_injector", "air_meter_drift",
-                     "lambda_sensor_offset", "lambda_sensor_slow", "lambda_sensor_stuck", "map_sensor_offset"):
-            out[f"faults.{name}"] = "engine.kind = 'diesel': the engine faults of SPEC 18 act on the SI engine only"
-        for f in dataclasses.fields(p.engine.diesel):  # a switched-off part of the Diesel (EGR, ...)
-            table = getattr(p.engine.diesel, f.name)
-            if dataclasses.is_dataclass(table) and getattr(table, "enabled", True) is False:
-                _switched_off(out, f"engine.diesel.{f.name}", table, f"the Diesel's {f.name} is switched off")
-    else:
-        out["engine.diesel"] = "engine.kind = 'si' does not use the Diesel's parameters (engine.kind = 'diesel' does)"
-        ecu = p.engine.ecu
-        if ecu.air_estimate == "hot_wire":
-            out["faults.map_sensor_offset"] = ("engine.ecu.air_estimate = 'hot_wire': the ECU meters the air with the "
-                                               "hot wire and never reads the MAP sensor (speed_density does)")
-        else:
-            why = ("engine.ecu.air_estimate = 'speed_density': the ECU has no air meter (air_estimate = 'hot_wire' "
-                   "reads it)")
-            out["faults.air_meter_drift"] = why
-            out["engine.ecu.hot_wire_tau_s"] = why
-        for name, what in (("lambda_control", "the ECU's lambda loop is open"),
-                           ("accel_enrichment", "the ECU has no acceleration enrichment"),
-                           ("decel_fuel_cut", "the ECU has no deceleration fuel cut-off")):
-            if not getattr(ecu, name).enabled:
-                _switched_off(out, f"engine.ecu.{name}", getattr(ecu, name), what)
+    for key in all_keys():
+        covering = sorted((t for t, _ in levels if _under(key, t)), key=len, reverse=True)
+        if not covering:
+            continue  # a table no part owns (experiment, daq) and seed: the run reads them
+        lines = dict(levels)
+        readers = [line for t in covering for line, own in lines[t] if not own]
+        if any(id(r) in on for r in readers):
+            continue
+        owners = [(t, [line for line, own in lines[t] if own]) for t in covering]
+        owners = [(t, ls) for t, ls in owners if ls]
+        # a part's switch is read when the owner above the part's own table is
+        while owners and any(getattr(line.when, "switch", "") == key for line in owners[0][1]):
+            owners = owners[1:]
+        off = []
+        for t, ls in owners:  # from the most specific table out, while its owner is not wanted
+            if any(id(line) in on for line in ls):
+                break
+            off.append((t, ls))
+        if off:
+            t, ls = off[-1]  # the outermost of them says why
+            out[key] = ls[0].when.reason(p, t)  # type: ignore[union-attr]
+    return _collapse(out)
+
+
+def _collapse(leaves: dict[str, str]) -> dict[str, str]:
+    """Leaf keys with one reason -> the largest tables all of whose keys are moot for that reason."""
+    keys = all_keys()
+    out: dict[str, str] = {}
+    done: set[str] = set()
+    for key, why in leaves.items():
+        if key in done:
+            continue
+        parts = key.split(".")
+        best = key
+        for n in range(1, len(parts)):
+            table = ".".join(parts[:n])
+            under = [k for k in keys if k.startswith(table + ".")]
+            if all(leaves.get(k) == why for k in under):
+                best = table
+                break
+        out[best] = why
+        done.update(k for k in keys if _under(k, best))
     return out
 
 
-def _switched_off(out: dict[str, str], prefix: str, table: Any, what: str) -> None:
-    """The keys of a table whose ``enabled`` is false: moot."""
-    for f in dataclasses.fields(table):
-        if f.name != "enabled":
-            out[f"{prefix}.{f.name}"] = f"{prefix}.enabled = false: {what} (set it true)"
+def unused_settings(p, registry: tuple[Part, ...] = PARTS) -> dict[str, str]:
+    """Dotted keys (a table's name covers its keys) this configuration never reads, each with the
+    reason: no part it has declares them (the experiment's kind, the engine type, a part switched
+    off: ``bench.parts``), or the table of a part it has says the configuration makes them moot
+    (its ``unread(params)``: the speed control, an option switched off, a choice)."""
+    out = _unread_by_parts(p, registry)
+    wanted = {t for line in active(p, registry) for t in (*line.tables, *line.reads)} | {t.name for t in TABLES}
+    for name, _t in _table_types():
+        table = getattr(p, name)
+        if name in wanted and hasattr(table, "unread"):
+            out.update(table.unread(p))
+    return out
+
+
+def declared_settings(registry: tuple[Part, ...] = PARTS) -> list[Setting]:
+    """Every setting of the tree (``bench.settings.declared`` of each table, with the part that
+    owns it) and the live settings the parts declare outside their tables (the fault switches)."""
+    owner = {t: line.name for line in registry for t in line.tables}
+    out = []
+    for name, t in _table_types():
+        for s in declared(t, f"{name}.", owner.get(name, ""), getattr(BenchParams(), name)):
+            own = max((k for k in owner if _under(s.key, k)), key=len, default=name)
+            out.append(dataclasses.replace(s, part=owner.get(own, "")))
+    seen = set()
+    for line in registry:
+        cls = line.cls()
+        if cls not in seen:
+            seen.add(cls)
+            out += cls.extra_settings()
+    return out
 
 
 def _dotted(data: dict[str, Any], prefix: str = "") -> list[str]:
@@ -204,9 +183,10 @@ def _dotted(data: dict[str, Any], prefix: str = "") -> list[str]:
     return keys
 
 
-def check_explicit(p: BenchParams, explicit: dict[str, str]) -> None:
-    """ConfigError when a key set explicitly (``explicit``: key -> where it was set) is moot."""
-    moot = unused_settings(p)
+def check_explicit(p, explicit: dict[str, str], moot: dict[str, str] | None = None) -> None:
+    """ConfigError when a key set explicitly (``explicit``: key -> where it was set) is moot
+    (``moot``: :func:`unused_settings` of ``p``, computed when not given)."""
+    moot = unused_settings(p) if moot is None else moot
     for key, origin in explicit.items():
         hit = next((m for m in moot if key == m or key.startswith(m + ".")), None)
         if hit is not None:
@@ -214,7 +194,7 @@ def check_explicit(p: BenchParams, explicit: dict[str, str]) -> None:
                               "the experiment")
 
 
-def check_consistent(p: BenchParams) -> None:
+def check_consistent(p) -> None:
     """ConfigError for settings each in range that together ask for what the bench cannot do: a
     fixed throttle or a signal generator's swing outside the servo's travel (the servo would clip
     it: the set value silently replaced), a periodic throttle signal without a frequency."""
@@ -246,6 +226,23 @@ def all_keys() -> list[str]:
     return config.all_keys(BenchParams)
 
 
+def renamed(key: str) -> str | None:
+    """The new name of a key (or table) that was renamed, else None."""
+    for old, new in RENAMED.items():
+        if _under(key, old):
+            return new + key[len(old):]
+    return None
+
+
+def check_renamed(data: dict[str, Any], source: str) -> None:
+    """ConfigError naming the new key for every renamed key in ``data`` (a table tree)."""
+    for key in _dotted(data):
+        new = renamed(key)
+        if new is not None:
+            raise ConfigError(f"{source}: {key} was renamed: it is now {new} (the Diesel's parameters are a table "
+                              "of their own beside engine's, engine.kind = 'diesel' selects it)")
+
+
 def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     keys = all_keys()
@@ -255,6 +252,8 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
         key, text = item.split("=", 1)
         key = key.strip()
         if key not in keys:
+            if renamed(key) is not None:
+                check_renamed({key: None}, "--set")
             near = config.nearest(key, keys)
             raise ConfigError(f"--set {key}: unknown key; nearest valid keys: {', '.join(near) or '(none)'}")
         config.set_dotted(out, key, config.parse_value(text.strip()))
@@ -263,7 +262,7 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
 
 def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
                 extra_files: Iterable[Path] = (), base: dict[str, Any] | None = None,
-                base_source: str = "") -> BenchParams:
+                base_source: str = "") -> Any:
     """Parameters for an experiment (shipped name or TOML path) with ``--set`` overrides.
 
     Layers, later wins: defaults, ``base`` (e.g. a column map's [validate.parameters]),
@@ -285,11 +284,13 @@ def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
             raise ConfigError(f"{path}: [experiment] has no kind; use kind = 'torque_step' | 'sine_load' | "
                               "'stationary' | 'tes'")
         exp_data["experiment"].setdefault("name", name)
+        check_renamed(exp_data, str(path))
         data = config.deep_merge(data, exp_data)
         source = str(path)
     explicit: dict[str, str] = {}
     for f in extra_files:  # parameter files (e.g. the TOML written by bench validate --fit)
         table = config.load_toml(Path(f))
+        check_renamed(table, str(f))
         data = config.deep_merge(data, table)
         source += f" + {f}"
         explicit.update({k: f"parameter file {f}" for k in _dotted(table)})
@@ -301,11 +302,10 @@ def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
     p = config.build(BenchParams, data, source)
     check_explicit(p, explicit)
     check_consistent(p)
-    # ---- issue 16: a drive cycle lasts as long as its trace (unless duration_s is given)
+    # a drive cycle lasts as long as its trace (unless duration_s is given)
     if p.experiment.kind == "cycle" and "duration_s" not in data.get("experiment", {}):
         from bench.hybrid.cycle import load_cycle
 
         p = dataclasses.replace(p, experiment=dataclasses.replace(
             p.experiment, duration_s=load_cycle(p.cycle).duration_s + p.cycle.end_hold_s))
-    # ---- end issue 16
     return p

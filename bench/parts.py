@@ -3,78 +3,152 @@
 A bench is the parts of this list that its configuration wants (``when``), wired by signal name
 (``bench.wiring``). The list's order is the step order wherever the wiring leaves the order free,
 and the order the parts are built in (a part may ask for another one while it is built:
-``ctx.part(name)``). A new part is a folder with its Component and one line here.
+``ctx.part(name)``).
+
+A line also names the part's parameter tables: ``tables`` maps a table's dotted name (``brake``,
+``catalyst.ecu_trim``) to its type (``"module:Class"``, a frozen dataclass of settings,
+``bench.settings``); ``reads`` names tables (or single keys) another line declares that the part
+reads too. The bench's parameter tree (``bench.params.BenchParams``) is assembled from these
+lines and :data:`TABLES` (the tables no part owns), so a part's new setting needs no edit outside
+its folder, and a new part is a folder with its Component and one line here. A key is moot -- an
+error when set explicitly -- when no part the configuration has declares or reads it (``when``
+says why, :meth:`When.reason`), or when the table's own ``unread(params)`` says the configuration
+makes it so (a choice, a switch).
 """
 
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, field
+from typing import Any, Callable
 
 
-def _tes(params) -> bool:
-    return params.experiment.kind == "tes"
-
-
-def _catalyst(params) -> bool:
-    return params.catalyst.enabled
-
-
-def _trim(params) -> bool:
-    return params.catalyst.ecu_trim.enabled
-
-
-# ---- issue 16: the hybrid drive cycle (SPEC 22) replaces the brake and the throttle command
-def _cycle(params) -> bool:
-    return params.experiment.kind == "cycle"
-
-
-def _not_cycle(params) -> bool:
-    return params.experiment.kind != "cycle"
-# ---- end issue 16
-
-
-# --- issue 15: the engine type (engine.kind, SPEC 21)
-def _si(params) -> bool:
-    return params.engine.kind == "si"
-
-
-def _diesel(params) -> bool:
-    return params.engine.kind == "diesel"
+def load(ref: str) -> Any:
+    """``"module:Name"`` -> the object."""
+    mod, _, name = ref.partition(":")
+    return getattr(importlib.import_module(mod), name)
 
 
 @dataclass(frozen=True)
+class When:
+    """The configurations that want a part: ``test(params)``, and ``reason(params, table)``: why a
+    configuration without it never reads ``table`` (``switch``: a key that switches the part on,
+    read whatever its value)."""
+
+    test: Callable[[Any], bool]
+    reason: Callable[[Any, str], str]
+    switch: str = ""
+
+    def __call__(self, params) -> bool:
+        return self.test(params)
+
+
+def kind_is(kind: str, absent: str) -> When:
+    """The experiments of kind ``kind``; ``absent``: what another kind lacks."""
+    return When(lambda p: p.experiment.kind == kind,
+                lambda p, t: f"experiment.kind = {p.experiment.kind!r} {absent} ({t}.* is read by kind {kind!r})")
+
+
+def kind_is_not(kind: str) -> When:
+    return When(lambda p: p.experiment.kind != kind,
+                lambda p, t: f"experiment.kind = {kind!r} does not use {t}.*")
+
+
+def switched_on(key: str, what: str) -> When:
+    """A part switched on by the bool setting ``key``; off, ``what`` says what the bench lacks."""
+    table, _, name = key.rpartition(".")
+
+    def test(p) -> bool:
+        obj = p
+        for n in key.split("."):
+            obj = getattr(obj, n)
+        return bool(obj)
+
+    return When(test, lambda p, t: f"{key} = false: {what} (set it true)", switch=key)
+
+
+def engine_kind(kind: str, reason: Callable[[Any, str], str]) -> When:
+    return When(lambda p: p.engine.kind == kind, reason)
+
+
+_SI = engine_kind("si", lambda p, t: {
+    "engine": "engine.kind = 'diesel' does not use the SI engine's parameters (the Diesel's are diesel.*)",
+    "exhaust_temperature": "engine.kind = 'diesel' has its own exhaust temperature (eq. 4.15, diesel.exhaust.*)",
+}.get(t, f"engine.kind = 'diesel' does not use {t}.*"))
+_DIESEL = engine_kind("diesel", lambda p, t: "engine.kind = 'si' does not use the Diesel's parameters (engine.kind = "
+                      "'diesel' does)")
+_TES = kind_is("tes", "has no sampling valve or bag")
+_CYCLE = kind_is("cycle", "drives no vehicle")
+_NOT_CYCLE = kind_is_not("cycle")
+
+
+@dataclass(frozen=True, eq=False)  # (hashed by identity: a registry is a cache key)
 class Part:
     name: str
     component: str  # "module:Class"
     when: Callable[[object], bool] | None = None  # the parameters want this part (default: always)
+    tables: dict[str, str] = field(default_factory=dict)  # table -> "module:ParamsType" it declares
+    reads: tuple[str, ...] = ()  # tables or keys another line declares that it reads too
 
     def cls(self):
-        mod, _, name = self.component.partition(":")
-        return getattr(importlib.import_module(mod), name)
+        return load(self.component)
 
+
+@dataclass(frozen=True)
+class Table:
+    """A parameter table no part owns (the experiment, the logger)."""
+
+    name: str
+    params: str  # "module:ParamsType"
+
+
+TABLES: tuple[Table, ...] = (
+    Table("experiment", "bench.experiments:ExperimentParams"),
+    Table("daq", "bench.daq:LoggerParams"),
+)
 
 PARTS: tuple[Part, ...] = (
-    Part("faults", "bench.faults.schedule:FaultSchedule"),
-    Part("signal_generator", "bench.servo.signal_generator:SignalGenerator"),
-    Part("hybrid", "bench.hybrid.model:HybridVehicle", when=_cycle),  # issue 16
-    Part("throttle_command", "bench.control.throttle_command:ThrottleCommand", when=_not_cycle),
-    Part("throttle_command", "bench.hybrid.bench_parts:CycleThrottleCommand", when=_cycle),  # issue 16
-    Part("servo", "bench.servo.servo:ThrottleServo"),
-    Part("brake", "bench.brake.model:EddyCurrentBrake", when=_not_cycle),
-    Part("brake", "bench.hybrid.bench_parts:CycleBrake", when=_cycle),  # issue 16
-    Part("engine", "bench.engine.model:SIEngine", when=_si),
-    Part("engine", "bench.engine_ci.model:DieselEngine", when=_diesel),  # issue 15
-    Part("lambda_meter", "bench.instruments.lambda_meter:BroadbandLambdaMeter"),
-    Part("torque_calc", "bench.instruments.torque_calc:EngineTorqueCalc"),
-    Part("exhaust_temperature", "bench.catalyst.exhaust_temperature:ExhaustTemperature", when=_si),
-    Part("catalyst", "bench.catalyst.twc:Catalyst", when=_catalyst),
-    Part("post_cat_trim", "bench.catalyst.trim:PostCatTrim", when=_trim),
-    Part("transport", "bench.tes_valve.transport:ExhaustTransport", when=_tes),
-    Part("trigger", "bench.tes_valve.trigger:ValveTrigger", when=_tes),
-    Part("valve", "bench.tes_valve.valve:ValveActuator", when=_tes),
-    Part("bag", "bench.tes_valve.bag:Bag", when=_tes),
-    Part("analyzer", "bench.instruments.analyzer:Analyzer"),
+    Part("faults", "bench.faults.schedule:FaultSchedule", tables={"faults": "bench.faults:FaultParams"}),
+    Part("signal_generator", "bench.servo.signal_generator:SignalGenerator",
+         tables={"signal_generator": "bench.servo:SignalGeneratorParams"}),
+    Part("hybrid", "bench.hybrid.model:HybridVehicle", when=_CYCLE,
+         tables={"hybrid": "bench.hybrid.params:HybridParams", "vehicle": "bench.hybrid.params:VehicleParams",
+                 "cycle": "bench.hybrid.params:CycleParams"}),
+    Part("throttle_command", "bench.control.throttle_command:ThrottleCommand", when=_NOT_CYCLE),
+    Part("throttle_command", "bench.hybrid.bench_parts:CycleThrottleCommand", when=_CYCLE),
+    Part("servo", "bench.servo.servo:ThrottleServo", tables={"servo": "bench.servo:ServoParams"}),
+    Part("brake", "bench.brake.model:EddyCurrentBrake", when=_NOT_CYCLE, tables={"brake": "bench.brake:BrakeParams"}),
+    Part("brake", "bench.hybrid.bench_parts:CycleBrake", when=_CYCLE, reads=("brake",)),
+    Part("engine", "bench.engine.model:SIEngine", when=_SI, tables={"engine": "bench.engine.params:EngineParams"}),
+    Part("engine", "bench.engine_ci.model:DieselEngine", when=_DIESEL,
+         tables={"diesel": "bench.engine_ci.params:DieselParams"},
+         reads=("engine.kind", "engine.ambient", "engine.crank")),
+    Part("lambda_meter", "bench.instruments.lambda_meter:BroadbandLambdaMeter",
+         tables={"lambda_meter": "bench.instruments.lambda_meter:LambdaMeterParams"}),
+    Part("torque_calc", "bench.instruments.torque_calc:EngineTorqueCalc",
+         tables={"torque_calc": "bench.instruments.torque_calc:TorqueCalcParams"}),
+    Part("exhaust_temperature", "bench.catalyst.exhaust_temperature:ExhaustTemperature", when=_SI,
+         tables={"exhaust_temperature": "bench.catalyst:ExhaustTemperatureParams"}),
+    Part("catalyst", "bench.catalyst.twc:Catalyst", when=switched_on("catalyst.enabled", "the bench has no catalyst"),
+         tables={"catalyst": "bench.catalyst:CatalystParams"}),
+    Part("post_cat_trim", "bench.catalyst.trim:PostCatTrim",
+         when=switched_on("catalyst.ecu_trim.enabled", "the ECU has no post-catalyst trim"),
+         reads=("catalyst.ecu_trim",)),
+    Part("transport", "bench.tes_valve.transport:ExhaustTransport", when=_TES, tables={"tes": "bench.tes_valve:TesParams"}),
+    Part("trigger", "bench.tes_valve.trigger:ValveTrigger", when=_TES, reads=("tes",)),
+    Part("valve", "bench.tes_valve.valve:ValveActuator", when=_TES, reads=("tes",)),
+    Part("bag", "bench.tes_valve.bag:Bag", when=_TES, reads=("tes",)),
+    Part("analyzer", "bench.instruments.analyzer:Analyzer", tables={"analyzer": "bench.tes_valve:AnalyzerParams"}),
     Part("summary", "bench.control.summary:RunSummary"),
 )
+
+
+def active(params, registry: tuple[Part, ...] = PARTS) -> list[Part]:
+    """The lines of ``registry`` that ``params`` wants, in registry order."""
+    return [p for p in registry if p.when is None or p.when(params)]
+
+
+def crank_inertia_kgm2(params, registry: tuple[Part, ...] = PARTS) -> float:
+    """The rotating inertia on the crank: the sum of what each part ``params`` wants puts there
+    (``Component.crank_inertia_kgm2``: the engine's, the brake's)."""
+    return sum(p.cls().crank_inertia_kgm2(params) for p in active(params, registry))

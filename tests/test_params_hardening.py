@@ -46,9 +46,9 @@ def test_a_list_key_given_a_word_shows_the_list_syntax():
 
 MOOT = [
     # (id, experiment, --set items, words of the message)
-    ("EGR keys with the Diesel's EGR off", "diesel_step", ["engine.diesel.egr.enabled=false",
-                                                           "engine.diesel.egr.max_rate=0.2"],
-     r"engine.diesel.egr.max_rate \(--set\): this run never reads it: engine.diesel.egr.enabled = false"),
+    ("EGR keys with the Diesel's EGR off", "diesel_step", ["diesel.egr.enabled=false",
+                                                           "diesel.egr.max_rate=0.2"],
+     r"diesel.egr.max_rate \(--set\): this run never reads it: diesel.egr.enabled = false"),
     ("siggen amplitude on a torque step", "step_up", ["signal_generator.amplitude=20"],
      r"signal_generator.amplitude \(--set\): this run never reads it: experiment.kind = 'torque_step' does not "
      r"drive the throttle from the signal generator"),

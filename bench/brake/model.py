@@ -51,8 +51,9 @@ from typing import Literal, Optional
 import numpy as np
 
 from bench._jit import njit, py
-from bench.component import Component, Input, OperatingPoint, record
+from bench.component import Component, Input, OperatingPoint, copy_into, record
 from bench.config import ConfigError, rng
+from bench.settings import constant_fields, fill_constants, replaced, setting
 from bench.numerics.libm import libm_pow
 
 Mode = Literal["speed", "torque", "excitation"]
@@ -73,14 +74,14 @@ RPM_TO_RAD_S = math.pi / 30.0
 
 @dataclass(frozen=True)
 class BrakeParams:
-    rated_power_W: float = field(default=130e3, metadata=rng(gt=0.0))  # E: estimate (130 kW class)
-    torque_limit_Nm: float = field(default=400.0, metadata=rng(1.0, 100000.0))  # E: estimate
+    rated_power_W: float = setting(130e3, gt=0.0, const='rated_power_W', source='estimate (130 kW class)')  # E: estimate (130 kW class)
+    torque_limit_Nm: float = setting(400.0, lo=1.0, hi=100000.0, const='torque_limit_Nm', source='estimate')  # E: estimate
     max_speed_rpm: float = field(default=10000.0, metadata=rng(gt=0.0))  # E: estimate
     # speed where the quadratic low-speed branch reaches the torque limit
-    knee_speed_rpm: float = field(default=1200.0, metadata=rng(gt=0.0))  # E: estimate
+    knee_speed_rpm: float = setting(1200.0, gt=0.0, const='knee_speed_rpm', source='estimate')  # E: estimate
     excitation_tau_s: float = field(default=0.15, metadata=rng(gt=0.0, hi=5.0))  # E: estimate (SPEC 0.1-0.3 s)
     # drag torque as a fraction of the torque limit at the rated (corner) speed P/M_lim
-    drag_fraction: float = field(default=0.01, metadata=rng(0.0, 0.2))  # E: estimate
+    drag_fraction: float = setting(0.01, lo=0.0, hi=0.2, const='drag_fraction', source='estimate')  # E: estimate
     inertia_kgm2: float = field(default=0.15, metadata=rng(0.0, 100.0))  # E: estimate (brake share of 0.30)
     noise_Nm: float = field(default=0.5, metadata=rng(0.0, 50.0))  # E: estimate, std of filtered reading
     load_cell_tau_s: float = field(default=0.02, metadata=rng(gt=0.0, hi=5.0))  # E: estimate
@@ -90,32 +91,49 @@ class BrakeParams:
     # (0.30 kg m2), field lag (0.15 s) and torque limit: the loop crosses over at ~27 rad/s
     # (4.3 Hz) with ~69 deg phase margin (PI alone: ~15 rad/s, ~16 deg); tests/test_brake.py and
     # tests/test_experiments.py hold the speed bands this gives
-    kp_per_rpm: float = field(default=3.0e-3, metadata=rng(0.0, 1.0))
-    ki_per_rpm_s: float = field(default=6.0e-3, metadata=rng(0.0, 1.0))
-    kd_s_per_rpm: float = field(default=3.0e-4, metadata=rng(0.0, 1.0))
+    kp_per_rpm: float = setting(3.0e-3, lo=0.0, hi=1.0, const='kp_per_rpm', live=True, source='estimate (tuned for 0.30 kg m2)', doc='brake speed controller proportional gain')
+    ki_per_rpm_s: float = setting(6.0e-3, lo=0.0, hi=1.0, const='ki_per_rpm_s', live=True, source='estimate (tuned for 0.30 kg m2)', doc='brake speed controller integral gain')
+    kd_s_per_rpm: float = setting(3.0e-4, lo=0.0, hi=1.0, const='kd_s_per_rpm', live=True, source='estimate (tuned for 0.30 kg m2)', doc='brake speed controller derivative gain')
     derivative_tau_s: float = field(default=0.01, metadata=rng(gt=0.0, hi=1.0))  # E: estimate
     # feed-forward of the engine torque: "measured" (eq. 6.1 estimate), "demand" (the experiment's
     # torque demand when the throttle follows one, else the estimate), "off" (PI only)
-    feedforward: Literal["measured", "demand", "off"] = "demand"
+    feedforward: Literal["measured", "demand", "off"] = setting("demand", const='feedforward', codes=('off', 'measured', 'demand'))
     # E: the lag the forcing leaves (the lead-lag's denominator time constant), about the engine's
     # own torque rise (manifold filling) so that the brake's torque follows the engine's
     forcing_tau_s: float = field(default=0.09, metadata=rng(gt=0.0, hi=5.0))
     # E: reverse field voltage of the excitation drive, as a fraction of the forward one (a fully
     # controlled thyristor bridge inverts to let the field decay faster; the field, and so the
     # torque, never reverses: the brake still only absorbs)
-    reverse_forcing: float = field(default=1.0, metadata=rng(0.0, 1.0))
-    mode: Mode = "speed"
+    reverse_forcing: float = setting(1.0, lo=0.0, hi=1.0, const='reverse_forcing', source='estimate')
+    mode: Mode = setting("speed", live=True, doc='control mode (a CAN brake command sets it with its set point)')
     # set points; None: the first operating point's (its speed, the torque it absorbs there, the
     # excitation that takes). A set point given is kept (the speed one must then equal the experiment's)
-    speed_setpoint_rpm: Optional[float] = field(default=None, metadata=rng(0.0, 10000.0))
-    torque_setpoint_Nm: Optional[float] = field(default=None, metadata=rng(0.0, 100000.0))
-    excitation_setpoint: Optional[float] = field(default=None, metadata=rng(0.0, 1.0))
+    speed_setpoint_rpm: Optional[float] = setting(None, lo=0.0, hi=10000.0, live=True, doc="speed set point (None: the first operating point's)")
+    torque_setpoint_Nm: Optional[float] = setting(None, lo=0.0, hi=100000.0, live=True, doc="torque set point in mode 'torque' (None: the first operating point's)")
+    excitation_setpoint: Optional[float] = setting(None, lo=0.0, hi=1.0, live=True, doc="excitation in mode 'excitation' (None: the first operating point's)")
+
+    def unread(self, p) -> dict[str, str]:
+        """The set points the mode does not hold, and the controller an ideal dyno does not use."""
+        out = {}
+        for mode, key in (("torque", "torque_setpoint_Nm"), ("excitation", "excitation_setpoint")):
+            if self.mode != mode:  # (a CAN brake command brings its own set point with its mode)
+                out[f"brake.{key}"] = (f"brake.mode = {self.mode!r} does not hold a {mode} set point (brake.mode = "
+                                       f"{mode!r} reads it)")
+        if p.experiment.speed_control == "ideal":
+            for f in _CONTROL:
+                out[f"brake.{f}"] = ("experiment.speed_control = 'ideal' holds the speed at experiment.speed_rpm: the "
+                                     "brake's controller is not used (speed_control = 'brake' uses it)")
+        return out
 
     @property
     def rated_speed_rpm(self) -> float:
         """Corner speed where the torque limit meets the power limit."""
         return self.rated_power_W / self.torque_limit_Nm / RPM_TO_RAD_S
 
+
+# what the brake's speed controller reads (moot when an ideal dyno holds the speed)
+_CONTROL = ("mode", "speed_setpoint_rpm", "torque_setpoint_Nm", "excitation_setpoint", "kp_per_rpm", "ki_per_rpm_s",
+            "kd_s_per_rpm", "derivative_tau_s", "feedforward", "forcing_tau_s", "reverse_forcing")
 
 State = np.dtype([
     ("mode", np.int64),  # BrakeMode
@@ -130,14 +148,12 @@ State = np.dtype([
     ("speed_prev_rpm", "f8"),  # the speed the step before (the derivative's backward difference)
     ("speed_rate_rpm_s", "f8"),  # the filtered speed derivative (low-passed with derivative_tau_s)
 ])
-Params = np.dtype([
-    ("torque_limit_Nm", "f8"), ("knee_speed_rpm", "f8"), ("rated_power_W", "f8"), ("drag_fraction", "f8"),
-    ("rated_speed_rpm", "f8"), ("kp_per_rpm", "f8"), ("ki_per_rpm_s", "f8"), ("kd_s_per_rpm", "f8"),
+# the step's parameters: the settings that declare a constant (bench.settings), then what is derived
+Params = np.dtype(constant_fields(BrakeParams) + [
+    ("rated_speed_rpm", "f8"),  # BrakeParams.rated_speed_rpm
     ("noisy", np.int64),  # 1: the load cell adds noise (a noise stream and noise_Nm > 0)
     ("held_speed_rpm", "f8"),  # NaN: the brake absorbs, the speed is free; else an ideal dyno holds it
-    ("feedforward", np.int64),  # FF_OFF, FF_MEASURED, FF_DEMAND
     ("lead_gain", "f8"),  # tau_x / tau_f - 1: the lead-lag's gain on the high-passed feed-forward
-    ("reverse_forcing", "f8"),  # the lowest field-voltage command (as - fraction of full)
 ])
 Coeffs = np.dtype([
     ("lag", "f8"),  # 1 - exp(-dt / excitation_tau_s)
@@ -184,12 +200,8 @@ def _excitation_for(k, speed_rpm: float, torque_Nm: float) -> float:
 
 
 def _params(p: BrakeParams, noisy: bool, held_speed_rpm: float = math.nan):
-    return record(Params, torque_limit_Nm=p.torque_limit_Nm, knee_speed_rpm=p.knee_speed_rpm,
-                  rated_power_W=p.rated_power_W, drag_fraction=p.drag_fraction, rated_speed_rpm=p.rated_speed_rpm,
-                  kp_per_rpm=p.kp_per_rpm, ki_per_rpm_s=p.ki_per_rpm_s, kd_s_per_rpm=p.kd_s_per_rpm,
-                  noisy=1 if noisy else 0,
-                  held_speed_rpm=held_speed_rpm, feedforward=FEEDFORWARD.index(p.feedforward),
-                  lead_gain=p.excitation_tau_s / p.forcing_tau_s - 1.0, reverse_forcing=p.reverse_forcing)
+    return fill_constants(record(Params, rated_speed_rpm=p.rated_speed_rpm, noisy=1 if noisy else 0,
+                                 held_speed_rpm=held_speed_rpm, lead_gain=p.excitation_tau_s / p.forcing_tau_s - 1.0), p)
 
 
 def envelope_Nm(p: BrakeParams, speed_rpm: float) -> float:
@@ -306,6 +318,7 @@ class EddyCurrentBrake(Component):
         self.coeffs = record(Coeffs)
         self.y = record(Outputs)
         self._c_dt = math.nan
+        self.crank_total_inertia_kgm2 = p.inertia_kgm2  # the crank's whole inertia (the bench sets it)
         if p.torque_setpoint_Nm is not None and p.torque_setpoint_Nm > p.torque_limit_Nm:
             raise ConfigError(f"brake.torque_setpoint_Nm ({p.torque_setpoint_Nm:g} Nm) exceeds brake.torque_limit_Nm "
                               f"({p.torque_limit_Nm:g} Nm)")
@@ -318,8 +331,65 @@ class EddyCurrentBrake(Component):
         if sp is not None and sp != exp.speed_rpm:
             raise ConfigError(f"brake.speed_setpoint_rpm = {sp:g} rpm and experiment.speed_rpm = {exp.speed_rpm:g} rpm "
                               "disagree: the experiment runs the brake at its speed; set one of them")
-        return cls(params.brake, rng=ctx.rng(cls.noise_stream),
+        part = cls(params.brake, rng=ctx.rng(cls.noise_stream),
                    held_speed_rpm=exp.speed_rpm if exp.speed_control == "ideal" else math.nan)
+        part.crank_total_inertia_kgm2 = params.inertia_kgm2  # (its step limit: the whole crank's)
+        return part
+
+    # ---- settings ----
+    @classmethod
+    def crank_inertia_kgm2(cls, params) -> float:
+        return params.brake.inertia_kgm2
+
+    def set_setting(self, key: str, value, by: str = "") -> bool:
+        """Live settings: the controller's gains (the constants record rebuilt in place), the mode
+        and the set points (through the commands below, which check them against the machine)."""
+        name = key.removeprefix("brake.")
+        if name == key:
+            return False
+        if name == "mode":
+            self.set_mode(value)
+        elif name == "speed_setpoint_rpm":
+            self.set_speed_setpoint(value)
+        elif name == "torque_setpoint_Nm":
+            self.set_torque_setpoint(value)
+        elif name == "excitation_setpoint":
+            self.set_excitation(value)
+        else:
+            self.params = replaced(self.params, name, value)
+            copy_into(self.constants, _params(self.params, self.noisy, float(self.constants.held_speed_rpm)))
+            self._c_dt = math.nan
+        return True
+
+    def get_setting(self, key: str):
+        name = key.removeprefix("brake.")
+        if name == key:
+            raise KeyError(key)
+        if name == "mode":
+            return self.mode
+        if name in ("speed_setpoint_rpm", "torque_setpoint_Nm", "excitation_setpoint"):
+            return float(self.state[name])
+        return getattr(self.params, name)
+
+    def check_step(self, dt_s: float) -> None:
+        """A ConfigError when ``dt_s`` is too large for the crank (explicit Euler) closed by the
+        brake's speed loop. With the excitation lag tau, the loop's poles are those of tau J s^2 +
+        J s + k = 0 (k: the brake's torque per rad/s of speed error, kp x 30/pi x the torque
+        limit); explicit Euler is stable for dt < 2 zeta / omega_n, which is J / k; half of that is
+        asked for. (Nothing to check when an ideal dyno holds the speed or the brake does not
+        control it.)"""
+        bp = self.params
+        if not math.isnan(float(self.constants.held_speed_rpm)) or bp.mode != "speed" or bp.kp_per_rpm <= 0.0:
+            return
+        j = self.crank_total_inertia_kgm2
+        k = bp.kp_per_rpm * 30.0 / math.pi * bp.torque_limit_Nm
+        limit = 0.5 * j / k
+        if dt_s > limit:
+            raise ConfigError(
+                f"--dt {dt_s:g} s is too large for the crank: with an inertia of {j:g} kg m2 (engine + brake) and "
+                f"the brake's speed loop (brake.kp_per_rpm {bp.kp_per_rpm:g}, torque limit {bp.torque_limit_Nm:g} Nm) "
+                f"the step must be at most {limit:.3g} s; use a smaller --dt, a larger inertia or a smaller "
+                "brake.kp_per_rpm")
 
     # ---- commands (experiments, CAN) ----
     def set_mode(self, mode: str) -> None:

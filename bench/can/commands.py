@@ -62,6 +62,9 @@ from bench.can.dbc import COMMAND_FRAMES, E2E_HEADER_BITS, load_dbc
 from bench.can.ratelimit import RateLimitedLog
 from bench.config import ConfigError, rng
 from bench.faults import FAULT_NAMES, fault_index
+from bench.settings import NOW, Signal
+
+Writes = tuple[tuple[str, object], ...]  # (live setting key, value) in the order the bench applies them
 
 log = logging.getLogger("bench.can")
 
@@ -112,6 +115,10 @@ FaultAction = Literal["on", "off", "release"]
 class ThrottleSetpoint:
     angle_deg: float
 
+    def writes(self) -> Writes:
+        """The live settings the command sets (``bench.dyno.Bench.apply_command``)."""
+        return (("throttle_command.can_setpoint_deg", self.angle_deg),)
+
 
 @dataclass(frozen=True)
 class BrakeCommand:
@@ -119,6 +126,13 @@ class BrakeCommand:
     speed_setpoint_rpm: float = 0.0
     torque_setpoint_Nm: float = 0.0
     excitation: float = 0.0  # used in mode "excitation"
+
+    def writes(self) -> Writes:
+        """The set point of the mode, then the mode."""
+        point = {"speed": ("brake.speed_setpoint_rpm", self.speed_setpoint_rpm),
+                 "torque": ("brake.torque_setpoint_Nm", self.torque_setpoint_Nm)}.get(
+            self.mode, ("brake.excitation_setpoint", self.excitation))
+        return (point, ("brake.mode", self.mode))
 
 
 @dataclass(frozen=True)
@@ -129,6 +143,12 @@ class SignalGeneratorCommand:
     offset: float  # deg
     phase_deg: float = 0.0  # sent modulo 360 deg in 256 steps (1.40625 deg)
 
+    def writes(self) -> Writes:
+        """The signal generator's settings, then the throttle follows it."""
+        return (("signal_generator.shape", self.shape), ("signal_generator.frequency_Hz", self.frequency_Hz),
+                ("signal_generator.amplitude", self.amplitude), ("signal_generator.offset", self.offset),
+                ("signal_generator.phase_deg", self.phase_deg), ("throttle_command.source", "signal_generator"))
+
 
 @dataclass(frozen=True)
 class ValveCommand:
@@ -137,6 +157,12 @@ class ValveCommand:
     duration_s: float = 0.5
     trigger_enabled: bool = True
 
+    def writes(self) -> Writes:
+        """The trigger set-up from this step on, then a manual opening."""
+        out: Writes = (("tes.edge", self.edge), ("tes.open_duration_s", self.duration_s),
+                       ("trigger.enabled", self.trigger_enabled))
+        return out + ((("trigger.open_now", True),) if self.open_now else ())
+
 
 @dataclass(frozen=True)
 class RunControl:
@@ -144,6 +170,10 @@ class RunControl:
     experiment), ``restart`` (start a stalled engine again: :meth:`bench.dyno.Bench.restart_engine`)."""
 
     action: Action
+
+    def writes(self) -> Writes:
+        return {"release": (("throttle_command.release", True),), "reset": (("bag.reset", True),),
+                "restart": (("engine.restart", True),)}.get(self.action, ())
 
 
 @dataclass(frozen=True)
@@ -168,6 +198,10 @@ class FaultCommand:
         """What :meth:`FaultSchedule.force` takes: True, False, or None (back to its schedule)."""
         return {"on": True, "off": False}.get(self.action)
 
+    def writes(self) -> Writes:
+        """The fault's switch (``faults.NAME.switch``: 0 its schedule, 1 forced off, 2 forced on)."""
+        return ((f"faults.{self.fault}.switch", {"release": 0, "off": 1, "on": 2}[self.action]),)
+
 
 @dataclass(frozen=True)
 class KeepAlive:
@@ -175,6 +209,9 @@ class KeepAlive:
     ``none``): it keeps the watchdog fed and changes nothing. ``frame`` names the frame it is sent as."""
 
     frame: Literal["cmd_run_control", "cmd_brake", "cmd_fault"] = "cmd_run_control"
+
+    def writes(self) -> Writes:
+        return ()
 
 
 @dataclass(frozen=True)
@@ -192,6 +229,14 @@ class SafeState:
     throttle_rate_deg_per_s: float = 10.0
     valve_open: bool = False
     brake_mode: BrakeMode = "speed"  # at the present speed
+
+    def writes(self) -> Writes:
+        """The throttle's ramp to idle from its set point now, the brake holding the present speed,
+        no new valve opening and one in progress cut short."""
+        return (("throttle_command.safe", {"t_s": NOW, "from_deg": Signal("throttle.setpoint_deg"),
+                                           "rate_deg_per_s": self.throttle_rate_deg_per_s}),
+                ("brake.speed_setpoint_rpm", Signal("engine.speed_rpm", lo=0.0)), ("brake.mode", "speed"),
+                ("trigger.enabled", False), ("valve.close_at_s", NOW))
 
 
 Command = Union[ThrottleSetpoint, BrakeCommand, SignalGeneratorCommand, ValveCommand, RunControl, FaultCommand,

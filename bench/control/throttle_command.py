@@ -21,6 +21,7 @@ import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
+from bench.settings import action
 from bench.experiments.demand import demand_record, torque_demand_Nm
 from bench.numerics.interp import interp_np
 
@@ -114,6 +115,7 @@ class ThrottleCommand(Component):
         self.state = record(State, source=SOURCES.index(source))
         self.y = record(Outputs)
         self._engine = engine
+        self.own_source = source  # the source a client's release hands the throttle back to
         self.table_torque_Nm, self.table_throttle_deg = _NO_TABLE
         self._table_built = False
         if self.needs_table():
@@ -124,6 +126,31 @@ class ThrottleCommand(Component):
         exp = params.experiment
         return cls(exp, params.servo, engine=ctx.part("engine"),
                    source="signal_generator" if exp.kind == "tes" else "experiment")
+
+    # ---- live settings (CAN)
+    @classmethod
+    def extra_settings(cls) -> list:
+        return [
+            action("throttle_command.can_setpoint_deg", "the CAN client's throttle set point (it takes control)",
+                   kind="f8", unit="deg", lower=0.0, upper=90.0, type_=float),
+            action("throttle_command.source", "who sets the throttle: " + ", ".join(SOURCES), kind="word", type_=str),
+            action("throttle_command.release", "control back to the configuration's own source"),
+            action("throttle_command.safe", "the safe state: ramp from from_deg at t_s to the idle position at "
+                   "rate_deg_per_s"),
+        ]
+
+    def set_setting(self, key: str, value, by: str = "") -> bool:
+        if key == "throttle_command.can_setpoint_deg":
+            self.set_can(value)
+        elif key == "throttle_command.source":
+            self.set_source(value)
+        elif key == "throttle_command.release":
+            self.set_source(self.own_source)
+        elif key == "throttle_command.safe":
+            self.set_safe(value["t_s"], value["from_deg"], value["rate_deg_per_s"])
+        else:
+            return False
+        return True
 
     # ---- the inverse stationary map
     def needs_table(self) -> bool:

@@ -135,6 +135,19 @@ class LoggerParams:
     seed: Optional[int] = None  # None: the run's seed
     flush_s: float = field(default=0.5, metadata=rng(gt=0.0, hi=1.0))  # wall time between file flushes
 
+    def unread(self, p) -> dict[str, str]:
+        """The logger's optional parts switched off (SPEC 8): their keys are moot."""
+        out = {}
+        if self.select != "list":
+            out["daq.channels"] = (f"daq.select = {self.select!r} logs every signal the run has (set daq.select = "
+                                   "'list' to log only daq.channels)")
+        if not self.noise:
+            for f in ("noise_fraction", "noise_std_channels", "noise_std_values", "seed"):
+                out[f"daq.{f}"] = "daq.noise = false: the logger adds no noise (set daq.noise = true)"
+        if not self.quantisation:
+            out["daq.quantisation_bits"] = "daq.quantisation = false: the logger does not quantise (set it true)"
+        return out
+
     def __post_init__(self) -> None:
         for key, names in (("channels", self.channels), ("noise_std_channels", self.noise_std_channels)):
             for name in names:

@@ -25,6 +25,7 @@ from bench.engine.params import KAPPA_AIR, R_AIR, EngineParams
 from bench.engine.stationary_map import SHIPPED_MAP, AirMap, build_air_map, load_map
 from bench.engine.torque import lambda_torque_factor, misfire_share  # noqa: F401  (lambda_torque_factor re-exported for callers)
 from bench.memo import Memo
+from bench.settings import action, fill_constants
 from bench.engine.protocol import CYCLE_ROWS, EXHAUST_ROWS, EngineReadings  # noqa: F401  (re-exported)
 from bench.gas import new_gas
 from bench.numerics.delay import delay_fill
@@ -77,45 +78,21 @@ def _air_map_digest(p: EngineParams) -> str:
 
 
 def make_constants(p: EngineParams, afs: float, inertia_kgm2: float):
-    """The step's constants (a CONSTANTS record) from the parameters."""
-    th, ww, lp, ecu, man = p.throttle, p.wall_wetting, p.lambda_path, p.ecu, p.manifold
-    cl, ae, dfco, tq, em = ecu.lambda_control, ecu.accel_enrichment, ecu.decel_fuel_cut, p.torque, p.emissions
-    k = record(core.CONSTANTS)
-    a = k.air
-    a.p_amb_Pa, a.t_amb_K, a.r_air_J_per_kgK, a.kappa = p.ambient.pressure_kPa * 1e3, p.ambient.temperature_K, R_AIR, KAPPA_AIR
-    a.v_man_m3, a.t_man_K, a.v_d_m3 = man.volume_l * 1e-3, man.temperature_K, p.geometry.displacement_l * 1e-3
+    """The step's constants (a CONSTANTS record) from the parameters: every setting that declares its
+    constant (``bench.settings.fill_constants``: ``const``, its unit conversion), then the values
+    derived from several settings."""
+    k = fill_constants(record(core.CONSTANTS), p)
+    a, th = k.air, p.throttle
+    a.r_air_J_per_kgK, a.kappa = R_AIR, KAPPA_AIR
     a.area_full_m2 = math.pi * (th.bore_mm * 1e-3) ** 2 / 4.0
     a.cos_phi0, a.phi0_rad = math.cos(math.radians(th.closed_angle_deg)), math.radians(th.closed_angle_deg)
-    a.leak_area_m2, a.cd, a.lin_ratio = th.leak_area_mm2 * 1e-6, th.discharge_coefficient, th.linear_ratio
-    a.pe_residual_Pa, a.r_c = p.pumping.exhaust_pressure_kPa * 1e3, p.geometry.compression_ratio
     air_path.derive(a)
-    f = k.film
-    f.x, f.x_per_Pa, f.p_ref_Pa, f.tau_s = ww.x, ww.x_per_kPa * 1e-3, ww.p_ref_kPa * 1e3, ww.tau_s
-    f.speed_ref_rpm, f.tau_map_exponent, f.tau_speed_exponent = ww.speed_ref_rpm, ww.tau_map_exponent, ww.tau_speed_exponent
-    e = k.ecu
-    e.afs, e.hot_wire, e.hot_wire_tau_s = afs, 1 if ecu.air_estimate == "hot_wire" else 0, ecu.hot_wire_tau_s
-    e.eta_v_error, e.fuel_scale = ecu.eta_v_error, ecu.fuel_scale
-    e.closed_loop, e.ramp_per_s, e.jump, e.limit = int(cl.enabled), cl.ramp_per_s, cl.jump, cl.limit
-    e.sensor_tau_s, e.switch_lambda = lp.sensor_tau_s, lp.sensor_switch_lambda
-    e.enrichment, e.enrichment_gain_s_per_Pa = int(ae.enabled), ae.gain_per_kPa_per_s * 1e-3
-    e.enrichment_tau_s, e.enrichment_max = ae.tau_s, ae.max_fraction
-    e.fuel_cut, e.fuel_cut_throttle_deg = int(dfco.enabled), dfco.throttle_max_deg
-    e.fuel_cut_min_rad_s, e.fuel_cut_resume_rad_s = dfco.min_speed_rpm * math.pi / 30.0, dfco.resume_speed_rpm * math.pi / 30.0
-    q = k.torque
-    q.rich_peak_lambda, q.rich_peak_gain, q.lean_gain = tq.rich_peak_lambda, tq.rich_peak_gain, tq.lean_efficiency_gain
-    q.misfire_lambda, q.misfire_width = tq.misfire_lambda, tq.misfire_width
-    q.misfire_rich_lambda, q.misfire_rich_width = tq.misfire_rich_lambda, tq.misfire_rich_width
-    q.lhv_J_per_kg = p.fuel.lhv_MJ_per_kg * 1e6
+    k.ecu.afs = afs
     x = k.exhaust
-    x.fuel_y, x.fuel_z, x.lambda_max = p.fuel.h_to_c, p.fuel.o_to_c, LAMBDA_MAX
-    x.nox_peak_lambda, x.nox_rich_width, x.nox_lean_width = em.nox_peak_lambda, em.nox_rich_width, em.nox_lean_width
-    x.hc_rich_slope, x.hc_lean_dip = em.hc_rich_slope, em.hc_lean_dip
-    x.pressure_Pa = (p.ambient.pressure_kPa + lp.exhaust_backpressure_kPa) * 1e3
-    x.temperature_K, x.volume_to_sensor_m3 = lp.exhaust_temperature_K, lp.exhaust_volume_l * 1e-3
+    x.lambda_max = LAMBDA_MAX
+    x.pressure_Pa = (p.ambient.pressure_kPa + p.lambda_path.exhaust_backpressure_kPa) * 1e3
     exhaust.derive(x)
-    k.crank.stall_omega = p.crank.stall_speed_rpm * math.pi / 30.0
     k.crank.inertia_kgm2 = inertia_kgm2
-    k.crank.max_omega = p.crank.max_speed_rpm * math.pi / 30.0
     return k
 
 
@@ -180,6 +157,26 @@ class SIEngine(EngineReadings, Component):
         self._new_gas_lines()
         self.healthy = core.healthy_faults()  # the faults record of Python steps without a fault part
         self.reset(2000.0, throttle_deg=20.0)
+
+    @classmethod
+    def crank_inertia_kgm2(cls, params) -> float:
+        return params.engine.geometry.inertia_kgm2
+
+    @classmethod
+    def extra_settings(cls) -> list:
+        return [action("engine.restart", "start a stalled engine again (a running one is left alone)")]
+
+    def set_setting(self, key: str, value, by: str = "") -> bool:
+        if key == "engine.restart":
+            self.restart()
+            return True
+        return super().set_setting(key, value, by)
+
+    def apply_settings(self, key: str) -> None:
+        """New engine settings (XCP calibration): the constants record rebuilt and copied into the one
+        the compiled loop holds; the per-step coefficients are prepared again at the next step."""
+        copy_into(self.constants, make_constants(self.params, self.afs, float(self.constants.crank.inertia_kgm2)))
+        self._c_dt = math.nan
 
     @classmethod
     def build(cls, params, ctx) -> "SIEngine":

@@ -5,11 +5,12 @@ Values without ``# E`` are SAAB B234 data (SPEC 16) or physical constants.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
 from bench.config import ConfigError, rng
-from bench.engine_ci.params import DieselParams
+from bench.settings import setting, switched_off
 
 R_AIR = 287.05  # J/(kg K), gas constant of dry air
 KAPPA_AIR = 1.4  # ratio of specific heats of air (thesis 5.1)
@@ -17,15 +18,15 @@ KAPPA_AIR = 1.4  # ratio of specific heats of air (thesis 5.1)
 
 @dataclass(frozen=True)
 class AmbientParams:
-    pressure_kPa: float = field(default=101.325, metadata=rng(50.0, 120.0))
-    temperature_K: float = field(default=298.15, metadata=rng(230.0, 330.0))
+    pressure_kPa: float = setting(101.325, lo=50.0, hi=120.0, const='air.p_amb_Pa', scale=1e3)
+    temperature_K: float = setting(298.15, lo=230.0, hi=330.0, const='air.t_amb_K')
 
 
 @dataclass(frozen=True)
 class GeometryParams:
-    displacement_l: float = field(default=2.290, metadata=rng(gt=0.0, hi=30.0))  # B234: 90 x 90 mm, 4 cyl
+    displacement_l: float = setting(2.290, gt=0.0, hi=30.0, const='air.v_d_m3', scale=1e-3)  # B234: 90 x 90 mm, 4 cyl
     cylinders: int = field(default=4, metadata=rng(1, 16))
-    compression_ratio: float = field(default=10.5, metadata=rng(gt=1.0, hi=30.0))  # E
+    compression_ratio: float = setting(10.5, gt=1.0, hi=30.0, const='air.r_c')  # E
     # E: engine part (crank, flywheel); the range: a small motorcycle engine's crank is ~0.01 kg m2
     inertia_kgm2: float = field(default=0.15, metadata=rng(0.01, 100.0))
 
@@ -34,20 +35,20 @@ class GeometryParams:
 class ThrottleParams:
     bore_mm: float = field(default=60.0, metadata=rng(gt=0.0))  # E
     closed_angle_deg: float = field(default=7.0, metadata=rng(0.0, 45.0))  # E: phi0 of the area law
-    discharge_coefficient: float = field(default=0.8, metadata=rng(gt=0.0, hi=1.0))  # E: C_D
+    discharge_coefficient: float = setting(0.8, gt=0.0, hi=1.0, const='air.cd')  # E: C_D
     # E: idle bypass/leak area, calibrated by scripts/synth_b234_map.py so that the
     # unloaded engine idles at 850 rpm with the plate closed
-    leak_area_mm2: float = field(default=13.36, metadata=rng(0.0, 1000.0))
+    leak_area_mm2: float = setting(13.36, lo=0.0, hi=1000.0, const='air.leak_area_m2', scale=1e-6)
     # pressure ratio above which the subcritical branch is replaced by its tangent to
     # keep a finite slope at ratio 1 (continuous, zero at 1; no effect on steady flows
     # below this ratio) -- a common MVEM regularisation (Hendricks & Sorenson 1990)
-    linear_ratio: float = field(default=0.995, metadata=rng(0.9, 0.9999))
+    linear_ratio: float = setting(0.995, lo=0.9, hi=0.9999, const='air.lin_ratio')
 
 
 @dataclass(frozen=True)
 class ManifoldParams:
-    volume_l: float = field(default=3.0, metadata=rng(gt=0.0, hi=100.0))  # E: manifold + runners (~0.1 s at 2000 rpm)
-    temperature_K: float = field(default=298.15, metadata=rng(230.0, 400.0))  # E: isothermal, = ambient
+    volume_l: float = setting(3.0, gt=0.0, hi=100.0, const='air.v_man_m3', scale=1e-3)  # E: manifold + runners (~0.1 s at 2000 rpm)
+    temperature_K: float = setting(298.15, lo=230.0, hi=400.0, const='air.t_man_K')  # E: isothermal, = ambient
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,7 @@ class PumpingParams:
     # E: exhaust pressure seen by the residual gas; eta_v falls at low manifold pressure as
     # the residual expands (ideal-cycle eta_v ~ (r_c - (p_e/p_i)^(1/kappa)) / (r_c - 1),
     # Heywood 1988, section 6.2), normalised to 1 at p_i = p_e
-    exhaust_pressure_kPa: float = field(default=104.0, metadata=rng(gt=0.0))
+    exhaust_pressure_kPa: float = setting(104.0, gt=0.0, const='air.pe_residual_Pa', scale=1e3)
 
 
 @dataclass(frozen=True)
@@ -70,62 +71,62 @@ class WallWettingParams:
     scaled with manifold pressure and speed: tau = tau_s (p/p_ref)^a (n_ref/n)^b,
     X = x + x_per_kPa (p - p_ref)."""
 
-    x: float = field(default=0.3, metadata=rng(0.0, 0.95))  # thesis app. E baseline
-    tau_s: float = field(default=1.0, metadata=rng(gt=0.0, hi=60.0))  # thesis baseline; 0.5 s variant
-    p_ref_kPa: float = field(default=50.0, metadata=rng(gt=0.0))  # E
-    speed_ref_rpm: float = field(default=2000.0, metadata=rng(gt=0.0))  # E
-    tau_map_exponent: float = field(default=0.0, metadata=rng(-3.0, 3.0))  # E: >0 -> tau rises with MAP
-    tau_speed_exponent: float = field(default=0.0, metadata=rng(-3.0, 3.0))  # E: >0 -> tau falls with speed
-    x_per_kPa: float = field(default=0.0, metadata=rng(-0.05, 0.05))  # E: >0 -> X rises with MAP
+    x: float = setting(0.3, lo=0.0, hi=0.95, const='film.x', live=True, source='thesis eq. 5.12, app. E baseline', doc='wall-wetting fraction X at p_ref (eq. 5.12)')  # thesis app. E baseline
+    tau_s: float = setting(1.0, gt=0.0, hi=60.0, const='film.tau_s', live=True, source='thesis eq. 5.12, app. E baseline', doc='wall-wetting film time constant tau at p_ref, n_ref (eq. 5.12)')  # thesis baseline; 0.5 s variant
+    p_ref_kPa: float = setting(50.0, gt=0.0, const='film.p_ref_Pa', scale=1e3)  # E
+    speed_ref_rpm: float = setting(2000.0, gt=0.0, const='film.speed_ref_rpm')  # E
+    tau_map_exponent: float = setting(0.0, lo=-3.0, hi=3.0, const='film.tau_map_exponent', live=True, source='estimate', doc='tau ~ (p/p_ref)^a: exponent a')  # E: >0 -> tau rises with MAP
+    tau_speed_exponent: float = setting(0.0, lo=-3.0, hi=3.0, const='film.tau_speed_exponent', live=True, source='estimate', doc='tau ~ (n_ref/n)^b: exponent b')  # E: >0 -> tau falls with speed
+    x_per_kPa: float = setting(0.0, lo=-0.05, hi=0.05, const='film.x_per_Pa', scale=1e-3, live=True, source='estimate', doc='slope of X over manifold pressure')  # E: >0 -> X rises with MAP
 
 
 @dataclass(frozen=True)
 class LambdaPathParams:
     """The three lambda delays (thesis eq. 5.15-5.19)."""
 
-    exhaust_volume_l: float = field(default=1.0, metadata=rng(gt=0.0))  # E: port -> sensor (eq. 5.18)
-    exhaust_temperature_K: float = field(default=900.0, metadata=rng(300.0, 1500.0))  # E: gas in the pipe
+    exhaust_volume_l: float = setting(1.0, gt=0.0, const='exhaust.volume_to_sensor_m3', scale=1e-3)  # E: port -> sensor (eq. 5.18)
+    exhaust_temperature_K: float = setting(900.0, lo=300.0, hi=1500.0, const='exhaust.temperature_K')  # E: gas in the pipe
     exhaust_backpressure_kPa: float = field(default=2.0, metadata=rng(0.0, 100.0))  # E: above ambient
-    sensor_tau_s: float = field(default=0.1, metadata=rng(gt=0.0, hi=5.0))  # E: switching sensor (eq. 5.19)
-    sensor_switch_lambda: float = field(default=1.0, metadata=rng(0.8, 1.2))
+    sensor_tau_s: float = setting(0.1, gt=0.0, hi=5.0, const='ecu.sensor_tau_s', live=True, source='thesis eq. 5.19 (estimate)', doc='switching lambda sensor time constant (eq. 5.19)')  # E: switching sensor (eq. 5.19)
+    sensor_switch_lambda: float = setting(1.0, lo=0.8, hi=1.2, const='ecu.switch_lambda')
 
 
 @dataclass(frozen=True)
 class LambdaControlParams:
     """Switching closed-loop controller (appendix E pseudo code): ramp, jump at a switch, limit."""
 
-    enabled: bool = True
-    ramp_per_s: float = field(default=0.1, metadata=rng(0.0, 10.0))  # E
-    jump: float = field(default=0.02, metadata=rng(0.0, 0.5))  # E
-    limit: float = field(default=0.25, metadata=rng(0.0, 0.9))  # E
+    enabled: bool = setting(True, const='ecu.closed_loop')
+    ramp_per_s: float = setting(0.1, lo=0.0, hi=10.0, const='ecu.ramp_per_s', live=True, source='thesis app. E (estimate)', doc='lambda controller ramp rate (app. E)')  # E
+    jump: float = setting(0.02, lo=0.0, hi=0.5, const='ecu.jump', live=True, source='thesis app. E (estimate)', doc='lambda controller jump at a sensor switch (app. E)')  # E
+    limit: float = setting(0.25, lo=0.0, hi=0.9, const='ecu.limit', live=True, source='estimate', doc='lambda controller correction limit')  # E
 
 
 @dataclass(frozen=True)
 class AccelEnrichmentParams:
     """Extra fuel proportional to the rise rate of the ECU's load signal (MAP), decaying."""
 
-    enabled: bool = False  # thesis model had none (app. E "Step up")
-    gain_per_kPa_per_s: float = field(default=0.002, metadata=rng(0.0, 1.0))  # E
-    tau_s: float = field(default=0.3, metadata=rng(gt=0.0))  # E
-    max_fraction: float = field(default=0.3, metadata=rng(0.0, 2.0))  # E
+    enabled: bool = setting(False, const='ecu.enrichment')  # thesis model had none (app. E "Step up")
+    gain_per_kPa_per_s: float = setting(0.002, lo=0.0, hi=1.0, const='ecu.enrichment_gain_s_per_Pa', scale=1e-3)  # E
+    tau_s: float = setting(0.3, gt=0.0, const='ecu.enrichment_tau_s')  # E
+    max_fraction: float = setting(0.3, lo=0.0, hi=2.0, const='ecu.enrichment_max')  # E
 
 
 @dataclass(frozen=True)
 class DecelFuelCutParams:
     """Deceleration fuel cut-off (thesis 6.6): no fuel while the throttle is closed above a speed."""
 
-    enabled: bool = False
-    throttle_max_deg: float = field(default=8.0, metadata=rng(0.0, 90.0))  # E: 'closed' within 1 deg of stop
-    min_speed_rpm: float = field(default=1500.0, metadata=rng(0.0, 10000.0))  # E: cut above this
-    resume_speed_rpm: float = field(default=1200.0, metadata=rng(0.0, 10000.0))  # E: resume below this
+    enabled: bool = setting(False, const='ecu.fuel_cut')
+    throttle_max_deg: float = setting(8.0, lo=0.0, hi=90.0, const='ecu.fuel_cut_throttle_deg')  # E: 'closed' within 1 deg of stop
+    min_speed_rpm: float = setting(1500.0, lo=0.0, hi=10000.0, const='ecu.fuel_cut_min_rad_s', scale=math.pi, divide=30.0)  # E: cut above this
+    resume_speed_rpm: float = setting(1200.0, lo=0.0, hi=10000.0, const='ecu.fuel_cut_resume_rad_s', scale=math.pi, divide=30.0)  # E: resume below this
 
 
 @dataclass(frozen=True)
 class EcuParams:
-    air_estimate: Literal["speed_density", "hot_wire"] = "speed_density"
-    hot_wire_tau_s: float = field(default=0.02, metadata=rng(gt=0.0, hi=1.0))  # E: hot-wire meter lag
-    eta_v_error: float = field(default=1.0, metadata=rng(0.5, 1.5))  # ECU eta_v table / true eta_v
-    fuel_scale: float = field(default=1.0, metadata=rng(0.5, 1.5))  # injector flow error
+    air_estimate: Literal["speed_density", "hot_wire"] = setting("speed_density", const='ecu.hot_wire', codes=('speed_density', 'hot_wire'))
+    hot_wire_tau_s: float = setting(0.02, gt=0.0, hi=1.0, const='ecu.hot_wire_tau_s')  # E: hot-wire meter lag
+    eta_v_error: float = setting(1.0, lo=0.5, hi=1.5, const='ecu.eta_v_error')  # ECU eta_v table / true eta_v
+    fuel_scale: float = setting(1.0, lo=0.5, hi=1.5, const='ecu.fuel_scale')  # injector flow error
     lambda_control: LambdaControlParams = LambdaControlParams()
     accel_enrichment: AccelEnrichmentParams = AccelEnrichmentParams()
     decel_fuel_cut: DecelFuelCutParams = DecelFuelCutParams()
@@ -133,45 +134,45 @@ class EcuParams:
 
 @dataclass(frozen=True)
 class FuelParams:
-    h_to_c: float = field(default=1.87, metadata=rng(1.0, 4.0))  # CH1.87
-    o_to_c: float = field(default=0.0, metadata=rng(0.0, 1.0))  # 0 for gasoline; ethanol blends > 0
+    h_to_c: float = setting(1.87, lo=1.0, hi=4.0, const='exhaust.fuel_y')  # CH1.87
+    o_to_c: float = setting(0.0, lo=0.0, hi=1.0, const='exhaust.fuel_z')  # 0 for gasoline; ethanol blends > 0
     # lower heating value: the engine's brake efficiency (engine.efficiency) and the map script's
     # indicated work (scripts/synth_b234_map.py)
-    lhv_MJ_per_kg: float = field(default=43.0, metadata=rng(gt=0.0, hi=150.0))
+    lhv_MJ_per_kg: float = setting(43.0, gt=0.0, hi=150.0, const='torque.lhv_J_per_kg', scale=1e6)
 
 
 @dataclass(frozen=True)
 class TorqueParams:
     """Lambda correction of torque (app. E eq. 10, Fig. 5.3); all E."""
 
-    rich_peak_lambda: float = field(default=0.88, metadata=rng(0.6, 1.0))  # E
-    rich_peak_gain: float = field(default=0.04, metadata=rng(0.0, 0.2))  # E
-    lean_efficiency_gain: float = field(default=0.3, metadata=rng(0.0, 1.0))  # E
-    misfire_lambda: float = field(default=1.5, metadata=rng(1.1, 3.0))  # E: 50 % misfire
-    misfire_width: float = field(default=0.04, metadata=rng(gt=0.0, hi=0.5))  # E
+    rich_peak_lambda: float = setting(0.88, lo=0.6, hi=1.0, const='torque.rich_peak_lambda')  # E
+    rich_peak_gain: float = setting(0.04, lo=0.0, hi=0.2, const='torque.rich_peak_gain')  # E
+    lean_efficiency_gain: float = setting(0.3, lo=0.0, hi=1.0, const='torque.lean_gain')  # E
+    misfire_lambda: float = setting(1.5, lo=1.1, hi=3.0, const='torque.misfire_lambda')  # E: 50 % misfire
+    misfire_width: float = setting(0.04, gt=0.0, hi=0.5, const='torque.misfire_width')  # E
     # E: the rich limit: a charge richer than about lambda 0.5-0.6 does not ignite in an SI engine
     # (cold-start enrichment stays above it); 50 % misfire here, logistic width below
-    misfire_rich_lambda: float = field(default=0.55, metadata=rng(0.0, 0.9))
-    misfire_rich_width: float = field(default=0.03, metadata=rng(gt=0.0, hi=0.5))  # E
+    misfire_rich_lambda: float = setting(0.55, lo=0.0, hi=0.9, const='torque.misfire_rich_lambda')
+    misfire_rich_width: float = setting(0.03, gt=0.0, hi=0.5, const='torque.misfire_rich_width')  # E
 
 
 @dataclass(frozen=True)
 class EmissionParams:
     """Lambda corrections of HC and NOx (Heywood ch. 11 shapes); all E."""
 
-    nox_peak_lambda: float = field(default=1.08, metadata=rng(0.9, 1.3))  # E
-    nox_rich_width: float = field(default=0.2, metadata=rng(gt=0.0))  # E
-    nox_lean_width: float = field(default=0.3, metadata=rng(gt=0.0))  # E
-    hc_rich_slope: float = field(default=2.5, metadata=rng(0.0, 20.0))  # E: +250 % per unit lambda rich
-    hc_lean_dip: float = field(default=0.2, metadata=rng(0.0, 0.9))  # E: -20 % at lambda 1.15
+    nox_peak_lambda: float = setting(1.08, lo=0.9, hi=1.3, const='exhaust.nox_peak_lambda')  # E
+    nox_rich_width: float = setting(0.2, gt=0.0, const='exhaust.nox_rich_width')  # E
+    nox_lean_width: float = setting(0.3, gt=0.0, const='exhaust.nox_lean_width')  # E
+    hc_rich_slope: float = setting(2.5, lo=0.0, hi=20.0, const='exhaust.hc_rich_slope')  # E: +250 % per unit lambda rich
+    hc_lean_dip: float = setting(0.2, lo=0.0, hi=0.9, const='exhaust.hc_lean_dip')  # E: -20 % at lambda 1.15
 
 
 @dataclass(frozen=True)
 class CrankParams:
-    stall_speed_rpm: float = field(default=350.0, metadata=rng(0.0, 2000.0))  # E
+    stall_speed_rpm: float = setting(350.0, lo=0.0, hi=2000.0, const='crank.stall_omega', scale=math.pi, divide=30.0)  # E
     # E: a speed the engine cannot reach (the B234 revs to ~6500 rpm; the map ends there): beyond it
     # the run stops as a numerical fault (a runaway or a step too large for the inertia)
-    max_speed_rpm: float = field(default=9000.0, metadata=rng(gt=0.0, hi=30000.0))
+    max_speed_rpm: float = setting(9000.0, gt=0.0, hi=30000.0, const='crank.max_omega', scale=math.pi, divide=30.0)
     # E: the speed a restart (``Engine.restart``, the CAN run-control "restart") brings the engine
     # to: the starter cranks it, it fires and runs up; above the stall speed, about the B234's idle
     start_speed_rpm: float = field(default=850.0, metadata=rng(gt=0.0, hi=3000.0))
@@ -198,9 +199,23 @@ class EngineParams:
     torque: TorqueParams = TorqueParams()
     emissions: EmissionParams = EmissionParams()
     crank: CrankParams = CrankParams()
-    # --- issue 15: the engine type (SPEC 21); the Diesel's own parameters (ambient and crank shared)
+    # the engine type (SPEC 21): 'diesel' selects the Diesel and its table diesel.* (it shares
+    # ambient and crank with this one)
     kind: Literal["si", "diesel"] = "si"
-    diesel: DieselParams = DieselParams()
+
+    def unread(self, p) -> dict[str, str]:
+        """The ECU's choices and switched-off functions make their keys moot."""
+        ecu = self.ecu
+        out = {}
+        if ecu.air_estimate != "hot_wire":
+            out["engine.ecu.hot_wire_tau_s"] = ("engine.ecu.air_estimate = 'speed_density': the ECU has no air meter "
+                                                "(air_estimate = 'hot_wire' reads it)")
+        for name, what in (("lambda_control", "the ECU's lambda loop is open"),
+                           ("accel_enrichment", "the ECU has no acceleration enrichment"),
+                           ("decel_fuel_cut", "the ECU has no deceleration fuel cut-off")):
+            if not getattr(ecu, name).enabled:
+                out.update(switched_off(f"engine.ecu.{name}", getattr(ecu, name), what))
+        return out
 
     def __post_init__(self) -> None:
         p = self.pumping

@@ -19,7 +19,7 @@ held_speed_rpm) -> events``. One step:
              turbine flow eq. 4.10 from the map, turbine torque eq. 4.11, compressor torque
              eq. 4.9, shaft eq. 4.12; a wastegate (E, not in the thesis) bypasses the turbine
              above a boost limit
-             and above engine.diesel.turbo.overspeed_fraction (97 %) of the compressor map's top speed
+             and above diesel.turbo.overspeed_fraction (97 %) of the compressor map's top speed
              line (overspeed protection)
   EGR        PI control of EGR_1 (eq. 4.13) to the set-point landscape (Fig. 4.4), shut during
              load steps and while the smoke limiter acts (thesis 4.2)

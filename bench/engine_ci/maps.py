@@ -3,7 +3,7 @@
 The thesis uses four tables: CF, compressor flow (corrected speed, corrected mass flow); CE,
 compressor efficiency; TF, turbine flow (pressure ratio); TE, turbine efficiency (pressure ratio).
 
-**Compressor map CSV** (``engine.diesel.turbo.compressor_map_csv``), one row per map point on a
+**Compressor map CSV** (``diesel.turbo.compressor_map_csv``), one row per map point on a
 full grid (every speed line has the same corrected flows)::
 
     corrected_speed_rad_s,corrected_flow_kgps,pressure_ratio,efficiency
@@ -14,7 +14,7 @@ On each speed line the pressure ratio must fall with the flow (the operating sid
 the model solves the flow from the ratio, thesis after eq. 4.8). CE is stored on the same grid
 (over speed and flow rather than ratio and flow: the same surface, a single-valued grid).
 
-**Turbine map CSV** (``engine.diesel.turbo.turbine_map_csv``)::
+**Turbine map CSV** (``diesel.turbo.turbine_map_csv``)::
 
     pressure_ratio,flow_parameter_kgps_sqrtK_per_kPa,efficiency
 
@@ -140,7 +140,7 @@ def _read(path: str | Path, columns: tuple[str, ...], key: str) -> np.ndarray:
 
 
 def load_compressor_map(path: str | Path | None = None) -> CompressorMap:
-    key = "engine.diesel.turbo.compressor_map_csv"
+    key = "diesel.turbo.compressor_map_csv"
     a = _read(path or SHIPPED_COMPRESSOR, COMPRESSOR_COLUMNS, key)
     speed = np.unique(a[:, 0])
     flow = np.unique(a[:, 1])
@@ -160,7 +160,7 @@ def load_compressor_map(path: str | Path | None = None) -> CompressorMap:
 
 
 def load_turbine_map(path: str | Path | None = None) -> TurbineMap:
-    key = "engine.diesel.turbo.turbine_map_csv"
+    key = "diesel.turbo.turbine_map_csv"
     a = _read(path or SHIPPED_TURBINE, TURBINE_COLUMNS, key)
     a = a[np.argsort(a[:, 0])]
     if a.shape[0] < 2 or np.any(np.diff(a[:, 0]) <= 0.0) or a[0, 0] < 1.0:

@@ -18,10 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bench import settings
 from bench.component import Component, Input, NumericalFault, OperatingPoint, copy_into, record, zero
 from bench.config import ConfigError
 from bench.engine import air_path
-from bench.engine.params import KAPPA_AIR, R_AIR
+from bench.engine.params import KAPPA_AIR, R_AIR, EngineParams
 from bench.engine_ci import core
 from bench.engine_ci.core import PEDAL_MAX_DEG, PEDAL_MIN_DEG
 from bench.engine_ci.maps import load_compressor_map, load_turbine_map
@@ -35,7 +36,7 @@ SETTLE_MAX_S = 40.0
 
 def make_constants(ep, dp: DieselParams, inertia_kgm2: float, compressor_top_speed_rad_s: float):
     """The step's constants (a CONSTANTS record); ``compressor_top_speed_rad_s``: the compressor
-    map's top corrected speed line (the overspeed wastegate opens at engine.diesel.turbo.overspeed_fraction
+    map's top corrected speed line (the overspeed wastegate opens at diesel.turbo.overspeed_fraction
     of it, real speed)."""
     a, tc, egr, q, x = dp.air_path, dp.turbo, dp.egr, dp.torque, dp.exhaust
     k = record(core.CONSTANTS)
@@ -141,12 +142,11 @@ class DieselEngine(EngineReadings, Component):
     events = ("fault",)
     step_function = staticmethod(core.diesel_step)
 
-    def __init__(self, params=None, inertia_kgm2: float | None = None) -> None:
-        """``params``: the bench's EngineParams (``.diesel`` and the shared ambient and crank)."""
-        from bench.engine.params import EngineParams
-
-        self.params = params or EngineParams(kind="diesel")  # the whole engine table, as SIEngine.params
-        self.diesel = dp = self.params.diesel  # engine.diesel.*
+    def __init__(self, params=None, diesel: DieselParams | None = None, inertia_kgm2: float | None = None) -> None:
+        """``params``: the bench's EngineParams (the ambient and crank the Diesel shares with the SI
+        engine); ``diesel``: its own table (``diesel.*``)."""
+        self.params = params or EngineParams(kind="diesel")  # the engine table, as SIEngine.params
+        self.diesel = dp = diesel or DieselParams()  # diesel.*
         j = dp.geometry.inertia_kgm2 if inertia_kgm2 is None else inertia_kgm2
         cm = load_compressor_map(dp.turbo.compressor_map_csv or None)
         self.constants = make_constants(self.params, dp, j, float(cm.speed[-1]))
@@ -172,7 +172,11 @@ class DieselEngine(EngineReadings, Component):
             raise ConfigError("catalyst.enabled: the three-way catalyst (SPEC 20) is a spark-ignition part; "
                               "engine.kind = 'diesel' runs lean (lambda 1.2-7) and has none; set "
                               "catalyst.enabled = false or engine.kind = 'si'")
-        return cls(params.engine, inertia_kgm2=params.engine.diesel.geometry.inertia_kgm2 + params.brake.inertia_kgm2)
+        return cls(params.engine, params.diesel, inertia_kgm2=params.inertia_kgm2)
+
+    @classmethod
+    def crank_inertia_kgm2(cls, params) -> float:
+        return params.diesel.geometry.inertia_kgm2
 
     # ------------------------------------------------------------ the stationary questions
     def _args(self):
@@ -182,16 +186,31 @@ class DieselEngine(EngineReadings, Component):
                 self.cycle_rows, self.cycle_hdr, self.exhaust_coords, self.exhaust_lambda, self.exhaust_hdr,
                 self.charge, self.port, self.y)
 
-    def rebuild_constants(self, params) -> None:
-        """New engine parameters (XCP calibration): the constants record rebuilt and copied into
-        the one the compiled loop holds (the maps and tables stay)."""
-        copy_into(self.constants, make_constants(params, params.diesel, float(self.constants.crank.inertia_kgm2),
+    @classmethod
+    def extra_settings(cls) -> list:
+        return [settings.action("engine.restart", "start a stalled engine again (a running one is left alone)")]
+
+    def get_setting(self, key: str):
+        if not key.startswith("diesel."):
+            raise KeyError(key)
+        return settings.get(self.diesel, key.removeprefix("diesel."))
+
+    def set_setting(self, key: str, value, by: str = "") -> bool:
+        """A new value of a live ``diesel.*`` setting (XCP calibration): the constants record rebuilt
+        and copied into the one the compiled loop holds (the maps and tables stay)."""
+        if key == "engine.restart":
+            self.restart()
+            return True
+        if not key.startswith("diesel."):
+            return False
+        self.diesel = settings.replaced(self.diesel, key.removeprefix("diesel."), value)
+        copy_into(self.constants, make_constants(self.params, self.diesel, float(self.constants.crank.inertia_kgm2),
                                                  float(self.comp_speed[-1])))
-        self.params, self.diesel = params, params.diesel
         self._steady.clear()
+        return True
 
     def full_load_torque_Nm(self, speed_rpm: float) -> float:
-        """The ECU's full-load torque (engine.diesel.torque.full_load_*)."""
+        """The ECU's full-load torque (diesel.torque.full_load_*)."""
         return float(np.interp(speed_rpm * math.pi / 30.0, self.full_load_omega, self.full_load_Nm))
 
     def throttle_for_torque(self, torque_Nm: float, speed_rpm: float, flush: bool = True) -> float:
@@ -276,8 +295,8 @@ class DieselEngine(EngineReadings, Component):
             done = core.run_steps(n1, t, SETTLE_DT_S, *args, throttle_deg, 0.0, float(speed_rpm))
             t += n1 * SETTLE_DT_S
             if done != n1:
-                raise ConfigError(f"engine.diesel: no steady state at pedal {throttle_deg:g} deg and {speed_rpm:g} rpm "
-                                  f"(a numerical fault while settling at t = {t:.1f} s); check engine.diesel.*")
+                raise ConfigError(f"diesel: no steady state at pedal {throttle_deg:g} deg and {speed_rpm:g} rpm "
+                                  f"(a numerical fault while settling at t = {t:.1f} s); check diesel.*")
             w = float(s.omega_tc_rad_s)
             if t >= 3.0 and abs(w - last) <= 1e-7 * max(w, 1.0):
                 break
@@ -303,7 +322,7 @@ class DieselEngine(EngineReadings, Component):
             bad = [f"{n} = {float(v)!r}" for n, v in vals.items() if not math.isfinite(v) or v < 0.0]
             raise NumericalFault(f"numerical fault at t = {t_s + dt_s:.4f} s: " + (", ".join(bad) or
                                  f"engine.speed_rpm = {float(y.speed_rpm):.0f} rpm exceeds engine.crank.max_speed_rpm")
-                                 + f"; the step was {dt_s:g} s (engine.diesel.air_path.cycle_substep_s sub-steps)")
+                                 + f"; the step was {dt_s:g} s (diesel.air_path.cycle_substep_s sub-steps)")
 
     def step(self, t_s: float, dt_s: float, throttle_deg: float, load_torque_Nm: float = 0.0,
              speed_rpm: float | None = None) -> None:
@@ -316,33 +335,3 @@ class DieselEngine(EngineReadings, Component):
     @property
     def lambda_at_sensor(self) -> float:
         return float(self.y.lambda_at_sensor)
-
-
-# the Diesel's calibratable parameters (XCP, SPEC 23): key, unit, description
-XCP_CHARACTERISTICS = (
-    ("engine.diesel.torque.smoke_limit_lambda", "-", "smoke limiter: lowest lambda the fuel is capped at (Fig. 4.12)"),
-    ("engine.diesel.egr.kp", "-", "EGR controller proportional gain (valve position per EGR_1 error)"),
-    ("engine.diesel.egr.ki_per_s", "1/s", "EGR controller integral gain"),
-    ("engine.diesel.egr.max_rate", "-", "EGR_1 set point at idle (Fig. 4.4 landscape)"),
-    ("engine.diesel.egr.transient_hold_s", "s", "EGR shut-off time after a load step"),
-    ("engine.diesel.turbo.wastegate_boost_kPa", "kPa", "boost pressure where the wastegate starts to open"),
-)
-
-
-def xcp_characteristics(params_cls) -> list:
-    """The Diesel's XCP characteristics (bench.xcp.calibration.Characteristic), each read from the
-    engine's parameters and written by rebuilding its constants (:meth:`DieselEngine.rebuild_constants`)."""
-    from bench.xcp.calibration import _get, _ranged, _replace
-
-    out = []
-    for key, unit, text in XCP_CHARACTERISTICS:
-        path = key.split(".")[1:]
-
-        def get(bench, path=path) -> float:
-            return float(_get(bench.engine.params, path))
-
-        def set_(bench, value: float, path=path) -> None:
-            bench.engine.rebuild_constants(_replace(bench.engine.params, path, float(value)))
-
-        out.append(_ranged(params_cls, key, unit, text, get, set_))
-    return out

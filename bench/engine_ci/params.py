@@ -1,4 +1,4 @@
-"""Parameters of the Diesel (CI) engine of thesis chapter 4 (SPEC 21), ``engine.diesel.*``.
+"""Parameters of the Diesel (CI) engine of thesis chapter 4 (SPEC 21), ``diesel.*``.
 
 The thesis gives the model's structure (eqs. 4.1-4.16) and says its data come from "a 2.5 liter
 passenger car Diesel engine" (Fig. 4.1) but prints no numbers. Every value here is therefore an
@@ -10,9 +10,11 @@ tests/test_engine_ci.py): 300 Nm from 1900 to 2500 rpm, 100 kW at 4000 rpm.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
-from bench.config import rng
+from bench.config import ConfigError, rng
+from bench.settings import setting, switched_off
 
 LHV_DIESEL_MJ_PER_KG = 42.8  # lower heating value of Diesel fuel (EN 590 typical)
 AFS_DIESEL = 14.5  # stoichiometric air/fuel ratio of Diesel fuel (CH1.85)
@@ -72,7 +74,7 @@ class TurboParams:
     # E: a boost-pressure-controlled wastegate (a bypass restriction around the turbine) that
     # opens over a band above the limit: keeps the shaft inside its map at high speed and load
     wastegate_area_mm2: float = field(default=400.0, metadata=rng(0.0, 1e4))
-    wastegate_boost_kPa: float = field(default=235.0, metadata=rng(100.0, 1000.0))  # absolute, inlet manifold
+    wastegate_boost_kPa: float = setting(235.0, lo=100.0, hi=1000.0, live=True, source='estimate', doc='boost pressure where the wastegate starts to open')  # absolute, inlet manifold
     wastegate_band_kPa: float = field(default=15.0, metadata=rng(gt=0.0, hi=500.0))
     normalization_pressure_kPa: float = field(default=100.0, metadata=rng(50.0, 200.0))  # P_norm of eq. 4.7
     # E: overspeed protection: the wastegate also opens from this share of the compressor map's
@@ -88,18 +90,18 @@ class EgrParams:
     valve_area_mm2: float = field(default=250.0, metadata=rng(0.0, 1e4))  # E: fully open
     cooled_temperature_K: float = field(default=380.0, metadata=rng(250.0, 900.0))  # E: after the EGR cooler
     # E: set-point landscape (Fig. 4.4's shape: much EGR at low speed and load, none at high load)
-    max_rate: float = field(default=0.35, metadata=rng(0.0, 0.8))  # EGR_1 (eq. 4.13) at idle
+    max_rate: float = setting(0.35, lo=0.0, hi=0.8, live=True, source='thesis Fig. 4.4 landscape, estimate', doc='EGR_1 set point at idle (Fig. 4.4 landscape)')  # EGR_1 (eq. 4.13) at idle
     zero_load_fraction: float = field(default=0.7, metadata=rng(0.05, 1.0))  # no EGR above this share of full load
     zero_speed_rpm: float = field(default=4000.0, metadata=rng(500.0, 10000.0))  # none above this speed
     # E: the set point is max_rate x its load factor at and below this speed (idle; the shipped
     # eta_v and full-load tables start here), falling linearly to 0 at zero_speed_rpm
     max_rate_speed_rpm: float = field(default=800.0, metadata=rng(0.0, 10000.0))
-    kp: float = field(default=2.0, metadata=rng(0.0, 100.0))  # E: valve position per EGR_1 error
-    ki_per_s: float = field(default=20.0, metadata=rng(0.0, 1000.0))  # E
+    kp: float = setting(2.0, lo=0.0, hi=100.0, live=True, source='estimate', doc='EGR controller proportional gain (valve position per EGR_1 error)')  # E: valve position per EGR_1 error
+    ki_per_s: float = setting(20.0, lo=0.0, hi=1000.0, live=True, source='estimate', doc='EGR controller integral gain')  # E
     # during load steps EGR is shut off (thesis 4.2): a torque-request rise faster than this
     # shuts the valve for transient_hold_s
     transient_rate_Nm_per_s: float = field(default=150.0, metadata=rng(gt=0.0))  # E
-    transient_hold_s: float = field(default=2.0, metadata=rng(0.0, 60.0))  # E
+    transient_hold_s: float = setting(2.0, lo=0.0, hi=60.0, live=True, source='estimate', doc='EGR shut-off time after a load step')  # E
 
 
 @dataclass(frozen=True)
@@ -116,7 +118,7 @@ class DieselTorqueParams:
     # E: friction mean effective pressure fmep = a + b n (Heywood 1988 eq. 13.15's form)
     fmep_bar: float = field(default=0.7, metadata=rng(0.0, 10.0))
     fmep_bar_per_1000rpm: float = field(default=0.22, metadata=rng(0.0, 10.0))
-    smoke_limit_lambda: float = field(default=1.2, metadata=rng(1.0, 3.0))  # E: thesis "lambda 1.2 to 7"
+    smoke_limit_lambda: float = setting(1.2, lo=1.0, hi=3.0, live=True, source='thesis 4.2 (lambda 1.2 to 7), estimate', doc='smoke limiter: lowest lambda the fuel is capped at (Fig. 4.12)')  # E: thesis "lambda 1.2 to 7"
     lambda_max: float = field(default=10.0, metadata=rng(2.0, 100.0))  # reported lambda without fuel
     lhv_MJ_per_kg: float = field(default=LHV_DIESEL_MJ_PER_KG, metadata=rng(gt=0.0, hi=150.0))
     stoich_afr: float = field(default=AFS_DIESEL, metadata=rng(5.0, 40.0))
@@ -141,20 +143,27 @@ class DieselParams:
     torque: DieselTorqueParams = DieselTorqueParams()
     exhaust: DieselExhaustParams = DieselExhaustParams()
 
-    def __post_init__(self) -> None:
-        from bench.config import ConfigError
+    def unread(self, p) -> dict[str, str]:
+        """A switched-off part of the Diesel (EGR, ...): its keys are moot."""
+        out = {}
+        for f in dataclasses.fields(self):
+            table = getattr(self, f.name)
+            if dataclasses.is_dataclass(table) and getattr(table, "enabled", True) is False:
+                out.update(switched_off(f"diesel.{f.name}", table, f"the Diesel's {f.name} is switched off"))
+        return out
 
+    def __post_init__(self) -> None:
         a, q, egr = self.air_path, self.torque, self.egr
         if not egr.max_rate_speed_rpm < egr.zero_speed_rpm:
-            raise ConfigError(f"engine.diesel.egr.max_rate_speed_rpm = {egr.max_rate_speed_rpm:g} rpm must be below "
-                              f"engine.diesel.egr.zero_speed_rpm = {egr.zero_speed_rpm:g} rpm (the EGR set point falls "
+            raise ConfigError(f"diesel.egr.max_rate_speed_rpm = {egr.max_rate_speed_rpm:g} rpm must be below "
+                              f"diesel.egr.zero_speed_rpm = {egr.zero_speed_rpm:g} rpm (the EGR set point falls "
                               "from max_rate at the first to 0 at the second)")
         if len(a.eta_v) != len(a.eta_v_speed_rpm) * len(a.eta_v_bmep_bar):
-            raise ConfigError(f"engine.diesel.air_path.eta_v has {len(a.eta_v)} values; it must have "
+            raise ConfigError(f"diesel.air_path.eta_v has {len(a.eta_v)} values; it must have "
                               f"len(eta_v_speed_rpm) x len(eta_v_bmep_bar) = "
                               f"{len(a.eta_v_speed_rpm) * len(a.eta_v_bmep_bar)} (rows: speed)")
         for name, xs, ys in (("full_load", q.full_load_speed_rpm, q.full_load_torque_Nm),
                              ("eta_i", q.eta_i_speed_rpm, q.eta_i)):
             if len(xs) != len(ys) or len(xs) < 2 or any(b <= a_ for a_, b in zip(xs, xs[1:])):
-                raise ConfigError(f"engine.diesel.torque.{name}: the speed axis must increase and match its "
+                raise ConfigError(f"diesel.torque.{name}: the speed axis must increase and match its "
                                   f"values in length (>= 2), got {len(xs)} and {len(ys)}")

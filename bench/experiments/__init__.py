@@ -30,6 +30,19 @@ from bench.config import ConfigError, load_toml, rng
 
 SHIPPED_DIR = Path(__file__).parent
 
+# the experiment fields each kind reads (the rest of the kind-specific fields are moot; the cycle
+# reads [hybrid], [vehicle], [cycle] instead)
+_KIND_FIELDS = {
+    "torque_step": {"torque_Nm", "torque_to_Nm", "step_time_s", "ramp_s", "torque_pi", "torque_pi_kp_deg_per_Nm",
+                    "torque_pi_ki_deg_per_Nm_s"},
+    "sine_load": {"torque_Nm", "amplitude_Nm", "frequency_Hz", "torque_pi", "torque_pi_kp_deg_per_Nm",
+                  "torque_pi_ki_deg_per_Nm_s"},
+    "stationary": {"torque_Nm", "throttle_deg", "torque_pi", "torque_pi_kp_deg_per_Nm", "torque_pi_ki_deg_per_Nm_s"},
+    "tes": {"stationary_reference_s"},
+    "cycle": set(),
+}
+_KIND_SPECIFIC = set().union(*_KIND_FIELDS.values())
+
 
 @dataclass(frozen=True)
 class ExperimentParams:
@@ -62,6 +75,22 @@ class ExperimentParams:
             raise ConfigError(f"experiment.step_time_s + ramp_s = {self.step_time_s:g} + {self.ramp_s:g} s ends after "
                               f"the run (experiment.duration_s = {self.duration_s:g} s): the ramp never reaches "
                               "torque_to_Nm; shorten the ramp or lengthen the run")
+
+    def unread(self, p) -> dict[str, str]:
+        """The experiment's keys this configuration never reads (``bench.params.unused_settings``):
+        the other kinds' fields; the torque demand's when the throttle is fixed."""
+        out: dict[str, str] = {}
+        for f in sorted(_KIND_SPECIFIC - _KIND_FIELDS[self.kind]):
+            users = [k for k, v in _KIND_FIELDS.items() if f in v]
+            out[f"experiment.{f}"] = (f"experiment.kind = {self.kind!r} does not use it (it is read by "
+                                      f"kind {' | '.join(repr(u) for u in users)})"
+                                      + ("; the signal generator drives the throttle (signal_generator.*)"
+                                         if self.kind == "tes" else ""))
+        if self.kind == "stationary" and self.throttle_deg >= 0.0:
+            for f in ("torque_Nm", "torque_pi", "torque_pi_kp_deg_per_Nm", "torque_pi_ki_deg_per_Nm_s"):
+                out[f"experiment.{f}"] = (f"experiment.throttle_deg = {self.throttle_deg:g} fixes the throttle "
+                                          "(throttle_deg = -1 sets it from torque_Nm)")
+        return out
 
     def torque_demand_Nm(self, t_s: float) -> float:
         """The torque demand at ``t_s`` (bench.experiments.demand: the function the bench's

@@ -145,6 +145,28 @@ class FaultParams:
     analyzer_span: AnalyzerSpan = AnalyzerSpan()
     can_silence: CanSilence = CanSilence()
 
+    def unread(self, p) -> dict[str, str]:
+        """The faults that cannot act on this configuration (``bench.params.unused_settings``; the
+        fault part refuses a command forcing one on)."""
+        out: dict[str, str] = {}
+        kind = p.experiment.kind
+        if kind != "tes":
+            out["faults.valve_sticking"] = (f"experiment.kind = {kind!r} has no sampling valve (the fault is read "
+                                            "by kind 'tes')")
+            if self.sample_line_leak.where == "bag":
+                out["faults.sample_line_leak"] = (f"experiment.kind = {kind!r} has no bag; faults.sample_line_leak."
+                                                  "where = 'analyzer' leaks into the analyser's line")
+        if p.engine.kind == "diesel":
+            for name in SI_ENGINE:
+                out[f"faults.{name}"] = "engine.kind = 'diesel': the engine faults of SPEC 18 act on the SI engine only"
+        elif p.engine.ecu.air_estimate == "hot_wire":
+            out["faults.map_sensor_offset"] = ("engine.ecu.air_estimate = 'hot_wire': the ECU meters the air with the "
+                                               "hot wire and never reads the MAP sensor (speed_density does)")
+        else:
+            out["faults.air_meter_drift"] = ("engine.ecu.air_estimate = 'speed_density': the ECU has no air meter "
+                                             "(air_estimate = 'hot_wire' reads it)")
+        return out
+
     def configured(self) -> dict[str, Window]:
         """The enabled faults by name (those a CAN command may still switch on are all of them)."""
         return {n: w for n, w in self.items() if w.enabled}
@@ -154,7 +176,10 @@ class FaultParams:
 
 
 FAULT_NAMES: tuple[str, ...] = tuple(f.name for f in fields(FaultParams))
-TES_ONLY = ("valve_sticking",)  # (the bag's half of sample_line_leak too: see unused_settings)
+TES_ONLY = ("valve_sticking",)  # (the bag's half of sample_line_leak too: see FaultParams.unread)
+# the faults that act on the SI engine (SPEC 18)
+SI_ENGINE = ("intake_leak", "misfire", "injector_scale", "stuck_injector", "air_meter_drift", "lambda_sensor_offset",
+             "lambda_sensor_slow", "lambda_sensor_stuck", "map_sensor_offset")
 
 
 def fault_index(name: str) -> int:

@@ -19,6 +19,9 @@ from bench._jit import njit
 from bench.component import Component, OperatingPoint, record
 from bench.engine.core import FAULTS as ENGINE_FAULTS
 from bench.faults import FAULT_NAMES, FaultParams, fault_index
+from bench.settings import action
+
+_FORCE = {0: None, 1: False, 2: True}  # a fault switch's value -> FaultSchedule.force's ``on``
 
 log = logging.getLogger(__name__)
 
@@ -139,9 +142,7 @@ class FaultSchedule(Component):
 
     @classmethod
     def build(cls, params, ctx) -> "FaultSchedule":
-        from bench.params import unused_settings
-
-        moot = unused_settings(params)
+        moot = params.unused()
         inert = {n: moot[k] for n in FAULT_NAMES for k in ("faults", f"faults.{n}") if k in moot}
         return cls(params.faults, cylinders=params.engine.geometry.cylinders, inert=inert)
 
@@ -179,6 +180,26 @@ class FaultSchedule(Component):
                     forced = int(self.switches[i].forced)
                     self.log.append({"t_s": float(t_s), "fault": name, "on": on,
                                      "by": self._forced_by.get(i, "command") if forced >= 0 else "schedule"})
+
+    # ---- live settings: one switch per fault (CAN, XCP)
+    @classmethod
+    def extra_settings(cls) -> list:
+        return [action(f"faults.{name}.switch", f"fault {name}: 0 its schedule, 1 forced off, 2 forced on", kind="u1",
+                       lower=0.0, upper=2.0, type_=int) for name in FAULT_NAMES]
+
+    def set_setting(self, key: str, value, by: str = "") -> bool:
+        name = key.removeprefix("faults.").removesuffix(".switch")
+        if name not in FAULT_NAMES or key != f"faults.{name}.switch":
+            return False
+        self.force(name, _FORCE[int(value)], by=by or "command")
+        return True
+
+    def get_setting(self, key: str):
+        name = key.removeprefix("faults.").removesuffix(".switch")
+        if name not in FAULT_NAMES or key != f"faults.{name}.switch":
+            raise KeyError(key)
+        forced = int(self.switches[FAULT_NAMES.index(name)].forced)
+        return 0 if forced < 0 else (2 if forced else 1)
 
     # ---- commands (CAN)
     def force(self, name: str, on: bool | None, by: str = "command") -> None:

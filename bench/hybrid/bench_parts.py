@@ -46,7 +46,9 @@ class CycleBrake(EddyCurrentBrake):
         if params.brake.speed_setpoint_rpm is not None:
             raise ConfigError(f"brake.speed_setpoint_rpm = {params.brake.speed_setpoint_rpm:g}: in a drive cycle the "
                               "hybrid sets the brake's speed (hybrid.ice_speed_setpoint_rpm); remove it")
-        return cls(params.brake, rng=ctx.rng(cls.noise_stream))
+        part = cls(params.brake, rng=ctx.rng(cls.noise_stream))
+        part.crank_total_inertia_kgm2 = params.inertia_kgm2  # (its step limit: the whole crank's)
+        return part
 
     def step(self, t_s: float, dt_s: float, speed_rpm: float, engine_torque_Nm: float = math.nan,
              demand_torque_Nm: float = math.nan, setpoint_rpm: float = math.nan) -> None:

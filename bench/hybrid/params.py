@@ -83,6 +83,24 @@ class HybridParams:
     battery: BatteryParams = BatteryParams()
     driver: DriverParams = DriverParams()
 
+    def unread(self, p) -> dict[str, str]:
+        """The other topology's parts, and a named cycle's keys beside a CSV trace: moot."""
+        out = {}
+        if self.topology == "series":
+            for k in ("hybrid.shift_dwell_s", "hybrid.ice_idle_speed_rpm", "hybrid.em_parallel", "vehicle.gear_ratios",
+                      "vehicle.gearbox_efficiency"):
+                out[k] = ("hybrid.topology = 'series' has no gearbox, clutch or parallel machine (the key is read by "
+                          "topology 'parallel')")
+        else:
+            for k in ("hybrid.em1", "hybrid.em2"):
+                out[k] = ("hybrid.topology = 'parallel' drives through the gearbox with hybrid.em_parallel (em1 and em2 "
+                          "are the series hybrid's machines)")
+        if p.cycle.csv:
+            for k in ("cycle.name", "cycle.data_dir"):
+                out[k] = (f"cycle.csv = {p.cycle.csv!r} gives the speed trace (cycle.name and cycle.data_dir pick a "
+                          "named cycle when cycle.csv is empty)")
+        return out
+
 
 @dataclass(frozen=True)
 class CycleParams:

@@ -22,7 +22,9 @@ import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
+from bench.brake.model import BrakeParams
 from bench.config import rng
+from bench.engine.params import GeometryParams
 from bench.numerics.zoh import ZOH2, zoh2_into, zoh2_step
 
 RPM_TO_RAD_S = math.pi / 30.0
@@ -87,16 +89,14 @@ class EngineTorqueCalc(Component):
                  bench_inertia_kgm2: float | None = None) -> None:
         """``rng`` drives the speed-measurement noise; ``None`` gives none. ``bench_inertia_kgm2``:
         the bench's rotating inertia, J of eq. 6.1 unless ``params.inertia_kgm2`` sets the lab's
-        own (None: the default bench's, ``BenchParams().inertia_kgm2``)."""
+        own (None: the default bench's, the SI engine's and the brake's default inertia)."""
         self.params = p = params or TorqueCalcParams()
         self.rng = rng
         self.noisy = rng is not None and p.speed_noise_rpm > 0.0
         j = p.inertia_kgm2
         if j is None:
             if bench_inertia_kgm2 is None:
-                from bench.params import BenchParams  # (bench.params imports this module)
-
-                bench_inertia_kgm2 = BenchParams().inertia_kgm2
+                bench_inertia_kgm2 = GeometryParams().inertia_kgm2 + BrakeParams().inertia_kgm2
             j = bench_inertia_kgm2
         self.inertia_kgm2 = float(j)
         self.constants = record(Constants, inertia_kgm2=self.inertia_kgm2, speed_resolution_rpm=p.speed_resolution_rpm,

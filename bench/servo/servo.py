@@ -42,6 +42,12 @@ class ServoParams:
     spring_damping: float = field(default=1.0, metadata=rng(gt=0.0, hi=5.0))  # E: estimate
     powered: bool = True
 
+    @classmethod
+    def bench_default(cls) -> "ServoParams":
+        """The servo on the bench: its closed stop is the plate's closed angle of the engine's area
+        law (``engine.throttle.closed_angle_deg``, 7 deg)."""
+        return cls(travel_min_deg=7.0)
+
     def __post_init__(self) -> None:
         if self.travel_max_deg <= self.travel_min_deg:
             raise ConfigError(f"servo.travel_max_deg ({self.travel_max_deg}) must exceed travel_min_deg ({self.travel_min_deg})")

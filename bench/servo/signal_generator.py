@@ -35,6 +35,7 @@ import numpy as np
 from bench._jit import njit, py
 from bench.component import Component, OperatingPoint, record
 from bench.config import ConfigError, build, rng, to_dict
+from bench.settings import setting
 from bench.numerics.interp import interp_np
 
 Shape = Literal["sine", "triangle", "square", "saw", "constant", "arbitrary"]
@@ -102,12 +103,29 @@ def siggen_step(t_s: float, dt_s: float, g, wave_t: np.ndarray, wave_v: np.ndarr
 
 @dataclass(frozen=True)
 class SignalGeneratorParams:
-    shape: Shape = "sine"
-    frequency_Hz: float = field(default=0.5, metadata=rng(0.0, 100.0))  # E: estimate (TES load cycle)
-    amplitude: float = field(default=5.0, metadata=rng(0.0, 90.0))  # E: estimate, deg for the throttle
-    offset: float = field(default=15.0, metadata=rng(-90.0, 90.0))  # E: estimate, deg for the throttle
-    phase_deg: float = field(default=0.0, metadata=rng(-360.0, 360.0))
+    shape: Shape = setting("sine", live=True, doc='waveform of the throttle signal')
+    frequency_Hz: float = setting(0.5, lo=0.0, hi=100.0, live=True, source='estimate (TES load cycle)', doc='signal generator frequency')  # E: estimate (TES load cycle)
+    amplitude: float = setting(5.0, lo=0.0, hi=90.0, unit='deg', live=True, source='estimate', doc='signal generator amplitude (throttle)')  # E: estimate, deg for the throttle
+    offset: float = setting(15.0, lo=-90.0, hi=90.0, unit='deg', live=True, source='estimate', doc='signal generator offset (throttle)')  # E: estimate, deg for the throttle
+    phase_deg: float = setting(0.0, lo=-360.0, hi=360.0, live=True, doc='signal generator phase')
     csv_path: str = ""  # waveform for shape "arbitrary": columns time_s,value
+
+    def unread(self, p) -> dict[str, str]:
+        """Its keys this configuration never reads (``bench.params.unused_settings``): the signal
+        generator drives the throttle of a TES run only (a CAN signal-generator command sets all its
+        settings but the waveform file, which shape 'arbitrary' alone reads)."""
+        kind = p.experiment.kind
+        if kind != "tes":
+            return {"signal_generator": (f"experiment.kind = {kind!r} does not drive the throttle from the signal "
+                                         "generator (signal_generator.* is read by kind 'tes')")}
+        out = {}
+        if self.shape != "arbitrary":
+            out["signal_generator.csv_path"] = (f"signal_generator.shape = {self.shape!r} reads no waveform file "
+                                                "(shape = 'arbitrary' does)")
+        if self.shape == "constant":
+            out["signal_generator.amplitude"] = ("signal_generator.shape = 'constant' holds the offset (the other "
+                                                 "shapes read the amplitude)")
+        return out
 
 
 def load_waveform_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -199,6 +217,13 @@ class SignalGenerator(Component):
         new = build(SignalGeneratorParams, data, source="signal_generator", prefix="signal_generator.")
         keep = self._wave if new.csv_path == self.params.csv_path else None
         return SignalGenerator(new, self._base_dir, keep)
+
+    def set_setting(self, key: str, value: Any, by: str = "") -> bool:
+        """A live signal-generator setting (CAN, XCP): :meth:`update`."""
+        if not key.startswith("signal_generator."):
+            return False
+        self.update(**{key.removeprefix("signal_generator."): value})
+        return True
 
     def update(self, **changes: Any) -> None:
         """Change settings in place (run-time commands, e.g. CAN); same validation as with_settings."""

@@ -29,6 +29,7 @@ import numpy as np
 from bench._jit import njit, py
 from bench.component import Component, Input, OperatingPoint, record, zero
 from bench.gas import DRY, DRY_UNIT_FACTOR, H2O, N_SPECIES, NAMES, R_J_PER_MOLK, PortGas, Species, to_record
+from bench.settings import action
 from bench.tes_valve.params import TesParams
 
 DRY_SPECIES: tuple[str, ...] = tuple(NAMES[s] for s in DRY)
@@ -154,6 +155,16 @@ class Bag(Component):
     @classmethod
     def build(cls, params, ctx) -> "Bag":
         return cls(params.tes, phase_of=ctx.part("signal_generator").phase)
+
+    @classmethod
+    def extra_settings(cls) -> list:
+        return [action("bag.reset", "a new bag: emptied, the trigger's opening count starts again")]
+
+    def set_setting(self, key: str, value, by: str = "") -> bool:
+        if key != "bag.reset":
+            return False
+        self.reset()
+        return True
 
     def reset(self) -> None:
         zero(self.state)

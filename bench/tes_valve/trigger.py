@@ -27,6 +27,7 @@ import numpy as np
 
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
+from bench.settings import action
 from bench.numerics.ring import new_ring, ring_full, ring_grown, window_push
 from bench.tes_valve.params import EDGES, TesParams, check_edge
 
@@ -239,6 +240,35 @@ class ValveTrigger(Component):
     def set_enabled(self, enabled: bool) -> None:
         """Off: crossings no longer open the valve; the level keeps being learned, manual opens still work."""
         self.constants.enabled = 1 if enabled else 0
+
+    # ---- live settings (CAN, XCP)
+    @classmethod
+    def extra_settings(cls) -> list:
+        return [action("trigger.enabled", "crossings open the valve (off: manual openings only)", kind="bool"),
+                action("trigger.open_now", "open the valve at the next step")]
+
+    def set_setting(self, key: str, value, by: str = "") -> bool:
+        if key == "tes.edge":
+            self.set_edge(value)
+        elif key in ("tes.hysteresis_kPa", "tes.holdoff_s"):
+            setattr(self.constants, key.removeprefix("tes."), float(value))
+        elif key == "trigger.enabled":
+            self.set_enabled(value)
+        elif key == "trigger.open_now":
+            if value:
+                self.manual_open()
+        elif key == "bag.reset":
+            self.reset_bag()
+        else:
+            return False
+        return True
+
+    def get_setting(self, key: str):
+        if key == "tes.edge":
+            return self.edge
+        if key in ("tes.hysteresis_kPa", "tes.holdoff_s"):
+            return float(self.constants[key.removeprefix("tes.")])
+        raise KeyError(key)
 
     def manual_open(self) -> None:
         """Open at the next step (CAN command); honoured also when not armed, within the N per bag."""

@@ -24,6 +24,7 @@ from bench.component import Component, Input, OperatingPoint, record, zero
 from bench.config import ConfigError
 from bench.gas import PortGas
 from bench.numerics.libm import libm_pow
+from bench.settings import action
 from bench.tes_valve.bag import Bag
 from bench.tes_valve.params import TesParams, validate_tes
 from bench.tes_valve.transport import ExhaustTransport
@@ -170,6 +171,25 @@ class ValveActuator(Component):
     @property
     def open_duration_s(self) -> float:
         return float(self.constants.open_duration_s)
+
+    # ---- live settings (CAN, XCP)
+    @classmethod
+    def extra_settings(cls) -> list:
+        return [action("valve.close_at_s", "end the command that is on at this time (the safe state)", kind="action")]
+
+    def set_setting(self, key: str, value, by: str = "") -> bool:
+        if key == "tes.open_duration_s":
+            self.set_open_duration(value)
+        elif key == "valve.close_at_s":
+            self.close(value)
+        else:
+            return False
+        return True
+
+    def get_setting(self, key: str):
+        if key == "tes.open_duration_s":
+            return self.open_duration_s
+        raise KeyError(key)
 
     def set_open_duration(self, duration_s: float) -> None:
         """How long each later command holds the valve open (a command already on keeps its end)."""
