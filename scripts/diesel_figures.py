@@ -40,7 +40,7 @@ def figure(name: str, title: str, out: Path, tmp: Path) -> str:
     ax[0].set(ylabel="torque [Nm]", title=f"{name} ({title}) at {params.experiment.speed_rpm:g} rpm")
     ax[0].legend(fontsize=8)
     ax[1].plot(t, df["engine.lambda"], color="C2")
-    lim = params.engine.diesel.torque.smoke_limit_lambda
+    lim = params.diesel.torque.smoke_limit_lambda
     ax[1].axhline(lim, color="k", ls="--", lw=0.8)
     ax[1].text(t[0], lim, f" smoke limit {lim:g}", fontsize=8, va="bottom")
     ax[1].set(ylabel="lambda [-]")

@@ -107,7 +107,7 @@ def test_step_exhaust_temperature_falls_while_lambda_rises_as_the_turbine_spools
 
 def test_heavy_step_holds_lambda_at_the_smoke_limit(heavy_run):
     p, t, v = heavy_run
-    floor = p.engine.diesel.torque.smoke_limit_lambda
+    floor = p.diesel.torque.smoke_limit_lambda
     lam = v["engine.lambda"]
     assert v["ecu.smoke_limited"].sum() > 20  # the limiter acts for a while (Fig. 4.12) ...
     assert np.nanmin(lam) >= floor - 1e-9  # ... and lambda never goes below its floor
@@ -120,7 +120,7 @@ def test_heavy_step_holds_lambda_at_the_smoke_limit(heavy_run):
 def test_ramp_never_reaches_the_smoke_limit(ramp_run):
     p, t, v = ramp_run
     assert v["ecu.smoke_limited"].max() == 0.0
-    assert np.nanmin(v["engine.lambda"]) > p.engine.diesel.torque.smoke_limit_lambda + 0.05
+    assert np.nanmin(v["engine.lambda"]) > p.diesel.torque.smoke_limit_lambda + 0.05
     assert v["engine.torque_Nm"][-1] == pytest.approx(270.0, abs=3.0)
 
 
@@ -222,7 +222,7 @@ def test_xcp_calibrates_the_diesel_smoke_limit_and_its_a2l_lists_it():
     b = Bench(load_params("diesel_heavy_step"))
     chars = by_name(b)
     assert "engine.wall_wetting.tau_s" not in chars
-    c = chars["engine.diesel.torque.smoke_limit_lambda"]
+    c = chars["diesel.torque.smoke_limit_lambda"]
     assert c.get(b) == pytest.approx(1.2)
     c.set(b, c.check(1.35))
     assert c.get(b) == pytest.approx(1.35)
@@ -232,12 +232,12 @@ def test_xcp_calibrates_the_diesel_smoke_limit_and_its_a2l_lists_it():
         lam.append(v["engine.lambda"])
     assert min(lam) == pytest.approx(1.35, abs=1e-6)  # the limiter holds the new floor
     si = by_name(Bench(load_params("step_up")))
-    assert "engine.wall_wetting.tau_s" in si and "engine.diesel.egr.kp" not in si
+    assert "engine.wall_wetting.tau_s" in si and "diesel.egr.kp" not in si
 
 
 @pytest.mark.parametrize("experiment,key", [("diesel_step", "engine.wall_wetting.tau_s=0.5"),
                                             ("diesel_step", "faults.misfire.enabled=true"),
-                                            ("step_up", "engine.diesel.egr.kp=1.0")])
+                                            ("step_up", "diesel.egr.kp=1.0")])
 def test_the_other_engines_parameters_are_moot_and_named(experiment, key):
     from bench.params import load_params
 
@@ -268,7 +268,7 @@ def _constants(extra):
     from bench.params import load_params
 
     p = load_params("diesel_step", list(extra))
-    return p, make_constants(p.engine, p.engine.diesel, 0.3, float(load_compressor_map(None).speed[-1]))
+    return p, make_constants(p.engine, p.diesel, 0.3, float(load_compressor_map(None).speed[-1]))
 
 
 def test_the_restrictions_use_the_si_throttle_equation_with_the_diesels_linear_ratio():
@@ -280,8 +280,8 @@ def test_the_restrictions_use_the_si_throttle_equation_with_the_diesels_linear_r
     from bench.engine_ci.core import orifice_kgps
 
     for lin in (0.995, 0.95):
-        p, k = _constants([f"engine.diesel.air_path.linear_ratio={lin}"])
-        d = p.engine.diesel
+        p, k = _constants([f"diesel.air_path.linear_ratio={lin}"])
+        d = p.diesel
         cd, area, p_up, t_up = d.air_path.discharge_coefficient, 2e-3, 2.0e5, 400.0
         for rec, kappa in ((k.orifice_air, 1.4), (k.orifice_exh, d.turbo.exhaust_kappa)):
             for ratio in (0.3, 0.8, 0.94, 0.97, 0.993, 0.999):  # choked, subcritical, both sides of lin
@@ -317,27 +317,27 @@ def test_the_egr_landscape_and_the_overspeed_wastegate_read_their_parameters(eng
     # linearly to 0 at zero_speed_rpm
     w = 1500.0 * math.pi / 30.0
     for full_rpm in (800.0, 1500.0):
-        p, k = _constants([f"engine.diesel.egr.max_rate_speed_rpm={full_rpm}"])
-        e = p.engine.diesel.egr
+        p, k = _constants([f"diesel.egr.max_rate_speed_rpm={full_rpm}"])
+        e = p.diesel.egr
         fw = min(1.0, (e.zero_speed_rpm - 1500.0) / (e.zero_speed_rpm - full_rpm))
         assert egr_setpoint(0.2, w, k) == pytest.approx(e.max_rate * (1.0 - 0.2 / e.zero_load_fraction) * fw)
     with pytest.raises(ConfigError, match="max_rate_speed_rpm.*zero_speed_rpm"):
-        load_params("diesel_step", ["engine.diesel.egr.max_rate_speed_rpm=4000"])
+        load_params("diesel_step", ["diesel.egr.max_rate_speed_rpm=4000"])
     # the overspeed wastegate opens from overspeed_fraction of the compressor map's top speed line,
     # fully open overspeed_band_rad_s above: from the rated point's shaft speed, a lower fraction
     # opens it (less turbine flow at once), a wider band opens it less
-    ep = engine.params
+    ep = engine.diesel
     engine.reset(4000.0, throttle_deg=90.0)
     saved = engine._save()
-    top = engine.constants.w_tc_max_rad_s / ep.diesel.turbo.overspeed_fraction
+    top = engine.constants.w_tc_max_rad_s / engine.diesel.turbo.overspeed_fraction
     flows = []
     try:
         for fraction, band in ((0.97, 1000.0), ((engine.state.omega_tc_rad_s - 500.0) / top, 1000.0),
                                ((engine.state.omega_tc_rad_s - 500.0) / top, 2000.0)):
             engine._restore(saved)
-            p = load_params("diesel_step", [f"engine.diesel.turbo.overspeed_fraction={fraction}",
-                                            f"engine.diesel.turbo.overspeed_band_rad_s={band}"])
-            engine.rebuild_constants(p.engine)
+            p = load_params("diesel_step", [f"diesel.turbo.overspeed_fraction={fraction}",
+                                            f"diesel.turbo.overspeed_band_rad_s={band}"])
+            engine.rebuild_constants(p.diesel)
             for i in range(20):
                 engine.step(i * 1e-3, 1e-3, 90.0, speed_rpm=4000.0)
             flows.append(float(engine.y.turbine_flow_gps))

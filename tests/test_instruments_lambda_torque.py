@@ -164,7 +164,7 @@ def test_the_benchs_inertia_is_its_engines_plus_the_brakes(experiment):
     from bench.params import load_params
 
     p = load_params(experiment)
-    engine = p.engine.diesel.geometry if p.engine.kind == "diesel" else p.engine.geometry
+    engine = p.diesel.geometry if p.engine.kind == "diesel" else p.engine.geometry
     b = Bench(p)
     assert b.inertia_kgm2 == pytest.approx(engine.inertia_kgm2 + p.brake.inertia_kgm2)
     if p.engine.kind == "diesel":

@@ -203,11 +203,16 @@ class DieselEngine(EngineReadings, Component):
             return True
         if not key.startswith("diesel."):
             return False
-        self.diesel = settings.replaced(self.diesel, key.removeprefix("diesel."), value)
-        copy_into(self.constants, make_constants(self.params, self.diesel, float(self.constants.crank.inertia_kgm2),
-                                                 float(self.comp_speed[-1])))
-        self._steady.clear()
+        self.rebuild_constants(settings.replaced(self.diesel, key.removeprefix("diesel."), value))
         return True
+
+    def rebuild_constants(self, diesel: DieselParams) -> None:
+        """New Diesel parameters: the constants record rebuilt and copied into the one the compiled
+        loop holds (the maps and tables stay)."""
+        copy_into(self.constants, make_constants(self.params, diesel, float(self.constants.crank.inertia_kgm2),
+                                                 float(self.comp_speed[-1])))
+        self.diesel = diesel
+        self._steady.clear()
 
     def full_load_torque_Nm(self, speed_rpm: float) -> float:
         """The ECU's full-load torque (diesel.torque.full_load_*)."""
