@@ -206,7 +206,7 @@ class Component:
     def get_setting(self, key: str) -> Any:
         """The value of setting ``key`` the part uses now; KeyError when the part does not read it."""
         rest = self._own(key)
-        if rest is None:
+        if rest is None or "params" not in self.__dict__:
             raise KeyError(key)
         return _settings.get(self.params, rest)
 
@@ -215,16 +215,16 @@ class Component:
         declaration): the part's table is replaced and :meth:`apply_settings` rebuilds what the part
         derives from it. ``by``: who asks (XCP, CAN). Returns False when the part does not read ``key``."""
         rest = self._own(key)
-        if rest is None:
-            return False
+        if rest is None or type(self).apply_settings is Component.apply_settings:
+            return False  # (a part whose table has no live setting it rebuilds from)
         self.params = _settings.replaced(self.params, rest, value)
         self.apply_settings(key)
         return True
 
     def apply_settings(self, key: str) -> None:
         """Rebuild what the part derives from ``self.params`` after setting ``key`` changed (its
-        constants record, in place: the compiled loop holds it)."""
-        raise NotImplementedError(f"{type(self).__name__} declares no live settings")
+        constants record, in place: the compiled loop holds it). A part that takes live settings
+        through this default :meth:`set_setting` implements it."""
 
     # ------------------------------------------------------------------ the protocol
     def settle(self, point: OperatingPoint, inputs: dict[str, Any]) -> None:
