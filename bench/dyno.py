@@ -90,6 +90,7 @@ def _resolve(value: Any, t_s: float, last: dict[str, float]) -> Any:
 class Bench:
     def __init__(self, params: BenchParams, registry: tuple[Part, ...] = PARTS) -> None:
         self.p = params
+        self.registry = registry
         self.wiring = compile_wiring(build_parts(params, registry))
         self.parts: dict[str, Component] = dict(self.wiring.parts)
         self.order = self.wiring.order

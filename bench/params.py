@@ -30,13 +30,13 @@ from bench.settings import Setting, declared
 RENAMED = {"engine.diesel": "diesel"}
 
 
-def _table_types() -> list[tuple[str, type]]:
+def _table_types(registry: tuple[Part, ...] = PARTS) -> list[tuple[str, type]]:
     """(table, type) of every top-level table: the tables no part owns, then the parts' in registry
     order (a table named by two lines is the first one's)."""
     out: dict[str, type] = {}
     for t in TABLES:
         out[t.name] = load(t.params)
-    for p in PARTS:
+    for p in registry:
         for name, ref in p.tables.items():
             if "." not in name:
                 out.setdefault(name, load(ref))
@@ -64,13 +64,27 @@ class _Bench:
         return unused_settings(self)
 
 
-BenchParams = dataclasses.make_dataclass(
-    "BenchParams",
-    [(name, t, field(default=_default(t))) for name, t in _table_types()]
-    + [("seed", int, field(default=1, metadata=rng(0, 2**31 - 1)))],
-    bases=(_Bench,), frozen=True)
-BenchParams.__module__ = __name__  # (pickled by name: sweeps send parameters to worker processes)
-BenchParams.__doc__ = "The bench's parameter tree: one table per registry table (assembled from bench.parts)."
+@functools.cache
+def params_class(registry: tuple[Part, ...] = PARTS) -> type:
+    """The parameter tree of the benches of ``registry``: a frozen dataclass with one table per
+    registry table and ``seed``; the class keeps its registry (``registry``)."""
+    cls = dataclasses.make_dataclass(
+        "BenchParams",
+        [(name, t, field(default=_default(t))) for name, t in _table_types(registry)]
+        + [("seed", int, field(default=1, metadata=rng(0, 2**31 - 1)))],
+        bases=(_Bench,), frozen=True)
+    cls.__module__ = __name__  # (the shipped one is pickled by name: sweeps send it to worker processes)
+    cls.__doc__ = "The bench's parameter tree: one table per registry table (assembled from bench.parts)."
+    cls.registry = registry
+    return cls
+
+
+def registry_of(p) -> tuple[Part, ...]:
+    """The registry a parameter tree was assembled from."""
+    return getattr(type(p), "registry", PARTS)
+
+
+BenchParams = params_class(PARTS)
 
 
 # ------------------------------------------------------------------ which keys a configuration reads
@@ -98,7 +112,7 @@ def _unread_by_parts(p, registry: tuple[Part, ...]) -> dict[str, str]:
     on = {id(line) for line in active(p, registry)}
     levels = _levels(registry)
     out: dict[str, str] = {}
-    for key in all_keys():
+    for key in all_keys(registry):
         covering = sorted((t for t, _ in levels if _under(key, t)), key=len, reverse=True)
         if not covering:
             continue  # a table no part owns (experiment, daq) and seed: the run reads them
@@ -119,12 +133,11 @@ def _unread_by_parts(p, registry: tuple[Part, ...]) -> dict[str, str]:
         if off:
             t, ls = off[-1]  # the outermost of them says why
             out[key] = ls[0].when.reason(p, t)  # type: ignore[union-attr]
-    return _collapse(out)
+    return _collapse(out, all_keys(registry))
 
 
-def _collapse(leaves: dict[str, str]) -> dict[str, str]:
+def _collapse(leaves: dict[str, str], keys: list[str]) -> dict[str, str]:
     """Leaf keys with one reason -> the largest tables all of whose keys are moot for that reason."""
-    keys = all_keys()
     out: dict[str, str] = {}
     done: set[str] = set()
     for key, why in leaves.items():
@@ -143,14 +156,15 @@ def _collapse(leaves: dict[str, str]) -> dict[str, str]:
     return out
 
 
-def unused_settings(p, registry: tuple[Part, ...] = PARTS) -> dict[str, str]:
+def unused_settings(p, registry: tuple[Part, ...] | None = None) -> dict[str, str]:
     """Dotted keys (a table's name covers its keys) this configuration never reads, each with the
     reason: no part it has declares them (the experiment's kind, the engine type, a part switched
     off: ``bench.parts``), or the table of a part it has says the configuration makes them moot
     (its ``unread(params)``: the speed control, an option switched off, a choice)."""
+    registry = registry_of(p) if registry is None else registry
     out = _unread_by_parts(p, registry)
     wanted = {t for line in active(p, registry) for t in (*line.tables, *line.reads)} | {t.name for t in TABLES}
-    for name, _t in _table_types():
+    for name, _t in _table_types(registry):
         table = getattr(p, name)
         if name in wanted and hasattr(table, "unread"):
             out.update(table.unread(p))
@@ -160,19 +174,25 @@ def unused_settings(p, registry: tuple[Part, ...] = PARTS) -> dict[str, str]:
 def declared_settings(registry: tuple[Part, ...] = PARTS) -> list[Setting]:
     """Every setting of the tree (``bench.settings.declared`` of each table, with the part that
     owns it) and the live settings the parts declare outside their tables (the fault switches)."""
+    return list(_declared(registry))
+
+
+@functools.cache
+def _declared(registry: tuple[Part, ...]) -> tuple[Setting, ...]:
     owner = {t: line.name for line in registry for t in line.tables}
     out = []
-    for name, t in _table_types():
-        for s in declared(t, f"{name}.", owner.get(name, ""), getattr(BenchParams(), name)):
+    defaults = params_class(registry)()
+    for name, t in _table_types(registry):
+        for s in declared(t, f"{name}.", owner.get(name, ""), getattr(defaults, name)):
             own = max((k for k in owner if _under(s.key, k)), key=len, default=name)
             out.append(dataclasses.replace(s, part=owner.get(own, "")))
-    seen = set()
+    seen = {s.key for s in out}
     for line in registry:
-        cls = line.cls()
-        if cls not in seen:
-            seen.add(cls)
-            out += cls.extra_settings()
-    return out
+        for s in line.cls().extra_settings():
+            if s.key not in seen:  # (two engines declare the same restart)
+                seen.add(s.key)
+                out.append(dataclasses.replace(s, part=line.name))
+    return tuple(out)
 
 
 def _dotted(data: dict[str, Any], prefix: str = "") -> list[str]:
@@ -222,8 +242,9 @@ def check_consistent(p) -> None:
                               ".amplitude")
 
 
-def all_keys() -> list[str]:
-    return config.all_keys(BenchParams)
+def all_keys(registry: tuple[Part, ...] = PARTS) -> list[str]:
+    """Every ``--set`` key of the benches of ``registry``."""
+    return config.all_keys(params_class(registry))
 
 
 def renamed(key: str) -> str | None:
@@ -232,6 +253,16 @@ def renamed(key: str) -> str | None:
         if _under(key, old):
             return new + key[len(old):]
     return None
+
+
+def check_derived(data: dict[str, Any], source: str, registry: tuple[Part, ...] = PARTS) -> None:
+    """ConfigError for a key a part derives itself when it is built (``setting(derived=...)``): a
+    value given for it would be overwritten, so none is taken."""
+    given = set(_dotted(data))
+    for s in declared_settings(registry):
+        if s.derived and s.key in given:
+            raise ConfigError(f"{source}: {s.key} is not a setting: the part {s.part or s.key.split('.')[0]!r} "
+                              f"derives it when it is built ({s.derived}); remove it")
 
 
 def check_renamed(data: dict[str, Any], source: str) -> None:
@@ -243,9 +274,9 @@ def check_renamed(data: dict[str, Any], source: str) -> None:
                               "of their own beside engine's, engine.kind = 'diesel' selects it)")
 
 
-def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
+def parse_overrides(items: Iterable[str], registry: tuple[Part, ...] = PARTS) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    keys = all_keys()
+    keys = all_keys(registry)
     for item in items:
         if "=" not in item:
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. engine.wall_wetting.tau_s=0.5")
@@ -262,11 +293,12 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
 
 def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
                 extra_files: Iterable[Path] = (), base: dict[str, Any] | None = None,
-                base_source: str = "") -> Any:
+                base_source: str = "", registry: tuple[Part, ...] = PARTS) -> Any:
     """Parameters for an experiment (shipped name or TOML path) with ``--set`` overrides.
 
     Layers, later wins: defaults, ``base`` (e.g. a column map's [validate.parameters]),
-    the experiment, parameter files, ``--set``."""
+    the experiment, parameter files, ``--set``. ``registry``: the parts whose tables make the tree
+    (``bench.parts.PARTS``)."""
     data: dict[str, Any] = config.deep_merge({}, base) if base else {}
     source = f"<defaults> + {base_source}" if base else "<defaults>"
     if experiment is not None:
@@ -294,12 +326,13 @@ def load_params(experiment: str | None = None, overrides: Iterable[str] = (),
         data = config.deep_merge(data, table)
         source += f" + {f}"
         explicit.update({k: f"parameter file {f}" for k in _dotted(table)})
-    over = parse_overrides(overrides)
+    over = parse_overrides(overrides, registry)
     if over:
         data = config.deep_merge(data, over)
         source += " + --set"
         explicit.update({k: "--set" for k in _dotted(over)})
-    p = config.build(BenchParams, data, source)
+    check_derived(data, source, registry)
+    p = config.build(params_class(registry), data, source)
     check_explicit(p, explicit)
     check_consistent(p)
     # a drive cycle lasts as long as its trace (unless duration_s is given)

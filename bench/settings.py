@@ -60,9 +60,14 @@ def unit_of(name: str) -> str:
 def setting(default: Any = dataclasses.MISSING, *, unit: str | None = None, lo: float | None = None,
             hi: float | None = None, gt: float | None = None, source: str = "", live: bool = False, doc: str = "",
             const: str | None = None, scale: float = 1.0, divide: float = 1.0,
-            codes: tuple[str, ...] | None = None, default_factory: Any = dataclasses.MISSING) -> Any:
-    """A dataclass field that declares a setting (module docstring)."""
+            codes: tuple[str, ...] | None = None, derived: str = "",
+            default_factory: Any = dataclasses.MISSING) -> Any:
+    """A dataclass field that declares a setting (module docstring). ``derived``: the part sets the
+    value itself when it is built (from what, in words); then it is no ``--set`` key: a value given
+    for it is refused rather than silently overwritten."""
     meta: dict[str, Any] = {"setting": True, "source": source, "live": live, "doc": doc}
+    if derived:
+        meta["derived"] = derived
     if unit is not None:
         meta["unit"] = unit
     for k, v in (("min", lo), ("max", hi), ("gt", gt)):
@@ -93,7 +98,8 @@ class Setting:
     doc: str
     type: Any
     part: str = ""
-    kind: str = "f8"  # "f8" a number, "u1" a switch (0, 1, 2), "word", "bool", "list"
+    kind: str = "f8"  # "f8" a number, "u1" a switch (0, 1, 2), "word", "bool", "list", "action"
+    derived: str = ""  # the part derives it when built (no --set key)
 
     @property
     def range(self) -> str:
@@ -172,7 +178,7 @@ def declared(cls: type, prefix: str = "", part: str = "", base: Any = None) -> l
         lower = gt if gt is not None else m.get("min")
         out.append(Setting(f"{prefix}{f.name}", m.get("unit", unit_of(f.name)), lower, m.get("max"), gt is not None,
                            default, m.get("source", ""), bool(m.get("live", False)), m.get("doc", ""), t, part,
-                           _kind(t)))
+                           _kind(t), m.get("derived", "")))
     return out
 
 
@@ -260,7 +266,7 @@ def constant_fields(cls: type) -> list[tuple[str, Any]]:
 
 
 # ------------------------------------------------------------------ the reference
-def reference_rows() -> list[dict[str, Any]]:
+def reference_rows(registry: Any = None) -> list[dict[str, Any]]:
     """Every ``--set`` key of the bench (the tree the registry assembles, every engine kind and
     experiment kind) and every live switch a part declares outside its table (the fault
     switches), one dict each, in tree order: ``key``, ``unit``, ``min``, ``max`` (None: open;
@@ -268,11 +274,14 @@ def reference_rows() -> list[dict[str, Any]]:
     notation, or the allowed words), ``default``, ``source`` (thesis equation, data, estimate;
     empty where the declaration does not state it), ``live`` (may change while running: XCP,
     CAN), ``doc``, ``part`` (the registry name of the part that reads it; empty for a table no
-    part owns, such as ``experiment`` and ``daq``)."""
+    part owns, such as ``experiment`` and ``daq``). ``registry``: the parts (default
+    ``bench.parts.PARTS``)."""
     from bench.params import declared_settings  # (the registry's tree; bench.params imports this module)
 
+    args = () if registry is None else (registry,)
     return [{"key": s.key, "unit": s.unit, "min": s.lower, "max": s.upper, "range": s.range, "default": s.default,
-             "source": s.source, "live": s.live, "doc": s.doc, "part": s.part} for s in declared_settings()]
+             "source": s.source, "live": s.live, "doc": s.doc, "part": s.part} for s in declared_settings(*args)
+            if not s.derived]
 
 
 def switched_off(prefix: str, table: Any, what: str) -> dict[str, str]:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from bench.config import ConfigError
-from bench.params import check_explicit, declared_settings, unused_settings
+from bench.params import check_explicit, declared_settings, registry_of, unused_settings
 from bench.parts import active
 from bench.settings import Setting
 from bench.xcp.memory import CALIBRATION_BASE, SLOT
@@ -90,12 +90,13 @@ def characteristics(source) -> list[Characteristic]:
     every bench of a build and configuration, less the characteristics the configuration never
     reads and those of parts it does not have."""
     params = source.p if hasattr(source, "p") else source
-    lines = active(params)
+    registry = source.registry if hasattr(source, "registry") and hasattr(source, "p") else registry_of(params)
+    lines = active(params, registry)
     names = {line.name for line in lines}
     tables = [t for line in lines for t in (*line.tables, *line.reads)]
-    moot = unused_settings(params)
+    moot = unused_settings(params, registry)
     out = []
-    for s in declared_settings():
+    for s in declared_settings(registry):
         if not calibratable(s):
             continue
         own = s.part in names or any(s.key == t or s.key.startswith(t + ".") for t in tables)
