@@ -29,7 +29,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent
 
 # folders and files of the package that hold no compiled code and none of its constants
-# (tests/test_component_protocol.py checks that none of them imports this module)
+# (tests/test_architecture.py checks that none of them imports this module)
 NOT_COMPILED = ("cli", "daq", "can", "review", "sweep", "xcp", "loop.py", "runner.py", "sinks.py", "rerun_sink.py",
                 "rt.py", "status.py", "api.py")
 KEEP_KEYS = 3  # cache folders of other source versions kept beside the current one

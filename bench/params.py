@@ -186,6 +186,9 @@ def _declared(registry: tuple[Part, ...]) -> tuple[Setting, ...]:
         for s in declared(t, f"{name}.", owner.get(name, ""), getattr(defaults, name)):
             own = max((k for k in owner if _under(s.key, k)), key=len, default=name)
             out.append(dataclasses.replace(s, part=owner.get(own, "")))
+    seed = next(f for f in dataclasses.fields(defaults) if f.name == "seed")
+    out.append(Setting("seed", "-", seed.metadata["min"], seed.metadata["max"], False, seed.default, "", False,
+                       "the run's random seed (every noise stream is drawn from it)", int))
     seen = {s.key for s in out}
     for line in registry:
         for s in line.cls().extra_settings():

@@ -18,6 +18,7 @@ import pytest
 from bench import _jit, codegen
 from bench.cli.__main__ import main as bench_main
 from bench.component import Component, Input, record
+from bench.config import ConfigError
 from bench.dyno import Bench, build_parts
 from bench.engine.protocol import Engine
 from bench.params import load_params
@@ -186,20 +187,36 @@ def _walkthrough_module(tmp_path: Path):
 def test_adding_a_component_is_a_folder_a_registration_line_and_its_signal(tmp_path, monkeypatch):
     from bench import signals
     from bench.runner import run_experiment
+    from bench.xcp.calibration import characteristics
 
     _walkthrough_module(tmp_path)
     monkeypatch.setattr(signals, "SIGNALS", signals.SIGNALS)  # the catalogue as it was, after the test
     monkeypatch.setattr(signals, "BY_NAME", dict(signals.BY_NAME))
     signals.register(signals.Signal("exhaust.temperature_C", "degC", -50.0, 1500.0,
                                     "exhaust gas temperature (thermocouple)"))
-    registry = PARTS + (Part("thermocouple", "walkthrough_thermocouple:Thermocouple"),)
-    params = load_params("step_up")
+    registry = PARTS + (Part("thermocouple", "walkthrough_thermocouple:Thermocouple",
+                             tables={"thermocouple": "walkthrough_thermocouple:ThermocoupleParams"}),)
+    # its settings are keys with no edit outside its folder and the registry line; an undeclared one is refused
+    params = load_params("step_up", ["thermocouple.tau_s=0.5"], registry=registry)
+    assert params.thermocouple.tau_s == 0.5
+    with pytest.raises(ConfigError, match=r"--set thermocouple.pressure_kPa: unknown key; nearest valid keys: "
+                                          r"thermocouple\."):
+        load_params("step_up", ["thermocouple.pressure_kPa=103"], registry=registry)
     b = Bench(params, registry)
-    assert "thermocouple" in b.report() and "engine.port_gas" in b.report()
+    assert "thermocouple" in b.report() and "exhaust.port_temperature_C" in b.report()
     order = [p.name for p in b.order]
-    assert order.index("thermocouple") > order.index("engine")
-    t_gas = params.engine.lambda_path.exhaust_temperature_K - 273.15
-    assert b.last["exhaust.temperature_C"] == pytest.approx(t_gas, rel=1e-9)  # settled at the gas temperature
+    assert order.index("thermocouple") > order.index("exhaust_temperature")
+    assert "thermocouple.tau_s" in [c.name for c in characteristics(b)]
+    # settled at the port gas temperature; then a first-order lag (tau 0.5 s) on it as the load steps
+    assert b.last["exhaust.temperature_C"] == pytest.approx(b.last["exhaust.port_temperature_C"], rel=1e-12)
+    t_K, a = b.last["exhaust.temperature_C"] + 273.15, 1.0 - math.exp(-1e-3 / 0.5)
+    gas = []
+    for k in range(4000):
+        v = b.step(k * 1e-3, 1e-3)
+        t_K += (v["exhaust.port_temperature_C"] + 273.15 - t_K) * a
+        gas.append(v["exhaust.port_temperature_C"])
+    assert max(gas) - min(gas) > 1.0  # the port gas temperature varies over the torque step
+    assert b.last["exhaust.temperature_C"] + 273.15 == pytest.approx(t_K, rel=1e-12)
     res = run_experiment(params, out=tmp_path / "run", speed="fast", duration_s=2.0, parts=registry)
     assert res.loop.outcome == "completed"
     header = (tmp_path / "run" / "measurement.csv").read_text().splitlines()[0].split(",")
