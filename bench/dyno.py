@@ -30,7 +30,7 @@ from bench.component import BuildContext, Component, NumericalFault, OperatingPo
 from bench.config import ConfigError
 from bench.parts import PARTS, Part, active
 from bench.params import BenchParams, declared_settings
-from bench.settings import NOW, Setting, Signal
+from bench.settings import Setting, resolve
 from bench.wiring import Wiring, compile_wiring
 
 
@@ -75,16 +75,6 @@ class Recorder:
 
 
 MOTORING_TOLERANCE_NM = 0.5  # a first operating point needing less motoring settles a few rpm lower
-
-
-def _resolve(value: Any, t_s: float, last: dict[str, float]) -> Any:
-    if isinstance(value, dict):
-        return {k: _resolve(v, t_s, last) for k, v in value.items()}
-    if value is NOW:
-        return t_s
-    if isinstance(value, Signal):
-        return value.of(last)
-    return value
 
 
 class Bench:
@@ -270,7 +260,7 @@ class Bench:
         setting writes it decodes to (``cmd.writes()``), in order; ``NOW`` in a value is ``t_s``, a
         ``Signal`` the signal's value after the last step."""
         for key, value in cmd.writes():  # (a command to a part this bench lacks changes nothing)
-            self.write_setting(key, _resolve(value, t_s, self.last), by="CAN", required=False)
+            self.write_setting(key, resolve(value, t_s, self.last), by="CAN", required=False)
         self.last = self._collect()
 
     # ------------------------------------------------------------------ the step

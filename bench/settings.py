@@ -318,3 +318,15 @@ def action(key: str, doc: str, kind: str = "action", unit: str = "-", lower: flo
     """A live setting a part declares outside its table (``Component.extra_settings``): a command
     (``kind="action"``: open the valve now, restart the engine) or a switch (``"u1"``)."""
     return Setting(key, unit, lower, upper, False, None, "", True, doc, type_, "", kind)
+
+
+def resolve(value: Any, t_s: float, values: dict[str, float]) -> Any:
+    """A write's value as applied at ``t_s``: ``NOW`` -> ``t_s``, a :class:`Signal` -> its value in
+    ``values`` (the signals after the last step), inside a dict too."""
+    if isinstance(value, dict):
+        return {k: resolve(v, t_s, values) for k, v in value.items()}
+    if value is NOW:
+        return t_s
+    if isinstance(value, Signal):
+        return value.of(values)
+    return value

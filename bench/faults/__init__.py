@@ -37,6 +37,7 @@ from dataclasses import dataclass, field, fields
 from typing import Literal
 
 from bench.config import ConfigError, rng
+from bench.settings import setting
 
 
 @dataclass(frozen=True)
@@ -56,45 +57,45 @@ class Window:
 @dataclass(frozen=True)
 class IntakeLeak(Window):
     # E: a cracked hose or loose clamp downstream of the throttle; 10 mm2 ~ a 3.6 mm hole
-    area_mm2: float = field(default=10.0, metadata=rng(gt=0.0, hi=2000.0))
+    area_mm2: float = setting(10.0, gt=0.0, hi=2000.0, const='intake_leak_mm2', source='estimate')
 
 
 @dataclass(frozen=True)
 class SampleLineLeak(Window):
     # E: the share of ambient air in the sampled gas (a leaking fitting upstream of the pump)
-    fraction: float = field(default=0.1, metadata=rng(gt=0.0, hi=0.9))
+    fraction: float = setting(0.1, gt=0.0, hi=0.9, const='line_leak_fraction', source='estimate')
     where: Literal["bag", "analyzer", "both"] = "bag"
 
 
 @dataclass(frozen=True)
 class Misfire(Window):
-    fraction: float = field(default=0.25, metadata=rng(gt=0.0, hi=1.0))  # E: one cylinder of four
+    fraction: float = setting(0.25, gt=0.0, hi=1.0, const='misfire_fraction', source='estimate')  # E: one cylinder of four
 
 
 @dataclass(frozen=True)
 class InjectorScale(Window):
-    error: float = field(default=0.1, metadata=rng(-0.9, 2.0))  # E: +10 % fuel (worn or wrong injectors)
+    error: float = setting(0.1, lo=-0.9, hi=2.0, const='injector_scale_error', source='estimate')  # E: +10 % fuel (worn or wrong injectors)
 
 
 @dataclass(frozen=True)
 class StuckInjector(Window):
     # the stuck injector's fuel flow; 0: stuck closed (its cylinder gets air only)
-    flow_gps: float = field(default=0.0, metadata=rng(0.0, 50.0))
+    flow_gps: float = setting(0.0, lo=0.0, hi=50.0, const='stuck_flow_kgps', scale=0.001)
 
 
 @dataclass(frozen=True)
 class AirMeterDrift(Window):
-    error: float = field(default=0.1, metadata=rng(-0.9, 2.0))  # E: hot wire reads 10 % high (fouled)
+    error: float = setting(0.1, lo=-0.9, hi=2.0, const='air_meter_error', source='estimate')  # E: hot wire reads 10 % high (fouled)
 
 
 @dataclass(frozen=True)
 class LambdaSensorOffset(Window):
-    offset: float = field(default=0.03, metadata=rng(-0.5, 0.5))  # E: an aged or contaminated sensor
+    offset: float = setting(0.03, lo=-0.5, hi=0.5, const='lambda_offset', source='estimate')  # E: an aged or contaminated sensor
 
 
 @dataclass(frozen=True)
 class LambdaSensorSlow(Window):
-    tau_factor: float = field(default=5.0, metadata=rng(gt=0.0, hi=1000.0))  # E: an aged sensor
+    tau_factor: float = setting(5.0, gt=0.0, hi=1000.0, const='lambda_tau_factor', source='estimate')  # E: an aged sensor
 
 
 @dataclass(frozen=True)
@@ -104,23 +105,23 @@ class LambdaSensorStuck(Window):
 
 @dataclass(frozen=True)
 class MapSensorOffset(Window):
-    offset_kPa: float = field(default=5.0, metadata=rng(-100.0, 100.0))  # E
+    offset_kPa: float = setting(5.0, lo=-100.0, hi=100.0, const='map_offset_kPa', source='estimate')  # E
 
 
 @dataclass(frozen=True)
 class ValveSticking(Window):
-    delay_s: float = field(default=0.2, metadata=rng(gt=0.0, hi=60.0))  # E: a sticking spool
+    delay_s: float = setting(0.2, gt=0.0, hi=60.0, const='valve_delay_s', source='estimate')  # E: a sticking spool
 
 
 @dataclass(frozen=True)
 class AnalyzerDrift(Window):
     # E: span drift per minute while on (the reading is x (1 + rate x minutes since it began))
-    rate_per_min: float = field(default=0.01, metadata=rng(-1.0, 1.0))
+    rate_per_min: float = setting(0.01, lo=-1.0, hi=1.0, const='drift_per_min', source='estimate')
 
 
 @dataclass(frozen=True)
 class AnalyzerSpan(Window):
-    error: float = field(default=0.05, metadata=rng(-0.9, 2.0))  # E: span gas bottle off by 5 %
+    error: float = setting(0.05, lo=-0.9, hi=2.0, const='span_error', source='estimate')  # E: span gas bottle off by 5 %
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from bench._jit import njit
 from bench.component import Component, OperatingPoint, record
 from bench.engine.core import FAULTS as ENGINE_FAULTS
 from bench.faults import FAULT_NAMES, FaultParams, fault_index
-from bench.settings import action
+from bench.settings import action, constant_fields, fill_constants
 
 _FORCE = {0: None, 1: False, 2: True}  # a fault switch's value -> FaultSchedule.force's ``on``
 
@@ -36,11 +36,10 @@ Switch = np.dtype([
     ("active", np.int64),
     ("since_s", "f8"),  # when it last became active
 ])
-Constants = np.dtype([
-    ("intake_leak_mm2", "f8"), ("line_leak_fraction", "f8"), ("leak_bag", np.int64), ("leak_analyzer", np.int64),
-    ("misfire_fraction", "f8"), ("injector_scale_error", "f8"), ("stuck_flow_kgps", "f8"),
-    ("stuck_share", "f8"), ("air_meter_error", "f8"), ("lambda_offset", "f8"), ("lambda_tau_factor", "f8"),
-    ("map_offset_kPa", "f8"), ("valve_delay_s", "f8"), ("drift_per_min", "f8"), ("span_error", "f8"),
+# the faults' magnitudes as the step reads them (from the declarations, bench.settings), then what is derived
+Constants = np.dtype(constant_fields(FaultParams) + [
+    ("leak_bag", np.int64), ("leak_analyzer", np.int64),  # sample_line_leak.where
+    ("stuck_share", "f8"),  # the share of the fuel one injector meters (1 / cylinders)
 ])
 Outputs = np.dtype([
     ("active", "f8"),  # how many faults are active
@@ -127,15 +126,9 @@ class FaultSchedule(Component):
             self.windows[i] = (w.start_s, w.end_s, 1 if w.enabled else 0)
         self.switches = np.zeros(N, Switch).view(np.recarray)
         leak = p.sample_line_leak
-        self.constants = record(
-            Constants, intake_leak_mm2=p.intake_leak.area_mm2, line_leak_fraction=leak.fraction,
-            leak_bag=1 if leak.where in ("bag", "both") else 0, leak_analyzer=1 if leak.where in ("analyzer", "both") else 0,
-            misfire_fraction=p.misfire.fraction, injector_scale_error=p.injector_scale.error,
-            stuck_flow_kgps=p.stuck_injector.flow_gps * 1e-3, stuck_share=1.0 / cylinders,
-            air_meter_error=p.air_meter_drift.error, lambda_offset=p.lambda_sensor_offset.offset,
-            lambda_tau_factor=p.lambda_sensor_slow.tau_factor, map_offset_kPa=p.map_sensor_offset.offset_kPa,
-            valve_delay_s=p.valve_sticking.delay_s, drift_per_min=p.analyzer_drift.rate_per_min,
-            span_error=p.analyzer_span.error)
+        self.constants = fill_constants(record(
+            Constants, leak_bag=1 if leak.where in ("bag", "both") else 0,
+            leak_analyzer=1 if leak.where in ("analyzer", "both") else 0, stuck_share=1.0 / cylinders), p)
         self.y = record(Outputs)
         self.engine = record(ENGINE_FAULTS)
         self.restart()
