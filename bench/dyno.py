@@ -29,7 +29,7 @@ from bench._jit import entry_point
 from bench.component import BuildContext, Component, NumericalFault, OperatingPoint, copy_into, record
 from bench.config import ConfigError
 from bench.parts import PARTS, Part, active
-from bench.params import BenchParams, declared_settings
+from bench.params import BenchParams, extra_settings, table_settings
 from bench.settings import Setting, resolve
 from bench.wiring import Wiring, compile_wiring
 
@@ -100,7 +100,9 @@ class Bench:
         self._args_val: list = []
         self.is_tes = params.experiment.kind == "tes"
         self.inertia_kgm2 = params.inertia_kgm2
-        self.live = {s.key: s for s in declared_settings(registry) if s.live}  # what may change while running
+        # what may change while running: the live settings of the tables and of the parts built
+        self.live = {s.key: s for s in (*table_settings(registry), *extra_settings(active(params, registry)))
+                     if s.live}
         self.last: dict[str, float] = {}
         self.reset()
         self._prepare(1e-3)

@@ -179,6 +179,12 @@ def declared_settings(registry: tuple[Part, ...] = PARTS) -> list[Setting]:
 
 @functools.cache
 def _declared(registry: tuple[Part, ...]) -> tuple[Setting, ...]:
+    out = _table_settings(registry)
+    return out + _extras(registry, {s.key for s in out})
+
+
+@functools.cache
+def _table_settings(registry: tuple[Part, ...]) -> tuple[Setting, ...]:
     owner = {t: line.name for line in registry for t in line.tables}
     out = []
     defaults = params_class(registry)()
@@ -189,13 +195,29 @@ def _declared(registry: tuple[Part, ...]) -> tuple[Setting, ...]:
     seed = next(f for f in dataclasses.fields(defaults) if f.name == "seed")
     out.append(Setting("seed", "-", seed.metadata["min"], seed.metadata["max"], False, seed.default, "", False,
                        "the run's random seed (every noise stream is drawn from it)", int))
-    seen = {s.key for s in out}
-    for line in registry:
+    return tuple(out)
+
+
+def _extras(lines, seen: set[str]) -> tuple[Setting, ...]:
+    """The live settings the parts of ``lines`` declare outside their tables."""
+    out = []
+    for line in lines:
         for s in line.cls().extra_settings():
             if s.key not in seen:  # (two engines declare the same restart)
                 seen.add(s.key)
                 out.append(dataclasses.replace(s, part=line.name))
     return tuple(out)
+
+
+def extra_settings(lines) -> list[Setting]:
+    """The live settings the parts of the registry lines ``lines`` declare outside their tables."""
+    return list(_extras(lines, set()))
+
+
+def table_settings(registry: tuple[Part, ...] = PARTS) -> list[Setting]:
+    """The settings of the tree's tables (:func:`declared_settings` without the parts' extra
+    live settings: no part's module is imported)."""
+    return list(_table_settings(registry))
 
 
 def _dotted(data: dict[str, Any], prefix: str = "") -> list[str]:
@@ -262,7 +284,7 @@ def check_derived(data: dict[str, Any], source: str, registry: tuple[Part, ...] 
     """ConfigError for a key a part derives itself when it is built (``setting(derived=...)``): a
     value given for it would be overwritten, so none is taken."""
     given = set(_dotted(data))
-    for s in declared_settings(registry):
+    for s in _table_settings(registry):
         if s.derived and s.key in given:
             raise ConfigError(f"{source}: {s.key} is not a setting: the part {s.part or s.key.split('.')[0]!r} "
                               f"derives it when it is built ({s.derived}); remove it")

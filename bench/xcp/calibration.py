@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from bench.config import ConfigError
-from bench.params import check_explicit, declared_settings, registry_of, unused_settings
+from bench.params import check_explicit, extra_settings, registry_of, table_settings, unused_settings
 from bench.parts import active
 from bench.settings import Setting
 from bench.xcp.memory import CALIBRATION_BASE, SLOT
@@ -79,9 +79,11 @@ class Characteristic:
 
 
 def calibratable(s: Setting) -> bool:
-    """A live setting XCP can hold: a plain number (not optional, not a word) with an upper limit,
-    or a switch."""
-    return s.live and s.kind in ("f8", "u1") and s.upper is not None and s.type in (float, int)
+    """A live setting XCP can hold: a table's plain number (not optional, not a word) with an upper
+    limit, or a part's switch (a command such as the CAN throttle set point is none)."""
+    if not s.live or s.upper is None or s.type not in (float, int):
+        return False
+    return s.kind == "u1" or (s.kind == "f8" and s.default is not None)
 
 
 def characteristics(source) -> list[Characteristic]:
@@ -96,7 +98,7 @@ def characteristics(source) -> list[Characteristic]:
     tables = [t for line in lines for t in (*line.tables, *line.reads)]
     moot = unused_settings(params, registry)
     out = []
-    for s in declared_settings(registry):
+    for s in (*table_settings(registry), *extra_settings(lines)):
         if not calibratable(s):
             continue
         own = s.part in names or any(s.key == t or s.key.startswith(t + ".") for t in tables)
