@@ -241,6 +241,8 @@ class Bench:
         against its declaration, then handed to every part that reads it (``Component.set_setting``);
         the next step uses it. False when no part of this bench reads it (a ConfigError if
         ``required``)."""
+        if key not in self.live and not required:
+            return False  # (a command to a part this bench lacks)
         v = self.setting(key).check(value)
         taken = [p.set_setting(key, v, by=by) for p in self.order]
         if not any(taken) and required:

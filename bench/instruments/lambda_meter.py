@@ -22,16 +22,17 @@ import numpy as np
 from bench._jit import njit, py
 from bench.component import Component, Input, OperatingPoint, record
 from bench.config import ConfigError, rng
+from bench.settings import constant_fields, fill_constants, setting
 from bench.numerics.ring import dead_time_push_read, new_ring, ring_full, ring_grown
 
 
 @dataclass(frozen=True)
 class LambdaMeterParams:
     tau_s: float = field(default=0.1, metadata=rng(gt=0.0, hi=10.0))  # E: estimate (SPEC 16)
-    dead_time_s: float = field(default=0.02, metadata=rng(0.0, 2.0))  # E: estimate
-    lambda_min: float = field(default=0.65, metadata=rng(0.0, 1.0))  # E: LSU 4.9 range
-    lambda_max: float = field(default=10.0, metadata=rng(1.0, 100.0))  # E: reading for "air"
-    resolution: float = field(default=0.001, metadata=rng(0.0, 0.1))  # E: estimate, 0 = none
+    dead_time_s: float = setting(0.02, lo=0.0, hi=2.0, const='dead_time_s')  # E: estimate
+    lambda_min: float = setting(0.65, lo=0.0, hi=1.0, const='lambda_min')  # E: LSU 4.9 range
+    lambda_max: float = setting(10.0, lo=1.0, hi=100.0, const='lambda_max')  # E: reading for "air"
+    resolution: float = setting(0.001, lo=0.0, hi=0.1, const='resolution')  # E: estimate, 0 = none
 
     def __post_init__(self) -> None:
         if self.lambda_max <= self.lambda_min:
@@ -42,7 +43,7 @@ State = np.dtype([
     ("reading", "f8"),  # filtered reading (before the display resolution)
     ("held", "f8"),  # delayed input older than the queue
 ])
-Constants = np.dtype([("lambda_min", "f8"), ("lambda_max", "f8"), ("dead_time_s", "f8"), ("resolution", "f8")])
+Constants = np.dtype(constant_fields(LambdaMeterParams))  # the display range, dead time, resolution
 Coeffs = np.dtype([("lag", "f8")])  # 1 - exp(-dt / tau)
 Outputs = np.dtype([("lambda_", "f8")])
 FULL = 1  # event: the dead-time queue is full
@@ -86,8 +87,7 @@ class BroadbandLambdaMeter(Component):
 
     def __init__(self, params: LambdaMeterParams | None = None) -> None:
         self.params = p = params or LambdaMeterParams()
-        self.constants = record(Constants, lambda_min=p.lambda_min, lambda_max=p.lambda_max,
-                                dead_time_s=p.dead_time_s, resolution=p.resolution)
+        self.constants = fill_constants(record(Constants), p)
         self.state = record(State)
         self.coeffs = record(Coeffs)
         self.queue, self.queue_hdr = new_ring(64)

@@ -26,6 +26,7 @@ import numpy as np
 from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
 from bench.config import ConfigError, rng
+from bench.settings import constant_fields, fill_constants, setting
 from bench.numerics.zoh import ZOH2, second_order_zoh, zoh2_into, zoh2_step
 
 __all__ = ["ServoParams", "ThrottleServo", "second_order_zoh", "servo_step"]
@@ -33,13 +34,13 @@ __all__ = ["ServoParams", "ThrottleServo", "second_order_zoh", "servo_step"]
 
 @dataclass(frozen=True)
 class ServoParams:
-    travel_min_deg: float = field(default=0.0, metadata=rng(0.0, 90.0))  # closed stop
-    travel_max_deg: float = field(default=90.0, metadata=rng(0.0, 90.0))
-    rate_limit_deg_per_s: float = field(default=400.0, metadata=rng(gt=0.0))  # E: estimate
-    natural_frequency_Hz: float = field(default=15.0, metadata=rng(gt=0.0, hi=200.0))  # E: estimate
-    damping: float = field(default=0.7, metadata=rng(gt=0.0, hi=5.0))  # E: estimate
-    spring_natural_frequency_Hz: float = field(default=4.0, metadata=rng(gt=0.0, hi=200.0))  # E: estimate
-    spring_damping: float = field(default=1.0, metadata=rng(gt=0.0, hi=5.0))  # E: estimate
+    travel_min_deg: float = setting(0.0, lo=0.0, hi=90.0, const='travel_min_deg')  # closed stop
+    travel_max_deg: float = setting(90.0, lo=0.0, hi=90.0, const='travel_max_deg')
+    rate_limit_deg_per_s: float = setting(400.0, gt=0.0, const='rate_limit_deg_per_s', source='estimate')  # E: estimate
+    natural_frequency_Hz: float = setting(15.0, gt=0.0, hi=200.0, const='wn_rad_s', scale=2.0 * math.pi, source='estimate')  # E: estimate
+    damping: float = setting(0.7, gt=0.0, hi=5.0, const='zeta', source='estimate')  # E: estimate
+    spring_natural_frequency_Hz: float = setting(4.0, gt=0.0, hi=200.0, const='wn_spring_rad_s', scale=2.0 * math.pi, source='estimate')  # E: estimate
+    spring_damping: float = setting(1.0, gt=0.0, hi=5.0, const='zeta_spring', source='estimate')  # E: estimate
     powered: bool = True
 
     @classmethod
@@ -59,12 +60,9 @@ State = np.dtype([
     ("setpoint_deg", "f8"),  # set point, clipped to the travel
     ("powered", np.int64),  # 1: position loop; 0: the return spring pulls the plate closed
 ])
-Constants = np.dtype([
-    ("travel_min_deg", "f8"), ("travel_max_deg", "f8"),
-    ("rate_limit_deg_per_s", "f8"),  # of the drive
-    ("wn_rad_s", "f8"), ("zeta", "f8"),  # position loop
-    ("wn_spring_rad_s", "f8"), ("zeta_spring", "f8"),  # return spring
-])
+# the travel, the drive's rate limit, the position loop's and the return spring's natural frequency
+# (rad/s) and damping: from the declarations (bench.settings)
+Constants = np.dtype(constant_fields(ServoParams))
 Outputs = np.dtype([("setpoint_deg", "f8"), ("angle_deg", "f8")])
 
 
@@ -111,11 +109,7 @@ class ThrottleServo(Component):
 
     def __init__(self, params: ServoParams | None = None) -> None:
         self.params = p = params or ServoParams()
-        self.constants = record(Constants, travel_min_deg=p.travel_min_deg, travel_max_deg=p.travel_max_deg,
-                                rate_limit_deg_per_s=p.rate_limit_deg_per_s,
-                                wn_rad_s=2.0 * math.pi * p.natural_frequency_Hz, zeta=p.damping,
-                                wn_spring_rad_s=2.0 * math.pi * p.spring_natural_frequency_Hz,
-                                zeta_spring=p.spring_damping)
+        self.constants = fill_constants(record(Constants), p)
         self.state = record(State, powered=1 if p.powered else 0)
         self.drive, self.spring = record(ZOH2), record(ZOH2)
         self.y = record(Outputs)
