@@ -7,10 +7,11 @@ and the order the parts are built in (a part may ask for another one while it is
 
 A line also names the part's parameter tables: ``tables`` maps a table's dotted name (``brake``,
 ``catalyst.ecu_trim``) to its type (``"module:Class"``, a frozen dataclass of settings,
-``bench.settings``; empty for a sub-table, whose type is its parent table's field); ``reads`` names tables (or single keys) another line declares that the part
-reads too. The bench's parameter tree (``bench.params.BenchParams``) is assembled from these
-lines and :data:`TABLES` (the tables no part owns), so a part's new setting needs no edit outside
-its folder, and a new part is a folder with its Component and one line here. A key is moot -- an
+``bench.settings``; empty for a sub-table, whose type is its parent table's field); ``reads``
+names tables (or single keys) another line declares that the part reads too. The bench's
+parameter tree (``bench.params.BenchParams``) is assembled from these lines and :data:`TABLES`
+(the tables no part owns), so a part's new setting needs no edit outside its folder, and a new
+part is a folder with its Component and one line here. A key is moot -- an
 error when set explicitly -- when no part the configuration has declares or reads it (``when``
 says why, :meth:`When.reason`), or when the table's own ``unread(params)`` says the configuration
 makes it so (a choice, a switch).
@@ -134,7 +135,8 @@ PARTS: tuple[Part, ...] = (
     Part("post_cat_trim", "bench.catalyst.trim:PostCatTrim",
          when=switched_on("catalyst.ecu_trim.enabled", "the ECU has no post-catalyst trim"),
          tables={"catalyst.ecu_trim": ""}),  # (a sub-table: its type is the catalyst table's field)
-    Part("transport", "bench.tes_valve.transport:ExhaustTransport", when=_TES, tables={"tes": "bench.tes_valve:TesParams"}),
+    Part("transport", "bench.tes_valve.transport:ExhaustTransport", when=_TES,
+         tables={"tes": "bench.tes_valve:TesParams"}),
     Part("trigger", "bench.tes_valve.trigger:ValveTrigger", when=_TES, reads=("tes",)),
     Part("valve", "bench.tes_valve.valve:ValveActuator", when=_TES, reads=("tes",)),
     Part("bag", "bench.tes_valve.bag:Bag", when=_TES, reads=("tes",)),

@@ -74,8 +74,10 @@ RPM_TO_RAD_S = math.pi / 30.0
 
 @dataclass(frozen=True)
 class BrakeParams:
-    rated_power_W: float = setting(130e3, gt=0.0, const='rated_power_W', source='estimate (130 kW class)')  # E: estimate (130 kW class)
-    torque_limit_Nm: float = setting(400.0, lo=1.0, hi=100000.0, const='torque_limit_Nm', source='estimate')  # E: estimate
+    # E: estimate (130 kW class)
+    rated_power_W: float = setting(130e3, gt=0.0, const='rated_power_W', source='estimate (130 kW class)')
+    # E: estimate
+    torque_limit_Nm: float = setting(400.0, lo=1.0, hi=100000.0, const='torque_limit_Nm', source='estimate')
     max_speed_rpm: float = field(default=10000.0, metadata=rng(gt=0.0))  # E: estimate
     # speed where the quadratic low-speed branch reaches the torque limit
     knee_speed_rpm: float = setting(1200.0, gt=0.0, const='knee_speed_rpm', source='estimate')  # E: estimate
@@ -91,13 +93,19 @@ class BrakeParams:
     # (0.30 kg m2), field lag (0.15 s) and torque limit: the loop crosses over at ~27 rad/s
     # (4.3 Hz) with ~69 deg phase margin (PI alone: ~15 rad/s, ~16 deg); tests/test_brake.py and
     # tests/test_experiments.py hold the speed bands this gives
-    kp_per_rpm: float = setting(3.0e-3, lo=0.0, hi=1.0, const='kp_per_rpm', live=True, source='estimate (tuned for 0.30 kg m2)', doc='brake speed controller proportional gain')
-    ki_per_rpm_s: float = setting(6.0e-3, lo=0.0, hi=1.0, const='ki_per_rpm_s', live=True, source='estimate (tuned for 0.30 kg m2)', doc='brake speed controller integral gain')
-    kd_s_per_rpm: float = setting(3.0e-4, lo=0.0, hi=1.0, const='kd_s_per_rpm', live=True, source='estimate (tuned for 0.30 kg m2)', doc='brake speed controller derivative gain')
+    kp_per_rpm: float = setting(3.0e-3, lo=0.0, hi=1.0, const='kp_per_rpm', live=True,
+                                source='estimate (tuned for 0.30 kg m2)',
+                                doc='brake speed controller proportional gain')
+    ki_per_rpm_s: float = setting(6.0e-3, lo=0.0, hi=1.0, const='ki_per_rpm_s', live=True,
+                                  source='estimate (tuned for 0.30 kg m2)', doc='brake speed controller integral gain')
+    kd_s_per_rpm: float = setting(3.0e-4, lo=0.0, hi=1.0, const='kd_s_per_rpm', live=True,
+                                  source='estimate (tuned for 0.30 kg m2)',
+                                  doc='brake speed controller derivative gain')
     derivative_tau_s: float = field(default=0.01, metadata=rng(gt=0.0, hi=1.0))  # E: estimate
     # feed-forward of the engine torque: "measured" (eq. 6.1 estimate), "demand" (the experiment's
     # torque demand when the throttle follows one, else the estimate), "off" (PI only)
-    feedforward: Literal["measured", "demand", "off"] = setting("demand", const='feedforward', codes=('off', 'measured', 'demand'))
+    feedforward: Literal["measured", "demand", "off"] = setting("demand", const='feedforward',
+                                                                codes=('off', 'measured', 'demand'))
     # E: the lag the forcing leaves (the lead-lag's denominator time constant), about the engine's
     # own torque rise (manifold filling) so that the brake's torque follows the engine's
     forcing_tau_s: float = field(default=0.09, metadata=rng(gt=0.0, hi=5.0))
@@ -108,9 +116,12 @@ class BrakeParams:
     mode: Mode = setting("speed", live=True, doc='control mode (a CAN brake command sets it with its set point)')
     # set points; None: the first operating point's (its speed, the torque it absorbs there, the
     # excitation that takes). A set point given is kept (the speed one must then equal the experiment's)
-    speed_setpoint_rpm: Optional[float] = setting(None, lo=0.0, hi=10000.0, live=True, doc="speed set point (None: the first operating point's)")
-    torque_setpoint_Nm: Optional[float] = setting(None, lo=0.0, hi=100000.0, live=True, doc="torque set point in mode 'torque' (None: the first operating point's)")
-    excitation_setpoint: Optional[float] = setting(None, lo=0.0, hi=1.0, live=True, doc="excitation in mode 'excitation' (None: the first operating point's)")
+    speed_setpoint_rpm: Optional[float] = setting(None, lo=0.0, hi=10000.0, live=True,
+                                                  doc="speed set point (None: the first operating point's)")
+    torque_setpoint_Nm: Optional[float] = setting(None, lo=0.0, hi=100000.0, live=True,
+                                                  doc="torque set point in mode 'torque' (None: the operating point's)")
+    excitation_setpoint: Optional[float] = setting(None, lo=0.0, hi=1.0, live=True,
+                                                   doc="excitation in mode 'excitation' (None: the operating point's)")
 
     def unread(self, p) -> dict[str, str]:
         """The set points the mode does not hold, and the controller an ideal dyno does not use."""
@@ -200,8 +211,9 @@ def _excitation_for(k, speed_rpm: float, torque_Nm: float) -> float:
 
 
 def _params(p: BrakeParams, noisy: bool, held_speed_rpm: float = math.nan):
-    return fill_constants(record(Params, rated_speed_rpm=p.rated_speed_rpm, noisy=1 if noisy else 0,
-                                 held_speed_rpm=held_speed_rpm, lead_gain=p.excitation_tau_s / p.forcing_tau_s - 1.0), p)
+    derived = record(Params, rated_speed_rpm=p.rated_speed_rpm, noisy=1 if noisy else 0, held_speed_rpm=held_speed_rpm,
+                     lead_gain=p.excitation_tau_s / p.forcing_tau_s - 1.0)
+    return fill_constants(derived, p)
 
 
 def envelope_Nm(p: BrakeParams, speed_rpm: float) -> float:

@@ -47,7 +47,8 @@ class ThrottleParams:
 
 @dataclass(frozen=True)
 class ManifoldParams:
-    volume_l: float = setting(3.0, gt=0.0, hi=100.0, const='air.v_man_m3', scale=1e-3)  # E: manifold + runners (~0.1 s at 2000 rpm)
+    # E: manifold + runners (~0.1 s at 2000 rpm)
+    volume_l: float = setting(3.0, gt=0.0, hi=100.0, const='air.v_man_m3', scale=1e-3)
     temperature_K: float = setting(298.15, lo=230.0, hi=400.0, const='air.t_man_K')  # E: isothermal, = ambient
 
 
@@ -71,23 +72,39 @@ class WallWettingParams:
     scaled with manifold pressure and speed: tau = tau_s (p/p_ref)^a (n_ref/n)^b,
     X = x + x_per_kPa (p - p_ref)."""
 
-    x: float = setting(0.3, lo=0.0, hi=0.95, const='film.x', live=True, source='thesis eq. 5.12, app. E baseline', doc='wall-wetting fraction X at p_ref (eq. 5.12)')  # thesis app. E baseline
-    tau_s: float = setting(1.0, gt=0.0, hi=60.0, const='film.tau_s', live=True, source='thesis eq. 5.12, app. E baseline', doc='wall-wetting film time constant tau at p_ref, n_ref (eq. 5.12)')  # thesis baseline; 0.5 s variant
+    # thesis app. E baseline
+    x: float = setting(0.3, lo=0.0, hi=0.95, const='film.x', live=True, source='thesis eq. 5.12, app. E baseline',
+                       doc='wall-wetting fraction X at p_ref (eq. 5.12)')
+    # thesis baseline; 0.5 s variant
+    tau_s: float = setting(1.0, gt=0.0, hi=60.0, const='film.tau_s', live=True,
+                           source='thesis eq. 5.12, app. E baseline',
+                           doc='wall-wetting film time constant tau at p_ref, n_ref (eq. 5.12)')
     p_ref_kPa: float = setting(50.0, gt=0.0, const='film.p_ref_Pa', scale=1e3)  # E
     speed_ref_rpm: float = setting(2000.0, gt=0.0, const='film.speed_ref_rpm')  # E
-    tau_map_exponent: float = setting(0.0, lo=-3.0, hi=3.0, const='film.tau_map_exponent', live=True, source='estimate', doc='tau ~ (p/p_ref)^a: exponent a')  # E: >0 -> tau rises with MAP
-    tau_speed_exponent: float = setting(0.0, lo=-3.0, hi=3.0, const='film.tau_speed_exponent', live=True, source='estimate', doc='tau ~ (n_ref/n)^b: exponent b')  # E: >0 -> tau falls with speed
-    x_per_kPa: float = setting(0.0, lo=-0.05, hi=0.05, const='film.x_per_Pa', scale=1e-3, live=True, source='estimate', doc='slope of X over manifold pressure')  # E: >0 -> X rises with MAP
+    # E: >0 -> tau rises with MAP
+    tau_map_exponent: float = setting(0.0, lo=-3.0, hi=3.0, const='film.tau_map_exponent', live=True, source='estimate',
+                                      doc='tau ~ (p/p_ref)^a: exponent a')
+    # E: >0 -> tau falls with speed
+    tau_speed_exponent: float = setting(0.0, lo=-3.0, hi=3.0, const='film.tau_speed_exponent', live=True,
+                                        source='estimate', doc='tau ~ (n_ref/n)^b: exponent b')
+    # E: >0 -> X rises with MAP
+    x_per_kPa: float = setting(0.0, lo=-0.05, hi=0.05, const='film.x_per_Pa', scale=1e-3, live=True, source='estimate',
+                               doc='slope of X over manifold pressure')
 
 
 @dataclass(frozen=True)
 class LambdaPathParams:
     """The three lambda delays (thesis eq. 5.15-5.19)."""
 
-    exhaust_volume_l: float = setting(1.0, gt=0.0, const='exhaust.volume_to_sensor_m3', scale=1e-3)  # E: port -> sensor (eq. 5.18)
-    exhaust_temperature_K: float = setting(900.0, lo=300.0, hi=1500.0, const='exhaust.temperature_K')  # E: gas in the pipe
+    # E: port -> sensor (eq. 5.18)
+    exhaust_volume_l: float = setting(1.0, gt=0.0, const='exhaust.volume_to_sensor_m3', scale=1e-3)
+    # E: gas in the pipe
+    exhaust_temperature_K: float = setting(900.0, lo=300.0, hi=1500.0, const='exhaust.temperature_K')
     exhaust_backpressure_kPa: float = field(default=2.0, metadata=rng(0.0, 100.0))  # E: above ambient
-    sensor_tau_s: float = setting(0.1, gt=0.0, hi=5.0, const='ecu.sensor_tau_s', live=True, source='thesis eq. 5.19 (estimate)', doc='switching lambda sensor time constant (eq. 5.19)')  # E: switching sensor (eq. 5.19)
+    # E: switching sensor (eq. 5.19)
+    sensor_tau_s: float = setting(0.1, gt=0.0, hi=5.0, const='ecu.sensor_tau_s', live=True,
+                                  source='thesis eq. 5.19 (estimate)',
+                                  doc='switching lambda sensor time constant (eq. 5.19)')
     sensor_switch_lambda: float = setting(1.0, lo=0.8, hi=1.2, const='ecu.switch_lambda')
 
 
@@ -96,9 +113,15 @@ class LambdaControlParams:
     """Switching closed-loop controller (appendix E pseudo code): ramp, jump at a switch, limit."""
 
     enabled: bool = setting(True, const='ecu.closed_loop')
-    ramp_per_s: float = setting(0.1, lo=0.0, hi=10.0, const='ecu.ramp_per_s', live=True, source='thesis app. E (estimate)', doc='lambda controller ramp rate (app. E)')  # E
-    jump: float = setting(0.02, lo=0.0, hi=0.5, const='ecu.jump', live=True, source='thesis app. E (estimate)', doc='lambda controller jump at a sensor switch (app. E)')  # E
-    limit: float = setting(0.25, lo=0.0, hi=0.9, const='ecu.limit', live=True, source='estimate', doc='lambda controller correction limit')  # E
+    # E
+    ramp_per_s: float = setting(0.1, lo=0.0, hi=10.0, const='ecu.ramp_per_s', live=True,
+                                source='thesis app. E (estimate)', doc='lambda controller ramp rate (app. E)')
+    # E
+    jump: float = setting(0.02, lo=0.0, hi=0.5, const='ecu.jump', live=True, source='thesis app. E (estimate)',
+                          doc='lambda controller jump at a sensor switch (app. E)')
+    # E
+    limit: float = setting(0.25, lo=0.0, hi=0.9, const='ecu.limit', live=True, source='estimate',
+                           doc='lambda controller correction limit')
 
 
 @dataclass(frozen=True)
@@ -116,14 +139,20 @@ class DecelFuelCutParams:
     """Deceleration fuel cut-off (thesis 6.6): no fuel while the throttle is closed above a speed."""
 
     enabled: bool = setting(False, const='ecu.fuel_cut')
-    throttle_max_deg: float = setting(8.0, lo=0.0, hi=90.0, const='ecu.fuel_cut_throttle_deg')  # E: 'closed' within 1 deg of stop
-    min_speed_rpm: float = setting(1500.0, lo=0.0, hi=10000.0, const='ecu.fuel_cut_min_rad_s', scale=math.pi, divide=30.0)  # E: cut above this
-    resume_speed_rpm: float = setting(1200.0, lo=0.0, hi=10000.0, const='ecu.fuel_cut_resume_rad_s', scale=math.pi, divide=30.0)  # E: resume below this
+    # E: 'closed' within 1 deg of stop
+    throttle_max_deg: float = setting(8.0, lo=0.0, hi=90.0, const='ecu.fuel_cut_throttle_deg')
+    # E: cut above this
+    min_speed_rpm: float = setting(1500.0, lo=0.0, hi=10000.0, const='ecu.fuel_cut_min_rad_s', scale=math.pi,
+                                   divide=30.0)
+    # E: resume below this
+    resume_speed_rpm: float = setting(1200.0, lo=0.0, hi=10000.0, const='ecu.fuel_cut_resume_rad_s', scale=math.pi,
+                                      divide=30.0)
 
 
 @dataclass(frozen=True)
 class EcuParams:
-    air_estimate: Literal["speed_density", "hot_wire"] = setting("speed_density", const='ecu.hot_wire', codes=('speed_density', 'hot_wire'))
+    air_estimate: Literal["speed_density", "hot_wire"] = setting("speed_density", const='ecu.hot_wire',
+                                                                 codes=('speed_density', 'hot_wire'))
     hot_wire_tau_s: float = setting(0.02, gt=0.0, hi=1.0, const='ecu.hot_wire_tau_s')  # E: hot-wire meter lag
     eta_v_error: float = setting(1.0, lo=0.5, hi=1.5, const='ecu.eta_v_error')  # ECU eta_v table / true eta_v
     fuel_scale: float = setting(1.0, lo=0.5, hi=1.5, const='ecu.fuel_scale')  # injector flow error
@@ -163,13 +192,15 @@ class EmissionParams:
     nox_peak_lambda: float = setting(1.08, lo=0.9, hi=1.3, const='exhaust.nox_peak_lambda')  # E
     nox_rich_width: float = setting(0.2, gt=0.0, const='exhaust.nox_rich_width')  # E
     nox_lean_width: float = setting(0.3, gt=0.0, const='exhaust.nox_lean_width')  # E
-    hc_rich_slope: float = setting(2.5, lo=0.0, hi=20.0, const='exhaust.hc_rich_slope')  # E: +250 % per unit lambda rich
+    # E: +250 % per unit lambda rich
+    hc_rich_slope: float = setting(2.5, lo=0.0, hi=20.0, const='exhaust.hc_rich_slope')
     hc_lean_dip: float = setting(0.2, lo=0.0, hi=0.9, const='exhaust.hc_lean_dip')  # E: -20 % at lambda 1.15
 
 
 @dataclass(frozen=True)
 class CrankParams:
-    stall_speed_rpm: float = setting(350.0, lo=0.0, hi=2000.0, const='crank.stall_omega', scale=math.pi, divide=30.0)  # E
+    # E
+    stall_speed_rpm: float = setting(350.0, lo=0.0, hi=2000.0, const='crank.stall_omega', scale=math.pi, divide=30.0)
     # E: a speed the engine cannot reach (the B234 revs to ~6500 rpm; the map ends there): beyond it
     # the run stops as a numerical fault (a runaway or a step too large for the inertia)
     max_speed_rpm: float = setting(9000.0, gt=0.0, hi=30000.0, const='crank.max_omega', scale=math.pi, divide=30.0)

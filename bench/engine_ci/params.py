@@ -74,7 +74,9 @@ class TurboParams:
     # E: a boost-pressure-controlled wastegate (a bypass restriction around the turbine) that
     # opens over a band above the limit: keeps the shaft inside its map at high speed and load
     wastegate_area_mm2: float = field(default=400.0, metadata=rng(0.0, 1e4))
-    wastegate_boost_kPa: float = setting(235.0, lo=100.0, hi=1000.0, live=True, source='estimate', doc='boost pressure where the wastegate starts to open')  # absolute, inlet manifold
+    # absolute, inlet manifold
+    wastegate_boost_kPa: float = setting(235.0, lo=100.0, hi=1000.0, live=True, source='estimate',
+                                         doc='boost pressure where the wastegate starts to open')
     wastegate_band_kPa: float = field(default=15.0, metadata=rng(gt=0.0, hi=500.0))
     normalization_pressure_kPa: float = field(default=100.0, metadata=rng(50.0, 200.0))  # P_norm of eq. 4.7
     # E: overspeed protection: the wastegate also opens from this share of the compressor map's
@@ -90,18 +92,25 @@ class EgrParams:
     valve_area_mm2: float = field(default=250.0, metadata=rng(0.0, 1e4))  # E: fully open
     cooled_temperature_K: float = field(default=380.0, metadata=rng(250.0, 900.0))  # E: after the EGR cooler
     # E: set-point landscape (Fig. 4.4's shape: much EGR at low speed and load, none at high load)
-    max_rate: float = setting(0.35, lo=0.0, hi=0.8, live=True, source='thesis Fig. 4.4 landscape, estimate', doc='EGR_1 set point at idle (Fig. 4.4 landscape)')  # EGR_1 (eq. 4.13) at idle
+    # EGR_1 (eq. 4.13) at idle
+    max_rate: float = setting(0.35, lo=0.0, hi=0.8, live=True, source='thesis Fig. 4.4 landscape, estimate',
+                              doc='EGR_1 set point at idle (Fig. 4.4 landscape)')
     zero_load_fraction: float = field(default=0.7, metadata=rng(0.05, 1.0))  # no EGR above this share of full load
     zero_speed_rpm: float = field(default=4000.0, metadata=rng(500.0, 10000.0))  # none above this speed
     # E: the set point is max_rate x its load factor at and below this speed (idle; the shipped
     # eta_v and full-load tables start here), falling linearly to 0 at zero_speed_rpm
     max_rate_speed_rpm: float = field(default=800.0, metadata=rng(0.0, 10000.0))
-    kp: float = setting(2.0, lo=0.0, hi=100.0, live=True, source='estimate', doc='EGR controller proportional gain (valve position per EGR_1 error)')  # E: valve position per EGR_1 error
-    ki_per_s: float = setting(20.0, lo=0.0, hi=1000.0, live=True, source='estimate', doc='EGR controller integral gain')  # E
+    # E: valve position per EGR_1 error
+    kp: float = setting(2.0, lo=0.0, hi=100.0, live=True, source='estimate',
+                        doc='EGR controller proportional gain (valve position per EGR_1 error)')
+    # E
+    ki_per_s: float = setting(20.0, lo=0.0, hi=1000.0, live=True, source='estimate', doc='EGR controller integral gain')
     # during load steps EGR is shut off (thesis 4.2): a torque-request rise faster than this
     # shuts the valve for transient_hold_s
     transient_rate_Nm_per_s: float = field(default=150.0, metadata=rng(gt=0.0))  # E
-    transient_hold_s: float = setting(2.0, lo=0.0, hi=60.0, live=True, source='estimate', doc='EGR shut-off time after a load step')  # E
+    # E
+    transient_hold_s: float = setting(2.0, lo=0.0, hi=60.0, live=True, source='estimate',
+                                      doc='EGR shut-off time after a load step')
 
 
 @dataclass(frozen=True)
@@ -118,7 +127,9 @@ class DieselTorqueParams:
     # E: friction mean effective pressure fmep = a + b n (Heywood 1988 eq. 13.15's form)
     fmep_bar: float = field(default=0.7, metadata=rng(0.0, 10.0))
     fmep_bar_per_1000rpm: float = field(default=0.22, metadata=rng(0.0, 10.0))
-    smoke_limit_lambda: float = setting(1.2, lo=1.0, hi=3.0, live=True, source='thesis 4.2 (lambda 1.2 to 7), estimate', doc='smoke limiter: lowest lambda the fuel is capped at (Fig. 4.12)')  # E: thesis "lambda 1.2 to 7"
+    # E: thesis "lambda 1.2 to 7"
+    smoke_limit_lambda: float = setting(1.2, lo=1.0, hi=3.0, live=True, source='thesis 4.2 (lambda 1.2 to 7), estimate',
+                                        doc='smoke limiter: lowest lambda the fuel is capped at (Fig. 4.12)')
     lambda_max: float = field(default=10.0, metadata=rng(2.0, 100.0))  # reported lambda without fuel
     lhv_MJ_per_kg: float = field(default=LHV_DIESEL_MJ_PER_KG, metadata=rng(gt=0.0, hi=150.0))
     stoich_afr: float = field(default=AFS_DIESEL, metadata=rng(5.0, 40.0))

@@ -69,12 +69,14 @@ class SampleLineLeak(Window):
 
 @dataclass(frozen=True)
 class Misfire(Window):
-    fraction: float = setting(0.25, gt=0.0, hi=1.0, const='misfire_fraction', source='estimate')  # E: one cylinder of four
+    # E: one cylinder of four
+    fraction: float = setting(0.25, gt=0.0, hi=1.0, const='misfire_fraction', source='estimate')
 
 
 @dataclass(frozen=True)
 class InjectorScale(Window):
-    error: float = setting(0.1, lo=-0.9, hi=2.0, const='injector_scale_error', source='estimate')  # E: +10 % fuel (worn or wrong injectors)
+    # E: +10 % fuel (worn or wrong injectors)
+    error: float = setting(0.1, lo=-0.9, hi=2.0, const='injector_scale_error', source='estimate')
 
 
 @dataclass(frozen=True)
@@ -85,17 +87,20 @@ class StuckInjector(Window):
 
 @dataclass(frozen=True)
 class AirMeterDrift(Window):
-    error: float = setting(0.1, lo=-0.9, hi=2.0, const='air_meter_error', source='estimate')  # E: hot wire reads 10 % high (fouled)
+    # E: hot wire reads 10 % high (fouled)
+    error: float = setting(0.1, lo=-0.9, hi=2.0, const='air_meter_error', source='estimate')
 
 
 @dataclass(frozen=True)
 class LambdaSensorOffset(Window):
-    offset: float = setting(0.03, lo=-0.5, hi=0.5, const='lambda_offset', source='estimate')  # E: an aged or contaminated sensor
+    # E: an aged or contaminated sensor
+    offset: float = setting(0.03, lo=-0.5, hi=0.5, const='lambda_offset', source='estimate')
 
 
 @dataclass(frozen=True)
 class LambdaSensorSlow(Window):
-    tau_factor: float = setting(5.0, gt=0.0, hi=1000.0, const='lambda_tau_factor', source='estimate')  # E: an aged sensor
+    # E: an aged sensor
+    tau_factor: float = setting(5.0, gt=0.0, hi=1000.0, const='lambda_tau_factor', source='estimate')
 
 
 @dataclass(frozen=True)
@@ -121,7 +126,8 @@ class AnalyzerDrift(Window):
 
 @dataclass(frozen=True)
 class AnalyzerSpan(Window):
-    error: float = setting(0.05, lo=-0.9, hi=2.0, const='span_error', source='estimate')  # E: span gas bottle off by 5 %
+    # E: span gas bottle off by 5 %
+    error: float = setting(0.05, lo=-0.9, hi=2.0, const='span_error', source='estimate')
 
 
 @dataclass(frozen=True)

@@ -93,8 +93,8 @@ class HybridParams:
                           "topology 'parallel')")
         else:
             for k in ("hybrid.em1", "hybrid.em2"):
-                out[k] = ("hybrid.topology = 'parallel' drives through the gearbox with hybrid.em_parallel (em1 and em2 "
-                          "are the series hybrid's machines)")
+                out[k] = ("hybrid.topology = 'parallel' drives through the gearbox with hybrid.em_parallel (em1 "
+                          "and em2 are the series hybrid's machines)")
         if p.cycle.csv:
             for k in ("cycle.name", "cycle.data_dir"):
                 out[k] = (f"cycle.csv = {p.cycle.csv!r} gives the speed trace (cycle.name and cycle.data_dir pick a "

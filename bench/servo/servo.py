@@ -37,9 +37,13 @@ class ServoParams:
     travel_min_deg: float = setting(0.0, lo=0.0, hi=90.0, const='travel_min_deg')  # closed stop
     travel_max_deg: float = setting(90.0, lo=0.0, hi=90.0, const='travel_max_deg')
     rate_limit_deg_per_s: float = setting(400.0, gt=0.0, const='rate_limit_deg_per_s', source='estimate')  # E: estimate
-    natural_frequency_Hz: float = setting(15.0, gt=0.0, hi=200.0, const='wn_rad_s', scale=2.0 * math.pi, source='estimate')  # E: estimate
+    # E: estimate
+    natural_frequency_Hz: float = setting(15.0, gt=0.0, hi=200.0, const='wn_rad_s', scale=2.0 * math.pi,
+                                          source='estimate')
     damping: float = setting(0.7, gt=0.0, hi=5.0, const='zeta', source='estimate')  # E: estimate
-    spring_natural_frequency_Hz: float = setting(4.0, gt=0.0, hi=200.0, const='wn_spring_rad_s', scale=2.0 * math.pi, source='estimate')  # E: estimate
+    # E: estimate
+    spring_natural_frequency_Hz: float = setting(4.0, gt=0.0, hi=200.0, const='wn_spring_rad_s', scale=2.0 * math.pi,
+                                                 source='estimate')
     spring_damping: float = setting(1.0, gt=0.0, hi=5.0, const='zeta_spring', source='estimate')  # E: estimate
     powered: bool = True
 

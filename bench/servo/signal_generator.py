@@ -104,9 +104,15 @@ def siggen_step(t_s: float, dt_s: float, g, wave_t: np.ndarray, wave_v: np.ndarr
 @dataclass(frozen=True)
 class SignalGeneratorParams:
     shape: Shape = setting("sine", live=True, doc='waveform of the throttle signal')
-    frequency_Hz: float = setting(0.5, lo=0.0, hi=100.0, live=True, source='estimate (TES load cycle)', doc='signal generator frequency')  # E: estimate (TES load cycle)
-    amplitude: float = setting(5.0, lo=0.0, hi=90.0, unit='deg', live=True, source='estimate', doc='signal generator amplitude (throttle)')  # E: estimate, deg for the throttle
-    offset: float = setting(15.0, lo=-90.0, hi=90.0, unit='deg', live=True, source='estimate', doc='signal generator offset (throttle)')  # E: estimate, deg for the throttle
+    # E: estimate (TES load cycle)
+    frequency_Hz: float = setting(0.5, lo=0.0, hi=100.0, live=True, source='estimate (TES load cycle)',
+                                  doc='signal generator frequency')
+    # E: estimate, deg for the throttle
+    amplitude: float = setting(5.0, lo=0.0, hi=90.0, unit='deg', live=True, source='estimate',
+                               doc='signal generator amplitude (throttle)')
+    # E: estimate, deg for the throttle
+    offset: float = setting(15.0, lo=-90.0, hi=90.0, unit='deg', live=True, source='estimate',
+                            doc='signal generator offset (throttle)')
     phase_deg: float = setting(0.0, lo=-360.0, hi=360.0, live=True, doc='signal generator phase')
     csv_path: str = ""  # waveform for shape "arbitrary": columns time_s,value
 

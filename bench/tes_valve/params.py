@@ -29,10 +29,18 @@ def check_edge(edge: object, key: str = "tes.edge") -> None:
 class TesParams:
     """Trigger, valve, exhaust transport to the valve and the bag."""
 
-    edge: Edge = setting("rising", live=True, source='thesis 6.5', doc='which crossing of the mean manifold pressure opens the valve')  # which crossing of the mean manifold pressure opens the valve
-    open_duration_s: float = setting(0.5, gt=0.0, hi=60.0, live=True, source='thesis 6.5', doc='TES sampling valve open duration')  # thesis 6.5
-    hysteresis_kPa: float = setting(1.0, lo=0.0, hi=50.0, live=True, source='estimate', doc='TES trigger re-arm band about the learned level')  # E: re-arm band about the level
-    holdoff_s: float = setting(0.5, lo=0.0, hi=600.0, live=True, source='estimate', doc='TES trigger hold-off after an opening')  # E: no new opening this long after one
+    # which crossing of the mean manifold pressure opens the valve
+    edge: Edge = setting("rising", live=True, source='thesis 6.5',
+                         doc='which crossing of the mean manifold pressure opens the valve')
+    # thesis 6.5
+    open_duration_s: float = setting(0.5, gt=0.0, hi=60.0, live=True, source='thesis 6.5',
+                                     doc='TES sampling valve open duration')
+    # E: re-arm band about the level
+    hysteresis_kPa: float = setting(1.0, lo=0.0, hi=50.0, live=True, source='estimate',
+                                    doc='TES trigger re-arm band about the learned level')
+    # E: no new opening this long after one
+    holdoff_s: float = setting(0.5, lo=0.0, hi=600.0, live=True, source='estimate',
+                               doc='TES trigger hold-off after an opening')
     open_delay_s: float = field(default=0.03, metadata=rng(lo=0.0, hi=1.0))  # E: SPEC 16
     close_delay_s: float = field(default=0.03, metadata=rng(lo=0.0, hi=1.0))  # E: SPEC 16
     stroke_s: float = field(default=0.0, metadata=rng(lo=0.0, hi=1.0))  # E: travel time closed<->open (0 = instant)
