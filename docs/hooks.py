@@ -202,12 +202,12 @@ def _walk(cls: type, obj: Any, prefix: str) -> list[dict[str, str]]:
 def _param_rows() -> list[dict[str, str]]:
     """One row per ``--set`` key: key, unit, range, default, source (and type).
 
-    The declarations of the parts are the one source: where ``bench.settings.reference_rows``
+    The declarations of the parts are the one source: where ``bench.params.reference_rows``
     exists it gives the rows; else they are read from the parameter dataclasses (their field
     metadata for the range, the unit in the field's name, the field's comment for the source:
     ``# E`` an estimate)."""
     try:
-        from bench.settings import reference_rows  # the parts' own declarations, where built
+        from bench.params import reference_rows  # the parts' own declarations, where built
     except ImportError:
         return _walk(BenchParams, BenchParams(), "")
     rows = []
