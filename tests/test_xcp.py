@@ -103,7 +103,7 @@ def test_download_is_range_checked_and_applied_at_the_next_step(slave, bench):
     slave.on_step(0.001)
     assert float(bench.engine.constants.film.tau_s) == 0.25
     assert slave.calibration_log == [{"t_s": 0.001, "name": "engine.wall_wetting.tau_s", "old": tau0, "new": 0.25,
-                                      "how": "SHORT_DOWNLOAD"}]
+                                      "how": "SHORT_DOWNLOAD", "by": "UDP master"}]
     # the reference page keeps the start value; the ECU on it restores it at the next step
     assert one(slave, Cmd.SET_CAL_PAGE, 0x01, 0, 1) == b"\xff"
     assert one(slave, Cmd.GET_CAL_PAGE, 0x01, 0) == bytes([0xFF, 0, 0, 1])

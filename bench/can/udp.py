@@ -126,7 +126,7 @@ def resolve_interface(spec: str | None, family: socket.AddressFamily) -> tuple[s
     raise can.CanInitializationError("an IPv6 group needs the interface by name (e.g. @eth0), not by address")
 
 
-def _proc_drops(sock: socket.socket) -> int | None:
+def socket_drops(sock: socket.socket) -> int | None:
     """The kernel's drop count for ``sock`` from /proc/net/udp[6] (Linux), None elsewhere."""
     try:
         inode = os.fstat(sock.fileno()).st_ino
@@ -282,7 +282,7 @@ class MulticastSockets:
         return data, sender, ts
 
     def kernel_drops(self) -> int:
-        proc = _proc_drops(self.rx) if self._rx is not None else None
+        proc = socket_drops(self.rx) if self._rx is not None else None
         return max(self.rxq_ovfl, proc or 0)
 
     def fileno(self) -> int:

@@ -52,6 +52,8 @@ class CanXcp:
         if msg.is_remote_frame or msg.is_error_frame or not msg.data:
             self.bad_frames += 1
             return
+        if not self.slave.take_budget():
+            return
         out = self.slave.handle(bytes(msg.data))
         if out:
             self.send_packets(out)
@@ -72,6 +74,7 @@ class CanXcp:
 
     def close(self) -> None:
         self.bridge.route(self.master_id, None)
+        self.slave.close_sessions()
 
     def stats(self) -> dict:
         return {"transport": "can", "master_id": f"0x{self.master_id:X}", "slave_id": f"0x{self.slave_id:X}",

@@ -14,6 +14,11 @@ resource bit, 0x01 for CAL/PAG; ``seed`` the slave's random seed). Name one on t
 
 Plug-ins are callable as ``plugin(resource, seed)``, which is the signature pyxcp's
 ``General.seed_n_key_function`` expects, so the same object unlocks from a pyxcp master.
+
+A plug-in is tried when the run starts (:func:`check_plugin`): called with test seeds of the
+lengths the slave sends (8 bytes on UDP, 6 on CAN), it must return bytes of 1..255 (the
+most one UNLOCK sequence carries); anything else (an exception, another type, an empty or too
+long key, e.g. ``os:getcwd``) is a ConfigError before anything is written.
 """
 
 from __future__ import annotations
@@ -47,8 +52,8 @@ class _FunctionKey:
         self.fn = fn
         self.__name__ = getattr(fn, "__name__", "key")
 
-    def key(self, resource: int, seed: bytes) -> bytes:
-        return bytes(self.fn(resource, seed))
+    def key(self, resource: int, seed: bytes):
+        return self.fn(resource, seed)
 
     def __call__(self, resource: int, seed: bytes) -> bytes:
         return self.key(resource, seed)
@@ -66,9 +71,35 @@ def load_plugin(spec: str) -> Any:
     except (ImportError, AttributeError) as e:
         raise ConfigError(f"--xcp-key {spec!r}: cannot load {rest!r} from module {kind!r} ({e})") from None
     if isinstance(obj, type):
-        obj = obj()
+        try:
+            obj = obj()
+        except Exception as e:  # noqa: BLE001 - a plug-in's own failure, named
+            raise ConfigError(f"--xcp-key {spec!r}: {rest}() failed: {type(e).__name__}: {e}") from None
     if hasattr(obj, "key") and callable(obj.key):
-        return obj
+        return check_plugin(obj, spec)
     if callable(obj):
-        return _FunctionKey(obj)
+        return check_plugin(_FunctionKey(obj), spec)
     raise ConfigError(f"--xcp-key {spec!r}: {rest!r} has no key(resource, seed) method and is not callable")
+
+
+TEST_SEED_LENGTHS = (8, 6)  # the seeds the slave sends: UDP (8 bytes), CAN (MAX_CTO 8 - 2)
+MAX_KEY_BYTES = 255
+
+
+def check_plugin(plugin: Any, spec: str) -> Any:
+    """``plugin`` when its ``key(0x01, seed)`` returns 1..255 bytes for test seeds of the slave's
+    lengths; ConfigError naming what it returned otherwise."""
+    for n in TEST_SEED_LENGTHS:
+        seed = bytes(range(1, n + 1))
+        try:
+            key = plugin.key(0x01, seed)
+        except Exception as e:  # noqa: BLE001 - a plug-in's own failure, named
+            raise ConfigError(f"--xcp-key {spec!r}: key(0x01, <{n}-byte seed>) failed: {type(e).__name__}: {e}; a "
+                              "plug-in takes (resource: int, seed: bytes) and returns the key as bytes") from None
+        if not isinstance(key, (bytes, bytearray, memoryview)):
+            raise ConfigError(f"--xcp-key {spec!r}: key(0x01, <{n}-byte seed>) returned {type(key).__name__} "
+                              f"{key!r:.60}, not bytes; a plug-in returns the key as bytes")
+        if not 1 <= len(key) <= MAX_KEY_BYTES:
+            raise ConfigError(f"--xcp-key {spec!r}: key(0x01, <{n}-byte seed>) returned {len(key)} bytes; a key has "
+                              f"1..{MAX_KEY_BYTES} bytes (UNLOCK's length is one byte)")
+    return plugin

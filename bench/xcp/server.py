@@ -16,8 +16,8 @@ from bench.xcp.transport import CAN_MAX, UDP_MAX_CTO, UDP_MAX_DTO, UdpXcp, parse
 
 class XcpServer:
     def __init__(self, bench, spec: str, *, dt_s: float, log_rate_Hz: float, bridge=None, seed_key=None,
-                 a2l_name: str = "bench") -> None:
-        self.kind, host, port = parse_spec(spec)
+                 a2l_name: str = "bench", allow_remote: bool = False) -> None:
+        self.kind, host, port = parse_spec(spec, allow_remote)
         self.spec = spec
         if self.kind == "can":
             if bridge is None:

@@ -13,6 +13,23 @@ command gets ERR_CMD_UNKNOWN, a short one ERR_CMD_SYNTAX, and so on as the stand
 error packet is counted by its code (``stats()``). Before CONNECT the slave answers nothing (the
 standard's disconnected state; counted as ``ignored_disconnected``).
 
+Sessions belong to their master: the CONNECT that opens a session binds it to the packet's source
+(``handle(cto, source)``: the UDP address and port of the master's socket); while it lasts, a
+packet from any other source has no effect and is answered ERR_ACCESS_DENIED (counted by source in
+``foreign_packets``) -- its DISCONNECT does not end the master's session, its DOWNLOAD writes
+nothing, an UNLOCK the master earned is the master's only. Every session is recorded in
+``sessions`` (who, from when to when, how it ended, what it unlocked) and every calibration change
+names its master (``by``). XCP on CAN has no sender address: there the seed & key is what protects
+calibration. A master that vanished without DISCONNECT keeps the session until the run ends.
+
+Input budget: the transports hand at most ``commands_per_step`` command packets
+(``COMMANDS_PER_S`` per simulated second, at least one per step) to the slave between two loop
+steps (:meth:`XcpSlave.take_budget`); UDP waits for the next step before it reads more (the
+kernel's receive buffer takes the rest, and drops what does not fit), CAN drops the frames
+beyond the budget; dropped packets are not answered and are counted in ``dropped_budget``. Every buffer is bounded: the UNLOCK key buffer (at most 255 bytes, reset when
+a packet is not the continuation the last one announced), the staged bytes (one slot per
+characteristic), the list of sessions.
+
 Calibration: a DOWNLOAD into the working page is range-checked for every characteristic it
 touches (ERR_OUT_OF_RANGE and nothing written when one is outside its range), answered, and applied
 to the bench by the loop at the end of the current step, so the next physics step uses it; each
@@ -22,7 +39,14 @@ COPY_CAL_PAGE of it onto the working page) applies its values the same way.
 
 DAQ: dynamic lists; event channels are the loop's task rates (``events``: name, period); ODT
 packets are absolute-ODT-number PIDs, the first ODT of a list with a 4-byte time stamp (1 us
-ticks of simulated time: the bench's clock) when its mode asks for one.
+ticks of simulated time: the bench's clock) when its mode asks for one. An ODT entry may read
+only memory whose extent never changes during the run (``DAQ_READABLE``: the measurements, the
+calibration page, the EPK; not the info region that GET_ID re-points), checked at WRITE_DAQ and
+again at START_STOP_DAQ_LIST, so sampling on the loop's thread never fails; a list that still
+could not be sampled is stopped and named in ``daq_errors`` (the run goes on). The ODT packets
+of all running lists are limited to ``max_odt_per_s`` per simulated second (``MAX_ODT_PER_S``
+on UDP, ``MAX_ODT_PER_S_CAN`` on CAN): a start that would exceed it is refused with
+ERR_MEMORY_OVERFLOW.
 """
 
 from __future__ import annotations
@@ -41,6 +65,7 @@ from bench.xcp import memory
 from bench.xcp.calibration import Characteristic, OutOfRange, characteristics
 from bench.xcp.memory import (CALIBRATION_BASE, EPK_ADDRESS, INFO_BASE, INFO_SIZE, SLOT, MeasurementImage, Region,
                               pack_value, unpack_value)
+from bench.xcp.seedkey import check_plugin
 from bench.xcp.protocol import (PID_ERR, TS_UNIT_1US, Cmd, Err, Resource, XcpError, err, need, res, time_cycle,
                                 u16, u32)
 
@@ -50,6 +75,12 @@ MAX_ODT_ENTRY_SIZE = 8  # bytes per ODT entry (a float64)
 MAX_ENTRIES = 4096  # ODT entries over all DAQ lists (ERR_MEMORY_OVERFLOW beyond)
 MAX_DAQ = 64
 MAX_ODT_PER_DAQ = 252
+MAX_KEY = 255  # bytes of an UNLOCK key (its "remaining" is one byte)
+COMMANDS_PER_S = 8000  # command packets handled per simulated second (per step: at least 1)
+MAX_ODT_PER_S = 20_000  # ODT packets per simulated second, all running DAQ lists (UDP; 20 per 1 ms step)
+MAX_ODT_PER_S_CAN = 4_000  # on CAN (one frame each; a 500 kbit/s bus carries about 4,000 8-byte frames/s)
+MAX_SESSIONS_KEPT = 100  # sessions recorded in stats() (the rest counted)
+MAX_FOREIGN_SOURCES = 16  # sources named in foreign_packets (the rest under "other")
 XCP_DRIVER_VERSION = 0x10
 DAQ_TIMESTAMP = 0x10  # SET_DAQ_LIST_MODE bits
 DAQ_PID_OFF = 0x20
@@ -98,7 +129,7 @@ class XcpSlave:
 
     def __init__(self, bench, *, dt_s: float, log_rate_Hz: float = 20.0, max_cto: int = 255, max_dto: int = 1024,
                  a2l_name: str = "bench", seed_key=None, events: tuple[EventChannel, ...] | None = None,
-                 transport: str = "UDP") -> None:
+                 transport: str = "UDP", max_odt_per_s: float | None = None) -> None:
         self.bench = bench
         self.dt_s = float(dt_s)
         self.max_cto, self.max_dto = int(max_cto), int(max_dto)
@@ -112,7 +143,8 @@ class XcpSlave:
         self.pages = [bytearray(ref), bytes(ref)]  # 0 working (RAM), 1 reference (start values)
         self.ecu_page = 0
         self.xcp_page = 0
-        self.seed_key = seed_key
+        self.seed_key = check_plugin(seed_key, getattr(seed_key, "__name__", repr(seed_key))) if seed_key is not None \
+            else None
         self.lock = threading.RLock()
         self.send_dto: Callable[[list[bytes]], int] | None = None  # set by the transport; returns packets lost
         self.a2l: Callable[[], str] | None = None  # the A2L text for GET_ID type 4 (set by XcpServer)
@@ -137,6 +169,19 @@ class XcpSlave:
         self.odts_sent = 0
         self.odts_lost = 0
         self.ignored_disconnected = 0
+        self.master = None  # the source the session is bound to (transport's address; None: in-process)
+        self.sessions: list[dict] = []  # who connected, when, how it ended (MAX_SESSIONS_KEPT kept)
+        self.sessions_total = 0
+        self.foreign_packets: Counter = Counter()  # packets from a source other than the master, by source
+        self._key_buf = b""
+        self._key_left = 0  # key bytes the last partial UNLOCK announced
+        self.commands_per_step = max(1, round(COMMANDS_PER_S * self.dt_s))
+        self._budget = self.commands_per_step
+        self.dropped_budget = 0
+        self.step_event = threading.Event()  # set by every loop step (the transport waits on it when over budget)
+        self.max_odt_per_s = float(max_odt_per_s if max_odt_per_s is not None
+                                   else MAX_ODT_PER_S_CAN if transport == "CAN" else MAX_ODT_PER_S)
+        self.daq_errors: list[str] = []
 
     # ------------------------------------------------------------------ loop side
     def on_step(self, t_s: float, values=None) -> None:
@@ -145,6 +190,8 @@ class XcpSlave:
         with self.lock:
             self.t_s = float(t_s)
             self.steps += 1
+            self._budget = self.commands_per_step
+            self.step_event.set()
             if self._pending:
                 self._apply_pending()
             self.image.update(values)
@@ -160,7 +207,12 @@ class XcpSlave:
                     if d.running and d.event == e:
                         d.count += 1
                         if d.count % d.prescaler == 0:
-                            self._sample(d, ts, packets)
+                            try:
+                                self._sample(d, ts, packets)
+                            except XcpError as exc:  # (not expected: entries are checked at WRITE_DAQ and START)
+                                d.running = d.selected = False
+                                self.daq_errors.append(f"t = {self.t_s:.4f} s DAQ list {self.daq.index(d)} stopped: {exc}")
+                                log.warning("XCP %s", self.daq_errors[-1])
         if packets and self.send_dto is not None:
             lost = self.send_dto(packets)
             self.odts_sent += len(packets) - lost
@@ -177,9 +229,9 @@ class XcpSlave:
                 out.append(bytes([d.first_pid + j]) + data)
 
     def _apply_pending(self) -> None:
-        by = {c.name: c for c in self.chars}
-        for name, value, how in self._pending:
-            c = by[name]
+        chars = {c.name: c for c in self.chars}
+        for name, value, how, by in self._pending:
+            c = chars[name]
             old = c.get(self.bench)
             if old == value:
                 continue
@@ -189,13 +241,16 @@ class XcpSlave:
                 self.apply_errors.append(f"t = {self.t_s:.4f} s {name} = {value!r}: {type(e).__name__}: {e}")
                 log.warning("calibration %s = %r not applied: %s", name, value, e)
                 continue
-            self.calibration_log.append({"t_s": self.t_s, "name": name, "old": old, "new": value, "how": how})
+            self.calibration_log.append({"t_s": self.t_s, "name": name, "old": old, "new": value, "how": how,
+                                         "by": by})
             log.info("calibration %s: %r -> %r at t = %.4f s (%s)", name, old, value, self.t_s, how)
         self._pending.clear()
 
     # ------------------------------------------------------------------ command side
-    def handle(self, cto: bytes) -> list[bytes]:
-        """The response packets to one command packet (none in the disconnected state)."""
+    def handle(self, cto: bytes, source=None) -> list[bytes]:
+        """The response packets to one command packet from ``source`` (the transport's address of
+        the sender; None in-process): none in the disconnected state, ERR_ACCESS_DENIED for a
+        source other than the session's master. (The transports call :meth:`take_budget` first.)"""
         if not cto:
             return []
         code = cto[0]
@@ -203,6 +258,9 @@ class XcpSlave:
             if not self.connected and code != Cmd.CONNECT:
                 self.ignored_disconnected += 1
                 return []
+            if self.connected and source != self.master:
+                self._foreign(source, code)
+                return [err(Err.ACCESS_DENIED)]
             try:
                 name = Cmd(code).name
             except ValueError:
@@ -212,7 +270,7 @@ class XcpSlave:
                 fn = getattr(self, f"_cmd_{name.lower()}", None)
                 if fn is None:
                     raise XcpError(Err.CMD_UNKNOWN, name)
-                out = fn(cto)
+                out = fn(cto, source) if code == Cmd.CONNECT else fn(cto)
                 return out if isinstance(out, list) else [out]
             except XcpError as e:
                 if e.code != Err.CMD_SYNCH:
@@ -228,6 +286,55 @@ class XcpSlave:
                 log.warning("XCP %s: %s: %s", name, type(e).__name__, e)
                 return [err(Err.GENERIC)]
 
+    def _who(self, source) -> str:
+        if isinstance(source, tuple) and len(source) >= 2:
+            return f"{self.transport_name} {source[0]}:{source[1]}"
+        return f"{self.transport_name} master" if source is None else f"{self.transport_name} {source}"
+
+    def _foreign(self, source, code: int) -> None:
+        who = self._who(source)
+        if who not in self.foreign_packets and len(self.foreign_packets) >= MAX_FOREIGN_SOURCES:
+            who = "other sources"
+        self.foreign_packets[who] += 1
+        if self.foreign_packets[who] == 1:
+            log.warning("XCP: packet 0x%02X from %s refused (ERR_ACCESS_DENIED): the session belongs to %s", code, who,
+                        self._who(self.master))
+
+    def _end_session(self, how: str) -> None:
+        if self.connected and self.sessions and self.sessions[-1]["disconnected_t_s"] is None:
+            self.sessions[-1].update(disconnected_t_s=self.t_s, ended=how)
+        self.connected = False
+        self.master = None
+        self._stop_all()
+        self._staged = {}
+        self._seed = None
+        self._key_buf, self._key_left = b"", 0
+
+    def close_sessions(self) -> None:
+        """The run ends: a session still open is recorded as ended by it."""
+        with self.lock:
+            if self.connected:
+                self._end_session("run end")
+
+    def take_budget(self) -> bool:
+        """One packet of this step's input budget; False (counted in ``dropped_budget``: the
+        transport drops the packet unanswered) when it is spent."""
+        with self.lock:
+            if self._budget <= 0:
+                self.dropped_budget += 1
+                return False
+            self._budget -= 1
+            return True
+
+    def wait_for_budget(self, timeout_s: float) -> None:
+        """On the transport's thread: when this step's budget is spent, wait for the next step (at
+        most ``timeout_s``: the loop may have ended), so what is not read stays in the kernel."""
+        if self._budget <= 0:
+            self.step_event.clear()
+            if self._budget <= 0 and not self.step_event.wait(timeout_s):
+                with self.lock:
+                    self._budget = self.commands_per_step
+
     def characteristic_address(self, name: str) -> int:
         """The calibration address of a characteristic (as the A2L gives it)."""
         return CALIBRATION_BASE + SLOT * [c.name for c in self.chars].index(name)
@@ -235,25 +342,36 @@ class XcpSlave:
     def stats(self) -> dict:
         return {"commands": dict(self.counts), "errors": dict(self.errors), "odts_sent": self.odts_sent,
                 "odts_lost": self.odts_lost, "ignored_disconnected": self.ignored_disconnected,
-                "calibrations": len(self.calibration_log), "apply_errors": list(self.apply_errors)}
+                "calibrations": len(self.calibration_log), "apply_errors": list(self.apply_errors),
+                "sessions": [dict(x) for x in self.sessions], "sessions_total": self.sessions_total,
+                "foreign_packets": dict(self.foreign_packets), "dropped_budget": self.dropped_budget,
+                "commands_per_step": self.commands_per_step, "max_odt_per_s": self.max_odt_per_s,
+                "daq_errors": list(self.daq_errors)}
+
+    def input_stats(self) -> dict:
+        """For the loop's overload state: command packets handled and dropped (over the budget)."""
+        return {"handled": sum(self.counts.values()), "dropped": self.dropped_budget,
+                "budget_per_step": self.commands_per_step}
 
     # ---- standard commands
-    def _cmd_connect(self, p: bytes) -> bytes:
+    def _cmd_connect(self, p: bytes, source=None) -> bytes:
         need(p, 2)
         if p[1] not in (0, 1):
             raise XcpError(Err.MODE_NOT_VALID)
         if not self.connected:
             self.protected = Resource.CAL_PAG if self.seed_key is not None else 0
+            self.master = source
+            self.sessions_total += 1
+            if len(self.sessions) < MAX_SESSIONS_KEPT:
+                self.sessions.append({"master": self._who(source), "connected_t_s": self.t_s,
+                                      "disconnected_t_s": None, "ended": None, "unlocked": []})
         self.connected = True
         resource = Resource.CAL_PAG | Resource.DAQ
         comm_basic = 0x80  # Intel byte order, byte granularity, no slave block mode, GET_COMM_MODE_INFO
         return res(resource, comm_basic, self.max_cto, u16(self.max_dto), 0x01, 0x01)
 
     def _cmd_disconnect(self, p: bytes) -> bytes:
-        self._stop_all()
-        self._staged = {}
-        self.connected = False
-        self._seed = None
+        self._end_session("DISCONNECT")
         return res()
 
     def _cmd_get_status(self, p: bytes) -> bytes:
@@ -292,6 +410,7 @@ class XcpSlave:
             raise XcpError(Err.OUT_OF_RANGE, "GET_SEED remaining part: the seed fits one packet")
         if resource not in (r.value for r in Resource):
             raise XcpError(Err.OUT_OF_RANGE, f"resource 0x{resource:02X}")
+        self._key_buf, self._key_left = b"", 0
         if not self.protected & resource:
             self._seed = None
             return res(0)
@@ -300,23 +419,33 @@ class XcpSlave:
         return res(len(seed), seed)
 
     def _cmd_unlock(self, p: bytes) -> bytes:
+        """The key in one or more packets: the first one's ``remaining`` is the key's length, each
+        next one's what the previous left; anything else starts over (GET_SEED again)."""
         need(p, 2)
         if self._seed is None:
             raise XcpError(Err.SEQUENCE, "UNLOCK without GET_SEED")
         resource, seed = self._seed
         remaining = p[1]
-        part = p[2:2 + min(remaining, self.max_cto - 2)]
-        buf = getattr(self, "_key_buf", b"") + part
+        part = bytes(p[2:2 + min(remaining, self.max_cto - 2)])
+        if remaining == 0 or (self._key_buf and remaining != self._key_left):
+            expected = self._key_left
+            self._key_buf, self._key_left, self._seed = b"", 0, None
+            raise XcpError(Err.SEQUENCE, f"UNLOCK announces {remaining} key bytes, {expected or '1..255'} expected; "
+                                         "GET_SEED again")
+        if len(part) < min(remaining, self.max_cto - 2):
+            raise XcpError(Err.CMD_SYNTAX, f"UNLOCK: {len(part)} key bytes in a packet that announces {remaining}")
+        buf = self._key_buf + part  # at most MAX_KEY bytes: remaining is one byte and only decreases
         if remaining > len(part):
-            self._key_buf = buf
+            self._key_buf, self._key_left = buf, remaining - len(part)
             return res(int(self.protected))
-        self._key_buf = b""
+        self._key_buf, self._key_left = b"", 0
         self._seed = None
-        if bytes(buf) != bytes(self.seed_key.key(resource, seed)):
-            self.connected = False  # a wrong key ends the session (the standard)
-            self._stop_all()
+        if buf != bytes(self.seed_key.key(resource, seed)):
+            self._end_session("wrong key")  # a wrong key ends the session (the standard)
             raise XcpError(Err.ACCESS_LOCKED, "wrong key")
         self.protected &= ~resource
+        if self.sessions and self.sessions[-1]["disconnected_t_s"] is None:
+            self.sessions[-1]["unlocked"].append(Resource(resource).name)
         return res(int(self.protected))
 
     def _cmd_set_mta(self, p: bytes) -> bytes:
@@ -339,6 +468,16 @@ class XcpSlave:
             off = address - INFO_BASE
             return self.info[off:off + n]
         raise XcpError(Err.ACCESS_DENIED, f"0x{address:08X}+{n}: no readable memory there")
+
+    def _daq_readable(self, address: int, n: int) -> None:
+        """ERR_ACCESS_DENIED unless ``address``..+n lies in memory whose extent never changes during
+        the run (what DAQ may sample on the loop's thread): the measurements, the calibration
+        page, the EPK."""
+        if (self.image.offset(address, n) is None and not self.cal_region.holds(address, n)
+                and not (EPK_ADDRESS <= address and address + n <= EPK_ADDRESS + len(self._epk))):
+            self._read(address, n)  # nothing there at all: its own message
+            raise XcpError(Err.ACCESS_DENIED, f"0x{address:08X}+{n}: DAQ samples measurements, characteristics and "
+                                              "the EPK only (this memory changes with GET_ID / GET_DAQ_EVENT_INFO)")
 
     def _cmd_upload(self, p: bytes) -> bytes:
         need(p, 2)
@@ -395,7 +534,7 @@ class XcpSlave:
             self.pages[0][i * SLOT:(i + 1) * SLOT] = pack_value(c.kind, v)
             del staged[i]
             if self.ecu_page == 0:
-                self._pending.append((c.name, v, how))
+                self._pending.append((c.name, v, how, self._who(self.master)))
         self._staged = staged
 
     def _cmd_download(self, p: bytes) -> bytes:
@@ -431,7 +570,7 @@ class XcpSlave:
         src = self.pages[self.ecu_page]
         for i, c in enumerate(self.chars):
             v = unpack_value(c.kind, src[i * SLOT:(i + 1) * SLOT])
-            self._pending.append((c.name, v, how))
+            self._pending.append((c.name, v, how, self._who(self.master)))
 
     def _cmd_get_pag_processor_info(self, p: bytes) -> bytes:
         return res(1, 0)  # one segment, no FREEZE
@@ -533,10 +672,11 @@ class XcpSlave:
         j, n = p[4], p[5]
         if j >= len(d.odts):
             raise XcpError(Err.OUT_OF_RANGE, f"ODT {j} of {len(d.odts)}")
-        if self._entries + n > MAX_ENTRIES:
-            raise XcpError(Err.MEMORY_OVERFLOW, f"{self._entries + n} ODT entries (at most {MAX_ENTRIES})")
+        total = self._entries - len(d.odts[j]) + n  # (a second ALLOC_ODT_ENTRY of this ODT replaces its entries)
+        if total > MAX_ENTRIES:
+            raise XcpError(Err.MEMORY_OVERFLOW, f"{total} ODT entries (at most {MAX_ENTRIES} over all DAQ lists)")
         d.odts[j] = [(0, 0)] * n
-        self._entries += n
+        self._entries = total
         self._alloc_state = 3
         return res()
 
@@ -566,7 +706,7 @@ class XcpSlave:
         d = self.daq[i]
         if k >= len(d.odts[j]):
             raise XcpError(Err.OUT_OF_RANGE, "past the last entry of the ODT")
-        self._read(address, size)  # ERR_ACCESS_DENIED where there is nothing to read
+        self._daq_readable(address, size)  # ERR_ACCESS_DENIED where DAQ cannot sample for the whole run
         room = self.max_dto - 1  # (ODT 0 of a time-stamped list is checked at the start: 4 bytes less)
         used = sum(n for _, n in d.odts[j][:k]) + sum(n for _, n in d.odts[j][k + 1:])
         if used + size > room:
@@ -599,6 +739,8 @@ class XcpSlave:
         for j, odt in enumerate(d.odts):
             if not odt or any(n == 0 for _, n in odt):
                 raise XcpError(Err.DAQ_CONFIG, f"ODT {j} has entries not written")
+            for a, n in odt:
+                self._daq_readable(a, n)
             size = sum(n for _, n in odt) + 1 + (4 if j == 0 and d.mode & DAQ_TIMESTAMP else 0)
             if size > self.max_dto:
                 raise XcpError(Err.DAQ_CONFIG, f"ODT {j} needs {size} bytes with its PID and time stamp "
@@ -608,6 +750,19 @@ class XcpSlave:
                 d.gather[j] = np.concatenate([np.arange(o, o + n) for o, (_, n) in zip(offsets, odt)]).astype(np.intp)
             else:
                 d.gather[j] = None
+
+    def _odt_rate(self, d: DaqList) -> float:
+        """ODT packets per simulated second that ``d`` sends while it runs."""
+        return len(d.odts) / (self.events[d.event].period_s * d.prescaler)
+
+    def _check_output(self, starting: list[DaqList]) -> None:
+        """ERR_MEMORY_OVERFLOW when the running lists and ``starting`` would send more than
+        ``max_odt_per_s`` ODT packets per simulated second."""
+        lists = [x for x in self.daq if x.running and x not in starting] + starting
+        rate = sum(self._odt_rate(x) for x in lists)
+        if rate > self.max_odt_per_s * (1 + 1e-9):
+            raise XcpError(Err.MEMORY_OVERFLOW, f"{len(lists)} running DAQ lists would send {rate:,.0f} ODT packets/s "
+                                                f"(at most {self.max_odt_per_s:,.0f} per simulated second)")
 
     def _cmd_start_stop_daq_list(self, p: bytes) -> bytes:
         need(p, 4)
@@ -619,6 +774,8 @@ class XcpSlave:
             if d.event == 0xFFFF or not d.odts:
                 raise XcpError(Err.DAQ_CONFIG, "DAQ list without event channel or ODTs")
             self._compile(d)
+        if mode == 1:
+            self._check_output([d])
         if mode == 0:
             d.running = False
         elif mode == 1:
@@ -634,6 +791,8 @@ class XcpSlave:
         if mode == 0:
             self._stop_all()
         elif mode in (1, 2):
+            if mode == 1:
+                self._check_output([d for d in self.daq if d.selected])
             for d in self.daq:
                 if d.selected:
                     d.running, d.count = mode == 1, 0

@@ -2,8 +2,14 @@
 
 UDP (ASAM XCP on Ethernet): every packet carries a 4-byte header, LEN (WORD, the packet's
 length) and CTR (WORD, the sender's counter); one datagram may hold several packets. The slave
-binds to 127.0.0.1 by default (SPEC 14: loopback unless another address is asked for) and answers,
-and sends its DAQ packets to, the address the last CONNECT came from. MAX_CTO 255, MAX_DTO 1024.
+binds to 127.0.0.1 by default (SPEC 14: loopback unless another address is asked for; another
+address needs ``allow_remote``, ``--xcp-allow-remote``, and is warned about) and answers each
+packet to its sender; the session, and the DAQ packets, belong to the address and port the
+session's CONNECT came from (:class:`bench.xcp.slave.XcpSlave`). MAX_CTO 255, MAX_DTO 1024. A
+datagram that does not split into whole packets counts once in ``bad_frames`` (its whole packets
+before the damage are handled). When the slave's per-step budget is spent the thread waits for
+the next step before it reads on: a flood stays in the kernel's receive buffer, which drops
+what does not fit (``kernel_drops``).
 
 CAN (ASAM XCP on CAN): one packet per frame, the master's commands on one identifier and the
 slave's responses, events and DAQ packets on another (both in the bench's DBC as ``XCP_Master``
@@ -15,11 +21,13 @@ path, and the slave's frames go out through the same python-can bus.
 from __future__ import annotations
 
 import errno
+import ipaddress
 import logging
 import socket
 import struct
 import threading
 
+from bench.can.udp import socket_drops
 from bench.config import ConfigError
 
 log = logging.getLogger("bench.xcp")
@@ -30,8 +38,17 @@ UDP_MAX_DTO = 1024
 CAN_MAX = 8
 
 
-def parse_spec(spec: str) -> tuple[str, str, int]:
-    """``--xcp udp[:PORT]``, ``udp:HOST:PORT`` or ``can`` -> (kind, host, port)."""
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or a name) is this host's loopback (127.0.0.0/8, ::1, localhost)."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host.lower() == "localhost"
+
+
+def parse_spec(spec: str, allow_remote: bool = False) -> tuple[str, str, int]:
+    """``--xcp udp[:PORT]``, ``udp:HOST:PORT`` or ``can`` -> (kind, host, port). A HOST other
+    than loopback is a ConfigError unless ``allow_remote`` (``--xcp-allow-remote``)."""
     parts = spec.split(":")
     kind = parts[0].strip().lower()
     if kind == "can":
@@ -51,6 +68,10 @@ def parse_spec(spec: str) -> tuple[str, str, int]:
         raise ConfigError(f"--xcp {spec!r}: port {port!r} is not a number (1..65535, 0: any free port)") from None
     if not 0 <= port <= 65535:
         raise ConfigError(f"--xcp {spec!r}: port {port} outside 0..65535")
+    if not is_loopback(host) and not allow_remote:
+        raise ConfigError(f"--xcp {spec!r}: {host} is not the loopback address, so other hosts could measure and "
+                          "calibrate this bench; give --xcp-allow-remote to bind there anyway (on a test-cell "
+                          "network you trust), or use udp:PORT (127.0.0.1)")
     return "udp", host, port
 
 
@@ -58,6 +79,7 @@ class UdpXcp:
     """The slave on a UDP socket, served by a daemon thread."""
 
     def __init__(self, slave, host: str = "127.0.0.1", port: int = DEFAULT_UDP_PORT) -> None:
+        # (a host other than loopback was allowed by parse_spec: --xcp-allow-remote)
         self.slave = slave
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -68,13 +90,16 @@ class UdpXcp:
         self.sock.settimeout(0.1)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
         self.address = self.sock.getsockname()
-        self.peer = None
+        if not is_loopback(self.address[0]):
+            log.warning("XCP slave on udp %s:%d, not loopback: every host that reaches it can connect (the session "
+                        "is bound to the first master; use --xcp-key to lock calibration)", *self.address[:2])
         self.ctr = 0
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="xcp-udp", daemon=True)
         self.datagrams_in = 0
         self.bad_frames = 0
+        self._final_drops: int | None = 0
         slave.send_dto = self.send_packets
 
     def start(self) -> None:
@@ -84,8 +109,14 @@ class UdpXcp:
         self.ctr = (self.ctr + 1) & 0xFFFF
         return struct.pack("<HH", len(packet), self.ctr) + packet
 
+    @property
+    def peer(self):
+        """The session's master (DAQ packets go there), None while no master is connected."""
+        return self.slave.master if self.slave.connected else None
+
     def send_packets(self, packets: list[bytes], peer=None) -> int:
-        """Send packets to the master (several per datagram up to MAX_DTO); returns how many were lost."""
+        """Send packets to ``peer`` (default: the master), several per datagram up to MAX_DTO;
+        returns how many were lost."""
         peer = peer or self.peer
         if peer is None:
             return len(packets)
@@ -114,6 +145,7 @@ class UdpXcp:
 
     def _serve(self) -> None:
         while not self._stop.is_set():
+            self.slave.wait_for_budget(0.05)
             try:
                 data, peer = self.sock.recvfrom(65535)
             except socket.timeout:
@@ -126,25 +158,27 @@ class UdpXcp:
             off = 0
             while off + 4 <= len(data):
                 length, _ctr = struct.unpack_from("<HH", data, off)
+                if length == 0 or off + 4 + length > len(data):
+                    break
                 packet = data[off + 4:off + 4 + length]
                 off += 4 + length
-                if length == 0 or len(packet) < length:
-                    self.bad_frames += 1
-                    break
-                if packet[0] == 0xFF:  # CONNECT: this master gets the answers and the DAQ packets
-                    self.peer = peer
-                out = self.slave.handle(packet)
+                if not self.slave.take_budget():
+                    continue
+                out = self.slave.handle(packet, peer)
                 if out:
                     self.send_packets(out, peer)
-            if off != len(data):
+            if off != len(data):  # a damaged datagram, counted once
                 self.bad_frames += 1
 
     def close(self) -> None:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(1.0)
+        self._final_drops = socket_drops(self.sock) if self.sock.fileno() >= 0 else self._final_drops
+        self.slave.close_sessions()
         self.sock.close()
 
     def stats(self) -> dict:
+        drops = socket_drops(self.sock) if self.sock.fileno() >= 0 else self._final_drops
         return {"transport": "udp", "address": f"{self.address[0]}:{self.address[1]}", "datagrams_in": self.datagrams_in,
-                "bad_frames": self.bad_frames}
+                "bad_frames": self.bad_frames, "kernel_drops": drops or 0}
