@@ -29,8 +29,19 @@ Pacing, one code path for every speed (``_Pacer.wait`` is the only difference):
   ``time.perf_counter_ns`` (monotonic) up to it;
 * jitter = actual step start - deadline (>= 0, since the loop never starts early);
 * **overrun**: a step whose start is more than one full period (``dt_s / speed``) after
-  its deadline, i.e. jitter > period. A late loop does not skip steps (simulated time is
-  never lost); it runs them back to back until it has caught up with its deadlines.
+  its deadline, i.e. jitter > period. A late loop never skips steps (simulated time is never
+  lost); what it does about the lost wall time is its **catch-up policy** (``catch_up``):
+  ``burst`` (default) runs the late steps back to back until it has caught up with its
+  deadlines; ``skip`` moves every later deadline by the overrun's lateness, so the loop is on
+  time again at once and simulated time lags wall time by the skipped seconds from then on.
+* **overload state** (``LoopResult.overload``, run.json's ``loop.overload``): overruns, late
+  spells (runs of consecutive overruns), the longest stall (the largest lateness), the policy
+  and what it did (seconds skipped, or the steps run back to back to catch up), how late the
+  loop was at its end, and what each input source (``inputs``: objects with
+  ``input_stats()``, e.g. the CAN bridge and the XCP slave) handled and dropped over its
+  per-step budget. A completed run with overruns or dropped input says so in its ``reason``
+  ("overloaded: ..."); a late spell whose stall exceeded ``STALL_WARN_S`` is logged when it
+  ends (at most once a second).
 * ``speed="fast"``: no clock is read, jitter and overruns are 0, so fast runs are
   deterministic (no clock value ever enters the signals);
 * while pacing, the GIL switch interval is cut to 0.1 ms (a sink thread holding the GIL
@@ -49,6 +60,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import logging
 import math
 import queue
 import signal as _signal
@@ -76,14 +88,26 @@ __all__ = [
     "RunInfo",
 ]
 
+_log = logging.getLogger("bench.loop")
+
 SPIN_NS = 300_000  # spin (busy-wait) for the last 0.3 ms before a deadline
 MAX_SEGMENT = 100  # steps between stop_event checks when no task falls due sooner
 BLOCK_SEGMENT = 1000  # the same with a block task (its samples do not end a segment)
 SWITCH_INTERVAL_S = 1e-4  # GIL switch interval while pacing (see RealTimeLoop.run)
+CATCH_UP = ("burst", "skip")  # what a late paced loop does (module docstring)
+STALL_WARN_S = 0.05  # a late spell that stalled this long is logged when it ends
 
 
 # a paced run's speed factor: slower than 1/1000 or faster than 1000x real time is not pacing (use fast)
 SPEED_FACTOR_MIN, SPEED_FACTOR_MAX = 1e-3, 1e3
+
+
+def check_catch_up(catch_up: object) -> str:
+    """``catch_up`` when it is a policy of CATCH_UP; ConfigError naming them otherwise."""
+    if catch_up not in CATCH_UP:
+        raise ConfigError(f"catch-up policy {catch_up!r}: use one of {', '.join(CATCH_UP)} (burst: run the late steps "
+                          "back to back; skip: move the later deadlines, simulated time lags wall time)")
+    return catch_up  # type: ignore[return-value]
 
 
 def _exact(x: float) -> Fraction:
@@ -137,6 +161,7 @@ class LoopResult:
     task_calls: dict[str, int] = field(default_factory=dict)
     exception: BaseException | None = field(default=None, repr=False)
     traceback: str | None = field(default=None, repr=False)
+    overload: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-able statistics (for ``run.json``'s ``loop`` entry)."""
@@ -152,6 +177,7 @@ class LoopResult:
             "wall_time_s": self.wall_time_s,
             "speed": self.speed,
             "task_calls": dict(self.task_calls),
+            "overload": dict(self.overload),
         }
 
     def raise_if_failed(self) -> None:
@@ -166,12 +192,15 @@ class _Pacer:
     ``overruns``; in fast mode it returns 0 and records nothing.
     """
 
-    def __init__(self, dt_s: float, factor: float | None, clock_ns: Callable[[], int] = time.perf_counter_ns):
+    def __init__(self, dt_s: float, factor: float | None, clock_ns: Callable[[], int] = time.perf_counter_ns,
+                 catch_up: str = "burst"):
         self.factor = factor
         self.clock_ns = clock_ns
         self.start_ns = 0
         self.overruns = 0
         self.jitters = array("q")
+        self.skip = check_catch_up(catch_up) == "skip"
+        self.reset_overload()
         self.period_ns = math.inf
         if factor is not None:
             period = _exact(dt_s) * 10**9 / _exact(factor)  # wall ns per step, exact
@@ -179,6 +208,14 @@ class _Pacer:
             self.period_ns = period.numerator / period.denominator
         else:
             self.wait = self._fast_wait  # type: ignore[method-assign]
+
+    def reset_overload(self) -> None:
+        self.spells = 0  # late spells (runs of consecutive overruns)
+        self.late_since = -1  # the step that began the current late spell (-1: on time)
+        self.spell_worst_ns = 0
+        self.behind_steps = 0  # steps run back to back to catch up (burst), over all spells
+        self.skipped_ns = 0  # wall time the deadlines were moved by (skip)
+        self._warned_s = -math.inf
 
     def start(self) -> None:
         if self.factor is not None:
@@ -206,7 +243,39 @@ class _Pacer:
         self.jitters.append(jit)
         if jit > self.period_ns:
             self.overruns += 1
+            if self.late_since < 0:
+                self.late_since, self.spell_worst_ns = k, 0
+                self.spells += 1
+            self.spell_worst_ns = max(self.spell_worst_ns, jit)
+            if self.skip:  # the later deadlines move: on time from the next step
+                self.start_ns += jit
+                self.skipped_ns += jit
+        elif self.late_since >= 0:
+            self._spell_ended(k)
         return jit
+
+    def _spell_ended(self, k: int) -> None:
+        steps, worst = k - self.late_since, self.spell_worst_ns
+        self.behind_steps += steps
+        self.late_since = -1
+        now_s = time.monotonic()
+        if worst * 1e-9 >= STALL_WARN_S and now_s - self._warned_s >= 1.0:
+            self._warned_s = now_s
+            _log.warning("real-time loop stalled %.3f s; %s", worst * 1e-9,
+                         f"skipped it (deadlines moved; {self.skipped_ns * 1e-9:.3f} s skipped so far)" if self.skip
+                         else f"caught up by running {steps} late steps back to back")
+
+    def overload(self, steps: int, longest_s: float) -> dict[str, Any]:
+        """The overload state after ``steps`` steps, ``longest_s`` the largest lateness (module docstring)."""
+        behind_ns = 0
+        if self.late_since >= 0:  # still late at the end
+            behind_ns = max(0, self.clock_ns() - self.deadline_ns(steps))
+        return {"overruns": self.overruns, "late_spells": self.spells,
+                "longest_stall_s": longest_s,
+                "catch_up": "skip" if self.skip else "burst",
+                "skipped_s": self.skipped_ns * 1e-9,
+                "caught_up_steps": self.behind_steps,
+                "behind_at_end_s": behind_ns * 1e-9}
 
 
 class RealTimeLoop:
@@ -222,6 +291,8 @@ class RealTimeLoop:
         clock_ns: Callable[[], int] = time.perf_counter_ns,
         advance: Callable[..., Mapping[str, float]] | None = None,
         block: BlockTask | None = None,
+        catch_up: str = "burst",
+        inputs: Mapping[str, Any] | None = None,
     ):
         if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
             raise ConfigError(f"dt_s: {dt_s!r} must be a finite number > 0")
@@ -229,7 +300,8 @@ class RealTimeLoop:
         self.advance = advance
         self.dt_s = float(dt_s)
         self.speed_label, factor = self._parse_speed(speed)
-        self.pacer = _Pacer(self.dt_s, factor, clock_ns)
+        self.pacer = _Pacer(self.dt_s, factor, clock_ns, catch_up)
+        self.inputs = dict(inputs or {})  # name -> object with input_stats() (handled, dropped, budget_per_step)
         if duration_s is None or duration_s == math.inf:
             self.n_steps: int | None = None
         else:
@@ -296,6 +368,7 @@ class RealTimeLoop:
             sys.setswitchinterval(min(old_switch, SWITCH_INTERVAL_S))
             gc.freeze()
         pacer.overruns, pacer.jitters = 0, array("q")
+        pacer.reset_overload()
         wall0 = time.perf_counter()
         pacer.start()
         try:
@@ -370,6 +443,9 @@ class RealTimeLoop:
             p50, p99, jmax = (float(x) for x in (np.percentile(j, 50), np.percentile(j, 99), j.max()))
         else:
             p50 = p99 = jmax = 0.0
+        overload = self._overload(done, fast, jmax * 1e-6)
+        if outcome == "completed" and overload["state"] == "overloaded":
+            reason = overload["summary"]
         return LoopResult(
             steps=done,
             sim_time_s=done / inv,
@@ -384,7 +460,37 @@ class RealTimeLoop:
             task_calls={**{t.name: c for t, c in zip(tasks, calls)}, **({block.name: block_calls} if block else {})},
             exception=exc,
             traceback=tb,
+            overload=overload,
         )
+
+    def _overload(self, steps: int, fast: bool, longest_s: float) -> dict[str, Any]:
+        """The run's overload state: the pacer's, each input's handled/dropped counts, a summary."""
+        out: dict[str, Any] = {"paced": not fast, **self.pacer.overload(steps, longest_s)}
+        if fast:
+            out["catch_up"] = "none (fast mode has no deadlines)"
+        inputs = {}
+        for name, src in self.inputs.items():
+            try:
+                inputs[name] = dict(src.input_stats())
+            except Exception as e:  # noqa: BLE001 - the run's result must still be described
+                inputs[name] = {"error": f"{type(e).__name__}: {e}"}
+        out["inputs"] = inputs
+        dropped = {k: v.get("dropped", 0) for k, v in inputs.items() if v.get("dropped")}
+        parts = []
+        if out["overruns"]:
+            how = (f"{out['skipped_s']:.3f} s of wall time skipped (catch-up: skip; simulated time lags by that)"
+                   if out["catch_up"] == "skip" else
+                   f"caught up by running {out['caught_up_steps']:,} late steps back to back (catch-up: burst)")
+            if out["behind_at_end_s"] > 0:
+                how += f"; {out['behind_at_end_s']:.3f} s behind at the end"
+            parts.append(f"{out['overruns']:,} of {steps:,} steps started more than a period late in "
+                         f"{out['late_spells']:,} late spell(s), longest stall {out['longest_stall_s'] * 1e3:.1f} ms; {how}")
+        for k, n in dropped.items():
+            budget = inputs[k].get("budget_per_step")
+            parts.append(f"{k} input: {n:,} dropped" + (f" (budget {budget} per step)" if budget else ""))
+        out["state"] = "overloaded" if parts else "ok"
+        out["summary"] = ("overloaded: " + "; ".join(parts)) if parts else "ok"
+        return out
 
 
 STOP_SIGNALS = tuple(getattr(_signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(_signal, n))

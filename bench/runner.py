@@ -27,7 +27,7 @@ from bench.config import ConfigError
 from bench.daq import DaqLogger, make_run_dir, write_run_json
 from bench.daq.run_folder import RESERVE_NAME, foreign_files, read_run_json, run_status
 from bench.dyno import Bench
-from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, _steps_per, handle_stop_signals
+from bench.loop import LoopResult, RealTimeLoop, SinkRunner, Task, _steps_per, check_catch_up, handle_stop_signals
 from bench.params import BenchParams
 from bench import signals as catalogue
 from bench.sinks import RunInfo, Sink
@@ -300,6 +300,9 @@ def run_experiment(
     xcp_seed_key=None,
     replay_calibration: Path | str | list | None = None,
     on_xcp: Callable[[Any], None] | None = None,
+    xcp_allow_remote: bool = False,
+    can_key: Path | str | None = None,
+    catch_up: str = "burst",
 ) -> RunResult:
     """What ``bench run`` does (module docstring); ``parts``: a registry other than
     ``bench.parts.PARTS`` (a bench with parts of your own); ``overwrite``: an ``out`` folder that
@@ -309,7 +312,10 @@ def run_experiment(
     ``xcp``: an XCP slave (``udp[:PORT]``, ``udp:HOST:PORT``, ``can`` on the ``can`` bus; bench.xcp)
     with ``xcp_seed_key`` (a bench.xcp.seedkey plug-in: calibration locked until UNLOCK) and
     ``on_xcp(server)`` called once it listens; ``replay_calibration``: a run folder (or its
-    calibration events) whose recorded calibration changes are applied at their times."""
+    calibration events) whose recorded calibration changes are applied at their times;
+    ``xcp_allow_remote``: an XCP address other than loopback is allowed; ``can_key``: a key file,
+    CAN commands must carry its MAC (bench.can.secoc); ``catch_up``: what a late real-time loop
+    does, ``burst`` or ``skip`` (bench.loop)."""
     exp = params.experiment
     from bench import rt as rt_opts
 
@@ -328,13 +334,22 @@ def run_experiment(
         from bench.xcp.server import XcpServer
         from bench.xcp.transport import parse_spec
 
-        if parse_spec(xcp)[0] == "can":
+        if parse_spec(xcp, xcp_allow_remote)[0] == "can":
             if can_config is None:
                 raise ConfigError("--xcp can: needs --can (XCP on CAN travels on the bus the CAN bridge has open)")
         else:  # the UDP port is bound now: a port in use is an error before the run folder exists
-            xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, seed_key=xcp_seed_key)
+            xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, seed_key=xcp_seed_key,
+                                   allow_remote=xcp_allow_remote)
     elif xcp_seed_key is not None:
         raise ConfigError("--xcp-key: needs --xcp (it locks the XCP slave's calibration)")
+    check_catch_up(catch_up)
+    secoc = None
+    if can_key is not None:
+        from bench.can.secoc import load_key
+
+        if can_config is None:
+            raise ConfigError("--can-key: needs --can (it authenticates the CAN commands)")
+        secoc = load_key(can_key)
     runners: list[SinkRunner] = []
     bridge = run_dir = realtime = None
     running = False  # run.json says "running"
@@ -372,11 +387,12 @@ def run_experiment(
         if can_config is not None:
             from bench.can.bridge import CanBridge
 
-            bridge = CanBridge(can_config, blf_path=run_dir / "can.blf" if run_dir is not None else None)
+            bridge = CanBridge(can_config, blf_path=run_dir / "can.blf" if run_dir is not None else None, secoc=secoc)
         if xcp_server is None and xcp is not None:  # on the CAN bridge's bus
             from bench.xcp.server import XcpServer
 
-            xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, bridge=bridge, seed_key=xcp_seed_key)
+            xcp_server = XcpServer(bench, xcp, dt_s=dt_s, log_rate_Hz=rate, bridge=bridge, seed_key=xcp_seed_key,
+                                   allow_remote=xcp_allow_remote)
         if xcp is not None:
             cfg["run"]["xcp"] = xcp
         if replay is not None:
@@ -486,7 +502,8 @@ def run_experiment(
             tasks = tasks[1:]
             block = BlockTask(every.name, every.period_s, log_block, recorder)
         loop = RealTimeLoop(step, dt_s, speed=speed, tasks=tasks, duration_s=duration, stop_event=stop,
-                            advance=None if per_step else advance, block=block)
+                            advance=None if per_step else advance, block=block, catch_up=catch_up,
+                            inputs={k: v for k, v in (("can", bridge), ("xcp", xcp_server and xcp_server.slave)) if v})
         realtime = rt_opts.apply(rt_priority, cpu, lock_memory)
         if xcp_server is not None:
             xcp_server.start()

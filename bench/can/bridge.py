@@ -11,8 +11,13 @@ every frame sent and received. The loop calls
   logged in the BLF: it was not on the bus), the frames left out are counted (``tx_suppressed``,
   ``tx_silences`` = how many silent spells; in ``stats()``, ``run.json`` and, once the bench
   speaks again, the ``bench_health_tx`` frame); receiving, the watchdog and commands go on;
-* ``poll(t_s)``: drains the queue, hands each frame to :meth:`CanBridge.handle` and returns
-  the commands to apply, plus ``SafeState`` once when the watchdog trips.
+* ``poll(t_s)``: takes at most the step's budget of frames from the queue (``rx_frames_per_s``,
+  default ``RX_FRAMES_PER_S``, times the simulated time since the last poll; 4 at 1 ms), drops
+  and counts the rest (``rx_over_budget``), hands each frame to :meth:`CanBridge.handle` and
+  returns the commands to apply, plus ``SafeState`` once when the watchdog trips. Once the queue
+  holds a step's budget the RX thread waits for the next poll, so a flood waits in (and is
+  dropped by) the kernel's receive buffer (``rx_dropped_kernel``) instead of taking the loop's
+  process time.
 
 RX rules (``handle``): frames with a status id (0x200..0x21F: another bench's, or our own
 echoed by a stock python-can bus) or an XCP id nobody serves are ignored; frames of an id with a
@@ -34,8 +39,14 @@ Every received datagram is counted (``stats()``; exact totals, also in ``run.jso
 ``health``)::
 
     datagrams = own_echo + undecodable + fd_dropped + delivered   (udp_multicast bus)
-    delivered = rx_dropped (full RX queue) + polled + rx_pending + rx_routed
-    polled    = rx_ignored + accepted + synchronised + unconfirmed + sum(rejected by reason)
+    delivered = rx_dropped (full RX queue) + rx_over_budget + polled + rx_pending + rx_routed
+    polled    = rx_ignored + rx_unauthenticated + accepted + synchronised + unconfirmed
+                + sum(rejected by reason)
+
+With a key (``secoc``, ``--can-key``: :mod:`bench.can.secoc`) every command-path frame must be a
+secured frame with a valid MAC and a fresh freshness value; one that is not is counted in
+``rx_unauthenticated`` and ignored (it does not feed the watchdog either). ``stats()`` after
+``close()`` still holds the bus's counts (run.json is written after the bridge closes).
 
 plus ``rx_dropped_kernel`` (datagrams the kernel dropped before the bus saw them, udp_multicast
 only: ``SO_RXQ_OVFL`` and ``/proc/net/udp``). Warnings are rate-limited: at most one per reason
@@ -49,9 +60,9 @@ with the ``t_s`` of the poll that handled them.
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
+from collections import deque
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Mapping
@@ -79,18 +90,36 @@ from bench.can.dbc import STATUS_IDS, XCP_IDS, load_dbc
 from bench.can.frames import encode_status
 from bench.can.interfaces import CanConfig, enlarge_receive_buffer, open_bus, parse_spec
 from bench.can.ratelimit import RateLimitedLog
+from bench.can.secoc import SecOcReceiver
+from bench.config import ConfigError
 
 log = logging.getLogger("bench.can")
 
 
+RX_FRAMES_PER_S = 4_000  # command-path frames handled per simulated second (a saturated 500 kbit/s bus; a client
+#                          sends about 100 a second)
+RX_FIRST_SPAN_S = 1e-3  # the budget of a poll with no earlier one (or at the same time): this much simulated time
+RX_WAIT_S = 0.05  # the RX thread waits at most this long for the next poll once a step's budget is queued
+
+
 class _Rx(can.Listener):
+    """The RX thread's side: a bounded queue of frames for the loop's next poll. Once the queue
+    holds a step's budget, the thread waits (at most ``RX_WAIT_S``) for that poll before it takes
+    the next frame: a flood stays in the bus's (the kernel's) receive buffer instead of costing
+    the loop's process time."""
+
     def __init__(self, maxsize: int, warnings: RateLimitedLog):
-        self.queue: queue.Queue[can.Message] = queue.Queue(maxsize=maxsize)
+        self.queue: deque[can.Message] = deque()
+        self.maxsize = maxsize
+        self.cond = threading.Condition()
+        self.polls = 0  # polls so far (the RX thread waits for this to change)
+        self.budget = max(1, round(RX_FRAMES_PER_S * RX_FIRST_SPAN_S))  # frames the next poll will handle
         self.dropped = 0
         self.errors = 0
         self.warnings = warnings
         self.routes: dict[int, Any] = {}  # standard id -> handler on this thread (XCP on CAN: bench.xcp.can)
         self.routed = 0
+        self.closing = False
 
     def on_message_received(self, msg: can.Message) -> None:
         fn = self.routes.get(msg.arbitration_id) if not msg.is_extended_id else None
@@ -98,11 +127,33 @@ class _Rx(can.Listener):
             self.routed += 1
             fn(msg)
             return
-        try:
-            self.queue.put_nowait(msg)
-        except queue.Full:
-            self.dropped += 1
-            self.warnings.warn("rx_dropped", "CAN RX queue full: frame dropped (%d so far)", self.dropped)
+        with self.cond:
+            if len(self.queue) >= self.maxsize:
+                self.dropped += 1
+                self.warnings.warn("rx_dropped", "CAN RX queue full: frame dropped (%d so far)", self.dropped)
+                return
+            self.queue.append(msg)
+            if len(self.queue) >= self.budget and not self.closing:
+                polls = self.polls
+                self.cond.wait_for(lambda: self.polls != polls or self.closing, RX_WAIT_S)
+
+    def take(self, budget: int) -> tuple[list[can.Message], int]:
+        """Up to ``budget`` frames in arrival order, and how many more were queued (dropped)."""
+        with self.cond:
+            q = self.queue
+            n = min(budget, len(q))
+            out = [q.popleft() for _ in range(n)]
+            rest = len(q)
+            q.clear()
+            self.polls += 1
+            self.cond.notify_all()
+        return out, rest
+
+    def release(self) -> None:
+        """Closing: the RX thread must not wait for polls any more."""
+        with self.cond:
+            self.closing = True
+            self.cond.notify_all()
 
     def on_error(self, exc: Exception) -> bool:  # a bad frame from a driver must not stop the RX thread
         self.errors += 1
@@ -118,6 +169,9 @@ class CanBridge:
         blf_path: Path | None = None,
         bitrate: int | None = None,
         params: CanParams = CanParams(),
+        *,
+        rx_frames_per_s: float = RX_FRAMES_PER_S,
+        secoc: SecOcReceiver | bytes | None = None,
     ):
         self.config = interface if isinstance(interface, CanConfig) else parse_spec(interface, bitrate)  # ConfigError
         self.interface = self.config.spec
@@ -128,7 +182,16 @@ class CanBridge:
         self.warnings = RateLimitedLog(log, params.warn_interval_s)
         self.state = CommandState(max_counter_jump=params.max_counter_jump, warnings=self.warnings)
         self.watchdog = Watchdog(params.watchdog_timeout_s)
+        if not rx_frames_per_s > 0:
+            raise ConfigError(f"rx_frames_per_s {rx_frames_per_s!r}: must be > 0 (frames per simulated second)")
+        self.rx_frames_per_s = float(rx_frames_per_s)
+        self.secoc = SecOcReceiver(secoc) if isinstance(secoc, (bytes, bytearray)) else secoc  # (a key: --can-key)
         self.rx_ignored = 0
+        self.rx_over_budget = 0  # frames queued beyond a step's budget (dropped)
+        self.rx_unauthenticated = 0  # frames that failed --can-key authentication (dropped)
+        self.rx_budget_last = 0  # the last poll's budget
+        self._poll_t: float | None = None
+        self._bus_stats: dict[str, int] = {}  # the bus's counts when it closed
         self.tx_frames = 0
         self.tx_errors = 0
         self.tx_suppressed = 0  # status frames not sent under the can_silence fault
@@ -138,6 +201,7 @@ class CanBridge:
         self.epoch_s = 0.0
         self.bus: can.BusABC | None = None
         self._rx = _Rx(params.rx_queue_size, self.warnings)
+        self._rx.budget = max(1, round(self.rx_frames_per_s * RX_FIRST_SPAN_S))
         self._notifier: can.Notifier | None = None
         self._blf: can.BLFWriter | None = None
         self._blf_lock = threading.Lock()
@@ -164,11 +228,14 @@ class CanBridge:
         return self
 
     def close(self) -> None:
+        self._rx.release()
         if self._notifier:
             self._notifier.stop()
             self._notifier = None
         stats = self.stats() if self.bus is not None else None
         if self.bus:
+            if hasattr(self.bus, "stats"):  # kept: stats() after close still holds the bus's counts
+                self._bus_stats = dict(self.bus.stats())
             self.bus.shutdown()
             self.bus = None
         with self._blf_lock:
@@ -254,20 +321,42 @@ class CanBridge:
         return True
 
     # ------------------------------------------------------------------ RX
+    def step_budget(self, t_s: float) -> int:
+        """Frames the poll at ``t_s`` may handle: ``rx_frames_per_s`` over the simulated time since
+        the last poll (at least 1)."""
+        since = self._poll_t
+        self._poll_t = t_s
+        span = t_s - since if since is not None and t_s > since else RX_FIRST_SPAN_S
+        return max(1, min(self.params.rx_queue_size, round(self.rx_frames_per_s * span)))
+
     def poll(self, t_s: float) -> list[Command | SafeState]:
-        """Validate what arrived since the last poll; returns the commands to apply, in order."""
+        """Validate what arrived since the last poll, at most the step's budget (``step_budget``;
+        the rest is dropped and counted in ``rx_over_budget``); returns the commands to apply, in
+        order."""
+        budget = self.step_budget(t_s)
+        self.rx_budget_last = budget
+        msgs, rest = self._rx.take(budget)
+        self._rx.budget = budget
+        if rest:
+            self.rx_over_budget += rest
+            self.warnings.warn("rx_over_budget", "CAN: %d frames beyond the step's budget of %d dropped (%d so far)",
+                               rest, budget, self.rx_over_budget)
         out: list[Command | SafeState] = []
-        while True:
-            try:
-                msg = self._rx.queue.get_nowait()
-            except queue.Empty:
-                break
+        for msg in msgs:
             out.extend(self.handle(msg, t_s))
         if self.watchdog.check(t_s):
             self._forget()
             out.append(SafeState())
             out.extend(self._release_faults())
         return out
+
+    def input_stats(self) -> dict[str, Any]:
+        """For the loop's overload state: command-path frames handled, and dropped (queue full,
+        over the step's budget, by the kernel)."""
+        s = self.stats()
+        return {"handled": s["polled"], "dropped": s["rx_dropped"] + s["rx_over_budget"] + s["rx_dropped_kernel"],
+                "over_budget": s["rx_over_budget"], "unauthenticated": s["rx_unauthenticated"],
+                "budget_per_step": self.rx_budget_last}
 
     def _release_faults(self) -> list[Command]:
         """The faults a client forced, back to their schedule (after a trip or a release)."""
@@ -292,6 +381,14 @@ class CanBridge:
         msg.is_rx = True
         msg.channel = None  # BLF numbers channels; one bus per bridge
         self._log(msg)
+        if self.secoc is not None:
+            authentic = self.secoc.verify(msg)
+            if authentic is None:  # no valid MAC or a stale freshness value: ignored, not even the watchdog's
+                self.rx_unauthenticated += 1
+                self.warnings.warn("unauthenticated", "CAN: frame 0x%X failed authentication (%s; %d so far)",
+                                   msg.arbitration_id, self.secoc.last_failure, self.rx_unauthenticated)
+                return []
+            msg = authentic
         r = decode_command(msg, self.dbc, self.state)
         if isinstance(r, (Rejection, Synchronised, Unconfirmed)):
             return []
@@ -350,7 +447,7 @@ class CanBridge:
     def stats(self) -> dict[str, Any]:
         """Exact counts of everything received (identities in the module docstring)."""
         bus = self.bus
-        b = bus.stats() if bus is not None and hasattr(bus, "stats") else {}
+        b = bus.stats() if bus is not None and hasattr(bus, "stats") else self._bus_stats
         out: dict[str, Any] = {
             "interface": self.config.spec,
             "datagrams": b.get("datagrams", 0),
@@ -361,11 +458,14 @@ class CanBridge:
             "rx_dropped_kernel": b.get("kernel_drops", 0),
             "rx_pending": self.rx_pending,
             "rx_ignored": self.rx_ignored,
+            "rx_over_budget": self.rx_over_budget,
+            "rx_unauthenticated": self.rx_unauthenticated,
+            "rx_budget_per_step": self.rx_budget_last,
             "rx_routed": self._rx.routed,
             "accepted": self.state.accepted,
             "synchronised": self.state.synchronised,
             "unconfirmed": self.state.unconfirmed,
-            "polled": self.rx_ignored + self.state.received,
+            "polled": self.rx_ignored + self.rx_unauthenticated + self.state.received,
             "tx_frames": self.tx_frames,
             "tx_errors": self.tx_errors,
             "tx_suppressed": self.tx_suppressed,
@@ -376,12 +476,14 @@ class CanBridge:
         }
         for reason in REASONS:
             out[f"rx_rejected_{reason}"] = self.state.rejected[reason]
+        if self.secoc is not None:
+            out["secoc"] = self.secoc.stats()
         return out
 
     @property
     def rx_pending(self) -> int:
         """Frames received by the RX thread and not yet polled."""
-        return self._rx.queue.qsize()
+        return len(self._rx.queue)
 
     @property
     def received(self) -> int:

@@ -39,6 +39,16 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--xcp-key", default=None, metavar="MODULE:OBJECT|hmac:SECRET",
                    help="lock calibration behind seed & key (GET_SEED/UNLOCK): a plug-in object with "
                         "key(resource, seed) -> bytes, or hmac:SECRET for the shipped HMAC-SHA256 algorithm")
+    p.add_argument("--xcp-allow-remote", action="store_true",
+                   help="allow --xcp udp:HOST:PORT on an address other than loopback (other hosts can then connect; "
+                        "a warning says so)")
+    p.add_argument("--can-key", default=None, metavar="FILE",
+                   help="authenticate CAN commands (SecOC-style MAC with a freshness counter) with the key in FILE "
+                        "(16..64 bytes, hex or raw; readable by its owner only); frames without a valid MAC are "
+                        "counted and ignored")
+    p.add_argument("--catch-up", default="burst", choices=("burst", "skip"),
+                   help="a real-time loop that fell behind: burst (default) runs the late steps back to back until "
+                        "it is on time again; skip drops the lost wall time, so simulated time lags from then on")
     p.add_argument("--replay-calibration", default=None, metavar="RUN_DIR",
                    help="apply the calibration changes recorded in RUN_DIR's run.json at their simulated times")
     p.add_argument("--rerun", default="off", metavar="save|off|URL",
@@ -133,7 +143,8 @@ def main(args: argparse.Namespace) -> int:
                              can_bitrate=args.can_bitrate, overwrite=args.overwrite, status=not args.quiet,
                              rt_priority=args.rt_priority, cpu=args.cpu, lock_memory=args.lock_memory,
                              xcp=args.xcp, xcp_seed_key=_seed_key(args.xcp_key),
-                             replay_calibration=args.replay_calibration, on_xcp=None if args.quiet else _announce_xcp)
+                             replay_calibration=args.replay_calibration, on_xcp=None if args.quiet else _announce_xcp,
+                             xcp_allow_remote=args.xcp_allow_remote, can_key=args.can_key, catch_up=args.catch_up)
     except RunFailed as exc:
         print(f"bench run: error: {exc}", file=sys.stderr)
         return 1
