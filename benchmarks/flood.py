@@ -130,7 +130,7 @@ def one(kind: str, args, tmp: Path) -> dict:
             "overruns": loop["overruns"], "steps": loop["steps"], "jitter_p99_ms": loop["jitter_p99_us"] / 1e3,
             "jitter_max_ms": loop["jitter_max_us"] / 1e3, "overload": loop.get("overload", {}), "flood": flood,
             "can": {k: can_stats.get(k) for k in ("datagrams", "undecodable", "polled", "accepted", "rx_dropped",
-                                                  "rx_over_budget", "rx_dropped_kernel", "watchdog_trips")},
+                                                  "rx_deferred", "rx_dropped_kernel", "watchdog_trips")},
             "xcp": {k: xcp.get(k) for k in ("datagrams_in", "ignored_disconnected", "dropped_budget", "kernel_drops")},
             "stderr_tail": err.strip().splitlines()[-3:]}
 

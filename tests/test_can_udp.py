@@ -176,7 +176,7 @@ def test_every_datagram_is_counted_by_verdict():
     snd = CommandSender()
     tx = _loopback_sender()
     rng = random.Random(5)
-    with CanBridge(f"udp_multicast:{GROUP}:{port}") as bridge:
+    with CanBridge(f"udp_multicast:{GROUP}:{port}", rx_frames_per_s=1e6) as bridge:  # (one poll takes all 21)
         for k in range(30):
             bridge.publish(k * 0.01, {"engine.speed_rpm": 2000.0})  # own status frames: echoed, skipped
         frames = snd.frames(ThrottleSetpoint(10.0)) + [snd.message(ThrottleSetpoint(11.0)) for _ in range(9)]

@@ -12,12 +12,13 @@ every frame sent and received. The loop calls
   ``tx_silences`` = how many silent spells; in ``stats()``, ``run.json`` and, once the bench
   speaks again, the ``bench_health_tx`` frame); receiving, the watchdog and commands go on;
 * ``poll(t_s)``: takes at most the step's budget of frames from the queue (``rx_frames_per_s``,
-  default ``RX_FRAMES_PER_S``, times the simulated time since the last poll; 4 at 1 ms), drops
-  and counts the rest (``rx_over_budget``), hands each frame to :meth:`CanBridge.handle` and
-  returns the commands to apply, plus ``SafeState`` once when the watchdog trips. Once the queue
-  holds a step's budget the RX thread waits for the next poll, so a flood waits in (and is
-  dropped by) the kernel's receive buffer (``rx_dropped_kernel``) instead of taking the loop's
-  process time.
+  default ``RX_FRAMES_PER_S``, times the simulated time since the last poll; 8 at 1 ms; the
+  rest waits for the next polls, counted in ``rx_deferred``), hands each frame to
+  :meth:`CanBridge.handle` and returns the commands to apply, plus ``SafeState`` once when the
+  watchdog trips. Once the queue holds ``RX_BACKLOG_S`` of the budget (400 frames) the RX thread
+  waits for a poll, so a flood waits in -- and is dropped by -- the kernel's receive buffer
+  (``rx_dropped_kernel``; udp_multicast: ``RX_KERNEL_BUFFER_BYTES``, a few hundred datagrams)
+  instead of taking the loop's process time.
 
 RX rules (``handle``): frames with a status id (0x200..0x21F: another bench's, or our own
 echoed by a stock python-can bus) or an XCP id nobody serves are ignored; frames of an id with a
@@ -39,7 +40,7 @@ Every received datagram is counted (``stats()``; exact totals, also in ``run.jso
 ``health``)::
 
     datagrams = own_echo + undecodable + fd_dropped + delivered   (udp_multicast bus)
-    delivered = rx_dropped (full RX queue) + rx_over_budget + polled + rx_pending + rx_routed
+    delivered = rx_dropped (full RX queue) + polled + rx_pending + rx_routed
     polled    = rx_ignored + rx_unauthenticated + accepted + synchronised + unconfirmed
                 + sum(rejected by reason)
 
@@ -96,24 +97,27 @@ from bench.config import ConfigError
 log = logging.getLogger("bench.can")
 
 
-RX_FRAMES_PER_S = 4_000  # command-path frames handled per simulated second (a saturated 500 kbit/s bus; a client
-#                          sends about 100 a second)
+RX_FRAMES_PER_S = 8_000  # command-path frames handled per simulated second (a saturated 1 Mbit/s bus carries about
+#                          8,000 8-byte frames/s; a client sends about 100 a second)
 RX_FIRST_SPAN_S = 1e-3  # the budget of a poll with no earlier one (or at the same time): this much simulated time
-RX_WAIT_S = 0.05  # the RX thread waits at most this long for the next poll once a step's budget is queued
+RX_BACKLOG_S = 0.05  # frames queued beyond the budget wait for later polls, up to this much of the budget
+RX_WAIT_S = 0.05  # the RX thread waits at most this long for the next poll while the backlog is full
+RX_KERNEL_BUFFER_BYTES = 256 << 10  # the udp_multicast socket's receive buffer: a few hundred datagrams, so what
+#                                    waits in the kernel during a flood is a few tens of ms old, not seconds
 
 
 class _Rx(can.Listener):
-    """The RX thread's side: a bounded queue of frames for the loop's next poll. Once the queue
-    holds a step's budget, the thread waits (at most ``RX_WAIT_S``) for that poll before it takes
-    the next frame: a flood stays in the bus's (the kernel's) receive buffer instead of costing
-    the loop's process time."""
+    """The RX thread's side: a bounded queue of frames for the loop's polls. Once the queue holds
+    ``backlog`` frames, the thread waits (at most ``RX_WAIT_S``) for a poll before it takes the
+    next frame: a flood stays in the bus's (the kernel's) receive buffer, which drops what does
+    not fit, instead of costing the loop's process time."""
 
     def __init__(self, maxsize: int, warnings: RateLimitedLog):
         self.queue: deque[can.Message] = deque()
         self.maxsize = maxsize
         self.cond = threading.Condition()
         self.polls = 0  # polls so far (the RX thread waits for this to change)
-        self.budget = max(1, round(RX_FRAMES_PER_S * RX_FIRST_SPAN_S))  # frames the next poll will handle
+        self.backlog = maxsize  # the RX thread waits while the queue holds this many
         self.dropped = 0
         self.errors = 0
         self.warnings = warnings
@@ -133,21 +137,18 @@ class _Rx(can.Listener):
                 self.warnings.warn("rx_dropped", "CAN RX queue full: frame dropped (%d so far)", self.dropped)
                 return
             self.queue.append(msg)
-            if len(self.queue) >= self.budget and not self.closing:
+            if len(self.queue) >= self.backlog and not self.closing:
                 polls = self.polls
                 self.cond.wait_for(lambda: self.polls != polls or self.closing, RX_WAIT_S)
 
     def take(self, budget: int) -> tuple[list[can.Message], int]:
-        """Up to ``budget`` frames in arrival order, and how many more were queued (dropped)."""
+        """Up to ``budget`` frames in arrival order, and how many stay queued for later polls."""
         with self.cond:
             q = self.queue
-            n = min(budget, len(q))
-            out = [q.popleft() for _ in range(n)]
-            rest = len(q)
-            q.clear()
+            out = [q.popleft() for _ in range(min(budget, len(q)))]
             self.polls += 1
             self.cond.notify_all()
-        return out, rest
+            return out, len(q)
 
     def release(self) -> None:
         """Closing: the RX thread must not wait for polls any more."""
@@ -187,7 +188,7 @@ class CanBridge:
         self.rx_frames_per_s = float(rx_frames_per_s)
         self.secoc = SecOcReceiver(secoc) if isinstance(secoc, (bytes, bytearray)) else secoc  # (a key: --can-key)
         self.rx_ignored = 0
-        self.rx_over_budget = 0  # frames queued beyond a step's budget (dropped)
+        self.rx_deferred = 0  # frames a poll left queued for a later one (beyond its budget)
         self.rx_unauthenticated = 0  # frames that failed --can-key authentication (dropped)
         self.rx_budget_last = 0  # the last poll's budget
         self._poll_t: float | None = None
@@ -201,7 +202,7 @@ class CanBridge:
         self.epoch_s = 0.0
         self.bus: can.BusABC | None = None
         self._rx = _Rx(params.rx_queue_size, self.warnings)
-        self._rx.budget = max(1, round(self.rx_frames_per_s * RX_FIRST_SPAN_S))
+        self._rx.backlog = max(1, min(params.rx_queue_size, round(self.rx_frames_per_s * RX_BACKLOG_S)))
         self._notifier: can.Notifier | None = None
         self._blf: can.BLFWriter | None = None
         self._blf_lock = threading.Lock()
@@ -219,7 +220,9 @@ class CanBridge:
         self.bus = open_bus(self.config, **extra)
         if self.config.interface == "udp_multicast":
             self.bus.warnings = self.warnings  # type: ignore[attr-defined]  # one rate limit for the whole RX path
-        enlarge_receive_buffer(self.bus)  # absorbs scheduling gaps of this process
+        # a receive buffer of a few hundred datagrams: what the RX thread leaves in the kernel during a
+        # flood is dropped there (counted), never seconds old when it is read
+        enlarge_receive_buffer(self.bus, RX_KERNEL_BUFFER_BYTES)
         if self.blf_path:
             self.blf_path.parent.mkdir(parents=True, exist_ok=True)
             self._blf = can.BLFWriter(self.blf_path)
@@ -331,16 +334,15 @@ class CanBridge:
 
     def poll(self, t_s: float) -> list[Command | SafeState]:
         """Validate what arrived since the last poll, at most the step's budget (``step_budget``;
-        the rest is dropped and counted in ``rx_over_budget``); returns the commands to apply, in
-        order."""
+        the rest waits for later polls, counted in ``rx_deferred``); returns the commands to
+        apply, in order."""
         budget = self.step_budget(t_s)
         self.rx_budget_last = budget
         msgs, rest = self._rx.take(budget)
-        self._rx.budget = budget
         if rest:
-            self.rx_over_budget += rest
-            self.warnings.warn("rx_over_budget", "CAN: %d frames beyond the step's budget of %d dropped (%d so far)",
-                               rest, budget, self.rx_over_budget)
+            self.rx_deferred += rest
+            self.warnings.warn("rx_over_budget", "CAN: more frames than the step's budget of %d: %d wait for the next "
+                               "step", budget, rest)
         out: list[Command | SafeState] = []
         for msg in msgs:
             out.extend(self.handle(msg, t_s))
@@ -354,8 +356,8 @@ class CanBridge:
         """For the loop's overload state: command-path frames handled, and dropped (queue full,
         over the step's budget, by the kernel)."""
         s = self.stats()
-        return {"handled": s["polled"], "dropped": s["rx_dropped"] + s["rx_over_budget"] + s["rx_dropped_kernel"],
-                "over_budget": s["rx_over_budget"], "unauthenticated": s["rx_unauthenticated"],
+        return {"handled": s["polled"], "dropped": s["rx_dropped"] + s["rx_dropped_kernel"],
+                "deferred": s["rx_deferred"], "unauthenticated": s["rx_unauthenticated"],
                 "budget_per_step": self.rx_budget_last}
 
     def _release_faults(self) -> list[Command]:
@@ -458,7 +460,7 @@ class CanBridge:
             "rx_dropped_kernel": b.get("kernel_drops", 0),
             "rx_pending": self.rx_pending,
             "rx_ignored": self.rx_ignored,
-            "rx_over_budget": self.rx_over_budget,
+            "rx_deferred": self.rx_deferred,
             "rx_unauthenticated": self.rx_unauthenticated,
             "rx_budget_per_step": self.rx_budget_last,
             "rx_routed": self._rx.routed,
