@@ -132,6 +132,7 @@ class Frame:
     cycle_ms: int
     sender: str = BENCH_NODE
     data_id: int | None = None  # command frames: the E2E data ID folded into the CRC
+    requires: str | None = None  # status frames: sent only by a run that has this signal (an engine kind's own frame)
 
     @property
     def is_command(self) -> bool:
@@ -258,7 +259,8 @@ STATUS_FRAMES: tuple[Frame, ...] = (
     Frame("bench_diesel_exhaust", 0x20E, (
         F("engine.exhaust_manifold_kPa", 16, 0.01), F("exhaust.port_temperature_C", 16, 0.1, -50.0, 1400.0),
         F("exhaust.pm_mg_m3", 16, 0.2), F("ecu.torque_request_Nm", 16, 0.02),
-    ), "Diesel: exhaust manifold pressure, exhaust temperature (eq. 4.15), particulates, torque request", 20),
+    ), "Diesel: exhaust manifold pressure, exhaust temperature (eq. 4.15), particulates, torque request", 20,
+        requires="engine.exhaust_manifold_kPa"),  # (the SI engine has a port temperature too, not the rest)
 )
 
 _C = dict(unit="")

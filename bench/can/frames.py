@@ -6,7 +6,8 @@ returns the frames with a grid instant in ``(since_s, t_s]`` (all periodic frame
 ``since_s`` is None), one message per frame even when several instants were skipped.
 
 Missing signals: a frame none of whose signals is in ``signals`` is not sent (a signal a run
-does not have is absent). A value signal (see :mod:`bench.can.dbc`) that is NaN or missing in a
+does not have is absent), nor a frame whose ``Frame.requires`` signal is absent (the Diesel's
+``bench_diesel_exhaust`` in an SI run, which has only its port temperature). A value signal (see :mod:`bench.can.dbc`) that is NaN or missing in a
 sent frame encodes as *not available* (all bits set, J1939; ``engine.lambda`` of a stalled
 engine is NaN, not 0); flags, enumerations and counters have no such value and encode a NaN or a
 missing value as 0 (the bench always has them). Values are clamped into the DBC [min, max]
@@ -47,6 +48,7 @@ class _Plan:
     message: object  # cantools Message
     period_us: int
     slots: tuple[_Slot, ...]
+    requires: str | None = None  # sent only when this signal is present (Frame.requires)
 
 
 def clamp_value(value: float | None, lo: float, hi: float) -> float:
@@ -68,10 +70,10 @@ _PLANS: dict[int, tuple[Database, tuple[_Plan, ...]]] = {}
 def _plans(dbc: Database) -> tuple[_Plan, ...]:
     key = id(dbc)
     if key not in _PLANS or _PLANS[key][0] is not dbc:
-        status_ids = {fr.frame_id for fr in STATUS_FRAMES}
+        by_id = {fr.frame_id: fr for fr in STATUS_FRAMES}
         plans = []
         for msg in dbc.messages:
-            if msg.frame_id not in status_ids or not msg.cycle_time:
+            if msg.frame_id not in by_id or not msg.cycle_time:
                 continue
             slots = []
             for s in msg.signals:
@@ -79,12 +81,14 @@ def _plans(dbc: Database) -> tuple[_Plan, ...]:
                 name = None if s.name.endswith("alive_counter") else (f.name if f else s.name)
                 modulus = 2**s.length if f is not None and f.wrap else 0
                 slots.append(_Slot(s.name, name, float(s.minimum), float(s.maximum), modulus, _has_na(s)))
-            plans.append(_Plan(msg, int(msg.cycle_time) * 1000, tuple(slots)))
+            plans.append(_Plan(msg, int(msg.cycle_time) * 1000, tuple(slots), by_id[msg.frame_id].requires))
         _PLANS[key] = (dbc, tuple(plans))
     return _PLANS[key][1]
 
 
 def encode_frame(plan: _Plan, signals: Mapping[str, float], alive: int) -> bytes | None:
+    if plan.requires is not None and plan.requires not in signals:
+        return None
     if not any(sl.key in signals for sl in plan.slots if sl.key):
         return None
     data = {}

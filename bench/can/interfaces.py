@@ -20,7 +20,9 @@ Forms of ``--can`` (``INTERFACE[:CHANNEL][,KEY=VALUE...]``):
   ``bench run --can`` without a value means this.
 
 ``--can-bitrate BIT_PER_S`` (1,000..1,000,000) sets the nominal bit rate of a hardware
-interface; virtual and udp_multicast buses have no bit timing and record it as ignored.
+interface; virtual and udp_multicast buses have no bit timing: there :func:`open_check` warns
+(:class:`BitrateIgnored`, one line on stderr: the bit rate is ignored) and run.json records it as
+ignored.
 
 :func:`open_check` is what a command calls before it writes anything: it parses, opens the bus
 once and closes it, and turns every failure (unknown interface, missing driver, no such
@@ -34,6 +36,7 @@ from __future__ import annotations
 import errno
 import ipaddress
 import re
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -56,6 +59,10 @@ _HINTS = {
     "slcan": "pip install pyserial and give the serial port, e.g. slcan:/dev/ttyACM0",
     "gs_usb": "pip install pyusb",
 }
+
+
+class BitrateIgnored(UserWarning):
+    """``--can-bitrate`` given for an interface that has no bit timing (virtual, udp_multicast)."""
 
 
 def _valid_interfaces() -> frozenset[str]:
@@ -319,6 +326,9 @@ def open_check(spec: str | CanConfig | None, bitrate: object = None) -> CanConfi
     close it. Returns the config to give :class:`bench.can.bridge.CanBridge`; ConfigError when
     the spec is bad or the interface cannot open. ``None`` means python-can's configuration."""
     conf = spec if isinstance(spec, CanConfig) else parse_spec(FROM_PYTHON_CAN_CONFIG if spec is None else spec, bitrate)
+    if conf.bitrate is not None and conf.interface in NO_BIT_TIMING:
+        warnings.warn(f"--can-bitrate {conf.bitrate} is ignored: {conf.interface} has no bit timing (it is not a CAN "
+                      "controller); leave --can-bitrate out, or use a hardware interface", BitrateIgnored, stacklevel=2)
     bus = open_bus(conf)
     try:
         bus.shutdown()
