@@ -38,8 +38,8 @@ Pacing, one code path for every speed (``_Pacer.wait`` is the only difference):
   spells (runs of consecutive overruns), the longest stall (the largest lateness), the policy
   and what it did (seconds skipped, or the steps run back to back to catch up), how late the
   loop was at its end, and what each input source (``inputs``: objects with
-  ``input_stats()``, e.g. the CAN bridge and the XCP slave) handled and dropped over its
-  per-step budget. A completed run with overruns or dropped input says so in its ``reason``
+  ``input_stats()``: ``handled``, ``dropped``, ``deferred``, ``budget_per_step``; the CAN bridge
+  and the XCP slave) handled, left for later steps and dropped over its per-step budget. A completed run with overruns or dropped input says so in its ``reason``
   ("overloaded: ..."); a late spell whose stall exceeded ``STALL_WARN_S`` is logged when it
   ends (at most once a second).
 * ``speed="fast"``: no clock is read, jitter and overruns are 0, so fast runs are
@@ -475,7 +475,7 @@ class RealTimeLoop:
             except Exception as e:  # noqa: BLE001 - the run's result must still be described
                 inputs[name] = {"error": f"{type(e).__name__}: {e}"}
         out["inputs"] = inputs
-        dropped = {k: v.get("dropped", 0) for k, v in inputs.items() if v.get("dropped")}
+        busy = {k: v for k, v in inputs.items() if v.get("dropped") or v.get("deferred")}
         parts = []
         if out["overruns"]:
             how = (f"{out['skipped_s']:.3f} s of wall time skipped (catch-up: skip; simulated time lags by that)"
@@ -485,9 +485,12 @@ class RealTimeLoop:
                 how += f"; {out['behind_at_end_s']:.3f} s behind at the end"
             parts.append(f"{out['overruns']:,} of {steps:,} steps started more than a period late in "
                          f"{out['late_spells']:,} late spell(s), longest stall {out['longest_stall_s'] * 1e3:.1f} ms; {how}")
-        for k, n in dropped.items():
-            budget = inputs[k].get("budget_per_step")
-            parts.append(f"{k} input: {n:,} dropped" + (f" (budget {budget} per step)" if budget else ""))
+        for k, v in busy.items():
+            what = [f"{v['dropped']:,} dropped"] if v.get("dropped") else []
+            if v.get("deferred"):
+                what.append(f"{v['deferred']:,} waited for a later step")
+            budget = v.get("budget_per_step")
+            parts.append(f"{k} input over its budget{f' of {budget} per step' if budget else ''}: {', '.join(what)}")
         out["state"] = "overloaded" if parts else "ok"
         out["summary"] = ("overloaded: " + "; ".join(parts)) if parts else "ok"
         return out
