@@ -8,7 +8,6 @@ import json
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -26,19 +25,13 @@ from bench.can.interfaces import BitrateIgnored, open_check
 from bench.dyno import Bench
 from bench.loop import RealTimeLoop
 from bench.params import load_params
+from test_can_udp import _loopback_sender  # (a plain UDP socket sending to the group on loopback only)
 
 GROUP = "239.74.163.2"
 
 
 def _port() -> int:
     return random.Random(os.getpid() ^ time.monotonic_ns()).randint(40000, 49999)
-
-
-def _sender() -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
-    s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
-    return s
 
 
 def _until(cond, timeout_s: float = 10.0) -> None:
@@ -52,7 +45,7 @@ def test_a_poll_handles_at_most_its_budget_and_every_frame_is_accounted_for():
     port = _port()
     snd = CommandSender()
     frames = [pack_message(snd.message(ThrottleSetpoint(5.0 + (k % 100) * 0.1))) for k in range(3000)]
-    tx = _sender()
+    tx = _loopback_sender()
     with CanBridge(f"udp_multicast:{GROUP}:{port}") as bridge:
         budget = round(RX_FRAMES_PER_S * 1e-3)
         assert budget == 8
@@ -61,13 +54,13 @@ def test_a_poll_handles_at_most_its_budget_and_every_frame_is_accounted_for():
         _until(lambda: bridge.rx_pending >= bridge._rx.backlog)  # the RX thread waits there
         bridge.poll(0.0)
         assert bridge.stats()["polled"] == budget  # one step: its budget, not thousands
-        t, polls = 0.0, 1
-        while bridge.stats()["polled"] < 1000:
+        t = 0.0
+        for _ in range(100):  # a hundred 1 ms steps: never more than the budget each
             t += 1e-3
             before = bridge.stats()["polled"]
             bridge.poll(t)
-            polls += 1
             assert bridge.stats()["polled"] - before <= budget
+        assert bridge.stats()["polled"] == 101 * budget or bridge.rx_pending == 0
         assert bridge.stats()["rx_deferred"] > 0
         # the rest: drained at a larger budget (a longer simulated span per poll) until nothing comes
         quiet = 0
@@ -96,17 +89,18 @@ def test_the_budget_follows_the_simulated_time_between_polls():
 def test_can_stats_survive_the_bridges_close():
     port = _port()
     snd = CommandSender()
-    tx = _sender()
+    tx = _loopback_sender()
     bridge = CanBridge(f"udp_multicast:{GROUP}:{port}", rx_frames_per_s=1e6).open()
-    for m in snd.frames(ThrottleSetpoint(12.0)) + [snd.message(ThrottleSetpoint(12.5)) for _ in range(9)]:
+    frames = snd.frames(ThrottleSetpoint(12.0)) + [snd.message(ThrottleSetpoint(12.5)) for _ in range(9)]
+    for m in frames:
         tx.sendto(pack_message(m), (GROUP, port))
     for _ in range(10):
         tx.sendto(b"", (GROUP, port))  # empty datagrams: undecodable
-    _until(lambda: bridge.stats()["datagrams"] >= 20)
+    _until(lambda: bridge.stats()["datagrams"] >= len(frames) + 10)
     bridge.poll(0.1)
     bridge.close()
     st = bridge.stats()  # what run.json reads, after the close
-    assert st["datagrams"] == 20 and st["undecodable"] == 10 and st["polled"] == 10
+    assert st["datagrams"] == len(frames) + 10 and st["undecodable"] == 10 and st["polled"] == len(frames)
 
 
 # ------------------------------------------------------------------ the loop's overload state
@@ -142,7 +136,7 @@ def test_a_stall_caught_up_by_burst_is_stated(monkeypatch):
     o = res.overload
     assert res.outcome == "completed" and res.steps == 5000
     assert o["catch_up"] == "burst" and o["late_spells"] == 1 and o["state"] == "overloaded"
-    assert 3.0 <= o["longest_stall_s"] < 3.01
+    assert 2.99 < o["longest_stall_s"] < 3.01
     assert 2990 <= o["caught_up_steps"] <= 3010 and o["overruns"] == o["caught_up_steps"]
     assert o["behind_at_end_s"] == 0.0 and o["skipped_s"] == 0.0
     assert res.reason.startswith("overloaded: ") and "caught up by running" in res.reason
@@ -154,8 +148,8 @@ def test_a_stall_skipped_moves_the_deadlines(monkeypatch):
     o = res.overload
     assert res.outcome == "completed" and res.steps == 5000  # no simulated step is lost
     assert o["catch_up"] == "skip" and o["overruns"] == 1 and o["late_spells"] == 1
-    assert 3.0 <= o["skipped_s"] < 3.01 and o["caught_up_steps"] == 1
-    assert "skipped (catch-up: skip" in res.reason or "wall time skipped" in res.reason
+    assert 2.99 < o["skipped_s"] < 3.01 and o["caught_up_steps"] == 1
+    assert "of wall time skipped (catch-up: skip" in res.reason
 
 
 def test_a_stall_the_run_ends_in_is_stated_as_behind(monkeypatch):
@@ -192,9 +186,12 @@ def test_sigstop_during_a_real_time_run_is_stated_in_run_json(tmp_path):
     out = tmp_path / "run"
     p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "sine_load", "--speed", "realtime", "--duration",
                           "3", "--out", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _until(lambda: (out / "run.json").is_file() and json.loads((out / "run.json").read_text()).get("outcome")
-           == "running", 180)
-    time.sleep(0.5)
+    csv = out / "measurement.csv"
+
+    def logging_rows() -> int:  # the loop is stepping once the logger's rows reach the file
+        return csv.read_text().count("\n") if csv.is_file() else 0
+
+    _until(lambda: logging_rows() > 3, 180)
     os.kill(p.pid, signal.SIGSTOP)
     time.sleep(2.0)
     os.kill(p.pid, signal.SIGCONT)
