@@ -269,7 +269,7 @@ def test_alloc_odt_entry_again_replaces_the_odts_entries(bench):
 @pytest.mark.parametrize("spec, says", [
     ("os:getcwd", "failed: TypeError"),  # takes no arguments
     ("os:getpid", "failed: TypeError"),
-    ("builtins:len", "returned int"),
+    ("operator:is_", "returned bool"),
     ("builtins:print", "returned NoneType"),
 ])
 def test_seed_key_plugin_is_tried_at_start(spec, says):

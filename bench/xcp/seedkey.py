@@ -75,11 +75,17 @@ def load_plugin(spec: str) -> Any:
             obj = obj()
         except Exception as e:  # noqa: BLE001 - a plug-in's own failure, named
             raise ConfigError(f"--xcp-key {spec!r}: {rest}() failed: {type(e).__name__}: {e}") from None
+    return as_plugin(obj, spec)
+
+
+def as_plugin(obj: Any, spec: str) -> Any:
+    """``obj`` (an object with ``key(resource, seed)``, or a function of those) as a checked
+    plug-in (:func:`check_plugin`); ConfigError naming ``spec`` otherwise."""
     if hasattr(obj, "key") and callable(obj.key):
         return check_plugin(obj, spec)
     if callable(obj):
         return check_plugin(_FunctionKey(obj), spec)
-    raise ConfigError(f"--xcp-key {spec!r}: {rest!r} has no key(resource, seed) method and is not callable")
+    raise ConfigError(f"--xcp-key {spec!r}: {obj!r:.60} has no key(resource, seed) method and is not callable")
 
 
 TEST_SEED_LENGTHS = (8, 6)  # the seeds the slave sends: UDP (8 bytes), CAN (MAX_CTO 8 - 2)

@@ -65,9 +65,9 @@ from bench.xcp import memory
 from bench.xcp.calibration import Characteristic, OutOfRange, characteristics
 from bench.xcp.memory import (CALIBRATION_BASE, EPK_ADDRESS, INFO_BASE, INFO_SIZE, SLOT, MeasurementImage, Region,
                               pack_value, unpack_value)
-from bench.xcp.seedkey import check_plugin
 from bench.xcp.protocol import (PID_ERR, TS_UNIT_1US, Cmd, Err, Resource, XcpError, err, need, res, time_cycle,
                                 u16, u32)
+from bench.xcp.seedkey import as_plugin
 
 log = logging.getLogger("bench.xcp")
 
@@ -143,7 +143,7 @@ class XcpSlave:
         self.pages = [bytearray(ref), bytes(ref)]  # 0 working (RAM), 1 reference (start values)
         self.ecu_page = 0
         self.xcp_page = 0
-        self.seed_key = check_plugin(seed_key, getattr(seed_key, "__name__", repr(seed_key))) if seed_key is not None \
+        self.seed_key = as_plugin(seed_key, getattr(seed_key, "__name__", repr(seed_key))) if seed_key is not None \
             else None
         self.lock = threading.RLock()
         self.send_dto: Callable[[list[bytes]], int] | None = None  # set by the transport; returns packets lost
