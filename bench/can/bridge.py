@@ -18,7 +18,8 @@ every frame sent and received. The loop calls
   watchdog trips. Once the queue holds ``RX_BACKLOG_S`` of the budget (400 frames) the RX thread
   waits for a poll, so a flood waits in -- and is dropped by -- the kernel's receive buffer
   (``rx_dropped_kernel``; udp_multicast: ``RX_KERNEL_BUFFER_BYTES``, a few hundred datagrams)
-  instead of taking the loop's process time.
+  instead of taking the loop's process time; on udp_multicast the bus also reads at most two
+  budgets of datagrams (garbage and own echoes included) between two polls.
 
 RX rules (``handle``): frames with a status id (0x200..0x21F: another bench's, or our own
 echoed by a stock python-can bus) or an XCP id nobody serves are ignored; frames of an id with a
@@ -124,6 +125,9 @@ class _Rx(can.Listener):
         self.routes: dict[int, Any] = {}  # standard id -> handler on this thread (XCP on CAN: bench.xcp.can)
         self.routed = 0
         self.closing = False
+        self.read_budget = 2  # datagrams the bus may read between two polls (pace)
+        self._read = 0
+        self._deferred_left = 0  # frames already counted as deferred that are still queued
 
     def on_message_received(self, msg: can.Message) -> None:
         fn = self.routes.get(msg.arbitration_id) if not msg.is_extended_id else None
@@ -141,14 +145,29 @@ class _Rx(can.Listener):
                 polls = self.polls
                 self.cond.wait_for(lambda: self.polls != polls or self.closing, RX_WAIT_S)
 
+    def pace(self) -> None:
+        """Before the bus reads a datagram (udp_multicast): once ``read_budget`` datagrams were read
+        since the last poll (garbage and own echoes too), wait for the next poll."""
+        with self.cond:
+            self._read += 1
+            if self._read > self.read_budget and not self.closing:
+                polls = self.polls
+                self.cond.wait_for(lambda: self.polls != polls or self.closing, RX_WAIT_S)
+                self._read = 1
+
     def take(self, budget: int) -> tuple[list[can.Message], int]:
-        """Up to ``budget`` frames in arrival order, and how many stay queued for later polls."""
+        """Up to ``budget`` frames in arrival order, and how many of those that stay queued for
+        later polls were not left behind by an earlier poll already (each counted once)."""
         with self.cond:
             q = self.queue
-            out = [q.popleft() for _ in range(min(budget, len(q)))]
+            n = min(budget, len(q))
+            out = [q.popleft() for _ in range(n)]
+            new = len(q) - max(0, self._deferred_left - n)
+            self._deferred_left = len(q)
+            self._read = 0
             self.polls += 1
             self.cond.notify_all()
-            return out, len(q)
+            return out, new
 
     def release(self) -> None:
         """Closing: the RX thread must not wait for polls any more."""
@@ -203,6 +222,7 @@ class CanBridge:
         self.bus: can.BusABC | None = None
         self._rx = _Rx(params.rx_queue_size, self.warnings)
         self._rx.backlog = max(1, min(params.rx_queue_size, round(self.rx_frames_per_s * RX_BACKLOG_S)))
+        self._rx.read_budget = 2 * max(1, round(self.rx_frames_per_s * RX_FIRST_SPAN_S))
         self._notifier: can.Notifier | None = None
         self._blf: can.BLFWriter | None = None
         self._blf_lock = threading.Lock()
@@ -220,6 +240,7 @@ class CanBridge:
         self.bus = open_bus(self.config, **extra)
         if self.config.interface == "udp_multicast":
             self.bus.warnings = self.warnings  # type: ignore[attr-defined]  # one rate limit for the whole RX path
+            self.bus.pace = self._rx.pace  # type: ignore[attr-defined]  # the bus reads at most 2 budgets per poll
         # a receive buffer of a few hundred datagrams: what the RX thread leaves in the kernel during a
         # flood is dropped there (counted), never seconds old when it is read
         enlarge_receive_buffer(self.bus, RX_KERNEL_BUFFER_BYTES)
@@ -338,11 +359,12 @@ class CanBridge:
         apply, in order."""
         budget = self.step_budget(t_s)
         self.rx_budget_last = budget
-        msgs, rest = self._rx.take(budget)
-        if rest:
-            self.rx_deferred += rest
-            self.warnings.warn("rx_over_budget", "CAN: more frames than the step's budget of %d: %d wait for the next "
-                               "step", budget, rest)
+        self._rx.read_budget = 2 * budget
+        msgs, deferred = self._rx.take(budget)
+        if deferred:
+            self.rx_deferred += deferred
+            self.warnings.warn("rx_over_budget", "CAN: more frames than the step's budget of %d: %d more wait for a "
+                               "later step (%d so far)", budget, deferred, self.rx_deferred)
         out: list[Command | SafeState] = []
         for msg in msgs:
             out.extend(self.handle(msg, t_s))

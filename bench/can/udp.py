@@ -22,6 +22,10 @@ interoperate) but configures its sockets itself:
 Reaching other hosts is an explicit option: ``network_interface`` (``--can
 udp_multicast:GROUP:PORT@eth0`` or ``@192.0.2.2``, see :mod:`bench.can.interfaces`).
 
+``pace`` (None, or a function called before each datagram is read) lets a receiver bound how
+fast the bus reads: :class:`bench.can.bridge.CanBridge` waits there once it has had a step's
+worth of datagrams, so a flood of garbage stays in (and is dropped by) the kernel's buffer.
+
 Every datagram is counted: ``datagrams`` = ``own_echo`` + ``undecodable`` + frames returned
 by ``recv``; a datagram python-can cannot unpack is counted in ``undecodable`` and warned
 about rate-limited (one warning a second, the rest counted), never raised to the caller.
@@ -321,12 +325,15 @@ class BenchUdpMulticastBus(UdpMulticastBus):
         self.undecodable = 0
         self.fd_dropped = 0
         self.warnings = RateLimitedLog(log, warn_interval_s)
+        self.pace: Any = None  # called before each datagram is read (the bridge's receive budget may wait there)
 
     @property
     def sockets(self) -> MulticastSockets:
         return self._multicast  # type: ignore[return-value]
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.pace is not None:
+            self.pace()
         result = self._multicast.recv(timeout)
         if not result:
             return None, False

@@ -182,6 +182,7 @@ class XcpSlave:
         self.max_odt_per_s = float(max_odt_per_s if max_odt_per_s is not None
                                    else MAX_ODT_PER_S_CAN if transport == "CAN" else MAX_ODT_PER_S)
         self.daq_errors: list[str] = []
+        self.transport_drops: Callable[[], int] | None = None  # packets the transport's kernel buffer dropped
 
     # ------------------------------------------------------------------ loop side
     def on_step(self, t_s: float, values=None) -> None:
@@ -349,8 +350,10 @@ class XcpSlave:
                 "daq_errors": list(self.daq_errors)}
 
     def input_stats(self) -> dict:
-        """For the loop's overload state: command packets handled and dropped (over the budget)."""
-        return {"handled": sum(self.counts.values()), "dropped": self.dropped_budget,
+        """For the loop's overload state: command packets handled, and dropped (over the budget, or
+        by the transport's kernel buffer while the transport waited for the next step)."""
+        kernel = self.transport_drops() if self.transport_drops is not None else 0
+        return {"handled": sum(self.counts.values()), "dropped": self.dropped_budget + kernel,
                 "budget_per_step": self.commands_per_step}
 
     # ---- standard commands

@@ -79,7 +79,6 @@ class UdpXcp:
     """The slave on a UDP socket, served by a daemon thread."""
 
     def __init__(self, slave, host: str = "127.0.0.1", port: int = DEFAULT_UDP_PORT) -> None:
-        # (a host other than loopback was allowed by parse_spec: --xcp-allow-remote)
         self.slave = slave
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -101,6 +100,7 @@ class UdpXcp:
         self.bad_frames = 0
         self._final_drops: int | None = 0
         slave.send_dto = self.send_packets
+        slave.transport_drops = self.kernel_drops
 
     def start(self) -> None:
         self._thread.start()
@@ -178,7 +178,11 @@ class UdpXcp:
         self.slave.close_sessions()
         self.sock.close()
 
+    def kernel_drops(self) -> int:
+        """Datagrams the kernel dropped on the slave's socket (a full receive buffer)."""
+        return (socket_drops(self.sock) if self.sock.fileno() >= 0 else self._final_drops) or 0
+
     def stats(self) -> dict:
-        drops = socket_drops(self.sock) if self.sock.fileno() >= 0 else self._final_drops
+        drops = self.kernel_drops()
         return {"transport": "udp", "address": f"{self.address[0]}:{self.address[1]}", "datagrams_in": self.datagrams_in,
-                "bad_frames": self.bad_frames, "kernel_drops": drops or 0}
+                "bad_frames": self.bad_frames, "kernel_drops": drops}
