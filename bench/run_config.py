@@ -29,8 +29,9 @@ class RealtimeOptions:
 class CanOptions:
     """The CAN bridge (bench.can.extension): ``--can INTERFACE[:CHANNEL]`` and ``--can-bitrate``."""
 
-    interface: str | None  # None with a bit rate: an error (the bit rate of no interface)
+    interface: str | None  # None with a bit rate or a key: an error (the bit rate of no interface)
     bitrate: int | None = None
+    key: Path | str | None = None  # a key file: commands must carry its MAC (bench.can.secoc, --can-key)
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,7 @@ class XcpOptions:
     spec: str | None  # None with a seed & key: an error (it locks no slave)
     seed_key: Any = None  # a bench.xcp.seedkey plug-in: calibration locked until UNLOCK
     on_listen: Callable[[Any], None] | None = None  # called with the XcpServer once it listens
+    allow_remote: bool = False  # an address other than loopback is allowed (--xcp-allow-remote)
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,7 @@ class RunConfig:
     write_files: bool = True  # False: no run folder, no files (sweeps, tests)
     status: bool = False  # the status line on stderr (bench.status)
     realtime: RealtimeOptions = field(default_factory=RealtimeOptions)
+    catch_up: str = "burst"  # a late real-time loop: burst (run the late steps) or skip (bench.loop)
     # the run extensions' entries (bench.extensions): None / "off" = not asked for
     can: CanOptions | None = None
     xcp: XcpOptions | None = None
@@ -80,15 +83,19 @@ class RunConfig:
                      xcp: str | None = None, xcp_seed_key: Any = None,
                      replay_calibration: Path | str | list | None = None,
                      on_xcp: Callable[[Any], None] | None = None, ak: str | None = None,
-                     on_ak: Callable[[Any], None] | None = None) -> RunConfig:
+                     on_ak: Callable[[Any], None] | None = None, xcp_allow_remote: bool = False,
+                     can_key: Path | str | None = None, catch_up: str = "burst") -> RunConfig:
         """The configuration from the options' flat names (``bench.run``'s keywords; ``can`` and
         ``can_bitrate`` make ``can``, ``xcp``, ``xcp_seed_key`` and ``on_xcp`` make ``xcp``, ``ak`` and
         ``on_ak`` make ``ak``)."""
         return cls(out=out, logs_root=logs_root, speed=speed, dt_s=dt_s, rate_Hz=rate_Hz, duration_s=duration_s,
                    overwrite=overwrite, write_files=write_files, status=status,
                    realtime=RealtimeOptions(rt_priority, cpu, lock_memory),
-                   can=None if can is None and can_bitrate is None else CanOptions(can, can_bitrate),
-                   xcp=None if xcp is None and xcp_seed_key is None else XcpOptions(xcp, xcp_seed_key, on_xcp),
+                   catch_up=catch_up,
+                   can=(None if can is None and can_bitrate is None and can_key is None
+                        else CanOptions(can, can_bitrate, can_key)),
+                   xcp=(None if xcp is None and xcp_seed_key is None
+                        else XcpOptions(xcp, xcp_seed_key, on_xcp, xcp_allow_remote)),
                    ak=None if ak is None else AkOptions(ak, on_ak), rerun=rerun,
                    replay_calibration=replay_calibration)
 

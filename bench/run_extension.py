@@ -71,6 +71,9 @@ class Opened:
     after_step: Callable[[float, Mapping[str, float]], None] | None = None  # (t_s, values) after each step
     per_step: bool = False  # the loop must step one physics step at a time (a task at the physics rate)
     start: Callable[[], None] | None = None  # just before the loop runs (the XCP slave starts serving)
+    # inputs whose per-step budgets the loop's overload report reads (name -> an object with
+    # ``input_stats()``: the CAN bridge, the XCP slave)
+    inputs: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass

@@ -34,7 +34,7 @@ from bench.assembly import Bench, Recorder
 from bench.experiments import ExperimentParams
 from bench.extensions import asked
 from bench.loop import BLOCK_SEGMENT, BlockTask, LoopResult, RealTimeLoop, SinkRunner, Task, _steps_per, \
-    handle_stop_signals
+    check_catch_up, handle_stop_signals
 from bench.params import BenchParams
 from bench.run_config import RunConfig
 from bench.run_extension import ExtraSinks, Opened, Report, RunContext, RunExtension
@@ -233,6 +233,7 @@ def run_experiment(params: BenchParams, config: RunConfig | None = None, *, part
     elif not isinstance(config, RunConfig):
         raise ConfigError(f"run_experiment: config {config!r} is not a bench.run_config.RunConfig "
                           "(RunConfig.from_options(speed=..., duration_s=...) makes one from bench run's options)")
+    check_catch_up(config.catch_up)
     exp = params.experiment
     dt_s, out = config.dt_s, config.out
     rt = config.realtime
@@ -346,7 +347,8 @@ def run_experiment(params: BenchParams, config: RunConfig | None = None, *, part
             tasks = tasks[1:]
             block = BlockTask(every.name, every.period_s, log_block, recorder)
         loop = RealTimeLoop(step, dt_s, speed=config.speed, tasks=tasks, duration_s=duration, stop_event=stop,
-                            advance=None if per_step else advance, block=block)
+                            advance=None if per_step else advance, block=block, catch_up=config.catch_up,
+                            inputs={k: v for _, o in opened for k, v in o.inputs.items()})
         realtime = rt_opts.apply(rt.priority, rt.cpu, rt.lock_memory)
         abandon.callback(_close_quietly, rt_opts.restore, realtime)
         for _, o in opened:

@@ -14,6 +14,7 @@ from typing import Mapping
 
 from bench.can.bridge import CanBridge
 from bench.can.interfaces import open_check
+from bench.can.secoc import load_key
 from bench.config import ConfigError
 from bench.loop import Task
 from bench.run_extension import Opened, Report, RunContext, RunExtension
@@ -24,19 +25,25 @@ class CanBus(RunExtension):
 
     def __init__(self) -> None:
         self.can_config = None
+        self.secoc = None  # the commands' key (bench.can.secoc), with --can-key
         self.bridge: CanBridge | None = None
 
     def check(self, run: RunContext) -> None:
         opts = run.config.can
         if opts.interface is None:
+            if opts.key is not None:
+                raise ConfigError("--can-key: needs --can (it authenticates the CAN commands)")
             raise ConfigError(f"--can-bitrate {opts.bitrate}: needs --can (the interface it is the bit rate of)")
+        if opts.key is not None:
+            self.secoc = load_key(opts.key)
         self.can_config = open_check(opts.interface, opts.bitrate)  # bad spec, bit rate or an interface that cannot open
         run.run_record["can"] = self.can_config.describe()
 
     def open(self, run: RunContext) -> Opened:
         bench = run.bench
         self.bridge = bridge = CanBridge(self.can_config,
-                                         blf_path=run.run_dir / "can.blf" if run.run_dir is not None else None)
+                                         blf_path=run.run_dir / "can.blf" if run.run_dir is not None else None,
+                                         secoc=self.secoc)
         bridge.open()
         control = bench.control
 
@@ -47,7 +54,7 @@ class CanBus(RunExtension):
         def publish(t: float, s: Mapping[str, float]) -> None:  # (the throttle's source is the CAN status too)
             bridge.publish(t, {**s, "throttle.source": float(control.state.source)})
 
-        return Opened(tasks=[Task("can", run.dt_s, publish)], before_step=poll)
+        return Opened(tasks=[Task("can", run.dt_s, publish)], before_step=poll, inputs={"can": bridge})
 
     def close(self, run: RunContext, outcome: str) -> Report | None:
         if self.bridge is None:

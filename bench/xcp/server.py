@@ -20,8 +20,8 @@ from bench.xcp.transport import CAN_MAX, UDP_MAX_CTO, UDP_MAX_DTO, UdpXcp, parse
 
 class XcpServer:
     def __init__(self, bench, spec: str, *, dt_s: float, log_rate_Hz: float, bridge=None, seed_key=None,
-                 a2l_name: str = "bench") -> None:
-        self.kind, host, port = parse_spec(spec)
+                 a2l_name: str = "bench", allow_remote: bool = False) -> None:
+        self.kind, host, port = parse_spec(spec, allow_remote)
         self.spec = spec
         if self.kind == "can":
             if bridge is None:
@@ -83,19 +83,20 @@ class XcpExtension(RunExtension):
         opts = run.config.xcp
         if opts.spec is None:
             raise ConfigError("--xcp-key: needs --xcp (it locks the XCP slave's calibration)")
-        if parse_spec(opts.spec)[0] == "can":
+        if parse_spec(opts.spec, opts.allow_remote)[0] == "can":
             if run.config.can is None:
                 raise ConfigError("--xcp can: needs --can (XCP on CAN travels on the bus the CAN bridge has open)")
         else:  # the UDP port is bound now: a port in use is an error before the run folder exists
             self.server = XcpServer(run.bench, opts.spec, dt_s=run.dt_s, log_rate_Hz=run.rate_Hz,
-                                    seed_key=opts.seed_key)
+                                    seed_key=opts.seed_key, allow_remote=opts.allow_remote)
 
     def open(self, run: RunContext) -> Opened:
         opts = run.config.xcp
         if self.server is None:  # on the CAN bridge's bus
             can = run.extension("can")
             self.server = XcpServer(run.bench, opts.spec, dt_s=run.dt_s, log_rate_Hz=run.rate_Hz,
-                                    bridge=getattr(can, "bridge", None), seed_key=opts.seed_key)
+                                    bridge=getattr(can, "bridge", None), seed_key=opts.seed_key,
+                                    allow_remote=opts.allow_remote)
         run.run_record["xcp"] = opts.spec
         server = self.server
 
@@ -104,7 +105,7 @@ class XcpExtension(RunExtension):
             if opts.on_listen is not None:
                 opts.on_listen(server)
 
-        return Opened(tasks=[server.task()], per_step=True, start=start)
+        return Opened(tasks=[server.task()], per_step=True, start=start, inputs={"xcp": server.slave})
 
     def close(self, run: RunContext, outcome: str) -> Report | None:
         if self.server is None:
