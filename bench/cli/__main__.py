@@ -30,7 +30,9 @@ SUBCOMMANDS = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole parser; with ``only`` (a subcommand's name) just that subcommand's parser is
+    added, so ``bench run`` does not import the modules of ``review``, ``sweep`` ... (start-up)."""
     parser = argparse.ArgumentParser(
         prog="bench", description="Engine dyno and TES bench emulator (SAAB B234 after Strandh 2002)."
     )
@@ -39,12 +41,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"bench {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, modname in SUBCOMMANDS.items():
+        if only is not None and name != only:
+            continue
         if importlib.util.find_spec(modname) is None:
             continue  # subcommand not built yet
         mod = importlib.import_module(modname)
         p = mod.add_parser(sub)
         p.set_defaults(_main=mod.main)
     return parser
+
+
+def _subcommand(argv: list[str]) -> str | None:
+    """The subcommand named first in ``argv`` when it is a known one (else None: the whole parser
+    parses, so --help, --version and misspelt commands read as they always did)."""
+    return argv[0] if argv and argv[0] in SUBCOMMANDS else None
 
 
 def _one_line_warning(command: str):
@@ -54,7 +64,8 @@ def _one_line_warning(command: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_subcommand(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "_main", None):
         parser.print_help()

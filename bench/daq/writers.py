@@ -29,8 +29,9 @@ appended to the file, so memory does not grow with the run and a killed process 
 power cut after the page cache was written back: the file is fsync-ed at most every
 ``SYNC_EVERY_S``) leaves the rows up to about half a second before the kill.
 
-The MDF4 file is written once at open with every block but the data (asammdf writes the
-header, channel groups, channels, units, comments and value-to-text conversions), as one
+The MDF4 file is written once at open with every block but the data (the header, channel
+groups, channels, units, comments and value-to-text conversions, written by
+:class:`Mdf4Writer` itself, so a run does not import asammdf), as one
 *unsorted* data group: both channel groups' records, each led by its one-byte record id,
 go into one DT block at the end of the file, in time order. A flush appends the new records
 and then updates, in place, the DT block's length and the two cycle counters (records
@@ -46,7 +47,6 @@ flushed records), so what was written stays readable. The writer then refuses fu
 
 from __future__ import annotations
 
-import io
 import math
 import os
 import struct
@@ -312,25 +312,84 @@ class CsvWriter(_Streaming):
             self._file.close()
 
 
-# MDF4 block offsets (ASAM MDF 4.1, every block: id[4], reserved[4], length u64, link count u64)
-_HD_FH_FIRST = 24 + 8  # HD links: dg_first, fh_first, ...
-_DG_NEXT, _DG_DATA, _DG_REC_ID_SIZE = 24, 24 + 2 * 8, 24 + 4 * 8
-_CG_NEXT = 24
+# MDF4 blocks (ASAM MDF 4.1): the ID block, then blocks of id[4], reserved[4], length u64, link
+# count u64, the links (u64 file offsets), the data, padded to 8 bytes
+_MDF_ID = b"MDF     4.10    bench   " + bytes(4) + struct.pack("<H", 410) + bytes(34)
+_HD_LINKS = 6  # dg_first, fh_first, ch_first, at_first, ev_first, md_comment
+_CG_LINKS = 6  # cg_next, cn_first, tx_acq_name, si_acq_source, sr_first, md_comment
+_TIME_FLAGS_OFFSETS_VALID = 2  # hd/fh_time_flags: the time zone and DST offsets (both 0: UTC) are valid
+_F8_LE = 4  # cn_data_type: IEEE 754 float, little endian
+_CC_VALUE_TO_TEXT = 7
 
 
 def _u64(v: int) -> bytes:
     return struct.pack("<Q", v)
 
 
+def _ns(when: datetime) -> int:
+    """Nanoseconds since 1970-01-01 UTC (exact for a datetime's microseconds)."""
+    d = utc(when) - datetime(1970, 1, 1, tzinfo=timezone.utc)
+    return (d.days * 86400 + d.seconds) * 10**9 + d.microseconds * 1000
+
+
+class _Blocks:
+    """MDF4 blocks laid out one after another from file offset ``start``; texts are written
+    once and linked from every block that uses them."""
+
+    def __init__(self, start: int):
+        self.start = start
+        self.buf = bytearray()
+        self._texts: dict[tuple[bytes, str], int] = {}
+
+    def add(self, block_id: bytes, links: Sequence[int], data: bytes = b"") -> int:
+        addr = self.start + len(self.buf)
+        body = struct.pack(f"<{len(links)}Q", *links) + data
+        body += bytes(-len(body) % 8)
+        self.buf += block_id + bytes(4) + struct.pack("<QQ", 24 + len(body), len(links)) + body
+        return addr
+
+    def text(self, s: str, block_id: bytes = b"##TX") -> int:
+        """A TX (plain text) or MD (XML) block holding ``s``; 0 (no link) for an empty one."""
+        if not s:
+            return 0
+        key = (block_id, s)
+        if key not in self._texts:
+            self._texts[key] = self.add(block_id, (), s.encode("utf-8") + b"\0")
+        return self._texts[key]
+
+    def link(self, addr: int, index: int, target: int) -> None:
+        """Set link ``index`` of the block at ``addr``."""
+        off = addr - self.start + 24 + 8 * index
+        self.buf[off:off + 8] = _u64(target)
+
+    def history(self, when: datetime, text: str) -> int:
+        """A file-history entry (FH with its MD comment); its address."""
+        from .run_folder import bench_version
+
+        md = self.text(f"<FHcomment><TX>{_xml(text)}</TX><tool_id>bench</tool_id><tool_vendor>bench</tool_vendor>"
+                       f"<tool_version>{_xml(bench_version())}</tool_version></FHcomment>", b"##MD")
+        return self.add(b"##FH", (0, md), struct.pack("<QhhB3x", _ns(when), 0, 0, _TIME_FLAGS_OFFSETS_VALID))
+
+
+def _header_comment(lay: "Layout") -> str:
+    """The HD block's XML comment (what asammdf writes and reads: the text, author, project, subject)."""
+    props = "".join(f'<e name="{k}">{_xml(v)}</e>\n' if v else f'<e name="{k}"/>\n'
+                    for k, v in (("author", lay.author), ("project", lay.project), ("subject", lay.subject)))
+    return (f"<HDcomment>\n<TX>{_xml(f'bench measurement. {lay.comment}'.strip())}</TX>\n"
+            f"<common_properties>\n{props}</common_properties>\n</HDcomment>")
+
+
 class Mdf4Writer(_Streaming):
-    """measurement.mf4 through asammdf: a logger group and a 1 Hz analyser group, streamed.
+    """measurement.mf4: a logger group and a 1 Hz analyser group, streamed.
 
     Channel names are the signal names, units and comments (descriptions) from
     ``bench.signals``; enumerations and flags carry value-to-text conversions (read them as
     numbers with ``mdf.get(name, raw=True)``, as text with ``mdf.get(name)``). The header
     has the run's start time, author, project and subject; the file history's times are the
     run's start (written) and start + last time stamp (closed, with the outcome), so the same
-    run gives byte-identical files.
+    run gives byte-identical files. The blocks are written by this class (ASAM MDF 4.1, the
+    subset asammdf writes for the same signals); asammdf, which reads them back, is not
+    imported to write (it pulls in pandas: about 0.7 s of a run's start-up).
     """
 
     def __init__(self, path: Path):
@@ -351,79 +410,52 @@ class Mdf4Writer(_Streaming):
                   (2, f"analyzer {lay.analyzer_rate_Hz:g} Hz", lay.analyzer)]
         return [g for g in groups if g[2]]
 
-    def _skeleton(self, lay: Layout) -> bytes:
-        """Every block but the data, from asammdf (sorted, one empty data group per group)."""
-        from asammdf import MDF, Signal
-
-        mdf = MDF(version="4.10")
-        try:
-            mdf.header.start_time = lay.start_time_utc
-            mdf.header.comment = f"bench measurement. {lay.comment}".strip()
-            mdf.header.author = lay.author
-            mdf.header.project = lay.project
-            mdf.header.subject = lay.subject
-            mdf.file_history.append(self._history(lay.start_time_utc, "written by bench (outcome: running)"))
-            empty = np.empty(0)
-            for _, title, chans in self._groups(lay):
-                sigs = [Signal(empty, empty, name=c.name, unit=c.unit, comment=c.description,
-                               conversion=_value_to_text(c.values)) for c in chans]
-                mdf.append(sigs, acq_name=title, comment=title, common_timebase=True)
-            buf = io.BytesIO()
-            mdf.save(buf, add_history_block=False)
-            return buf.getvalue()
-        finally:
-            mdf.close()
-
-    @staticmethod
-    def _history(when: datetime, text: str):
-        from asammdf.blocks.v4_blocks import FileHistory
-
-        from .run_folder import bench_version
-
-        fh = FileHistory()
-        fh.time_stamp = when
-        fh.comment = (
-            f"<FHcomment><TX>{_xml(text)}</TX><tool_id>bench</tool_id><tool_vendor>bench</tool_vendor>"
-            f"<tool_version>{_xml(bench_version())}</tool_version></FHcomment>"
-        )
-        return fh
+    def _channel(self, blk: _Blocks, nxt: int, ch: Channel | None, index: int) -> int:
+        """A CN block: the master (time, ``ch`` None) or channel ``index`` (float64 at 8 x index)."""
+        if ch is None:
+            name, unit, comment, conv, cn_type, sync = "time", "s", "", 0, 2, 1  # master channel, time
+        else:
+            conv = 0
+            if ch.values:  # value-to-text: refs text_0 .. text_n-1 and the default (none)
+                refs = [blk.text(text) for _, text in ch.values]
+                conv = blk.add(b"##CC", (0, 0, 0, 0, *refs, 0),
+                               struct.pack(f"<BBHHHdd{len(ch.values)}d", _CC_VALUE_TO_TEXT, 0, 0, len(refs) + 1,
+                                           len(ch.values), 0.0, 0.0, *(float(v) for v, _ in ch.values)))
+            name, unit, comment, cn_type, sync = ch.name, ch.unit, ch.description, 0, 0
+        links = (nxt, 0, blk.text(name), 0, conv, 0, blk.text(unit), blk.text(comment))
+        data = struct.pack("<BBBBIIIIBBH6d", cn_type, sync, _F8_LE, 0, 8 * index, 64, 0, 0, 3, 0, 0, *([0.0] * 6))
+        return blk.add(b"##CN", links, data)
 
     def open(self, layout: Layout) -> None:
-        from asammdf import MDF
-
         self._layout = layout
         groups = self._groups(layout)
-        skel = bytearray(self._skeleton(layout))
-        self._fh_first = struct.unpack_from("<Q", skel, 64 + _HD_FH_FIRST)[0]
-        found = []
-        with MDF(io.BytesIO(bytes(skel))) as mdf:  # where asammdf put the blocks, and the record layout
-            for (_, title, chans), g in zip(groups, mdf.groups, strict=True):
-                c = g.channel_group
-                offs = [(ch.byte_offset, ch.data_type, ch.bit_count) for ch in g.channels]
-                want = [(8 * i, 4, 64) for i in range(len(chans) + 1)]  # time + channels, float64 LE
-                if offs != want or c.invalidation_bytes_nr or c.samples_byte_nr != 8 * len(want):
-                    raise RuntimeError(f"asammdf laid out the group {title!r} unexpectedly: {offs}")
-                found.append((g.data_group.address, c.address, c.links_nr))
-        # one unsorted data group: the first DG holds CG(logger) -> CG(analyser) with record ids
-        # 1 and 2, its data one DT block at the end; the other DG block becomes a gap (zeros)
+        blk = _Blocks(len(_MDF_ID))
+        hd = blk.add(b"##HD", (0,) * _HD_LINKS,
+                     struct.pack("<QhhBBBBdd", _ns(layout.start_time_utc), 0, 0, _TIME_FLAGS_OFFSETS_VALID, 0, 0, 0,
+                                 0.0, 0.0))
+        blk.link(hd, 5, blk.text(_header_comment(layout), b"##MD"))
+        self._fh_first = blk.history(layout.start_time_utc, "written by bench (outcome: running)")
+        blk.link(hd, 1, self._fh_first)
+        # one unsorted data group: CG(logger) -> CG(analyser) with record ids 1 and 2, each record
+        # led by its id byte, the data one DT block at the end
         self._cycles: dict[int, int] = {}
-        for i, ((rid, _, _), (dg, cg, links)) in enumerate(zip(groups, found)):
-            rec = cg + 24 + 8 * links  # cg_record_id, then cg_cycle_count
-            skel[rec:rec + 8] = _u64(rid)
-            self._cycles[rid] = rec + 8
-            nxt = found[i + 1][1] if i + 1 < len(found) else 0
-            skel[cg + _CG_NEXT:cg + _CG_NEXT + 8] = _u64(nxt)
-            if i:
-                n = struct.unpack_from("<Q", skel, dg + 8)[0]
-                skel[dg:dg + n] = bytes(n)
-        skel += bytes(-len(skel) % 8)
-        self._dt = len(skel)
-        if found:
-            dg0 = found[0][0]
-            skel[dg0 + _DG_NEXT:dg0 + _DG_NEXT + 8] = _u64(0)
-            skel[dg0 + _DG_REC_ID_SIZE] = 1
-            skel[dg0 + _DG_DATA:dg0 + _DG_DATA + 8] = _u64(self._dt)
-            skel += b"##DT" + bytes(4) + _u64(24) + _u64(0)
+        cg_next = 0
+        dg = blk.add(b"##DG", (0, 0, 0, 0), struct.pack("<B7x", 1)) if groups else 0
+        for rid, title, chans in reversed(groups):
+            cn = 0
+            for i in range(len(chans), -1, -1):  # built last first: each links the next
+                cn = self._channel(blk, cn, chans[i - 1] if i else None, i)
+            acq = blk.text(title)
+            cg_next = blk.add(b"##CG", (cg_next, cn, acq, 0, 0, acq),
+                              struct.pack("<QQHH4xII", rid, 0, 0, 0, 8 * (len(chans) + 1), 0))
+            self._cycles[rid] = cg_next + 24 + 8 * _CG_LINKS + 8  # cg_cycle_count
+        self._dt = blk.start + len(blk.buf)
+        if groups:
+            blk.link(hd, 0, dg)
+            blk.link(dg, 1, cg_next)
+            blk.link(dg, 2, self._dt)
+            blk.add(b"##DT", ())
+        skel = _MDF_ID + blk.buf
         self._size_log, self._size_ana = 1 + 8 * (len(layout.logger) + 1), 1 + 8 * (len(layout.analyzer) + 1)
         self._pack_log = struct.Struct("<B" + "d" * (len(layout.logger) + 1)).pack if layout.logger else None
         self._pack_ana = struct.Struct("<B" + "d" * (len(layout.analyzer) + 1)).pack if layout.analyzer else None
@@ -531,34 +563,19 @@ class Mdf4Writer(_Streaming):
         assert lay is not None
         f = self._file
         pad = bytes(-f.size % 8)
-        fh = self._history(lay.start_time_utc + timedelta(seconds=float(self._last_t)),
-                           f"closed by bench (outcome: {outcome})")
-        blocks: list = []
-        fh.next_fh_addr = 0
-        fh.to_blocks(f.size + len(pad), blocks, {})
-        data = bytearray(pad)
-        for b in blocks:  # asammdf's block lengths are multiples of 8: each block stays aligned
-            data += bytes(b)
+        blk = _Blocks(f.size + len(pad))
+        fh = blk.history(lay.start_time_utc + timedelta(seconds=float(self._last_t)),
+                         f"closed by bench (outcome: {outcome})")
+        data = pad + blk.buf
         try:
             f.append(data)
-            f.patch(self._fh_first + 24, _u64(fh.address))  # fh_fh_next of the first entry
+            f.patch(self._fh_first + 24, _u64(fh))  # fh_fh_next of the first entry
         except SinkWriteError as e:
             raise self._fail(e) from e
 
 
 def _xml(s: str) -> str:
     return s.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
-
-
-def _value_to_text(values: tuple[tuple[int, str], ...]) -> dict | None:
-    """asammdf's value-to-text conversion (``val_i``/``text_i``) for a channel's table."""
-    if not values:
-        return None
-    conv: dict = {}
-    for i, (v, text) in enumerate(values):
-        conv[f"val_{i}"] = float(v)
-        conv[f"text_{i}"] = text
-    return conv
 
 
 WRITERS = {".csv": CsvWriter, ".mf4": Mdf4Writer}
