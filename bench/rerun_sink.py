@@ -8,7 +8,7 @@ The only module of ``bench`` that imports ``rerun``.
   ``rr.log`` costs ~60 us); a batch goes out when it spans ``batch_s`` of simulated time
   and ``min_wall_s`` of wall time have passed (so fast mode sends big batches), or when it
   holds ``max_rows`` samples.
-* A blueprint (``bench.review.PANELS``) travels in the recording: throttle / pressure /
+* A blueprint (``bench.signals.PANELS``) travels in the recording: throttle / pressure /
   torque, speed, lambda with a lambda = 1 line (``reference/lambda_one``), fuel, valve and
   bag, analyser gases, and the speed-torque loop of Fig. 6.1 as a 2-D view of
   ``plots/speed_torque_loop`` (points x = engine speed in rpm, y = torque in Nm; Rerun's
@@ -41,8 +41,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from bench.config import ConfigError
-from bench.review import LAMBDA_SIGNALS, LOOP_SPEED, loop_torque, present_panels
-from bench.signals import BY_NAME
+from bench.signals import BY_NAME, LAMBDA_SIGNALS, LOOP_SPEED, loop_torque, present_panels
 from bench.sinks import RunInfo
 
 log = logging.getLogger("bench.rerun")
