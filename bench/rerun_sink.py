@@ -52,6 +52,8 @@ LAMBDA_ONE_ENTITY = "reference/lambda_one"
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
 URL_SCHEMES = ("rerun", "rerun+http", "rerun+https")
 PREFIX_COLORS = {"a": (31, 119, 180), "b": (255, 127, 14)}
+# the loop's counters that a block of samples (fast mode, no deadlines) carries as 0
+BLOCK_ZEROS = ("loop.jitter_us", "loop.overruns")
 
 
 def entity_path(name: str, prefix: str = "") -> str:
@@ -242,7 +244,44 @@ class RerunSink:
     def write(self, t_s: float, values: Mapping[str, float]) -> None:
         if self._rec is None:
             return
-        keys = tuple(values)
+        buf = self._buffer(tuple(values))
+        if self._n == 0:
+            self._t_first = t_s
+        buf[0].append(t_s)
+        buf[1].extend(values.values())
+        self._t_last = t_s
+        self._n += 1
+        self.samples += 1
+        self._maybe_flush(t_s)
+
+    def write_block(self, times: np.ndarray, names: tuple[str, ...], rows: np.ndarray) -> None:
+        """Many samples at once (``rows[i]`` over ``names`` at ``times[i]``; fast mode): appended
+        to the buffers as they are, without a Python call per sample. The loop's jitter and
+        overrun counters are 0 there (no deadlines), as ``SinkRunner`` gives a sink without
+        this method; absent values (NaN: an analyser before its first reading) are left out
+        when the columns are sent."""
+        n = len(times)
+        if self._rec is None or not n:
+            return
+        buf = self._buffer(tuple(names) + BLOCK_ZEROS)
+        if self._n == 0:
+            self._t_first = float(times[0])
+        buf[0].frombytes(np.ascontiguousarray(times, dtype=float).tobytes())
+        block = np.zeros((n, len(names) + len(BLOCK_ZEROS)))
+        block[:, :len(names)] = rows
+        buf[1].frombytes(block.tobytes())
+        self._t_last = float(times[-1])
+        self._n += n
+        self.samples += n
+        self._maybe_flush(self._t_last)
+
+    def _maybe_flush(self, t_s: float) -> None:
+        if self._n >= self.max_rows or (t_s - self._t_first >= self.batch_s
+                                        and time.monotonic() - self._wall >= self.min_wall_s):
+            self._flush()
+
+    def _buffer(self, keys: tuple[str, ...]) -> tuple[array, array]:
+        """The buffers of one set of signal names (a new set is styled and laid out first)."""
         buf = self._bufs.get(keys)
         if buf is None:  # a new set of signals (e.g. a 1 Hz analyser reading in this sample)
             buf = self._bufs[keys] = (array("d"), array("d"))
@@ -252,16 +291,7 @@ class RerunSink:
                 self._bp_channels += extra
                 self._rec.send_blueprint(build_blueprint(self._bp_channels))
                 self._loop_torque = self._loop_torque or loop_torque(self._bp_channels)
-        if self._n == 0:
-            self._t_first = t_s
-        buf[0].append(t_s)
-        buf[1].extend(values.values())
-        self._t_last = t_s
-        self._n += 1
-        self.samples += 1
-        if self._n >= self.max_rows or (t_s - self._t_first >= self.batch_s
-                                        and time.monotonic() - self._wall >= self.min_wall_s):
-            self._flush()
+        return buf
 
     def close(self, outcome: str) -> None:
         rec = self._rec

@@ -228,3 +228,35 @@ def test_sink_with_changing_signal_sets(tmp_path):
     assert "/analyzer/co_pct" in rrd_blueprint_views(tmp_path / "x.rrd")["gases %"]["contents"]  # laid out anyway
     texts = [x for x in s["run/events"][1]]
     assert texts[-1] == ["run ended: interrupted"]
+
+
+def test_blocks_of_rows_give_the_recording_that_rows_one_by_one_give(tmp_path):
+    """Fast mode hands the sink blocks of rows (``write_block``, an absent analyser value NaN):
+    every entity holds exactly the CSV's values, the loop counters are 0, the blueprint is the
+    one the same samples written one by one lay out."""
+    run_dir = make_run_dir(tmp_path)
+    header, rows = read_csv(run_dir / "measurement.csv")
+    times = np.array([float(r[0]) for r in rows])
+    table = np.array([[float(x) if x != "" else np.nan for x in r[1:]] for r in rows])
+    info = dict(experiment="tes_rising", seed=1, dt_s=1e-3, rate_Hz=20.0, channels=tuple(SIGNALS))
+    by_row = RerunSink("save", tmp_path / "rows.rrd", batch_s=0.5, min_wall_s=0.0)
+    by_row.open(RunInfo(run_dir=None, **info))
+    for r in rows:
+        by_row.write(float(r[0]), {n: float(x) for n, x in zip(header[1:], r[1:]) if x != ""})
+    by_row.close("completed")
+    sink = RerunSink("save", run_dir / "run.rrd", batch_s=0.5, min_wall_s=0.0)
+    sink.open(RunInfo(run_dir=run_dir, **info))
+    for a in range(0, len(rows), 7):  # blocks that do not line up with the batches
+        sink.write_block(times[a:a + 7], tuple(header[1:]), table[a:a + 7])
+    sink.close("completed")
+    assert sink.samples == len(rows) and sink.batches >= 8  # 0.5 s batches, rounded up to whole 0.35 s blocks
+    check_same_as_csv(run_dir / "run.rrd", run_dir / "measurement.csv")
+    series = rrd_series(run_dir / "run.rrd")
+    for name in ("loop/jitter_us", "loop/overruns"):
+        assert len(series[name][0]) == len(rows) and all(x == [0.0] for x in series[name][1])
+    want = rrd_series(tmp_path / "rows.rrd")
+    k = "plots/speed_torque_loop"
+    assert np.array_equal(series[k][0], want[k][0]) and np.array_equal(np.array(series[k][1]), np.array(want[k][1]))
+    t1, one = series["reference/lambda_one"]  # (its points fall at the batches' ends)
+    assert t1[0] == 0.0 and t1[-1] == times[-1] and all(x == [1.0] for x in one)
+    assert rrd_blueprint_views(run_dir / "run.rrd") == rrd_blueprint_views(tmp_path / "rows.rrd")
