@@ -33,6 +33,8 @@ PACKAGE = Path(__file__).resolve().parent
 NOT_COMPILED = ("cli", "daq", "can", "review", "sweep", "xcp", "loop.py", "runner.py", "sinks.py", "rerun_sink.py",
                 "rt.py", "status.py", "api.py")
 KEEP_KEYS = 3  # cache folders of other source versions kept beside the current one
+# what a first run in a fresh cache takes to compile (measured: benchmarks/startup.py, cold run, 2 cores)
+COMPILE_ESTIMATE = "30-60 s"
 
 
 def _compiled_sources() -> list[Path]:
@@ -133,11 +135,31 @@ if JIT:
             finally:
                 numba.config.CACHE_DIR = old
             _tolerate_cache_write_errors(disp)
+            _announce_compiling(disp)
             return disp
 
         return decorate(func) if func is not None else decorate
 
     _warned_save: list[str] = []
+    _announced: list[str] = []
+
+    def _announce_compiling(disp) -> None:
+        """The first cache miss of the process (numba is about to compile) prints one line on
+        stderr: what happens and about how long it takes (the next processes load the cache)."""
+        cache = getattr(disp, "_cache", None)
+        load = getattr(cache, "load_overload", None)
+        if load is None:
+            return
+
+        def load_overload(sig, target_context):
+            data = load(sig, target_context)
+            if data is None and not _announced:
+                _announced.append(disp.py_func.__qualname__)
+                print(f"bench: compiling numeric code that is not in the cache yet (once, about "
+                      f"{COMPILE_ESTIMATE}; cached in {CACHE_DIR})", file=sys.stderr, flush=True)
+            return data
+
+        cache.load_overload = load_overload
 
     def _tolerate_cache_write_errors(disp) -> None:
         """A cache entry that cannot be written (full disk, a file-size limit, a read-only folder)
