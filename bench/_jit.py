@@ -19,12 +19,18 @@ A root that cannot be written is a warning: the cores are compiled in every proc
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
 import sys
 import warnings
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not on Windows: no lock between processes there
+    fcntl = None
 
 PACKAGE = Path(__file__).resolve().parent
 
@@ -197,7 +203,36 @@ def py(f):
 def entry_point(dispatcher, args: tuple):
     """The compiled function of ``dispatcher`` for the types of ``args``, to be called without
     numba's per-call type dispatch (several microseconds for many arguments). Compiles, or loads
-    from the cache, on first use; without numba: the function itself."""
+    from the cache, on first use; without numba: the function itself.
+
+    Processes that share the cache (test workers, a sweep's points) take turns per function:
+    the first compiles and saves it, the others wait and load what it saved, instead of all
+    compiling the same code at once (numba writes every cache file whole, by rename, so
+    concurrent writers could not corrupt it; they would only waste the time)."""
     if not JIT:
         return dispatcher
-    return dispatcher.compile(tuple(dispatcher.typeof_pyval(a) for a in args))
+    sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+    with _compile_lock(dispatcher):
+        return dispatcher.compile(sig)
+
+
+@contextlib.contextmanager
+def _compile_lock(dispatcher):
+    """An exclusive lock on ``<cache>/locks/<function>.lock`` while the function is compiled or
+    loaded (none without a cache folder, or where ``fcntl`` is missing)."""
+    if CACHE_DIR is None or fcntl is None:
+        yield
+        return
+    f = dispatcher.py_func
+    path = CACHE_DIR / "locks" / f"{f.__module__}.{f.__qualname__}.lock"
+    try:
+        path.parent.mkdir(exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+    except OSError:  # a cache folder that stopped being writable: compile unlocked
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # (releases the lock)
