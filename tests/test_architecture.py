@@ -8,6 +8,7 @@ import importlib.util
 import math
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -142,9 +143,14 @@ def test_the_cache_key_covers_every_module_with_compiled_code():
 
 @pytest.mark.slow
 def test_a_second_process_loads_everything_from_the_cache_and_the_cache_does_not_grow(tmp_path):
-    """Three ``bench run step_up`` processes against a fresh cache: the first fills it, the next
-    two add no file (numba's cache hits the generated loop in every process)."""
+    """Three ``bench run step_up`` processes against a cache of their own: the first fills it, the
+    next two add no file (numba's cache hits the generated loop in every process). Their cache
+    starts as a copy of this session's (step_up's loop compiled here first), so the first process
+    loads rather than compiles what the session has compiled already; what it lacks it adds."""
     env = dict(os.environ, BENCH_CACHE_DIR=str(tmp_path / "cache"))
+    if _jit.CACHE_DIR is not None:
+        Bench(load_params("step_up"))
+        shutil.copytree(_jit.CACHE_DIR, tmp_path / "cache" / _jit.KEY, ignore=shutil.ignore_patterns("*.tmp*"))
 
     def run_and_count(k: int) -> list[str]:
         r = subprocess.run([sys.executable, "-m", "bench.cli", "run", "step_up", "--duration", "1",
