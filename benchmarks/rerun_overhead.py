@@ -81,13 +81,19 @@ def tes_run(duration_s: float, repeat: int = 3) -> None:
     from bench.runner import run_experiment
 
     params = load_params("tes_rising")
-    times: dict[str, list[float]] = {"off": [], "save": []}
+    times: dict[str, list[float]] = {"off": [], "save": [], "rows": []}
     sizes, stats = {}, {}
+
+    class RowsOnly:  # the sink fed one sample at a time (a sink without write_block), for comparison
+        def __init__(self, sink):
+            self.sink, self.name = sink, sink.name
+            self.open, self.write, self.close = sink.open, sink.write, sink.close
+
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(repeat + 1):
-            for mode in ("off", "save"):
+            for mode in ("off", "save", "rows"):
                 rrd = Path(tmp) / f"{mode}-{k}.rrd"
-                extra = (RerunSink(mode, rrd),) if mode == "save" else ()
+                extra = {"off": (), "save": (RerunSink("save", rrd),), "rows": (RowsOnly(RerunSink("save", rrd)),)}[mode]
                 t0 = time.perf_counter()
                 res = run_experiment(params, speed="fast", duration_s=duration_s, write_files=False, extra_sinks=extra)
                 if k > 0:  # k = 0: warm-up
@@ -100,7 +106,9 @@ def tes_run(duration_s: float, repeat: int = 3) -> None:
     print(f"  without Rerun: {times['off']:.3f} s wall ({duration_s / times['off']:.0f}x real time)")
     print(f"  with Rerun   : {times['save']:.3f} s wall ({duration_s / times['save']:.0f}x real time)"
           f"  sink stats {stats['save'].get('rerun')}")
-    print(f"  ratio with/without: {times['save'] / times['off']:.3f}")
+    print(f"  rows one by one: {times['rows']:.3f} s wall ({duration_s / times['rows']:.0f}x real time)")
+    print(f"  ratio with/without: {times['save'] / times['off']:.3f} (goal <= 1.05); fed one row at a time: "
+          f"{times['rows'] / times['off']:.3f}")
     print(f"  .rrd: {sizes['save'] / 1e6:.2f} MB, {sizes['save'] / 1e6 / (duration_s / 60):.2f} MB per simulated minute")
 
 
