@@ -84,7 +84,7 @@ def catalyst_cost(names: list[str], dt_s: float, repeat: int) -> None:
             on.append(step_time_us(name, dt_s, ["catalyst.enabled=true"]))
         a, b = statistics.median(off), statistics.median(on)
         print(f"{name}: whole-bench step, median of {repeat}: without catalyst {a:.3f} us, with catalyst "
-              f"{b:.3f} us: +{100 * (b / a - 1):.1f} % (goal <= +30 %)")
+              f"{b:.3f} us: {100 * (b / a - 1):+.1f} % (goal <= +20 %)")
 
 
 def main() -> int:
