@@ -51,10 +51,16 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+# subcommands parsed with their own parser only (start-up). Not (yet) the others: with only its
+# own module imported, a signal to `bench sweep border --jobs 2` / `bench map --jobs 2` while its
+# worker processes start left the sweep hanging (tests/test_sweep_hardening.py); not understood yet
+LAZY = ("run",)
+
+
 def _subcommand(argv: list[str]) -> str | None:
-    """The subcommand named first in ``argv`` when it is a known one (else None: the whole parser
-    parses, so --help, --version and misspelt commands read as they always did)."""
-    return argv[0] if argv and argv[0] in SUBCOMMANDS else None
+    """The subcommand named first in ``argv`` when it is parsed alone (``LAZY``; else None: the
+    whole parser parses, so --help, --version and misspelt commands read as they always did)."""
+    return argv[0] if argv and argv[0] in LAZY else None
 
 
 def _one_line_warning(command: str):
