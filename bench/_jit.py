@@ -19,12 +19,18 @@ A root that cannot be written is a warning: the cores are compiled in every proc
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
 import sys
 import warnings
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not on Windows: no lock between processes there
+    fcntl = None
 
 PACKAGE = Path(__file__).resolve().parent
 
@@ -33,6 +39,8 @@ PACKAGE = Path(__file__).resolve().parent
 NOT_COMPILED = ("cli", "daq", "can", "review", "sweep", "xcp", "loop.py", "runner.py", "sinks.py", "rerun_sink.py",
                 "rt.py", "status.py", "api.py")
 KEEP_KEYS = 3  # cache folders of other source versions kept beside the current one
+# what a first run in a fresh cache takes to compile (measured: benchmarks/startup.py, cold run, 2 cores)
+COMPILE_ESTIMATE = "30-60 s"
 
 
 def _compiled_sources() -> list[Path]:
@@ -133,11 +141,31 @@ if JIT:
             finally:
                 numba.config.CACHE_DIR = old
             _tolerate_cache_write_errors(disp)
+            _announce_compiling(disp)
             return disp
 
         return decorate(func) if func is not None else decorate
 
     _warned_save: list[str] = []
+    _announced: list[str] = []
+
+    def _announce_compiling(disp) -> None:
+        """The first cache miss of the process (numba is about to compile) prints one line on
+        stderr: what happens and about how long it takes (the next processes load the cache)."""
+        cache = getattr(disp, "_cache", None)
+        load = getattr(cache, "load_overload", None)
+        if load is None:
+            return
+
+        def load_overload(sig, target_context):
+            data = load(sig, target_context)
+            if data is None and not _announced:
+                _announced.append(disp.py_func.__qualname__)
+                print(f"bench: compiling numeric code that is not in the cache yet (once, about "
+                      f"{COMPILE_ESTIMATE}; cached in {CACHE_DIR})", file=sys.stderr, flush=True)
+            return data
+
+        cache.load_overload = load_overload
 
     def _tolerate_cache_write_errors(disp) -> None:
         """A cache entry that cannot be written (full disk, a file-size limit, a read-only folder)
@@ -175,7 +203,36 @@ def py(f):
 def entry_point(dispatcher, args: tuple):
     """The compiled function of ``dispatcher`` for the types of ``args``, to be called without
     numba's per-call type dispatch (several microseconds for many arguments). Compiles, or loads
-    from the cache, on first use; without numba: the function itself."""
+    from the cache, on first use; without numba: the function itself.
+
+    Processes that share the cache (test workers, a sweep's points) take turns per function:
+    the first compiles and saves it, the others wait and load what it saved, instead of all
+    compiling the same code at once (numba writes every cache file whole, by rename, so
+    concurrent writers could not corrupt it; they would only waste the time)."""
     if not JIT:
         return dispatcher
-    return dispatcher.compile(tuple(dispatcher.typeof_pyval(a) for a in args))
+    sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+    with _compile_lock(dispatcher):
+        return dispatcher.compile(sig)
+
+
+@contextlib.contextmanager
+def _compile_lock(dispatcher):
+    """An exclusive lock on ``<cache>/locks/<function>.lock`` while the function is compiled or
+    loaded (none without a cache folder, or where ``fcntl`` is missing)."""
+    if CACHE_DIR is None or fcntl is None:
+        yield
+        return
+    f = dispatcher.py_func
+    path = CACHE_DIR / "locks" / f"{f.__module__}.{f.__qualname__}.lock"
+    try:
+        path.parent.mkdir(exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+    except OSError:  # a cache folder that stopped being writable: compile unlocked
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # (releases the lock)

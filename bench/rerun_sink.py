@@ -8,7 +8,7 @@ The only module of ``bench`` that imports ``rerun``.
   ``rr.log`` costs ~60 us); a batch goes out when it spans ``batch_s`` of simulated time
   and ``min_wall_s`` of wall time have passed (so fast mode sends big batches), or when it
   holds ``max_rows`` samples.
-* A blueprint (``bench.review.PANELS``) travels in the recording: throttle / pressure /
+* A blueprint (``bench.signals.PANELS``) travels in the recording: throttle / pressure /
   torque, speed, lambda with a lambda = 1 line (``reference/lambda_one``), fuel, valve and
   bag, analyser gases, and the speed-torque loop of Fig. 6.1 as a 2-D view of
   ``plots/speed_torque_loop`` (points x = engine speed in rpm, y = torque in Nm; Rerun's
@@ -43,9 +43,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from bench.config import ConfigError
-from bench.review import LAMBDA_SIGNALS, LOOP_SPEED, loop_torque, present_panels
 from bench.run_extension import Opened, RunContext, RunExtension
-from bench.signals import BY_NAME
+from bench.signals import BY_NAME, LAMBDA_SIGNALS, LOOP_SPEED, loop_torque, present_panels
 from bench.sinks import RunInfo
 
 log = logging.getLogger("bench.rerun")
@@ -56,6 +55,8 @@ LAMBDA_ONE_ENTITY = "reference/lambda_one"
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
 URL_SCHEMES = ("rerun", "rerun+http", "rerun+https")
 PREFIX_COLORS = {"a": (31, 119, 180), "b": (255, 127, 14)}
+# the loop's counters that a block of samples (fast mode, no deadlines) carries as 0
+BLOCK_ZEROS = ("loop.jitter_us", "loop.overruns")
 
 
 def entity_path(name: str, prefix: str = "") -> str:
@@ -246,7 +247,44 @@ class RerunSink:
     def write(self, t_s: float, values: Mapping[str, float]) -> None:
         if self._rec is None:
             return
-        keys = tuple(values)
+        buf = self._buffer(tuple(values))
+        if self._n == 0:
+            self._t_first = t_s
+        buf[0].append(t_s)
+        buf[1].extend(values.values())
+        self._t_last = t_s
+        self._n += 1
+        self.samples += 1
+        self._maybe_flush(t_s)
+
+    def write_block(self, times: np.ndarray, names: tuple[str, ...], rows: np.ndarray) -> None:
+        """Many samples at once (``rows[i]`` over ``names`` at ``times[i]``; fast mode): appended
+        to the buffers as they are, without a Python call per sample. The loop's jitter and
+        overrun counters are 0 there (no deadlines), as ``SinkRunner`` gives a sink without
+        this method; absent values (NaN: an analyser before its first reading) are left out
+        when the columns are sent."""
+        n = len(times)
+        if self._rec is None or not n:
+            return
+        buf = self._buffer(tuple(names) + BLOCK_ZEROS)
+        if self._n == 0:
+            self._t_first = float(times[0])
+        buf[0].frombytes(np.ascontiguousarray(times, dtype=float).tobytes())
+        block = np.zeros((n, len(names) + len(BLOCK_ZEROS)))
+        block[:, :len(names)] = rows
+        buf[1].frombytes(block.tobytes())
+        self._t_last = float(times[-1])
+        self._n += n
+        self.samples += n
+        self._maybe_flush(self._t_last)
+
+    def _maybe_flush(self, t_s: float) -> None:
+        if self._n >= self.max_rows or (t_s - self._t_first >= self.batch_s
+                                        and time.monotonic() - self._wall >= self.min_wall_s):
+            self._flush()
+
+    def _buffer(self, keys: tuple[str, ...]) -> tuple[array, array]:
+        """The buffers of one set of signal names (a new set is styled and laid out first)."""
         buf = self._bufs.get(keys)
         if buf is None:  # a new set of signals (e.g. a 1 Hz analyser reading in this sample)
             buf = self._bufs[keys] = (array("d"), array("d"))
@@ -256,16 +294,7 @@ class RerunSink:
                 self._bp_channels += extra
                 self._rec.send_blueprint(build_blueprint(self._bp_channels))
                 self._loop_torque = self._loop_torque or loop_torque(self._bp_channels)
-        if self._n == 0:
-            self._t_first = t_s
-        buf[0].append(t_s)
-        buf[1].extend(values.values())
-        self._t_last = t_s
-        self._n += 1
-        self.samples += 1
-        if self._n >= self.max_rows or (t_s - self._t_first >= self.batch_s
-                                        and time.monotonic() - self._wall >= self.min_wall_s):
-            self._flush()
+        return buf
 
     def close(self, outcome: str) -> None:
         rec = self._rec

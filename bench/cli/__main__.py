@@ -77,6 +77,18 @@ def _plain_descriptions(parser: argparse.ArgumentParser) -> None:
                 _plain_descriptions(sub)
 
 
+# subcommands parsed with their own parser only (start-up). Not (yet) the others: with only its
+# own module imported, a signal to `bench sweep border --jobs 2` / `bench map --jobs 2` while its
+# worker processes start left the sweep hanging (tests/test_sweep_hardening.py); not understood yet
+LAZY = ("run",)
+
+
+def _subcommand(argv: list[str]) -> str | None:
+    """The subcommand named first in ``argv`` when it is parsed alone (``LAZY``; else None: the
+    whole parser parses, so --help, --version and misspelt commands read as they always did)."""
+    return argv[0] if argv and argv[0] in LAZY else None
+
+
 def _one_line_warning(command: str):
     def show(message, category, filename, lineno, file=None, line=None) -> None:
         print(f"bench {command}: warning: {message}", file=sys.stderr if file is None else file)
@@ -85,7 +97,7 @@ def _one_line_warning(command: str):
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser(argv[0] if argv and argv[0] in SUBCOMMANDS else None)
+    parser = build_parser(_subcommand(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "_main", None):
         parser.print_help()
