@@ -164,9 +164,13 @@ def test_file_size_limit_fails_the_run_with_whole_rows_and_exit_1(tmp_path):
                            "--out", str(out)], capture_output=True, text=True, timeout=300,
                           preexec_fn=_limit_file_size(1000 * 1024))
     printed = proc.stdout + proc.stderr
-    _check_failed_run(out, printed, proc.returncode, ("measurement.csv", "[Errno 27] EFBIG"))
+    meta = _check_failed_run(out, printed, proc.returncode, ("[Errno 27] EFBIG",))
+    # the CSV and the MF4 grow at nearly the same rate (1.02 against 0.98 bytes per CSV byte): either
+    # may reach the limit first, and the error names the one that did
+    assert "measurement.csv" in meta["reason"] or "measurement.mf4" in meta["reason"], meta["reason"]
     assert "file-size limit (ulimit -f)" in proc.stderr  # the check before the run warned
-    assert (out / "measurement.csv").stat().st_size <= 1000 * 1024
+    for name in ("measurement.csv", "measurement.mf4"):
+        assert (out / name).stat().st_size <= 1000 * 1024
 
 
 @pytest.fixture
