@@ -68,7 +68,7 @@ def timed(self, sig):
         t_numba[0] += time.perf_counter() - a
         t_numba[1] += 1
 nd.Dispatcher.compile = timed
-import bench.dyno as dyno
+import bench.assembly as dyno
 init = dyno.Bench.__init__
 t_bench = [0.0, 0.0]  # Bench.__init__, of which numba
 def timed_init(self, *a, **k):

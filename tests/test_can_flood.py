@@ -22,7 +22,7 @@ from bench.can.bridge import RX_FRAMES_PER_S, CanBridge
 from bench.can.commands import CommandSender, ThrottleSetpoint
 from bench.can.frames import encode_status
 from bench.can.interfaces import BitrateIgnored, open_check
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.loop import RealTimeLoop
 from bench.params import load_params
 from test_can_udp import _loopback_sender  # (a plain UDP socket sending to the group on loopback only)
