@@ -54,6 +54,7 @@ import sys, time, json
 t0 = time.perf_counter()
 from bench.cli import run as cli_run
 from bench.params import load_params
+from bench.run_config import RunConfig
 from bench.runner import run_experiment
 t_imp = time.perf_counter() - t0
 import numba.core.dispatcher as nd
@@ -80,7 +81,7 @@ def timed_init(self, *a, **k):
         t_bench[1] += t_numba[0] - n
 dyno.Bench.__init__ = timed_init
 t2, n0 = time.perf_counter(), t_numba[0]
-res = run_experiment(load_params(sys.argv[1], [], []), out=sys.argv[2])
+res = run_experiment(load_params(sys.argv[1], [], []), RunConfig(out=sys.argv[2]))
 total = time.perf_counter() - t2
 loop = res.loop.wall_time_s
 numba_elsewhere = t_numba[0] - n0 - t_bench[1]  # e.g. the CSV writer's formatter at its first flush
