@@ -23,6 +23,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from bench import signals as catalogue
 from bench.config import ConfigError
 from bench.daq.run_folder import run_status
 from bench.params import load_params
@@ -50,9 +51,7 @@ class Run:
     def to_dataframe(self):
         """measurement.csv as a pandas DataFrame indexed by ``time_s`` (empty cells are NaN);
         ``df.attrs["units"]``: each column's unit (and the index's) from the signal catalogue."""
-        import pandas as pd
-
-        from bench import signals as catalogue
+        import pandas as pd  # (pandas on first use: ``import bench`` and a run do not load it)
 
         path = self.run_dir / "measurement.csv"
         if not path.is_file():

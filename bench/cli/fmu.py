@@ -27,7 +27,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     if importlib.util.find_spec("pythonfmu") is None:
         raise ConfigError("bench fmu export: needs pythonfmu; install it with pip install 'tes-bench[fmu]'")
-    from bench.fmu import export
+    from bench.fmu import export  # (pythonfmu, an optional extra: imported once it is known to be installed)
 
     print(export(args.output))
     return 0

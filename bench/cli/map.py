@@ -24,6 +24,7 @@ from pathlib import Path
 from bench.cli.sweep import add_execution_options, stop_signals
 from bench.config import ConfigError
 from bench.sweep import SweepInterrupted, mapping as mp
+from bench.sweep.store import machine_failures, write_failed
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -94,8 +95,6 @@ def main(args: argparse.Namespace) -> int:
             print("bench map: interrupted", file=sys.stderr)
             return stopped.exit_code(130)
         except OSError as e:  # a file of the mapping could not be written (a full disk): the finished rows are kept
-            from bench.sweep.store import write_failed
-
             return write_failed("map", e, out)
     rows = res["rows"]
     wall = time.perf_counter() - t0
@@ -119,8 +118,6 @@ def main(args: argparse.Namespace) -> int:
     for n in res["notes"]:
         print(f"note: {n}")
     print(f"results: {out / mp.RESULTS_CSV}")
-    from bench.sweep.store import machine_failures
-
     if machine_failures("map", rows, out):
         return 1
     if res["map_csv"] is None:

@@ -13,6 +13,7 @@ import sys
 import threading
 from bench.sweep import SweepInterrupted
 from bench.sweep.execute import STOP_REQUESTED
+from bench.sweep.store import write_failed
 
 KINDS = {"border": "bench.cli.sweep_border", "grid": "bench.cli.sweep_grid"}
 
@@ -98,6 +99,4 @@ def main(args: argparse.Namespace) -> int:
             print(f"bench sweep {args.sweep_kind}: interrupted", file=sys.stderr)
             return stopped.exit_code(130)
         except OSError as e:  # a file of the sweep could not be written (a full disk): the finished rows are kept
-            from bench.sweep.store import write_failed
-
             return write_failed(f"sweep {args.sweep_kind}", e, getattr(args, "out", None))

@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import sys
 from bench.config import ConfigError
+from bench.daq.run_folder import atomic_write_text
 from bench.loop import _steps_per
 from bench.params import load_params
 from bench.runner import check_run_options
@@ -49,8 +50,6 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--port {port}: outside 1..65535 (the PORT of the run's --xcp udp:PORT)")
     text = generate(params, dt_s=args.dt, log_rate_Hz=rate, udp_port=port, float32=args.float32)
     if args.output:
-        from bench.daq.run_folder import atomic_write_text
-
         try:  # (a temp file renamed when whole: a full disk leaves no partial A2L)
             atomic_write_text(Path(args.output), text, encoding="latin-1")
         except OSError as e:

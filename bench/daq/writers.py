@@ -365,8 +365,6 @@ class _Blocks:
 
     def history(self, when: datetime, text: str) -> int:
         """A file-history entry (FH with its MD comment); its address."""
-        from .run_folder import bench_version
-
         md = self.text(f"<FHcomment><TX>{_xml(text)}</TX><tool_id>bench</tool_id><tool_vendor>bench</tool_vendor>"
                        f"<tool_version>{_xml(bench_version())}</tool_version></FHcomment>", b"##MD")
         return self.add(b"##FH", (0, md), struct.pack("<QhhB3x", _ns(when), 0, 0, _TIME_FLAGS_OFFSETS_VALID))

@@ -511,8 +511,6 @@ _SUFFIX_UNIT = {"s": "s", "ms": "ms", "us": "us", "Hz": "Hz", "deg": "deg", "rpm
 def column_units(cols: Sequence[str]) -> dict[str, str]:
     """The unit of each column whose unit is known: a metric's from the signal catalogue
     (bench.signals; ``integral``: unit x s), an axis's from the unit its parameter's name ends in."""
-    from bench import signals as catalogue
-
     unit_of = {s.name: s.unit for s in catalogue.SIGNALS}
     out = {}
     for c in cols:
