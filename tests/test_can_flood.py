@@ -199,7 +199,10 @@ def test_sigstop_during_a_real_time_run_is_stated_in_run_json(tmp_path):
     run = json.loads((out / "run.json").read_text())
     o = run["loop"]["overload"]
     assert p.returncode == 0 and run["outcome"] == "completed"
-    assert o["longest_stall_s"] >= 1.5 and o["catch_up"] == "burst" and o["caught_up_steps"] >= 1500
+    assert o["longest_stall_s"] >= 1.5 and o["catch_up"] == "burst" and o["caught_up_steps"] >= 1
+    # the 2 s stopped are made up by late steps run back to back, or still owed at the end (a loaded
+    # machine bursts slower): together at least the stall the loop saw, less what normal steps absorb
+    assert o["caught_up_steps"] * 1e-3 + o["behind_at_end_s"] >= 1.5, o
     assert run["reason"].startswith("overloaded: ") and "caught up" in run["reason"]
 
 
