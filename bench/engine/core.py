@@ -173,12 +173,14 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     port.density_kgpm3 = rho_exh
 
     # plug flow port -> sensor on the exhaust volume (eq. 5.17-5.18). Eq. 5.18's rho is the inlet-
-    # manifold density (the thesis's V is a fitted, effective volume); here V is the pipe's own
-    # volume and what fills it is exhaust gas, so rho is the exhaust's, p M / (R T) at the pipe's
-    # pressure and a fixed temperature (engine.lambda_path.exhaust_temperature_K, 900 K): the
-    # engine's step has no pipe-gas temperature, so the delay follows the flow and the composition
+    # manifold density (the thesis's V is a fitted, effective volume): engine.lambda_path.
+    # plug_flow_density = "inlet_manifold". By default V is the pipe's own volume and what fills it
+    # is exhaust gas, so rho is the exhaust's, p M / (R T) at the pipe's pressure and a fixed
+    # temperature (engine.lambda_path.exhaust_temperature_K, 900 K): the engine's step has no
+    # pipe-gas temperature, so the delay follows the flow and the composition
+    rho_plug = lambda_path.plug_flow_density_kgpm3(ex.plug_inlet_manifold, p, a.rt_man, rho_exh)
     s.exhaust_volume_m3, lam_s = lambda_path.plug_flow(exhaust_coords, exhaust_lambda, exhaust_hdr,
-                                                       s.exhaust_volume_m3, m_port / rho_exh, dt_s, port.lambda_,
+                                                       s.exhaust_volume_m3, m_port / rho_plug, dt_s, port.lambda_,
                                                        ex.volume_to_sensor_m3)
 
     # switching sensor (eq. 5.19) and controller (app. E); a faulty sensor sees an offset lambda,
@@ -222,7 +224,7 @@ def engine_step(t_s: float, dt_s: float, s, k, c, tb, cycle_coords: np.ndarray, 
     y.fuel_cut = 1.0 if cut else 0.0
     exhaust.dry_readings(port.x, y)
     y.lambda_at_sensor = lam_s
-    y.transport_delay_s = ex.volume_to_sensor_m3 * rho_exh / m_port if m_port > 0.0 else np.inf
+    y.transport_delay_s = ex.volume_to_sensor_m3 * rho_plug / m_port if m_port > 0.0 else np.inf
     y.cycle_delay_s = 4.0 * math.pi / omega if omega > 0.0 else np.inf
     y.torque_lambda1_Nm = m_l1
     for v in (y.map_kPa, y.air_flow_gps, y.film_mass_mg, y.speed_rpm):

@@ -31,6 +31,7 @@ EXHAUST = np.dtype([
     ("hc_rich_slope", "f8"), ("hc_lean_dip", "f8"),
     ("pressure_Pa", "f8"), ("temperature_K", "f8"),  # exhaust at the pipes (plug-flow density)
     ("volume_to_sensor_m3", "f8"),  # port -> lambda sensor (eq. 5.17)
+    ("plug_inlet_manifold", "i8"),  # 1: eq. 5.18's rho is the inlet manifold's (thesis), 0: the exhaust's
 ])
 
 # the lean HC dip (hc_factor): deepest at lambda = 1 + HC_DIP_CENTRE, gone from 1 + 2 x HC_DIP_CENTRE

@@ -7,10 +7,11 @@
   that left the port since equals the volume ``V`` between them, t = V rho / m_dot at constant
   flow -- a delay line on the cumulative exhaust volume (a true variable delay: a parcel keeps
   its lambda until it arrives). Eq. 5.18 defines rho as the inlet-manifold density (its V a fitted,
-  effective volume); here V is the pipe's own volume, filled with exhaust gas, so the engine uses
-  the exhaust density at the pipe (``exhaust.density_kgpm3``: its pressure and molar mass and a
+  effective volume); by default V is the pipe's own volume, filled with exhaust gas, so the engine
+  uses the exhaust density at the pipe (``exhaust.density_kgpm3``: its pressure and molar mass and a
   fixed temperature, ``engine.lambda_path.exhaust_temperature_K`` = 900 K, the step having no
-  pipe-gas temperature).
+  pipe-gas temperature). ``engine.lambda_path.plug_flow_density = "inlet_manifold"`` takes eq. 5.18
+  as printed: rho = p_im / (R T_im) (:func:`plug_flow_density_kgpm3`).
 
 Both are ``bench.numerics.delay`` lines; the first-order sensor that follows is the ECU's
 (``bench.engine.ecu.lambda_control``) or the broadband meter's (``bench.instruments``).
@@ -42,6 +43,16 @@ def cycle_delay(coords: np.ndarray, rows: np.ndarray, hdr, theta: float, omega: 
     theta += omega * dt
     gas_lerp(out, rows, delay_locate(coords, hdr, theta - CYCLE_RAD))
     return theta
+
+
+@njit(cache=True, inline="always")
+def plug_flow_density_kgpm3(inlet_manifold: int, manifold_pressure_Pa: float, rt_manifold_J_per_kg: float,
+                            exhaust_density_kgpm3: float) -> float:
+    """The rho of eq. 5.18, t = V rho / m_dot: the inlet manifold's p / (R T) (eq. 5.7) as the thesis
+    prints it when ``inlet_manifold`` is 1, else the exhaust gas's own density."""
+    if inlet_manifold != 0:
+        return manifold_pressure_Pa / rt_manifold_J_per_kg
+    return exhaust_density_kgpm3
 
 
 @njit(cache=True, inline="always")

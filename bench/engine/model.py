@@ -112,6 +112,7 @@ def make_constants(p: EngineParams, afs: float, inertia_kgm2: float):
     x.hc_rich_slope, x.hc_lean_dip = em.hc_rich_slope, em.hc_lean_dip
     x.pressure_Pa = (p.ambient.pressure_kPa + lp.exhaust_backpressure_kPa) * 1e3
     x.temperature_K, x.volume_to_sensor_m3 = lp.exhaust_temperature_K, lp.exhaust_volume_l * 1e-3
+    x.plug_inlet_manifold = 1 if lp.plug_flow_density == "inlet_manifold" else 0
     exhaust.derive(x)
     k.crank.stall_omega = p.crank.stall_speed_rpm * math.pi / 30.0
     k.crank.inertia_kgm2 = inertia_kgm2

@@ -85,6 +85,10 @@ class LambdaPathParams:
 
     exhaust_volume_l: float = field(default=1.0, metadata=rng(gt=0.0))  # E: port -> sensor (eq. 5.18)
     exhaust_temperature_K: float = field(default=900.0, metadata=rng(300.0, 1500.0))  # E: gas in the pipe
+    # the density rho of the plug-flow delay t = V rho / m_dot (eq. 5.18): "exhaust" the pipe's gas,
+    # p M / (R T) at exhaust_temperature_K (the delay falls with load); "inlet_manifold" as the thesis
+    # prints it, p_im / (R T_im) (the delay nearly independent of load, V then an effective volume)
+    plug_flow_density: Literal["exhaust", "inlet_manifold"] = "exhaust"
     exhaust_backpressure_kPa: float = field(default=2.0, metadata=rng(0.0, 100.0))  # E: above ambient
     sensor_tau_s: float = field(default=0.1, metadata=rng(gt=0.0, hi=5.0))  # E: switching sensor (eq. 5.19)
     sensor_switch_lambda: float = field(default=1.0, metadata=rng(0.8, 1.2))
