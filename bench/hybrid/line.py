@@ -68,3 +68,10 @@ def best_efficiency_line(engine, min_speed_rpm: float, max_speed_rpm: float, max
         out_eta.append(p / (fuel * lhv) if fuel > 0 else 0.0)
     m = len(out_n)
     return Line(powers[:m].copy(), np.array(out_n), np.array(out_t), np.array(out_eta), speeds, tmax)
+
+
+def scaled_line(line: Line, scale: float) -> Line:
+    """The line of the engine scaled by cylinders (app. F 4.1.2): power and torque times ``scale``
+    at the same speeds and efficiencies."""
+    return Line(line.power_W * scale, line.speed_rpm, line.torque_Nm * scale, line.efficiency, line.speed_axis_rpm,
+                line.max_torque_Nm * scale)

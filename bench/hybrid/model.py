@@ -72,6 +72,7 @@ Constants = np.dtype([
     ("m1_P", "f8"), ("m1_T", "f8"), ("m1_w", "f8"), ("m1_fix", "f8"), ("m1_iron", "f8"), ("m1_cu", "f8"), ("m1_gr", "f8"),
     ("m2_P", "f8"), ("m2_T", "f8"), ("m2_w", "f8"), ("m2_fix", "f8"), ("m2_iron", "f8"), ("m2_cu", "f8"),
     ("lhv_J_per_kg", "f8"), ("eta_charge_path", "f8"), ("end_s", "f8"),
+    ("ice_scale", "f8"),  # the vehicle's ICE / the bench's engine (cylinders, app. F 4.1.2)
     ("m_hc_kgpmol", "f8"),  # HC per C1, the fuel's CH_y O_z
 ])
 Outputs = np.dtype([
@@ -133,6 +134,10 @@ def through(torque_to_wheel, eta):
 @njit(cache=True, _nrt=False)
 def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max, gears, y,
                 ice_speed_rpm, ice_torque_Nm, fuel_gps, gas):
+    # the vehicle's ICE is the bench's engine scaled by cylinders (app. F 4.1.2): torque and fuel
+    # (and below, the exhaust flow) times ice_scale at the same speed; line_p and tq_max are scaled
+    ice_torque_Nm = ice_torque_Nm * k.ice_scale
+    fuel_gps = fuel_gps * k.ice_scale
     # ---- the cycle
     if t_s < cycle_t[cycle_t.shape[0] - 1]:
         v_ref = interp_w(cycle_t, cycle_v, t_s)
@@ -193,7 +198,7 @@ def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max,
     s.n_set_rpm += min(max(dn, -lim), lim)
     clutched = k.topology == SERIES or s.gear > 0
     t_dem = p_star / (max(n_ice, k.n_min_rpm if k.topology == SERIES else k.n_idle_rpm) * RPM) if clutched else 0.0
-    t_dem = min(max(t_dem, k.t_min_Nm), interp_w(tq_n, tq_max, n_ice))
+    t_dem = min(max(t_dem, k.t_min_Nm * k.ice_scale), interp_w(tq_n, tq_max, n_ice))
     # ---- the ICE's actual share (the engine of the step before)
     w_ice = n_ice * RPM
     p_ice = ice_torque_Nm * w_ice
@@ -271,7 +276,7 @@ def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max,
     s.fuel_g += fuel_gps * dt_s
     s.e_fuel_J += fuel_gps * 1e-3 * k.lhv_J_per_kg * dt_s
     if gas.molar_mass_kgpmol > 0.0:
-        mol = gas.mass_flow_kgps / gas.molar_mass_kgpmol * dt_s * 1e3  # g per kg
+        mol = gas.mass_flow_kgps * k.ice_scale / gas.molar_mass_kgpmol * dt_s * 1e3  # g per kg
         s.co_g += mol * gas.x[CO] * M_CO
         s.hc_g += mol * gas.x[HC] * k.m_hc_kgpmol
         s.nox_g += mol * gas.x[NOX] * M_NOX_AS_NO2
@@ -293,7 +298,7 @@ def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max,
     y.p_demand_W = p_req
     y.p_ice_star_W = p_star
     y.ice_speed_setpoint_rpm = s.n_set_rpm
-    y.ice_torque_demand_Nm = t_dem
+    y.ice_torque_demand_Nm = t_dem / k.ice_scale  # the bench engine's share
     y.ice_power_W = p_ice
     y.gear = s.gear
     y.em1_torque_Nm = t_m1c
@@ -372,7 +377,7 @@ class HybridVehicle(Component):
             m2_P=m2.max_power_W, m2_T=m2.max_torque_Nm, m2_w=m2.max_speed_rpm * RPM, m2_fix=m2.loss_fixed,
             m2_iron=m2.loss_iron, m2_cu=m2.loss_copper,
             lhv_J_per_kg=lhv_MJ_per_kg * 1e6, eta_charge_path=CHARGE_PATH_EFFICIENCY * b.efficiency,
-            end_s=cycle.duration_s, m_hc_kgpmol=hc_molar_mass_kgpmol(fuel_y, fuel_z))
+            end_s=cycle.duration_s, m_hc_kgpmol=hc_molar_mass_kgpmol(fuel_y, fuel_z), ice_scale=h.ice_scale)
         self.cycle_time_s = np.ascontiguousarray(cycle.time_s, dtype=float)
         self.cycle_speed_mps = np.ascontiguousarray(cycle.speed_mps, dtype=float)
         self.line_power_W = np.ascontiguousarray(line.power_W, dtype=float)
@@ -386,7 +391,7 @@ class HybridVehicle(Component):
     @classmethod
     def build(cls, params, ctx) -> "HybridVehicle":
         from bench.hybrid.cycle import load_cycle
-        from bench.hybrid.line import best_efficiency_line
+        from bench.hybrid.line import best_efficiency_line, scaled_line
 
         h = params.hybrid
         if params.engine.kind != "si":
@@ -394,7 +399,8 @@ class HybridVehicle(Component):
                               "the SI engine only (its best-efficiency line comes from the SI engine's stationary "
                               "map); set engine.kind = 'si'")
         engine = ctx.part("engine")
-        line = best_efficiency_line(engine, h.ice_min_speed_rpm, h.ice_max_speed_rpm, h.ice_max_power_W)
+        line = best_efficiency_line(engine, h.ice_min_speed_rpm, h.ice_max_speed_rpm, h.ice_max_power_W / h.ice_scale)
+        line = scaled_line(line, h.ice_scale)
         f = params.engine.fuel
         return cls(h, params.vehicle, load_cycle(params.cycle), line, f.lhv_MJ_per_kg, f.h_to_c, f.o_to_c,
                    tailpipe=params.catalyst.enabled)
@@ -412,8 +418,8 @@ class HybridVehicle(Component):
             t = p / (max(n, k.n_min_rpm) * RPM)
         else:
             n, t = k.n_idle_rpm, 0.0
-        t = min(max(t, k.t_min_Nm), float(np.interp(n, self.tmax_speed_rpm, self.tmax_Nm)))
-        return n, t
+        t = min(max(t, k.t_min_Nm * k.ice_scale), float(np.interp(n, self.tmax_speed_rpm, self.tmax_Nm)))
+        return n, t / k.ice_scale  # the bench engine's share
 
     def restart(self) -> None:
         s = self.state

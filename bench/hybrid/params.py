@@ -73,6 +73,11 @@ class HybridParams:
     ice_min_torque_Nm: float = field(default=5.0, metadata=rng(0.0, 100.0))  # E: the eddy brake cannot motor
     ice_speed_rate_rpm_s: float = field(default=1500.0, metadata=rng(gt=0.0, hi=1e5))  # E: set-point slew
     ice_max_power_W: float = field(default=100e3, metadata=rng(gt=0.0, hi=1e7))  # E: below the B234's 110 kW
+    # the vehicle's ICE as the bench's engine scaled by the number of cylinders (app. F 4.1.2):
+    # cylinders / the engine's cylinders. Torque, power, fuel and emissions scale with it, speed
+    # and efficiency do not (the per-cylinder friction that 4.1.2 neglects is neglected here too);
+    # the bench's engine runs at the vehicle ICE's speed and its torque / ice_scale
+    ice_scale: float = field(default=1.0, metadata=rng(0.1, 4.0))
     shift_dwell_s: float = field(default=2.0, metadata=rng(0.0, 60.0))  # E: parallel, least time in a gear
     # series: the traction machine EM1 takes everything, EM2 is the generator on the crank (the dyno)
     em1: MachineParams = MachineParams(max_power_W=100e3, max_torque_Nm=250.0)  # E

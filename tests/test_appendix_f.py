@@ -1,0 +1,68 @@
+"""Appendix F as printed: the shipped experiments appendix_f_series / appendix_f_parallel carry the
+paper's Tables 1-3 values, run, and scale the bench's engine by cylinders (its 4.1.2)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench.params import load_params
+from bench.runner import run_experiment
+from bench.sweep.grid import SampleCollector
+
+B234_MAX_TORQUE_NM = 212.0  # SPEC 16: the SAAB B234's full-load torque (212 Nm at 3800 rpm)
+RAD_S = 30.0 / math.pi  # rpm per rad/s
+
+# appendix F, Table 1 (vehicle), Table 2 (machines, ICE; per topology) and Table 3 (battery)
+TABLE_1 = {"mass_kg": 1645.0, "front_area_m2": 2.52, "ring_to_wheel_ratio": 3.5}
+TABLE_2 = {
+    "series": {"em1_kW": 43.0, "em1_Nm": 514.0, "em2_kW": 33.0, "em2_Nm": 70.0, "em2_rad_s": 471.0,
+               "ice_kW": 43.0, "ice_Nm": 91.0},
+    "parallel": {"em1_kW": 33.0, "em1_Nm": 394.0, "ice_kW": 53.0, "ice_Nm": 112.0},
+}
+TABLE_3 = {"energy_kWh": 1.7, "efficiency": 0.95}
+EM1_MAX_RAD_S = 585.0  # Table 1: the ring motor; Table 2's 167 rad/s = 585 / 3.5 at the wheel axis
+CD_ESTIMATE = 0.29  # not in the paper (the experiment files label it an estimate)
+
+
+@pytest.mark.parametrize("topology", ["series", "parallel"])
+def test_experiment_carries_the_papers_tables(topology):
+    p = load_params(f"appendix_f_{topology}")
+    h, v, t2 = p.hybrid, p.vehicle, TABLE_2[topology]
+    assert h.topology == topology and p.cycle.name == "US06"
+    assert v.mass_kg == TABLE_1["mass_kg"]
+    assert v.drag_area_m2 == pytest.approx(CD_ESTIMATE * TABLE_1["front_area_m2"], rel=1e-3)
+    m1 = h.em1 if topology == "series" else h.em_parallel
+    assert m1.max_power_W == t2["em1_kW"] * 1e3 and m1.max_torque_Nm == t2["em1_Nm"]
+    assert m1.max_speed_rpm == pytest.approx(EM1_MAX_RAD_S * RAD_S, abs=1.0)
+    # the machine on Table 1's ring-wheel / wheel-axis gear: machine speed = 3.5 x wheel speed
+    assert m1.gear_ratio * v.final_drive_ratio == pytest.approx(TABLE_1["ring_to_wheel_ratio"], rel=1e-3)
+    if topology == "series":
+        assert h.em2.max_power_W == t2["em2_kW"] * 1e3 and h.em2.max_torque_Nm == t2["em2_Nm"]
+        assert h.em2.max_speed_rpm == pytest.approx(t2["em2_rad_s"] * RAD_S, abs=1.0)
+    assert h.ice_max_power_W == t2["ice_kW"] * 1e3
+    assert h.ice_scale * B234_MAX_TORQUE_NM == pytest.approx(t2["ice_Nm"], rel=0.005)
+    assert h.battery.energy_kWh == TABLE_3["energy_kWh"] and h.battery.efficiency == TABLE_3["efficiency"]
+    assert h.tau_ice_s in (2.0, 10.0)  # Table 4's time constants
+
+
+@pytest.mark.parametrize("topology", ["series", "parallel"])
+def test_short_run_scales_the_engine_by_cylinders(topology):
+    """10 s of US06 sampled every step: the hybrid's ICE power is ice_scale x the engine's torque x
+    speed (of the step before: the hybrid reads the engine back), its fuel ice_scale x the engine's,
+    and the ICE never exceeds Table 2's power."""
+    p = load_params(f"appendix_f_{topology}")
+    col = SampleCollector(("engine.torque_Nm", "engine.speed_rpm", "engine.fuel_injected_gps", "hybrid.ice_power_W"))
+    res = run_experiment(p, write_files=False, duration_s=10.0, rate_Hz=1000.0, extra_sinks=(col,))
+    assert res.outcome == "completed", res.reason
+    t, c = col.arrays()
+    dt = float(np.median(np.diff(t)))
+    assert dt == pytest.approx(1e-3)
+    s = p.hybrid.ice_scale
+    engine_W = c["engine.torque_Nm"] * c["engine.speed_rpm"] / RAD_S
+    np.testing.assert_allclose(c["hybrid.ice_power_W"][1:], s * engine_W[:-1], rtol=1e-9, atol=1e-6)
+    fuel_g = res.bench.parts["hybrid"].report()["fuel_g"]
+    assert fuel_g == pytest.approx(s * float(np.sum(c["engine.fuel_injected_gps"][:-1])) * dt, rel=2e-3)
+    assert np.max(c["hybrid.ice_power_W"]) <= p.hybrid.ice_max_power_W * 1.05
