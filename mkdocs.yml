@@ -79,5 +79,6 @@ nav:
       - Shipped experiments: reference/experiments.md
       - API: api.md
   - Results: results.md
+  - Thesis checks: thesis-checks.md
   - Benchmarks: benchmarks.md
   - Architecture: ARCHITECTURE.md
