@@ -22,7 +22,9 @@ The bench runs the ICE in the loop: the part publishes the ICE speed set point (
 dyno's brake holds it: ``CycleBrake``) and torque demand (the throttle from the inverse map at the
 measured speed: ``CycleThrottleCommand``); it reads back the engine's true torque, speed and fuel
 of the step before, and the exhaust gas (engine-out, or the tailpipe with the catalyst), so fuel,
-emissions and the ICE's power are the engine model's own. The ICE runs all through the cycle (the
+emissions and the ICE's power are the engine model's own; ``hybrid.ice_scale`` makes the vehicle's ICE
+the engine scaled by cylinders (app. F 4.1.2: torque, fuel and exhaust flow x ice_scale at the same
+speed; the engine is asked for the torque / ice_scale). The ICE runs all through the cycle (the
 bench's engine is not stopped and started): at zero demand it holds the line's lowest point at
 ``ice_min_torque_Nm``.
 
