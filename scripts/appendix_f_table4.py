@@ -53,6 +53,11 @@ def run_one(topology: str, tau_s: float, tailpipe: bool, duration_s: float | Non
     return c
 
 
+def num(value) -> float:
+    """A figure of run.json's cycle summary (a per-km figure of a run cut short is NaN, stored as a string or null)."""
+    return math.nan if value is None else float(value)
+
+
 def ratio(a: float, b: float) -> str:
     return f"{a / b:5.2f}" if b and math.isfinite(a) else "  -  "
 
@@ -87,18 +92,19 @@ def main(argv: list[str] | None = None) -> int:
         cells = []
         for i, col in enumerate(COLUMNS):
             pv = paper[i] if paper else math.nan
-            bv = float(b[col]) if b else math.nan
+            bv = num(b[col]) if b else math.nan
             cells.append(f"{bv:7.2f} {pv:6.2f} {ratio(bv, pv)}" if b else f"{'(not built)':>11s} {pv:6.2f} {'':5s}")
         note = ("ICE STALLED: figures not valid" if b["stalled"] else b["outcome"]) if b else ""
-        extra = (f" | {b['fuel_soc_corrected_l_per_100km']:13.2f} | {b['soc_end']:7.3f} | {b['trace_rms_kmh']:14.2f} | "
-                 f"{note}" if b else " |")
+        extra = (f" | {num(b['fuel_soc_corrected_l_per_100km']):13.2f} | {num(b['soc_end']):7.3f} | "
+                 f"{num(b['trace_rms_kmh']):14.2f} | {note}" if b else " |")
         print(f"{topo:12s} {tau:4g} | " + " | ".join(f"{c:>22s}" for c in cells) + extra)
     for tau in a.tau:
         got = {t: b for t, tt, _, b in rows if tt == tau and b}
         if "series" in got and "parallel" in got:
-            s, p = got["series"]["fuel_l_per_100km"], got["parallel"]["fuel_l_per_100km"]
+            s, p = num(got["series"]["fuel_l_per_100km"]), num(got["parallel"]["fuel_l_per_100km"])
             ps, pp = PAPER_TABLE_4[("series", tau)][0], PAPER_TABLE_4[("parallel", tau)][0]
-            sc = got["parallel"]["fuel_soc_corrected_l_per_100km"] / got["series"]["fuel_soc_corrected_l_per_100km"]
+            sc = (num(got["parallel"]["fuel_soc_corrected_l_per_100km"])
+                  / num(got["series"]["fuel_soc_corrected_l_per_100km"]))
             print(f"tau {tau:g} s: parallel / series fuel = {p / s:.3f} (SOC-corrected {sc:.3f}; paper {pp / ps:.2f})"
                   + ("; a run stalled" if got["series"]["stalled"] or got["parallel"]["stalled"] else ""))
     return 0

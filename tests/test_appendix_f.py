@@ -66,3 +66,22 @@ def test_short_run_scales_the_engine_by_cylinders(topology):
     fuel_g = res.bench.parts["hybrid"].report()["fuel_g"]
     assert fuel_g == pytest.approx(s * float(np.sum(c["engine.fuel_injected_gps"][:-1])) * dt, rel=2e-3)
     assert np.max(c["hybrid.ice_power_W"]) <= p.hybrid.ice_max_power_W * 1.05
+
+
+def test_table4_script_prints_the_papers_rows_beside_the_bench(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "appendix_f_table4.py"
+    spec = importlib.util.spec_from_file_location("appendix_f_table4", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--tau", "10", "--duration", "3", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    rows = {line.split()[0]: line for line in out.splitlines() if line.split() and line.split()[0] in mod.BUILT}
+    assert set(rows) == {"series", "parallel"}
+    # Table 4, tau_ice 10 s: series 9.0 l/100 km, 3.1 g NOx; parallel 6.3 l/100 km, 4.9 g CO
+    assert "9.00" in rows["series"] and "3.10" in rows["series"]
+    assert "6.30" in rows["parallel"] and "4.90" in rows["parallel"]
+    assert out.count("(not built)") == 8  # strigear and power split, four values each
+    assert (tmp_path / "series_tau10" / "run.json").is_file()
