@@ -225,6 +225,7 @@ SIGNALS: tuple[Signal, ...] = (
        "ICE torque demand to the throttle (the bench engine's share: P*_ice / omega / hybrid.ice_scale)"),
     _S("hybrid.ice_power_W", "W", -1e6, 1e6, "ICE shaft power (the engine's torque x speed x hybrid.ice_scale)"),
     _S("hybrid.gear", "-", 0.0, 10.0, "parallel hybrid's gear (0: clutch open; series: 0)"),
+    _S("hybrid.clutch", "-", 0.0, 1.0, "strigear's clutch (app. F eq. 9-10): 1 closed, a parallel hybrid; 0 series"),
     _S("hybrid.em1_torque_Nm", "Nm", -5000.0, 5000.0, "traction machine torque"),
     _S("hybrid.em2_torque_Nm", "Nm", -5000.0, 5000.0, "generator torque (series; on the crank)"),
     _S("hybrid.battery_power_W", "W", -1e6, 1e6, "battery terminal power (+ discharge)"),

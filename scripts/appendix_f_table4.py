@@ -11,8 +11,7 @@ fuel in l/100 km (as driven, and SOC-corrected), NOx, CO and HC in g over the cy
 Table 4's value and the ratio. Emissions are the engine model's (engine-out by default; with
 ``--tailpipe`` after the bench's TWC model) -- not the paper's method (stationary post-catalyst maps
 scaled by the transient pre-catalyst increase, its 4.1.2), so their ratios compare different bases.
-The strigear and power-split hybrids are not built on the bench: their paper rows are printed
-without bench values.
+The power-split hybrid is not built on the bench: its paper rows are printed without bench values.
 """
 
 from __future__ import annotations
@@ -36,7 +35,7 @@ PAPER_TABLE_4 = {
     ("strigear", 10.0): (6.5, 2.4, 5.7, 0.40),
     ("power_split", 10.0): (7.1, 2.8, 3.2, 0.41),
 }
-BUILT = ("series", "parallel")  # the topologies the bench has (bench.hybrid.model)
+BUILT = ("series", "parallel", "strigear")  # the topologies the bench has (bench.hybrid.model)
 COLUMNS = ("fuel_l_per_100km", "nox_g", "co_g", "hc_g")
 
 

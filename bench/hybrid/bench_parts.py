@@ -20,6 +20,7 @@ from bench._jit import njit
 from bench.brake.model import EddyCurrentBrake, brake_step
 from bench.component import Input, OperatingPoint
 from bench.control.throttle_command import EXPERIMENT, ThrottleCommand, setpoint_deg
+from bench.numerics.interp import bilinear
 
 TABLE_SPEEDS_RPM = np.linspace(700.0, 5600.0, 15)
 TABLE_TORQUES = 33
@@ -57,22 +58,11 @@ class CycleBrake(EddyCurrentBrake):
         self.state.speed_setpoint_rpm = point.speed_rpm
 
 
-@njit(cache=True, inline="always")
-def _bilinear(n, t, ns, ts, tab):
-    i = min(max(np.searchsorted(ns, n) - 1, 0), ns.shape[0] - 2)
-    fi = min(max((n - ns[i]) / (ns[i + 1] - ns[i]), 0.0), 1.0)
-    j = min(max(np.searchsorted(ts, t) - 1, 0), ts.shape[0] - 2)
-    fj = min(max((t - ts[j]) / (ts[j + 1] - ts[j]), 0.0), 1.0)
-    a = tab[i, j] + (tab[i, j + 1] - tab[i, j]) * fj
-    b = tab[i + 1, j] + (tab[i + 1, j + 1] - tab[i + 1, j]) * fj
-    return a + (b - a) * fi
-
-
 @njit(cache=True, _nrt=False)
 def cycle_throttle_step(t_s, dt_s, s, k, demand, table_torque_Nm, table_throttle_deg, speeds_rpm, torques_Nm,
                         table2d_deg, y, siggen_deg, torque_calc_Nm, torque_demand_Nm, speed_rpm):
     if s.source == EXPERIMENT:
-        sp = _bilinear(speed_rpm, torque_demand_Nm, speeds_rpm, torques_Nm, table2d_deg)
+        sp = bilinear(speed_rpm, torque_demand_Nm, speeds_rpm, torques_Nm, table2d_deg)
         y.torque_demand_Nm = torque_demand_Nm
     else:
         sp = setpoint_deg(s, k, demand, t_s, dt_s, table_torque_Nm, table_throttle_deg, siggen_deg, torque_calc_Nm,
@@ -111,7 +101,7 @@ class CycleThrottleCommand(ThrottleCommand):
         return cls(params.experiment, params.servo, ctx.part("engine"))
 
     def throttle_at(self, torque_Nm: float, speed_rpm: float) -> float:
-        return float(_bilinear(float(speed_rpm), float(torque_Nm), self.speeds_rpm, self.torques_Nm, self.table2d_deg))
+        return float(bilinear(float(speed_rpm), float(torque_Nm), self.speeds_rpm, self.torques_Nm, self.table2d_deg))
 
     def settle(self, point: OperatingPoint, inputs: dict) -> None:
         self.state.pi_integral_deg = 0.0

@@ -36,6 +36,37 @@ def torque_air_column(engine, omega: float) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(tb.air), (1 - f) * np.asarray(tb.torque)[:, j] + f * np.asarray(tb.torque)[:, j + 1]
 
 
+def air_for_torque(air: np.ndarray, tq: np.ndarray, torque_Nm: float) -> float | None:
+    """The air flow of the map column (``torque_air_column``) that gives ``torque_Nm`` (linear
+    between the map's rows); None where the column does not reach it. At zero torque: the air of
+    the zero-torque point."""
+    t_use = max(torque_Nm, 1e-3)
+    k = int(np.argmax(tq >= t_use)) if np.any(tq >= t_use) else -1
+    if k <= 0:
+        return None
+    return float(air[k - 1] + (t_use - tq[k - 1]) * (air[k] - air[k - 1]) / (tq[k] - tq[k - 1]))
+
+
+def efficiency_map(engine, min_speed_rpm: float, max_speed_rpm: float, n_speed: int = 30,
+                   n_torque: int = 40) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(speeds rpm, torques Nm, brake efficiency [speed, torque]) of the engine's stationary map:
+    P / (air / AFR_stoich x LHV); above full load the full-load point's."""
+    lhv = float(engine.params.fuel.lhv_MJ_per_kg) * 1e6
+    afs = float(engine.afs)
+    speeds = np.linspace(min_speed_rpm, max_speed_rpm, n_speed)
+    torques = np.linspace(0.0, max(engine.max_torque_Nm(float(n)) for n in speeds), n_torque)
+    eta = np.zeros((n_speed, n_torque))
+    for i, n in enumerate(speeds):
+        air, tq = torque_air_column(engine, float(n) * RPM)
+        last = 0.0
+        for j, t in enumerate(torques):
+            a = air_for_torque(air, tq, float(t))
+            if a is not None and a > 0.0:
+                last = t * n * RPM / (a / afs * lhv)
+            eta[i, j] = last
+    return speeds, torques, eta
+
+
 def best_efficiency_line(engine, min_speed_rpm: float, max_speed_rpm: float, max_power_W: float,
                          n_speed: int = 60, n_power: int = 120) -> Line:
     lhv = float(engine.params.fuel.lhv_MJ_per_kg) * 1e6
@@ -52,11 +83,9 @@ def best_efficiency_line(engine, min_speed_rpm: float, max_speed_rpm: float, max
             t = p / (n * RPM)
             if t > tm:
                 continue
-            t_use = max(t, 1e-3)  # at zero power: the fuel of the zero-torque point
-            k = int(np.argmax(tq >= t_use)) if np.any(tq >= t_use) else -1
-            if k <= 0:
+            a = air_for_torque(air, tq, t)
+            if a is None:
                 continue
-            a = air[k - 1] + (t_use - tq[k - 1]) * (air[k] - air[k - 1]) / (tq[k] - tq[k - 1])
             fuel = a / afs
             if best is None or fuel < best[0]:
                 best = (fuel, n, t)

@@ -46,10 +46,11 @@ from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
 from bench.config import ConfigError
 from bench.gas import CO, HC, MOLAR_MASS_KGPMOL, NOX, hc_molar_mass_kgpmol
-from bench.numerics.interp import interp_w
+from bench.numerics.interp import bilinear, interp_w
 
 RPM = math.pi / 30.0
-SERIES, PARALLEL = 0, 1
+SERIES, PARALLEL, STRIGEAR = 0, 1, 2
+TOPOLOGIES = {"series": SERIES, "parallel": PARALLEL, "strigear": STRIGEAR}
 M_CO = MOLAR_MASS_KGPMOL[CO]
 M_NOX_AS_NO2 = 46.006e-3  # kg/mol: NOx mass is reported as NO2 (the emission-test convention)
 
@@ -61,6 +62,7 @@ State = np.dtype([
     ("e_machine_loss_J", "f8"), ("e_gear_loss_J", "f8"), ("e_battery_loss_J", "f8"), ("e_aux_J", "f8"),
     ("e_mismatch_J", "f8"), ("e_battery_J", "f8"), ("throughput_J", "f8"), ("e_wheel_J", "f8"),
     ("err_sq_s", "f8"), ("err_max_kmh", "f8"), ("out_of_band_s", "f8"), ("time_s", "f8"), ("soc0", "f8"),
+    ("clutch", np.int64), ("loss_diff_W", "f8"),  # strigear: clutch closed (parallel); filtered eq. 10 - eq. 9
 ])
 Constants = np.dtype([
     ("topology", np.int64), ("tau_ice_s", "f8"), ("soc_gain_W", "f8"), ("soc_target", "f8"),
@@ -75,6 +77,7 @@ Constants = np.dtype([
     ("m2_P", "f8"), ("m2_T", "f8"), ("m2_w", "f8"), ("m2_fix", "f8"), ("m2_iron", "f8"), ("m2_cu", "f8"),
     ("lhv_J_per_kg", "f8"), ("eta_charge_path", "f8"), ("end_s", "f8"),
     ("ice_scale", "f8"),  # the vehicle's ICE / the bench's engine (cylinders, app. F 4.1.2)
+    ("clutch_tau_s", "f8"), ("clutch_hysteresis_W", "f8"),  # strigear: the loss comparison's filter
     ("m_hc_kgpmol", "f8"),  # HC per C1, the fuel's CH_y O_z
 ])
 Outputs = np.dtype([
@@ -86,6 +89,7 @@ Outputs = np.dtype([
     ("co_g_per_km", "f8"), ("hc_g_per_km", "f8"), ("nox_g_per_km", "f8"),
     ("co_g", "f8"), ("hc_g", "f8"), ("nox_g", "f8"),
     ("battery_throughput_kWh", "f8"), ("trace_rms_kmh", "f8"), ("out_of_band_s", "f8"), ("energy_residual_J", "f8"),
+    ("clutch", "f8"),
 ])
 SIGNALS = {  # output field -> catalogue name
     "speed_ref_kmh": "cycle.speed_ref_kmh", "speed_kmh": "vehicle.speed_kmh", "distance_km": "vehicle.distance_km",
@@ -101,6 +105,7 @@ SIGNALS = {  # output field -> catalogue name
     "co_g": "hybrid.co_g", "hc_g": "hybrid.hc_g", "nox_g": "hybrid.nox_g",
     "battery_throughput_kWh": "hybrid.battery_throughput_kWh", "trace_rms_kmh": "driver.trace_rms_kmh",
     "out_of_band_s": "driver.out_of_band_s", "energy_residual_J": "hybrid.energy_residual_J",
+    "clutch": "hybrid.clutch",
 }
 FUEL_DENSITY_KG_PER_L = 0.745  # E: EN 228 petrol at 15 degC
 
@@ -133,9 +138,57 @@ def through(torque_to_wheel, eta):
     return torque_to_wheel * eta if torque_to_wheel >= 0.0 else torque_to_wheel / eta
 
 
+@njit(cache=True, inline="always")
+def _traction_loss_W(k, f_N, v):
+    """EM1 giving the wheel force ``f_N`` at ``v``: its losses, the final drive's and the battery's
+    share of its electric power (the estimate terms of app. F eq. 9-10); (loss, electric power)."""
+    w_m1 = v / k.r_m * k.fd * k.m1_gr
+    t_m1 = f_N * k.r_m / k.fd
+    t_m1 = (t_m1 / k.eta_fd if t_m1 >= 0.0 else t_m1 * k.eta_fd) / k.m1_gr
+    loss = machine_loss_W(k.m1_P, k.m1_T, k.m1_w, k.m1_fix, k.m1_iron, k.m1_cu, t_m1, w_m1)
+    p_mech = t_m1 * w_m1
+    return loss + abs(p_mech) * (1.0 - k.eta_fd), p_mech + loss
+
+
+@njit(cache=True, inline="always")
+def strigear_clutch(s, k, dt_s, f_dem, v, p_star, n_line, gears, line_p, line_eta, eta_n, eta_t, eta_map, tq_n,
+                    tq_max):
+    """The strigear's clutch (app. F 3.4.3): the loss estimates of the series (eq. 9) and the
+    parallel (eq. 10) configuration at this step's demand, their difference low-pass filtered
+    (``clutch_tau_s``) with a hysteresis (``clutch_hysteresis_W``); True: closed (parallel)."""
+    # series (eq. 9): the ICE on its line, EM2 generating P*_ice, EM1 giving all the traction
+    w_line = max(n_line, k.n_min_rpm) * RPM
+    eta_s = max(interp_w(line_p, line_eta, p_star), 0.05)
+    t_m2 = -p_star / w_line
+    loss_m2 = machine_loss_W(k.m2_P, k.m2_T, k.m2_w, k.m2_fix, k.m2_iron, k.m2_cu, t_m2, w_line)
+    loss_m1, p_m1 = _traction_loss_W(k, f_dem, v)
+    p_el = p_m1 + (-p_star + loss_m2)
+    l_ser = p_star * (1.0 / eta_s - 1.0) + loss_m2 + loss_m1 + abs(p_el) * (1.0 - k.eta_batt)
+    # parallel (eq. 10): the ICE in the selected gear at P*_ice through the gearbox, EM1 filling in
+    l_par = 1e300
+    if s.gear > 0:
+        gr = gears[s.gear - 1]
+        w_g = v / k.r_m * k.fd * gr
+        if w_g > 0.0:
+            t_ice = min(p_star / w_g, interp_w(tq_n, tq_max, w_g / RPM))
+            p_ice = t_ice * w_g
+            eta_p = max(bilinear(w_g / RPM, t_ice / k.ice_scale, eta_n, eta_t, eta_map), 0.05)
+            f_ice = p_ice * k.eta_gb * k.eta_fd / max(v, 1e-3)
+            loss_m1, p_m1 = _traction_loss_W(k, f_dem - f_ice, v)
+            l_par = (p_ice * (1.0 / eta_p - 1.0) + p_ice * (1.0 - k.eta_gb * k.eta_fd) + loss_m1
+                     + abs(p_m1) * (1.0 - k.eta_batt))
+    d = min(l_par - l_ser, 1e6)
+    s.loss_diff_W += (d - s.loss_diff_W) * (1.0 - math.exp(-dt_s / k.clutch_tau_s))
+    if s.clutch == 0 and s.gear > 0 and s.loss_diff_W < -k.clutch_hysteresis_W:
+        s.clutch = 1
+    elif s.clutch == 1 and (s.gear == 0 or s.loss_diff_W > k.clutch_hysteresis_W):
+        s.clutch = 0
+    return s.clutch == 1
+
+
 @njit(cache=True, _nrt=False)
-def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max, gears, y,
-                ice_speed_rpm, ice_torque_Nm, fuel_gps, gas):
+def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max, gears, line_eta, eta_n, eta_t,
+                eta_map, y, ice_speed_rpm, ice_torque_Nm, fuel_gps, gas):
     # the vehicle's ICE is the bench's engine scaled by cylinders (app. F 4.1.2): torque and fuel
     # (and below, the exhaust flow) times ice_scale at the same speed; line_p and tq_max are scaled
     ice_torque_Nm = ice_torque_Nm * k.ice_scale
@@ -172,7 +225,7 @@ def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max,
     w_wheel = v / k.r_m
     w_fd = w_wheel * k.fd  # final-drive input speed
     n_ice = max(ice_speed_rpm, 1.0)
-    if k.topology == PARALLEL:
+    if k.topology != SERIES:
         best, best_d = 0, 1e300
         cur_ok = False
         for g in range(gears.shape[0]):
@@ -189,6 +242,11 @@ def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max,
         if best != s.gear and (not cur_ok or t_s - s.last_shift_s >= k.dwell_s):
             s.gear = best
             s.last_shift_s = t_s
+    par = k.topology == PARALLEL
+    if k.topology == STRIGEAR:
+        par = strigear_clutch(s, k, dt_s, f_dem, v, p_star, n_line, gears, line_p, line_eta, eta_n, eta_t, eta_map,
+                              tq_n, tq_max)
+    if par:
         if s.gear > 0:
             n_target = w_fd * gears[s.gear - 1] / RPM
         else:
@@ -198,14 +256,14 @@ def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max,
     dn = n_target - s.n_set_rpm
     lim = k.rate_rpm_s * dt_s
     s.n_set_rpm += min(max(dn, -lim), lim)
-    clutched = k.topology == SERIES or s.gear > 0
-    t_dem = p_star / (max(n_ice, k.n_min_rpm if k.topology == SERIES else k.n_idle_rpm) * RPM) if clutched else 0.0
+    clutched = not par or s.gear > 0
+    t_dem = p_star / (max(n_ice, k.n_idle_rpm if par else k.n_min_rpm) * RPM) if clutched else 0.0
     t_dem = min(max(t_dem, k.t_min_Nm * k.ice_scale), interp_w(tq_n, tq_max, n_ice))
     # ---- the ICE's actual share (the engine of the step before)
     w_ice = n_ice * RPM
     p_ice = ice_torque_Nm * w_ice
     v_lim = v  # speeds for the limits: the step's start; energies on the mid-step speed (below)
-    if k.topology == PARALLEL and s.gear > 0:
+    if par and s.gear > 0:
         gr = gears[s.gear - 1]
         f_ice = through(through(ice_torque_Nm * gr, k.eta_gb) * k.fd, k.eta_fd) / k.r_m
     else:
@@ -244,7 +302,7 @@ def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max,
     p_m1_mech = t_m1c * w_fd_mid * k.m1_gr
     loss_m1 = machine_loss_W(k.m1_P, k.m1_T, k.m1_w, k.m1_fix, k.m1_iron, k.m1_cu, t_m1c, w_fd_mid * k.m1_gr)
     p_m1_el = p_m1_mech + loss_m1
-    if k.topology == SERIES:
+    if not par:
         t_m2 = -ice_torque_Nm  # the generator (on the bench: the dyno) takes the ICE's torque
         loss_m2 = machine_loss_W(k.m2_P, k.m2_T, k.m2_w, k.m2_fix, k.m2_iron, k.m2_cu, t_m2, w_ice)
         p_m2_el = -p_ice + loss_m2
@@ -270,7 +328,7 @@ def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max,
     s.e_battery_loss_J += (p_chem - p_batt) * dt_s
     s.e_aux_J += k.aux_W * dt_s
     s.e_ice_J += p_ice * dt_s
-    if k.topology == PARALLEL:
+    if par:
         s.e_mismatch_J += (p_ice - p_ice_kin) * dt_s
     s.e_battery_J += p_chem * dt_s
     s.throughput_J += abs(p_batt) * dt_s
@@ -307,6 +365,7 @@ def hybrid_step(t_s, dt_s, s, k, cycle_t, cycle_v, line_p, line_n, tq_n, tq_max,
     y.em2_torque_Nm = t_m2
     y.battery_power_W = p_batt
     y.soc = s.soc
+    y.clutch = 1.0 if par else 0.0
     _totals(s, k, y)
     return 0
 
@@ -345,11 +404,11 @@ class HybridVehicle(Component):
               Input("fuel_gps", "engine.fuel_injected_gps", feedthrough=False),
               Input("gas", "engine.port_gas", feedthrough=False))
     data = ("state", "constants", "cycle_time_s", "cycle_speed_mps", "line_power_W", "line_speed_rpm",
-            "tmax_speed_rpm", "tmax_Nm", "gears", "y")
+            "tmax_speed_rpm", "tmax_Nm", "gears", "line_efficiency", "eta_speed_rpm", "eta_torque_Nm", "eta_map", "y")
     step_function = staticmethod(hybrid_step)
 
     def __init__(self, hybrid, vehicle, cycle, line, lhv_MJ_per_kg: float, fuel_y: float, fuel_z: float,
-                 tailpipe: bool = False) -> None:
+                 tailpipe: bool = False, efficiency=None) -> None:
         from bench.config import ConfigError
 
         if hybrid.ice_min_speed_rpm >= hybrid.ice_max_speed_rpm:
@@ -362,10 +421,10 @@ class HybridVehicle(Component):
             self.inputs = tuple(Input(i.name, "tailpipe.gas", i.feedthrough) if i.name == "gas" else i
                                 for i in type(self).inputs)
         h, veh, b = hybrid, vehicle, hybrid.battery
-        m1 = h.em1 if h.topology == "series" else h.em_parallel
+        m1 = h.em_parallel if h.topology == "parallel" else h.em1  # strigear: EM1 drives in both positions
         m2 = h.em2
         self.constants = record(
-            Constants, topology=0 if h.topology == "series" else 1, tau_ice_s=h.tau_ice_s, soc_gain_W=h.soc_gain_W,
+            Constants, topology=TOPOLOGIES[h.topology], tau_ice_s=h.tau_ice_s, soc_gain_W=h.soc_gain_W,
             soc_target=b.soc_target, aux_W=b.aux_power_W, battery_J=b.energy_kWh * 3.6e6, eta_batt=b.efficiency,
             m_eff_kg=veh.mass_kg * veh.rotating_mass_factor, m_kg=veh.mass_kg, crr=veh.rolling_resistance,
             drag_k=0.5 * veh.air_density_kgpm3 * veh.drag_area_m2, g=veh.gravity_mps2, r_m=veh.wheel_radius_m,
@@ -379,7 +438,8 @@ class HybridVehicle(Component):
             m2_P=m2.max_power_W, m2_T=m2.max_torque_Nm, m2_w=m2.max_speed_rpm * RPM, m2_fix=m2.loss_fixed,
             m2_iron=m2.loss_iron, m2_cu=m2.loss_copper,
             lhv_J_per_kg=lhv_MJ_per_kg * 1e6, eta_charge_path=CHARGE_PATH_EFFICIENCY * b.efficiency,
-            end_s=cycle.duration_s, m_hc_kgpmol=hc_molar_mass_kgpmol(fuel_y, fuel_z), ice_scale=h.ice_scale)
+            end_s=cycle.duration_s, m_hc_kgpmol=hc_molar_mass_kgpmol(fuel_y, fuel_z), ice_scale=h.ice_scale,
+            clutch_tau_s=h.clutch_tau_s, clutch_hysteresis_W=h.clutch_hysteresis_W)
         self.cycle_time_s = np.ascontiguousarray(cycle.time_s, dtype=float)
         self.cycle_speed_mps = np.ascontiguousarray(cycle.speed_mps, dtype=float)
         self.line_power_W = np.ascontiguousarray(line.power_W, dtype=float)
@@ -387,13 +447,19 @@ class HybridVehicle(Component):
         self.tmax_speed_rpm = np.ascontiguousarray(line.speed_axis_rpm, dtype=float)
         self.tmax_Nm = np.ascontiguousarray(line.max_torque_Nm, dtype=float)
         self.gears = np.array(vehicle.gear_ratios, dtype=float)
+        self.line_efficiency = np.ascontiguousarray(line.efficiency, dtype=float)
+        # the engine's efficiency over (speed, torque): the strigear's parallel loss estimate (eq. 10)
+        e_n, e_t, e_map = efficiency if efficiency is not None else (np.array([0.0, 1.0]), np.array([0.0, 1.0]),
+                                                                      np.full((2, 2), 0.3))
+        self.eta_speed_rpm, self.eta_torque_Nm = np.ascontiguousarray(e_n, float), np.ascontiguousarray(e_t, float)
+        self.eta_map = np.ascontiguousarray(e_map, dtype=float)
         self.state, self.y = record(State), record(Outputs)
         self.restart()
 
     @classmethod
     def build(cls, params, ctx) -> "HybridVehicle":
         from bench.hybrid.cycle import load_cycle
-        from bench.hybrid.line import best_efficiency_line, scaled_line
+        from bench.hybrid.line import best_efficiency_line, efficiency_map, scaled_line
 
         h = params.hybrid
         if params.engine.kind != "si":
@@ -402,10 +468,11 @@ class HybridVehicle(Component):
                               "map); set engine.kind = 'si'")
         engine = ctx.part("engine")
         line = best_efficiency_line(engine, h.ice_min_speed_rpm, h.ice_max_speed_rpm, h.ice_max_power_W / h.ice_scale)
+        eta = efficiency_map(engine, h.ice_min_speed_rpm, h.ice_max_speed_rpm) if h.topology == "strigear" else None
         line = scaled_line(line, h.ice_scale)
         f = params.engine.fuel
         return cls(h, params.vehicle, load_cycle(params.cycle), line, f.lhv_MJ_per_kg, f.h_to_c, f.o_to_c,
-                   tailpipe=params.catalyst.enabled)
+                   tailpipe=params.catalyst.enabled, efficiency=eta)
 
     # ---- the first operating point
     def initial_setpoint(self) -> tuple[float, float]:
@@ -415,7 +482,7 @@ class HybridVehicle(Component):
         self._request_W = k.aux_W + k.soc_gain_W * (k.soc_target - s.soc)
         p = min(max(self._request_W, 0.0), k.p_max_W)
         s.p_ice_star_W = p
-        if k.topology == 0:
+        if k.topology != PARALLEL:  # (the strigear starts with its clutch open: a series hybrid)
             n = float(np.interp(p, self.line_power_W, self.line_speed_rpm))
             t = p / (max(n, k.n_min_rpm) * RPM)
         else:

@@ -64,7 +64,11 @@ class BatteryParams:
 
 @dataclass(frozen=True)
 class HybridParams:
-    topology: Literal["series", "parallel"] = "series"
+    # strigear (app. F 3.4.3): a clutch makes it a series or a parallel hybrid, by the lower of the
+    # loss estimates eq. 9 / eq. 10 (hybrid.clutch: 1 = closed, parallel); EM1 = em1, EM2 = em2
+    topology: Literal["series", "parallel", "strigear"] = "series"
+    clutch_tau_s: float = field(default=1.0, metadata=rng(gt=0.0, hi=100.0))  # E: "low pass filtered"
+    clutch_hysteresis_W: float = field(default=500.0, metadata=rng(0.0, 1e5))  # E: "a small hysteresis"
     tau_ice_s: float = field(default=5.0, metadata=rng(0.0, 1000.0))  # eq. 2 time constant; 0: no filter
     soc_gain_W: float = field(default=50e3, metadata=rng(0.0, 1e7))  # k of eq. 2 (W per unit SOC error)  # E
     ice_min_speed_rpm: float = field(default=1200.0, metadata=rng(500.0, 7000.0))  # E: lowest line speed

@@ -95,3 +95,16 @@ def grid_value(t: np.ndarray, ia: int, wa: float, iw: int, ww: float) -> float:
     a = t[ia, iw] + wa * (t[ia + 1, iw] - t[ia, iw])
     b = t[ia, iw + 1] + wa * (t[ia + 1, iw + 1] - t[ia, iw + 1])
     return a + ww * (b - a)
+
+
+@njit(cache=True, inline="always")
+def bilinear(x0: float, x1: float, axis0: np.ndarray, axis1: np.ndarray, t: np.ndarray) -> float:
+    """The bilinear value of table ``t`` [axis0, axis1] at (x0, x1), both axes rising (any spacing),
+    clamped to the grid."""
+    i = min(max(np.searchsorted(axis0, x0) - 1, 0), axis0.shape[0] - 2)
+    fi = min(max((x0 - axis0[i]) / (axis0[i + 1] - axis0[i]), 0.0), 1.0)
+    j = min(max(np.searchsorted(axis1, x1) - 1, 0), axis1.shape[0] - 2)
+    fj = min(max((x1 - axis1[j]) / (axis1[j + 1] - axis1[j]), 0.0), 1.0)
+    a = t[i, j] + (t[i, j + 1] - t[i, j]) * fj
+    b = t[i + 1, j] + (t[i + 1, j + 1] - t[i + 1, j]) * fj
+    return a + (b - a) * fi
