@@ -84,6 +84,7 @@ nav:
       - Shipped experiments: reference/experiments.md
       - API: api.md
   - Results: results.md
+  - Thesis checks: thesis-checks.md
   - Benchmarks: benchmarks.md
   - Packaging: packaging.md
   - Architecture:

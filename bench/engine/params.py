@@ -100,6 +100,11 @@ class LambdaPathParams:
     exhaust_volume_l: float = setting(1.0, gt=0.0, const='exhaust.volume_to_sensor_m3', scale=1e-3)
     # E: gas in the pipe
     exhaust_temperature_K: float = setting(900.0, lo=300.0, hi=1500.0, const='exhaust.temperature_K')
+    # the density rho of the plug-flow delay t = V rho / m_dot (eq. 5.18): "exhaust" the pipe's gas,
+    # p M / (R T) at exhaust_temperature_K (the delay falls with load); "inlet_manifold" as the thesis
+    # prints it, p_im / (R T_im) (the delay nearly independent of load, V then an effective volume)
+    plug_flow_density: Literal["exhaust", "inlet_manifold"] = setting(
+        "exhaust", const='exhaust.plug_inlet_manifold', codes=('exhaust', 'inlet_manifold'), source="eq. 5.18")
     exhaust_backpressure_kPa: float = field(default=2.0, metadata=rng(0.0, 100.0))  # E: above ambient
     # E: switching sensor (eq. 5.19)
     sensor_tau_s: float = setting(0.1, gt=0.0, hi=5.0, const='ecu.sensor_tau_s', live=True,

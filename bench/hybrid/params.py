@@ -64,7 +64,11 @@ class BatteryParams:
 
 @dataclass(frozen=True)
 class HybridParams:
-    topology: Literal["series", "parallel"] = "series"
+    # strigear (app. F 3.4.3): a clutch makes it a series or a parallel hybrid, by the lower of the
+    # loss estimates eq. 9 / eq. 10 (hybrid.clutch: 1 = closed, parallel); EM1 = em1, EM2 = em2
+    topology: Literal["series", "parallel", "strigear"] = "series"
+    clutch_tau_s: float = field(default=1.0, metadata=rng(gt=0.0, hi=100.0))  # E: "low pass filtered"
+    clutch_hysteresis_W: float = field(default=500.0, metadata=rng(0.0, 1e5))  # E: "a small hysteresis"
     tau_ice_s: float = field(default=5.0, metadata=rng(0.0, 1000.0))  # eq. 2 time constant; 0: no filter
     soc_gain_W: float = field(default=50e3, metadata=rng(0.0, 1e7))  # k of eq. 2 (W per unit SOC error)  # E
     ice_min_speed_rpm: float = field(default=1200.0, metadata=rng(500.0, 7000.0))  # E: lowest line speed
@@ -73,6 +77,11 @@ class HybridParams:
     ice_min_torque_Nm: float = field(default=5.0, metadata=rng(0.0, 100.0))  # E: the eddy brake cannot motor
     ice_speed_rate_rpm_s: float = field(default=1500.0, metadata=rng(gt=0.0, hi=1e5))  # E: set-point slew
     ice_max_power_W: float = field(default=100e3, metadata=rng(gt=0.0, hi=1e7))  # E: below the B234's 110 kW
+    # the vehicle's ICE as the bench's engine scaled by the number of cylinders (app. F 4.1.2):
+    # cylinders / the engine's cylinders. Torque, power, fuel and emissions scale with it, speed
+    # and efficiency do not (the per-cylinder friction that 4.1.2 neglects is neglected here too);
+    # the bench's engine runs at the vehicle ICE's speed and its torque / ice_scale
+    ice_scale: float = field(default=1.0, metadata=rng(0.1, 4.0))
     shift_dwell_s: float = field(default=2.0, metadata=rng(0.0, 60.0))  # E: parallel, least time in a gear
     # series: the traction machine EM1 takes everything, EM2 is the generator on the crank (the dyno)
     em1: MachineParams = MachineParams(max_power_W=100e3, max_torque_Nm=250.0)  # E
