@@ -15,6 +15,7 @@ configuration makes it moot -- is an error naming both the key and what makes it
 from __future__ import annotations
 
 import dataclasses
+import typing
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +23,7 @@ from typing import Any, Iterable
 
 from bench import config
 from bench.config import ConfigError, rng
-from bench.experiments import resolve, shipped
+from bench.experiments import ExperimentParams, resolve, shipped
 from bench.hybrid.cycle import load_cycle
 from bench.parts import PARTS, TABLES, Part, active, crank_inertia_kgm2, load
 from bench.settings import Setting, declared
@@ -321,7 +322,8 @@ def _check_kind_kept(kind: Any, data: dict[str, Any], explicit: dict[str, str], 
     """An experiment's kind is chosen by choosing the experiment: a parameter file or ``--set`` that
     changes it would run another experiment under this one's name (its fields read by no one)."""
     new = data.get("experiment", {}).get("kind")
-    if "experiment.kind" in explicit and new != kind:
+    kinds = typing.get_args(typing.get_type_hints(ExperimentParams)["kind"])
+    if "experiment.kind" in explicit and new != kind and new in kinds:  # (a word no kind has: build() names the kinds)
         others = sorted(n for n, k in _shipped_kinds().items() if k == new)
         raise ConfigError(f"experiment.kind ({explicit['experiment.kind']}): {name!r} is a {kind!r} experiment; "
                           f"kind = {new!r} would be another experiment: choose one of that kind instead "

@@ -456,4 +456,7 @@ def test_the_viewer_dies_with_a_sigkilled_bench_serve_and_frees_its_ports():
         proc.wait()
     left = _survivors(viewer)
     assert not left, f"the viewer {left} outlived its SIGKILLed bench serve"
+    deadline = time.monotonic() + 10.0  # (the kernel closes the sockets as the last holder's exit completes)
+    while (_listening(port) or _listening(web)) and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert not _listening(port) and not _listening(web)

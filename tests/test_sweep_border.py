@@ -175,9 +175,9 @@ def test_failed_point_stops_that_sets_bisection_only():
     ([1.0], [], 0.01, "at least two load frequencies"),
     ([1.0], [0.1], 0.01, "at least two load frequencies"),
     ([1.0], [0.1, -0.2], 0.01, "> 0 Hz"),
-    ([1.0], [0.1, 0.2], 0.0, "tolerance is > 0 Hz"),
-    ([1.0], [0.1, 0.2], -0.01, "tolerance is > 0 Hz"),
-    ([1.0], [0.1, 0.2], math.nan, "tolerance is > 0 Hz"),
+    ([1.0], [0.1, 0.2], 0.0, "the bisection tolerance is at least 0.0001 Hz"),
+    ([1.0], [0.1, 0.2], -0.01, "the bisection tolerance is at least 0.0001 Hz"),
+    ([1.0], [0.1, 0.2], math.nan, "the bisection tolerance is at least 0.0001 Hz"),
 ])
 def test_bad_request(taus, freqs, tol, what):
     with pytest.raises(ConfigError, match=what):
@@ -189,7 +189,7 @@ def test_task_rejects_keys_it_sets_itself():
         bd.BorderTask(overrides=("engine.wall_wetting.tau_s=0.3",))
     with pytest.raises(ConfigError, match="use --freq-Hz"):
         bd.BorderTask(overrides=("experiment.frequency_Hz=0.3",))
-    with pytest.raises(ConfigError, match="at least 2"):
+    with pytest.raises(ConfigError, match=r"load periods counted per point are 2 \.\. 100"):
         bd.BorderTask(periods=1)
 
 
@@ -270,7 +270,7 @@ def test_two_jobs_give_the_same_rows(tmp_path):
 
 @pytest.mark.parametrize("argv, what", [
     (["--tau-s", "-1"], "> 0 and <= 60 s"),
-    (["--tol-Hz", "0"], "tolerance is > 0 Hz"),
+    (["--tol-Hz", "0"], "the bisection tolerance is at least 0.0001 Hz"),
     (["--freq-Hz", "0.1"], "at least two load frequencies"),
     (["--freq-Hz", "0.2:0.1:3"], "HI > LO"),
     (["--freq-Hz", "fast"], "not a frequency"),
