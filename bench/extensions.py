@@ -6,9 +6,10 @@ their reports (run.json entries, the lines ``bench run`` prints) follow it. An e
 is imported only when a run asks for it, so a run without CAN, XCP or Rerun loads none of them.
 
 The order holds these needs: the calibration record closes after the DAQ files (it appends to
-measurement.mf4); the TES bag analysis closes before them (a failed analysis is the outcome the
-files record); XCP opens after CAN (XCP on CAN uses the bridge's bus) and closes before it; the
-status line opens last and closes first, as the loop ends.
+measurement.mf4), the MF4's CAN bus logging and events after both (they go into the same file);
+the TES bag analysis closes before them (a failed analysis is the outcome the files record); XCP
+opens after CAN (XCP on CAN uses the bridge's bus) and closes before it; the status line opens
+last and closes first, as the loop ends.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ class Extension:
 EXTENSIONS: tuple[Extension, ...] = (
     Extension("faults", "bench.faults.extension:FaultReport", lambda c, b: "faults" in b.parts),
     Extension("catalyst", "bench.catalyst.extension:CatalystReport", lambda c, b: "catalyst" in b.parts),
+    Extension("mdf_bus", "bench.can.mdf:MdfBusLogging", lambda c, b: c.can is not None and c.write_files),
     Extension("calibration", "bench.xcp.record:CalibrationRecord",
               lambda c, b: c.xcp is not None or c.replay_calibration is not None),
     Extension("daq", "bench.daq.extension:DaqFiles", lambda c, b: c.write_files),

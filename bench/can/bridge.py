@@ -64,6 +64,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from array import array
 from collections import deque
 from dataclasses import replace
 from pathlib import Path
@@ -88,7 +89,7 @@ from bench.can.commands import (
     Watchdog,
     decode_command,
 )
-from bench.can.dbc import STATUS_IDS, XCP_IDS, load_dbc
+from bench.can.dbc import DBC_PATH, STATUS_IDS, XCP_IDS, load_dbc
 from bench.can.frames import encode_status
 from bench.can.interfaces import CanConfig, enlarge_receive_buffer, open_bus, parse_spec
 from bench.can.ratelimit import RateLimitedLog
@@ -181,6 +182,33 @@ class _Rx(can.Listener):
         return True
 
 
+class FrameRecord:
+    """The frames the bridge sent and received (those its BLF logs), kept compactly in memory for
+    the MF4's bus logging (bench.can.mdf): simulated time, id, flags, payload. About 20 bytes a
+    classic frame: a run of an hour at the status frames' few hundred frames a second holds tens of MB."""
+
+    EXTENDED, RX, FD, BRS, ESI = 1, 2, 4, 8, 16  # bits of ``flags``
+
+    def __init__(self) -> None:
+        self.t_s = array("d")
+        self.ids = array("I")  # (4 bytes: a 29-bit id fits)
+        self.flags = array("B")
+        self.lengths = array("B")
+        self.data = bytearray()  # the payloads, one after another
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def add(self, msg: can.Message, t_s: float) -> None:
+        self.t_s.append(float(t_s))
+        self.ids.append(msg.arbitration_id)
+        self.flags.append(self.EXTENDED * msg.is_extended_id | self.RX * msg.is_rx | self.FD * msg.is_fd
+                          | self.BRS * msg.bitrate_switch | self.ESI * msg.error_state_indicator)
+        payload = bytes(msg.data)
+        self.lengths.append(len(payload))
+        self.data += payload
+
+
 class CanBridge:
     def __init__(
         self,
@@ -192,11 +220,13 @@ class CanBridge:
         *,
         rx_frames_per_s: float = RX_FRAMES_PER_S,
         secoc: SecOcReceiver | bytes | None = None,
+        record_frames: bool = False,
     ):
         self.config = interface if isinstance(interface, CanConfig) else parse_spec(interface, bitrate)  # ConfigError
         self.interface = self.config.spec
         self.bus_kwargs = self.config.bus_kwargs()
         self.dbc = load_dbc(dbc_path)
+        self.dbc_path = Path(dbc_path) if dbc_path else DBC_PATH  # (attached to the MF4's bus logging)
         self.blf_path = Path(blf_path) if blf_path else None
         self.params = params
         self.warnings = RateLimitedLog(log, params.warn_interval_s)
@@ -226,6 +256,7 @@ class CanBridge:
         self._notifier: can.Notifier | None = None
         self._blf: can.BLFWriter | None = None
         self._blf_lock = threading.Lock()
+        self.frames = FrameRecord() if record_frames else None  # every frame the BLF logs, for the MF4's bus logging
         self._last_pub_t: float | None = None
         self._last_action: str | None = None  # edge memory of the run action
         self._valve_open_requested = False  # edge memory of the valve's open_now
@@ -282,10 +313,12 @@ class CanBridge:
         self.close()
 
     # ------------------------------------------------------------------ TX
-    def _log(self, msg: can.Message) -> None:
+    def _log(self, msg: can.Message, t_s: float) -> None:
         with self._blf_lock:
             if self._blf:
                 self._blf.on_message_received(msg)
+            if self.frames is not None:
+                self.frames.add(msg, t_s)
 
     def publish(self, t_s: float, signals: Mapping[str, float]) -> int:
         """Send the status frames due at ``t_s`` (bench health added); returns how many were sent
@@ -315,7 +348,7 @@ class CanBridge:
             except (can.CanError, OSError) as exc:
                 self.tx_errors += 1
                 self.warnings.warn("send_error", "CAN send failed (%d so far): %s", self.tx_errors, exc)
-            self._log(m)
+            self._log(m, t_s)
         return len(msgs)
 
     def _health_due(self, t_s: float, since: float | None) -> bool:
@@ -341,7 +374,7 @@ class CanBridge:
             self.tx_errors += 1
             self.warnings.warn("send_error", "CAN send failed (%d so far): %s", self.tx_errors, exc)
             return False
-        self._log(msg)
+        self._log(msg, t_s)
         return True
 
     # ------------------------------------------------------------------ RX
@@ -404,7 +437,7 @@ class CanBridge:
         msg.timestamp = self.epoch_s + t_s
         msg.is_rx = True
         msg.channel = None  # BLF numbers channels; one bus per bridge
-        self._log(msg)
+        self._log(msg, t_s)
         if self.secoc is not None:
             authentic = self.secoc.verify(msg)
             if authentic is None:  # no valid MAC or a stale freshness value: ignored, not even the watchdog's
@@ -496,6 +529,7 @@ class CanBridge:
             "tx_silences": self.tx_silences,
             "faults_forced": list(self._forced_faults),
             "watchdog_trips": self.watchdog.trips,
+            "watchdog_trips_s": list(self.watchdog.trip_times_s),
             "watchdog_state": self.watchdog.state,
         }
         for reason in REASONS:

@@ -526,6 +526,7 @@ class Watchdog:
         self.timeout_s = float(timeout_s)
         self.state: WatchdogState = "off"
         self.trips = 0
+        self.trip_times_s: list[float] = []  # the simulated time of each trip
         self._last_t: float | None = None
 
     @property
@@ -543,6 +544,7 @@ class Watchdog:
         if self.state == "armed" and self._last_t is not None and t_s - self._last_t > self.timeout_s:
             self.state = "tripped"
             self.trips += 1
+            self.trip_times_s.append(float(t_s))
             log.warning("CAN command watchdog tripped at t=%.3f s (no valid command for %.3f s): safe state "
                         "(throttle ramped to idle, valve closed, brake holding the speed)", t_s, self.timeout_s)
             return True

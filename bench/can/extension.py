@@ -5,7 +5,9 @@ closed (bench.can.interfaces.open_check); run.json records what was opened
 (``configuration.run.can``). Open: the bridge on that bus with its BLF log in the run folder
 (can.blf); before each physics step the commands received are applied to the bench; a loop
 task at the physics rate publishes the status frames. Close: the bridge's health and receive
-statistics in run.json (``sinks.can``). XCP on CAN (bench.xcp.server) uses :attr:`CanBus.bridge`.
+statistics in run.json (``sinks.can``); the frames it logged are kept for measurement.mf4's bus
+logging (bench.can.mdf, written once the DAQ files are closed). XCP on CAN (bench.xcp.server)
+uses :attr:`CanBus.bridge`.
 """
 
 from __future__ import annotations
@@ -41,9 +43,10 @@ class CanBus(RunExtension):
 
     def open(self, run: RunContext) -> Opened:
         bench = run.bench
+        mf4 = run.run_dir is not None and "measurement.mf4" in run.params.daq.files
         self.bridge = bridge = CanBridge(self.can_config,
                                          blf_path=run.run_dir / "can.blf" if run.run_dir is not None else None,
-                                         secoc=self.secoc)
+                                         secoc=self.secoc, record_frames=mf4)  # (for bench.can.mdf)
         bridge.open()
         control = bench.control
 

@@ -206,6 +206,17 @@ class ReplayCalibration(RunExtension):
         return self.replay.calibration_log if self.replay is not None else []
 
 
+def run_calibration_log(run: RunContext) -> list[dict] | None:
+    """The calibration changes of a run (the XCP slave's, then the replayed ones); None for a run
+    with neither ``--xcp`` nor a replay."""
+    calibration = None
+    for name in ("xcp", "replay_calibration"):
+        ext = run.extension(name)
+        if ext is not None:
+            calibration = (calibration or []) + ext.calibration_log
+    return calibration
+
+
 class CalibrationRecord(RunExtension):
     """The calibration changes of a run (the XCP slave's, then the replayed ones) in run.json
     (``calibration``) and, once the DAQ files are closed, as the MDF4 channel group (an error
@@ -214,11 +225,7 @@ class CalibrationRecord(RunExtension):
     name = "calibration"
 
     def close(self, run: RunContext, outcome: str) -> Report | None:
-        calibration = None
-        for name in ("xcp", "replay_calibration"):
-            ext = run.extension(name)
-            if ext is not None:
-                calibration = (calibration or []) + ext.calibration_log
+        calibration = run_calibration_log(run)
         if calibration is None:
             return None
         report = Report(run_json={"calibration": calibration})
