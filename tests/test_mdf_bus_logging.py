@@ -183,3 +183,26 @@ def test_a_run_without_can_writes_no_bus_group_and_no_events(tmp_path):
         assert not any(g.channel_group.flags & v4c.FLAG_CG_BUS_EVENT for g in mdf.groups)
         assert not mdf.events
     assert "mdf_bus" not in json.loads((tmp_path / "run" / "run.json").read_text())["sinks"]
+
+
+def test_frame_records_keep_id_flags_and_payload_of_classic_extended_and_fd_frames():
+    from bench.can.bridge import FrameRecord
+    from bench.can.mdf import frame_records
+
+    msgs = [can.Message(arbitration_id=0x100, data=b"", is_extended_id=False, is_rx=False),
+            can.Message(arbitration_id=0x1ABCDEF, data=b"\x01\x02\x03", is_extended_id=True, is_rx=True),
+            can.Message(arbitration_id=0x7FF, data=bytes(range(8)), is_extended_id=False, is_rx=False),
+            can.Message(arbitration_id=0x200, data=bytes(range(64)), is_fd=True, bitrate_switch=True,
+                        is_extended_id=False, is_rx=False)]
+    rec = FrameRecord()
+    for i, m in enumerate(msgs):
+        rec.add(m, 0.1 * i)
+    r = frame_records(rec)
+    assert r["CAN_DataFrame.ID"].tolist() == [m.arbitration_id for m in msgs]
+    assert r["CAN_DataFrame.IDE"].tolist() == [0, 1, 0, 0]
+    assert r["CAN_DataFrame.Dir"].tolist() == [1, 0, 1, 1]  # 0 received, 1 sent
+    assert r["CAN_DataFrame.DataLength"].tolist() == [0, 3, 8, 64]
+    assert r["CAN_DataFrame.DLC"].tolist() == [0, 3, 8, 15]  # 64 bytes of CAN FD: DLC code 15
+    assert r["CAN_DataFrame.EDL"].tolist() == [0, 0, 0, 1] and r["CAN_DataFrame.BRS"].tolist() == [0, 0, 0, 1]
+    for row, m in zip(r["CAN_DataFrame.DataBytes"], msgs):
+        assert bytes(row[:len(m.data)]) == bytes(m.data) and not row[len(m.data):].any()

@@ -87,10 +87,10 @@ def frame_records(frames: FrameRecord) -> np.ndarray:
     rec["CAN_DataFrame.DLC"] = [_FD_DLC.get(int(n_), n_) if fd else n_
                                 for n_, fd in zip(lengths.tolist(), rec["CAN_DataFrame.EDL"].tolist())]
     data = np.frombuffer(bytes(frames.data), np.uint8)
-    ends = np.cumsum(lengths, dtype=np.int64)
-    starts = ends - lengths
-    for i, (a, b) in enumerate(zip(starts.tolist(), ends.tolist())):
-        rec["CAN_DataFrame.DataBytes"][i, :b - a] = data[a:b]
+    # payload byte k of frame i at row i, column k: rows repeated by length, columns counted from each start
+    rows = np.repeat(np.arange(n), lengths)
+    starts = np.cumsum(lengths, dtype=np.int64) - lengths
+    rec["CAN_DataFrame.DataBytes"][rows, np.arange(len(data)) - np.repeat(starts, lengths)] = data
     return rec
 
 
