@@ -96,8 +96,6 @@ def frame_records(frames: FrameRecord) -> np.ndarray:
 
 def run_events(run: RunContext) -> list[Event]:
     """The run's events in time order: valve openings, fault switches, watchdog trips, calibration writes."""
-    from bench.xcp.record import run_calibration_log  # (the XCP package only when a run writes events)
-
     out: list[Event] = []
     valve = run.bench.parts.get("valve")
     for i, o in enumerate(getattr(valve, "openings", ()) or ()):
@@ -113,7 +111,7 @@ def run_events(run: RunContext) -> list[Event]:
     for t in (bridge.watchdog.trip_times_s if bridge is not None else ()):
         out.append(Event(t, "watchdog trip", f"CAN command watchdog tripped (no valid command for "
                          f"{bridge.watchdog.timeout_s:g} s): safe state", "watchdog"))
-    for c in run_calibration_log(run) or ():
+    for c in getattr(run.extension("calibration"), "log", ()):  # (closed before this extension)
         out.append(Event(c["t_s"], f"calibration {c['name']}", f"{c['name']}: {c['old']!r} -> {c['new']!r} "
                          f"({c.get('how', 'write')})", "calibration"))
     out.sort(key=lambda e: e.t_s)  # (stable: an opening before its close at the same time)

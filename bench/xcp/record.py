@@ -206,26 +206,21 @@ class ReplayCalibration(RunExtension):
         return self.replay.calibration_log if self.replay is not None else []
 
 
-def run_calibration_log(run: RunContext) -> list[dict] | None:
-    """The calibration changes of a run (the XCP slave's, then the replayed ones); None for a run
-    with neither ``--xcp`` nor a replay."""
-    calibration = None
-    for name in ("xcp", "replay_calibration"):
-        ext = run.extension(name)
-        if ext is not None:
-            calibration = (calibration or []) + ext.calibration_log
-    return calibration
-
-
 class CalibrationRecord(RunExtension):
     """The calibration changes of a run (the XCP slave's, then the replayed ones) in run.json
     (``calibration``) and, once the DAQ files are closed, as the MDF4 channel group (an error
     writing it goes to ``sinks.xcp.mdf_error``; run.json still holds the record)."""
 
     name = "calibration"
+    log: list[dict] = []  # the run's changes, once closed (the MF4's events read them: bench.can.mdf)
 
     def close(self, run: RunContext, outcome: str) -> Report | None:
-        calibration = run_calibration_log(run)
+        calibration = None
+        for name in ("xcp", "replay_calibration"):
+            ext = run.extension(name)
+            if ext is not None:
+                calibration = (calibration or []) + ext.calibration_log
+        self.log = calibration or []
         if calibration is None:
             return None
         report = Report(run_json={"calibration": calibration})
