@@ -25,7 +25,7 @@ A run with ``--can`` and an MF4 among ``daq.files`` gets, once the DAQ files are
   ``fault FAULT on``   a fault switch (run.json ``faults.      trigger, point   error
   / ``off``            switches``: ``t_s``, ``by``)
   ``watchdog trip``    the CAN command watchdog tripped        trigger, point   error
-                       (run.json ``sinks.can.watchdog_trips_s``)
+                       (``sinks.can.stats.watchdog_trips_s``)
   ``calibration NAME`` a calibration write (run.json           marker, point    user
                        ``calibration``: ``t_s``, ``old``, ``new``)
   ===================  =====================================  ===============  ======
