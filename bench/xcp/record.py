@@ -212,6 +212,7 @@ class CalibrationRecord(RunExtension):
     writing it goes to ``sinks.xcp.mdf_error``; run.json still holds the record)."""
 
     name = "calibration"
+    log: list[dict] = []  # the run's changes, once closed (the MF4's events read them: bench.can.mdf)
 
     def close(self, run: RunContext, outcome: str) -> Report | None:
         calibration = None
@@ -219,6 +220,7 @@ class CalibrationRecord(RunExtension):
             ext = run.extension(name)
             if ext is not None:
                 calibration = (calibration or []) + ext.calibration_log
+        self.log = calibration or []
         if calibration is None:
             return None
         report = Report(run_json={"calibration": calibration})
