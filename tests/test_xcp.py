@@ -49,7 +49,7 @@ def test_disconnected_slave_answers_only_connect(bench):
 
 @pytest.mark.parametrize("packet, code", [
     (bytes([0xC9]), Err.CMD_UNKNOWN),  # not a command
-    (bytes([Cmd.BUILD_CHECKSUM, 0, 0, 0, 4, 0, 0, 0]), Err.CMD_UNKNOWN),  # a command this slave has not
+    (bytes([Cmd.MODIFY_BITS, 0, 0, 0]), Err.CMD_UNKNOWN),  # a command this slave has not
     (bytes([Cmd.SET_MTA, 0, 0]), Err.CMD_SYNTAX),  # too short
     (bytes([Cmd.SHORT_UPLOAD, 8]), Err.CMD_SYNTAX),
     (bytes([Cmd.UPLOAD, 0]), Err.OUT_OF_RANGE),  # 0 bytes
@@ -84,6 +84,54 @@ def test_short_upload_and_mta_upload_read_the_last_step(slave, bench):
     assert one(slave, Cmd.SET_MTA, 0, 0, 0, *struct.pack("<I", a)) == b"\xff"
     r1, r2 = one(slave, Cmd.UPLOAD, 4), one(slave, Cmd.UPLOAD, 4)  # the MTA moves on
     assert struct.unpack("<d", r1[1:] + r2[1:])[0] == pytest.approx(bench.last["engine.speed_rpm"])
+
+
+def test_build_checksum_is_the_crc32_of_the_calibration_page(slave):
+    """BUILD_CHECKSUM over the MTA block: XCP_CRC_32 (type 0x09) as pyxcp's checksum module computes
+    it from the uploaded bytes; the MTA moves past the block; a written value changes it."""
+    from pyxcp.checksum import check
+
+    n = SLOT * len(slave.chars)
+
+    def page() -> bytes:
+        assert one(slave, Cmd.SET_MTA, 0, 0, 0, *struct.pack("<I", CALIBRATION_BASE)) == b"\xff"
+        data = b""
+        while len(data) < n:
+            data += one(slave, Cmd.UPLOAD, min(248, n - len(data)))[1:]
+        return data
+
+    def checksum() -> tuple[int, int]:
+        assert one(slave, Cmd.SET_MTA, 0, 0, 0, *struct.pack("<I", CALIBRATION_BASE)) == b"\xff"
+        r = one(slave, Cmd.BUILD_CHECKSUM, 0, 0, 0, *struct.pack("<I", n))
+        assert r[0] == 0xFF and len(r) == 8
+        return r[1], struct.unpack_from("<I", r, 4)[0]
+
+    kind, crc = checksum()
+    before = page()
+    assert kind == 0x09 and crc == check(before, "XCP_CRC_32")
+    assert one(slave, Cmd.SET_MTA, 0, 0, 0, *struct.pack("<I", CALIBRATION_BASE)) == b"\xff"
+    assert one(slave, Cmd.BUILD_CHECKSUM, 0, 0, 0, *struct.pack("<I", SLOT))[0] == 0xFF
+    assert one(slave, Cmd.UPLOAD, SLOT)[1:] == before[SLOT:2 * SLOT]  # the MTA moved past the block
+    _, a = _char(slave, "engine.wall_wetting.tau_s")
+    assert one(slave, Cmd.SHORT_DOWNLOAD, 8, 0, 0, *struct.pack("<I", a), *struct.pack("<d", 0.3)) == b"\xff"
+    kind2, crc2 = checksum()
+    assert crc2 != crc and crc2 == check(page(), "XCP_CRC_32")
+    # too big: ERR_OUT_OF_RANGE with the largest block in the packet; unreadable memory: ACCESS_DENIED
+    from bench.xcp.slave import MAX_CHECKSUM_BLOCK
+
+    r = one(slave, Cmd.BUILD_CHECKSUM, 0, 0, 0, *struct.pack("<I", MAX_CHECKSUM_BLOCK + 1))
+    assert r[:2] == bytes([0xFE, Err.OUT_OF_RANGE]) and struct.unpack_from("<I", r, 4)[0] == MAX_CHECKSUM_BLOCK
+    assert one(slave, Cmd.SET_MTA, 0, 0, 0, *struct.pack("<I", CALIBRATION_BASE)) == b"\xff"
+    assert one(slave, Cmd.BUILD_CHECKSUM, 0, 0, 0, *struct.pack("<I", n + 1)) == bytes([0xFE, Err.ACCESS_DENIED])
+
+
+def test_bench_signals_from_the_parameters_are_the_built_benchs(bench):
+    """What the A2L lists from the parameters (bench xcp a2l) is what the running bench's bus has."""
+    from bench.xcp.calibration import bench_signals
+
+    assert bench_signals(bench.p) == bench_signals(bench)
+    assert "engine.speed_rpm" in bench_signals(bench) and not any(
+        n.startswith(("turbo.", "hybrid.")) for n in bench_signals(bench))
 
 
 def _char(slave, name):
@@ -158,7 +206,10 @@ def test_pyxcp_connects_reads_speed_and_identifies_the_a2l(live):
         assert "sine_load" in x.identifier(0)
         a2l = x.identifier(4)  # the A2L itself, uploaded (what bench xcp a2l writes for this run)
         assert a2l.startswith("ASAP2_VERSION 1 71") and f"0x0104 {server.address[1]} ADDRESS" in a2l
-        assert a2l.count("/begin MEASUREMENT ") == len(server.slave.image.names)
+        from bench.xcp.calibration import bench_signals
+
+        assert a2l.count("/begin MEASUREMENT ") == len(set(bench_signals(server.slave.bench))
+                                                        & set(server.slave.image.names))
         speed = struct.unpack("<d", x.shortUpload(8, measurement_address("engine.speed_rpm")))[0]
         assert 1900.0 < speed < 2100.0
         x.setMta(measurement_address("engine.map_kPa"))
@@ -167,6 +218,15 @@ def test_pyxcp_connects_reads_speed_and_identifies_the_a2l(live):
 
         with pytest.raises(XcpResponseError):
             x.shortUpload(8, 0x0700_0000)  # nothing there: ERR_ACCESS_DENIED
+        # BUILD_CHECKSUM with pyxcp: the CRC of the uploaded calibration page
+        from pyxcp.checksum import check
+
+        n = SLOT * len(server.slave.chars)
+        x.setMta(CALIBRATION_BASE)
+        page = x.pull(n) if hasattr(x, "pull") else b"".join(x.upload(min(248, n - i)) for i in range(0, n, 248))
+        x.setMta(CALIBRATION_BASE)
+        r = x.buildChecksum(n)
+        assert str(r.checksumType).endswith("XCP_CRC_32") and r.checksum == check(page, "XCP_CRC_32")
         x.disconnect()
     assert server.slave.errors["ACCESS_DENIED"] >= 1
 
@@ -212,8 +272,12 @@ def test_a2l_parses_with_pya2ldb_and_matches_the_slave(tmp_path, slave):
     chars = {c.name: c for c in s.query(model.Characteristic).all()}
     from bench.xcp.memory import measurement_names
 
-    assert set(meas) == set(measurement_names())
-    assert set(chars) == {c.name for c in slave.chars}
+    from bench.xcp.a2l import a2l_name
+    from bench.xcp.calibration import bench_signals
+
+    have = set(bench_signals(slave.bench))
+    assert set(meas) == {a2l_name(n) for n in measurement_names() if n in have}  # the bench's signals only
+    assert set(chars) == {a2l_name(c.name) for c in slave.chars}
     m = meas["engine.speed_rpm"]
     assert (m.datatype, m.ecu_address.address, m.lowerLimit, m.upperLimit) == (
         "FLOAT64_IEEE", measurement_address("engine.speed_rpm"), 0.0, 10000.0)
@@ -235,13 +299,13 @@ def test_a2l_parses_with_pya2ldb_and_matches_the_slave(tmp_path, slave):
 
 
 def test_a2l_of_a_tes_experiment_has_the_tes_characteristics(tmp_path):
-    from bench.xcp.a2l import generate
+    from bench.xcp.a2l import a2l_name, generate
 
     text = generate(load_params("tes_rising"))
     for name in ("tes.hysteresis_kPa", "tes.open_duration_s", "signal_generator.amplitude",
                  "signal_generator.frequency_Hz", "faults.misfire.switch", "brake.kp_per_rpm",
-                 "engine.ecu.lambda_control.jump"):
-        assert f"/begin CHARACTERISTIC {name} " in text
+                 "engine.ecu.lambda_control.jump", "engine.ecu.lambda_control.ramp_per_s"):
+        assert f"/begin CHARACTERISTIC {a2l_name(name)} " in text
     assert "/begin CHARACTERISTIC tes." not in generate(load_params("sine_load"))
 
 
@@ -415,7 +479,7 @@ def test_only_characteristics_that_act_on_the_configured_bench_are_offered(exper
     """A characteristic whose key the run never reads (what --set refuses) is neither in the A2L nor
     at an address of the slave: the Diesel offers no SI fault, an ideal dyno no brake gains."""
     from bench.params import check_explicit
-    from bench.xcp.a2l import generate
+    from bench.xcp.a2l import a2l_name, generate
 
     params = load_params(experiment, overrides)
     slave = XcpSlave(Bench(params), dt_s=1e-3, log_rate_Hz=20.0)
@@ -423,10 +487,10 @@ def test_only_characteristics_that_act_on_the_configured_bench_are_offered(exper
     text = generate(params)
     for name in absent:
         assert name not in names
-        assert f"/begin CHARACTERISTIC {name} " not in text
+        assert f"/begin CHARACTERISTIC {a2l_name(name)} " not in text
     for c in slave.chars:  # every one offered is a setting this run reads, and in the A2L at its address
         check_explicit(params, {c.name.removesuffix(".switch"): "test"})
-        assert f"/begin CHARACTERISTIC {c.name} " in text
+        assert f"/begin CHARACTERISTIC {a2l_name(c.name)} " in text
     slave.on_step(0.0)
     assert slave.handle(bytes([Cmd.CONNECT, 0]))[0][0] == 0xFF
     past = CALIBRATION_BASE + SLOT * len(names)  # beyond the last characteristic: refused

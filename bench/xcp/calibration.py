@@ -112,6 +112,25 @@ def characteristics(source) -> list[Characteristic]:
     return out
 
 
+def bench_signals(source) -> tuple[str, ...]:
+    """The catalogue signals a bench has (a ``bench.assembly.Bench``: its bus; its ``BenchParams``:
+    the outputs its parts declare, as the bench's bus will hold them), and the loop's own
+    (``loop.*``): what its A2L lists. A signal of a part the configuration has not (an SI bench's
+    ``turbo.*``) is not among them."""
+    if hasattr(source, "_bus_names"):
+        bus = list(source._bus_names)
+    else:
+        bus = []
+        for line in active(source, registry_of(source)):
+            cls = line.cls()
+            if cls.Outputs is not None:
+                bus += [cls.signals[f] for f in cls.Outputs.names]
+    return (*bus, *LOOP_SIGNALS)
+
+
+LOOP_SIGNALS = ("loop.jitter_us", "loop.overruns")  # the loop's own signals (bench.xcp.memory fills them)
+
+
 def by_name(bench) -> dict[str, Characteristic]:
     return {c.name: c for c in characteristics(bench)}
 
@@ -126,4 +145,4 @@ def characteristic_address(name: str, source) -> int:
     return CALIBRATION_BASE + SLOT * names.index(name)
 
 
-__all__ = ["Characteristic", "OutOfRange", "SWITCH_TEXT", "by_name", "characteristic_address", "characteristics"]
+__all__ = ["LOOP_SIGNALS", "bench_signals", "Characteristic", "OutOfRange", "SWITCH_TEXT", "by_name", "characteristic_address", "characteristics"]

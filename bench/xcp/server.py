@@ -39,9 +39,11 @@ class XcpServer:
 
         def a2l() -> str:  # what `bench xcp a2l` writes for this run (GET_ID type 4)
             from bench.xcp.a2l import generate
+            from bench.xcp.calibration import bench_signals
 
-            port = self.address[1] if self.kind == "udp" else 5555
-            return generate(bench.p, dt_s=dt_s, log_rate_Hz=log_rate_Hz, udp_port=port, float32=self.kind == "can")
+            port = self.address[1] if self.kind in ("udp", "tcp") else 5555
+            return generate(bench.p, dt_s=dt_s, log_rate_Hz=log_rate_Hz, udp_port=port, float32=self.kind == "can",
+                            signals=bench_signals(bench), tcp_port=port if self.kind == "tcp" else None)
 
         self.slave.a2l = a2l
 

@@ -5,7 +5,7 @@ transport's thread) and is stepped by the real-time loop (``on_step(t_s, values)
 the physics rate, on the loop's thread). What crosses between the two threads is under one lock.
 
 Commands: CONNECT, DISCONNECT, GET_STATUS, SYNCH, GET_COMM_MODE_INFO, GET_ID, GET_SEED, UNLOCK,
-SET_MTA, UPLOAD, SHORT_UPLOAD, DOWNLOAD, SHORT_DOWNLOAD, SET_CAL_PAGE, GET_CAL_PAGE,
+SET_MTA, UPLOAD, SHORT_UPLOAD, BUILD_CHECKSUM, DOWNLOAD, SHORT_DOWNLOAD, SET_CAL_PAGE, GET_CAL_PAGE,
 GET_PAG_PROCESSOR_INFO, COPY_CAL_PAGE, FREE_DAQ, ALLOC_DAQ, ALLOC_ODT, ALLOC_ODT_ENTRY, SET_DAQ_PTR,
 WRITE_DAQ, SET_DAQ_LIST_MODE, GET_DAQ_LIST_MODE, START_STOP_DAQ_LIST, START_STOP_SYNCH,
 GET_DAQ_CLOCK, GET_DAQ_PROCESSOR_INFO, GET_DAQ_RESOLUTION_INFO, GET_DAQ_EVENT_INFO. Any other
@@ -55,6 +55,7 @@ import logging
 import os
 import struct
 import threading
+import zlib
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
@@ -62,6 +63,7 @@ from typing import Callable
 import numpy as np
 
 from bench.xcp import memory
+from bench.xcp.a2ml import CHECKSUM_TYPES
 from bench.xcp.calibration import Characteristic, OutOfRange, characteristics
 from bench.xcp.memory import (CALIBRATION_BASE, EPK_ADDRESS, INFO_BASE, INFO_SIZE, SLOT, MeasurementImage, Region,
                               pack_value, unpack_value)
@@ -75,6 +77,8 @@ log = logging.getLogger("bench.xcp")
 MAX_ODT_ENTRY_SIZE = 8  # bytes per ODT entry (a float64)
 MAX_ENTRIES = 4096  # ODT entries over all DAQ lists (ERR_MEMORY_OVERFLOW beyond)
 MAX_DAQ = 64
+CHECKSUM_TYPE = "XCP_CRC_32"  # BUILD_CHECKSUM's type (XCP 1.x: 0x09, CRC-32 as zlib/ISO-HDLC computes it)
+MAX_CHECKSUM_BLOCK = INFO_SIZE  # bytes one BUILD_CHECKSUM may cover (the largest readable region)
 MAX_ODT_PER_DAQ = 252
 MAX_KEY = 255  # bytes of an UNLOCK key (its "remaining" is one byte)
 COMMANDS_PER_S = 8000  # command packets handled per simulated second (per step: at least 1)
@@ -502,6 +506,20 @@ class XcpSlave:
         data = self._read(address, n)
         self.mta = address + n
         return res(data)
+
+    def _cmd_build_checksum(self, p: bytes) -> bytes:
+        """The CRC-32 (XCP_CRC_32) of the block of ``size`` bytes at the MTA, as the current XCP page
+        holds it (a tool compares the calibration page with its own copy); the MTA moves past the
+        block. A block over MAX_CHECKSUM_BLOCK is ERR_OUT_OF_RANGE with the limit in the packet (as
+        the standard says); memory that is not readable throughout is ERR_ACCESS_DENIED."""
+        need(p, 8)
+        size = struct.unpack_from("<I", p, 4)[0]
+        if not 1 <= size <= MAX_CHECKSUM_BLOCK:
+            self.errors[Err.OUT_OF_RANGE.name] += 1
+            return bytes([PID_ERR, Err.OUT_OF_RANGE, 0, 0]) + u32(MAX_CHECKSUM_BLOCK)
+        crc = zlib.crc32(self._read(self.mta, size)) & 0xFFFFFFFF
+        self.mta += size
+        return res(CHECKSUM_TYPES[CHECKSUM_TYPE], u16(0), u32(crc))
 
     def _write(self, address: int, data: bytes, how: str) -> None:
         """A calibration write. A characteristic is checked and takes its new value once all of its
