@@ -50,8 +50,9 @@ def wait_for_slave(port: int, host: str = "127.0.0.1", timeout_s: float = 120.0)
                                    "(is a bench running with --xcp udp:PORT?)")
 
 
-def udp_master(port: int, host: str = "127.0.0.1", *, policy=None, error_handling: bool = False, seed_key=None):
-    """A pyxcp ``Master`` for XCP on UDP (not connected yet). ``error_handling=False``: an ERR
+def udp_master(port: int, host: str = "127.0.0.1", *, policy=None, error_handling: bool = False, seed_key=None,
+               protocol: str = "UDP"):
+    """A pyxcp ``Master`` for XCP on UDP (``protocol="TCP"``: on TCP; not connected yet). ``error_handling=False``: an ERR
     packet raises ``pyxcp.types.XcpResponseError`` at once instead of pyxcp's retry/exit handler;
     ``seed_key``: a bench.xcp.seedkey plug-in (or a callable ``(resource, seed) -> key``) for
     ``cond_unlock``."""
@@ -64,7 +65,7 @@ def udp_master(port: int, host: str = "127.0.0.1", *, policy=None, error_handlin
             return bytes(seed_key.key(resource, seed) if hasattr(seed_key, "key") else seed_key(resource, seed))
 
         general["seed_n_key_function"] = seed_n_key
-    app = create_application_from_config({"Transport": {"Eth": {"host": host, "port": port, "protocol": "UDP"}},
+    app = create_application_from_config({"Transport": {"Eth": {"host": host, "port": port, "protocol": protocol}},
                                           "General": general})
     return Master("eth", config=app, policy=policy)  # (the policy learns its master: pyxcp's DAQ lists)
 

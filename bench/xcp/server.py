@@ -1,7 +1,7 @@
 """The XCP slave of a run: transport + slave + the loop task, and what the run folder keeps.
 
-``XcpServer(bench, spec, dt_s=, log_rate_Hz=)`` opens the transport (``--xcp udp[:PORT]`` or
-``--xcp can`` with the CAN bridge), ``task()`` is the loop task at the physics rate that steps
+``XcpServer(bench, spec, dt_s=, log_rate_Hz=)`` opens the transport (``--xcp udp[:PORT]``,
+``--xcp tcp[:PORT]`` or ``--xcp can`` with the CAN bridge), ``task()`` is the loop task at the physics rate that steps
 the slave (``XcpSlave.on_step``), ``close()`` stops it; ``report()`` goes into run.json (``xcp``),
 ``calibration_log`` into run.json (``calibration``) and the MDF4 (bench.xcp.record).
 
@@ -15,7 +15,7 @@ from bench.config import ConfigError
 from bench.loop import Task
 from bench.run_extension import Opened, Report, RunContext, RunExtension
 from bench.xcp.slave import XcpSlave
-from bench.xcp.transport import CAN_MAX, UDP_MAX_CTO, UDP_MAX_DTO, UdpXcp, parse_spec
+from bench.xcp.transport import CAN_MAX, UDP_MAX_CTO, UDP_MAX_DTO, TcpXcp, UdpXcp, parse_spec
 
 
 class XcpServer:
@@ -33,8 +33,8 @@ class XcpServer:
             self.transport = CanXcp(self.slave, bridge)
         else:
             self.slave = XcpSlave(bench, dt_s=dt_s, log_rate_Hz=log_rate_Hz, max_cto=UDP_MAX_CTO, max_dto=UDP_MAX_DTO,
-                                  a2l_name=a2l_name, seed_key=seed_key, transport="UDP")
-            self.transport = UdpXcp(self.slave, host, port)
+                                  a2l_name=a2l_name, seed_key=seed_key, transport=self.kind.upper())
+            self.transport = (TcpXcp if self.kind == "tcp" else UdpXcp)(self.slave, host, port)
         self.dt_s = dt_s
 
         def a2l() -> str:  # what `bench xcp a2l` writes for this run (GET_ID type 4)
@@ -88,7 +88,7 @@ class XcpExtension(RunExtension):
         if parse_spec(opts.spec, opts.allow_remote)[0] == "can":
             if run.config.can is None:
                 raise ConfigError("--xcp can: needs --can (XCP on CAN travels on the bus the CAN bridge has open)")
-        else:  # the UDP port is bound now: a port in use is an error before the run folder exists
+        else:  # the UDP (TCP) port is bound now: a port in use is an error before the run folder exists
             self.server = XcpServer(run.bench, opts.spec, dt_s=run.dt_s, log_rate_Hz=run.rate_Hz,
                                     seed_key=opts.seed_key, allow_remote=opts.allow_remote)
 

@@ -316,6 +316,12 @@ class XcpSlave:
         self._seed = None
         self._key_buf, self._key_left = b"", 0
 
+    def end_session_of(self, source, how: str) -> None:
+        """The transport lost ``source`` (a TCP connection closed): its session, if it has one, ends."""
+        with self.lock:
+            if self.connected and source == self.master:
+                self._end_session(how)
+
     def close_sessions(self) -> None:
         """The run ends: a session still open is recorded as ended by it."""
         with self.lock:
