@@ -101,3 +101,13 @@ def test_pya2ldb_reads_the_if_data_without_a_warning(experiment, tmp_path, capfd
     out = "".join(capfd.readouterr())
     assert "Empty AML" not in out and "WARNING" not in out and "ERROR" not in out, out
     assert list(Validator(s)()) == []  # no diagnostic at all
+
+
+def test_cli_writes_xcp_on_tcp_for_a_tcp_run(tmp_path):
+    from bench.cli.__main__ import main
+
+    path = tmp_path / "tcp.a2l"
+    assert main(["xcp", "a2l", "sine_load", "--tcp", "--port", "6000", "-o", str(path)]) == 0
+    text = path.read_text(encoding="latin-1")
+    assert '/begin XCP_ON_TCP_IP\n        0x0104 6000 ADDRESS "127.0.0.1"' in text and "XCP_ON_UDP_IP" not in text.split(
+        "/end A2ML")[1]

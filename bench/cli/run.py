@@ -38,9 +38,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="publish CAN frames and accept commands: INTERFACE:CHANNEL[,KEY=VALUE] (socketcan:vcan0, "
                         "pcan:PCAN_USBBUS1, vector:0, virtual:bench), udp_multicast[:GROUP[:PORT]][@IFACE] (loopback "
                         "only unless @IFACE); without a value python-can's own configuration")
-    p.add_argument("--xcp", default=None, metavar="udp[:PORT]|can",
-                   help="XCP slave for measurement and calibration (pyxcp, CANape, INCA): udp[:PORT] on 127.0.0.1 "
-                        "(default port 5555), udp:HOST:PORT, or can on the --can bus; A2L from 'bench xcp a2l'")
+    p.add_argument("--xcp", default=None, metavar="udp[:PORT]|tcp[:PORT]|can",
+                   help="XCP slave for measurement and calibration (pyxcp, CANape, INCA): udp[:PORT] or tcp[:PORT] on "
+                        "127.0.0.1 (default port 5555), udp:HOST:PORT, or can on the --can bus; A2L from 'bench xcp a2l'")
     p.add_argument("--ak", default=None, metavar="tcp[:PORT]|tcp:HOST:PORT",
                    help="the analyser and the TES sampler over AK telegrams (test-bench automation): tcp[:PORT] on "
                         "127.0.0.1 (default port 7072, 0: any free port), tcp:HOST:PORT on another interface (with a "

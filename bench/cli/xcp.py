@@ -29,6 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     a.add_argument("--dt", type=float, default=1e-3, help="physics step of the run (the fastest event channel)")
     a.add_argument("--rate", type=float, default=None, help="logging rate of the run in Hz (an event channel)")
     a.add_argument("--port", type=int, default=None, help="UDP port of the run's --xcp udp:PORT (default 5555)")
+    a.add_argument("--tcp", action="store_true", help="the run has --xcp tcp:PORT (IF_DATA XCP_ON_TCP_IP at --port)")
     a.add_argument("--float32", action="store_true",
                    help="measurements as FLOAT32_IEEE copies (XCP on CAN: a float64 does not fit a CAN ODT)")
     a.add_argument("-o", "--output", default=None, metavar="FILE.a2l", help="write here instead of stdout")
@@ -47,7 +48,8 @@ def main(args: argparse.Namespace) -> int:
     port = args.port if args.port is not None else DEFAULT_UDP_PORT
     if not 1 <= port <= 65535:  # (bench run --xcp udp:0 picks a free port: one no A2L can name)
         raise ConfigError(f"--port {port}: outside 1..65535 (the PORT of the run's --xcp udp:PORT)")
-    text = generate(params, dt_s=args.dt, log_rate_Hz=rate, udp_port=port, float32=args.float32)
+    text = generate(params, dt_s=args.dt, log_rate_Hz=rate, udp_port=port, float32=args.float32,
+                    tcp_port=port if args.tcp else None)
     if args.output:
         from bench.daq.run_folder import atomic_write_text
 

@@ -2,7 +2,7 @@
 
 What it holds, all from the build (addresses as ``bench.xcp.memory`` lays them out):
 
-* a MEASUREMENT per catalogue signal that is a number (FLOAT64_IEEE at its ECU_ADDRESS, or with
+* a MEASUREMENT per catalogue signal of the bench that is a number (FLOAT64_IEEE at its ECU_ADDRESS, or with
   ``float32`` its FLOAT32_IEEE copy; the catalogue's unit and range, read-only), with the DAQ event
   channels it may be measured on;
 * a CHARACTERISTIC (VALUE) per calibratable parameter (``bench.xcp.calibration``) with its declared
@@ -10,7 +10,7 @@ What it holds, all from the build (addresses as ``bench.xcp.memory`` lays them o
 * COMPU_METHODs (one identity RAT_FUNC per unit; TAB_VERB for the switches), RECORD_LAYOUTs;
 * the calibration MEMORY_SEGMENT with its two pages (working, reference) in IF_DATA XCP;
 * IF_DATA XCP: PROTOCOL_LAYER, DAQ (dynamic; TIMESTAMP_SUPPORTED 1 us; one EVENT per loop task
-  rate), XCP_ON_UDP_IP (127.0.0.1 and the port) and XCP_ON_CAN (the DBC's XCP identifiers);
+  rate), XCP_ON_UDP_IP or XCP_ON_TCP_IP (127.0.0.1 and the port) and XCP_ON_CAN (the DBC's XCP identifiers);
 * GROUPs by part (engine, ecu, brake, ...) for the tools' browsers;
 * the A2ML block that declares the IF_DATA XCP (bench.xcp.a2ml).
 
