@@ -10,7 +10,7 @@ import struct
 import pytest
 
 from bench.config import ConfigError
-from bench.dyno import Bench
+from bench.assembly import Bench
 from bench.params import load_params
 from bench.xcp.memory import INFO_BASE, measurement_address
 from bench.xcp.protocol import Cmd, Err, Resource

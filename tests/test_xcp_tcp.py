@@ -177,3 +177,10 @@ def test_pyxcp_over_tcp_reads_writes_checksums_and_measures(live):
     rows = collector.decode(1)
     assert len(rows) >= 5 and all(1800.0 < v[0] < 2200.0 for _, v in rows)
     assert server.report()["transport"] == "tcp" and server.report()["bad_frames"] == 0
+
+
+def test_a_port_in_use_is_a_clear_error(tcp):
+    slave, t = tcp
+    with pytest.raises(ConfigError, match=rf"--xcp tcp:127.0.0.1:{t.address[1]}: cannot listen .*choose another port"):
+        TcpXcp(slave, "127.0.0.1", t.address[1])
+    assert slave.send_dto == t.send_packets  # the failed one took nothing over
