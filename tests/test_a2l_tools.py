@@ -87,9 +87,36 @@ def test_a2ltool_strict_check_finds_no_problem(experiment, tmp_path):
         r = subprocess.run([exe, str(path), "--strict", "--check"], capture_output=True, text=True, timeout=60)
         out = r.stdout + r.stderr
         assert r.returncode == 0 and "No problems found" in out and "arning" not in out, (variant, out)
+        assert _if_data_kept(exe, path, tmp_path) == path.read_text(encoding="latin-1").count("/begin IF_DATA")
+        xcp = subprocess.run([exe, str(path), "--show-xcp"], capture_output=True, text=True, timeout=60).stdout
+        port = "5556" if variant == "tcp" else "5555"
+        assert f"port: {port}" in xcp and "CAN id master: 0x7F0" in xcp and "address: 127.0.0.1" in xcp, xcp
+        assert ("XCP on TCP" in xcp) == (variant == "tcp") and ("XCP on UDP" in xcp) == (variant != "tcp"), xcp
 
 
-@pytest.mark.parametrize("experiment", ["sine_load", "diesel_step"])
+def _if_data_kept(exe: str, path: Path, tmp_path: Path) -> int:
+    """How many IF_DATA blocks a2ltool keeps when it removes those the A2ML does not describe."""
+    out = tmp_path / "cleaned.a2l"
+    subprocess.run([exe, str(path), "--ifdata-cleanup", "--output", str(out)], check=True, capture_output=True,
+                   timeout=60)
+    return out.read_text(encoding="latin-1").count("/begin IF_DATA")
+
+
+def test_a2ltool_drops_an_if_data_the_a2ml_does_not_describe(tmp_path):
+    """The control for the check above: one misspelt keyword in IF_DATA XCP and a2ltool's cleanup
+    removes that block (so a kept count means every IF_DATA parsed against the A2ML)."""
+    exe = _a2ltool()
+    if exe is None:
+        pytest.skip("a2ltool is not installed (pip install a2ltool)")
+    text = generate(load_params("sine_load"))
+    bad = text.replace('0x0104 5555 ADDRESS "127.0.0.1"', '0x0104 5555 ADDRESZ "127.0.0.1"')
+    assert bad != text
+    path = tmp_path / "bad.a2l"
+    path.write_text(bad, encoding="latin-1")
+    assert _if_data_kept(exe, path, tmp_path) == text.count("/begin IF_DATA") - 1
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
 def test_pya2ldb_reads_the_if_data_without_a_warning(experiment, tmp_path, capfd):
     pya2l = pytest.importorskip("pya2l")
     from pya2l.api.validate import Validator
