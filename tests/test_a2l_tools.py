@@ -138,3 +138,14 @@ def test_cli_writes_xcp_on_tcp_for_a_tcp_run(tmp_path):
     text = path.read_text(encoding="latin-1")
     assert '/begin XCP_ON_TCP_IP\n        0x0104 6000 ADDRESS "127.0.0.1"' in text and "XCP_ON_UDP_IP" not in text.split(
         "/end A2ML")[1]
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_the_signals_from_the_parameters_are_those_of_the_built_parts(experiment):
+    """bench_signals(params) (what bench xcp a2l lists, without building a bench) is the set of
+    outputs of the parts the bench builds (whatever class a part's build returns)."""
+    from bench.assembly import build_parts
+
+    params = load_params(experiment)
+    built = {p.signals[f] for p in build_parts(params) if p.Outputs is not None for f in p.Outputs.names}
+    assert set(bench_signals(params)) == built | {"loop.jitter_us", "loop.overruns"}
