@@ -61,6 +61,7 @@ nav:
       - Column maps: column_map.md
       - Log formats: log-formats.md
       - Robustness (folders, disks, kills): robustness.md
+      - Security (sessions, floods, SecOC): security.md
       - As a library: library.md
   - The model:
       - SI engine (chapter 5): model.md
@@ -86,8 +87,10 @@ nav:
   - Results: results.md
   - Thesis checks: thesis-checks.md
   - Benchmarks: benchmarks.md
+  - Performance: performance.md
   - Packaging: packaging.md
   - Architecture:
       - Overview: ARCHITECTURE.md
       - Layers: layers.md
+      - Declared settings: settings.md
       - Run extensions: run-extensions.md
