@@ -1,5 +1,5 @@
 """``bench tes report RUN_DIR [--reference thesis]``: the TES bag report (table like Tables 6.1/6.2,
-provenance, PNGs; with ``--reference thesis`` the thesis's table for the run's edge beside it)."""
+provenance, PNGs and one self-contained HTML page; with ``--reference thesis`` the thesis's table for the run's edge beside it)."""
 
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ from bench.review.tes_report import PLOT_FILES, report
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("tes", help="TES bag tools", description="Transient Emission Sampling tools.")
     sub = p.add_subparsers(dest="tes_command", metavar="TES_COMMAND", required=True)
-    r = sub.add_parser("report", help="bag report of a TES run folder (table, provenance, PNG plots)")
+    r = sub.add_parser("report", help="bag report of a TES run folder (table, provenance, PNG plots, an HTML page)")
     r.add_argument("run_dir", metavar="RUN_DIR", help="run folder holding measurement.csv and bag.json")
-    r.add_argument("--out", metavar="DIR", help="folder for the PNG plots (default: RUN_DIR)")
-    r.add_argument("--no-plots", action="store_true", help="print the table only")
+    r.add_argument("--out", metavar="DIR", help="folder for the PNG plots and tes_report.html (default: RUN_DIR)")
+    r.add_argument("--no-plots", action="store_true", help="print the table only (no PNG, no HTML)")
     r.add_argument("--overwrite", action="store_true",
                    help="replace the plots of an earlier report in --out (refused without it; RUN_DIR's own plots are "
                         "drawn again from its data)")

@@ -361,8 +361,8 @@ def run_status(run_dir: Path | str, *, now: datetime | None = None,
 
 # what a bench run writes in its folder besides the measurement files (daq.files) it was configured with
 # the plots ``bench tes report`` draws into a run folder from the run's own data (so ``--overwrite``
-# may clear them with the run): Fig. 6.1, Figs. 6.2/6.3, the provenance of the bag's gas
-TES_REPORT_FILES = ("tes_loop.png", "tes_valve.png", "tes_provenance.png")
+# may clear them with the run): Fig. 6.1, Figs. 6.2/6.3, the provenance of the bag's gas, the HTML page
+TES_REPORT_FILES = ("tes_loop.png", "tes_valve.png", "tes_provenance.png", "tes_report.html")
 RUN_FILES = ("run.json", "run.json.tmp", RESERVE_NAME, "bag.json", "bag.json.tmp", "can.blf", "run.rrd", "cycle.png",
              *TES_REPORT_FILES)
 

@@ -154,3 +154,72 @@ def _clean(x):
     if isinstance(x, np.integer):
         return int(x)
     return x
+
+
+# --- the TES report of a run folder ------------------------------------------------------------
+LOOP_X, LOOP_Y = "dyno.engine_torque_calc_Nm", "engine.map_kPa"  # the loop: manifold pressure against torque
+
+
+def loop_indices(cols: dict[str, np.ndarray], max_points: int = MAX_POINTS) -> np.ndarray:
+    """Row indices of the loop plot: every row up to ``max_points``, else the min/max buckets of
+    torque and of manifold pressure together (both curves' peaks kept; :func:`minmax`)."""
+    n = len(cols["time_s"])
+    i = np.arange(n, dtype=np.float64)
+    keep = [minmax(i, cols[k], max_points // 2)[0] for k in (LOOP_X, LOOP_Y) if k in cols]
+    return np.unique(np.concatenate(keep)).astype(np.int64) if keep else np.arange(0)
+
+
+def _loop_figure(loop: dict, openings: list[dict], title: str):
+    import plotly.graph_objects as go  # noqa: PLC0415 - see _figure
+
+    fig = go.Figure()
+    fig.add_trace(go.Scattergl(x=loop["torque_Nm"], y=loop["map_kPa"], mode="lines", name="load cycle",
+                               line={"color": "#999", "width": 1}, customdata=loop["t_s"],
+                               hovertemplate="t %{customdata:.3f} s<br>%{x:.1f} Nm, %{y:.1f} kPa"))
+    if loop.get("valve_open"):
+        m = [k for k, o in enumerate(loop["valve_open"]) if o]
+        fig.add_trace(go.Scattergl(x=[loop["torque_Nm"][k] for k in m], y=[loop["map_kPa"][k] for k in m],
+                                   mode="markers", name="valve open", marker={"color": "#d62728", "size": 4}))
+    if openings:
+        fig.add_trace(go.Scatter(x=[o["torque_Nm"] for o in openings], y=[o["map_kPa"] for o in openings],
+                                 mode="markers+text", name="valve opens (trigger)", text=[str(k + 1) for k in
+                                                                                          range(len(openings))],
+                                 textposition="top center", marker={"symbol": "triangle-up", "size": 11,
+                                                                    "color": "#1f77b4"}))
+    fig.update_layout(title=title, height=520, xaxis_title="engine torque M_ICE [Nm]",
+                      yaxis_title="manifold pressure [kPa]", margin={"l": 60, "r": 20, "t": 60, "b": 50})
+    return fig
+
+
+def tes_html(cols: dict[str, np.ndarray], bag: dict, text: str, table: list[list], reference: dict | None,
+             metadata: list[list], path: Path) -> Path:
+    """Write the TES report page of a run folder to ``path``: the bag table (``table``: rows of
+    [gas, transient, stationary]), the reference comparison (``reference``: {"title", "header",
+    "rows"} or None), the loop (manifold pressure against torque, the valve's openings marked) and
+    the run's ``metadata`` rows; ``text`` is the report as ``bench tes report`` prints it."""
+    t = cols["time_s"]
+    idx = loop_indices(cols)
+    have_loop = LOOP_X in cols and LOOP_Y in cols and idx.size > 0
+    loop, openings = None, []
+    if have_loop:
+        loop = {"t_s": t[idx].tolist(), "torque_Nm": cols[LOOP_X][idx].tolist(), "map_kPa": cols[LOOP_Y][idx].tolist(),
+                "rows": int(len(t))}
+        if "valve.position" in cols:
+            loop["valve_open"] = [bool(p > 0.5) for p in cols["valve.position"][idx]]
+        # each opening where its trigger fired: the loop's point at open_s (linear between the rows)
+        openings = [{"open_s": o["open_s"], "close_s": o["close_s"],
+                     "torque_Nm": float(np.interp(o["open_s"], t, cols[LOOP_X])),
+                     "map_kPa": float(np.interp(o["open_s"], t, cols[LOOP_Y]))} for o in bag.get("openings", [])]
+    fig = _loop_figure(_clean(loop), openings, "Manifold pressure against torque") if have_loop else None
+    name = str(bag.get("experiment") or Path(path).parent.name)
+    top = "<h2>Bag</h2>" + _table(["Emission", "Transient operation", "Stationary operation"], table)
+    if reference is not None:
+        top += f"<h2>{html.escape(reference['title'])}</h2>" + _table(reference["header"], reference["rows"])
+    if not have_loop:
+        top += f"<p class='warn'>no loop plot: the measurement has no {LOOP_X} and {LOOP_Y} columns</p>"
+    body = [top, "<h2>Run</h2>" + _table(["", ""], metadata), "<h2>Report</h2><pre>" + html.escape(text) + "</pre>"]
+    data = {"kind": "tes_report", "experiment": name, "metadata": {str(k): v for k, v in metadata}, "bag": bag,
+            "table": table, "reference": reference, "loop": loop, "openings": openings}
+    path = Path(path)
+    path.write_text(_page(f"bench tes report: {name}", body, fig, _clean(data)), encoding="utf-8")
+    return path

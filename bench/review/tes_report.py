@@ -27,6 +27,7 @@ from bench.config import ConfigError
 from bench.daq.bag_json import PHASE_BINS
 from bench.daq.run_folder import TES_REPORT_FILES, run_status
 from bench.review import signal_label
+from bench.review.html import tes_html
 from bench.review.logs import read_csv_table
 
 GAS_ROWS = (("co_pct", "CO", "%", 2), ("hc_ppm", "HC", "ppm", 0), ("nox_ppm", "NOx", "ppm", 0),
@@ -302,7 +303,36 @@ def format_reference(table: Mapping[str, Any], rows: list[ReferenceRow], experim
     return "\n".join(lines)
 
 
-PLOT_FILES = TES_REPORT_FILES  # Fig. 6.1, Figs 6.2/6.3, provenance
+PLOT_FILES = TES_REPORT_FILES  # Fig. 6.1, Figs 6.2/6.3, provenance, the HTML page
+HTML_FILE = PLOT_FILES[3]
+REFERENCE_HEADER = ["Emission", "bench transient", "bench stationary", "bench ratio", "thesis transient",
+                    "thesis stationary", "thesis ratio", "bench/thesis", "direction", "thesis direction", "within"]
+
+
+def reference_cells(rows: list[ReferenceRow]) -> list[list]:
+    """The comparison's rows as table cells (numbers, the directions, "yes"/"no")."""
+    return [[r.label, r.transient, r.stationary, r.ratio, r.ref_transient, r.ref_stationary, r.ref_ratio, r.quotient,
+             r.direction, r.ref_direction, "yes" if r.within else "no"] for r in rows]
+
+
+def run_metadata(run: Path, bag: Mapping[str, Any], rows: int) -> list[list]:
+    """What the report page says of the run: run.json's experiment, start, outcome, seed and
+    versions (where the folder has one), the bag's edge, sample point and fill, the rows read."""
+    try:
+        info = json.loads((run / "run.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        info = {}
+    info = info if isinstance(info, dict) else {}
+    meta = [["run folder", str(run)], ["experiment", bag.get("experiment") or info.get("experiment")]]
+    meta += [[k.replace("_", " "), info[k]] for k in ("start_time_utc", "outcome", "seed") if k in info]
+    meta += [[f"version {k}", v] for k, v in (info.get("versions") or {}).items() if not isinstance(v, (dict, list))]
+    b = bag.get("bag") or {}
+    meta += [["edge", bag["edge"]], ["sample point", bag.get("sample_point", "pre_cat")],
+             ["openings", len(bag["openings"])], ["bag volume (dry, standard state)", f"{_fmt(b.get('volume_l'), 1)} l"],
+             ["bag fill", f"{_fmt(100 * b['fill'] if b.get('fill') is not None else None, 0)} %"],
+             ["measurement rows", rows]]
+    meta += [[k.replace("_", " "), bag[k]] for k in ("speed_rpm", "stationary_throttle_deg") if k in bag]
+    return meta
 
 
 def plot_run(cols: Mapping[str, np.ndarray], bag: Mapping[str, Any], out_dir: Path) -> list[Path]:
@@ -428,6 +458,7 @@ def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool =
     bag = load_bag(run / "bag.json")
     cols, note = load_measurement(run / "measurement.csv")
     text = format_report(bag) + (f"\nnote: {note}" if note else "")
+    ref_page = None
     if reference is not None:
         if (empty := bag_empty(bag)) is not None:
             reference_table(bag["edge"], reference)  # (an edge no table matches is still the error it is)
@@ -435,6 +466,8 @@ def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool =
         else:
             table, rows = compare_with_reference(bag, reference)
             text += "\n\n" + format_reference(table, rows, bag.get("experiment"))
+            ref_page = {"title": f"Compared with thesis Table {table['table']} ({table['caption']})",
+                        "header": REFERENCE_HEADER, "rows": reference_cells(rows)}
     if not plots:
         return text, []
     out = Path(out_dir) if out_dir else run
@@ -442,4 +475,7 @@ def report(run_dir: str | Path, out_dir: str | Path | None = None, plots: bool =
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
-    return text, plot_run(cols, bag, out)
+    tr, st = bag["transient"], bag.get("stationary") or {}
+    table = [[f"{name} [{unit}]", tr.get(key), st.get(key)] for key, name, unit, _ in GAS_ROWS]
+    page = tes_html(cols, bag, text, table, ref_page, run_metadata(run, bag, len(cols["time_s"])), out / HTML_FILE)
+    return text, [*plot_run(cols, bag, out), page]
