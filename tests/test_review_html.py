@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from bench.cli.__main__ import main as bench_main
-from bench.review.downsample import lttb, minmax
+from bench.numerics.downsample import lttb, minmax
 from test_log_formats import llg_bytes
 
 H = "time_s,engine.speed_rpm,engine.map_kPa,lambda_meter.lambda,throttle.position_pct"

@@ -3,7 +3,7 @@ inlined: no server, no network when the page is viewed), the summary tables, wha
 left out and the notes, and the log's own metadata.
 
 Each line is downsampled to at most ``MAX_POINTS`` points by min/max buckets
-(:func:`bench.review.downsample.minmax`), so a 2-million-row log stays a page a browser opens
+(:func:`bench.numerics.downsample.minmax`), so a 2-million-row log stays a page a browser opens
 and every peak is still drawn. The page also holds its plotted data as JSON
 (``<script type="application/json" id="bench-data">``) for tools and tests.
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.review import LAMBDA_SIGNALS, present_panels, signal_label
-from bench.review.downsample import minmax
+from bench.numerics.downsample import minmax
 from bench.review.logs import Log
 
 #: points per plotted line at most
