@@ -43,6 +43,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from bench.config import ConfigError
+from bench.numerics.downsample import minmax, minmax_indices
 from bench.run_extension import Opened, RunContext, RunExtension
 from bench.signals import BY_NAME, LAMBDA_SIGNALS, LOOP_SPEED, loop_torque, present_panels
 from bench.sinks import RunInfo
@@ -367,11 +368,17 @@ class RerunSink:
 # ---------------------------------------------------------------- offline logs
 
 
+#: samples per series at most in a review's recording: a longer log is sent as the min and max of
+#: RRD_MAX_POINTS / 2 equal buckets (bench.numerics.downsample.minmax), so its .rrd stays a
+#: fraction of the log's size and every peak is still drawn
+RRD_MAX_POINTS = 100_000
+
+
 def write_rrd(path: Path, logs, *, recording_id: str | None = None, application_id: str = "bench-review",
               events: Mapping[str, list[tuple[float, str]]] | None = None) -> Path:
     """Write one Log, or ``{"a": log_a, "b": log_b}`` (overlaid under a/ and b/), as an .rrd
-    with the bench blueprint. ``events``: ``{prefix: [(t_s, text), ...]}`` logged as text
-    (e.g. the transients a review found) under ``<prefix>/events``."""
+    with the bench blueprint (each series at most ``RRD_MAX_POINTS`` samples). ``events``:
+    ``{prefix: [(t_s, text), ...]}`` logged as text (e.g. the transients a review found) under ``<prefix>/events``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # written under a temp name and renamed when whole: a failure (a full disk) leaves no partial .rrd
@@ -403,11 +410,13 @@ def _write_rrd(path: Path, logs, recording_id, application_id, events) -> None:
         for prefix, lg in named.items():
             _send_styles(rec, lg.channels, prefix)
             t = lg.time_s
-            for k, v in lg.channels.items():
-                _send_series(rec, entity_path(k, prefix), t, v)
+            for k, v in lg.channels.items():  # a long log: each series' min/max buckets (its peaks kept)
+                _send_series(rec, entity_path(k, prefix), *minmax(t, v, RRD_MAX_POINTS))
             tq = loop_torque(lg.channels)
             if tq:
-                _send_loop(rec, (f"{prefix}/" if prefix else "") + LOOP_ENTITY, t, lg.channels[LOOP_SPEED], lg.channels[tq])
+                sp, tqv = lg.channels[LOOP_SPEED], lg.channels[tq]
+                i = np.unique(np.r_[minmax_indices(sp, RRD_MAX_POINTS // 2), minmax_indices(tqv, RRD_MAX_POINTS // 2)])
+                _send_loop(rec, (f"{prefix}/" if prefix else "") + LOOP_ENTITY, t[i], sp[i], tqv[i])
             if len(t):
                 t_lo, t_hi = min(t_lo, float(t[0])), max(t_hi, float(t[-1]))
             ev = (events or {}).get(prefix, [])

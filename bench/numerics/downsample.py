@@ -16,23 +16,29 @@ from __future__ import annotations
 import numpy as np
 
 
+def minmax_indices(v: np.ndarray, max_points: int) -> np.ndarray:
+    """The row indices :func:`minmax` keeps of ``v`` (all rows when there are ``max_points`` or fewer)."""
+    n = len(v)
+    if n <= max_points or max_points < 4:
+        return np.arange(n)
+    nb = max_points // 2
+    edges = np.linspace(0, n, nb + 1).astype(np.int64)[:-1]  # each bucket's first row (none is empty: nb < n)
+    vv = np.where(np.isfinite(v), v, np.nan)
+    bucket = np.repeat(np.arange(nb), np.diff(np.r_[edges, n]))
+    keep = [np.r_[0, n - 1]]
+    with np.errstate(invalid="ignore"):
+        for lo_hi in (np.fmin.reduceat(vv, edges), np.fmax.reduceat(vv, edges)):
+            hit = np.flatnonzero(vv == lo_hi[bucket])  # the first hit of a bucket is its nanargmin / nanargmax
+            keep.append(hit[np.unique(bucket[hit], return_index=True)[1]])
+        keep.append(edges[np.isnan(np.fmin.reduceat(vv, edges))])  # a bucket with no finite value: a NaN break
+    return np.unique(np.concatenate(keep))
+
+
 def minmax(t: np.ndarray, v: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarray]:
     """At most ``max_points`` samples of (t, v): the min and max of each bucket, first and last kept."""
-    n = len(t)
-    if n <= max_points or max_points < 4:
+    if len(t) <= max_points or max_points < 4:
         return t, v
-    nb = max_points // 2
-    edges = np.linspace(0, n, nb + 1).astype(np.int64)
-    idx = []
-    vv = np.where(np.isfinite(v), v, np.nan)
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        seg = vv[a:b]
-        if not np.isfinite(seg).any():
-            idx.append(a)  # a NaN break
-            continue
-        i, j = a + int(np.nanargmin(seg)), a + int(np.nanargmax(seg))
-        idx.extend((i, j) if i <= j else (j, i))
-    idx = np.unique(np.r_[0, np.asarray(idx, dtype=np.int64), n - 1])
+    idx = minmax_indices(v, max_points)
     return t[idx], v[idx]
 
 

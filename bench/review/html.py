@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.review import LAMBDA_SIGNALS, present_panels, signal_label
-from bench.numerics.downsample import minmax
+from bench.numerics.downsample import minmax, minmax_indices
 from bench.review.logs import Log
 
 #: points per plotted line at most
@@ -163,10 +163,8 @@ LOOP_X, LOOP_Y = "dyno.engine_torque_calc_Nm", "engine.map_kPa"  # the loop: man
 def loop_indices(cols: dict[str, np.ndarray], max_points: int = MAX_POINTS) -> np.ndarray:
     """Row indices of the loop plot: every row up to ``max_points``, else the min/max buckets of
     torque and of manifold pressure together (both curves' peaks kept; :func:`minmax`)."""
-    n = len(cols["time_s"])
-    i = np.arange(n, dtype=np.float64)
-    keep = [minmax(i, cols[k], max_points // 2)[0] for k in (LOOP_X, LOOP_Y) if k in cols]
-    return np.unique(np.concatenate(keep)).astype(np.int64) if keep else np.arange(0)
+    keep = [minmax_indices(cols[k], max_points // 2) for k in (LOOP_X, LOOP_Y) if k in cols]
+    return np.unique(np.concatenate(keep)) if keep else np.arange(0)
 
 
 def _loop_figure(loop: dict, openings: list[dict], title: str):

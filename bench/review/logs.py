@@ -37,6 +37,7 @@ declared encoding is a :class:`~bench.config.ConfigError` naming the file.
 
 from __future__ import annotations
 
+import codecs
 import csv
 import difflib
 import io
@@ -138,8 +139,16 @@ def _read_bytes(path: Path) -> bytes:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 
+#: bytes decoded at a time to check a log's encoding
+CHECK_SLICE = 1 << 24
+#: rows parsed at a time: a longer log is read in chunks of this many rows, each turned into its
+#: float columns before the next is parsed (so pandas' frame of the whole file is never held)
+CSV_CHUNK_ROWS = 250_000
+
+
 def _check_text(path: Path, data: bytes, encoding: str) -> str:
-    """The file's text (decoded to check it); errors for an empty, binary or wrongly encoded file."""
+    """The file's text where it is UTF-16/32 ("" for another encoding, checked slice by slice);
+    errors for an empty, binary or wrongly encoded file."""
     if not data.strip():
         raise ConfigError(f"{path}: empty file ({len(data)} bytes); a log needs a header row and data rows")
     wide = codecs_name(encoding).startswith(("utf-16", "utf-32"))
@@ -158,7 +167,17 @@ def _check_text(path: Path, data: bytes, encoding: str) -> str:
                           "one-byte encoding such as cp1252; set [file] encoding to that)")
     enc = "utf-8-sig" if codecs_name(encoding) == "utf-8" else encoding
     try:
-        return data.decode(enc)
+        if wide:
+            return data.decode(enc)
+        # checked slice by slice (an incremental decoder: a character across a slice's end is whole),
+        # so a large log is not held twice; the text itself is not needed of a one-byte-wide encoding
+        try:
+            dec, view = codecs.getincrementaldecoder(enc)(), memoryview(data)
+            for at in range(0, len(data), CHECK_SLICE):
+                dec.decode(view[at:at + CHECK_SLICE], final=at + CHECK_SLICE >= len(data))
+        except UnicodeDecodeError:
+            data.decode(enc)  # the same error, its offset in the whole file
+        return ""
     except UnicodeDecodeError as exc:
         line = data.count(b"\n", 0, exc.start) + 1
         raise ConfigError(
@@ -190,6 +209,53 @@ def _unique(names: list[str]) -> list[str]:
         seen[h] = k
         out.append(h if k == 1 else f"{h} ({k})")
     return out
+
+
+class _ViewReader(io.RawIOBase):
+    """A file object over a part of a file's bytes (pandas reads it without a copy being made)."""
+
+    def __init__(self, view: memoryview):
+        self.view, self.pos = view, 0
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:
+        n = min(len(b), len(self.view) - self.pos)
+        b[:n] = self.view[self.pos:self.pos + n]
+        self.pos += n
+        return n
+
+
+def _float_columns(df, header: list[str]) -> tuple[dict, dict, dict, np.ndarray]:
+    """One chunk of rows as float columns: (columns, where text stood, an example of that text,
+    rows with every cell empty)."""
+    import pandas as pd  # noqa: PLC0415 - see read_csv_table
+
+    cols: dict[str, np.ndarray] = {}
+    texts: dict[str, np.ndarray] = {}
+    examples: dict[str, str] = {}
+    empty = np.ones(len(df), bool)
+    for i, h in enumerate(header):
+        if i not in df.columns:
+            continue
+        s = df[i]
+        if s.dtype.kind in "fiub":
+            v = s.to_numpy(dtype=float, copy=True)
+        else:  # text in the column: numbers where they parse, NaN elsewhere; blank cells are empty
+            num = pd.to_numeric(s, errors="coerce")
+            v = num.to_numpy(dtype=float, copy=True)
+            was_text = (s.notna() & num.isna()).to_numpy(dtype=bool, copy=True)
+            if was_text.any():
+                blank = s[was_text].astype(str).str.strip().eq("").to_numpy()
+                was_text[np.flatnonzero(was_text)[blank]] = False
+            if was_text.any():
+                texts[h] = was_text
+                examples[h] = str(s[was_text].iloc[0])[:40]
+            empty &= ~was_text
+        empty &= np.isnan(v)
+        cols[h] = v
+    return cols, texts, examples, empty
 
 
 def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end_lines: bool = False,
@@ -229,10 +295,14 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end
         raise ConfigError(f"{path}: no header row {opts.header_row}: the file holds only comment lines "
                           f"(starting with {opts.comment!r})")
     n_head = opts.header_row + 1 + opts.skip_rows_after_header
-    parts = data.split(b"\n", n_head)
-    head = [ln.decode(enc, errors="replace").rstrip("\r") for ln in parts[:n_head]]
-    body = parts[n_head] if len(parts) > n_head else b""
-    del parts, data
+    head, off = [], 0
+    for _ in range(n_head):  # the header lines; the body stays where it is in ``data`` (not copied)
+        j = data.find(b"\n", off)
+        head.append(data[off:j if j >= 0 else len(data)].decode(enc, errors="replace").rstrip("\r"))
+        off = j + 1 if j >= 0 else len(data)
+        if j < 0:
+            break
+    body = memoryview(data)[off:]
     c = opts.comment
     if len(head) <= opts.header_row:
         raise ConfigError(f"{path}: no header row {opts.header_row} (the file has {len(head)} lines that are not "
@@ -243,58 +313,54 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end
     ncol = len(header)
     header_only = ConfigError(f"{path}: header only: {ncol} columns ({', '.join(header[:8])}"
                               f"{', ...' if ncol > 8 else ''}) but no data rows")
-    first = next((ln for ln in body[:1 << 16].split(b"\n") if ln.strip()), None)
-    if first is None and not body[1 << 16:].strip():
+    first = next((ln for ln in bytes(body[:1 << 16]).split(b"\n") if ln.strip()), None)
+    if first is None and not bytes(body[1 << 16:]).strip():
         raise header_only
     if first is not None:
         nfirst = len(_split_fields(first.decode(enc, errors="replace").rstrip("\r"), opts))
         if ncol < 2 and nfirst > 1:
             raise ConfigError(f"{path}: header has one column {header!r} but rows have {nfirst}; wrong delimiter?")
     notes: list[str] = []
-    if body and not body.endswith(b"\n"):
-        cut = body.rfind(b"\n") + 1
-        last = body[cut:].decode(enc, errors="replace").rstrip("\r")
+    if len(body) and body[-1:] != b"\n":
+        nl = data.rfind(b"\n", off)
+        cut = nl + 1 - off if nl >= 0 else 0
+        last = bytes(body[cut:]).decode(enc, errors="replace").rstrip("\r")
         if last.strip() and (rows_end_lines or len(_split_fields(last, opts)) < ncol):
             notes.append(f"its last row was cut off while it was written ({len(_split_fields(last, opts))} of {ncol} "
                          "cells, no line end): left out, the complete rows before it are read")
             body = body[:cut]
     use = [i for i, h in enumerate(header) if columns is None or h in columns] or list(range(ncol))
+    parts: list[tuple[dict, dict, dict, np.ndarray]] = []
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", pd.errors.DtypeWarning)  # mixed columns are coerced below
-            df = pd.read_csv(io.BytesIO(body), sep=r"\s+" if opts.delimiter == "whitespace" else opts.delimiter,
-                             header=None, names=list(range(ncol)), usecols=use, index_col=False,
-                             decimal=opts.decimal, encoding=enc, skip_blank_lines=True, engine="c")
+            reader = pd.read_csv(io.BufferedReader(_ViewReader(body)),
+                                 sep=r"\s+" if opts.delimiter == "whitespace" else opts.delimiter,
+                                 header=None, names=list(range(ncol)), usecols=use, index_col=False,
+                                 decimal=opts.decimal, encoding=enc, skip_blank_lines=True, engine="c",
+                                 chunksize=CSV_CHUNK_ROWS)
+            with reader:
+                parts = [_float_columns(df, header) for df in reader]
     except pd.errors.ParserError as exc:
         raise ConfigError(f"{path}: cannot split the rows into columns: {exc}") from None
     except pd.errors.EmptyDataError:
         raise header_only from None
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not {opts.encoding} text: {exc}") from None
-    cols: dict[str, np.ndarray] = {}
-    texts: dict[str, np.ndarray] = {}
-    examples: dict[str, str] = {}
-    empty = np.ones(len(df), bool)
-    del body
-    for i, h in enumerate(header):
-        if i not in df.columns:
-            continue
-        s = df[i]
-        if s.dtype.kind in "fiub":
-            v = s.to_numpy(dtype=float, copy=True)
-        else:  # text in the column: numbers where they parse, NaN elsewhere; blank cells are empty
-            num = pd.to_numeric(s, errors="coerce")
-            v = num.to_numpy(dtype=float, copy=True)
-            was_text = (s.notna() & num.isna()).to_numpy(dtype=bool, copy=True)
-            if was_text.any():
-                blank = s[was_text].astype(str).str.strip().eq("").to_numpy()
-                was_text[np.flatnonzero(was_text)[blank]] = False
-            if was_text.any():
-                texts[h] = was_text
-                examples[h] = str(s[was_text].iloc[0])[:40]
-            empty &= ~was_text
-        empty &= np.isnan(v)
-        cols[h] = v
+    del body, data
+    if not parts:
+        raise header_only
+    if len(parts) == 1:
+        cols, texts, examples, empty = parts[0]
+    else:  # the chunks joined: a column with text in some of them has False in the others
+        names = list(parts[0][0])
+        lens = [len(p[3]) for p in parts]
+        cols = {h: np.concatenate([p[0][h] for p in parts]) for h in names}
+        texts = {h: np.concatenate([p[1].get(h, np.zeros(n, bool)) for p, n in zip(parts, lens, strict=True)])
+                 for h in names if any(h in p[1] for p in parts)}
+        examples = {h: next(p[2][h] for p in parts if h in p[2]) for h in texts}
+        empty = np.concatenate([p[3] for p in parts])
+    del parts
     if empty.all():
         raise header_only
     if empty.any():

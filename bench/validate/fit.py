@@ -26,6 +26,7 @@ optimiser.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass, field, replace
 
@@ -178,6 +179,12 @@ def _aic(ssr: float, m: int, p: int, inflation: float) -> float:
     return n_eff * math.log(max(ssr, 1e-300) / m) + 2.0 * p
 
 
+#: a fit on a log of at least PROGRESS_MIN_SAMPLES samples says on stderr how far it is, one line
+#: every PROGRESS_EVERY model runs (a 2-million-row log takes minutes; a short one says nothing)
+PROGRESS_MIN_SAMPLES = 100_000
+PROGRESS_EVERY = 10
+
+
 class _Problem:
     """The residuals of one fit: the parameters ``names`` (scaled by their FITTABLE scale), the rest
     fixed at ``base``, compared on the log samples in ``mask``."""
@@ -189,6 +196,8 @@ class _Problem:
         self.hi = np.array([FITTABLE[n][1] for n in names]) / self.sc
         self.y = inp.lambda_log[mask]
         self.nfev = 0
+        self.t0 = time.perf_counter()
+        self.progress = len(inp.t_s) >= PROGRESS_MIN_SAMPLES
 
     def params(self, u: np.ndarray) -> PathParams:
         return self.base.with_vector(self.names, np.asarray(u) * self.sc)
@@ -196,7 +205,13 @@ class _Problem:
     def __call__(self, u: np.ndarray) -> np.ndarray:
         self.nfev += 1
         r = lambda_at_log(self.inp, self.params(u), self.ecu)[self.mask] - self.y
-        return np.where(np.isfinite(r), r, 10.0)
+        r = np.where(np.isfinite(r), r, 10.0)
+        if self.progress and self.nfev % PROGRESS_EVERY == 0:
+            print(f"validate: fitting {', '.join(self.names)} on {int(np.count_nonzero(self.mask))} samples of "
+                  f"{self.inp.log_name} ({self.inp.step_s * 1e3:.3g} ms grid): {self.nfev} model runs, RMSE "
+                  f"{math.sqrt(float(np.mean(r * r))):.4g}, {time.perf_counter() - self.t0:.0f} s", file=sys.stderr,
+                  flush=True)
+        return r
 
     def solve(self, u0: np.ndarray, max_nfev: int = 250, tol: float = 1e-8):
         u0 = np.clip(u0, self.lo + 1e-9 * (self.hi - self.lo), self.hi - 1e-9 * (self.hi - self.lo))
