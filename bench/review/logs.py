@@ -146,10 +146,15 @@ CHECK_SLICE = 1 << 24
 CSV_CHUNK_ROWS = 250_000
 
 
+def _blank(data: bytes | memoryview) -> bool:
+    """Nothing but white space (checked without copying the bytes, as ``strip`` would)."""
+    return not len(data) or (data if isinstance(data, bytes) else bytes(data)).isspace()
+
+
 def _check_text(path: Path, data: bytes, encoding: str) -> str:
     """The file's text where it is UTF-16/32 ("" for another encoding, checked slice by slice);
     errors for an empty, binary or wrongly encoded file."""
-    if not data.strip():
+    if _blank(data):
         raise ConfigError(f"{path}: empty file ({len(data)} bytes); a log needs a header row and data rows")
     wide = codecs_name(encoding).startswith(("utf-16", "utf-32"))
     if not wide:
@@ -291,7 +296,7 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end
         if len(kept) < len(lines):
             data = b"\n".join(kept)
         del lines, kept
-    if not data.strip():
+    if _blank(data):
         raise ConfigError(f"{path}: no header row {opts.header_row}: the file holds only comment lines "
                           f"(starting with {opts.comment!r})")
     n_head = opts.header_row + 1 + opts.skip_rows_after_header
@@ -314,7 +319,7 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end
     header_only = ConfigError(f"{path}: header only: {ncol} columns ({', '.join(header[:8])}"
                               f"{', ...' if ncol > 8 else ''}) but no data rows")
     first = next((ln for ln in bytes(body[:1 << 16]).split(b"\n") if ln.strip()), None)
-    if first is None and not bytes(body[1 << 16:]).strip():
+    if first is None and _blank(body[1 << 16:]):
         raise header_only
     if first is not None:
         nfirst = len(_split_fields(first.decode(enc, errors="replace").rstrip("\r"), opts))
