@@ -21,6 +21,12 @@ by the writers of tests/test_log_formats.py from the format descriptions, --rows
 baseline after the imports printed beside it):
 
     python benchmarks/review_load.py --formats [--rows 200000]
+
+``--review [FILE]`` runs the whole ``bench review`` (HTML, PNG, .rrd, summary) of FILE, or of a
+Megasquirt-style log of --rows rows written here, in a fresh process and prints its time, its
+peak resident memory and the sizes of the CSV, review.rrd and review.html:
+
+    python benchmarks/review_load.py --review [FILE] [--rows 2000000]
 """
 
 from __future__ import annotations
@@ -189,8 +195,39 @@ def main_formats(rows: int, only: list[str] | None = None) -> int:
     return 0
 
 
+# the whole review of a log in a child: its peak resident memory, the size of what it wrote
+_REVIEW_CHILD = """
+import sys, time
+from bench.cli.__main__ import main
+t0 = time.perf_counter(); rc = main(["review", sys.argv[1], "--out", sys.argv[2]]); dt = time.perf_counter() - t0
+print(rc, dt, next(int(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM")), file=sys.stderr)
+"""
+
+
+def main_review(path: Path | None, rows: int) -> int:
+    """``bench review`` of ``path`` (or of a Megasquirt-style log of ``rows`` rows written here):
+    the time, the process's peak memory and the sizes of the CSV, review.rrd and review.html."""
+    import subprocess  # noqa: PLC0415
+
+    with tempfile.TemporaryDirectory() as tmp:
+        if path is None:
+            path = Path(tmp) / "rtdata-synthetic.csv"
+            write_log(path, rows)
+        out = Path(tmp) / "review"
+        r = subprocess.run([sys.executable, "-c", _REVIEW_CHILD, str(path), str(out)], capture_output=True, text=True)
+        rc, dt, peak = r.stderr.strip().splitlines()[-1].split()
+        mb = {f: (out / f).stat().st_size / 1e6 for f in ("review.rrd", "review.html") if (out / f).exists()}
+        print(f"machine: {platform.machine()} cpus={os.cpu_count()} python {platform.python_version()}")
+        print(f"bench review {path.name}: rc {rc}, {float(dt):.1f} s, peak {int(peak) / 1024:.0f} MB; CSV "
+              f"{path.stat().st_size / 1e6:.1f} MB, " + ", ".join(f"{f} {v:.1f} MB" for f, v in mb.items()))
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--review", nargs="?", const="", metavar="FILE",
+                    help="the whole bench review of FILE (default: a Megasquirt-style log of --rows rows): time, "
+                         "peak memory, the sizes of the CSV, review.rrd and review.html")
     ap.add_argument("--rows", type=int, default=100_000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--formats", action="store_true", help="rows/s and peak memory per native log format")
@@ -198,6 +235,8 @@ def main() -> int:
     args = ap.parse_args()
     if args.formats:
         return main_formats(args.rows, args.only)
+    if args.review is not None:
+        return main_review(Path(args.review) if args.review else None, args.rows)
     print(f"machine: {platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()} "
           f"python {platform.python_version()}")
     t0 = time.perf_counter()

@@ -3,12 +3,12 @@ series' min/max buckets (its peaks kept), and a long fit says how far it is on s
 
 from __future__ import annotations
 
+import importlib
 import re
 
 import numpy as np
 import pytest
 
-import bench.validate.fit as fit_mod
 from bench.params import load_params
 from bench.rerun_sink import RRD_MAX_POINTS, read_rrd, write_rrd
 from bench.review import column_map as cm
@@ -17,6 +17,8 @@ from bench.review.logs import Log, load_log, read_csv_table
 from bench.run_config import RunConfig
 from bench.runner import run_experiment
 from bench.validate.validation import ValidateOptions, run_validation
+
+fit_mod = importlib.import_module("bench.validate.fit")  # (bench.validate exports the function fit)
 
 
 def test_a_csv_read_in_chunks_is_the_csv_read_at_once(tmp_path, monkeypatch):
@@ -36,7 +38,7 @@ def test_a_csv_read_in_chunks_is_the_csv_read_at_once(tmp_path, monkeypatch):
         np.testing.assert_array_equal(chunked.columns[k], whole.columns[k])
     assert set(chunked.text) == set(whole.text) == {"rpm"}
     np.testing.assert_array_equal(chunked.text["rpm"], whole.text["rpm"])
-    assert chunked.examples == whole.examples == {"rpm": "OVER"}
+    assert chunked.example == whole.example == {"rpm": "OVER"}
     assert chunked.notes == whole.notes and "cut off" in whole.notes[0]
     # against the rows themselves: 200 rows less the 7 empty ones; rpm NaN where empty or text
     kept = [k for k in range(200) if k % 31]
