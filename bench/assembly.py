@@ -30,6 +30,7 @@ from bench.config import ConfigError
 from bench.parts import PARTS, Part, active
 from bench.params import BenchParams, extra_settings, table_settings
 from bench.settings import Setting, resolve
+from bench.tes_valve.valve import TesSampler
 from bench.wiring import Wiring, compile_wiring
 
 
@@ -103,35 +104,37 @@ class Bench:
         self.live = {s.key: s for s in (*table_settings(registry), *extra_settings(active(params, registry)))
                      if s.live}
         self.last: dict[str, float] = {}
+        self._tes_sampler: TesSampler | None | bool = None  # (False: looked, the bench has none)
+        self._live_settings: tuple[Setting, ...] | None = None
         self.reset()
         self._prepare(1e-3)
 
-    # ------------------------------------------------------------------ the parts by name
-    def __getattr__(self, name: str) -> Any:
-        parts = self.__dict__.get("parts", {})
-        if name in parts:
-            return parts[name]
-        if name == "siggen":
-            return parts["signal_generator"]
-        if name == "tes":
-            return self._tes()
-        raise AttributeError(f"{type(self).__name__!s} has no attribute or part {name!r}")
-
-    def _tes(self):
-        if not all(n in self.parts for n in ("transport", "trigger", "valve", "bag")):
-            return None
-        if "_tes_view" not in self.__dict__:
-            from bench.tes_valve.valve import TesSampler
-
-            p = self.parts
-            self._tes_view = TesSampler(self.p.tes, p["trigger"].given_period_s,
-                                        parts=(p["transport"], p["trigger"], p["valve"], p["bag"]))
-        return self._tes_view
+    # ------------------------------------------------------------------ the parts
+    # A part is ``bench.parts[name]`` (its registry name); what the bench asks of a part by what it
+    # is, not by its name, the part declares (``Component.roles``, ``Component.summary_values``).
+    def role(self, role: str) -> Component:
+        """The part of this bench that declares ``role`` (``bench.component.ROLES``); a ConfigError
+        when none or more than one does."""
+        having = [p for p in self.order if role in p.roles]
+        if len(having) != 1:
+            raise ConfigError(f"this bench has {len(having)} parts with the role {role!r} "
+                              f"({', '.join(p.name for p in having) or 'none'}); it needs exactly one "
+                              f"(roles: {', '.join(component.ROLES)})")
+        return having[0]
 
     @property
-    def control(self):
-        """Who sets the throttle (the throttle command part)."""
-        return self.parts["throttle_command"]
+    def tes_sampler(self) -> TesSampler | None:
+        """The bench's TES sampler: its transport, trigger, valve and bag grouped
+        (``bench.tes_valve.valve.TesSampler``: open the valve, change the trigger, read the bag);
+        None on a bench that samples nothing (an experiment not of kind ``tes``)."""
+        if self._tes_sampler is None:
+            self._tes_sampler = TesSampler.of(self.order) or False
+        return self._tes_sampler or None
+
+    @property
+    def control(self) -> Component:
+        """Who sets the throttle: the part with the role ``throttle_command``."""
+        return self.role("throttle_command")
 
     def report(self) -> str:
         """The connection table in step order (what ``bench wiring`` prints)."""
@@ -172,7 +175,7 @@ class Bench:
     def reset(self, t_s: float = 0.0) -> None:
         """The steady state of the first operating point: every part settles in step order."""
         exp = self.p.experiment
-        engine = self.parts["engine"]
+        engine = self.role("crank_torque")
         point = OperatingPoint(t_s=t_s, speed_rpm=exp.speed_rpm,
                                steady_torque=lambda th, n: engine.steady_point(th, n).torque_Nm)
         for part in self.order:
@@ -191,24 +194,19 @@ class Bench:
         for part in self.order:
             part.check_step(dt_s)
 
-    def restart_engine(self) -> bool:
-        """Start the engine again after a stall (the CAN run-control "restart"); False when it was
-        running. The brake's speed loop and the throttle command go on as they are."""
-        engine = self.parts["engine"]
-        if not engine.stalled:
-            return False
-        engine.restart()  # (state and outputs changed in place: the loop's arguments stay)
-        self.last = self._collect()
-        return True
-
-    def reset_summary(self) -> None:
-        """Start the running extremes (``summary``) again."""
-        self.parts["summary"].restart()
+    def restart_summary(self) -> None:
+        """Start the run summary values (``summary``) again."""
+        for p in self.order:
+            p.restart_summary()
 
     @property
     def summary(self) -> dict[str, Any]:
-        """The running extremes of every step since the reset (lambda, torque, speed, stalled)."""
-        return self.parts["summary"].as_dict()
+        """The run summary values of every step since the reset (the parts that keep them,
+        ``Component.summary_values``: lambda, torque and speed extremes, stalled)."""
+        out: dict[str, Any] = {}
+        for p in self.order:
+            out.update(p.summary_values() or {})
+        return out
 
     def inputs_of(self, part: str) -> dict[str, Any]:
         """The values of a part's inputs now, by input name (records for bundles)."""
@@ -217,9 +215,6 @@ class Bench:
             src = self.parts[c.source.part]
             out[c.input.name] = getattr(src, c.source.field) if c.source.bundle else float(src.y[c.source.field])
         return out
-
-    def port_gas(self):
-        return self.parts["engine"].port_gas()
 
     def throttle_for_torque(self, torque_Nm: float) -> float:
         """The inverse stationary map at the experiment speed (the throttle command's table)."""
@@ -235,6 +230,14 @@ class Bench:
                               f"where its part declares it live); nearest: {', '.join(nearest(key, list(self.live)))}")
         return self.live[key]
 
+    @property
+    def live_settings(self) -> tuple[Setting, ...]:
+        """The live settings some part of this bench reads, in declared order (registry order, then
+        each table's); a setting's index here is its id in the CAN frame ``cmd_set_setting``."""
+        if self._live_settings is None:
+            self._live_settings = tuple(s for s in self.live.values() if any(p.reads_setting(s.key) for p in self.order))
+        return self._live_settings
+
     def write_setting(self, key: str, value: Any, by: str = "", required: bool = True) -> bool:
         """Set the live setting ``key`` while running (``by``: who asks, for the parts' logs): checked
         against its declaration, then handed to every part that reads it (``Component.set_setting``);
@@ -246,6 +249,7 @@ class Bench:
         taken = [p.set_setting(key, v, by=by) for p in self.order]
         if not any(taken) and required:
             raise ConfigError(f"{key}: no part of this bench reads it (its part is not in this configuration)")
+        self.last = self._collect()  # (an action may change outputs in place: a restarted engine)
         return any(taken)
 
     def read_setting(self, key: str) -> Any:

@@ -32,6 +32,11 @@ fields. A part that puts inertia on the crank says how much (:meth:`crank_inerti
 with explicit dynamics says which step it can take (:meth:`check_step`), and a part with live
 switches outside its table (the fault switches) declares them (:meth:`extra_settings`).
 
+What the bench asks of a part by what it is, not by its name: a part declares its ``roles``
+(:data:`ROLES` says what each promises; ``Bench.role(name)`` finds the one part of a bench that
+has it), and a part that keeps run summary values gives them (:meth:`summary_values`, the run's
+summary in run.json; :meth:`restart_summary` starts them again).
+
 The step function is the only implementation of the part's physics: :meth:`step` here, the
 bench's generated loop (``bench.codegen``), the tests and ``bench validate`` all call it.
 """
@@ -50,6 +55,13 @@ from bench import settings as _settings
 
 
 DATA_VERSION = 0  # counts Component.data_changed calls (a bench's gathered arguments are that old)
+
+
+ROLES: dict[str, str] = {
+    "crank_torque": "the crank's torque source, asked for the steady torque of the first operating point "
+                    "(steady_point(throttle_deg, speed_rpm).torque_Nm): the engine",
+    "throttle_command": "who sets the throttle (throttle_for_torque(torque_Nm), set_can(angle_deg), state.source)",
+}
 
 
 class NumericalFault(RuntimeError):
@@ -182,6 +194,7 @@ class Component:
     events: ClassVar[tuple[str, ...]] = ()
     noise_stream: ClassVar[int | None] = None
     step_function: ClassVar[Callable[..., int]]
+    roles: ClassVar[tuple[str, ...]] = ()  # what the bench asks of the part (ROLES)
 
     name: str = ""  # the part's name in a bench (set by the bench; the registry's name)
     table: str = ""  # the parameter table ``self.params`` holds (set by the bench from the registry line)
@@ -204,6 +217,10 @@ class Component:
     def _own(self, key: str) -> str | None:
         t = self.table
         return key[len(t) + 1:] if t and key.startswith(t + ".") else None
+
+    def reads_setting(self, key: str) -> bool:
+        """Whether the part reads setting ``key`` (in its table, or one it declares outside it)."""
+        return self._own(key) is not None or any(s.key == key for s in self.extra_settings())
 
     def get_setting(self, key: str) -> Any:
         """The value of setting ``key`` the part uses now; KeyError when the part does not read it."""
@@ -229,6 +246,14 @@ class Component:
         through this default :meth:`set_setting` implements it."""
 
     # ------------------------------------------------------------------ the protocol
+    def summary_values(self) -> dict[str, Any] | None:
+        """The run summary values this part keeps (running extremes since the bench settled), for
+        ``Bench.summary`` and run.json; None for a part that keeps none."""
+        return None
+
+    def restart_summary(self) -> None:
+        """Start the part's run summary values again (``Bench.restart_summary``)."""
+
     def settle(self, point: OperatingPoint, inputs: dict[str, Any]) -> None:
         """Put the part in the steady state of ``point``; ``inputs``: the values of its input
         signals (by input name) from the parts that settled before it."""

@@ -39,7 +39,7 @@ EXTENSIONS: tuple[Extension, ...] = (
     Extension("daq", "bench.daq.extension:DaqFiles", lambda c, b: c.write_files),
     Extension("rerun", "bench.rerun_sink:RerunRecording", lambda c, b: c.rerun != "off"),
     Extension("cycle", "bench.hybrid.extension:CycleReport", lambda c, b: "hybrid" in b.parts),
-    Extension("tes", "bench.review.tes_extension:BagReport", lambda c, b: b.tes is not None),
+    Extension("tes", "bench.review.tes_extension:BagReport", lambda c, b: b.tes_sampler is not None),
     Extension("can", "bench.can.extension:CanBus", lambda c, b: c.can is not None),
     Extension("xcp", "bench.xcp.server:XcpExtension", lambda c, b: c.xcp is not None),
     Extension("ak", "bench.ak.server:AkExtension", lambda c, b: c.ak is not None),

@@ -161,7 +161,7 @@ def test_a_second_process_loads_everything_from_the_cache_and_the_cache_does_not
 
 # ------------------------------------------------------------------ the engine protocol
 def test_the_si_engine_implements_the_engine_protocol():
-    e = Bench(load_params("step_up")).engine
+    e = Bench(load_params("step_up")).parts["engine"]
     assert isinstance(e, Engine)
     p = e.steady_point(e.throttle_for_torque(100.0, 2000.0), 2000.0)
     assert p.torque_Nm == pytest.approx(100.0, abs=0.05)

@@ -265,13 +265,13 @@ def test_valve_command_sets_edge_duration_and_enable_on_a_running_bench():
     b = Bench(load_params("tes_rising"))
     b.reset(0.0)
     b.apply_command(ValveCommand(open_now=False, edge="falling", duration_s=0.2, trigger_enabled=True), 0.0)
-    assert b.tes.trigger.edge == "falling" and b.tes.valve.open_duration_s == 0.2
+    assert b.tes_sampler.trigger.edge == "falling" and b.tes_sampler.valve.open_duration_s == 0.2
     dt = 1e-3
     t = 0.0
     for k in range(30000):
         b.step(t, dt)
         t = (k + 1) * dt
-    ops = b.tes.valve.openings
+    ops = b.tes_sampler.valve.openings
     assert ops, "the falling-edge trigger never opened the valve"
     assert all(o["close_s"] - o["open_s"] == pytest.approx(0.2) for o in ops)
     n = len(ops)
@@ -279,7 +279,7 @@ def test_valve_command_sets_edge_duration_and_enable_on_a_running_bench():
     for k in range(30000, 45000):
         b.step(t, dt)
         t = (k + 1) * dt
-    assert len(b.tes.valve.openings) == n  # crossings no longer open it
+    assert len(b.tes_sampler.valve.openings) == n  # crossings no longer open it
 
 
 @pytest.mark.parametrize("load", [

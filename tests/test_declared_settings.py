@@ -1,12 +1,16 @@
 """A part's settings are declared once, in its own table (``bench.settings``): a new part defined in
 this file, added by one registry line, with two settings, is a ``--set`` key, a live setting written
-while running (what a decoded CAN command does), an XCP CHARACTERISTIC of the generated A2L and a
+while running (by a real CAN frame, cmd_set_setting, through the bridge), an XCP CHARACTERISTIC of the generated A2L and a
 row of the parameter reference -- with no edit anywhere else."""
 
 from __future__ import annotations
 
 import math
+import os
+import time
 from dataclasses import dataclass, replace
+
+import can
 
 import numpy as np
 import pytest
@@ -15,6 +19,8 @@ from bench._jit import njit
 from bench.component import Component, Input, OperatingPoint, record
 from bench.config import ConfigError
 from bench.assembly import Bench
+from bench.can.bridge import CanBridge
+from bench.can.commands import CommandSender, SetSetting
 from bench.params import all_keys, load_params, unused_settings
 from bench.parts import PARTS, Part, kind_is
 from bench.params import reference_rows
@@ -138,6 +144,59 @@ def test_a_can_command_writes_it_through_the_same_declaration(bench):
 
     bench.apply_command(ProbeCommand(0.125), 0.0)
     assert bench.parts["speed_probe"].constants.tau_s == 0.125
+
+
+def _sent_through_the_bridge(bench, cmds, t_s: float) -> list:
+    """``cmds`` sent as real frames by a python-can client on a virtual bus, received by the CAN
+    bridge (E2E checks, the setting id resolved against this bench's live settings) and applied
+    to the bench as a run does; the commands applied."""
+    channel = f"probe-{os.getpid()}-{time.monotonic_ns()}"
+    bridge = CanBridge(f"virtual:{channel}", settings=bench.live_settings).open()
+    client = can.Bus(interface="virtual", channel=channel)
+    try:
+        msgs = [m for cmd in cmds for m in CommandSender().frames(cmd)]
+        for m in msgs:
+            client.send(m)
+        t0 = time.monotonic()
+        while bridge.stats()["polled"] + bridge.rx_pending < len(msgs):  # (the bridge's RX thread queues them)
+            assert time.monotonic() - t0 < 10.0, "the bridge did not receive the client's frames"
+            time.sleep(0.0002)
+        applied = bridge.poll(t_s)
+        for cmd in applied:
+            bench.apply_command(cmd, t_s)
+        return applied, bridge.stats()
+    finally:
+        client.shutdown()
+        bridge.close()
+
+
+def test_a_real_can_frame_writes_it_through_the_bridge_and_the_part_follows(bench):
+    keys = [s.key for s in bench.live_settings]  # what run.json publishes (configuration.run.can.settings)
+    sid = keys.index("speed_probe.tau_s")
+    assert "speed_probe.gain_per_rpm" not in keys and "diesel.egr.kp" not in keys  # fixed; read by no part here
+    probe = bench.parts["speed_probe"]
+    applied, stats = _sent_through_the_bridge(bench, [SetSetting(sid, 0.5)], 0.0)
+    assert [(c.key, c.checked) for c in applied] == [("speed_probe.tau_s", 0.5)] and stats["accepted"] == 1
+    assert probe.constants.tau_s == 0.5 and bench.read_setting("speed_probe.tau_s") == 0.5
+    # the part follows: the first-order response with the lag the frame set, stepped by the compiled loop
+    x, n = float(probe.state.reading), bench.last["engine.speed_rpm"]
+    a = 1.0 - math.exp(-1e-3 / 0.5)
+    for k in range(50):
+        bench.step(k * 1e-3, 1e-3)
+        x += (2.0 * n - x) * a
+        n = bench.last["engine.speed_rpm"]
+    assert probe.state.reading == pytest.approx(x, rel=1e-12)
+
+
+def test_a_can_frame_outside_the_declaration_is_refused_and_counted(bench):
+    sid = [s.key for s in bench.live_settings].index("speed_probe.tau_s")
+    before = bench.parts["speed_probe"].constants.tau_s
+    n = len(bench.live_settings)
+    applied, stats = _sent_through_the_bridge(bench, [SetSetting(sid, 20.0), SetSetting(sid, 0.0),
+                                                      SetSetting(n, 1.0)], 0.0)
+    assert applied == [] and bench.parts["speed_probe"].constants.tau_s == before
+    # each command's two frames (the first would only synchronise) refused before the counter: 6 refusals
+    assert stats["rx_rejected_out_of_range"] == 6 and stats["accepted"] == 0
 
 
 def test_it_is_an_xcp_characteristic_of_the_generated_a2l(bench, tmp_path):

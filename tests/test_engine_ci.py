@@ -177,7 +177,7 @@ def test_the_diesel_is_selected_by_engine_kind_and_refuses_the_twc():
     from bench.params import load_params
 
     b = Bench(load_params("step_up", ["engine.kind=diesel"]))
-    assert type(b.engine).__name__ == "DieselEngine"
+    assert type(b.parts["engine"]).__name__ == "DieselEngine"
     with pytest.raises(ConfigError, match="catalyst.enabled"):
         Bench(load_params("step_up", ["engine.kind=diesel", "catalyst.enabled=true"]))
     with pytest.raises(ConfigError):

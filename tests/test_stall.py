@@ -72,9 +72,9 @@ def test_charges_too_rich_to_ignite_misfire_no_co_beyond_the_element_balance():
 def test_restart_by_command_runs_the_engine_up_and_the_dyno_takes_it_back():
     b, rows = stalled_bench()
     assert b.parts["engine"].stalled
-    b.brake.set_mode("speed")
+    b.parts["brake"].set_mode("speed")
     b.parts["throttle_command"].set_can(15.0)
-    assert b.restart_engine() is True
+    b.write_setting("engine.restart", True)  # the CAN run-control "restart"
     assert not b.parts["engine"].stalled
     assert b.last["engine.speed_rpm"] == pytest.approx(850.0) and b.last["engine.stalled"] == 0.0
     k0 = 3000
@@ -86,7 +86,9 @@ def test_restart_by_command_runs_the_engine_up_and_the_dyno_takes_it_back():
     assert np.all(np.isfinite(lam))
     assert abs(speed[-1] - 2000.0) < 10.0  # the brake's set point holds it again
     assert abs(np.mean(lam[-100:]) - 1.0) < 0.02  # and the lambda controller is back at 1
-    assert b.restart_engine() is False  # a running engine is left alone
+    before = b.parts["engine"].speed_rpm
+    b.write_setting("engine.restart", True)
+    assert b.parts["engine"].speed_rpm == before and not b.parts["engine"].stalled  # a running engine is left alone
 
 
 def test_a_start_speed_below_the_stall_speed_is_refused():

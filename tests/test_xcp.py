@@ -93,15 +93,15 @@ def _char(slave, name):
 
 def test_download_is_range_checked_and_applied_at_the_next_step(slave, bench):
     i, a = _char(slave, "engine.wall_wetting.tau_s")
-    tau0 = float(bench.engine.constants.film.tau_s)
+    tau0 = float(bench.parts["engine"].constants.film.tau_s)
     for bad in (0.0, -1.0, 61.0, math.nan):  # (0, 60]: refused, not clipped, nothing written
         assert one(slave, Cmd.SHORT_DOWNLOAD, 8, 0, 0, *struct.pack("<I", a), *struct.pack("<d", bad)) == \
             bytes([0xFE, Err.OUT_OF_RANGE])
     assert struct.unpack("<d", one(slave, Cmd.SHORT_UPLOAD, 8, 0, 0, *struct.pack("<I", a))[1:])[0] == tau0
     assert one(slave, Cmd.SHORT_DOWNLOAD, 8, 0, 0, *struct.pack("<I", a), *struct.pack("<d", 0.25)) == b"\xff"
-    assert float(bench.engine.constants.film.tau_s) == tau0  # not yet: at the end of the current step
+    assert float(bench.parts["engine"].constants.film.tau_s) == tau0  # not yet: at the end of the current step
     slave.on_step(0.001)
-    assert float(bench.engine.constants.film.tau_s) == 0.25
+    assert float(bench.parts["engine"].constants.film.tau_s) == 0.25
     assert slave.calibration_log == [{"t_s": 0.001, "name": "engine.wall_wetting.tau_s", "old": tau0, "new": 0.25,
                                       "how": "SHORT_DOWNLOAD"}]
     # the reference page keeps the start value; the ECU on it restores it at the next step
@@ -109,13 +109,13 @@ def test_download_is_range_checked_and_applied_at_the_next_step(slave, bench):
     assert one(slave, Cmd.GET_CAL_PAGE, 0x01, 0) == bytes([0xFF, 0, 0, 1])
     assert one(slave, Cmd.GET_CAL_PAGE, 0x02, 0) == bytes([0xFF, 0, 0, 0])
     slave.on_step(0.002)
-    assert float(bench.engine.constants.film.tau_s) == tau0
+    assert float(bench.parts["engine"].constants.film.tau_s) == tau0
     assert one(slave, Cmd.SET_CAL_PAGE, 0x01, 0, 0) == b"\xff"  # back on the working page: 0.25 again
     slave.on_step(0.003)
-    assert float(bench.engine.constants.film.tau_s) == 0.25
+    assert float(bench.parts["engine"].constants.film.tau_s) == 0.25
     assert one(slave, Cmd.COPY_CAL_PAGE, 0, 1, 0, 0) == b"\xff"  # reference -> working
     slave.on_step(0.004)
-    assert float(bench.engine.constants.film.tau_s) == tau0
+    assert float(bench.parts["engine"].constants.film.tau_s) == tau0
     assert [e["how"] for e in slave.calibration_log] == ["SHORT_DOWNLOAD", "SET_CAL_PAGE 1", "SET_CAL_PAGE 0",
                                                           "COPY_CAL_PAGE"]
 
@@ -354,8 +354,9 @@ def test_every_characteristic_reaches_the_step_and_reads_back(experiment):
         v = 2.0 if c.kind == "u1" else (max(c.lower, 0.0) + hi) / 2 if c.name != "signal_generator.frequency_Hz" else 1.0
         c.set(b, c.check(v))
         assert c.get(b) == pytest.approx(v), c.name
-    assert float(b.engine.constants.film.tau_s) == b.engine.params.wall_wetting.tau_s
-    assert float(b.brake.constants.kp_per_rpm) == b.brake.params.kp_per_rpm
+    engine, brake = b.parts["engine"], b.parts["brake"]
+    assert float(engine.constants.film.tau_s) == engine.params.wall_wetting.tau_s
+    assert float(brake.constants.kp_per_rpm) == brake.params.kp_per_rpm
     b.advance(0, 50, 1e-3)  # the bench steps on the new values
     assert b.parts["faults"].active()  # forced on (2) by their switches
 

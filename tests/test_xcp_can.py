@@ -71,7 +71,7 @@ def test_pyxcp_over_can_connects_reads_and_calibrates(can_run):
             time.sleep(0.01)
         assert [(e["name"], e["new"], e["how"]) for e in slave.calibration_log] == [
             ("engine.wall_wetting.tau_s", 0.4, "DOWNLOAD")]
-        assert float(can_run.server.slave.bench.engine.constants.film.tau_s) == 0.4
+        assert float(can_run.server.slave.bench.parts["engine"].constants.film.tau_s) == 0.4
         from pyxcp.types import XcpResponseError
 
         x.setMta(tau)

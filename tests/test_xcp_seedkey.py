@@ -54,7 +54,7 @@ def test_download_refused_while_locked_and_allowed_after_unlock(bench, max_cto):
     assert _one(s, Cmd.DOWNLOAD, 4, *struct.pack("<d", kp)[4:]) == b"\xff"
     s.on_step(0.001)
     assert s.calibration_log[-1]["name"] == "brake.kp_per_rpm" and s.calibration_log[-1]["new"] == kp
-    assert float(bench.brake.constants.kp_per_rpm) == kp
+    assert float(bench.parts["brake"].constants.kp_per_rpm) == kp
     # a new session is locked again
     _one(s, Cmd.DISCONNECT)
     _one(s, Cmd.CONNECT, 0)

@@ -105,7 +105,7 @@ class AkDevice:
     def __init__(self, bench) -> None:
         self.bench = bench
         self.analyzer = bench.parts.get("analyzer")
-        self.tes = bench.tes
+        self.tes = bench.tes_sampler
         self.control = "SMAN"
         self.mode = "SMGA"
         self.busy_until_s: float | None = None

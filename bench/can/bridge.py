@@ -69,6 +69,7 @@ from bench.can.commands import (
     Rejection,
     RunControl,
     SafeState,
+    SetSetting,
     Synchronised,
     Unconfirmed,
     ValveCommand,
@@ -79,6 +80,7 @@ from bench.can.dbc import STATUS_IDS, XCP_IDS, load_dbc
 from bench.can.frames import encode_status
 from bench.can.interfaces import CanConfig, enlarge_receive_buffer, open_bus, parse_spec
 from bench.can.ratelimit import RateLimitedLog
+from bench.settings import Setting
 
 log = logging.getLogger("bench.can")
 
@@ -118,7 +120,10 @@ class CanBridge:
         blf_path: Path | None = None,
         bitrate: int | None = None,
         params: CanParams = CanParams(),
+        settings: tuple[Setting, ...] = (),
     ):
+        """``settings``: the bench's live settings in declared order, the ids ``cmd_set_setting``
+        writes (``Bench.live_settings``); none: every such frame is refused (``out_of_range``)."""
         self.config = interface if isinstance(interface, CanConfig) else parse_spec(interface, bitrate)  # ConfigError
         self.interface = self.config.spec
         self.bus_kwargs = self.config.bus_kwargs()
@@ -126,7 +131,8 @@ class CanBridge:
         self.blf_path = Path(blf_path) if blf_path else None
         self.params = params
         self.warnings = RateLimitedLog(log, params.warn_interval_s)
-        self.state = CommandState(max_counter_jump=params.max_counter_jump, warnings=self.warnings)
+        self.state = CommandState(max_counter_jump=params.max_counter_jump, settings=tuple(settings),
+                                  warnings=self.warnings)
         self.watchdog = Watchdog(params.watchdog_timeout_s)
         self.rx_ignored = 0
         self.tx_frames = 0
@@ -145,6 +151,7 @@ class CanBridge:
         self._last_action: str | None = None  # edge memory of the run action
         self._valve_open_requested = False  # edge memory of the valve's open_now
         self._valve_config: ValveCommand | None = None  # the trigger configuration last applied
+        self._setting_values: dict[int, float] = {}  # edge memory of cmd_set_setting: the value per id
         self._health_period_us = min(int(m.cycle_time) * 1000 for m in self.dbc.messages
                                      if any(sg.name.startswith("can_") for sg in m.signals))
 
@@ -281,6 +288,7 @@ class CanBridge:
         self._last_action = None
         self._valve_open_requested = False
         self._valve_config = None
+        self._setting_values.clear()
 
     def handle(self, msg: can.Message, t_s: float) -> list[Command]:
         """One received frame at simulated time ``t_s``: its verdict counted, the commands to
@@ -315,6 +323,10 @@ class CanBridge:
             if r.action != "release":
                 self._forced_faults.append(r.fault)
             return [r]
+        if isinstance(r, SetSetting):  # acted on when its value changes (a cyclic sender repeats it)
+            if self._setting_values.get(r.setting_id) == r.value:
+                return []
+            self._setting_values[r.setting_id] = r.value
         if isinstance(r, ValveCommand):
             was, self._valve_open_requested = self._valve_open_requested, r.open_now
             if r.open_now and was:

@@ -53,16 +53,16 @@ import functools
 import logging
 from collections import Counter
 from dataclasses import dataclass, field, replace
-from typing import Literal, Union
+from typing import Literal, Union, get_args, get_origin
 
 import can
 from cantools.database.can import Database
 
-from bench.can.dbc import COMMAND_FRAMES, E2E_HEADER_BITS, load_dbc
+from bench.can.dbc import COMMAND_FRAMES, E2E_HEADER_BITS, SETTING_NONE, load_dbc
 from bench.can.ratelimit import RateLimitedLog
 from bench.config import ConfigError, rng
 from bench.faults import FAULT_NAMES, fault_index
-from bench.settings import NOW, Signal
+from bench.settings import NOW, Setting, Signal
 
 Writes = tuple[tuple[str, object], ...]  # (live setting key, value) in the order the bench applies them
 
@@ -170,7 +170,7 @@ class ValveCommand:
 @dataclass(frozen=True)
 class RunControl:
     """``start``/``stop``/``reset`` (the bag), ``release`` (control back to the local
-    experiment), ``restart`` (start a stalled engine again: :meth:`bench.assembly.Bench.restart_engine`)."""
+    experiment), ``restart`` (start a stalled engine again: the engine's action setting ``engine.restart``)."""
 
     action: Action
 
@@ -207,11 +207,62 @@ class FaultCommand:
 
 
 @dataclass(frozen=True)
+class SetSetting:
+    """Write the live setting number ``setting_id`` of the configured bench (its index in the
+    bench's live settings in declared order, ``Bench.live_settings``) to ``value`` (in the setting's unit; a
+    switch 0/1, a word the index of its choice, an action 1). The receiver resolves the id and
+    checks the value against the declaration (``key``, ``checked``); a client gives the two numbers."""
+
+    setting_id: int
+    value: float
+    key: str = ""
+    checked: object = None
+
+    def writes(self) -> Writes:
+        return ((self.key, self.checked),) if self.key else ()
+
+
+def setting_value(s: Setting, value: float) -> object:
+    """The value a ``cmd_set_setting`` number carries for the setting ``s``, checked against its
+    declaration; a ConfigError naming what is allowed otherwise."""
+    if s.kind == "action":
+        if s.type is not bool:
+            raise ConfigError(f"{s.key}: an action whose value is a {s.type.__name__}, not writable by a number over CAN")
+        if value != 1.0:
+            raise ConfigError(f"{s.key}: an action; send 1 to request it, not {value!r}")
+        return True
+    words = get_args(s.type) if get_origin(s.type) is Literal else ()
+    if words:
+        if value != int(value) or not 0 <= value < len(words):
+            raise ConfigError(f"{s.key}: {value!r} is not the index of one of " + ", ".join(
+                f"{i} {w!r}" for i, w in enumerate(words)))
+        return words[int(value)]
+    if s.kind == "bool" or s.type is bool:
+        if value not in (0.0, 1.0):
+            raise ConfigError(f"{s.key}: a switch; send 0 or 1, not {value!r}")
+        return bool(value)
+    if not s.numeric:
+        raise ConfigError(f"{s.key}: a {s.kind} setting, not writable by a number over CAN")
+    return s.check(value)
+
+
+def resolve_setting(cmd: SetSetting, settings: tuple[Setting, ...]) -> SetSetting:
+    """``cmd`` with its setting's key and checked value; a ConfigError for an id the bench lacks
+    or a value outside the declaration."""
+    if not 0 <= cmd.setting_id < len(settings):
+        raise ConfigError(f"setting id {cmd.setting_id}: this bench has {len(settings)} live settings "
+                          f"(ids 0..{len(settings) - 1})")
+    s = settings[cmd.setting_id]
+    return replace(cmd, key=s.key, checked=setting_value(s, cmd.value))
+
+
+@dataclass(frozen=True)
 class KeepAlive:
     """A frame that requests nothing (run action ``none``, brake mode ``hold``, fault action
-    ``none``): it keeps the watchdog fed and changes nothing. ``frame`` names the frame it is sent as."""
+    ``none``, setting id ``SETTING_NONE``): it keeps the watchdog fed and changes nothing. ``frame``
+    names the frame it is sent as."""
 
-    frame: Literal["cmd_run_control", "cmd_brake", "cmd_fault"] = "cmd_run_control"
+    frame: Literal["cmd_run_control", "cmd_brake", "cmd_fault", "cmd_set_setting"] = "cmd_run_control"
 
     def writes(self) -> Writes:
         return ()
@@ -243,7 +294,7 @@ class SafeState:
 
 
 Command = Union[ThrottleSetpoint, BrakeCommand, SignalGeneratorCommand, ValveCommand, RunControl, FaultCommand,
-                KeepAlive]
+                SetSetting, KeepAlive]
 
 
 @dataclass(frozen=True)
@@ -277,7 +328,7 @@ _ACTION_CODES = {a: k for k, a in _ACTIONS.items()}
 _FAULT_ACTIONS = {0: "none", 1: "on", 2: "off", 3: "release"}
 _FAULT_ACTION_CODES = {a: k for k, a in _FAULT_ACTIONS.items()}
 _IDS = {fr.name: fr.frame_id for fr in COMMAND_FRAMES}
-CONFIRMED_IDS = frozenset((_IDS["cmd_brake"], _IDS["cmd_signal_generator"], _IDS["cmd_fault"]))
+CONFIRMED_IDS = frozenset((_IDS["cmd_brake"], _IDS["cmd_signal_generator"], _IDS["cmd_fault"], _IDS["cmd_set_setting"]))
 PHASE_STEP_DEG = 360.0 / 256
 
 
@@ -304,6 +355,10 @@ def _to_command(name: str, v: dict[str, float]) -> Command:
         if action == "none":
             return KeepAlive("cmd_fault")
         return FaultCommand(FAULT_NAMES[int(v["cmd_fault_code"])], action)  # type: ignore[arg-type]
+    if name == "cmd_set_setting":
+        if int(v["cmd_setting_id"]) == SETTING_NONE:
+            return KeepAlive("cmd_set_setting")
+        return SetSetting(int(v["cmd_setting_id"]), float(v["cmd_setting_value"]))
     raise KeyError(name)
 
 
@@ -328,9 +383,13 @@ def _values(cmd: Command) -> tuple[str, dict[str, float]]:
         return "cmd_run_control", {"cmd_run_action": _ACTION_CODES[cmd.action]}
     if isinstance(cmd, FaultCommand):
         return "cmd_fault", {"cmd_fault_code": fault_index(cmd.fault), "cmd_fault_action": _FAULT_ACTION_CODES[cmd.action]}
+    if isinstance(cmd, SetSetting):
+        return "cmd_set_setting", {"cmd_setting_id": cmd.setting_id, "cmd_setting_value": cmd.value}
     if isinstance(cmd, KeepAlive):
         if cmd.frame == "cmd_fault":
             return "cmd_fault", {"cmd_fault_code": 0, "cmd_fault_action": 0}
+        if cmd.frame == "cmd_set_setting":
+            return "cmd_set_setting", {"cmd_setting_id": SETTING_NONE, "cmd_setting_value": 0.0}
         if cmd.frame == "cmd_brake":
             return "cmd_brake", {"cmd_brake_mode": BRAKE_HOLD, "cmd_brake_speed_setpoint_rpm": 0.0,
                                  "cmd_brake_torque_setpoint_Nm": 0.0, "cmd_brake_excitation": 0.0}
@@ -411,6 +470,7 @@ class CommandState:
     """Per-bus RX state of the E2E receiver: last alive counter per id and counts per verdict."""
 
     max_counter_jump: int = 3
+    settings: tuple[Setting, ...] = ()  # the bench's live settings in declared order (cmd_set_setting ids)
     last_counter: dict[int, int] = field(default_factory=dict)
     last_values: dict[int, bytes] = field(default_factory=dict)  # confirmed ids: the values last seen
     accepted: int = 0
@@ -491,6 +551,13 @@ def decode_command(msg: can.Message, dbc: Database | None,
             return _reject(state, "out_of_range", fid, "brake mode hold with a set point")
         if isinstance(cmd, KeepAlive) and cmd.frame == "cmd_fault" and values["cmd_fault_code"]:
             return _reject(state, "out_of_range", fid, "fault action none with a fault code")
+        if isinstance(cmd, KeepAlive) and cmd.frame == "cmd_set_setting" and values["cmd_setting_value"]:
+            return _reject(state, "out_of_range", fid, "setting id none with a value")
+        if isinstance(cmd, SetSetting):
+            try:
+                cmd = resolve_setting(cmd, state.settings)
+            except ConfigError as e:  # an id this bench lacks, a value outside its declaration
+                return _reject(state, "out_of_range", fid, str(e))
         counter = data[2] & 0x0F
         last = state.last_counter.get(fid)
         values_now = bytes((data[2] & 0xF0,)) + data[3:8] if fid in CONFIRMED_IDS else b""

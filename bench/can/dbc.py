@@ -50,7 +50,10 @@ AUTOSAR E2E profile 5 (see :mod:`bench.can.commands` for the receiver's rules):
   bits 20..63 the command's signals; every bit no signal uses is reserved and must be 0.
   ``cmd_fault`` switches one fault of :mod:`bench.faults` (code = its index in ``FAULT_NAMES``)
   on or off, or releases it to its time schedule; ``cmd_run_action`` ``restart`` starts a stalled
-  engine again.
+  engine again. ``cmd_set_setting`` writes any live declared setting (``bench.settings``) of the
+  configured bench: ``cmd_setting_id`` (bits 20..31) is the setting's index in the bench's live
+  settings in declared order (``Bench.live_settings``; a run publishes the table in run.json,
+  ``configuration.run.can.settings``), ``cmd_setting_value`` (bits 32..63) an IEEE 754 single.
 """
 
 from __future__ import annotations
@@ -105,6 +108,7 @@ class Field:
     signed: bool | None = None  # None: signed when the minimum is negative
     wrap: bool = False
     start: float | None = None
+    is_float: bool = False  # an IEEE 754 single (32 bits), range the declaration's (checked by the receiver)
 
     @property
     def dbc_name(self) -> str:
@@ -262,6 +266,8 @@ STATUS_FRAMES: tuple[Frame, ...] = (
 )
 
 _C = dict(unit="")
+SETTING_NONE = 4095  # cmd_set_setting's setting id of no setting (12 bits: ids 0..4094)
+FLOAT32_MAX = 3.4028234663852886e38
 _DATA_ID_BASE = 0xBE00  # data ID of a command frame: 0xBE00 + (frame id - 0x100)
 COMMAND_FRAMES: tuple[Frame, ...] = (
     Frame("cmd_throttle", 0x100, (
@@ -315,6 +321,16 @@ COMMAND_FRAMES: tuple[Frame, ...] = (
           choices=((0, "none"), (1, "on"), (2, "off"), (3, "release"))),
     ), "command: switch a fault on or off, or release it to its time schedule ([faults.NAME])", 100, CLIENT_NODE,
         _DATA_ID_BASE + 0x05),
+    Frame("cmd_set_setting", 0x106, (
+        CRC, ALIVE,
+        F("cmd_setting_id", 12, minimum=0, maximum=SETTING_NONE, **_C, start=SETTING_NONE,
+          comment="the live setting: its index in the configured bench's live settings in declared order "
+                  f"(run.json configuration.run.can.settings); {SETTING_NONE} none (keep-alive, writes nothing)"),
+        F("cmd_setting_value", 32, minimum=-FLOAT32_MAX, maximum=FLOAT32_MAX, unit="", is_float=True,
+          comment="the new value in the setting's unit (IEEE 754 single), checked against its declared range; "
+                  "a switch 0/1, a word the index of its choice, an action 1; acted on when it changes"),
+    ), "command: write any live declared setting of the bench (a refused id or value counts as out_of_range)", 100,
+        CLIENT_NODE, _DATA_ID_BASE + 0x06),
 )
 FRAMES: tuple[Frame, ...] = STATUS_FRAMES + COMMAND_FRAMES
 FIELDS_BY_DBC_NAME: dict[str, Field] = {f.dbc_name: f for fr in FRAMES for f in fr.fields}
@@ -349,13 +365,15 @@ def _signals(frame: Frame) -> list[Signal]:
         # value signals of status frames: unsigned, offset binary when negative (J1939), all bits set reserved
         if na and f.signed:
             raise ValueError(f"{frame.name}.{f.dbc_name}: a status value signal is offset binary, not signed")
-        signed = False if na else (f.signed if f.signed is not None else lo < 0)
+        signed = False if na or f.is_float else (f.signed if f.signed is not None else lo < 0)
         offset = lo if na and lo < 0 else 0.0
         if offset and abs(offset / f.scale - round(offset / f.scale)) > 1e-9:
             raise ValueError(f"{frame.name}.{f.dbc_name}: offset {offset} is not a multiple of the scale {f.scale}")
         raw_lo, raw_hi = (-(2 ** (f.length - 1)), 2 ** (f.length - 1) - 1) if signed else (0, 2**f.length - 1)
         top = raw_hi - 1 if na else raw_hi  # all bits set: not available
-        if not (raw_lo * f.scale + offset <= lo + 1e-9 and hi <= top * f.scale + offset + 1e-9):
+        if f.is_float and (f.length != 32 or na or f.scale != 1.0):
+            raise ValueError(f"{frame.name}.{f.dbc_name}: a float signal is a 32-bit command value of scale 1")
+        if not f.is_float and not (raw_lo * f.scale + offset <= lo + 1e-9 and hi <= top * f.scale + offset + 1e-9):
             raise ValueError(f"{frame.name}.{f.dbc_name}: range [{lo}, {hi}] does not fit {f.length} bits x {f.scale}"
                              + (f" below its not-available value {raw_hi}" if na else ""))
         if f.choices and not (lo <= min(k for k, _ in f.choices) and max(k for k, _ in f.choices) <= hi):
@@ -377,7 +395,7 @@ def _signals(frame: Frame) -> list[Signal]:
             raw_start = None
         out.append(Signal(
             f.dbc_name, start=start, length=f.length, byte_order="little_endian", is_signed=signed,
-            conversion=BaseConversion.factory(scale=f.scale, offset=offset, choices=choices, is_float=False),
+            conversion=BaseConversion.factory(scale=f.scale, offset=offset, choices=choices, is_float=f.is_float),
             minimum=lo, maximum=hi, unit=unit, comment=comment, raw_initial=raw_start,
             receivers=[CLIENT_NODE if frame.sender == BENCH_NODE else BENCH_NODE],
         ))

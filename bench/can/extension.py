@@ -2,7 +2,8 @@
 
 Checked before anything is written: the interface spec and bit rate, the bus opened once and
 closed (bench.can.interfaces.open_check); run.json records what was opened
-(``configuration.run.can``). Open: the bridge on that bus with its BLF log in the run folder
+(``configuration.run.can``, with ``settings``: the keys of the bench's live settings, whose index
+is the setting id of ``cmd_set_setting``). Open: the bridge on that bus with its BLF log in the run folder
 (can.blf); before each physics step the commands received are applied to the bench; a loop
 task at the physics rate publishes the status frames. Close: the bridge's health and receive
 statistics in run.json (``sinks.can``). XCP on CAN (bench.xcp.server) uses :attr:`CanBus.bridge`.
@@ -31,12 +32,14 @@ class CanBus(RunExtension):
         if opts.interface is None:
             raise ConfigError(f"--can-bitrate {opts.bitrate}: needs --can (the interface it is the bit rate of)")
         self.can_config = open_check(opts.interface, opts.bitrate)  # bad spec, bit rate or an interface that cannot open
-        run.run_record["can"] = self.can_config.describe()
+        # the ids of cmd_set_setting: the bench's live settings in declared order
+        run.run_record["can"] = {**self.can_config.describe(), "settings": [s.key for s in run.bench.live_settings]}
 
     def open(self, run: RunContext) -> Opened:
         bench = run.bench
         self.bridge = bridge = CanBridge(self.can_config,
-                                         blf_path=run.run_dir / "can.blf" if run.run_dir is not None else None)
+                                         blf_path=run.run_dir / "can.blf" if run.run_dir is not None else None,
+                                         settings=bench.live_settings)
         bridge.open()
         control = bench.control
 

@@ -96,6 +96,7 @@ _NO_TABLE = (np.array([0.0, 1.0]), np.array([0.0, 0.0]))
 
 
 class ThrottleCommand(Component):
+    roles = ("throttle_command",)
     Outputs, State = Outputs, State
     signals = {"command_deg": "throttle.command_deg", "torque_demand_Nm": "throttle.torque_demand_Nm"}
     inputs = (Input("siggen_deg", "signal_generator.value_deg"),
@@ -137,7 +138,7 @@ class ThrottleCommand(Component):
             action("throttle_command.source", "who sets the throttle: " + ", ".join(SOURCES), kind="word", type_=str),
             action("throttle_command.release", "control back to the configuration's own source"),
             action("throttle_command.safe", "the safe state: ramp from from_deg at t_s to the idle position at "
-                   "rate_deg_per_s"),
+                   "rate_deg_per_s", type_=dict),  # (its value: those three numbers)
         ]
 
     def set_setting(self, key: str, value, by: str = "") -> bool:

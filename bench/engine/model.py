@@ -115,6 +115,7 @@ class SteadyPoint:
 
 class SIEngine(EngineReadings, Component):
     """The SAAB B234 mean-value engine (SPEC 3); implements ``bench.engine.shared.protocol.Engine``."""
+    roles = ("crank_torque",)  # the bench asks it the steady torque of the first operating point
 
     State, Outputs = core.STATE, core.OUTPUTS
     signals = {

@@ -65,3 +65,9 @@ class RunSummary(Component):
         d = as_dict(self.state)
         d["stalled"] = bool(d["stalled"])
         return d
+
+    def summary_values(self) -> dict:
+        return self.as_dict()
+
+    def restart_summary(self) -> None:
+        self.restart()

@@ -38,7 +38,7 @@ def stationary_reference(params, dt_s: float, new_bench: Callable[[Any], Any]) -
 def empty_bag_warning(bench, params) -> str | None:
     """Why a TES run's bag stayed empty (the valve never opened), so an empty table is not read as a result."""
     trig = bench.parts.get("trigger")
-    if bench.tes is None or trig is None or trig.fire_times_s:
+    if bench.tes_sampler is None or trig is None or trig.fire_times_s:
         return None
     h = params.tes.hysteresis_kPa
     swing = trig.max_kPa - trig.min_kPa
@@ -65,15 +65,15 @@ class BagReport(RunExtension):
             return report
         bench, params, exp = run.bench, run.params, run.params.experiment
         try:
-            transient = bench.parts["analyzer"].analyze_bag(bench.tes.bag)
+            transient = bench.parts["analyzer"].analyze_bag(bench.tes_sampler.bag)
             reference = stationary_reference(params, run.dt_s, run.new_bench)
             extra = {"experiment": exp.name, "stationary_throttle_deg": params.signal_generator.offset,
                      "speed_rpm": exp.speed_rpm}
             if run.run_dir is not None:
-                bag = write_bag_json(run.run_dir / "bag.json", bench.tes, transient=transient, stationary=reference,
+                bag = write_bag_json(run.run_dir / "bag.json", bench.tes_sampler, transient=transient, stationary=reference,
                                      extra=extra)
             else:
-                bag = bag_report(bench.tes, transient=transient, stationary=reference, extra=extra)
+                bag = bag_report(bench.tes_sampler, transient=transient, stationary=reference, extra=extra)
         except Exception as exc:  # the bag analysis failing must still leave the run described
             report.failed = f"bag analysis: {type(exc).__name__}: {exc}"
             return report

@@ -252,6 +252,17 @@ class TesSampler:
             self.valve = ValveActuator(params)
             self.bag = Bag(params, phase_of)
 
+    @classmethod
+    def of(cls, parts) -> "TesSampler | None":
+        """The TES parts among ``parts`` (a bench's: its transport, trigger, valve and bag, found
+        by what they are) grouped; None when one of them is missing (a bench that samples nothing)."""
+        kinds = (ExhaustTransport, ValveTrigger, ValveActuator, Bag)
+        found = [next((p for p in parts if type(p) is k), None) for k in kinds]
+        if any(p is None for p in found):
+            return None
+        trigger = found[1]
+        return cls(trigger.p, trigger.given_period_s, parts=tuple(found))
+
     def reset(self, port_gas: PortGas, t_s: float = 0.0) -> None:
         self.transport.reset(port_gas, t_s)
         self.trigger.reset(t_s)

@@ -106,6 +106,7 @@ class DieselSteadyPoint:
 
 class DieselEngine(EngineReadings, Component):
     """The chapter 4 Diesel (module docstring); implements ``bench.engine.shared.protocol.Engine``."""
+    roles = ("crank_torque",)  # the bench asks it the steady torque of the first operating point
 
     State, Outputs = core.STATE, core.OUTPUTS
     signals = {
