@@ -50,6 +50,18 @@ def _built(line: Part, ctx: BuildContext) -> Component:
     return part
 
 
+def declared_live(params: BenchParams, registry: tuple[Part, ...] = PARTS) -> dict[str, Setting]:
+    """What may change while running: the live settings of the registry's tables and of the parts
+    ``params`` wants (``Component.extra_settings``), by key, in declared order."""
+    return {s.key: s for s in (*table_settings(registry), *extra_settings(active(params, registry))) if s.live}
+
+
+def settings_read(live: dict[str, Setting], parts: list[Component]) -> tuple[Setting, ...]:
+    """The settings of ``live`` that one of ``parts`` reads (``Component.reads_setting``), in order:
+    a setting's index here is its id in the CAN frame ``cmd_set_setting``."""
+    return tuple(s for s in live.values() if any(p.reads_setting(s.key) for p in parts))
+
+
 def wiring_for(params: BenchParams, registry: tuple[Part, ...] = PARTS) -> Wiring:
     return compile_wiring(build_parts(params, registry))
 
@@ -100,9 +112,7 @@ class Bench:
         self._args_val: list = []
         self.is_tes = params.experiment.kind == "tes"
         self.inertia_kgm2 = params.inertia_kgm2
-        # what may change while running: the live settings of the tables and of the parts built
-        self.live = {s.key: s for s in (*table_settings(registry), *extra_settings(active(params, registry)))
-                     if s.live}
+        self.live = declared_live(params, registry)
         self.last: dict[str, float] = {}
         self._tes_sampler: TesSampler | None | bool = None  # (False: looked, the bench has none)
         self._live_settings: tuple[Setting, ...] | None = None
@@ -235,7 +245,7 @@ class Bench:
         """The live settings some part of this bench reads, in declared order (registry order, then
         each table's); a setting's index here is its id in the CAN frame ``cmd_set_setting``."""
         if self._live_settings is None:
-            self._live_settings = tuple(s for s in self.live.values() if any(p.reads_setting(s.key) for p in self.order))
+            self._live_settings = settings_read(self.live, self.order)
         return self._live_settings
 
     def write_setting(self, key: str, value: Any, by: str = "", required: bool = True) -> bool:

@@ -17,6 +17,7 @@ _EXPORTS = {
     "Rejection": "bench.can.commands",
     "RunControl": "bench.can.commands",
     "SafeState": "bench.can.commands",
+    "SetSetting": "bench.can.commands",
     "SignalGeneratorCommand": "bench.can.commands",
     "ThrottleSetpoint": "bench.can.commands",
     "ValveCommand": "bench.can.commands",
@@ -56,7 +57,7 @@ def __getattr__(name: str):
 
 __all__ = [
     "REASONS", "BrakeCommand", "CanBridge", "CanParams", "Command", "CommandSender", "CommandState", "FaultCommand",
-    "Rejection", "RunControl", "SafeState", "SignalGeneratorCommand", "ThrottleSetpoint", "ValveCommand",
+    "Rejection", "RunControl", "SafeState", "SetSetting", "SignalGeneratorCommand", "ThrottleSetpoint", "ValveCommand",
     "Watchdog", "KeepAlive", "Synchronised", "Unconfirmed", "command_crc", "crc16", "decode_command", "encode_command",
     "COMMAND_IDS", "DBC_PATH", "STATUS_IDS", "build_database", "dbc_text", "load_dbc", "encode_status", "decode_status",
     "NOT_AVAILABLE",

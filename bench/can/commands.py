@@ -222,6 +222,11 @@ class SetSetting:
         return ((self.key, self.checked),) if self.key else ()
 
 
+def setting_words(s: Setting) -> tuple:
+    """The words of a setting that is one of a few (``cmd_set_setting`` sends the index); () otherwise."""
+    return get_args(s.type) if get_origin(s.type) is Literal else ()
+
+
 def setting_value(s: Setting, value: float) -> object:
     """The value a ``cmd_set_setting`` number carries for the setting ``s``, checked against its
     declaration; a ConfigError naming what is allowed otherwise."""
@@ -231,7 +236,7 @@ def setting_value(s: Setting, value: float) -> object:
         if value != 1.0:
             raise ConfigError(f"{s.key}: an action; send 1 to request it, not {value!r}")
         return True
-    words = get_args(s.type) if get_origin(s.type) is Literal else ()
+    words = setting_words(s)
     if words:
         if value != int(value) or not 0 <= value < len(words):
             raise ConfigError(f"{s.key}: {value!r} is not the index of one of " + ", ".join(

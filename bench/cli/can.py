@@ -1,6 +1,8 @@
 """``bench can``: the CAN map and a live monitor.
 
-* ``bench can dbc`` prints the path of the shipped DBC.
+* ``bench can dbc`` prints the path of the shipped DBC; ``bench can dbc --settings EXPERIMENT [--set
+  KEY=VALUE ...]`` the setting ids of its ``cmd_set_setting`` frame on that experiment's bench (id,
+  key, unit, range).
 * ``bench can monitor [--can IFACE] [--can-bitrate B] [--duration S] [--once] [--refresh-Hz F]``
   listens on the bus, decodes every frame through the DBC and prints a plain-text table (latest
   value of each signal, ``n/a`` where the bench sent "not available" (all bits set: it has no
@@ -20,18 +22,26 @@ import time
 from collections import Counter
 from typing import Any
 
-from bench.can.dbc import DBC_PATH, load_dbc
+from bench.assembly import build_parts, declared_live, settings_read
+from bench.can.commands import setting_words
+from bench.can.dbc import DBC_PATH, SETTING_NONE, load_dbc
 from bench.can.frames import decode_status
 from bench.can.interfaces import DEFAULT_MULTICAST_GROUP, enlarge_receive_buffer, open_bus, parse_spec
 from bench.config import ConfigError
 from bench.loop import install_signal_handlers
+from bench.params import load_params
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser("can", help="CAN map (DBC) and live monitor", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="can_command", metavar="SUBCOMMAND")
-    sub.add_parser("dbc", help="print the path of the shipped DBC")
+    d = sub.add_parser("dbc", help="print the path of the shipped DBC")
+    d.add_argument("--settings", metavar="EXPERIMENT", default=None,
+                   help="print instead the setting ids of cmd_set_setting for that experiment's bench: id, key, "
+                        "unit, range (the live settings its parts read, in declared order; also in run.json)")
+    d.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --settings: a parameter of the configuration (as bench run --set)")
     m = sub.add_parser("monitor", help="decode and show the frames on a bus")
     m.add_argument("--can", default=f"udp_multicast:{DEFAULT_MULTICAST_GROUP}", metavar="INTERFACE[:CHANNEL]",
                    help="bus: INTERFACE:CHANNEL of python-can (socketcan:vcan0, pcan:PCAN_USBBUS1, virtual:bench), "
@@ -138,10 +148,25 @@ def monitor(can_spec: str, duration_s: float | None, once: bool, refresh_Hz: flo
     return 0 if sig.signal in (None, "SIGINT") else int(sig.exit_code)
 
 
+def print_setting_ids(experiment: str, sets: list[str], out=None) -> int:
+    """The ids ``cmd_set_setting`` takes on the bench of ``experiment`` (with ``sets``), one a line."""
+    params = load_params(experiment, sets)
+    live = settings_read(declared_live(params), build_parts(params))
+    out = out or sys.stdout
+    print(f"# cmd_set_setting ids of {params.experiment.name} ({len(live)} live settings; {SETTING_NONE}: none)", file=out)
+    for i, s in enumerate(live):
+        words = setting_words(s)
+        what = ", ".join(f"{k} {w!r}" for k, w in enumerate(words)) if words else (s.range or s.kind)
+        print(f"{i}\t{s.key}\t{s.unit}\t{what}", file=out)
+    return 0
+
+
 def main(args: argparse.Namespace) -> int:
     if args.can_command == "dbc":
-        print(DBC_PATH)
-        return 0
+        if args.settings is None:
+            print(DBC_PATH)
+            return 0
+        return print_setting_ids(args.settings, args.sets)
     if args.can_command == "monitor":
         return monitor(args.can, args.duration, args.once, args.refresh_Hz, bitrate=args.can_bitrate)
     args._can_parser.print_help()
