@@ -103,7 +103,7 @@ def test_vector_attributes():
         assert m.cycle_time and m.cycle_time > 0, m.name  # status and command frames
     assert {m.name: m.cycle_time for m in DB.messages if m.senders == ["client"] and m.cycle_time} == {
         "cmd_throttle": 20, "cmd_brake": 50, "cmd_signal_generator": 100, "cmd_valve": 100, "cmd_run_control": 100,
-        "cmd_fault": 100}
+        "cmd_fault": 100, "cmd_set_setting": 100}
 
 
 def test_command_signals_have_start_values_that_request_nothing():
@@ -120,7 +120,8 @@ def test_command_signals_have_start_values_that_request_nothing():
         data[0:2] = command_crc(m.frame_id, data).to_bytes(2, "little")
         got = decode_command(can.Message(arbitration_id=m.frame_id, data=bytes(data), is_extended_id=False), DB, state)
         want = {"cmd_throttle": None, "cmd_brake": KeepAlive("cmd_brake"), "cmd_run_control": KeepAlive("cmd_run_control"),
-                "cmd_valve": ValveCommand(False, "rising", 0.5, True), "cmd_fault": KeepAlive("cmd_fault")}.get(fr.name)
+                "cmd_valve": ValveCommand(False, "rising", 0.5, True), "cmd_fault": KeepAlive("cmd_fault"),
+                "cmd_set_setting": KeepAlive("cmd_set_setting")}.get(fr.name)
         if fr.name == "cmd_signal_generator":
             assert got.shape == "constant" and got.amplitude == 0 and got.offset == 0
         elif fr.name == "cmd_throttle":
