@@ -12,7 +12,9 @@ not valid on another. :func:`decode_command` accepts a frame only when, in this 
 3. bytes 0..1 equal :func:`command_crc` of the id and bytes 2..7   else ``bad_crc``
 4. plausibility: every bit no signal uses (reserved) is 0, every value is inside its DBC
    [min, max], every enumeration code is defined, a brake frame in mode ``hold`` carries
-   zero set points and a fault frame with action ``none`` fault code 0  else ``out_of_range``
+   zero set points and a fault frame with action ``none`` fault code 0; a ``cmd_set_setting``
+   frame names a live setting of the bench (:attr:`CommandState.settings`) with a value its
+   declaration allows, or is the keep-alive (id ``SETTING_NONE``, value 0)  else ``out_of_range``
 5. the alive counter: per id, the first valid frame (after open, a watchdog trip or a
    release) only *synchronises* (:class:`Synchronised`, not applied: AUTOSAR's E2E state
    machine with two OK frames to leave its initial state); afterwards ``(counter - last) mod
@@ -20,7 +22,8 @@ not valid on another. :func:`decode_command` accepts a frame only when, in this 
    tolerated; a repeat or a jump backwards is a replay and does not move the counter)
                                                                    else ``stale_counter``
 6. confirmation of the frames whose every bit carries a value (``cmd_brake``,
-   ``cmd_signal_generator``: plausibility alone passes a good part of random payloads) and of
+   ``cmd_signal_generator``, ``cmd_set_setting``: plausibility alone passes a good part of random
+   payloads) and of
    ``cmd_fault`` (a fault switched on or off by one corrupted or stray frame would change the
    engine or the bus behind the test's back): a *changed* command is applied when the next
    frame of the id (counter in the window) carries the same values; the first is
