@@ -115,19 +115,24 @@ def test_the_constants_record_and_its_conversion_come_from_the_declaration():
     assert (k.tau_s, k.gain_per_krpm) == (0.3, 1500.0)
 
 
-def test_the_bench_steps_it_and_a_live_write_reaches_the_compiled_step(bench):
-    probe = bench.parts["speed_probe"]
-    assert probe.state.reading == pytest.approx(2.0 * bench.last["engine.speed_rpm"], rel=1e-12)
-    bench.write_setting("speed_probe.tau_s", 0.05)  # what XCP and a CAN command write
-    assert probe.constants.tau_s == 0.05 and bench.read_setting("speed_probe.tau_s") == 0.05
-    # the first-order response to the (sampled) speed with the new lag, stepped by the compiled loop
+def _follows_with_lag(bench, probe, tau_s: float) -> None:
+    """50 steps of the compiled loop: the probe's reading is the exact first-order response to the
+    (sampled) speed with the lag ``tau_s``."""
     x, n = float(probe.state.reading), bench.last["engine.speed_rpm"]
-    a = 1.0 - math.exp(-1e-3 / 0.05)
+    a = 1.0 - math.exp(-1e-3 / tau_s)
     for k in range(50):
         bench.step(k * 1e-3, 1e-3)
         x += (2.0 * n - x) * a
         n = bench.last["engine.speed_rpm"]
     assert probe.state.reading == pytest.approx(x, rel=1e-12)
+
+
+def test_the_bench_steps_it_and_a_live_write_reaches_the_compiled_step(bench):
+    probe = bench.parts["speed_probe"]
+    assert probe.state.reading == pytest.approx(2.0 * bench.last["engine.speed_rpm"], rel=1e-12)
+    bench.write_setting("speed_probe.tau_s", 0.05)  # what XCP and a CAN command write
+    assert probe.constants.tau_s == 0.05 and bench.read_setting("speed_probe.tau_s") == 0.05
+    _follows_with_lag(bench, probe, 0.05)
     with pytest.raises(ConfigError, match="speed_probe.gain_per_rpm: not a live setting of this bench"):
         bench.write_setting("speed_probe.gain_per_rpm", 1.0)  # not declared live: fixed while running
     with pytest.raises(ConfigError, match="outside the allowed range"):
@@ -178,14 +183,7 @@ def test_a_real_can_frame_writes_it_through_the_bridge_and_the_part_follows(benc
     applied, stats = _sent_through_the_bridge(bench, [SetSetting(sid, 0.5)], 0.0)
     assert [(c.key, c.checked) for c in applied] == [("speed_probe.tau_s", 0.5)] and stats["accepted"] == 1
     assert probe.constants.tau_s == 0.5 and bench.read_setting("speed_probe.tau_s") == 0.5
-    # the part follows: the first-order response with the lag the frame set, stepped by the compiled loop
-    x, n = float(probe.state.reading), bench.last["engine.speed_rpm"]
-    a = 1.0 - math.exp(-1e-3 / 0.5)
-    for k in range(50):
-        bench.step(k * 1e-3, 1e-3)
-        x += (2.0 * n - x) * a
-        n = bench.last["engine.speed_rpm"]
-    assert probe.state.reading == pytest.approx(x, rel=1e-12)
+    _follows_with_lag(bench, probe, 0.5)  # the part follows the lag the frame set
 
 
 def test_a_can_frame_outside_the_declaration_is_refused_and_counted(bench):
