@@ -154,7 +154,7 @@ def test_a_can_command_writes_it_through_the_same_declaration(bench):
 def _sent_through_the_bridge(bench, cmds, t_s: float) -> list:
     """``cmds`` sent as real frames by a python-can client on a virtual bus, received by the CAN
     bridge (E2E checks, the setting id resolved against this bench's live settings) and applied
-    to the bench as a run does; the commands applied."""
+    to the bench as a run does; the commands applied and the bridge's counts."""
     channel = f"probe-{os.getpid()}-{time.monotonic_ns()}"
     bridge = CanBridge(f"virtual:{channel}", settings=bench.live_settings).open()
     client = can.Bus(interface="virtual", channel=channel)
