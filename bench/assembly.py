@@ -90,6 +90,10 @@ MOTORING_TOLERANCE_NM = 0.5  # a first operating point needing less motoring set
 
 
 class Bench:
+    """The parts of a configuration, wired and stepped. A part is ``bench.parts[name]`` (its
+    registry name); the bench's own concepts are its properties: ``control`` (who sets the
+    throttle), ``tes_sampler`` (the TES parts grouped), ``summary``, ``live_settings``."""
+
     def __init__(self, params: BenchParams, registry: tuple[Part, ...] = PARTS) -> None:
         self.p = params
         self.registry = registry
