@@ -5,6 +5,7 @@ row of the parameter reference -- with no edit anywhere else."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -195,6 +196,18 @@ def test_a_can_frame_outside_the_declaration_is_refused_and_counted(bench):
     assert applied == [] and bench.parts["speed_probe"].constants.tau_s == before
     # each command's two frames (the first would only synchronise) refused before the counter: 6 refusals
     assert stats["rx_rejected_out_of_range"] == 6 and stats["accepted"] == 0
+
+
+def test_a_run_with_can_publishes_the_setting_ids_in_run_json(bench, tmp_path):
+    from bench.run_config import RunConfig
+    from bench.runner import run_experiment
+
+    config = RunConfig.from_options(out=tmp_path / "run", speed="fast", duration_s=0.05,
+                                    can=f"virtual:ids-{os.getpid()}")
+    run_experiment(load_params("step_up", registry=REGISTRY), config, parts=REGISTRY)
+    doc = json.loads((tmp_path / "run" / "run.json").read_text())
+    ids = doc["configuration"]["run"]["can"]["settings"]
+    assert ids == [s.key for s in bench.live_settings] and "speed_probe.tau_s" in ids
 
 
 def test_it_is_an_xcp_characteristic_of_the_generated_a2l(bench, tmp_path):
