@@ -2,7 +2,8 @@
 
 Checked before anything is written: the interface spec and bit rate, the bus opened once and
 closed (bench.can.interfaces.open_check); run.json records what was opened
-(``configuration.run.can``). Open: the bridge on that bus with its BLF log in the run folder
+(``configuration.run.can``, with ``settings``: the keys of the bench's live settings, whose index
+is the setting id of ``cmd_set_setting``). Open: the bridge on that bus with its BLF log in the run folder
 (can.blf); before each physics step the commands received are applied to the bench; a loop
 task at the physics rate publishes the status frames. Close: the bridge's health and receive
 statistics in run.json (``sinks.can``); the frames it logged are kept for measurement.mf4's bus
@@ -39,14 +40,16 @@ class CanBus(RunExtension):
         if opts.key is not None:
             self.secoc = load_key(opts.key)
         self.can_config = open_check(opts.interface, opts.bitrate)  # bad spec, bit rate or an interface that cannot open
-        run.run_record["can"] = self.can_config.describe()
+        # the ids of cmd_set_setting: the bench's live settings in declared order
+        run.run_record["can"] = {**self.can_config.describe(), "settings": [s.key for s in run.bench.live_settings]}
 
     def open(self, run: RunContext) -> Opened:
         bench = run.bench
         mf4 = run.run_dir is not None and "measurement.mf4" in run.params.daq.files
         self.bridge = bridge = CanBridge(self.can_config,
                                          blf_path=run.run_dir / "can.blf" if run.run_dir is not None else None,
-                                         secoc=self.secoc, record_frames=mf4)  # (for bench.can.mdf)
+                                         secoc=self.secoc, record_frames=mf4,  # (for bench.can.mdf)
+                                         settings=bench.live_settings)
         bridge.open()
         control = bench.control
 
