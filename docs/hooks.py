@@ -210,11 +210,20 @@ def _param_rows() -> list[dict[str, str]]:
         from bench.params import reference_rows  # the parts' own declarations, where built
     except ImportError:
         return _walk(BenchParams, BenchParams(), "")
+    def text(v) -> str:  # a number as the --set value a user writes (1.0 -> 1, 1e-3 -> 0.001)
+        if v is None:
+            return ""
+        if isinstance(v, float):
+            return f"{v:g}"
+        if v == "":
+            return '""'
+        return str(v)
+
     rows = []
     for r in reference_rows():
         r = r if isinstance(r, dict) else dataclasses.asdict(r)
-        rows.append({k: "" if r.get(k) is None else str(r.get(k)) for k in
-                     ("key", "type", "unit", "range", "default", "source")})
+        rows.append({k: text(r.get(k)) if k == "default" else ("" if r.get(k) is None else str(r.get(k)))
+                     for k in ("key", "type", "unit", "range", "default", "source")})
     return rows
 
 
