@@ -26,7 +26,7 @@ import numpy as np
 from bench import codegen, component
 from bench._jit import entry_point
 from bench.component import BuildContext, Component, NumericalFault, OperatingPoint, as_argument, copy_into, record
-from bench.config import ConfigError
+from bench.config import ConfigError, nearest
 from bench.parts import PARTS, Part, active
 from bench.params import BenchParams, extra_settings, table_settings
 from bench.settings import Setting, resolve
@@ -238,8 +238,6 @@ class Bench:
     def setting(self, key: str) -> Setting:
         """The declaration of the live setting ``key``; a ConfigError names the nearest ones."""
         if key not in self.live:
-            from bench.config import nearest
-
             raise ConfigError(f"{key}: not a live setting of this bench (a setting may change while running only "
                               f"where its part declares it live); nearest: {', '.join(nearest(key, list(self.live)))}")
         return self.live[key]

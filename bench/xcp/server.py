@@ -14,6 +14,9 @@ from __future__ import annotations
 from bench.config import ConfigError
 from bench.loop import Task
 from bench.run_extension import Opened, Report, RunContext, RunExtension
+from bench.xcp.a2l import generate
+from bench.xcp.calibration import bench_signals
+from bench.xcp.can import CanXcp
 from bench.xcp.slave import XcpSlave
 from bench.xcp.transport import CAN_MAX, UDP_MAX_CTO, UDP_MAX_DTO, TcpXcp, UdpXcp, parse_spec
 
@@ -28,8 +31,6 @@ class XcpServer:
                 raise ConfigError("--xcp can: needs --can (XCP on CAN travels on the bus the CAN bridge has open)")
             self.slave = XcpSlave(bench, dt_s=dt_s, log_rate_Hz=log_rate_Hz, max_cto=CAN_MAX, max_dto=CAN_MAX,
                                   a2l_name=a2l_name, seed_key=seed_key, transport="CAN")
-            from bench.xcp.can import CanXcp
-
             self.transport = CanXcp(self.slave, bridge)
         else:
             self.slave = XcpSlave(bench, dt_s=dt_s, log_rate_Hz=log_rate_Hz, max_cto=UDP_MAX_CTO, max_dto=UDP_MAX_DTO,
@@ -38,9 +39,6 @@ class XcpServer:
         self.dt_s = dt_s
 
         def a2l() -> str:  # what `bench xcp a2l` writes for this run (GET_ID type 4)
-            from bench.xcp.a2l import generate
-            from bench.xcp.calibration import bench_signals
-
             port = self.address[1] if self.kind in ("udp", "tcp") else 5555
             return generate(bench.p, dt_s=dt_s, log_rate_Hz=log_rate_Hz, udp_port=port, float32=self.kind == "can",
                             signals=bench_signals(bench), tcp_port=port if self.kind == "tcp" else None)
