@@ -161,7 +161,7 @@ if JIT:
             data = load(sig, target_context)
             if data is None and not _announced:
                 _announced.append(disp.py_func.__qualname__)
-                print(f"bench: compiling numeric code that is not in the cache yet (once, about "
+                print(f"bench: compiling numeric code that is not in the cache yet (once per bench configuration, about "
                       f"{COMPILE_ESTIMATE}; cached in {CACHE_DIR})", file=sys.stderr, flush=True)
             return data
 

@@ -26,7 +26,7 @@ def main(args: argparse.Namespace) -> int:
         print("bench fmu: choose an action: export", file=sys.stderr)
         return 2
     if importlib.util.find_spec("pythonfmu") is None:
-        raise ConfigError("bench fmu export: needs pythonfmu; install it with pip install 'tes-bench[fmu]'")
+        raise ConfigError("bench fmu export: needs pythonfmu; install it with pip install -e '.[fmu]' in the checkout (or 'tes-bench[fmu]')")
     from bench.fmu import export  # (pythonfmu, an optional extra: imported once it is known to be installed)
 
     print(export(args.output))

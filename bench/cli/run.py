@@ -111,7 +111,8 @@ def _announce_ak(server) -> None:
 
 
 def _announce_xcp(server) -> None:
-    where = f"udp {server.address[0]}:{server.address[1]}" if server.kind == "udp" else "CAN (ids in the DBC)"
+    where = (f"{server.kind} {server.address[0]}:{server.address[1]}" if server.kind in ("udp", "tcp")
+             else "CAN (ids in the DBC)")
     print(f"bench run: XCP slave on {where}", file=sys.stderr, flush=True)
 
 
@@ -149,8 +150,9 @@ def main(args: argparse.Namespace) -> int:
         duration_s=args.duration, can=args.can, rerun=args.rerun, can_bitrate=args.can_bitrate,
         overwrite=args.overwrite, status=not args.quiet, rt_priority=args.rt_priority, cpu=args.cpu,
         lock_memory=args.lock_memory, xcp=args.xcp, xcp_seed_key=_seed_key(args.xcp_key),
-        replay_calibration=args.replay_calibration, on_xcp=None if args.quiet else _announce_xcp,
-        ak=args.ak, on_ak=None if args.quiet else _announce_ak, xcp_allow_remote=args.xcp_allow_remote,
+        # (the listening addresses are printed with --quiet too: a client needs them, a tcp:0 port above all)
+        replay_calibration=args.replay_calibration, on_xcp=_announce_xcp,
+        ak=args.ak, on_ak=_announce_ak, xcp_allow_remote=args.xcp_allow_remote,
         can_key=args.can_key, catch_up=args.catch_up)
     try:
         res = run_experiment(params, config)

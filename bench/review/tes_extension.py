@@ -47,9 +47,14 @@ def empty_bag_warning(bench, params) -> str | None:
         why = "the trigger was switched off (CAN valve command) and no manual opening came"
     elif trig.period_s is None:
         why = f"the trigger never learned the load cycle's period (manifold pressure {seen})"
-    elif not trig.armed:
+    elif not trig.armed and swing <= 2 * h:
         why = (f"the trigger never armed: the manifold pressure ({seen}) did not swing more than twice "
                f"tes.hysteresis_kPa ({2 * h:g} kPa)")
+    elif not trig.armed:  # the swing is enough: the level was still being learned over whole load cycles
+        cycles = int(trig.constants.learn_cycles)
+        why = (f"the trigger was still learning the trigger level over its first {cycles} load cycles "
+               f"({cycles * trig.period_s:.1f} s at the learned period {trig.period_s:.2f} s) when the run ended "
+               f"(manifold pressure {seen}); a longer run arms it")
     else:
         why = (f"the manifold pressure never crossed the trigger level {trig.level_kPa:.2f} kPa on the {trig.edge} "
                f"edge while armed (pressure {seen}; a longer run may)")
