@@ -14,8 +14,9 @@ import sys
 import numpy as np
 
 from bench.params import load_params
+from bench.run_config import RunConfig
 from bench.runner import run_experiment
-from bench.sweep.grid import SampleCollector
+from bench.sinks import SampleCollector
 
 SIGNALS = ("engine.transport_delay_s", "engine.lambda", "ecu.lambda_sensor", "lambda_meter.lambda")
 DENSITIES = ("exhaust", "inlet_manifold")
@@ -28,7 +29,7 @@ def main() -> int:
         for density in DENSITIES:
             p = load_params(experiment, [f"engine.lambda_path.plug_flow_density={density}"])
             col = SampleCollector(SIGNALS)
-            res = run_experiment(p, write_files=False, rate_Hz=1000.0, extra_sinks=(col,))
+            res = run_experiment(p, RunConfig(write_files=False, rate_Hz=1000.0), sinks=(col,))
             t, c = col.arrays()
             step_s = float(p.experiment.step_time_s)
             d = c["engine.transport_delay_s"]

@@ -10,8 +10,9 @@ import pytest
 
 from bench.params import load_params
 from bench.hybrid.model import strigear_clutch
+from bench.run_config import RunConfig
 from bench.runner import run_experiment
-from bench.sweep.grid import SampleCollector
+from bench.sinks import SampleCollector
 
 B234_MAX_TORQUE_NM = 212.0  # SPEC 16: the SAAB B234's full-load torque (212 Nm at 3800 rpm)
 RAD_S = 30.0 / math.pi  # rpm per rad/s
@@ -58,7 +59,7 @@ def test_short_run_scales_the_engine_by_cylinders(topology):
     and the ICE never exceeds Table 2's power."""
     p = load_params(f"appendix_f_{topology}")
     col = SampleCollector(("engine.torque_Nm", "engine.speed_rpm", "engine.fuel_injected_gps", "hybrid.ice_power_W"))
-    res = run_experiment(p, write_files=False, duration_s=10.0, rate_Hz=1000.0, extra_sinks=(col,))
+    res = run_experiment(p, RunConfig(write_files=False, duration_s=10.0, rate_Hz=1000.0), sinks=(col,))
     assert res.outcome == "completed", res.reason
     t, c = col.arrays()
     dt = float(np.median(np.diff(t)))
@@ -77,7 +78,7 @@ def clutch_after(em2_loss_fixed: float) -> int:
     """The strigear's clutch after 10 s at 60 km/h, P*_ice 15 kW = the traction power, in the gear
     the parallel's selection takes there (5th: the ICE at 1455 rpm, its line speed 1458 rpm)."""
     p = load_params("appendix_f_strigear")
-    h = run_experiment(p, write_files=False, duration_s=0.01).bench.parts["hybrid"]
+    h = run_experiment(p, RunConfig(write_files=False, duration_s=0.01)).bench.parts["hybrid"]
     k, s = h.constants, h.state
     k.m2_fix, k.m2_iron, k.m2_cu = em2_loss_fixed, 0.0, 0.0
     v, p_star = 60.0 / 3.6, 15e3
