@@ -398,7 +398,9 @@ def _survivors(pids: list[int], within_s: float = 15.0) -> list[int]:
 def test_workers_die_with_a_sigkilled_parent(command, method, tmp_path):
     args = {"sweep grid": ["sweep", "grid", "step_up", _axis(20), "--duration-s", "60", "--dt", "0.0005",
                            "--metric", "lambda_max"],
-            "map": ["map", "--speeds-rpm", "2000", "3000", "--throttles-deg", "20", "40", "60"]}[command]
+            # (points long enough that the workers are still running when the parent is killed)
+            "map": ["map", "--speeds-rpm", "1500", "2000", "2500", "3000", "--throttles-deg", "20", "40", "60",
+                    "--average-s", "300"]}[command]
     proc = subprocess.Popen([*BENCH, *args, "--jobs", "2", "--quiet", "--out", str(tmp_path / "out")],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env=dict(os.environ, BENCH_SWEEP_START=method))
@@ -409,7 +411,8 @@ def test_workers_die_with_a_sigkilled_parent(command, method, tmp_path):
             workers = _children(proc.pid)
             if len(workers) >= 2:  # (forkserver: the server, then its workers)
                 time.sleep(1.0)
-                workers = _children(proc.pid)
+                again = _children(proc.pid)
+                workers = again if len(again) >= 2 else workers
                 break
             time.sleep(0.05)
         assert proc.poll() is None and len(workers) >= 2, "the workers did not start"

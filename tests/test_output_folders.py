@@ -56,7 +56,7 @@ def test_tes_report_does_not_replace_another_folders_plots_without_overwrite(tmp
     made = (plots / "tes_loop.png").stat().st_mtime_ns
     capsys.readouterr()
     assert main(["tes", "report", str(run), "--out", str(plots)]) == 2
-    assert "holds the plots of an earlier report (tes_loop.png, tes_valve.png)" in capsys.readouterr().err
+    assert "holds the plots of an earlier report (tes_loop.png, tes_valve.png, tes_report.html)" in capsys.readouterr().err
     assert (plots / "tes_loop.png").stat().st_mtime_ns == made
     assert main(["tes", "report", str(run), "--out", str(plots), "--no-plots"]) == 0
     assert main(["tes", "report", str(run), "--out", str(plots), "--overwrite"]) == 0

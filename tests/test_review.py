@@ -136,8 +136,12 @@ def test_bad_maps_give_clear_errors(tmp_path):
     with pytest.raises(ConfigError, match=r"unit\.toml.*'furlong' cannot become 'kPa'; allowed: .*bar"):
         cm.load(unit)
     notime = write(tmp_path / "notime.toml", '[channels."engine.map_kPa"]\ncolumn = "x"\n')
-    with pytest.raises(ConfigError, match=r"notime\.toml.*\[time\].*column.*rate_Hz"):
-        cm.load(notime)
+    notime_map = cm.load(notime)  # (no [time]: an MDF4 log's own time base; a text log cannot do without)
+    csv_log = tmp_path / "notime.csv"
+    csv_log.write_text("x\n1\n2\n3\n")
+    with pytest.raises(ConfigError, match=r"notime\.toml.*\[time\].*column.*rate_Hz.*no time base of its own"):
+        load_log(csv_log, str(notime))
+    assert notime_map.time.column == "" and notime_map.time.rate_Hz == 0
     missing = foreign_map(tmp_path, extra='[channels."ecu.pulse_width_ms"]\ncolumn = "pw1"\n')
     with pytest.raises(ConfigError) as e:
         load_log(data, missing)

@@ -87,12 +87,12 @@ def test_another_socket_cannot_write_or_end_the_masters_session(udp, bench):
     try:
         assert a.ask(Cmd.CONNECT, 0)[0] == 0xFF
         address = slave.characteristic_address("engine.wall_wetting.tau_s")
-        tau0 = float(bench.engine.constants.film.tau_s)
+        tau0 = float(bench.parts["engine"].constants.film.tau_s)
         assert b.ask(*_short_download(address, 0.5)) == denied(Err.ACCESS_DENIED)
         assert b.ask(Cmd.DISCONNECT) == denied(Err.ACCESS_DENIED)
         assert b.ask(Cmd.CONNECT, 0) == denied(Err.ACCESS_DENIED)  # nor take the session over
         slave.on_step(0.001)
-        assert float(bench.engine.constants.film.tau_s) == tau0  # nothing written
+        assert float(bench.parts["engine"].constants.film.tau_s) == tau0  # nothing written
         assert slave.connected and a.ask(Cmd.GET_STATUS)[0] == 0xFF  # the master's session goes on
         who_b = f"UDP 127.0.0.1:{b.sock.getsockname()[1]}"
         assert slave.foreign_packets == {who_b: 3}

@@ -232,8 +232,8 @@ def parse(data: dict, source: str) -> ColumnMap:
                           "'latin-1'")
     parse_options(top.validate, source)  # [validate]: what bench validate reads, checked for review too
     t = top.time
-    if bool(t.column) == (t.rate_Hz > 0):
-        raise ConfigError(f"{source}: [time]: give either column (a time column) or rate_Hz (> 0), not both or none")
+    if t.column and t.rate_Hz > 0:  # (neither: only an MDF4 log, whose own time base is used; a text log says so)
+        raise ConfigError(f"{source}: [time]: give either column (a time column) or rate_Hz (> 0), not both")
     _check_scale(source, "time", t.scale)
     if t.scale < 0:
         raise ConfigError(f"{source}: time.scale = {t.scale:g}: must be > 0 (a negative scale would run the log's "

@@ -128,8 +128,28 @@ class Table:
         return len(next(iter(self.columns.values()))) if self.columns else 0
 
 
+# the largest text log read (its bytes are held while it is parsed): a bigger one is refused before
+# it is read, with a message; a binary file is found from its head before the rest is read
+MAX_TEXT_LOG_BYTES = 4 << 30
+HEAD_BYTES = 1 << 16
+BIG_LOG_BYTES = 64 << 20  # above this, a binary head is refused before the whole file is read
+
+
 def _read_bytes(path: Path) -> bytes:
     try:
+        size = path.stat().st_size
+        if not path.is_dir() and size > BIG_LOG_BYTES:  # (a small file: the text checks below say it all)
+            with open(path, "rb") as fh:
+                head = fh.read(HEAD_BYTES)
+            nul = head.find(b"\x00")
+            if nul >= 0 and not head.startswith((b"\xff\xfe", b"\xfe\xff")):
+                what = " (it starts like an MDF file: name it .mf4)" if head[:3] == b"MDF" else ""
+                raise ConfigError(f"{path}: not a text file: binary data (a NUL byte at offset {nul}){what}; "
+                                  "bench reads delimited text logs (CSV), MDF4 files and the ECU formats of "
+                                  "docs/log-formats.md")
+            if size > MAX_TEXT_LOG_BYTES:
+                raise ConfigError(f"{path}: {size / 2**30:.1f} GiB of text; bench reads text logs up to "
+                                  f"{MAX_TEXT_LOG_BYTES >> 30} GiB (split the log, or convert it to MDF4 or parquet)")
         return path.read_bytes()
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
@@ -203,7 +223,10 @@ def codecs_name(encoding: str) -> str:
 def _split_fields(line: str, opts: cm.FileOptions) -> list[str]:
     if opts.delimiter == "whitespace":
         return line.split()
-    return next(csv.reader([line], delimiter=opts.delimiter), [])
+    try:
+        return next(csv.reader([line], delimiter=opts.delimiter), [])
+    except csv.Error as exc:  # (e.g. a field over csv's 128 KiB limit: no log's column name or cell)
+        raise ConfigError(f"a line is not a row of delimited text ({exc}; the line starts {line[:40]!r})") from None
 
 
 def _unique(names: list[str]) -> list[str]:
@@ -265,6 +288,16 @@ def _float_columns(df, header: list[str]) -> tuple[dict, dict, dict, np.ndarray]
 
 def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end_lines: bool = False,
                    columns: set[str] | None = None) -> Table:
+    """:func:`_read_csv_table`, with every error naming the file."""
+    try:
+        return _read_csv_table(path, opts, rows_end_lines, columns)
+    except ConfigError as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def _read_csv_table(path: Path, opts: cm.FileOptions, rows_end_lines: bool, columns: set[str] | None) -> Table:
     """Every column of a delimited text file as float arrays (empty and text cells -> NaN;
     where text stood is kept in ``Table.text``). Rows with every cell empty are dropped.
     A last line without its line end that has fewer cells than the header -- or any, with
@@ -375,7 +408,9 @@ def read_csv_table(path: Path, opts: cm.FileOptions = cm.FileOptions(), rows_end
 
 
 def _is_mdf(path: Path) -> bool:
-    if path.suffix.lower() in (".mf4", ".mdf", ".dat"):
+    """An MDF file by its name (.mf4, .mdf) or by its identification block; a ``.dat`` (a name many
+    loggers give text logs too) only by its content."""
+    if path.suffix.lower() in (".mf4", ".mdf"):
         return True
     try:
         with open(path, "rb") as fh:
@@ -446,6 +481,8 @@ def read_mdf_table(path: Path) -> Table:
                     continue
                 if v.ndim != 1:
                     continue
+                if n == "time_s":  # a data channel of that name is not the time base: the master is
+                    n = "time_s (channel)"
                 if len(tg) == len(t) and np.array_equal(tg, t):
                     out[n] = v
                 else:  # hold the last reading at or before t; NaN before the first
@@ -572,9 +609,12 @@ def apply_map(table: Table, m: cm.ColumnMap, path: Path, name: str, master: bool
         t_raw = table.columns[tm.column]
         t_text = table.text.get(tm.column)
         t = (t_raw * tm.scale + tm.offset) * cm.UNIT_FACTORS[(tm.unit, "s")]
-    else:
+    elif tm.rate_Hz > 0:
         t = np.arange(n) / tm.rate_Hz
         t_raw = t
+    else:
+        raise ConfigError(f"{m.source}: [time]: give either column (a time column) or rate_Hz (> 0): a text log "
+                          f"({path.name}) has no time base of its own (an MDF4 log's master channel needs no [time])")
     if tm.zero and not master:
         fin = np.flatnonzero(np.isfinite(t) & ~np.isin(t_raw, codes))
         if fin.size:
