@@ -264,3 +264,63 @@ def test_overwrite_clears_a_run_folder_holding_its_own_tes_report(tmp_path, caps
     rc, io = _cli(["run", "tes_rising", "--duration", "12", "--out", out, "--overwrite", "--quiet"], capsys)
     assert rc == 0, io.err
     assert not (tmp_path / "r" / "tes_loop.png").exists()  # cleared with the run it was drawn from
+
+
+# ---- logs: a name that is not the format, a foreign MDF4's channels, a log too big to read whole
+
+def test_a_csv_named_dat_is_read_as_text(tmp_path, capsys):
+    log = tmp_path / "log.dat"
+    log.write_text(LOG)
+    (tmp_path / "m.toml").write_text('[time]\ncolumn = "time_s"\n' + CH)
+    rc, io = _cli(["review", str(log), "--map", str(tmp_path / "m.toml"), "--out", str(tmp_path / "o")], capsys)
+    assert rc == 0, io.err
+
+
+def _foreign_mf4(path, with_time_channel: bool):
+    from asammdf import MDF, Signal
+
+    t = np.arange(200) * 0.01
+    sigs = [Signal(2000 + 10 * np.sin(t), t, name="rpm", unit="rpm")]
+    if with_time_channel:  # a data channel that happens to be called time_s (random values, not a time base)
+        sigs.append(Signal(np.random.default_rng(1).uniform(0, 100, t.size), t, name="time_s", unit="s"))
+    mdf = MDF(version="4.10")
+    mdf.append(sigs)
+    mdf.save(path, overwrite=True)
+    mdf.close()
+
+
+@pytest.mark.parametrize("with_map", [False, True])
+def test_a_foreign_mdf4_is_read_on_its_master_not_a_channel_named_time_s(with_map, tmp_path, capsys):
+    f = tmp_path / "foreign.mf4"
+    _foreign_mf4(f, with_time_channel=True)
+    argv = ["review", str(f), "--out", str(tmp_path / "o")]
+    if with_map:  # an MDF4 map needs no [time]: the file's master channel is the time base
+        (tmp_path / "m.toml").write_text(CH)
+        argv += ["--map", str(tmp_path / "m.toml")]
+    rc, io = _cli(argv, capsys)
+    assert rc == 0, io.err
+    assert "time goes backwards" not in io.err
+
+
+def test_a_text_log_map_without_time_says_a_text_log_needs_one(tmp_path, capsys):
+    (tmp_path / "log.csv").write_text(LOG)
+    (tmp_path / "m.toml").write_text(CH)
+    rc, io = _cli(["review", str(tmp_path / "log.csv"), "--map", str(tmp_path / "m.toml"), "--out",
+                   str(tmp_path / "o")], capsys)
+    assert rc == 2 and "a text log (log.csv) has no time base of its own" in io.err
+
+
+def test_a_big_binary_text_log_is_refused_from_its_head(tmp_path, capsys):
+    big = tmp_path / "big.csv"
+    big.write_text("time_s,rpm\n0,1000\n0.05,1001\n")
+    os.truncate(big, 100 << 20)  # sparse: 100 MiB of NUL after three lines (no disk used)
+    rc, io = _cli(["review", str(big), "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2 and "not a text file: binary data (a NUL byte at offset 28)" in io.err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_line_csv_cannot_split_names_the_file(tmp_path, capsys):
+    f = tmp_path / "hdr.csv"
+    f.write_bytes(b"time_s," + b"x" * (1 << 18) + b"\n0,1\n")
+    rc, io = _cli(["review", str(f), "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2 and f"{f}: a line is not a row of delimited text" in io.err and "Traceback" not in io.err
