@@ -313,7 +313,7 @@ PANELS: tuple[tuple[str, tuple[tuple[str, tuple[str, ...]], ...]], ...] = (
                                     "catalyst.oxygen_storage_fill")),
         ("post-catalyst sensor", ("ecu.post_cat_sensor_V",)),
     )),
-    # --- issue 15: the Diesel (engine.kind = "diesel"; absent from an SI log, so left out there)
+    # --- the Diesel (engine.kind = "diesel"; absent from an SI log, so left out there)
     ("Diesel turbo, EGR and smoke limiter", (
         ("torque request", ("ecu.torque_request_Nm", "ecu.full_load_torque_Nm")),
         ("turbo speed", ("turbo.speed_rad_s",)),
